@@ -1,0 +1,1 @@
+"""The world (`world.World`, compiled, over B environments) and its PettingZoo and Gymnasium faces."""

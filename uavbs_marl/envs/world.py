@@ -1,0 +1,318 @@
+"""The world model: B independent copies of one scenario, stepped together by compiled code.
+
+This module is the only place where the step dynamics exist. The PettingZoo and Gymnasium faces
+step a `World` of B = 1; the learners' fast paths step large B, or call `step_env` from their own
+compiled loops. Everything the step needs is in three named tuples:
+
+* `Static`: the scenario's precomputed arrays (free cells, distances home, gains, expected rates) and
+  the modes and penalties, shared by all B environments;
+* `State`: per environment the UAV cells, the time index and the fading generator's state;
+* `Out`: per environment what the last step produced (rewards, link rates, association, events).
+
+Step rules (documented for users in `uavbs_v0.raw_env`):
+
+1. Each UAV's chosen move (0 up, 1 right, 2 down, 3 left) goes to the neighbouring cell. A move off
+   the grid or into an obstacle leaves the UAV in place (a *boundary hit*, penalised).
+2. Safety controller (paper, Section V-B): if the cell the chosen move leads to (including staying
+   after a boundary hit) is farther from the landing cell than the moves left, the move is replaced
+   by the first move (in action order) along a shortest path home and the safety penalty is
+   charged; the boundary hit, if any, is then void. On a grid a flight home and back has an even
+   number of moves, so a UAV can only be short of time on its landing cell after a boundary hit
+   changed the parity; it then stays landed for the last step, with no penalty (*early landing*).
+3. Two UAVs in one cell that is nobody's landing cell both pay the collision penalty.
+4. After all moves, each user is served (max_snr: by the UAV with the largest large-scale gain, ties to
+   the lower index; all: by every UAV on its own link). Fading X ~ Rayleigh(sigma) is drawn for every
+   UAV-user link in UAV-major order, whatever the association, so the random stream does not depend
+   on the mode. Without fading the link's rate is its expectation over X.
+5. Rewards: team, every UAV gets the total sum rate; own, each UAV the rate of the links it serves;
+   minus that UAV's penalties.
+"""
+
+from __future__ import annotations
+
+from collections import namedtuple
+
+import numpy as np
+from numba import njit
+
+from .channel import rate, rayleigh, seed_state, uniform
+
+ACTIONS = ("up", "right", "down", "left")
+ASSOCIATIONS = ("max_snr", "all")
+REWARD_SHARING = ("team", "own")
+DX = np.array([0, 1, 0, -1], dtype=np.int64)
+DY = np.array([1, 0, -1, 0], dtype=np.int64)
+
+Static = namedtuple(
+    "Static",
+    "free dist gain erate home T assoc share fading sigma pen_bound pen_safety pen_coll",
+)
+State = namedtuple("State", "pos t rng")
+Out = namedtuple("Out", "reward link_rate served safety bump collide landed")
+
+
+@njit(cache=True, inline="always")
+def resolve_move(n, x, y, a, rem, free, dist):
+    """Where UAV n at (x, y) ends up after choosing action a with `rem` moves left after this one.
+
+    Returns (nx, ny, boundary_hit, safety_activation, held_on_landing_cell).
+    """
+    w, h = free.shape
+    nx = x + DX[a]
+    ny = y + DY[a]
+    bumped = False
+    if nx < 0 or nx >= w or ny < 0 or ny >= h or not free[nx, ny]:
+        nx = x
+        ny = y
+        bumped = True
+    if dist[n, nx, ny] <= rem:
+        return nx, ny, bumped, False, False
+    d = dist[n, x, y]
+    if d == 0:  # on the landing cell with no time for any excursion: stay landed
+        return x, y, False, False, True
+    for a2 in range(4):
+        cx = x + DX[a2]
+        cy = y + DY[a2]
+        if 0 <= cx < w and 0 <= cy < h and free[cx, cy] and dist[n, cx, cy] == d - 1:
+            return cx, cy, False, True, False
+    return x, y, False, True, False  # unreachable for a valid scenario (d - 1 neighbour exists)
+
+
+# Compiled without numba's reference counting (_nrt=False): these kernels allocate nothing, and the
+# atomic increments and decrements on every array of the named tuples cost more than the physics
+# (measured: 250 ns against 80 ns a UAV-step). Loops elsewhere that call `step_env` do the same.
+@njit(cache=True, _nrt=False)
+def _mark_collisions(b, pos, home, collide):
+    """Two UAVs in one cell that is nobody's landing cell: both collide."""
+    n_uavs = pos.shape[1]
+    for n in range(n_uavs):
+        for m in range(n + 1, n_uavs):
+            if pos[b, n, 0] == pos[b, m, 0] and pos[b, n, 1] == pos[b, m, 1] and not home[pos[b, n, 0], pos[b, n, 1]]:
+                collide[b, n] = True
+                collide[b, m] = True
+
+
+@njit(cache=True, inline="always", _nrt=False)
+def step_env(b, actions, state, static, out):
+    """Advance environment b of the batch by one time step (rules in the module docstring)."""
+    pos = state.pos
+    gain = static.gain
+    link_rate = out.link_rate
+    served = out.served
+    n_uavs = pos.shape[1]
+    n_users = gain.shape[0]
+    rem = static.T - state.t[b] - 1
+    for n in range(n_uavs):
+        nx, ny, bumped, safety, landed = resolve_move(
+            n, pos[b, n, 0], pos[b, n, 1], actions[b, n], rem, static.free, static.dist)
+        pos[b, n, 0] = nx
+        pos[b, n, 1] = ny
+        out.bump[b, n] = bumped
+        out.safety[b, n] = safety
+        out.landed[b, n] = landed
+        out.collide[b, n] = False
+    if n_uavs > 1:
+        _mark_collisions(b, pos, static.home, out.collide)
+    # association
+    for k in range(n_users):
+        best = -1
+        if static.assoc == 0:
+            best = 0
+            best_gain = gain[k, pos[b, 0, 0], pos[b, 0, 1]]
+            for n in range(1, n_uavs):
+                g = gain[k, pos[b, n, 0], pos[b, n, 1]]
+                if g > best_gain:
+                    best_gain = g
+                    best = n
+        served[b, k] = best
+    # rates (fading drawn for every link, UAV-major, so the stream does not depend on the mode)
+    total = 0.0
+    for n in range(n_uavs):
+        x = pos[b, n, 0]
+        y = pos[b, n, 1]
+        for k in range(n_users):
+            if static.fading:
+                r = rate(gain[k, x, y], rayleigh(uniform(state.rng, b), static.sigma))
+            else:
+                r = static.erate[k, x, y]
+            if served[b, k] >= 0 and served[b, k] != n:
+                r = 0.0
+            link_rate[b, n, k] = r
+            total += r
+    for n in range(n_uavs):
+        if static.share == 0:
+            rew = total
+        else:
+            rew = 0.0
+            for k in range(n_users):
+                rew += link_rate[b, n, k]
+        if out.bump[b, n]:
+            rew -= static.pen_bound
+        if out.safety[b, n]:
+            rew -= static.pen_safety
+        if out.collide[b, n]:
+            rew -= static.pen_coll
+        out.reward[b, n] = rew
+    state.t[b] += 1
+
+
+@njit(cache=True, _nrt=False)
+def step_batch(actions, state, static, out):
+    for b in range(state.t.shape[0]):
+        step_env(b, actions, state, static, out)
+
+
+@njit(cache=True, _nrt=False)
+def action_masks(state, static, masks):
+    """masks[b, n, a] = 1 where action a neither hits a boundary nor is overridden by the safety
+    controller. Where no move is allowed (landed early) every action is marked, all being equal."""
+    pos = state.pos
+    for b in range(pos.shape[0]):
+        rem = static.T - state.t[b] - 1
+        for n in range(pos.shape[1]):
+            any_ok = False
+            for a in range(4):
+                _, _, bumped, safety, landed = resolve_move(
+                    n, pos[b, n, 0], pos[b, n, 1], a, rem, static.free, static.dist)
+                ok = not (bumped or safety or landed)
+                masks[b, n, a] = ok
+                any_ok = any_ok or ok
+            if not any_ok:
+                for a in range(4):
+                    masks[b, n, a] = 1
+
+
+def make_static(scenario, association: str = "max_snr", reward_sharing: str = "team") -> Static:
+    """The arrays and constants of one scenario in the form the compiled step takes."""
+    from ..validation import check_choice
+
+    check_choice("association", association, ASSOCIATIONS)
+    check_choice("reward_sharing", reward_sharing, REWARD_SHARING)
+    home = np.zeros((scenario.width, scenario.height), dtype=np.bool_)
+    for x, y in scenario.landing:
+        home[x, y] = True
+    return Static(
+        free=np.ascontiguousarray(scenario.free_mask, dtype=np.bool_),
+        dist=np.ascontiguousarray(scenario.distance_home, dtype=np.int32),
+        gain=np.ascontiguousarray(scenario.gain_map, dtype=np.float64),
+        erate=np.ascontiguousarray(scenario._expected_rate, dtype=np.float64),
+        home=home,
+        T=np.int64(scenario.flight_time),
+        assoc=np.int64(ASSOCIATIONS.index(association)),
+        share=np.int64(REWARD_SHARING.index(reward_sharing)),
+        fading=np.bool_(scenario.fading),
+        sigma=np.float64(scenario.rayleigh_scale),
+        pen_bound=np.float64(scenario.boundary_penalty),
+        pen_safety=np.float64(scenario.safety_penalty),
+        pen_coll=np.float64(scenario.collision_penalty),
+    )
+
+
+def make_state(scenario, n_envs: int) -> State:
+    return State(
+        pos=np.zeros((n_envs, scenario.n_uavs, 2), dtype=np.int64),
+        t=np.zeros(n_envs, dtype=np.int64),
+        rng=np.zeros(n_envs, dtype=np.uint64),
+    )
+
+
+def make_out(scenario, n_envs: int) -> Out:
+    n, k = scenario.n_uavs, scenario.n_users
+    return Out(
+        reward=np.zeros((n_envs, n)),
+        link_rate=np.zeros((n_envs, n, k)),
+        served=np.zeros((n_envs, k), dtype=np.int64),
+        safety=np.zeros((n_envs, n), dtype=np.bool_),
+        bump=np.zeros((n_envs, n), dtype=np.bool_),
+        collide=np.zeros((n_envs, n), dtype=np.bool_),
+        landed=np.zeros((n_envs, n), dtype=np.bool_),
+    )
+
+
+class World:
+    """B independent copies of one scenario with N UAVs each, stepped in lockstep.
+
+    All B episodes have the same length (the flight time), so they start and end together.
+
+    Args:
+        scenario: the `Scenario` (its landing cells fix N).
+        n_envs: B.
+        association: "max_snr" or "all".
+        reward_sharing: "team" or "own".
+    """
+
+    def __init__(self, scenario, n_envs: int = 1, association: str = "max_snr", reward_sharing: str = "team"):
+        from ..validation import check_int
+
+        self.scenario = scenario
+        self.n_envs = check_int("n_envs", n_envs, 1, 1 << 24)
+        self.association = association
+        self.reward_sharing = reward_sharing
+        self.static = make_static(scenario, association, reward_sharing)
+        self.state = make_state(scenario, self.n_envs)
+        self.out = make_out(scenario, self.n_envs)
+        self._seeded = False
+        self._masks = np.zeros((self.n_envs, scenario.n_uavs, 4), dtype=np.uint8)
+        self._scale = np.array([max(scenario.width - 1, 1), max(scenario.height - 1, 1)], dtype=np.float32)
+
+    @property
+    def n_uavs(self) -> int:
+        return self.scenario.n_uavs
+
+    @property
+    def t(self) -> int:
+        """The common time index of the batch (0 after reset, T at the end)."""
+        return int(self.state.t[0])
+
+    @property
+    def done(self) -> bool:
+        return self.t >= self.scenario.flight_time
+
+    def seed(self, seed: int) -> None:
+        """Environment b draws its fading from stream b of `seed`."""
+        self.state.rng[:] = [seed_state(seed, b) for b in range(self.n_envs)]
+        self._seeded = True
+
+    def reset(self, seed: int | None = None) -> None:
+        """UAVs back on their landing cells at t = 0. Without a seed the fading streams continue
+        (an unseeded first reset draws a seed from the OS)."""
+        if seed is not None:
+            self.seed(seed)
+        elif not self._seeded:
+            self.seed(int(np.random.SeedSequence().entropy % (1 << 63)))
+        self.state.pos[:] = self.scenario.landing[None]
+        self.state.t[:] = 0
+
+    def step(self, actions) -> Out:
+        """Advance all B environments by one step. actions: int array [B, N] of 0..3."""
+        actions = np.asarray(actions)
+        if actions.shape != (self.n_envs, self.n_uavs):
+            raise ValueError(f"actions must have shape (n_envs, n_uavs) = {(self.n_envs, self.n_uavs)}, "
+                             f"got {actions.shape}")
+        if actions.dtype.kind not in "iu":
+            raise ValueError(f"actions must be integers 0..3, got dtype {actions.dtype}")
+        if actions.size and (actions.min() < 0 or actions.max() > 3):
+            raise ValueError(f"actions must be in 0..3 (up, right, down, left), got {actions.min()}..{actions.max()}")
+        if self.done:
+            raise RuntimeError("the episode has ended (t = flight time): call reset() first")
+        step_batch(actions.astype(np.int64, copy=False), self.state, self.static, self.out)
+        return self.out
+
+    def observations(self, observe_others: bool = False) -> np.ndarray:
+        """float32 [B, N, D]: (x / (W-1), y / (H-1), t / T), then, if asked, the other UAVs' (x, y)
+        normalised the same way in index order. All in [0, 1]."""
+        own = self.state.pos.astype(np.float32) / self._scale  # [B, N, 2]
+        t = np.broadcast_to((self.state.t.astype(np.float32) / self.scenario.flight_time)[:, None, None],
+                            (self.n_envs, self.n_uavs, 1))
+        parts = [own, t]
+        if observe_others and self.n_uavs > 1:
+            n = self.n_uavs
+            idx = np.array([[m for m in range(n) if m != i] for i in range(n)])  # [N, N-1]
+            others = own[:, idx, :].reshape(self.n_envs, n, 2 * (n - 1))
+            parts.append(others)
+        return np.concatenate(parts, axis=-1)
+
+    def action_masks(self) -> np.ndarray:
+        """uint8 [B, N, 4]: 1 for moves that neither hit a boundary nor trigger the safety controller."""
+        action_masks(self.state, self.static, self._masks)
+        return self._masks

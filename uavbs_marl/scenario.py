@@ -1,0 +1,391 @@
+"""The scenario: grid, users, obstacles, radio and rewards. Everything the world needs, as data.
+
+A Scenario is immutable once built and validated; all derived arrays (shadowing, gains, expected
+rates, distances home) are computed from it on demand and cached. It loads from and saves to TOML
+(the ``[scenario]`` table of an experiment file), and its defaults are the paper's (SPAWC 2018, Fig. 2).
+"""
+
+from __future__ import annotations
+
+import tomllib
+from collections import deque
+from dataclasses import dataclass, field, fields, replace
+from functools import cached_property
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .envs.channel import expected_rate, large_scale_gain
+from .envs.shadow import shadow_map
+from .validation import (
+    ConfigError,
+    check_bool,
+    check_float,
+    check_int,
+    check_keys,
+    check_points,
+    check_str,
+)
+
+UNREACHABLE = 1 << 30
+
+# P/N for the paper scenario. The paper does not give it (nor the cell length). With cells of 1 m
+# (H = 20 m is then the dominant part of every distance, as in the figure's geometry), the value is
+# chosen so that the exact optimum of the expected mean sum rate over the 50-step flight is 1.40
+# bit/s/Hz: just above the 1.35-1.37 plateau of the Q-net curve in Fig. 3 (bisection on P/N, in
+# dB to two decimals). At this value a random flight with the safety controller earns about 0.77,
+# the level of the dip in Fig. 3's first episodes.
+# `tests/test_channel.py::test_paper_calibration` recomputes the optimum from this number.
+PAPER_SNR_DB = 23.52
+
+
+@dataclass(frozen=True, eq=False)
+class Scenario:
+    """A UAV base-station scenario. Lengths of the grid are in cells, heights and `cell_size` in metres.
+
+    Attributes:
+        width, height: grid size in cells; cell (i, j) spans [i, i+1] x [j, j+1].
+        cell_size: length of a cell side in metres.
+        altitude: the UAVs' constant flight altitude H in metres.
+        flight_time: T, the number of moves in an episode.
+        users: float array [K, 2], ground positions in grid units.
+        obstacles: float array [M, 5] of (x0, y0, x1, y1, height): footprint in grid units, height in
+            metres. An obstacle at least as tall as the altitude blocks the cells whose centres lie in
+            its footprint; a lower one only shadows.
+        landing: int array [N, 2], the cell each UAV starts from and must land on.
+        snr_db: P/N in dB (transmit power over noise power, at 1 m).
+        pathloss_exponent: alpha.
+        shadow_attenuation: beta in the shadow (1 elsewhere).
+        rayleigh_scale: sigma of the Rayleigh fading X.
+        fading: draw X per link and step; if false, the reward uses the rate's expectation over X.
+        boundary_penalty, safety_penalty, collision_penalty: subtracted from the reward per event.
+    """
+
+    width: int = 15
+    height: int = 15
+    cell_size: float = 1.0
+    altitude: float = 20.0
+    flight_time: int = 50
+    users: np.ndarray = field(default_factory=lambda: np.array([[5.0, 12.0], [12.0, 8.0]]))
+    obstacles: np.ndarray = field(default_factory=lambda: np.array([[9.0, 3.0, 11.0, 7.0, 20.0]]))
+    landing: np.ndarray = field(default_factory=lambda: np.array([[0, 0]]))
+    snr_db: float = PAPER_SNR_DB
+    pathloss_exponent: float = 2.0
+    shadow_attenuation: float = 0.01
+    rayleigh_scale: float = 1.0
+    fading: bool = True
+    boundary_penalty: float = 1.0
+    safety_penalty: float = 1.0
+    collision_penalty: float = 1.0
+    name: str = "paper"
+
+    # ------------------------------------------------------------------ construction and checks
+    def __post_init__(self):
+        d = self.to_dict()
+        _validate(d)
+        object.__setattr__(self, "users", np.array(d["users"], dtype=np.float64).reshape(-1, 2))
+        object.__setattr__(self, "obstacles", np.array(d["obstacles"], dtype=np.float64).reshape(-1, 5))
+        object.__setattr__(self, "landing", np.array(d["landing"], dtype=np.int64).reshape(-1, 2))
+        for name in ("cell_size", "altitude", "snr_db", "pathloss_exponent", "shadow_attenuation",
+                     "rayleigh_scale", "boundary_penalty", "safety_penalty", "collision_penalty"):
+            object.__setattr__(self, name, float(getattr(self, name)))
+        for arr in (self.users, self.obstacles, self.landing):
+            arr.setflags(write=False)
+        _validate_geometry(self)
+
+    @classmethod
+    def paper(cls) -> "Scenario":
+        """The scenario of Fig. 2: 15 x 15 cells, two users, one obstacle, start and landing at (0, 0)."""
+        return cls()
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any], section: str = "scenario") -> "Scenario":
+        """Build from a TOML-style table, refusing unknown keys and bad values with a clear message."""
+        check_keys(section, data, [f.name for f in fields(cls)])
+        try:
+            return cls(**data)
+        except ConfigError as err:
+            if section != "scenario" and err.field.startswith("scenario."):
+                raise ConfigError(section + err.field[len("scenario"):], err.value, err.allowed) from None
+            raise
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain Python values (lists, floats), as written to TOML."""
+        out = {}
+        for f in fields(self):
+            v = getattr(self, f.name)
+            out[f.name] = v.tolist() if isinstance(v, np.ndarray) else v
+        return out
+
+    @classmethod
+    def load(cls, path: str | Path) -> "Scenario":
+        """Read the ``[scenario]`` table of a TOML file (a scenario file or a whole experiment config)."""
+        path = Path(path)
+        try:
+            with path.open("rb") as fh:
+                data = tomllib.load(fh)
+        except FileNotFoundError:
+            raise ConfigError("scenario file", str(path), "no such file") from None
+        except tomllib.TOMLDecodeError as err:
+            raise ConfigError("scenario file", str(path), f"is not valid TOML ({err})") from None
+        if "scenario" not in data:
+            raise ConfigError("scenario", None, f"{path} has no [scenario] table")
+        return cls.from_dict(data["scenario"])
+
+    def save(self, path: str | Path) -> None:
+        """Write as a TOML file with one ``[scenario]`` table; `Scenario.load` reads it back exactly."""
+        from .config import dump_toml
+
+        Path(path).write_text(dump_toml({"scenario": self.to_dict()}))
+
+    def replace(self, **changes) -> "Scenario":
+        return replace(self, **changes)
+
+    def with_n_uavs(self, n_uavs: int) -> "Scenario":
+        """The same scenario flown by `n_uavs` UAVs.
+
+        The rule: the first min(n, N) landing cells are kept; further UAVs land on the free cells
+        nearest (by flight distance, then x, then y) to the first landing cell that no UAV uses yet.
+        """
+        n_uavs = check_int("n_uavs", n_uavs, 1, 64)
+        if n_uavs == self.n_uavs:
+            return self
+        cells = [tuple(c) for c in self.landing[:n_uavs].tolist()]
+        if n_uavs > len(cells):
+            dist = self._bfs(tuple(self.landing[0]))
+            order = sorted(
+                ((int(dist[x, y]), x, y) for x in range(self.width) for y in range(self.height)
+                 if dist[x, y] < UNREACHABLE),
+            )
+            for _, x, y in order:
+                if len(cells) == n_uavs:
+                    break
+                if (x, y) not in cells:
+                    cells.append((x, y))
+            if len(cells) < n_uavs:
+                raise ConfigError("n_uavs", n_uavs, f"must be at most the {len(cells)} reachable free cells")
+        return replace(self, landing=np.array(cells, dtype=np.int64))
+
+    @classmethod
+    def random(
+        cls,
+        width: int = 30,
+        height: int = 30,
+        n_users: int = 4,
+        n_obstacles: int = 4,
+        seed: int = 0,
+        n_uavs: int = 1,
+        flight_time: int | None = None,
+        max_obstacle_side: int = 5,
+        **radio: Any,
+    ) -> "Scenario":
+        """A seeded random scenario: obstacles of 1..max_obstacle_side cells a side, as tall as the
+        altitude; users anywhere on the ground outside obstacles; UAVs landing at the lower left.
+
+        flight_time defaults to twice the flight distance to the farthest free cell (so every cell
+        can be visited and the UAV still returns). All free cells are kept connected.
+        """
+        width = check_int("width", width, 2, 4096)
+        height = check_int("height", height, 2, 4096)
+        n_users = check_int("n_users", n_users, 1, 4096)
+        n_obstacles = check_int("n_obstacles", n_obstacles, 0, 4096)
+        seed = check_int("seed", seed)
+        rng = np.random.default_rng(seed)
+        altitude = float(radio.pop("altitude", 20.0))
+        for _attempt in range(1000):
+            obstacles = []
+            for _ in range(n_obstacles):
+                w = int(rng.integers(1, max_obstacle_side + 1))
+                h = int(rng.integers(1, max_obstacle_side + 1))
+                x0 = int(rng.integers(0, width - w + 1))
+                y0 = int(rng.integers(0, height - h + 1))
+                obstacles.append([x0, y0, x0 + w, y0 + h, altitude])
+            obs = np.array(obstacles, dtype=np.float64).reshape(-1, 5)
+            free = _free_mask(width, height, obs, altitude)
+            landing = [(x, y) for y in range(height) for x in range(width) if free[x, y]][:n_uavs]
+            if len(landing) < n_uavs:
+                continue
+            reach = _bfs(free, landing[0])
+            if (reach[free] >= UNREACHABLE).any():
+                continue  # an enclosed pocket of free cells: draw again
+            users = []
+            while len(users) < n_users:
+                p = rng.uniform([0, 0], [width, height])
+                if not _point_in_obstacle(p, obs):
+                    users.append(p.tolist())
+            if flight_time is None:
+                t = 2 * int(reach[free].max())
+                flight_time_ = max(t, 2)
+            else:
+                flight_time_ = flight_time
+            return cls(width=width, height=height, altitude=altitude, flight_time=flight_time_,
+                       users=np.array(users), obstacles=obs, landing=np.array(landing),
+                       name=f"random{width}x{height}_k{n_users}_m{n_obstacles}_s{seed}", **radio)
+        raise ConfigError("n_obstacles", n_obstacles, "too many obstacles: no connected layout was found")
+
+    # ------------------------------------------------------------------ derived quantities
+    @property
+    def n_uavs(self) -> int:
+        return len(self.landing)
+
+    @property
+    def n_users(self) -> int:
+        return len(self.users)
+
+    @cached_property
+    def free_mask(self) -> np.ndarray:
+        """bool [width, height]: cells a UAV may occupy (not inside an obstacle as tall as the altitude)."""
+        m = _free_mask(self.width, self.height, self.obstacles, self.altitude)
+        m.setflags(write=False)
+        return m
+
+    def _bfs(self, cell) -> np.ndarray:
+        return _bfs(self.free_mask, cell)
+
+    @cached_property
+    def distance_home(self) -> np.ndarray:
+        """int [N, width, height]: moves from each cell to UAV n's landing cell over free cells."""
+        d = np.stack([self._bfs(tuple(c)) for c in self.landing]).astype(np.int32)
+        d.setflags(write=False)
+        return d
+
+    def shadow_map(self) -> np.ndarray:
+        """bool [K, width, height]: True where cell (x, y) has no line of sight to user k."""
+        return self._shadow.copy()
+
+    @cached_property
+    def _shadow(self) -> np.ndarray:
+        return shadow_map(self.width, self.height, self.cell_size, self.altitude, self.users, self.obstacles)
+
+    def distance_map(self) -> np.ndarray:
+        """float [K, width, height]: UAV-user distance d_k in metres (eq. 4) from each cell centre."""
+        cx = (np.arange(self.width) + 0.5)[None, :, None]
+        cy = (np.arange(self.height) + 0.5)[None, None, :]
+        dx = (cx - self.users[:, 0, None, None]) * self.cell_size
+        dy = (cy - self.users[:, 1, None, None]) * self.cell_size
+        return np.sqrt(self.altitude**2 + dx**2 + dy**2)
+
+    @cached_property
+    def gain_map(self) -> np.ndarray:
+        """float [K, width, height]: the large-scale gain P/N d^-alpha beta (the SNR without fading)."""
+        g = large_scale_gain(self.snr_db, self.distance_map(), self.pathloss_exponent, self._shadow,
+                             self.shadow_attenuation)
+        g.setflags(write=False)
+        return g
+
+    def expected_rate_map(self) -> np.ndarray:
+        """float [K, width, height]: E[R_k] over the fading, bit/s/Hz, from each cell centre."""
+        return self._expected_rate.copy()
+
+    @cached_property
+    def _expected_rate(self) -> np.ndarray:
+        sigma = self.rayleigh_scale
+        return expected_rate(self.gain_map, sigma)
+
+    def __repr__(self) -> str:
+        return (f"Scenario(name={self.name!r}, {self.width}x{self.height} cells of {self.cell_size} m, "
+                f"H={self.altitude} m, T={self.flight_time}, K={self.n_users} users, "
+                f"M={len(self.obstacles)} obstacles, N={self.n_uavs} UAVs, P/N={self.snr_db} dB)")
+
+    def __eq__(self, other) -> bool:
+        return isinstance(other, Scenario) and self.to_dict() == other.to_dict()
+
+    __hash__ = None  # mutable-looking arrays inside: not hashable
+
+
+# ---------------------------------------------------------------------- helpers
+def _free_mask(width, height, obstacles, altitude) -> np.ndarray:
+    cx = (np.arange(width) + 0.5)[:, None]
+    cy = (np.arange(height) + 0.5)[None, :]
+    free = np.ones((width, height), dtype=bool)
+    for x0, y0, x1, y1, h in np.asarray(obstacles).reshape(-1, 5):
+        if h >= altitude:
+            free &= ~((cx > x0) & (cx < x1) & (cy > y0) & (cy < y1))
+    return free
+
+
+def _bfs(free: np.ndarray, cell) -> np.ndarray:
+    w, h = free.shape
+    dist = np.full((w, h), UNREACHABLE, dtype=np.int64)
+    x0, y0 = int(cell[0]), int(cell[1])
+    if not free[x0, y0]:
+        return dist
+    dist[x0, y0] = 0
+    queue = deque([(x0, y0)])
+    while queue:
+        x, y = queue.popleft()
+        for dx, dy in ((0, 1), (1, 0), (0, -1), (-1, 0)):
+            nx, ny = x + dx, y + dy
+            if 0 <= nx < w and 0 <= ny < h and free[nx, ny] and dist[nx, ny] == UNREACHABLE:
+                dist[nx, ny] = dist[x, y] + 1
+                queue.append((nx, ny))
+    return dist
+
+
+def _point_in_obstacle(p, obstacles) -> bool:
+    return any(x0 <= p[0] <= x1 and y0 <= p[1] <= y1 for x0, y0, x1, y1, _ in obstacles)
+
+
+def _validate(d: dict[str, Any]) -> None:
+    """Field-by-field checks: types, signs, finiteness, ranges."""
+    s = "scenario."
+    check_str(s + "name", d["name"])
+    check_int(s + "width", d["width"], 2, 4096)
+    check_int(s + "height", d["height"], 2, 4096)
+    check_float(s + "cell_size", d["cell_size"], 0.0, lo_open=True)
+    check_float(s + "altitude", d["altitude"], 0.0, lo_open=True)
+    check_int(s + "flight_time", d["flight_time"], 1, 1_000_000)
+    check_points(s + "users", d["users"], 2, "x, y")
+    if len(d["users"]) == 0:
+        raise ConfigError(s + "users", d["users"], "must hold at least one user")
+    check_points(s + "obstacles", d["obstacles"], 5, "x0, y0, x1, y1, height")
+    check_points(s + "landing", d["landing"], 2, "x, y")
+    if len(d["landing"]) == 0:
+        raise ConfigError(s + "landing", d["landing"], "must hold at least one cell (one per UAV)")
+    for i, (x, y) in enumerate(d["landing"]):
+        if not (float(x).is_integer() and float(y).is_integer()):
+            raise ConfigError(f"{s}landing[{i}]", [x, y], "must be integer cell indices")
+    check_float(s + "snr_db", d["snr_db"], -200.0, 300.0)
+    check_float(s + "pathloss_exponent", d["pathloss_exponent"], 0.0, 10.0)
+    check_float(s + "shadow_attenuation", d["shadow_attenuation"], 0.0, 1.0, lo_open=True)
+    check_float(s + "rayleigh_scale", d["rayleigh_scale"], 0.0, 100.0)
+    check_bool(s + "fading", d["fading"])
+    for name in ("boundary_penalty", "safety_penalty", "collision_penalty"):
+        check_float(s + name, d[name], 0.0, 1e6)
+
+
+def _validate_geometry(sc: Scenario) -> None:
+    """Checks that need several fields together: everything on the map, a way home in time."""
+    s = "scenario."
+    for i, (x, y) in enumerate(sc.users.tolist()):
+        if not (0 <= x <= sc.width and 0 <= y <= sc.height):
+            raise ConfigError(f"{s}users[{i}]", [x, y],
+                              f"must lie on the map: 0 <= x <= {sc.width}, 0 <= y <= {sc.height}")
+    for i, (x0, y0, x1, y1, h) in enumerate(sc.obstacles.tolist()):
+        row = [x0, y0, x1, y1, h]
+        if not (0 <= x0 < x1 <= sc.width and 0 <= y0 < y1 <= sc.height):
+            raise ConfigError(f"{s}obstacles[{i}]", row,
+                              f"footprint must lie on the map with x0 < x1, y0 < y1: "
+                              f"0 <= x0 < x1 <= {sc.width}, 0 <= y0 < y1 <= {sc.height}")
+        if not h > 0:
+            raise ConfigError(f"{s}obstacles[{i}]", row, "height must be > 0 metres")
+    seen = set()
+    for i, (x, y) in enumerate(sc.landing.tolist()):
+        if not (0 <= x < sc.width and 0 <= y < sc.height):
+            raise ConfigError(f"{s}landing[{i}]", [x, y],
+                              f"must be a cell of the grid: 0 <= x < {sc.width}, 0 <= y < {sc.height}")
+        if not sc.free_mask[x, y]:
+            raise ConfigError(f"{s}landing[{i}]", [x, y], "must not lie inside an obstacle")
+        if (x, y) in seen:
+            raise ConfigError(f"{s}landing[{i}]", [x, y], "must differ from the other UAVs' landing cells")
+        seen.add((x, y))
+    # A closed flight on a grid has an even number of moves, and the UAV must be able to leave and
+    # come back at least once: T must be even and >= 2.
+    if sc.flight_time < 2 or sc.flight_time % 2:
+        raise ConfigError(f"{s}flight_time", sc.flight_time,
+                          "must be an even number >= 2 (a flight that starts and ends on the landing "
+                          "cell makes an even number of moves)")
+    for i, (x, y) in enumerate(sc.landing.tolist()):
+        if sc.distance_home[i].max(initial=0, where=sc.free_mask & (sc.distance_home[i] < UNREACHABLE)) == 0:
+            raise ConfigError(f"{s}landing[{i}]", [x, y], "must have a free neighbouring cell to fly to")
