@@ -1,0 +1,75 @@
+"""Fly a policy through the world and measure it: the one evaluation loop for every learner and baseline.
+
+A policy is any callable ``policy(world) -> actions`` returning an int array [B, N] of moves for the
+current state of the `World` (integer cells in ``world.state.pos``, time in ``world.state.t``,
+normalised observations from ``world.observations()``).
+
+With ``expected=True`` the world uses the expected rate of every link instead of a fading draw, so
+the mean sum rate of a deterministic policy is exactly its *expected* mean sum rate (the figure of
+merit of the paper and of `summary.json`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+
+from ..envs.world import World
+
+Policy = Callable[[World], np.ndarray]
+
+
+@dataclass
+class Rollout:
+    mean_sum_rate: np.ndarray  # [B] mean over the T steps of the sum of all served links' rates
+    returns: np.ndarray  # [B, N] undiscounted sum of each UAV's rewards
+    safety: np.ndarray  # [B, N] safety-controller activations
+    bumps: np.ndarray  # [B, N] boundary hits
+    collisions: np.ndarray  # [B, N] steps in collision
+    landed: np.ndarray  # [B] bool: every UAV on its landing cell at t = T
+    cells: np.ndarray  # [B, T + 1, N, 2] visited cells from t = 0 to t = T
+
+
+def rollout(
+    scenario,
+    policy: Policy,
+    n_envs: int = 1,
+    seed: int = 0,
+    association: str = "max_snr",
+    reward_sharing: str = "team",
+    expected: bool = True,
+) -> Rollout:
+    """Fly `n_envs` episodes of `policy` in lockstep and collect what happened."""
+    sc = scenario.replace(fading=False) if expected and scenario.fading else scenario
+    world = World(sc, n_envs, association, reward_sharing)
+    world.reset(seed=seed)
+    B, N, T = n_envs, sc.n_uavs, sc.flight_time
+    cells = np.empty((B, T + 1, N, 2), dtype=np.int64)
+    cells[:, 0] = world.state.pos
+    total = np.zeros(B)
+    returns = np.zeros((B, N))
+    safety = np.zeros((B, N), dtype=np.int64)
+    bumps = np.zeros((B, N), dtype=np.int64)
+    collisions = np.zeros((B, N), dtype=np.int64)
+    for t in range(T):
+        out = world.step(np.asarray(policy(world), dtype=np.int64))
+        cells[:, t + 1] = world.state.pos
+        total += out.link_rate.sum(axis=(1, 2))
+        returns += out.reward
+        safety += out.safety
+        bumps += out.bump
+        collisions += out.collide
+    landed = (cells[:, T] == sc.landing[None]).all(axis=(1, 2))
+    return Rollout(total / T, returns, safety, bumps, collisions, landed, cells)
+
+
+def random_policy(seed: int = 0) -> Policy:
+    """Uniformly random moves (the safety controller still brings the UAVs home)."""
+    rng = np.random.default_rng(seed)
+
+    def act(world: World) -> np.ndarray:
+        return rng.integers(0, 4, size=(world.n_envs, world.n_uavs))
+
+    return act
