@@ -73,3 +73,15 @@ def random_policy(seed: int = 0) -> Policy:
         return rng.integers(0, 4, size=(world.n_envs, world.n_uavs))
 
     return act
+
+
+def flight_policy(cells: np.ndarray) -> Policy:
+    """Replay a planned team flight, cells [T + 1, N, 2], in every environment of the batch."""
+    steps = np.diff(np.asarray(cells), axis=0)  # [T, N, 2]
+    moves = {(0, 1): 0, (1, 0): 1, (0, -1): 2, (-1, 0): 3}
+    actions = np.array([[moves[tuple(d)] for d in row] for row in steps.tolist()], dtype=np.int64)  # [T, N]
+
+    def act(world: World) -> np.ndarray:
+        return np.broadcast_to(actions[world.t], (world.n_envs, world.n_uavs))
+
+    return act

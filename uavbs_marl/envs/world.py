@@ -268,9 +268,11 @@ class World:
     def done(self) -> bool:
         return self.t >= self.scenario.flight_time
 
-    def seed(self, seed: int) -> None:
-        """Environment b draws its fading from stream b of `seed`."""
-        self.state.rng[:] = [seed_state(seed, b) for b in range(self.n_envs)]
+    def seed(self, seed: int, stream: int = 0) -> None:
+        """Environment b draws its fading from stream `stream + b` of `seed`. So a World of B = 1
+        seeded (s, stream=b) flies exactly as member b of a batch seeded s (the PettingZoo env's
+        ``reset(seed=s, options={"stream": b})``)."""
+        self.state.rng[:] = [seed_state(seed, stream + b) for b in range(self.n_envs)]
         self._seeded = True
 
     def reset(self, seed: int | None = None) -> None:

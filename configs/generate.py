@@ -1,0 +1,70 @@
+"""Regenerate the experiment files in configs/ (except paper_n1.toml, written by hand from the paper).
+
+    python configs/generate.py
+
+Each file is the resolved configuration of one experiment; the random city is drawn from a fixed seed
+by `Scenario.random`, so rerunning this script reproduces the files exactly.
+"""
+
+from pathlib import Path
+
+import numpy as np
+
+from uavbs_marl import Scenario
+from uavbs_marl.config import config_from_dict
+
+HERE = Path(__file__).parent
+
+
+def write(name: str, scenario: Scenario, note: str, env: dict | None = None) -> None:
+    cfg = config_from_dict({"scenario": scenario.replace(name=name).to_dict(), "env": env or {}})
+    text = "".join(f"# {line}\n" if line else "#\n" for line in note.strip().splitlines())
+    (HERE / f"{name}.toml").write_text(text + "\n" + _compact(cfg))
+    print(HERE / f"{name}.toml")
+
+
+def _compact(cfg) -> str:
+    """TOML with one row per line for point lists (what tomli-w writes is valid, but tall)."""
+    from uavbs_marl.config import dump_toml
+
+    data = cfg.to_dict()
+    sc = data["scenario"]
+    lists = {k: sc.pop(k) for k in ("users", "obstacles", "landing")}
+    body = dump_toml(data)
+    rows = "".join(f"{k} = [\n" + "".join(f"    {v},\n" for v in lists[k]) + "]\n" for k in lists)
+    return body.replace("[scenario]\n", "[scenario]\n" + rows, 1)
+
+
+paper = Scenario.paper()
+write("paper_n2", paper.replace(landing=np.array([[0, 0], [1, 0]])), """
+The paper's map (Fig. 2) served by two UAVs. Both take off from the paper's depot in the lower left
+corner, on neighbouring cells (0, 0) and (1, 0), and land where they started: one depot, as a
+fleet of base stations would be launched; only the number of UAVs changes against the paper.
+""")
+write("paper_n3", paper.replace(landing=np.array([[0, 0], [1, 0], [0, 1]])), """
+The paper's map served by three UAVs, from the paper's depot: cells (0, 0), (1, 0) and (0, 1),
+the three cells of the lower left corner, each UAV landing where it started.
+""")
+city = Scenario.random(30, 30, n_users=4, n_obstacles=4, seed=2018, altitude=20.0, snr_db=paper.snr_db)
+write("city30_n1", city, f"""
+The paper's larger experiment (Section VI): 30 x 30 cells, four users and four obstacles placed at
+random (Scenario.random, seed 2018), radio as in the paper map. The flight time T = {city.flight_time} is twice
+the flight distance to the farthest free cell, so every cell can be visited and the UAV returns.
+""")
+write("city30_n3", city.with_n_uavs(3).replace(landing=np.array([[0, 0], [1, 0], [0, 1]])), """
+The 30 x 30 city of city30_n1 served by three UAVs from the depot in the lower left corner,
+cells (0, 0), (1, 0), (0, 1).
+""")
+clusters = Scenario(
+    width=20, height=20, flight_time=40,
+    users=np.array([[2.5, 17.5], [4.0, 16.0], [3.0, 15.0], [17.5, 2.5], [16.0, 4.0], [15.0, 3.0]]),
+    obstacles=np.array([[8.0, 8.0, 12.0, 12.0, 20.0]]),
+    landing=np.array([[9, 7], [10, 7]]), cell_size=5.0, snr_db=30.0)
+write("clusters_n2", clusters, """
+Coordination matters: two clusters of three users in opposite corners (upper left and lower right)
+of a 20 x 20 map with a tower in the middle; two UAVs start from the depot just below the tower,
+cells (9, 7) and (10, 7). Cells are 5 m (the map is 100 m a side, so distance matters as much as
+shadowing) and P/N is 30 dB. With T = 40 one UAV can reach one cluster and come back, not serve
+both: the joint optimum (9.37 bit/s/Hz) is 1.84 times the best single UAV (5.08), so the UAVs
+must split up, one to each cluster.
+""")

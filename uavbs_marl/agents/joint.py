@@ -1,0 +1,190 @@
+"""Reference points for several UAVs: the exact joint optimum for N = 2 and iterated best response.
+
+Both work on expected rates, so a flight's value is its expected mean sum rate, the figure learners
+are scored by. The team's sum rate at a step depends on where all UAVs are:
+
+* association "max_snr": user k gets the expected rate of the UAV with the largest large-scale gain
+  (ties to the lower index), as in the world's step;
+* association "all": every UAV serves every user, so the sum splits into one term per UAV and the
+  joint optimum is each UAV's own optimum.
+
+Joint flights avoid collisions (two UAVs in one cell that is nobody's landing cell), which the
+world penalises and which can never help the sum rate.
+
+`joint_optimum_2`: dynamic programming over (cell of UAV 0, cell of UAV 1, t): with W x H = 225 and
+T = 50 about 2.5 million states, 16 joint moves each, vectorised over all cell pairs at once.
+`best_response`: starting from each UAV's single optimum, each UAV in turn replans its exact best
+flight given the others' flights (`optimal.plan_flight` with a time-dependent cell reward), until no
+UAV improves: a strong centralised baseline, a lower bound of the joint optimum.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..envs.world import DX, DY
+from .optimal import NEG, optimal_single, plan_flight
+
+
+@dataclass
+class JointPlan:
+    value: float  # expected mean sum rate of the team's flights
+    cells: np.ndarray  # int [T + 1, N, 2]
+    method: str  # "single optimum", "joint dynamic programming", "iterated best response"
+
+
+def team_rate(scenario, cells: np.ndarray, association: str = "max_snr") -> np.ndarray:
+    """Expected sum rate at each step for UAV cells [S, N, 2] (S steps): float [S]."""
+    erate = scenario.expected_rate_map()  # [K, W, H]
+    gain = scenario.gain_map
+    xs, ys = cells[..., 0], cells[..., 1]  # [S, N]
+    r = erate[:, xs, ys]  # [K, S, N]
+    if association == "all":
+        return r.sum(axis=(0, 2))
+    best = np.argmax(gain[:, xs, ys], axis=2)  # first maximum: ties to the lower index
+    return np.take_along_axis(r, best[..., None], axis=2)[..., 0].sum(axis=0)
+
+
+def flight_value(scenario, cells: np.ndarray, association: str = "max_snr") -> float:
+    """Expected mean sum rate of a team flight [T + 1, N, 2] (rates earned on arrival, t = 1..T)."""
+    return float(team_rate(scenario, cells[1:], association).mean())
+
+
+def joint_optimum_2(scenario, association: str = "max_snr") -> JointPlan:
+    """Exact best pair of flights for two UAVs (dynamic programming over both cells and time)."""
+    if scenario.n_uavs != 2:
+        raise ValueError(f"joint_optimum_2 needs a scenario with 2 UAVs, got {scenario.n_uavs}")
+    W, H, T = scenario.width, scenario.height, scenario.flight_time
+    free = scenario.free_mask
+    dist = scenario.distance_home
+    erate = scenario.expected_rate_map()
+    gain = scenario.gain_map
+    # Team reward of the cell pair (c0, c1): [W, H, W, H].
+    r0 = erate[:, :, :, None, None]
+    r1 = erate[:, None, None, :, :]
+    if association == "all":
+        pair = (r0 + r1).sum(axis=0)
+    else:
+        first = gain[:, :, :, None, None] >= gain[:, None, None, :, :]
+        pair = np.where(first, r0, r1).sum(axis=0)
+    home = np.zeros((W, H), dtype=bool)
+    home[tuple(scenario.landing.T)] = True
+    same = np.zeros((W, H, W, H), dtype=bool)
+    idx = np.arange(W)[:, None], np.arange(H)[None, :]
+    same[idx[0], idx[1], idx[0], idx[1]] = ~home
+    allowed_cell = free[:, :, None, None] & free[None, None, :, :] & ~same
+    V = np.where((dist[0][:, :, None, None] == 0) & (dist[1][None, None, :, :] == 0), 0.0, NEG)
+    choices = np.zeros((T, W, H, W, H), dtype=np.int8)
+    for t in range(T - 1, -1, -1):
+        rem = T - t - 1
+        ok = allowed_cell & (dist[0][:, :, None, None] <= rem) & (dist[1][None, None, :, :] <= rem)
+        nxt = np.where(ok, pair + V, NEG)  # value of arriving in (c0, c1) at t + 1
+        best = np.full((W, H, W, H), NEG)
+        arg = np.zeros((W, H, W, H), dtype=np.int8)
+        for a0 in range(4):
+            s0 = _shift(nxt, DX[a0], DY[a0], axes=(0, 1))
+            for a1 in range(4):
+                cand = _shift(s0, DX[a1], DY[a1], axes=(2, 3))
+                better = cand > best
+                best = np.where(better, cand, best)
+                arg = np.where(better, 4 * a0 + a1, arg)
+        V = best
+        choices[t] = arg
+    (x0, y0), (x1, y1) = scenario.landing.tolist()
+    if not np.isfinite(V[x0, y0, x1, y1]):
+        raise ValueError("no pair of collision-free flights returns both UAVs in time")
+    cells = [[(x0, y0), (x1, y1)]]
+    for t in range(T):
+        a = int(choices[t, x0, y0, x1, y1])
+        a0, a1 = divmod(a, 4)
+        x0, y0, x1, y1 = x0 + DX[a0], y0 + DY[a0], x1 + DX[a1], y1 + DY[a1]
+        cells.append([(int(x0), int(y0)), (int(x1), int(y1))])
+    cells = np.array(cells)
+    return JointPlan(float(V[tuple(scenario.landing.ravel())]) / T, cells, "joint dynamic programming")
+
+
+def _shift(arr: np.ndarray, dx: int, dy: int, axes: tuple[int, int]) -> np.ndarray:
+    """out[..x.., ..y..] = arr[..x + dx.., ..y + dy..] along the two axes, -inf outside."""
+    out = np.full_like(arr, NEG)
+    src = [slice(None)] * arr.ndim
+    dst = [slice(None)] * arr.ndim
+    for ax, d in zip(axes, (dx, dy)):
+        n = arr.shape[ax]
+        dst[ax] = slice(max(0, -d), min(n, n - d))
+        src[ax] = slice(max(0, d), min(n, n + d))
+    out[tuple(dst)] = arr[tuple(src)]
+    return out
+
+
+def best_response(scenario, association: str = "max_snr", max_rounds: int = 50) -> JointPlan:
+    """Iterated best response from the UAVs' single optima, until no UAV improves the team's value."""
+    N, T = scenario.n_uavs, scenario.flight_time
+    cells = np.stack([optimal_single(scenario, n).cells for n in range(N)], axis=1)  # [T + 1, N, 2]
+    cells = _separate(scenario, cells, association)
+    value = flight_value(scenario, cells, association)
+    for _ in range(max_rounds):
+        improved = False
+        for n in range(N):
+            reward = _cell_reward_given_others(scenario, cells, n, association)  # [T, W, H]
+            plan = plan_flight(scenario.free_mask, scenario.distance_home[n], scenario.landing[n], reward)
+            trial = cells.copy()
+            trial[:, n] = plan.cells
+            v = flight_value(scenario, trial, association)
+            if v > value + 1e-12:
+                cells, value, improved = trial, v, True
+        if not improved:
+            break
+    return JointPlan(value, cells, "iterated best response")
+
+
+def _separate(scenario, cells, association):
+    """Single optima may share cells; replan UAVs one after another around the earlier ones."""
+    N = scenario.n_uavs
+    for n in range(1, N):
+        reward = _cell_reward_given_others(scenario, cells, n, association, others=range(n))
+        plan = plan_flight(scenario.free_mask, scenario.distance_home[n], scenario.landing[n], reward)
+        cells = cells.copy()
+        cells[:, n] = plan.cells
+    return cells
+
+
+def _cell_reward_given_others(scenario, cells, n, association, others=None) -> np.ndarray:
+    """Team sum rate at each step t = 1..T for UAV n in each cell, the others on their flights."""
+    N, T = scenario.n_uavs, scenario.flight_time
+    W, H = scenario.width, scenario.height
+    others = [m for m in (range(N) if others is None else others) if m != n]
+    erate = scenario.expected_rate_map()
+    gain = scenario.gain_map
+    home = np.zeros((W, H), dtype=bool)
+    home[tuple(scenario.landing.T)] = True
+    reward = np.empty((T, W, H))
+    for t in range(T):
+        oc = cells[t + 1, others]  # [N-1, 2]
+        if association == "all":
+            reward[t] = erate.sum(axis=0) + erate[:, oc[:, 0], oc[:, 1]].sum()
+        else:
+            total = np.zeros((W, H))
+            for k in range(scenario.n_users):
+                g_o = gain[k, oc[:, 0], oc[:, 1]] if len(oc) else np.array([-np.inf])
+                r_o = erate[k, oc[:, 0], oc[:, 1]] if len(oc) else np.array([0.0])
+                j = int(np.argmax(g_o))
+                # Ties go to the lower index: UAV n wins a tie only against higher-indexed UAVs.
+                wins = gain[k] > g_o[j] if (len(oc) and others[j] < n) else gain[k] >= g_o[j]
+                total += np.where(wins, erate[k], r_o[j])
+            reward[t] = total
+        for x, y in oc:
+            if not home[x, y]:
+                reward[t, x, y] = NEG  # never share a cell in flight
+    return reward
+
+
+def reference(scenario, association: str = "max_snr") -> JointPlan:
+    """The reference every result is scored against: exact for N <= 2, best response beyond."""
+    if scenario.n_uavs == 1:
+        plan = optimal_single(scenario)
+        return JointPlan(plan.value, plan.cells[:, None, :], "single optimum")
+    if scenario.n_uavs == 2:
+        return joint_optimum_2(scenario, association)
+    return best_response(scenario, association)

@@ -1,0 +1,154 @@
+"""The figures of a run, made from its run directory alone (config.toml, metrics.csv, summary.json).
+
+    python -m uavbs_marl.plots RUN_DIR [RUN_DIR ...]
+
+fig2_trajectory.png: each learner's greedy trajectory on the Fig. 2 map, the exact optimum's beside
+it, and the table's four Q-values at the start cell, as in the paper's Fig. 2.
+fig3_learning_curves.png: the mean sum rate of each training episode, smoothed, on the paper's axes
+(episodes 0 to 160,000, rate 0 to 2), the optimum as a line; a second panel shows the whole run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from .scenario import Scenario
+
+COLORS = {"tabular": "tab:blue", "dqn": "tab:red", "optimum": "tab:green"}
+LABELS = {"tabular": "Q-table", "dqn": "Q-net (DQN)", "optimum": "exact optimum"}
+
+
+def _pyplot():
+    import matplotlib
+
+    if matplotlib.get_backend().lower() not in ("agg", "pdf", "svg", "cairo"):
+        matplotlib.use("Agg")  # figures are files; never open a window from a training run
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def read_metrics(run_dir: Path) -> dict[str, dict[str, np.ndarray]]:
+    """metrics.csv as {learner: {column: array}}."""
+    path = Path(run_dir) / "metrics.csv"
+    with path.open() as fh:
+        header = fh.readline().strip().split(",")
+        rows = [ln.rstrip("\n").split(",") for ln in fh if ln.strip()]
+    out: dict[str, dict[str, list]] = {}
+    for row in rows:
+        d = out.setdefault(row[0], {h: [] for h in header[1:]})
+        for h, v in zip(header[1:], row[1:]):
+            d[h].append(v)
+    return {k: {h: np.asarray(v, dtype=np.float64) for h, v in cols.items()} for k, cols in out.items()}
+
+
+def smooth(values: np.ndarray, window: int) -> np.ndarray:
+    """Moving average over `window` episodes (shorter at the start), the paper's curves being smoothed."""
+    window = max(1, min(window, len(values)))
+    c = np.cumsum(np.insert(values, 0, 0.0))
+    out = np.empty(len(values))
+    out[window - 1:] = (c[window:] - c[:-window]) / window
+    head = np.arange(1, window)
+    out[: window - 1] = c[1:window] / head
+    return out
+
+
+def fig2_trajectory(run_dir: Path, scenario: Scenario, summary: dict) -> Path:
+    from .envs.render import draw_map
+
+    plt = _pyplot()
+    panels = [(k, s["trajectory"]) for k, s in summary["learners"].items()]
+    ref = summary["reference"]
+    if ref.get("optimal_trajectory"):
+        panels.append(("optimum", ref["optimal_trajectory"]))
+    fig, axes = plt.subplots(1, len(panels), figsize=(5.2 * len(panels), 5.4), squeeze=False)
+    for ax, (kind, traj) in zip(axes[0], panels):
+        cells = np.stack([np.asarray(traj[f"uav_{n}"]) for n in range(scenario.n_uavs)], axis=1)  # [T+1, N, 2]
+        draw_map(ax, scenario, trajectories=cells)
+        if kind == "optimum":
+            value = ref["optimal_mean_sum_rate"]
+            title = f"{LABELS[kind]}: {value:.3f} bit/s/Hz"
+        else:
+            s = summary["learners"][kind]
+            title = f"{LABELS[kind]}, {s['episodes']:,} episodes: {s['mean_sum_rate']:.3f}"
+            if s.get("fraction_of_optimum"):
+                title += f" ({100 * s['fraction_of_optimum']:.1f} %)"
+            if "q_start" in s:
+                _annotate_q(ax, scenario, s["q_start"])
+        ax.set_title(title, fontsize=10)
+    fig.suptitle(f"{scenario.name}: greedy trajectories (expected mean sum rate, bit/s/Hz)")
+    fig.tight_layout()
+    path = Path(run_dir) / "fig2_trajectory.png"
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def _annotate_q(ax, scenario: Scenario, q) -> None:
+    """The four Q-values at the start cell, placed beside it like the arrows of the paper's Fig. 2."""
+    x, y = scenario.landing[0] + 0.5
+    names = ("Q[0] up", "Q[1] right", "Q[2] down", "Q[3] left")
+    best = int(np.argmax(q))
+    text = "\n".join(("> " if i == best else "  ") + f"{n}: {v:.2f}" for i, (n, v) in enumerate(zip(names, q)))
+    ax.annotate(text, xy=(x, y), xytext=(x + 2.0, y + 1.5), fontsize=7, family="monospace",
+                bbox=dict(boxstyle="round", fc="white", alpha=0.85), arrowprops=dict(arrowstyle="->", lw=0.8))
+
+
+def fig3_learning_curves(run_dir: Path, metrics: dict, summary: dict) -> Path:
+    plt = _pyplot()
+    opt = summary["reference"].get("optimal_mean_sum_rate")
+    fig, axes = plt.subplots(1, 2, figsize=(12, 4.4))
+    for ax, paper_axes in zip(axes, (True, False)):
+        for kind, m in metrics.items():
+            ep, rate = m["episode"], m["mean_sum_rate"]
+            window = max(10, len(rate) // 200)
+            ax.plot(ep, smooth(rate, window), color=COLORS.get(kind), lw=1.2,
+                    label=f"{LABELS.get(kind, kind)} (moving mean of {window})")
+        if opt is not None:
+            ax.axhline(opt, color=COLORS["optimum"], ls="--", lw=1, label=f"exact optimum {opt:.3f}")
+        rand = summary["reference"].get("random_mean_sum_rate")
+        if rand is not None:
+            ax.axhline(rand, color="gray", ls=":", lw=1, label=f"random moves {rand:.3f}")
+        ax.set_xlabel("Episode")
+        ax.set_ylabel("Expected Sum Rate [(bit/s)/Hz]")
+        ax.set_ylim(0, 2)
+        ax.grid(alpha=0.3)
+        if paper_axes:
+            ax.set_xlim(0, 160_000)
+            ax.set_title("the paper's axes (Fig. 3)")
+        else:
+            ax.set_xlim(left=0)
+            ax.set_title("whole run")
+    axes[0].legend(loc="lower right", fontsize=8)
+    fig.tight_layout()
+    path = Path(run_dir) / "fig3_learning_curves.png"
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def make_figures(run_dir: str | Path) -> list[Path]:
+    run_dir = Path(run_dir)
+    scenario = Scenario.load(run_dir / "config.toml")
+    summary = json.loads((run_dir / "summary.json").read_text())
+    metrics = read_metrics(run_dir)
+    return [fig2_trajectory(run_dir, scenario, summary), fig3_learning_curves(run_dir, metrics, summary)]
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(prog="python -m uavbs_marl.plots", description="Redraw a run's figures.")
+    p.add_argument("run_dirs", nargs="+", type=Path)
+    args = p.parse_args(argv)
+    for d in args.run_dirs:
+        for path in make_figures(d):
+            print(path)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
