@@ -27,7 +27,8 @@ def _compact(cfg) -> str:
     """TOML with one row per line for point lists (what tomli-w writes is valid, but tall)."""
     from uavbs_marl.config import dump_toml
 
-    data = cfg.to_dict()
+    # Only the world and the modes: the learners' hyperparameters stay at their defaults (the paper's).
+    data = {k: v for k, v in cfg.to_dict().items() if k in ("scenario", "env")}
     sc = data["scenario"]
     lists = {k: sc.pop(k) for k in ("users", "obstacles", "landing")}
     body = dump_toml(data)

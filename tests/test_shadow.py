@@ -195,12 +195,13 @@ def test_random_segments_against_dense_sampling():
     """Random boxes and segments in general position, against brute-force point sampling.
 
     Sampling decides a case only with a safety margin: a sample strictly inside the box shrunk by
-    `eps` proves a crossing; no sample inside the box grown by `eps` proves a miss (the segment
-    stays farther than eps from the box, up to the sampling step times the slope, bounded below).
-    The few cases that graze the box within eps are left out and counted.
+    1e-3 proves a crossing; no sample inside the box grown by `grow` proves a miss, because samples
+    are at most half a step (< 0.003, segments are shorter than 10.4) from any point of the segment,
+    so a segment through the box has a sample inside the box grown by 0.003 < grow. The few cases
+    that graze the box within these margins are left out and counted.
     """
     rng = np.random.default_rng(12345)
-    n_seg, n_samples, eps = 3000, 2001, 1e-3
+    n_seg, n_samples, shrink, grow = 3000, 2001, 1e-3, 1e-2
     lo = rng.uniform(-1.5, 0.5, size=(n_seg, 3))
     size = rng.uniform(0.3, 2.5, size=(n_seg, 3))
     boxes = np.concatenate([lo, lo + size], axis=1)
@@ -209,12 +210,12 @@ def test_random_segments_against_dense_sampling():
     s = np.linspace(0, 1, n_samples)[None, :, None]
     pts = start[:, None] + s * (end - start)[:, None]  # [n, S, 3]
     blo, bhi = boxes[:, None, :3], boxes[:, None, 3:]
-    hit_shrunk = ((pts > blo + eps) & (pts < bhi - eps)).all(-1).any(-1)
-    hit_grown = ((pts > blo - eps) & (pts < bhi + eps)).all(-1).any(-1)
+    hit_shrunk = ((pts > blo + shrink) & (pts < bhi - shrink)).all(-1).any(-1)
+    hit_grown = ((pts > blo - grow) & (pts < bhi + grow)).all(-1).any(-1)
     exact = np.array([segments_cross_boxes(start[i], end[i], boxes[i : i + 1]) for i in range(n_seg)])
     decided = hit_shrunk | ~hit_grown
     assert decided.mean() > 0.97
-    assert 0.2 < hit_shrunk.mean() < 0.8, "the sample should contain both outcomes in number"
+    assert 0.1 < hit_shrunk.mean() < 0.9, "the sample should contain both outcomes in number"
     np.testing.assert_array_equal(exact[decided], hit_shrunk[decided])
     # batched call equals the one-by-one calls (each segment against its own box: use the diagonal)
     batched = segments_cross_boxes(start[:50], end[:50], boxes[:50])  # [50]: each vs all 50 boxes

@@ -17,19 +17,22 @@ from __future__ import annotations
 import dataclasses
 import math
 import tomllib
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import tomli_w
 
 from .scenario import Scenario
-from .validation import ConfigError, check_bool, check_choice, check_float, check_int, check_keys
-
-
-def param(default: Any, check: Callable[[str, Any], Any], doc: str = "") -> Any:
-    """A dataclass field with its validator (called as check(field_name, value)) and a description."""
-    return field(default=default, metadata={"check": check, "doc": doc})
+from .validation import (  # noqa: F401  (the rules are re-exported for the learners' configs)
+    ConfigError,
+    boolean,
+    check_keys,
+    float_in,
+    int_in,
+    one_of,
+    param,
+)
 
 
 def from_table(cls, data: dict[str, Any] | None, section: str):
@@ -41,29 +44,15 @@ def from_table(cls, data: dict[str, Any] | None, section: str):
     for f in dataclasses.fields(cls):
         v = data.get(f.name, f.default)
         check = f.metadata.get("check")
-        values[f.name] = check(f"{section}.{f.name}", v) if check is not None and v is not None else v
+        # None means "unset" only where it is the default (TOML has no null; a dict may pass one)
+        unset = v is None and f.default is None
+        values[f.name] = check(f"{section}.{f.name}", v) if check is not None and not unset else v
     return cls(**values)
 
 
 def to_table(obj) -> dict[str, Any]:
     """A dataclass as a TOML table (None values are left out: TOML has no null)."""
     return {k: v for k, v in dataclasses.asdict(obj).items() if v is not None}
-
-
-def int_in(lo=None, hi=None):
-    return lambda name, v: check_int(name, v, lo, hi)
-
-
-def float_in(lo=None, hi=None, lo_open=False, hi_open=False):
-    return lambda name, v: check_float(name, v, lo, hi, lo_open, hi_open)
-
-
-def one_of(*choices):
-    return lambda name, v: check_choice(name, v, choices)
-
-
-def boolean():
-    return check_bool
 
 
 @dataclass

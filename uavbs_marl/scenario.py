@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import tomllib
 from collections import deque
-from dataclasses import dataclass, field, fields, replace
+from dataclasses import dataclass, fields, replace
 from functools import cached_property
 from pathlib import Path
 from typing import Any
@@ -20,12 +20,16 @@ from .envs.channel import expected_rate, large_scale_gain
 from .envs.shadow import shadow_map
 from .validation import (
     ConfigError,
-    check_bool,
-    check_float,
+    Rule,
+    boolean,
     check_int,
     check_keys,
     check_points,
-    check_str,
+    float_in,
+    int_in,
+    param,
+    points,
+    text,
 )
 
 UNREACHABLE = 1 << 30
@@ -38,6 +42,40 @@ UNREACHABLE = 1 << 30
 # the level of the dip in Fig. 3's first episodes.
 # `tests/test_channel.py::test_paper_calibration` recomputes the optimum from this number.
 PAPER_SNR_DB = 23.52
+
+
+# A closed flight on a grid has an even number of moves, and the UAV must be able to leave and come
+# back at least once: T must be even and >= 2. One message for every bad T, so that it states the
+# whole rule (a bare range check would tell T = 0 that 1 is allowed).
+_FLIGHT_TIME_RULE = ("must be an even integer in [2, 1000000] (a flight that starts and ends on the landing "
+                     "cell makes an even number of moves)")
+
+
+def _check_flight_time(name, value):
+    try:
+        t = check_int(name, value, 2, 1_000_000)
+    except ConfigError:
+        raise ConfigError(name, value, _FLIGHT_TIME_RULE) from None
+    if t % 2:
+        raise ConfigError(name, value, _FLIGHT_TIME_RULE)
+    return t
+
+
+def _check_users(name, value):
+    rows = check_points(name, value, 2, "x, y")
+    if len(rows) == 0:
+        raise ConfigError(name, value, "must hold at least one user")
+    return rows
+
+
+def _check_landing(name, value):
+    rows = check_points(name, value, 2, "x, y")
+    if len(rows) == 0:
+        raise ConfigError(name, value, "must hold at least one cell (one per UAV)")
+    for i, (x, y) in enumerate(rows):
+        if not (float(x).is_integer() and float(y).is_integer()):
+            raise ConfigError(f"{name}[{i}]", [x, y], "must be integer cell indices")
+    return rows
 
 
 @dataclass(frozen=True, eq=False)
@@ -62,23 +100,27 @@ class Scenario:
         boundary_penalty, safety_penalty, collision_penalty: subtracted from the reward per event.
     """
 
-    width: int = 15
-    height: int = 15
-    cell_size: float = 1.0
-    altitude: float = 20.0
-    flight_time: int = 50
-    users: np.ndarray = field(default_factory=lambda: np.array([[5.0, 12.0], [12.0, 8.0]]))
-    obstacles: np.ndarray = field(default_factory=lambda: np.array([[9.0, 3.0, 11.0, 7.0, 20.0]]))
-    landing: np.ndarray = field(default_factory=lambda: np.array([[0, 0]]))
-    snr_db: float = PAPER_SNR_DB
-    pathloss_exponent: float = 2.0
-    shadow_attenuation: float = 0.01
-    rayleigh_scale: float = 1.0
-    fading: bool = True
-    boundary_penalty: float = 1.0
-    safety_penalty: float = 1.0
-    collision_penalty: float = 1.0
-    name: str = "paper"
+    width: int = param(15, int_in(2, 4096), "grid cells along x")
+    height: int = param(15, int_in(2, 4096), "grid cells along y")
+    cell_size: float = param(1.0, float_in(0.0, lo_open=True), "length of a cell side in metres")
+    altitude: float = param(20.0, float_in(0.0, lo_open=True), "flight altitude H in metres (paper: 20)")
+    flight_time: int = param(50, Rule(_check_flight_time, _FLIGHT_TIME_RULE), "T, moves per episode (paper: 50)")
+    users: np.ndarray = param(np.array([[5.0, 12.0], [12.0, 8.0]]), Rule(_check_users, "list of [x, y], at least one; on the map"),
+                              "ground positions of the K users, grid units")
+    obstacles: np.ndarray = param(np.array([[9.0, 3.0, 11.0, 7.0, 20.0]]),
+                                  points(5, "x0, y0, x1, y1, height", more="footprint on the map, x0 < x1, y0 < y1, height > 0 m"),
+                                  "cuboids: footprint in grid units, height in metres")
+    landing: np.ndarray = param(np.array([[0, 0]]), Rule(_check_landing, "list of [x, y] integer cells, at least one; free, distinct"),
+                                "start and landing cell of each UAV (their number is N)")
+    snr_db: float = param(PAPER_SNR_DB, float_in(-200.0, 300.0), "P/N in dB (calibrated, see PAPER_SNR_DB)")
+    pathloss_exponent: float = param(2.0, float_in(0.0, 10.0), "alpha (paper: 2)")
+    shadow_attenuation: float = param(0.01, float_in(0.0, 1.0, lo_open=True), "beta in the shadow (paper: 0.01)")
+    rayleigh_scale: float = param(1.0, float_in(0.0, 100.0), "sigma of the Rayleigh fading X (paper: 1)")
+    fading: bool = param(True, boolean(), "draw X per link and step; false: rewards use the expected rate")
+    boundary_penalty: float = param(1.0, float_in(0.0, 1e6), "subtracted for a move off the grid or into an obstacle")
+    safety_penalty: float = param(1.0, float_in(0.0, 1e6), "subtracted when the safety controller overrides a move")
+    collision_penalty: float = param(1.0, float_in(0.0, 1e6), "subtracted from both UAVs in one cell in flight")
+    name: str = param("paper", text(), "label of the scenario (run directory names)")
 
     # ------------------------------------------------------------------ construction and checks
     def __post_init__(self):
@@ -181,7 +223,8 @@ class Scenario:
         **radio: Any,
     ) -> "Scenario":
         """A seeded random scenario: obstacles of 1..max_obstacle_side cells a side, as tall as the
-        altitude; users anywhere on the ground outside obstacles; UAVs landing at the lower left.
+        altitude; users anywhere on the ground outside obstacles; the first UAV lands on the first
+        free cell of the bottom row, further ones by the rule of `with_n_uavs`.
 
         flight_time defaults to twice the flight distance to the farthest free cell (so every cell
         can be visited and the UAV still returns). All free cells are kept connected.
@@ -203,8 +246,8 @@ class Scenario:
                 obstacles.append([x0, y0, x0 + w, y0 + h, altitude])
             obs = np.array(obstacles, dtype=np.float64).reshape(-1, 5)
             free = _free_mask(width, height, obs, altitude)
-            landing = [(x, y) for y in range(height) for x in range(width) if free[x, y]][:n_uavs]
-            if len(landing) < n_uavs:
+            landing = [(x, y) for y in range(height) for x in range(width) if free[x, y]][:1]
+            if not landing:
                 continue
             reach = _bfs(free, landing[0])
             if (reach[free] >= UNREACHABLE).any():
@@ -219,9 +262,10 @@ class Scenario:
                 flight_time_ = max(t, 2)
             else:
                 flight_time_ = flight_time
-            return cls(width=width, height=height, altitude=altitude, flight_time=flight_time_,
-                       users=np.array(users), obstacles=obs, landing=np.array(landing),
-                       name=f"random{width}x{height}_k{n_users}_m{n_obstacles}_s{seed}", **radio)
+            one = cls(width=width, height=height, altitude=altitude, flight_time=flight_time_,
+                      users=np.array(users), obstacles=obs, landing=np.array(landing),
+                      name=f"random{width}x{height}_k{n_users}_m{n_obstacles}_s{seed}", **radio)
+            return one.with_n_uavs(n_uavs)  # further UAVs by the same rule as everywhere
         raise ConfigError("n_obstacles", n_obstacles, "too many obstacles: no connected layout was found")
 
     # ------------------------------------------------------------------ derived quantities
@@ -328,31 +372,9 @@ def _point_in_obstacle(p, obstacles) -> bool:
 
 
 def _validate(d: dict[str, Any]) -> None:
-    """Field-by-field checks: types, signs, finiteness, ranges."""
-    s = "scenario."
-    check_str(s + "name", d["name"])
-    check_int(s + "width", d["width"], 2, 4096)
-    check_int(s + "height", d["height"], 2, 4096)
-    check_float(s + "cell_size", d["cell_size"], 0.0, lo_open=True)
-    check_float(s + "altitude", d["altitude"], 0.0, lo_open=True)
-    check_int(s + "flight_time", d["flight_time"], 1, 1_000_000)
-    check_points(s + "users", d["users"], 2, "x, y")
-    if len(d["users"]) == 0:
-        raise ConfigError(s + "users", d["users"], "must hold at least one user")
-    check_points(s + "obstacles", d["obstacles"], 5, "x0, y0, x1, y1, height")
-    check_points(s + "landing", d["landing"], 2, "x, y")
-    if len(d["landing"]) == 0:
-        raise ConfigError(s + "landing", d["landing"], "must hold at least one cell (one per UAV)")
-    for i, (x, y) in enumerate(d["landing"]):
-        if not (float(x).is_integer() and float(y).is_integer()):
-            raise ConfigError(f"{s}landing[{i}]", [x, y], "must be integer cell indices")
-    check_float(s + "snr_db", d["snr_db"], -200.0, 300.0)
-    check_float(s + "pathloss_exponent", d["pathloss_exponent"], 0.0, 10.0)
-    check_float(s + "shadow_attenuation", d["shadow_attenuation"], 0.0, 1.0, lo_open=True)
-    check_float(s + "rayleigh_scale", d["rayleigh_scale"], 0.0, 100.0)
-    check_bool(s + "fading", d["fading"])
-    for name in ("boundary_penalty", "safety_penalty", "collision_penalty"):
-        check_float(s + name, d[name], 0.0, 1e6)
+    """Field-by-field checks (types, signs, finiteness, ranges): each field's own rule."""
+    for f in fields(Scenario):
+        f.metadata["check"]("scenario." + f.name, d[f.name])
 
 
 def _validate_geometry(sc: Scenario) -> None:
@@ -380,12 +402,6 @@ def _validate_geometry(sc: Scenario) -> None:
         if (x, y) in seen:
             raise ConfigError(f"{s}landing[{i}]", [x, y], "must differ from the other UAVs' landing cells")
         seen.add((x, y))
-    # A closed flight on a grid has an even number of moves, and the UAV must be able to leave and
-    # come back at least once: T must be even and >= 2.
-    if sc.flight_time < 2 or sc.flight_time % 2:
-        raise ConfigError(f"{s}flight_time", sc.flight_time,
-                          "must be an even number >= 2 (a flight that starts and ends on the landing "
-                          "cell makes an even number of moves)")
     for i, (x, y) in enumerate(sc.landing.tolist()):
         if sc.distance_home[i].max(initial=0, where=sc.free_mask & (sc.distance_home[i] < UNREACHABLE)) == 0:
             raise ConfigError(f"{s}landing[{i}]", [x, y], "must have a free neighbouring cell to fly to")

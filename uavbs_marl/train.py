@@ -87,10 +87,10 @@ def make_learner(kind: str, cfg: ExperimentConfig):
     if kind == "tabular":
         from .agents.tabular import TabularLearner
 
-        return TabularLearner(cfg.scenario, cfg.tabular, env.association, env.reward_sharing, seed=cfg.train.seed)
+        return TabularLearner(cfg.resolved_scenario(), cfg.tabular, env.association, env.reward_sharing, seed=cfg.train.seed)
     from .agents.dqn import DQNLearner
 
-    return DQNLearner(cfg.scenario, cfg.dqn, env.association, env.reward_sharing, env.observe_others,
+    return DQNLearner(cfg.resolved_scenario(), cfg.dqn, env.association, env.reward_sharing, env.observe_others,
                       seed=cfg.train.seed, device=cfg.train.device)
 
 

@@ -7,7 +7,8 @@ so a bad value is refused with a message that names the field, the value and wha
 from __future__ import annotations
 
 import math
-from typing import Any, Iterable, Sequence
+from dataclasses import field
+from typing import Any, Callable, Iterable, Sequence
 
 
 class ConfigError(ValueError):
@@ -118,3 +119,60 @@ def _range_text(lo, hi, lo_open=False, hi_open=False) -> str:
     if lo is None:
         return f" {'<' if hi_open else '<='} {hi}"
     return f" in {'(' if lo_open else '['}{lo}, {hi}{')' if hi_open else ']'}"
+
+
+# ---------------------------------------------------------------------- rules of dataclass fields
+class Rule:
+    """A check of one field, callable as rule(field_name, value) -> value, that can describe itself.
+
+    The description (`allowed`) is what the generated config reference prints, so the documented
+    range and the enforced one are the same object."""
+
+    def __init__(self, fn: Callable[[str, Any], Any], allowed: str):
+        self.fn = fn
+        self.allowed = allowed
+
+    def __call__(self, name: str, value: Any) -> Any:
+        return self.fn(name, value)
+
+    def __repr__(self) -> str:
+        return f"Rule({self.allowed!r})"
+
+
+def param(default: Any, check: Rule, doc: str = "") -> Any:
+    """A dataclass field with its rule and a one-line description."""
+    if isinstance(default, (list, dict)) or hasattr(default, "shape"):
+        return field(default_factory=lambda: default.copy(), metadata={"check": check, "doc": doc})
+    return field(default=default, metadata={"check": check, "doc": doc})
+
+
+def int_in(lo=None, hi=None) -> Rule:
+    return Rule(lambda name, v: check_int(name, v, lo, hi), "integer" + _range_text(lo, hi))
+
+
+def float_in(lo=None, hi=None, lo_open=False, hi_open=False) -> Rule:
+    return Rule(lambda name, v: check_float(name, v, lo, hi, lo_open, hi_open),
+                "number" + _range_text(lo, hi, lo_open, hi_open))
+
+
+def one_of(*choices) -> Rule:
+    return Rule(lambda name, v: check_choice(name, v, choices), " | ".join(f'"{c}"' for c in choices))
+
+
+def boolean() -> Rule:
+    return Rule(check_bool, "true | false")
+
+
+def text() -> Rule:
+    return Rule(check_str, "string")
+
+
+def points(width: int, what: str, min_rows: int = 0, more: str = "") -> Rule:
+    def check(name, v):
+        rows = check_points(name, v, width, what)
+        if len(rows) < min_rows:
+            raise ConfigError(name, v, f"must hold at least {min_rows} row(s) of [{what}]")
+        return rows
+
+    allowed = f"list of [{what}]" + (f", at least {min_rows}" if min_rows else "") + (f"; {more}" if more else "")
+    return Rule(check, allowed)

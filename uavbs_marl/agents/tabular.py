@@ -31,8 +31,12 @@ generator states are in `state_dict`, so training resumed from a checkpoint is b
 training without the interruption, and training in chunks is bit-identical to training at once
 (the schedules are functions of the global episode index).
 
-Measured on the paper scenario (benchmarks/bench_tabular.py, 2-core CI machine): see the report in
-benchmarks/results_tabular.json.
+Measured on the paper scenario (`python -m benchmarks.bench_tabular`, one thread of a 2-core machine,
+5 seeds): the paper's 800,000 episodes (40M steps) take a median 4.0 s (3.6 to 6.2 s on a shared
+machine), and the greedy policy then earns 99.85 % (median; 99.35 to 99.91 %) of the exact optimum's
+expected mean sum rate, with the paper's settings unchanged (alpha 0.3, gamma 0.99, lambda 14,
+penalties 1, the default optimistic q_init). Its flight: up to (0, 4), right and up along the edge of
+the shadow to (6, 6), up to (6, 9), circles in x 7..9, y 9..11, returns on a shortest path (Fig. 2).
 """
 
 from __future__ import annotations
@@ -61,7 +65,7 @@ class TabularConfig:
     share_parameters: bool = param(False, boolean(), "one table for all UAVs")
 
 
-# The learner's random stream: far from the world's fading streams 0..B-1 of the same seed.
+# The learner's random stream index: one no world uses (environment b of a World draws from stream b).
 LEARNER_STREAM = 1 << 40
 
 # Columns of the per-episode metrics the compiled loop writes.
@@ -263,6 +267,5 @@ class TabularLearner:
         self.episode = episode
         self.rng[:] = lrng.astype(np.uint64)
         self.world.state.rng[:] = wrng.astype(np.uint64)
-        self.world._seeded = True
         if "q_init" in d:
             self.q_init = float(d["q_init"])

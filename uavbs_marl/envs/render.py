@@ -89,7 +89,8 @@ def draw_map(
     (dark and hatched where they block the UAV, i.e. at least as tall as the altitude; only hatched
     where they only shadow), users (black triangles, numbered from 1 as in the paper), landing
     cells (a square per UAV in its colour), and each UAV's trajectory through the cell centres:
-    a line, an arrow on its last move and a dot at its current cell.
+    a line (its Line2D has gid "trajectory n"), an arrow on its last move and a dot at its
+    current cell.
 
     Args:
         ax: the matplotlib Axes to draw on (it is not cleared first).
@@ -129,8 +130,8 @@ def draw_map(
             handles.append(Patch(facecolor=str(SHADOW_ONE), edgecolor="0.5", label="shadowed"))
         else:
             handles.append(Patch(facecolor=str(SHADOW_ONE), edgecolor="0.5", label="shadowed for 1 user"))
-            handles.append(Patch(facecolor=str(SHADOW_ALL), edgecolor="0.5",
-                                 label=f"shadowed for all {scenario.n_users} users"))
+            every = "both" if scenario.n_users == 2 else f"all {scenario.n_users}"
+            handles.append(Patch(facecolor=str(SHADOW_ALL), edgecolor="0.5", label=f"shadowed for {every} users"))
     if show_grid:
         ax.set_xticks(np.arange(0, W + 1), minor=True)
         ax.set_yticks(np.arange(0, H + 1), minor=True)
@@ -164,7 +165,8 @@ def draw_map(
         c = colors[n]
         xs = cells[:, 0] + 0.5
         ys = cells[:, 1] + 0.5
-        ax.plot(xs, ys, color=c, linewidth=linewidth, alpha=0.9, zorder=4, solid_capstyle="round")
+        ax.plot(xs, ys, color=c, linewidth=linewidth, alpha=0.9, zorder=4, solid_capstyle="round",
+                gid=f"trajectory {n}")
         # the arrow shows the direction of the last move that changed the cell
         moved = np.flatnonzero((np.diff(xs) != 0) | (np.diff(ys) != 0))
         if len(moved):
@@ -199,7 +201,7 @@ class FrameRenderer:
     ("human"). Without an interactive matplotlib backend (e.g. MPLBACKEND=Agg, headless), human
     mode draws off-screen and warns once instead of failing."""
 
-    def __init__(self, scenario, mode: str, fps: float = 10.0, figsize=(6.4, 4.8), dpi: int = 80):
+    def __init__(self, scenario, mode: str, fps: float = 10.0, figsize=(7.2, 4.8), dpi: int = 80):
         self.scenario = scenario
         self.mode = mode
         self.fps = fps
@@ -208,7 +210,7 @@ class FrameRenderer:
             import matplotlib.pyplot as plt
 
             self._plt = plt
-            self.fig = plt.figure(figsize=figsize, dpi=dpi, layout="constrained")
+            self.fig = plt.figure(figsize=figsize, dpi=dpi)
             self._window = _interactive_backend()
             if not self._window:
                 import warnings
@@ -220,9 +222,12 @@ class FrameRenderer:
             from matplotlib.figure import Figure
 
             self._plt = None
-            self.fig = Figure(figsize=figsize, dpi=dpi, layout="constrained")
+            self.fig = Figure(figsize=figsize, dpi=dpi)
             FigureCanvasAgg(self.fig)
-        self.ax = self.fig.add_subplot()
+        # a fixed frame (no layout engine: the same pixels every frame, and faster): the map on the
+        # left, the legend that draw_map puts to its right in the remaining third
+        self.ax = self.fig.add_axes((0.08, 0.1, 0.6, 0.82))
+        self.ax.set_anchor("W")
 
     def draw(self, trajectories, title: str | None = None):
         """Redraw the frame; returns an RGB uint8 array [height, width, 3] in rgb_array mode, else None."""

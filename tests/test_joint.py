@@ -1,0 +1,98 @@
+"""The multi-UAV references: joint DP for N = 2 against brute force and the world; best response."""
+
+import itertools
+
+import numpy as np
+import pytest
+
+from uavbs_marl import Scenario
+from uavbs_marl.agents.joint import best_response, flight_value, joint_optimum_2, reference, team_rate
+from uavbs_marl.agents.optimal import optimal_single
+from uavbs_marl.agents.rollout import flight_policy, rollout
+from uavbs_marl.envs.world import DX, DY
+
+
+def tiny(T=4, landing=((0, 0), (1, 0))):
+    return Scenario(width=3, height=3, flight_time=T, users=np.array([[0.2, 2.8], [2.9, 0.4]]),
+                    obstacles=np.zeros((0, 5)), landing=np.array(landing), cell_size=10.0, snr_db=40.0,
+                    name="tiny")
+
+
+def brute_force_pair(sc, association):
+    """Best collision-free pair of closed flights by enumerating every pair of move sequences."""
+    T = sc.flight_time
+    flights = []
+    for n in range(2):
+        fl = []
+        for seq in itertools.product(range(4), repeat=T):
+            x, y = sc.landing[n]
+            cells = [(x, y)]
+            ok = True
+            for a in seq:
+                x, y = x + DX[a], y + DY[a]
+                if not (0 <= x < sc.width and 0 <= y < sc.height and sc.free_mask[x, y]):
+                    ok = False
+                    break
+                cells.append((x, y))
+            if ok and tuple(cells[-1]) == tuple(sc.landing[n]):
+                fl.append(np.array(cells))
+        flights.append(fl)
+    home = {tuple(c) for c in sc.landing.tolist()}
+    best = -np.inf
+    for f0 in flights[0]:
+        for f1 in flights[1]:
+            if any(tuple(a) == tuple(b) and tuple(a) not in home for a, b in zip(f0, f1)):
+                continue
+            best = max(best, flight_value(sc, np.stack([f0, f1], axis=1), association))
+    return best
+
+
+@pytest.mark.parametrize("association", ["max_snr", "all"])
+def test_joint_optimum_equals_brute_force(association):
+    sc = tiny(T=4)
+    plan = joint_optimum_2(sc, association)
+    assert plan.value == pytest.approx(brute_force_pair(sc, association), abs=1e-12)
+    assert plan.value == pytest.approx(flight_value(sc, plan.cells, association), abs=1e-12)
+
+
+@pytest.mark.parametrize("association", ["max_snr", "all"])
+def test_joint_flight_replayed_in_the_world_earns_its_value(association):
+    sc = Scenario.paper().with_n_uavs(2)
+    plan = joint_optimum_2(sc, association)
+    r = rollout(sc, flight_policy(plan.cells), association=association, expected=True)
+    assert r.mean_sum_rate[0] == pytest.approx(plan.value, rel=1e-12)
+    assert r.collisions.sum() == 0 and r.safety.sum() == 0 and r.bumps.sum() == 0 and r.landed.all()
+
+
+def test_team_rate_max_snr_takes_the_better_uav_per_user():
+    sc = tiny()
+    cells = np.array([[[0, 2], [2, 0]]])  # each UAV next to one user
+    erate = sc.expected_rate_map()
+    expected = erate[0, 0, 2] + erate[1, 2, 0]
+    assert team_rate(sc, cells, "max_snr")[0] == pytest.approx(expected)
+    assert team_rate(sc, cells, "all")[0] == pytest.approx(erate[:, 0, 2].sum() + erate[:, 2, 0].sum())
+
+
+def test_best_response_is_a_lower_bound_of_the_joint_optimum_and_beats_one_uav():
+    sc = Scenario.paper().with_n_uavs(2)
+    joint = joint_optimum_2(sc)
+    br = best_response(sc)
+    single = optimal_single(sc).value
+    assert single - 1e-12 <= br.value <= joint.value + 1e-12
+    assert flight_value(sc, br.cells) == pytest.approx(br.value)
+
+
+def test_reference_dispatch():
+    assert reference(Scenario.paper()).method == "single optimum"
+    assert reference(Scenario.paper().with_n_uavs(2)).method == "joint dynamic programming"
+    assert reference(Scenario.paper().with_n_uavs(3)).method == "iterated best response"
+
+
+def test_coordination_config_needs_two_uavs():
+    """clusters_n2: the joint optimum is well above the best a single UAV can do (issue 4)."""
+    from pathlib import Path
+
+    from uavbs_marl.config import load_config
+
+    sc = load_config(Path(__file__).parent.parent / "configs" / "clusters_n2.toml").scenario
+    assert reference(sc).value > 1.5 * optimal_single(sc).value

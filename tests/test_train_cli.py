@@ -1,0 +1,159 @@
+"""The train and evaluate commands end to end: run directory, refusal of bad input, resume, evaluation."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from uavbs_marl import Scenario
+from uavbs_marl.config import load_config
+from uavbs_marl.evaluate import main as evaluate_main
+from uavbs_marl.plots import read_metrics
+from uavbs_marl.train import main as train_main
+
+ROOT = Path(__file__).parent.parent
+
+SMALL = """
+[scenario]
+name = "small"
+width = 6
+height = 6
+flight_time = 12
+users = [[1.0, 5.0], [5.0, 2.0]]
+obstacles = [[2.0, 1.0, 4.0, 3.0, 20.0]]
+landing = [[0, 0]]
+cell_size = 3.0
+[dqn]
+n_envs = 8
+"""
+
+
+def small_config(tmp_path: Path, extra: str = "") -> Path:
+    path = tmp_path / "small.toml"
+    path.write_text(SMALL + extra)
+    return path
+
+
+def run_train(*args) -> int:
+    return train_main([str(a) for a in args] + ["--quiet"])
+
+
+def test_run_directory_contents(tmp_path):
+    out = tmp_path / "run"
+    assert run_train("--config", small_config(tmp_path), "--episodes", 256, "--out", out) == 0
+    for name in ("config.toml", "metrics.csv", "summary.json", "tabular.npz", "dqn.pt",
+                 "fig2_trajectory.png", "fig3_learning_curves.png"):
+        assert (out / name).exists(), name
+    summary = json.loads((out / "summary.json").read_text())
+    for kind in ("tabular", "dqn"):
+        s = summary["learners"][kind]
+        assert s["episodes"] == 256
+        assert 0 < s["mean_sum_rate"] <= s["optimal_mean_sum_rate"] + 1e-9
+        assert s["fraction_of_optimum"] == pytest.approx(s["mean_sum_rate"] / s["optimal_mean_sum_rate"])
+        traj = s["trajectory"]["uav_0"]
+        assert len(traj) == 12 + 1 and traj[0] == [0, 0] and traj[-1] == [0, 0]
+    metrics = read_metrics(out)
+    assert set(metrics) == {"tabular", "dqn"}
+    assert np.array_equal(metrics["tabular"]["episode"], np.arange(256))
+    # The resolved config is rerunnable as is, and Scenario.load reads its scenario back.
+    cfg = load_config(out / "config.toml")
+    assert cfg.tabular.episodes == 256 and cfg.dqn.episodes == 256
+    assert Scenario.load(out / "config.toml").name == "small"
+
+
+def test_existing_out_is_refused_unless_force(tmp_path, capsys):
+    out = tmp_path / "run"
+    cfg = small_config(tmp_path)
+    assert run_train("--config", cfg, "--episodes", 64, "--agent", "tabular", "--out", out) == 0
+    before = (out / "metrics.csv").read_bytes()
+    assert run_train("--config", cfg, "--episodes", 64, "--agent", "tabular", "--out", out) == 2
+    assert "already exists" in capsys.readouterr().err
+    assert (out / "metrics.csv").read_bytes() == before  # nothing lost
+    assert run_train("--config", cfg, "--episodes", 32, "--agent", "tabular", "--out", out, "--force") == 0
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--n-uavs", "0"], "n_uavs"),
+    (["--episodes", "0"], "episodes"),
+    (["--seed", "-1"], "seed"),
+])
+def test_bad_command_line_values_are_refused(tmp_path, capsys, args, message):
+    assert run_train(*args, "--out", tmp_path / "x") == 2
+    assert message in capsys.readouterr().err
+    assert not (tmp_path / "x").exists()
+
+
+def test_resume_ends_where_an_uninterrupted_run_ends(tmp_path):
+    cfg = small_config(tmp_path)
+    full = tmp_path / "full"
+    assert run_train("--config", cfg, "--episodes", 512, "--out", full) == 0
+    # Interrupt a second run by SIGINT from inside the first chunk's progress.
+    part = tmp_path / "part"
+    code = (
+        "import os, signal, sys\n"
+        "import uavbs_marl.train as T\n"
+        "T.CHUNK = {'tabular': 64, 'dqn': 64}\n"
+        "orig = T.MetricsFile.append\n"
+        "def append(self, kind, first, m):\n"
+        "    orig(self, kind, first, m)\n"
+        "    if kind == 'dqn' and first == 128: os.kill(os.getpid(), signal.SIGINT)\n"
+        "T.MetricsFile.append = append\n"
+        f"sys.exit(T.main(['--config', {str(cfg)!r}, '--episodes', '512', '--out', {str(part)!r}, '--quiet']))\n"
+    )
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT)
+    assert proc.returncode == 130, proc.stderr
+    assert "--resume" in proc.stderr
+    assert run_train("--resume", part) == 0
+    a, b = read_metrics(full), read_metrics(part)
+    for kind in ("tabular", "dqn"):
+        for col in ("mean_sum_rate", "return", "epsilon", "loss"):
+            assert np.array_equal(a[kind][col], b[kind][col]), (kind, col)
+    sa = json.loads((full / "summary.json").read_text())["learners"]
+    sb = json.loads((part / "summary.json").read_text())["learners"]
+    for kind in sa:
+        assert sa[kind]["trajectory"] == sb[kind]["trajectory"]
+        assert sa[kind]["mean_sum_rate"] == sb[kind]["mean_sum_rate"]
+
+
+def test_corrupted_or_foreign_checkpoint_is_refused(tmp_path, capsys):
+    cfg = small_config(tmp_path)
+    out = tmp_path / "run"
+    assert run_train("--config", cfg, "--episodes", 64, "--agent", "tabular", "--out", out) == 0
+    ckpt = out / "tabular.npz"
+    good = ckpt.read_bytes()
+    ckpt.write_bytes(good[: len(good) // 2])
+    assert run_train("--resume", out) == 2
+    assert "corrupted" in capsys.readouterr().err
+    assert ckpt.read_bytes() == good[: len(good) // 2]  # refused, not overwritten
+    # A checkpoint of another scenario: config.toml changed under it.
+    ckpt.write_bytes(good)
+    text = (out / "config.toml").read_text().replace("flight_time = 12", "flight_time = 14")
+    (out / "config.toml").write_text(text)
+    assert run_train("--resume", out) == 2
+    assert "another [scenario]" in capsys.readouterr().err
+
+
+def test_resume_refuses_other_options(tmp_path, capsys):
+    out = tmp_path / "run"
+    assert run_train("--config", small_config(tmp_path), "--episodes", 32, "--agent", "tabular", "--out", out) == 0
+    assert run_train("--resume", out, "--seed", 3) == 2
+    assert "--seed" in capsys.readouterr().err
+
+
+def test_evaluate_prints_table_and_writes_json(tmp_path, capsys):
+    out = tmp_path / "run"
+    assert run_train("--config", small_config(tmp_path), "--episodes", 128, "--out", out) == 0
+    capsys.readouterr()
+    assert evaluate_main([str(out), "--episodes", "200"]) == 0
+    text = capsys.readouterr().out
+    assert "tabular" in text and "dqn" in text and "random moves" in text
+    report = json.loads((out / "evaluation.json").read_text())
+    for name, r in report["policies"].items():
+        assert r["landing_success"] == 1.0, name
+        assert r["p5"] <= r["mean_sum_rate"] <= r["p95"]
+    assert evaluate_main([str(tmp_path / "nothing")]) == 2

@@ -1,0 +1,391 @@
+"""uavbs_v0: the UAV base-station world as a PettingZoo environment (ParallelEnv, and AEC via `env()`).
+
+    from uavbs_marl.envs import uavbs_v0
+    env = uavbs_v0.parallel_env(n_uavs=2)           # ParallelEnv
+    obs, infos = env.reset(seed=0)
+    while env.agents:
+        actions = {a: env.action_space(a).sample(mask=infos[a]["action_mask"]) for a in env.agents}
+        obs, rewards, terminations, truncations, infos = env.step(actions)
+
+`raw_env` is a thin adapter over `World(scenario, n_envs=1)`: it checks the actions, calls the
+world's compiled step and turns its arrays into PettingZoo's per-agent dicts. The physics exist
+only in `world.py`, so the learners' batched fast path and this env fly identically (tested in
+tests/test_fast_path.py).
+"""
+
+from __future__ import annotations
+
+import os
+import warnings
+
+import numpy as np
+from gymnasium.spaces import Box, Discrete
+from pettingzoo import ParallelEnv
+from pettingzoo.utils import parallel_to_aec, wrappers
+
+from ..scenario import Scenario
+from ..validation import ConfigError, check_bool, check_choice, check_int
+from .world import ASSOCIATIONS, REWARD_SHARING, World
+
+RENDER_MODES = ("human", "rgb_array")
+
+
+def resolve_scenario(scenario, n_uavs) -> Scenario:
+    """A Scenario from the `scenario` keyword (a Scenario, a TOML path, or None for the paper's),
+    with `n_uavs` UAVs if given (landing cells by the rule of `Scenario.with_n_uavs`)."""
+    if scenario is None:
+        scenario = Scenario.paper()
+    elif isinstance(scenario, (str, os.PathLike)):
+        scenario = Scenario.load(scenario)
+    elif not isinstance(scenario, Scenario):
+        raise ConfigError("scenario", scenario, "must be a uavbs_marl.Scenario, a path to a TOML file, or None")
+    if n_uavs is not None:
+        scenario = scenario.with_n_uavs(n_uavs)
+    return scenario
+
+
+def check_render_mode(render_mode, modes=RENDER_MODES):
+    if render_mode is not None and render_mode not in modes:
+        raise ConfigError("render_mode", render_mode, "must be None or one of " + ", ".join(map(repr, modes)))
+    return render_mode
+
+
+def as_action(agent, a) -> int:
+    """The move 0..3 of one agent, from a Python or NumPy integer (or a 0-d integer array).
+
+    Anything else (a float, a bool, a string, an out-of-range number) is refused: a silently
+    converted action would fly a different trajectory than the caller meant."""
+    if type(a) is int:
+        v = a
+    elif isinstance(a, np.integer) or (isinstance(a, np.ndarray) and a.ndim == 0 and a.dtype.kind in "iu"):
+        v = int(a)
+    else:
+        raise ValueError(f"action of {agent!r} must be an integer 0..3 (0 up, 1 right, 2 down, 3 left), "
+                         f"got {a!r} of type {type(a).__name__}")
+    if not 0 <= v <= 3:
+        raise ValueError(f"action of {agent!r} must be in 0..3 (0 up, 1 right, 2 down, 3 left), got {v}")
+    return v
+
+
+class EpisodeInfo:
+    """Builds the per-UAV info dicts from the world's last step and keeps the episode's event counts.
+
+    Shared by the PettingZoo and the Gymnasium faces so both report the same keys."""
+
+    def __init__(self, world: World):
+        self.world = world
+        n, k = world.n_uavs, world.scenario.n_users
+        self.n = n
+        self.all_mode = world.association == "all"
+        self.counts = [[0] * n, [0] * n, [0] * n]  # safety activations, boundary hits, collisions
+        self._zero_rates = np.zeros(k)
+        self._no_users = np.zeros(0, dtype=np.int64)
+        self._all_users = np.arange(k, dtype=np.int64)
+
+    def reset(self) -> list[dict]:
+        self.counts = [[0] * self.n, [0] * self.n, [0] * self.n]
+        masks = self.world.action_masks()[0].astype(np.int8)
+        t = self.world.t
+        return [{
+            "rates": self._zero_rates.copy(), "served_users": self._no_users.copy(),
+            "safety_activations": 0, "boundary_hits": 0, "collisions": 0,
+            "safety": False, "boundary_hit": False, "collision": False, "landed": False,
+            "action_mask": masks[n], "t": t,
+        } for n in range(self.n)]
+
+    def step(self, out) -> list[dict]:
+        world = self.world
+        # one conversion per array, not per agent: tolist() is cheaper than N scalar reads
+        safety = out.safety[0].tolist()
+        bump = out.bump[0].tolist()
+        collide = out.collide[0].tolist()
+        landed = out.landed[0].tolist()
+        rates = out.link_rate[0].copy()  # fresh: the world reuses its output arrays
+        masks = world.action_masks()[0].astype(np.int8)  # int8, as Discrete.sample(mask=...) wants
+        t = world.t
+        c_s, c_b, c_c = self.counts
+        if self.all_mode:
+            served = None
+        else:
+            served = out.served[0]
+            single = self.n == 1
+        infos = []
+        for n in range(self.n):
+            c_s[n] += safety[n]
+            c_b[n] += bump[n]
+            c_c[n] += collide[n]
+            if served is None:
+                users = self._all_users.copy()
+            elif single:
+                users = self._all_users.copy()
+            else:
+                users = np.flatnonzero(served == n)
+            infos.append({
+                "rates": rates[n], "served_users": users,
+                "safety_activations": c_s[n], "boundary_hits": c_b[n], "collisions": c_c[n],
+                "safety": safety[n], "boundary_hit": bump[n], "collision": collide[n], "landed": landed[n],
+                "action_mask": masks[n], "t": t,
+            })
+        return infos
+
+
+class raw_env(ParallelEnv):
+    """UAV base stations serving ground users on a grid (Bayerlein et al., SPAWC 2018), N UAVs.
+
+    ## Description
+
+    N UAVs carry base stations over a city block of W x H cells. Each starts on its own landing
+    cell, flies one cell per time step at constant altitude, and must be back on its landing cell
+    after the flight time T (50 steps in the paper). On the ground K users receive data; a user's
+    rate is log2(1 + P/N d^-alpha beta 10^(X/10)) (eq. 3-5 of the paper): d is the 3-D distance,
+    beta the shadowing attenuation (obstacles in the line of sight), X ~ Rayleigh(sigma) fading in
+    dB drawn per link and step. The UAVs must learn trajectories that keep the users' sum rate high:
+    near the users and out of the obstacles' shadow. `Scenario.paper()` (the default) is the paper's
+    15 x 15 map with two users and one obstacle, one UAV starting and landing at (0, 0).
+
+    Agents are named "uav_0", "uav_1", ...; all act at every step, so the ParallelEnv is the
+    natural face (`parallel_env`); `env()` gives the AEC form.
+
+    ## Action Space
+
+    `Discrete(4)` per UAV: 0 up (+y), 1 right (+x), 2 down (-y), 3 left (-x) (the paper's order).
+    Actions are Python or NumPy integers; anything else raises ValueError.
+
+    * **Boundary hit**: a move off the grid or into an obstacle leaves the UAV where it is and costs
+      the boundary penalty.
+    * **Safety controller** (paper, Section V-B): if the cell a move leads to (staying put after a
+      boundary hit included) is farther from the landing cell than the moves that remain, the move
+      is replaced by the first move (in action order) along a shortest path home and the safety
+      penalty is charged (a boundary hit of the replaced move is then void). So every UAV is back
+      on its landing cell at t = T, whatever the policy.
+    * **Early landing**: a flight home and back has an even number of moves, so only after a
+      boundary hit changed the parity can a UAV sit on its landing cell with an odd number of moves
+      left and no time for an excursion; it then stays landed until T, with no penalty
+      (info "landed").
+    * `infos[agent]["action_mask"]` (int8[4]) marks the moves that neither hit a boundary nor
+      trigger the safety controller; `action_space(agent).sample(mask=...)` takes it directly.
+
+    ## Observation Space
+
+    `Box(0, 1, (D,), float32)` per UAV: (x / (W-1), y / (H-1), t / T), the UAV's cell and the time,
+    as in the paper, so D = 3. With `observe_others=True` the other UAVs' (x, y), normalised the
+    same way and in index order, follow: D = 3 + 2 (N - 1). `state()` (space `state_space`,
+    `Box(0, 1, (2 N + 1,), float32)`) is the global state: every UAV's (x, y) normalised, then t / T.
+
+    ## Rewards
+
+    After all UAVs moved, each user is associated:
+
+    * `association="max_snr"` (default): every user is served by the one UAV with the largest
+      large-scale gain (no fading) to it, ties to the lower index; the other UAVs' links to it
+      carry no rate;
+    * `association="all"`: every UAV serves every user on its own link (the rates add up).
+
+    The sum rate is the total over all served links. Each UAV's reward is, with
+    `reward_sharing="team"` (default), the sum rate, or with `reward_sharing="own"`, the rate of the
+    links it serves; minus its penalties of the step: the boundary penalty, the safety penalty,
+    and the collision penalty when two UAVs share a cell that is nobody's landing cell (both pay).
+    The penalties (1.0 each by default) and the fading (`Scenario.fading=False` rewards the
+    expected rate instead of a draw) are fields of the `Scenario`. A move's reward is earned at
+    the cell it arrives in.
+
+    ## Starting State
+
+    Every UAV on its landing cell, t = 0. The fading generator is seeded by `reset(seed=...)`
+    (stream 0 of the seed, or stream b with `options={"stream": b}`: then the env flies exactly as
+    member b of a batched `World` reset with the same seed). Without a seed the streams continue,
+    or, at the first reset, are seeded from the OS.
+
+    ## Episode End
+
+    The episode ends after T steps, when the safety controller has brought every UAV back to its
+    landing cell: all agents terminate together (terminations True, truncations False) and `agents`
+    becomes []. There is no truncation. Stepping after the end raises RuntimeError; call reset().
+
+    ## Info
+
+    Per agent: "rates" (float [K]: this UAV's rate to each user in the step, 0 where it does not
+    serve the user), "served_users" (int indices of the users it serves), "safety_activations",
+    "boundary_hits", "collisions" (counts so far in the episode), "safety", "boundary_hit",
+    "collision", "landed" (events of the step; "landed": held on the landing cell by early
+    landing), "action_mask" (int8 [4], for the next step), "t" (time after the step).
+
+    ## Arguments
+
+    ```python
+    uavbs_v0.parallel_env(n_uavs=None, scenario=None, association="max_snr",
+                          reward_sharing="team", observe_others=False, render_mode=None)
+    ```
+
+    * `n_uavs`: number of UAVs; replaces the scenario's (None: keep it). The first min(n, N) landing
+      cells are kept; further UAVs land on the free cells nearest (by flight distance, then x, then
+      y) to the first landing cell (`Scenario.with_n_uavs`).
+    * `scenario`: a `uavbs_marl.Scenario`, a path to a TOML file with a `[scenario]` table, or None
+      for `Scenario.paper()`.
+    * `association`: "max_snr" or "all" (see Rewards).
+    * `reward_sharing`: "team" or "own" (see Rewards).
+    * `observe_others`: append the other UAVs' positions to each observation.
+    * `render_mode`: None, "rgb_array" (`render()` returns an RGB uint8 array [h, w, 3] of the map as
+      in the paper's Fig. 2, with the trajectories so far) or "human" (a matplotlib window, redrawn
+      at every step).
+
+    Bad values raise `uavbs_marl.ConfigError` (a ValueError) naming the argument.
+    """
+
+    metadata = {"name": "uavbs_v0", "render_modes": list(RENDER_MODES), "render_fps": 10, "is_parallelizable": True}
+
+    def __init__(self, n_uavs=None, scenario=None, association="max_snr", reward_sharing="team",
+                 observe_others=False, render_mode=None):
+        self.scenario = resolve_scenario(scenario, n_uavs)
+        self.association = check_choice("association", association, ASSOCIATIONS)
+        self.reward_sharing = check_choice("reward_sharing", reward_sharing, REWARD_SHARING)
+        self.observe_others = check_bool("observe_others", observe_others)
+        self.render_mode = check_render_mode(render_mode)
+        self.world = World(self.scenario, 1, self.association, self.reward_sharing)
+        sc = self.scenario
+        n = sc.n_uavs
+        self.possible_agents = [f"uav_{i}" for i in range(n)]
+        self.agents = []
+        dim = 3 + 2 * (n - 1) if self.observe_others else 3
+        # one space object per agent, returned as is on every call (so seeding it sticks)
+        self.observation_spaces = {a: Box(0.0, 1.0, (dim,), np.float32) for a in self.possible_agents}
+        self.action_spaces = {a: Discrete(4) for a in self.possible_agents}
+        self.state_space = Box(0.0, 1.0, (2 * n + 1,), np.float32)
+        self._index = {a: i for i, a in enumerate(self.possible_agents)}
+        self._actions = np.zeros((1, n), dtype=np.int64)
+        self._info = EpisodeInfo(self.world)
+        self._false = dict.fromkeys(self.possible_agents, False)
+        self._true = dict.fromkeys(self.possible_agents, True)
+        self._cells = np.zeros((sc.flight_time + 1, n, 2), dtype=np.int64)  # trajectory, for render()
+        self._renderer = None
+        self._started = False
+
+    # ------------------------------------------------------------------ spaces
+    def observation_space(self, agent):
+        return self.observation_spaces[agent]
+
+    def action_space(self, agent):
+        return self.action_spaces[agent]
+
+    # ------------------------------------------------------------------ episode
+    def reset(self, seed=None, options=None):
+        """Start an episode; returns (observations, infos). `seed` seeds the fading (stream 0, or
+        `options["stream"]`). Unknown option keys are ignored with a warning."""
+        stream = 0
+        if options is not None:
+            if not isinstance(options, dict):
+                raise ConfigError("options", options, "must be a dict or None")
+            unknown = [k for k in options if k != "stream"]
+            if unknown:
+                warnings.warn(f"uavbs_v0.reset: unknown options {unknown} ignored (known: 'stream')", stacklevel=2)
+            if "stream" in options:
+                stream = check_int("options['stream']", options["stream"], 0, (1 << 62))
+                if seed is None:
+                    raise ConfigError("options['stream']", stream, "needs a seed: reset(seed=..., options=...)")
+        if seed is not None:
+            seed = check_int("seed", seed)
+            self.world.seed(seed, stream)
+        self.world.reset()
+        self.agents = self.possible_agents[:]
+        self._started = True
+        self._cells[0] = self.world.state.pos[0]
+        obs = self.world.observations(self.observe_others)[0]
+        infos = self._info.reset()
+        if self.render_mode == "human":
+            self.render()
+        return ({a: obs[i] for i, a in enumerate(self.agents)},
+                {a: infos[i] for i, a in enumerate(self.agents)})
+
+    def step(self, actions):
+        """Move every UAV; `actions` maps each live agent to a move 0..3.
+
+        Returns (observations, rewards, terminations, truncations, infos), dicts keyed by agent."""
+        if not self.agents:
+            raise RuntimeError("uavbs_v0: the episode has ended (t = T, all UAVs landed)" if self._started
+                               else "uavbs_v0: call reset() before step()")
+        possible = self.possible_agents
+        act = self._actions
+        if not isinstance(actions, dict) or len(actions) != len(possible):
+            self._refuse(actions)
+        try:
+            for i, agent in enumerate(possible):
+                a = actions[agent]
+                if type(a) is not int or not 0 <= a <= 3:
+                    a = as_action(agent, a)
+                act[0, i] = a
+        except KeyError:
+            self._refuse(actions)  # same size but another key: name what is wrong
+        world = self.world
+        out = world.step(act)
+        t = world.t
+        pos = world.state.pos[0]
+        self._cells[t] = pos
+        obs = world.observations(self.observe_others)[0]
+        rew = out.reward[0].tolist()
+        infos = self._info.step(out)
+        agents = self.agents
+        done = t >= self.scenario.flight_time
+        result = ({a: obs[i] for i, a in enumerate(agents)},
+                  {a: rew[i] for i, a in enumerate(agents)},
+                  dict(self._true if done else self._false),
+                  dict(self._false),
+                  {a: infos[i] for i, a in enumerate(agents)})
+        if done:
+            self.agents = []
+        if self.render_mode == "human":
+            self.render()
+        return result
+
+    def _refuse(self, actions):
+        if not isinstance(actions, dict):
+            raise ValueError(f"actions must be a dict agent -> move, got {type(actions).__name__}")
+        unknown = [a for a in actions if a not in self._index]
+        if unknown:
+            raise KeyError(f"unknown agent(s) {unknown} in actions; agents are {self.possible_agents}")
+        missing = [a for a in self.agents if a not in actions]
+        if missing:
+            raise KeyError(f"no action for live agent(s) {missing}: every UAV moves at every step")
+        raise KeyError(f"actions must hold exactly the agents {self.agents}, got {list(actions)}")
+
+    def state(self) -> np.ndarray:
+        """float32 [2 N + 1]: every UAV's (x / (W-1), y / (H-1)) in index order, then t / T."""
+        w = self.world
+        pos = (w.state.pos[0].astype(np.float32) / w._scale).ravel()
+        return np.concatenate([pos, np.array([w.t / self.scenario.flight_time], dtype=np.float32)])
+
+    # ------------------------------------------------------------------ rendering
+    def trajectory(self) -> np.ndarray:
+        """int [t + 1, N, 2]: the cells visited so far in this episode (entry 0: the landing cells)."""
+        return self._cells[: self.world.t + 1].copy()
+
+    def render(self):
+        """"rgb_array": an RGB uint8 array [h, w, 3] of the map with the trajectories so far;
+        "human": draws into a matplotlib window (returns None); no render_mode: warns, returns None."""
+        if self.render_mode is None:
+            warnings.warn("uavbs_v0.render() called without a render_mode; pass render_mode='rgb_array' "
+                          "or 'human' to the constructor", stacklevel=2)
+            return None
+        if self._renderer is None:
+            from .render import FrameRenderer
+
+            self._renderer = FrameRenderer(self.scenario, self.render_mode, fps=self.metadata["render_fps"])
+        t = self.world.t if self._started else 0
+        cells = self._cells[: t + 1] if self._started else self.scenario.landing[None]
+        return self._renderer.draw(cells, title=f"t = {t} / {self.scenario.flight_time}")
+
+    def close(self):
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
+
+
+def parallel_env(**kwargs) -> raw_env:
+    """The ParallelEnv (no wrappers: `raw_env` checks its inputs itself, and wrappers cost speed)."""
+    return raw_env(**kwargs)
+
+
+def env(**kwargs):
+    """The AEC form: `parallel_to_aec(raw_env(...))` with PettingZoo's usual wrappers."""
+    aec = parallel_to_aec(raw_env(**kwargs))
+    aec = wrappers.AssertOutOfBoundsWrapper(aec)
+    return wrappers.OrderEnforcingWrapper(aec)

@@ -1,0 +1,149 @@
+"""Tables and pictures from whatever run directories exist (a sweep's, or single runs).
+
+    python -m uavbs_marl.report runs/sweep [--out reports/multi_uav.md] [--figures reports/]
+
+Groups the runs by (config, learner, variant) and reports, over seeds, the mean and spread of the
+greedy policies' expected mean sum rate, the fraction of the reference (exact joint optimum for
+N <= 2, iterated best response beyond), the normalised score (learned - random) / (reference - random),
+wall time, safety activations, collisions and landing success. Also: for each config, how much the
+reference gains over the best single UAV, and one picture with all UAVs' greedy trajectories.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+
+from .config import load_config
+
+
+def collect(root: Path) -> list[dict]:
+    rows = []
+    for summary_path in sorted(Path(root).rglob("summary.json")):
+        run_dir = summary_path.parent
+        summary = json.loads(summary_path.read_text())
+        cfg = load_config(run_dir / "config.toml")
+        parts = run_dir.name.split("__")
+        variant = parts[2] if len(parts) == 4 else "-"
+        for learner, s in summary["learners"].items():
+            if not s.get("finished"):
+                continue
+            rows.append({
+                "run_dir": run_dir, "config": cfg.scenario.name, "n": cfg.scenario.n_uavs, "learner": learner,
+                "variant": variant, "modes": f"{cfg.env.association}/{cfg.env.reward_sharing}"
+                + ("/obs" if cfg.env.observe_others else "")
+                + ("/shared" if getattr(cfg, learner).share_parameters else ""),
+                "seed": cfg.train.seed, "summary": s, "reference": summary["reference"],
+            })
+    return rows
+
+
+def _ms(values, fmt="{:.3f}") -> str:
+    v = np.asarray(values, dtype=float)
+    if len(v) == 1:
+        return fmt.format(v[0])
+    return fmt.format(v.mean()) + " ± " + fmt.format(v.std(ddof=1))
+
+
+def table(rows: list[dict]) -> str:
+    groups = defaultdict(list)
+    for r in rows:
+        groups[(r["config"], r["n"], r["learner"], r["variant"], r["modes"])].append(r)
+    head = ("| config | N | learner | variant | modes | seeds | episodes | wall time [s] | mean sum rate | "
+            "fraction of reference | normalised score | safety act. | collisions | landed |")
+    lines = [head, "|" + "---|" * (head.count("|") - 1)]
+    for key in sorted(groups):
+        g = groups[key]
+        s = [r["summary"] for r in g]
+        lines.append("| " + " | ".join([
+            key[0], str(key[1]), key[2], key[3], key[4], str(len(g)), f"{s[0]['episodes']:,}",
+            _ms([x["wall_time_s"] for x in s], "{:.1f}"),
+            _ms([x["mean_sum_rate"] for x in s]),
+            _ms([x["fraction_of_optimum"] for x in s]),
+            _ms([x["normalised_score"] for x in s], "{:.2f}"),
+            _ms([x["safety_activations"] for x in s], "{:.1f}"),
+            _ms([x["collisions"] for x in s], "{:.1f}"),
+            f"{sum(x['landed'] for x in s)}/{len(s)}",
+        ]) + " |")
+    return "\n".join(lines)
+
+
+def references(rows: list[dict]) -> str:
+    """Per config: the reference, its method, the random policy and the best single UAV."""
+    from .agents.optimal import optimal_single
+
+    seen = {}
+    for r in rows:
+        seen.setdefault(r["config"], r)
+    lines = ["| config | N | reference | method | best single UAV | gain of N UAVs over one | random moves |",
+             "|---|---|---|---|---|---|---|"]
+    for name in sorted(seen):
+        r = seen[name]
+        sc = load_config(r["run_dir"] / "config.toml").scenario
+        single = max(optimal_single(sc, n).value for n in range(sc.n_uavs))
+        ref = r["reference"]
+        lines.append(f"| {name} | {r['n']} | {ref['optimal_mean_sum_rate']:.4f} | {ref.get('reference_method', '')} | "
+                     f"{single:.4f} | {100 * (ref['optimal_mean_sum_rate'] / single - 1):+.1f} % | "
+                     f"{ref['random_mean_sum_rate']:.4f} |")
+    return "\n".join(lines)
+
+
+def pictures(rows: list[dict], out_dir: Path) -> list[Path]:
+    """One picture per config: the reference and each learner's base-variant greedy flight (lowest seed)."""
+    from .envs.render import draw_map
+    from .plots import _pyplot
+
+    plt = _pyplot()
+    out_dir.mkdir(parents=True, exist_ok=True)
+    by_config = defaultdict(dict)
+    for r in sorted(rows, key=lambda r: r["seed"]):
+        if r["variant"] in ("base", "-"):
+            by_config[r["config"]].setdefault(r["learner"], r)
+    paths = []
+    for name, learners in sorted(by_config.items()):
+        first = next(iter(learners.values()))
+        sc = load_config(first["run_dir"] / "config.toml").scenario
+        panels = [("reference", first["reference"]["optimal_trajectory"], first["reference"]["optimal_mean_sum_rate"])]
+        panels += [(k, r["summary"]["trajectory"], r["summary"]["mean_sum_rate"]) for k, r in sorted(learners.items())]
+        fig, axes = plt.subplots(1, len(panels), figsize=(5 * len(panels), 5.2), squeeze=False)
+        for ax, (label, traj, value) in zip(axes[0], panels):
+            cells = np.stack([np.asarray(traj[f"uav_{n}"]) for n in range(sc.n_uavs)], axis=1)
+            draw_map(ax, sc, trajectories=cells)
+            ax.set_title(f"{label}: {value:.3f} bit/s/Hz", fontsize=10)
+        fig.suptitle(f"{name}: greedy flights of all UAVs")
+        fig.tight_layout()
+        path = out_dir / f"{name}_trajectories.png"
+        fig.savefig(path, dpi=90)
+        plt.close(fig)
+        paths.append(path)
+    return paths
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(prog="python -m uavbs_marl.report", description=__doc__.split("\n\n")[0])
+    p.add_argument("roots", nargs="+", type=Path, help="directories searched for run directories")
+    p.add_argument("--out", type=Path, help="write the tables (markdown) to this file")
+    p.add_argument("--figures", type=Path, help="write one trajectory picture per config into this folder")
+    args = p.parse_args(argv)
+    rows = [r for root in args.roots for r in collect(root)]
+    if not rows:
+        print(f"error: no finished runs under {', '.join(map(str, args.roots))}", file=sys.stderr)
+        return 2
+    text = "## References\n\n" + references(rows) + "\n\n## Results (mean ± standard deviation over seeds)\n\n" + table(rows) + "\n"
+    print(text)
+    if args.out:
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        args.out.write_text(f"<!-- generated by: python -m uavbs_marl.report {' '.join(map(str, args.roots))} -->\n" + text)
+    if args.figures:
+        for path in pictures(rows, args.figures):
+            print(f"figure: {path}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

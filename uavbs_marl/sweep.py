@@ -1,0 +1,151 @@
+"""Run many experiments at once: configs x learners x modes x seeds, each in its own run directory.
+
+    python -m uavbs_marl.sweep --workers 2                 # the default sweep (under an hour here)
+    python -m uavbs_marl.sweep --quick                     # a few minutes, for CI
+    python -m uavbs_marl.report runs/sweep                 # the table and pictures from what exists
+
+Every run is one `python -m uavbs_marl.train` process with a resolved config written first, so any
+run can be rerun alone. The sweep is resumable: a finished run (summary.json with every learner
+finished) is skipped, an interrupted one is continued with --resume. One line per run reports progress.
+
+The variants: a base setting (association max_snr, team reward, own observation, one network or
+table per UAV), and one change at a time from it: association all, own reward, the other UAVs'
+positions in the observation (DQN only: a table over joint positions is out of reach), and
+parameter sharing. Every variant on every config, for each learner and seed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import time
+from concurrent.futures import ThreadPoolExecutor, as_completed
+from dataclasses import dataclass
+from pathlib import Path
+
+from .config import load_config
+
+CONFIGS = ("paper_n2", "paper_n3", "city30_n3", "clusters_n2")
+VARIANTS = {
+    "base": {},
+    "assoc_all": {"env": {"association": "all"}},
+    "reward_own": {"env": {"reward_sharing": "own"}},
+    "observe_others": {"env": {"observe_others": True}},
+    "shared": {"tabular": {"share_parameters": True}, "dqn": {"share_parameters": True}},
+}
+# Episodes of each learner in the default and the quick sweep (the paper's counts are 800,000 / 27,000:
+# the default keeps the tabular count and trims the DQN's so that the sweep fits in an hour here).
+EPISODES = {"default": {"tabular": 800_000, "dqn": 6_000}, "quick": {"tabular": 20_000, "dqn": 512}}
+
+
+@dataclass
+class Run:
+    config: str
+    learner: str
+    variant: str
+    seed: int
+    episodes: int
+
+    @property
+    def name(self) -> str:
+        return f"{self.config}__{self.learner}__{self.variant}__s{self.seed}"
+
+
+def plan(configs, seeds: int, mode: str, learners=("tabular", "dqn")) -> list[Run]:
+    runs = []
+    for c in configs:
+        for learner in learners:
+            for variant in VARIANTS:
+                if variant == "observe_others" and learner == "tabular":
+                    continue
+                for s in range(seeds):
+                    runs.append(Run(c, learner, variant, s, EPISODES[mode][learner]))
+    return runs
+
+
+def write_config(run: Run, config_dir: Path, run_dir: Path) -> Path:
+    cfg = load_config(config_dir / f"{run.config}.toml")
+    data = cfg.to_dict()
+    for section, values in VARIANTS[run.variant].items():
+        data[section].update(values)
+    data["train"].update({"agent": run.learner, "seed": run.seed})
+    data[run.learner]["episodes"] = run.episodes
+    from .config import config_from_dict
+
+    run_dir.mkdir(parents=True, exist_ok=True)
+    path = run_dir / "sweep_config.toml"
+    config_from_dict(data).save(path)
+    return path
+
+
+def status(run_dir: Path) -> str:
+    s = run_dir / "summary.json"
+    if s.exists():
+        learners = json.loads(s.read_text()).get("learners", {})
+        if learners and all(v.get("finished") for v in learners.values()):
+            return "done"
+    return "partial" if (run_dir / "config.toml").exists() else "new"
+
+
+def execute(run: Run, out: Path, config_dir: Path) -> tuple[Run, str, float]:
+    run_dir = out / run.name
+    state = status(run_dir)
+    if state == "done":
+        return run, "skipped (done)", 0.0
+    cmd = [sys.executable, "-m", "uavbs_marl.train", "--quiet"]
+    if state == "partial":
+        cmd += ["--resume", str(run_dir)]
+    else:
+        cfg = write_config(run, config_dir, run_dir)
+        cmd += ["--config", str(cfg), "--out", str(run_dir), "--force"]
+    env = dict(os.environ, OMP_NUM_THREADS="1", MKL_NUM_THREADS="1")  # one core per worker
+    t0 = time.perf_counter()
+    with (run_dir / "train.log").open("a") as log:
+        proc = subprocess.run(cmd, stdout=log, stderr=subprocess.STDOUT, env=env)
+    dt = time.perf_counter() - t0
+    if proc.returncode != 0:
+        return run, f"FAILED (exit {proc.returncode}, see {run_dir / 'train.log'})", dt
+    s = json.loads((run_dir / "summary.json").read_text())["learners"][run.learner]
+    frac = s.get("fraction_of_optimum")
+    return run, f"{s['mean_sum_rate']:.4f} bit/s/Hz" + (f" = {100 * frac:.1f} % of reference" if frac else ""), dt
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(prog="python -m uavbs_marl.sweep", description=__doc__.split("\n\n")[0])
+    p.add_argument("--workers", type=int, default=2, help="runs at once (default 2: this machine's cores)")
+    p.add_argument("--seeds", type=int, default=3, help="seeds per setting (default 3)")
+    p.add_argument("--quick", action="store_true", help="few episodes and one config: minutes, for CI")
+    p.add_argument("--configs", nargs="+", help=f"config names in configs/ (default: {' '.join(CONFIGS)})")
+    p.add_argument("--learners", nargs="+", choices=("tabular", "dqn"), default=("tabular", "dqn"))
+    p.add_argument("--config-dir", type=Path, default=Path(__file__).resolve().parent.parent / "configs")
+    p.add_argument("--out", type=Path, default=Path("runs/sweep"))
+    args = p.parse_args(argv)
+    if args.workers < 1 or args.seeds < 1:
+        print("error: --workers and --seeds must be >= 1", file=sys.stderr)
+        return 2
+    mode = "quick" if args.quick else "default"
+    configs = args.configs or (("paper_n2",) if args.quick else CONFIGS)
+    for c in configs:
+        if not (args.config_dir / f"{c}.toml").exists():
+            print(f"error: --configs: no {c}.toml in {args.config_dir}", file=sys.stderr)
+            return 2
+    runs = plan(configs, 1 if args.quick and args.seeds == 3 else args.seeds, mode, tuple(args.learners))
+    args.out.mkdir(parents=True, exist_ok=True)
+    print(f"{len(runs)} runs, {args.workers} at a time, into {args.out}", flush=True)
+    failed = 0
+    t0 = time.perf_counter()
+    with ThreadPoolExecutor(args.workers) as pool:
+        futures = [pool.submit(execute, r, args.out, args.config_dir) for r in runs]
+        for i, fut in enumerate(as_completed(futures), 1):
+            run, msg, dt = fut.result()
+            failed += msg.startswith("FAILED")
+            print(f"[{i:3d}/{len(runs)}] {run.name:48s} {dt:7.1f} s  {msg}", flush=True)
+    print(f"sweep finished in {time.perf_counter() - t0:.0f} s; {failed} failed", flush=True)
+    return 1 if failed else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
