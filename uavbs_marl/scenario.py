@@ -104,7 +104,7 @@ class Scenario:
     height: int = param(15, int_in(2, 4096), "grid cells along y")
     cell_size: float = param(1.0, float_in(0.0, lo_open=True), "length of a cell side in metres")
     altitude: float = param(20.0, float_in(0.0, lo_open=True), "flight altitude H in metres (paper: 20)")
-    flight_time: int = param(50, Rule(_check_flight_time, _FLIGHT_TIME_RULE), "T, moves per episode (paper: 50)")
+    flight_time: int = param(50, Rule(_check_flight_time, "even integer in [2, 1000000]"), "T, moves per episode (paper: 50)")
     users: np.ndarray = param(np.array([[5.0, 12.0], [12.0, 8.0]]), Rule(_check_users, "list of [x, y], at least one; on the map"),
                               "ground positions of the K users, grid units")
     obstacles: np.ndarray = param(np.array([[9.0, 3.0, 11.0, 7.0, 20.0]]),

@@ -156,11 +156,11 @@ def float_in(lo=None, hi=None, lo_open=False, hi_open=False) -> Rule:
 
 
 def one_of(*choices) -> Rule:
-    return Rule(lambda name, v: check_choice(name, v, choices), " | ".join(f'"{c}"' for c in choices))
+    return Rule(lambda name, v: check_choice(name, v, choices), "one of " + ", ".join(f'"{c}"' for c in choices))
 
 
 def boolean() -> Rule:
-    return Rule(check_bool, "true | false")
+    return Rule(check_bool, "true or false")
 
 
 def text() -> Rule:

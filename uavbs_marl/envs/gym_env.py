@@ -14,10 +14,9 @@ import numpy as np
 from gymnasium.spaces import Box, Discrete
 
 from ..validation import ConfigError, check_int
+from . import GYM_ENV_ID as ENV_ID
 from .uavbs_v0 import RENDER_MODES, EpisodeInfo, as_action, check_render_mode, resolve_scenario
 from .world import World
-
-ENV_ID = "uavbs_marl/UAVBS-v0"
 
 
 class UAVBSEnv(gym.Env):
@@ -36,8 +35,8 @@ class UAVBSEnv(gym.Env):
     `Discrete(4)`: 0 up (+y), 1 right (+x), 2 down (-y), 3 left (-x). A move off the grid or into
     an obstacle leaves the UAV in place (a boundary hit, penalised). The safety controller replaces
     a move after which the UAV could not reach home in time by the first move along a shortest path
-    home (penalised); after a boundary hit changed the parity of the way home, the UAV may land
-    early and stay landed, unpenalised. `info["action_mask"]` (int8[4]) marks the moves that do
+    home (penalised); after a boundary hit changed the parity of the way home, the UAV may be home
+    one move early and then stays landed for the last step, unpenalised (info "landed"). `info["action_mask"]` (int8[4]) marks the moves that do
     neither; `env.action_space.sample(mask=info["action_mask"])` takes it.
 
     ## Observation Space

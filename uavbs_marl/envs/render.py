@@ -37,7 +37,7 @@ def shadow_gray(count: np.ndarray, n_users: int) -> np.ndarray:
     return np.where(count > 0, SHADOW_ONE + (SHADOW_ALL - SHADOW_ONE) * frac, 1.0)
 
 
-def _as_trajectories(trajectories, n_hint: int | None) -> list[np.ndarray]:
+def _as_trajectories(trajectories) -> list[np.ndarray]:
     """Normalise the accepted trajectory forms to a list of int arrays [L_n, 2]."""
     if trajectories is None:
         return []
@@ -113,7 +113,7 @@ def draw_map(
     from matplotlib.patches import Patch, Rectangle
 
     W, H = scenario.width, scenario.height
-    trajs = _as_trajectories(trajectories, scenario.n_uavs)
+    trajs = _as_trajectories(trajectories)
     n_lines = max(len(trajs), scenario.n_uavs if show_landing else 0)
     colors = list(colors) if colors is not None else uav_colors(n_lines)
     if len(colors) < n_lines:

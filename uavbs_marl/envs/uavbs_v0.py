@@ -104,22 +104,15 @@ class EpisodeInfo:
         masks = world.action_masks()[0].astype(np.int8)  # int8, as Discrete.sample(mask=...) wants
         t = world.t
         c_s, c_b, c_c = self.counts
-        if self.all_mode:
-            served = None
-        else:
-            served = out.served[0]
-            single = self.n == 1
+        # 'all': every UAV serves every user; max_snr with one UAV: it serves them all too
+        serves_all = self.all_mode or self.n == 1
+        served = out.served[0]
         infos = []
         for n in range(self.n):
             c_s[n] += safety[n]
             c_b[n] += bump[n]
             c_c[n] += collide[n]
-            if served is None:
-                users = self._all_users.copy()
-            elif single:
-                users = self._all_users.copy()
-            else:
-                users = np.flatnonzero(served == n)
+            users = self._all_users.copy() if serves_all else np.flatnonzero(served == n)
             infos.append({
                 "rates": rates[n], "served_users": users,
                 "safety_activations": c_s[n], "boundary_hits": c_b[n], "collisions": c_c[n],
@@ -159,8 +152,8 @@ class raw_env(ParallelEnv):
       penalty is charged (a boundary hit of the replaced move is then void). So every UAV is back
       on its landing cell at t = T, whatever the policy.
     * **Early landing**: a flight home and back has an even number of moves, so only after a
-      boundary hit changed the parity can a UAV sit on its landing cell with an odd number of moves
-      left and no time for an excursion; it then stays landed until T, with no penalty
+      boundary hit changed the parity can a UAV be back on its landing cell one move early, with
+      no time for an excursion; it then stays landed for the last step, with no penalty
       (info "landed").
     * `infos[agent]["action_mask"]` (int8[4]) marks the moves that neither hit a boundary nor
       trigger the safety controller; `action_space(agent).sample(mask=...)` takes it directly.

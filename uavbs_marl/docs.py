@@ -1,0 +1,178 @@
+"""Regenerate the README's generated sections from the code and from run directories.
+
+    python -m uavbs_marl.docs                       # config reference and CLI help (from the code)
+    python -m uavbs_marl.docs --paper runs/paper_n1 --sweep runs/sweep --bench benchmarks/results.json
+    python -m uavbs_marl.docs --check               # fail if the code-derived sections are stale
+
+A section lies between ``<!-- generated:NAME -->`` and ``<!-- /generated:NAME -->``; everything
+between the markers is replaced, everything else in the README is left as written. Sections from
+run directories or benchmark results are only rewritten when their source is given, and figures of
+the paper run are copied into docs/ so the README can show them.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import dataclasses
+import io
+import json
+import os
+import re
+import shutil
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+README = ROOT / "README.md"
+
+
+def _default_text(v) -> str:
+    if v is None:
+        return "unset"
+    if hasattr(v, "tolist"):
+        v = v.tolist()
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, str):
+        return f'"{v}"'
+    return str(v).replace("[[", "[[").replace("], [", "], [")
+
+
+def config_reference() -> str:
+    from .agents.dqn import DQNConfig
+    from .agents.tabular import TabularConfig
+    from .config import EnvConfig, TrainConfig
+    from .scenario import Scenario
+
+    out = []
+    for section, cls in (("scenario", Scenario), ("env", EnvConfig), ("train", TrainConfig),
+                         ("tabular", TabularConfig), ("dqn", DQNConfig)):
+        out.append(f"**[{section}]**\n")
+        out.append("| key | default | allowed | meaning |\n|---|---|---|---|")
+        defaults = cls() if cls is not Scenario else Scenario.paper()
+        for f in dataclasses.fields(cls):
+            rule = f.metadata.get("check")
+            allowed = getattr(rule, "allowed", "")
+            default = _default_text(getattr(defaults, f.name))
+            out.append(f"| `{f.name}` | `{default}` | {allowed} | {f.metadata.get('doc', '')} |")
+        out.append("")
+    return "\n".join(out).rstrip() + "\n"
+
+
+def cli_reference() -> str:
+    from . import evaluate, plots, report, sweep, train
+
+    os.environ["COLUMNS"] = "100"  # argparse wraps to the terminal: fix the width so the text is stable
+    out = []
+    for name, mod in (("train", train), ("evaluate", evaluate), ("sweep", sweep), ("report", report), ("plots", plots)):
+        buf = io.StringIO()
+        with contextlib.redirect_stdout(buf), contextlib.suppress(SystemExit):
+            if name == "train":
+                mod.parse_args(["--help"])
+            else:
+                mod.main(["--help"])
+        text = re.sub(r"\n\n+", "\n\n", buf.getvalue().strip())
+        out.append(f"```text\n$ python -m uavbs_marl.{name} --help\n{text}\n```")
+    return "\n\n".join(out) + "\n"
+
+
+def paper_map() -> Path:
+    """docs/paper_map.png: the paper scenario as env.render() draws it."""
+    from .envs import uavbs_v0
+    from .plots import _pyplot
+
+    plt = _pyplot()
+    env = uavbs_v0.parallel_env(render_mode="rgb_array")
+    env.reset(seed=0)
+    frame = env.render()
+    env.close()
+    path = ROOT / "docs" / "paper_map.png"
+    path.parent.mkdir(exist_ok=True)
+    plt.imsave(path, frame)
+    return path
+
+
+def reproduction(paper_run: Path) -> str:
+    summary = json.loads((paper_run / "summary.json").read_text())
+    ref = summary["reference"]
+    lines = [f"Run directory `{paper_run}`; exact optimum {ref['optimal_mean_sum_rate']:.4f} bit/s/Hz, "
+             f"random moves {ref['random_mean_sum_rate']:.4f}.\n",
+             "| learner | episodes | wall time [s] | expected mean sum rate | fraction of optimum | "
+             "safety activations | landed |", "|---|---|---|---|---|---|---|"]
+    for kind, s in summary["learners"].items():
+        lines.append(f"| {kind} | {s['episodes']:,} | {s['wall_time_s']:.1f} | {s['mean_sum_rate']:.4f} | "
+                     f"{100 * s['fraction_of_optimum']:.2f} % | {s['safety_activations']} | {s['landed']} |")
+    ev = paper_run / "evaluation.json"
+    if ev.exists():
+        e = json.loads(ev.read_text())
+        n = next(iter(e["policies"].values()))["episodes"]
+        lines += ["", f"Monte Carlo with fading (`python -m uavbs_marl.evaluate {paper_run} --episodes {n}`):", "",
+                  "| policy | mean | std | p5 | p95 | safety / episode | landing success |", "|---|---|---|---|---|---|---|"]
+        for name, r in e["policies"].items():
+            lines.append(f"| {name} | {r['mean_sum_rate']:.4f} | {r['std']:.3f} | {r['p5']:.3f} | {r['p95']:.3f} | "
+                         f"{r['safety_activations_per_episode']:.2f} | {100 * r['landing_success']:.1f} % |")
+    docs = ROOT / "docs"
+    docs.mkdir(exist_ok=True)
+    for fig in ("fig2_trajectory.png", "fig3_learning_curves.png"):
+        if (paper_run / fig).exists():
+            shutil.copy(paper_run / fig, docs / fig)
+    return "\n".join(lines) + "\n"
+
+
+def multi_uav(sweep_dir: Path) -> str:
+    from . import report
+
+    rows = report.collect(sweep_dir)
+    report.pictures(rows, ROOT / "docs" / "multi_uav")
+    pics = sorted((ROOT / "docs" / "multi_uav").glob("*_trajectories.png"))
+    text = (f"From `{sweep_dir}` (`python -m uavbs_marl.report {sweep_dir}`).\n\n" + report.references(rows)
+            + "\n\n" + report.table(rows) + "\n")
+    text += "\n" + "\n".join(f"![{p.stem}](docs/multi_uav/{p.name})" for p in pics) + "\n"
+    return text
+
+
+def benchmarks(results: Path) -> str:
+    from benchmarks.run import table  # noqa: PLC0415 (the benchmarks package lives beside the package)
+
+    return table(json.loads(results.read_text()))
+
+
+def replace_section(text: str, name: str, body: str) -> str:
+    start, end = f"<!-- generated:{name} -->", f"<!-- /generated:{name} -->"
+    pattern = re.compile(re.escape(start) + r".*?" + re.escape(end), re.S)
+    if not pattern.search(text):
+        raise SystemExit(f"README has no section {start} ... {end}")
+    return pattern.sub(lambda _: f"{start}\n{body}{end}", text)
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(prog="python -m uavbs_marl.docs", description=__doc__.split("\n\n")[0])
+    p.add_argument("--paper", type=Path, help="run directory of the paper reproduction")
+    p.add_argument("--sweep", type=Path, help="folder of the multi-UAV sweep's run directories")
+    p.add_argument("--bench", type=Path, help="benchmarks/results.json")
+    p.add_argument("--readme", type=Path, default=README)
+    p.add_argument("--check", action="store_true", help="only check that the code-derived sections are current")
+    args = p.parse_args(argv)
+    text = args.readme.read_text()
+    new = replace_section(text, "config-reference", config_reference())
+    new = replace_section(new, "cli-reference", cli_reference())
+    if args.check:
+        if new != text:
+            print("README.md is stale: run python -m uavbs_marl.docs", file=sys.stderr)
+            return 1
+        return 0
+    paper_map()
+    if args.paper:
+        new = replace_section(new, "reproduction", reproduction(args.paper))
+    if args.sweep:
+        new = replace_section(new, "multi-uav", multi_uav(args.sweep))
+    if args.bench:
+        new = replace_section(new, "benchmarks", benchmarks(args.bench))
+    args.readme.write_text(new)
+    print(f"written: {args.readme}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
