@@ -143,12 +143,16 @@ def main(argv=None):
 
     for n in (1, 2, 4, 8):
         show(f"parallel_env_n{n}_steps_per_s", bench_parallel(n, 20 if q else 100, reps), "steps/s")
-    for n in (1, 2):
+    for n in (1, 2, 4, 8):
         show(f"aec_n{n}_agent_steps_per_s", bench_aec(n, 10 if q else 50, reps), "agent-steps/s")
     for b in (1, 64, 1024, 8192):
         show(f"batched_b{b}_uav_steps_per_s", bench_batched(b, 1, 20_000 if q else 200_000, reps), "UAV-steps/s")
     show("batched_b1024_n4_uav_steps_per_s", bench_batched(1024, 4, 20_000 if q else 200_000, reps), "UAV-steps/s")
     show("shadow_map_30x30_ms", bench_shadow(5 if q else 20), "ms")
+    # The batched fast path against the PettingZoo path, both measured in this run (UAV-steps/s, N = 1).
+    res["ratio_batched_b1024_to_parallel_env_n1"] = (res["batched_b1024_uav_steps_per_s"]["median"]
+                                                     / res["parallel_env_n1_steps_per_s"]["median"])
+    print(f"batched (B = 1024) / ParallelEnv (N = 1): {res['ratio_batched_b1024_to_parallel_env_n1']:,.0f} x")
 
     checks = {
         "parallel_env_n1_steps_per_s": res["parallel_env_n1_steps_per_s"]["median"] >= TARGETS["parallel_env_n1_steps_per_s"],

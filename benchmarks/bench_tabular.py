@@ -17,6 +17,7 @@ import argparse
 import json
 import os
 import platform
+import resource
 import statistics
 import time
 from pathlib import Path
@@ -129,6 +130,8 @@ def main(argv=None) -> dict:
         "fig3_table_curve": {str(k): v for k, v in FIG3_TABLE.items()},
         "runs": runs,
         "machine": {"platform": platform.platform(), "processor": platform.processor(), "cpus": os.cpu_count()},
+        # peak resident memory of this process (Linux reports KiB): the tables, the world, numba
+        "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
     }
     print(f"median {result['median_wall_s']:.2f} s for {episodes:,} episodes; fraction of optimum: median "
           f"{result['median_fraction_of_optimum']:.4f}, min {result['min_fraction_of_optimum']:.4f}")

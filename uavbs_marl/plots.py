@@ -67,9 +67,9 @@ def fig2_trajectory(run_dir: Path, scenario: Scenario, summary: dict) -> Path:
     if ref.get("optimal_trajectory"):
         panels.append(("optimum", ref["optimal_trajectory"]))
     fig, axes = plt.subplots(1, len(panels), figsize=(5.2 * len(panels), 5.4), squeeze=False)
-    for ax, (kind, traj) in zip(axes[0], panels):
+    for i, (ax, (kind, traj)) in enumerate(zip(axes[0], panels)):
         cells = np.stack([np.asarray(traj[f"uav_{n}"]) for n in range(scenario.n_uavs)], axis=1)  # [T+1, N, 2]
-        draw_map(ax, scenario, trajectories=cells)
+        draw_map(ax, scenario, trajectories=cells, legend=i == len(panels) - 1)
         if kind == "optimum":
             value = ref["optimal_mean_sum_rate"]
             title = f"{LABELS[kind]}: {value:.3f} bit/s/Hz"

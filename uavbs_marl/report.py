@@ -111,9 +111,9 @@ def pictures(rows: list[dict], out_dir: Path) -> list[Path]:
         panels = [("reference", first["reference"]["optimal_trajectory"], first["reference"]["optimal_mean_sum_rate"])]
         panels += [(k, r["summary"]["trajectory"], r["summary"]["mean_sum_rate"]) for k, r in sorted(learners.items())]
         fig, axes = plt.subplots(1, len(panels), figsize=(5 * len(panels), 5.2), squeeze=False)
-        for ax, (label, traj, value) in zip(axes[0], panels):
+        for i, (ax, (label, traj, value)) in enumerate(zip(axes[0], panels)):
             cells = np.stack([np.asarray(traj[f"uav_{n}"]) for n in range(sc.n_uavs)], axis=1)
-            draw_map(ax, sc, trajectories=cells)
+            draw_map(ax, sc, trajectories=cells, legend=i == len(panels) - 1)
             ax.set_title(f"{label}: {value:.3f} bit/s/Hz", fontsize=10)
         fig.suptitle(f"{name}: greedy flights of all UAVs")
         fig.tight_layout()

@@ -234,13 +234,16 @@ class Scenario:
         n_users = check_int("n_users", n_users, 1, 4096)
         n_obstacles = check_int("n_obstacles", n_obstacles, 0, 4096)
         seed = check_int("seed", seed)
+        max_obstacle_side = check_int("max_obstacle_side", max_obstacle_side, 1, 4096)
+        # An obstacle is narrower than the map, so that a way around it can exist.
+        side_x, side_y = min(max_obstacle_side, width - 1), min(max_obstacle_side, height - 1)
         rng = np.random.default_rng(seed)
         altitude = float(radio.pop("altitude", 20.0))
         for _attempt in range(1000):
             obstacles = []
             for _ in range(n_obstacles):
-                w = int(rng.integers(1, max_obstacle_side + 1))
-                h = int(rng.integers(1, max_obstacle_side + 1))
+                w = int(rng.integers(1, side_x + 1))
+                h = int(rng.integers(1, side_y + 1))
                 x0 = int(rng.integers(0, width - w + 1))
                 y0 = int(rng.integers(0, height - h + 1))
                 obstacles.append([x0, y0, x0 + w, y0 + h, altitude])

@@ -52,32 +52,42 @@ class DQNConfig:
     n_envs: int = param(
         20, int_in(1, 65536),
         "episodes collected in parallel on the batched world; train(n) runs n rounded up to a multiple of "
-        "this. 20 divides 27,000; larger batches cost fewer forward passes per transition but give "
-        "fewer gradient steps per episode (tuned, see benchmarks/bench_dqn.py)")
+        "this. 20 divides 27,000 and gives 67,500 batched steps (= gradient steps) in 27,000 episodes: "
+        "about 90 s on one core, 99.2-99.6 % of the optimum (seeds 0-2). 40 halves the time (50 s) and "
+        "also ends at 99.6 %, but dipped to 95.5 % of the optimum mid-run (fewer updates per episode)")
     replay_size: int = param(
         50_000, int_in(1, 10**8),
-        "replay memory in transitions (batched steps x n_envs); 50,000 = the last 1,000 episodes: old "
-        "enough to decorrelate, recent enough to follow the improving policy")
-    batch_size: int = param(128, int_in(1, 65536), "transitions per gradient step (per network)")
+        "replay memory in transitions (one per environment and step); 50,000 = the last 1,000 episodes: "
+        "old enough to decorrelate the minibatches, recent enough to follow the improving policy")
+    batch_size: int = param(
+        128, int_in(1, 65536),
+        "transitions per gradient step (per network); the cost of a step is nearly proportional to it "
+        "at this size (the 100 x 100 matrix products dominate)")
     learning_starts: int = param(
         1_000, int_in(0, 10**8),
-        "transitions in memory before the first gradient step (at least one minibatch is needed)")
-    train_every: int = param(1, int_in(1, 10**6), "batched env steps between gradient updates")
-    gradient_steps: int = param(1, int_in(1, 10**6), "gradient steps at each update")
-    target_every: int = param(500, int_in(1, 10**8), "gradient steps between copies into the target network")
+        "transitions in memory before the first gradient step (50 batched steps of 20 envs: the first "
+        "rollout fills it with random flights so the first minibatches are not all from t = 0)")
+    train_every: int = param(1, int_in(1, 10**6), "batched env steps between gradient updates (1: one update per batched step)")
+    gradient_steps: int = param(1, int_in(1, 10**6), "gradient steps at each update (with n_envs = 20: one step per 20 new transitions)")
+    target_every: int = param(
+        500, int_in(1, 10**8),
+        "gradient steps between copies into the target network (Mnih et al. 2015's hard update); 500 "
+        "steps = 200 episodes at n_envs = 20, 135 copies in 27,000 episodes")
     double_dqn: bool = param(
         False, boolean(),
         "Double DQN target (van Hasselt et al., 2016): the online network picks the next action, the "
-        "target network values it")
+        "target network values it. Off: plain DQN already reaches > 99 % of the optimum here")
     loss: str = param(
         "huber", one_of("huber", "mse"),
-        "TD loss: huber (smooth L1 with delta 1, Mnih et al.'s error clipping) or mse")
+        "TD loss: huber (smooth L1 with delta 1, Mnih et al.'s error clipping: a large TD error early in "
+        "training, when Q-values of ~55 are far off, cannot blow up a step) or mse")
     share_parameters: bool = param(False, boolean(), "one network for all UAVs (else one per UAV, each learning from its own reward)")
     torch_threads: int = param(
         1, int_in(0, 1024),
-        "torch.set_num_threads at construction (0: leave as is). The networks are tiny: one thread is "
-        "fastest (the work per op is smaller than the cost of waking a second thread), and the thread "
-        "count must be fixed for bit-identical runs")
+        "torch.set_num_threads at construction (process-wide; 0: leave as is). Measured on 2 cores, "
+        "27,000 episodes: 1 thread 85-94 s; 2 threads 77 s on an idle machine but 356 s while another "
+        "process held the second core (every small op waits for both threads). The thread count must "
+        "stay fixed for bit-identical runs")
 
 
 # --------------------------------------------------------------------------------------------------
@@ -273,8 +283,8 @@ class DQNLearner:
     def _store(self, obs, act, rew, next_obs, done: bool) -> None:
         B = obs.shape[0]
         cap = self.cfg.replay_size
-        idx = (self.mem_ptr + torch.arange(B)) % cap
         dev = self.device
+        idx = (self.mem_ptr + torch.arange(B, device=dev)) % cap
         self.mem_obs[idx] = torch.from_numpy(obs).to(dev)
         self.mem_next[idx] = torch.from_numpy(next_obs).to(dev)
         self.mem_act[idx] = torch.from_numpy(act).to(dev)

@@ -1,0 +1,145 @@
+"""All benchmarks in one command; results in benchmarks/results.json, the scaling plot in docs/.
+
+    python -m benchmarks.run            # full mode, for the README (about 15 minutes here)
+    python -m benchmarks.run --quick    # seconds to a minute: keeps the benchmarks working (CI)
+
+Runs, in order: the environment (ParallelEnv, AEC, batched core, shadow map), the scaling of the
+world with grid, users, obstacles and UAVs, the tabular learner's 800,000 paper episodes, and the
+DQN's 27,000 (wall time, time to 97 % of the optimum, peak memory). Each number is a median of
+repeats with its spread, and the file records the machine it was measured on.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import time
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+
+
+def machine() -> dict:
+    import numba
+    import numpy
+    import torch
+
+    cpu = platform.processor()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return {"cpu": cpu, "cores": os.cpu_count(), "platform": platform.platform(), "python": platform.python_version(),
+            "numpy": numpy.__version__, "numba": numba.__version__, "torch": torch.__version__,
+            "date": time.strftime("%Y-%m-%d %H:%M")}
+
+
+def run(quick: bool, out_dir: Path, only: list[str] | None = None) -> dict:
+    from . import bench_dqn, bench_env, bench_scaling, bench_tabular
+
+    out_dir.mkdir(parents=True, exist_ok=True)
+    flag = ["--quick"] if quick else []
+    parts = {
+        "env": (bench_env, out_dir / "results_env.json", []),
+        "scaling": (bench_scaling, out_dir / "results_scaling.json",
+                    [] if quick else ["--plot", str(HERE.parent / "docs" / "scaling.png")]),
+        "tabular": (bench_tabular, out_dir / "results_tabular.json", []),
+        "dqn": (bench_dqn, out_dir / "results_dqn.json", []),
+    }
+    result = {"quick": quick, "machine": machine()}
+    for name, (mod, path, extra) in parts.items():
+        if only and name not in only:
+            if path.exists():
+                result[name] = json.loads(path.read_text())
+            continue
+        print(f"== {name}", flush=True)
+        if "--plot" in extra:
+            Path(extra[1]).parent.mkdir(exist_ok=True)
+        mod.main(flag + ["--out", str(path)] + extra)
+        result[name] = json.loads(path.read_text())
+    return result
+
+
+def _m(d: dict, key: str, scale: float = 1.0, fmt: str = "{:,.0f}") -> str:
+    r = d[key]
+    return f"{fmt.format(r['median'] * scale)} ({fmt.format(r['min'] * scale)} - {fmt.format(r['max'] * scale)})"
+
+
+def table(res: dict) -> str:
+    """The README's speed tables, from a results.json."""
+    m = res["machine"]
+    lines = [f"Measured on {m['cpu']} ({m['cores']} cores), {m['date']}, "
+             f"{'quick' if res['quick'] else 'full'} mode; median (min - max) of repeats. "
+             "Regenerate: `python -m benchmarks.run`, then `python -m uavbs_marl.docs --bench benchmarks/results.json`.", ""]
+    env = res.get("env", {}).get("results")
+    if env:
+        lines += ["| environment | per second |", "|---|---|"]
+        for n in (1, 2, 4, 8):
+            if f"parallel_env_n{n}_steps_per_s" in env:
+                lines.append(f"| ParallelEnv, N = {n} (env steps) | {_m(env, f'parallel_env_n{n}_steps_per_s')} |")
+        for n in (1, 2, 4, 8):
+            if f"aec_n{n}_agent_steps_per_s" in env:
+                lines.append(f"| AEC env, N = {n} (agent steps) | {_m(env, f'aec_n{n}_agent_steps_per_s')} |")
+        for b in (1, 64, 1024, 8192):
+            lines.append(f"| batched core, B = {b} (UAV-steps) | {_m(env, f'batched_b{b}_uav_steps_per_s')} |")
+        if "ratio_batched_b1024_to_parallel_env_n1" in env:
+            lines.append(f"| batched (B = 1024) / ParallelEnv (N = 1), same run | "
+                         f"{env['ratio_batched_b1024_to_parallel_env_n1']:,.0f} x |")
+        lines.append(f"| shadow map, 30 x 30, 4 users, 4 obstacles | {_m(env, 'shadow_map_30x30_ms', fmt='{:.2f}')} ms |")
+        lines.append("")
+    tab = res.get("tabular")
+    dqn = res.get("dqn")
+    if tab or dqn:
+        lines += ["| learning (paper scenario) | value |", "|---|---|"]
+    if tab:
+        walls = tab["wall_s"]
+        lines.append(f"| tabular, {tab['episodes']:,} episodes: wall time | {tab['median_wall_s']:.2f} s "
+                     f"({min(walls):.2f} - {max(walls):.2f}, {len(walls)} seeds) |")
+        lines.append(f"| tabular: fraction of the optimum | {100 * tab['median_fraction_of_optimum']:.2f} % "
+                     f"(min {100 * tab['min_fraction_of_optimum']:.2f} %) |")
+        if "peak_rss_mb" in tab:
+            lines.append(f"| tabular: peak memory (process) | {tab['peak_rss_mb']:.0f} MB |")
+    if dqn:
+        for key, label in dqn.get("readme_rows", {}).items():
+            lines.append(f"| DQN: {key} | {label} |")
+    lines.append("")
+    sc = res.get("scaling")
+    if sc:
+        lines += ["Scaling (base: 30 x 30 cells, 4 users, 4 obstacles, 1 UAV; one factor varied; batched step at "
+                  f"B = {sc['n_envs']}):", "",
+                  "| factor | value | step [ns / UAV-step] | shadow map [ms] | world memory [MB] |", "|---|---|---|---|---|"]
+        for factor, rows in sc["factors"].items():
+            for r in rows:
+                lines.append(f"| {factor} | {r['value']} | {r['step_ns_per_uav_step']['median']:.1f} | "
+                             f"{r['shadow_map_ms']['median']:.2f} | {r['world_bytes'] / 1e6:.2f} |")
+        if (HERE.parent / "docs" / "scaling.png").exists():
+            lines += ["", "![scaling](docs/scaling.png)"]
+    return "\n".join(lines) + "\n"
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(prog="python -m benchmarks.run", description=__doc__.split("\n\n")[0])
+    p.add_argument("--quick", action="store_true", help="seconds to a minute; results go to --out-dir")
+    p.add_argument("--out-dir", type=Path, help="folder of the JSON files (default: benchmarks/, quick: a temp dir)")
+    p.add_argument("--only", nargs="+", choices=("env", "scaling", "tabular", "dqn"),
+                   help="run only these; the others are read from earlier results")
+    args = p.parse_args(argv)
+    if args.out_dir is None:
+        import tempfile
+
+        args.out_dir = Path(tempfile.mkdtemp(prefix="uavbs-bench-")) if args.quick else HERE
+    result = run(args.quick, args.out_dir, args.only)
+    path = args.out_dir / "results.json"
+    path.write_text(json.dumps(result, indent=1))
+    print(table(result))
+    print(f"written: {path}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,59 @@
+"""Each example runs as a user would run it (python examples/X.py --quick) and says it worked."""
+
+import ast
+import os
+import pathlib
+import re
+import subprocess
+import sys
+
+import pytest
+
+ROOT = pathlib.Path(__file__).resolve().parent.parent
+EXAMPLES = ROOT / "examples"
+
+# the line (or lines) of output that tell the example did what it shows
+KEY_LINES = {
+    "supersuit_vector": ["supersuit vector env OK: True",
+                         "episodes ended after exactly T = 50 steps in every copy: True",
+                         "rewards match the unwrapped env (same seeds and actions): True"],
+    "pettingzoo_conversions": ["round trips match the raw env: True", "max_cycles_test (max_cycles = flight_time): passed",
+                               "render_test (rgb_array, human): passed"],
+    "external_learner": ["learned beats random: True"],
+}
+
+
+def run_example(name):
+    env = dict(os.environ, MPLBACKEND="Agg", PYTHONPATH=str(ROOT))
+    return subprocess.run([sys.executable, str(EXAMPLES / f"{name}.py"), "--quick"], capture_output=True,
+                          text=True, cwd=ROOT, env=env, timeout=300)
+
+
+def test_every_example_is_tested():
+    assert sorted(p.stem for p in EXAMPLES.glob("*.py")) == sorted(KEY_LINES)
+
+
+@pytest.mark.parametrize("name", sorted(KEY_LINES))
+def test_example_runs(name):
+    proc = run_example(name)
+    assert proc.returncode == 0, f"{name} failed:\n{proc.stdout}\n{proc.stderr}"
+    for line in KEY_LINES[name]:
+        assert line in proc.stdout, f"{name}: {line!r} not in output:\n{proc.stdout}"
+    if name == "external_learner":
+        rates = dict(re.findall(r"mean sum rate, (random moves|learned policy):\s+([0-9.]+)", proc.stdout))
+        assert float(rates["learned policy"]) > float(rates["random moves"])
+
+
+def test_external_learner_uses_only_the_public_api():
+    """The outside learner imports from uavbs_marl only what a user would: Scenario and uavbs_v0."""
+    tree = ast.parse((EXAMPLES / "external_learner.py").read_text())
+    imported = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.ImportFrom) and node.module and node.module.split(".")[0] == "uavbs_marl":
+            imported |= {(node.module, a.name) for a in node.names}
+        elif isinstance(node, ast.Import):
+            assert not any(a.name.startswith("uavbs_marl") for a in node.names)
+    assert imported == {("uavbs_marl", "Scenario"), ("uavbs_marl.envs", "uavbs_v0")}
+    # and the env only through the ParallelEnv interface: no reach into its world or private parts
+    source = (EXAMPLES / "external_learner.py").read_text()
+    assert ".world" not in source and "unwrapped" not in source and "._" not in source
