@@ -112,7 +112,7 @@ def test_resume_ends_where_an_uninterrupted_run_ends(tmp_path):
     a, b = read_metrics(full), read_metrics(part)
     for kind in ("tabular", "dqn"):
         for col in ("mean_sum_rate", "return", "epsilon", "loss"):
-            assert np.array_equal(a[kind][col], b[kind][col]), (kind, col)
+            assert np.array_equal(a[kind][col], b[kind][col], equal_nan=True), (kind, col)  # loss: nan before learning starts
     sa = json.loads((full / "summary.json").read_text())["learners"]
     sb = json.loads((part / "summary.json").read_text())["learners"]
     for kind in sa:
