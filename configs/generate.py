@@ -1,11 +1,13 @@
 """Regenerate the experiment files in configs/ (except paper_n1.toml, written by hand from the paper).
 
-    python configs/generate.py
+    python configs/generate.py            # write the files
+    python configs/generate.py --check    # exit 1 if a file differs from what the code generates
 
 Each file is the resolved configuration of one experiment; the random city is drawn from a fixed seed
 by `Scenario.random`, so rerunning this script reproduces the files exactly.
 """
 
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -14,13 +16,20 @@ from uavbs_marl import Scenario
 from uavbs_marl.config import config_from_dict
 
 HERE = Path(__file__).parent
+CHECK = "--check" in sys.argv[1:]
+STALE = []
 
 
 def write(name: str, scenario: Scenario, note: str, env: dict | None = None) -> None:
     cfg = config_from_dict({"scenario": scenario.replace(name=name).to_dict(), "env": env or {}})
     text = "".join(f"# {line}\n" if line else "#\n" for line in note.strip().splitlines())
-    (HERE / f"{name}.toml").write_text(text + "\n" + _compact(cfg))
-    print(HERE / f"{name}.toml")
+    path, content = HERE / f"{name}.toml", text + "\n" + _compact(cfg)
+    if CHECK:
+        if not path.exists() or path.read_text() != content:
+            STALE.append(path.name)
+        return
+    path.write_text(content)
+    print(path)
 
 
 def _compact(cfg) -> str:
@@ -69,3 +78,9 @@ shadowing) and P/N is 30 dB. With T = 40 one UAV can reach one cluster and come 
 both: the joint optimum (9.37 bit/s/Hz) is 1.84 times the best single UAV (5.08), so the UAVs
 must split up, one to each cluster.
 """)
+
+if CHECK:
+    if STALE:
+        print("stale (run python configs/generate.py): " + ", ".join(STALE), file=sys.stderr)
+        sys.exit(1)
+    print("configs are current")

@@ -38,6 +38,7 @@ def collect(root: Path) -> list[dict]:
                 "variant": variant, "modes": f"{cfg.env.association}/{cfg.env.reward_sharing}"
                 + ("/obs" if cfg.env.observe_others else "")
                 + ("/shared" if getattr(cfg, learner).share_parameters else ""),
+                "association": cfg.env.association,
                 "seed": cfg.train.seed, "summary": s, "reference": summary["reference"],
             })
     return rows
@@ -74,20 +75,20 @@ def table(rows: list[dict]) -> str:
 
 
 def references(rows: list[dict]) -> str:
-    """Per config: the reference, its method, the random policy and the best single UAV."""
+    """Per config and association: the reference, its method, the random policy and the best single UAV."""
     from .agents.optimal import optimal_single
 
     seen = {}
     for r in rows:
-        seen.setdefault(r["config"], r)
-    lines = ["| config | N | reference | method | best single UAV | gain of N UAVs over one | random moves |",
-             "|---|---|---|---|---|---|---|"]
-    for name in sorted(seen):
-        r = seen[name]
+        seen.setdefault((r["config"], r["association"]), r)
+    lines = ["| config | N | association | reference | method | best single UAV | gain of N UAVs over one | random moves |",
+             "|---|---|---|---|---|---|---|---|"]
+    for key in sorted(seen):
+        r = seen[key]
         sc = load_config(r["run_dir"] / "config.toml").scenario
         single = max(optimal_single(sc, n).value for n in range(sc.n_uavs))
         ref = r["reference"]
-        lines.append(f"| {name} | {r['n']} | {ref['optimal_mean_sum_rate']:.4f} | {ref.get('reference_method', '')} | "
+        lines.append(f"| {key[0]} | {r['n']} | {key[1]} | {ref['optimal_mean_sum_rate']:.4f} | {ref.get('reference_method', '')} | "
                      f"{single:.4f} | {100 * (ref['optimal_mean_sum_rate'] / single - 1):+.1f} % | "
                      f"{ref['random_mean_sum_rate']:.4f} |")
     return "\n".join(lines)

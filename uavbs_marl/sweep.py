@@ -12,6 +12,10 @@ The variants: a base setting (association max_snr, team reward, own observation,
 table per UAV), and one change at a time from it: association all, own reward, the other UAVs'
 positions in the observation (DQN only: a table over joint positions is out of reach), and
 parameter sharing. Every variant on every config, for each learner and seed.
+
+Beside them, the paper's 30 x 30 claim on city30_n1: the DQN for its 27,000 episodes, the table for
+the same 27,000 episodes, and the table for as many episodes as fit in the DQN's wall time (measured
+in the same sweep: the DQN's wall time over the table's time per episode).
 """
 
 from __future__ import annotations
@@ -22,7 +26,8 @@ import os
 import subprocess
 import sys
 import time
-from concurrent.futures import ThreadPoolExecutor, as_completed
+import threading
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -41,17 +46,33 @@ VARIANTS = {
 EPISODES = {"default": {"tabular": 800_000, "dqn": 6_000}, "quick": {"tabular": 20_000, "dqn": 512}}
 
 
+PAPER30 = "city30_n1"
+
+
 @dataclass
 class Run:
     config: str
     learner: str
     variant: str
     seed: int
-    episodes: int
+    episodes: int  # 0: as many as fit in the wall time of the run named by `after` (see execute)
+    after: tuple[str, ...] = ()  # runs whose results this one needs
 
     @property
     def name(self) -> str:
         return f"{self.config}__{self.learner}__{self.variant}__s{self.seed}"
+
+
+def plan_paper30(seeds: int, mode: str) -> list[list[Run]]:
+    """Per seed, a chain: DQN 27,000 episodes -> table 27,000 -> table for the DQN's wall time."""
+    n = 27_000 if mode == "default" else 512
+    chains = []
+    for s in range(seeds):
+        dqn = Run(PAPER30, "dqn", "base", s, n)
+        same = Run(PAPER30, "tabular", "same_episodes", s, n)
+        wall = Run(PAPER30, "tabular", "same_wall_time", s, 0, after=(dqn.name, same.name))
+        chains.append([dqn, same, wall])
+    return chains
 
 
 def plan(configs, seeds: int, mode: str, learners=("tabular", "dqn")) -> list[Run]:
@@ -90,9 +111,20 @@ def status(run_dir: Path) -> str:
     return "partial" if (run_dir / "config.toml").exists() else "new"
 
 
+def _episodes_in_wall_time(run: Run, out: Path) -> int:
+    """Table episodes that fit in the DQN's wall time, at the table's measured time per episode."""
+    dqn_name, table_name = run.after
+    wall = json.loads((out / dqn_name / "summary.json").read_text())["learners"]["dqn"]["wall_time_s"]
+    tab = json.loads((out / table_name / "summary.json").read_text())["learners"]["tabular"]
+    per_episode = tab["wall_time_s"] / tab["episodes"]
+    return max(1, int(wall / per_episode))
+
+
 def execute(run: Run, out: Path, config_dir: Path) -> tuple[Run, str, float]:
     run_dir = out / run.name
     state = status(run_dir)
+    if run.episodes == 0:
+        run.episodes = _episodes_in_wall_time(run, out)
     if state == "done":
         return run, "skipped (done)", 0.0
     cmd = [sys.executable, "-m", "uavbs_marl.train", "--quiet"]
@@ -120,6 +152,7 @@ def main(argv=None) -> int:
     p.add_argument("--quick", action="store_true", help="few episodes and one config: minutes, for CI")
     p.add_argument("--configs", nargs="+", help=f"config names in configs/ (default: {' '.join(CONFIGS)})")
     p.add_argument("--learners", nargs="+", choices=("tabular", "dqn"), default=("tabular", "dqn"))
+    p.add_argument("--no-paper30", action="store_true", help="leave out the city30_n1 table-against-DQN runs")
     p.add_argument("--config-dir", type=Path, default=Path(__file__).resolve().parent.parent / "configs")
     p.add_argument("--out", type=Path, default=Path("runs/sweep"))
     args = p.parse_args(argv)
@@ -132,17 +165,31 @@ def main(argv=None) -> int:
         if not (args.config_dir / f"{c}.toml").exists():
             print(f"error: --configs: no {c}.toml in {args.config_dir}", file=sys.stderr)
             return 2
-    runs = plan(configs, 1 if args.quick and args.seeds == 3 else args.seeds, mode, tuple(args.learners))
+    seeds = 1 if args.quick and args.seeds == 3 else args.seeds
+    chains = [[r] for r in plan(configs, seeds, mode, tuple(args.learners))]
+    if not args.no_paper30 and not args.quick:
+        chains = plan_paper30(seeds, mode) + chains  # the longest runs first
+    total = sum(len(c) for c in chains)
     args.out.mkdir(parents=True, exist_ok=True)
-    print(f"{len(runs)} runs, {args.workers} at a time, into {args.out}", flush=True)
-    failed = 0
+    print(f"{total} runs, {args.workers} at a time, into {args.out}", flush=True)
+    counts = {"done": 0, "failed": 0}
+    lock = threading.Lock()
     t0 = time.perf_counter()
+
+    def run_chain(chain):
+        for r in chain:
+            run, msg, dt = execute(r, args.out, args.config_dir)
+            with lock:
+                counts["done"] += 1
+                counts["failed"] += msg.startswith("FAILED")
+                print(f"[{counts['done']:3d}/{total}] {run.name:48s} {dt:7.1f} s  {msg}", flush=True)
+            if msg.startswith("FAILED"):
+                return  # later runs of the chain need this one
+
     with ThreadPoolExecutor(args.workers) as pool:
-        futures = [pool.submit(execute, r, args.out, args.config_dir) for r in runs]
-        for i, fut in enumerate(as_completed(futures), 1):
-            run, msg, dt = fut.result()
-            failed += msg.startswith("FAILED")
-            print(f"[{i:3d}/{len(runs)}] {run.name:48s} {dt:7.1f} s  {msg}", flush=True)
+        for fut in [pool.submit(run_chain, c) for c in chains]:
+            fut.result()
+    failed = counts["failed"]
     print(f"sweep finished in {time.perf_counter() - t0:.0f} s; {failed} failed", flush=True)
     return 1 if failed else 0
 

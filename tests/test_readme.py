@@ -1,0 +1,74 @@
+"""The README as a new user reads it: every command it shows runs (in quick mode), and the sections
+generated from the code are current."""
+
+import re
+import shlex
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).parent.parent
+README = (ROOT / "README.md").read_text()
+
+
+def readme_commands() -> list[str]:
+    """Every command line in the README's ```bash blocks and in its `python -m ...` inline code."""
+    cmds = []
+    for block in re.findall(r"```bash\n(.*?)```", README, re.S):
+        for line in block.splitlines():
+            line = line.split("#", 1)[0].strip()
+            if line:
+                cmds.append(line)
+    cmds += re.findall(r"`((?:python|make) [^`]+)`", README)
+    return sorted(set(c.strip() for c in cmds))
+
+
+# The quick form of each README command: the same program and options, with few episodes, into a
+# temporary folder. {tmp} is the test's folder, {run} a paper run made by the first command.
+QUICK = {
+    "make run": "python -m uavbs_marl.train --n-uavs 1 --episodes 200 --out {run}",
+    "python -m uavbs_marl.train --n-uavs 1": "python -m uavbs_marl.train --n-uavs 1 --episodes 200 --out {run} --force",
+    "make test": None,  # this is the command running now
+    "make bench": "python -m benchmarks.run --quick --only env tabular --out-dir {tmp}/bench",
+    "python -m benchmarks.run": "python -m benchmarks.run --quick --only env tabular --out-dir {tmp}/bench",
+    "python -m benchmarks.run [--quick]": "python -m benchmarks.run --quick --only env tabular --out-dir {tmp}/bench",
+    "python -m uavbs_marl.evaluate RUN_DIR": "python -m uavbs_marl.evaluate {run} --episodes 100",
+    "python -m uavbs_marl.plots RUN_DIR": "python -m uavbs_marl.plots {run}",
+    "python -m uavbs_marl.sweep": "python -m uavbs_marl.sweep --quick --learners tabular --out {tmp}/sweep",
+    "python -m uavbs_marl.report runs/sweep": "python -m uavbs_marl.report {tmp}/sweep",
+    "python -m uavbs_marl.docs": "python -m uavbs_marl.docs --check",
+    "python -m uavbs_marl.docs --paper runs/paper_n1_s0": None,  # rewrites the README: checked by --check
+    "python -m uavbs_marl.docs --sweep runs/sweep": None,
+    "python -m uavbs_marl.docs --bench benchmarks/results.json": None,
+    "python configs/generate.py": "python configs/generate.py --check",
+}
+
+
+def test_every_readme_command_has_a_quick_form():
+    missing = [c for c in readme_commands() if c not in QUICK]
+    assert not missing, f"README commands without a quick form in tests/test_readme.py: {missing}"
+
+
+def test_readme_commands_run_in_quick_mode(tmp_path):
+    run = tmp_path / "paper"
+    order = sorted((c for c in readme_commands() if QUICK.get(c)), key=lambda c: "train" not in QUICK[c])
+    for cmd in order:
+        line = QUICK[cmd].format(tmp=tmp_path, run=run)
+        args = shlex.split(line)
+        args = [sys.executable] + args[1:] if args[0] == "python" else args
+        proc = subprocess.run(args, cwd=ROOT, capture_output=True, text=True, timeout=600,
+                              env={"MPLBACKEND": "Agg", "PATH": "/usr/bin:/bin", "HOME": str(tmp_path)})
+        assert proc.returncode == 0, f"{line}\n{proc.stdout[-2000:]}\n{proc.stderr[-2000:]}"
+
+
+def test_generated_sections_are_current():
+    from uavbs_marl.docs import main
+
+    assert main(["--check"]) == 0, "README.md is stale: run python -m uavbs_marl.docs"
+
+
+@pytest.mark.parametrize("name", ["reproduction", "multi-uav", "benchmarks", "config-reference", "cli-reference"])
+def test_readme_has_generated_section(name):
+    assert f"<!-- generated:{name} -->" in README and f"<!-- /generated:{name} -->" in README
