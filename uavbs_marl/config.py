@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -32,6 +31,7 @@ from .validation import (  # noqa: F401  (the rules are re-exported for the lear
     int_in,
     one_of,
     param,
+    read_toml,
 )
 
 
@@ -122,15 +122,7 @@ def load_config(path: str | Path | None = None) -> ExperimentConfig:
     """Read and validate an experiment file; None gives the paper's defaults."""
     if path is None:
         return config_from_dict({})
-    path = Path(path)
-    try:
-        with path.open("rb") as fh:
-            data = tomllib.load(fh)
-    except FileNotFoundError:
-        raise ConfigError("config file", str(path), "no such file") from None
-    except tomllib.TOMLDecodeError as err:
-        raise ConfigError("config file", str(path), f"is not valid TOML ({err})") from None
-    return config_from_dict(data)
+    return config_from_dict(read_toml(path, "config file"))
 
 
 def dump_toml(data: dict[str, Any]) -> str:

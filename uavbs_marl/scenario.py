@@ -7,7 +7,6 @@ rates, distances home) are computed from it on demand and cached. It loads from 
 
 from __future__ import annotations
 
-import tomllib
 from collections import deque
 from dataclasses import dataclass, fields, replace
 from functools import cached_property
@@ -29,6 +28,7 @@ from .validation import (
     int_in,
     param,
     points,
+    read_toml,
     text,
 )
 
@@ -163,14 +163,7 @@ class Scenario:
     @classmethod
     def load(cls, path: str | Path) -> "Scenario":
         """Read the ``[scenario]`` table of a TOML file (a scenario file or a whole experiment config)."""
-        path = Path(path)
-        try:
-            with path.open("rb") as fh:
-                data = tomllib.load(fh)
-        except FileNotFoundError:
-            raise ConfigError("scenario file", str(path), "no such file") from None
-        except tomllib.TOMLDecodeError as err:
-            raise ConfigError("scenario file", str(path), f"is not valid TOML ({err})") from None
+        data = read_toml(path, "scenario file")
         if "scenario" not in data:
             raise ConfigError("scenario", None, f"{path} has no [scenario] table")
         return cls.from_dict(data["scenario"])

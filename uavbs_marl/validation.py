@@ -11,6 +11,21 @@ from dataclasses import field
 from typing import Any, Callable, Iterable, Sequence
 
 
+def read_toml(path, what: str) -> dict:
+    """The tables of a TOML file; a missing or malformed file is a ConfigError naming it."""
+    import tomllib
+    from pathlib import Path
+
+    path = Path(path)
+    try:
+        with path.open("rb") as fh:
+            return tomllib.load(fh)
+    except FileNotFoundError:
+        raise ConfigError(what, str(path), "no such file") from None
+    except tomllib.TOMLDecodeError as err:
+        raise ConfigError(what, str(path), f"is not valid TOML ({err})") from None
+
+
 class ConfigError(ValueError):
     """A configuration value is invalid. The message names the field, the value and what is allowed."""
 

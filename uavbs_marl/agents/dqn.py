@@ -428,8 +428,6 @@ class DQNLearner:
         self.torch_gen.set_state(d["torch_gen"])
         self.sample_gen.set_state(d["sample_gen"])
         self.np_rng.bit_generator.state = d["np_rng"]
-        # a seeded reset marks the world seeded (so later resets continue the streams instead of
-        # drawing a seed from the OS); then the streams are set to where the checkpoint left them
-        self.world.reset(seed=self.seed)
-        self.world.state.rng[:] = d["world"]["rng"].numpy().view(np.uint64)
+        # the fading streams continue where the checkpoint left them
+        self.world.set_rng_state(d["world"]["rng"].numpy().view(np.uint64))
         self._world_seeded = bool(d["world"]["seeded"])

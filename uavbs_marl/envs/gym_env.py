@@ -15,6 +15,7 @@ from gymnasium.spaces import Box, Discrete
 
 from ..validation import ConfigError, check_int
 from . import GYM_ENV_ID as ENV_ID
+from .render import FlightRenderer
 from .uavbs_v0 import RENDER_MODES, EpisodeInfo, as_action, check_render_mode, resolve_scenario
 from .world import World
 
@@ -89,7 +90,7 @@ class UAVBSEnv(gym.Env):
         self._actions = np.zeros((1, 1), dtype=np.int64)
         self._info = EpisodeInfo(self.world)
         self._cells = np.zeros((self.scenario.flight_time + 1, 1, 2), dtype=np.int64)
-        self._renderer = None
+        self._renderer = FlightRenderer(self.scenario, render_mode, self.metadata["render_fps"])
         self._started = False
 
     def reset(self, *, seed=None, options=None):
@@ -125,15 +126,7 @@ class UAVBSEnv(gym.Env):
         if self.render_mode is None:
             gym.logger.warn("UAVBS-v0: render() called without a render_mode; pass render_mode='rgb_array' or 'human'")
             return None
-        if self._renderer is None:
-            from .render import FrameRenderer
-
-            self._renderer = FrameRenderer(self.scenario, self.render_mode, fps=self.metadata["render_fps"])
-        t = self.world.t if self._started else 0
-        cells = self._cells[: t + 1] if self._started else self.scenario.landing[None]
-        return self._renderer.draw(cells, title=f"t = {t} / {self.scenario.flight_time}")
+        return self._renderer.draw(self._cells, self.world.t, self._started)
 
     def close(self):
-        if self._renderer is not None:
-            self._renderer.close()
-            self._renderer = None
+        self._renderer.close()

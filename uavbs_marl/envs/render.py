@@ -250,3 +250,24 @@ class FrameRenderer:
         if self._plt is not None:
             self._plt.close(self.fig)
         self.fig = None
+
+
+class FlightRenderer:
+    """What render() and close() of both env faces do: open a `FrameRenderer` on first use and draw
+    the flight so far (before the first reset: the UAVs on their landing cells)."""
+
+    def __init__(self, scenario, mode: str, fps: float):
+        self.scenario, self.mode, self.fps = scenario, mode, fps
+        self._frames = None
+
+    def draw(self, cells: np.ndarray, t: int, started: bool):
+        """cells: [T + 1, N, 2], filled up to index t."""
+        if self._frames is None:
+            self._frames = FrameRenderer(self.scenario, self.mode, fps=self.fps)
+        shown = cells[: t + 1] if started else self.scenario.landing[None]
+        return self._frames.draw(shown, title=f"t = {t if started else 0} / {self.scenario.flight_time}")
+
+    def close(self):
+        if self._frames is not None:
+            self._frames.close()
+            self._frames = None

@@ -25,6 +25,7 @@ from pettingzoo.utils import parallel_to_aec, wrappers
 
 from ..scenario import Scenario
 from ..validation import ConfigError, check_bool, check_choice, check_int
+from .render import FlightRenderer
 from .world import ASSOCIATIONS, REWARD_SHARING, World
 
 RENDER_MODES = ("human", "rgb_array")
@@ -250,7 +251,7 @@ class raw_env(ParallelEnv):
         self._false = dict.fromkeys(self.possible_agents, False)
         self._true = dict.fromkeys(self.possible_agents, True)
         self._cells = np.zeros((sc.flight_time + 1, n, 2), dtype=np.int64)  # trajectory, for render()
-        self._renderer = None
+        self._renderer = FlightRenderer(self.scenario, render_mode, self.metadata["render_fps"])
         self._started = False
 
     # ------------------------------------------------------------------ spaces
@@ -358,18 +359,10 @@ class raw_env(ParallelEnv):
             warnings.warn("uavbs_v0.render() called without a render_mode; pass render_mode='rgb_array' "
                           "or 'human' to the constructor", stacklevel=2)
             return None
-        if self._renderer is None:
-            from .render import FrameRenderer
-
-            self._renderer = FrameRenderer(self.scenario, self.render_mode, fps=self.metadata["render_fps"])
-        t = self.world.t if self._started else 0
-        cells = self._cells[: t + 1] if self._started else self.scenario.landing[None]
-        return self._renderer.draw(cells, title=f"t = {t} / {self.scenario.flight_time}")
+        return self._renderer.draw(self._cells, self.world.t, self._started)
 
     def close(self):
-        if self._renderer is not None:
-            self._renderer.close()
-            self._renderer = None
+        self._renderer.close()
 
 
 def parallel_env(**kwargs) -> raw_env:

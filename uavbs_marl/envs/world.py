@@ -275,6 +275,14 @@ class World:
         self.state.rng[:] = [seed_state(seed, stream + b) for b in range(self.n_envs)]
         self._seeded = True
 
+    def set_rng_state(self, rng: np.ndarray) -> None:
+        """Continue the fading streams from a saved `state.rng` (a checkpoint), as if seeded."""
+        rng = np.asarray(rng)
+        if rng.shape != self.state.rng.shape:
+            raise ValueError(f"fading generator state must have shape {self.state.rng.shape}, got {rng.shape}")
+        self.state.rng[:] = rng.astype(np.uint64, copy=False)
+        self._seeded = True
+
     def reset(self, seed: int | None = None) -> None:
         """UAVs back on their landing cells at t = 0. Without a seed the fading streams continue
         (an unseeded first reset draws a seed from the OS)."""
