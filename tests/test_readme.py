@@ -35,6 +35,8 @@ QUICK = {
     "python -m benchmarks.run": "python -m benchmarks.run --quick --only env tabular --out-dir {tmp}/bench",
     "python -m benchmarks.run [--quick]": "python -m benchmarks.run --quick --only env tabular --out-dir {tmp}/bench",
     "python -m uavbs_marl.evaluate RUN_DIR": "python -m uavbs_marl.evaluate {run} --episodes 100",
+    "python -m uavbs_marl.evaluate runs/paper_n1_s0 --episodes 10000": "python -m uavbs_marl.evaluate {run} --episodes 100",
+    "python -m uavbs_marl.train": "python -m uavbs_marl.train --config configs/paper_n2.toml --agent dqn --episodes 40 --out {tmp}/n2",
     "python -m uavbs_marl.plots RUN_DIR": "python -m uavbs_marl.plots {run}",
     "python -m uavbs_marl.sweep": "python -m uavbs_marl.sweep --quick --learners tabular --out {tmp}/sweep",
     "python -m uavbs_marl.report runs/sweep": "python -m uavbs_marl.report {tmp}/sweep",
@@ -53,7 +55,11 @@ def test_every_readme_command_has_a_quick_form():
 
 def test_readme_commands_run_in_quick_mode(tmp_path):
     run = tmp_path / "paper"
-    order = sorted((c for c in readme_commands() if QUICK.get(c)), key=lambda c: "train" not in QUICK[c])
+    def stage(cmd):  # producers before consumers: train, then sweep, then the rest, report last
+        q = QUICK[cmd]
+        return 0 if ".train" in q else 1 if ".sweep" in q else 3 if ".report" in q else 2
+
+    order = sorted((c for c in readme_commands() if QUICK.get(c)), key=stage)
     for cmd in order:
         line = QUICK[cmd].format(tmp=tmp_path, run=run)
         args = shlex.split(line)

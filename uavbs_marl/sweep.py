@@ -153,9 +153,10 @@ def main(argv=None) -> int:
     p.add_argument("--configs", nargs="+", help=f"config names in configs/ (default: {' '.join(CONFIGS)})")
     p.add_argument("--learners", nargs="+", choices=("tabular", "dqn"), default=("tabular", "dqn"))
     p.add_argument("--no-paper30", action="store_true", help="leave out the city30_n1 table-against-DQN runs")
-    p.add_argument("--config-dir", type=Path, default=Path(__file__).resolve().parent.parent / "configs")
+    p.add_argument("--config-dir", type=Path, help="folder of the experiment files (default: the repository's configs/)")
     p.add_argument("--out", type=Path, default=Path("runs/sweep"))
     args = p.parse_args(argv)
+    args.config_dir = args.config_dir or Path(__file__).resolve().parent.parent / "configs"
     if args.workers < 1 or args.seeds < 1:
         print("error: --workers and --seeds must be >= 1", file=sys.stderr)
         return 2
