@@ -72,7 +72,7 @@ def test_env_equals_batch_member(sc, assoc, share):
                 served = ref["served"][t, b]
                 expected_users = np.arange(sc.n_users) if assoc == "all" else np.flatnonzero(served == n)
                 np.testing.assert_array_equal(i["served_users"], expected_users)
-                assert (i["safety"], i["boundary_hit"], i["collision"], i["landed"]) == (
+                assert (i["safety"], i["boundary_hit"], i["collision"], i["early_landing"]) == (
                     ref["safety"][t, b, n], ref["bump"][t, b, n], ref["collide"][t, b, n], ref["landed"][t, b, n])
                 assert i["safety_activations"] == ref["safety"][: t + 1, b, n].sum()
                 assert i["boundary_hits"] == ref["bump"][: t + 1, b, n].sum()

@@ -64,7 +64,8 @@ def test_safety_invariant(data):
             stayed = (pos[n] == prev[n]).all()
             assert not i["boundary_hit"] or stayed  # a boundary hit leaves the UAV in place
             assert not (i["boundary_hit"] and i["safety"])  # a replaced move's hit is void
-            assert not i["landed"] or (stayed and dist[n, pos[n, 0], pos[n, 1]] == 0)
+            assert not i["early_landing"] or (stayed and dist[n, pos[n, 0], pos[n, 1]] == 0)
+            assert i["landed"] == ((t == T or i["early_landing"]) and dist[n, pos[n, 0], pos[n, 1]] == 0)
         assert all(term.values()) is (t == T)
         prev = pos
     np.testing.assert_array_equal(prev, sc.landing)  # everyone landed at t = T

@@ -130,7 +130,7 @@ def test_infos_consistent():
     env = uavbs_v0.parallel_env(n_uavs=3, scenario=Scenario.random(6, 6, 3, 1, seed=2))
     obs, infos = env.reset(seed=5)
     keys = {"rates", "served_users", "safety_activations", "boundary_hits", "collisions", "safety",
-            "boundary_hit", "collision", "landed", "action_mask", "t"}
+            "boundary_hit", "collision", "early_landing", "landed", "action_mask", "t"}
     assert all(set(i) == keys for i in infos.values())
     sums = {a: np.zeros(3, dtype=int) for a in env.agents}
     rng = np.random.default_rng(1)
@@ -167,7 +167,7 @@ def test_action_mask_marks_clean_moves():
             acts = {a: int(rng.choice(np.flatnonzero(infos[a]["action_mask"]))) for a in env.agents}
             obs, rew, term, trunc, infos = env.step(acts)
             for a in acts:  # (a UAV with no clean move, landed early, gets an all-ones mask)
-                if not infos[a]["landed"]:
+                if not infos[a]["early_landing"]:
                     assert not infos[a]["boundary_hit"] and not infos[a]["safety"]
 
 
@@ -327,7 +327,7 @@ HAND = dict(width=4, height=3, altitude=2.0, flight_time=4, users=[[1.0, 2.0], [
 #      is held there (early landing, no penalty).
 HAND_ACTIONS = [(1, 3), (0, 2), (0, 3), (3, 0)]
 HAND_CELLS = [((1, 0), (1, 0)), ((1, 1), (1, 0)), ((1, 0), (2, 0)), ((0, 0), (2, 0))]
-HAND_EVENTS = [  # (collision, boundary, safety, landed) per UAV
+HAND_EVENTS = [  # (collision, boundary, safety, early landing) per UAV
     ((1, 0, 0, 0), (1, 0, 0, 0)),
     ((0, 0, 0, 0), (0, 1, 0, 0)),
     ((0, 0, 1, 0), (0, 0, 1, 0)),
@@ -357,7 +357,7 @@ def test_rewards_by_hand(association, sharing):
             link = link * (np.arange(2)[:, None] == server[None, :])
         for n, a in enumerate(("uav_0", "uav_1")):
             coll, bump, safe, landed = events[n]
-            assert (infos[a]["collision"], infos[a]["boundary_hit"], infos[a]["safety"], infos[a]["landed"]) \
+            assert (infos[a]["collision"], infos[a]["boundary_hit"], infos[a]["safety"], infos[a]["early_landing"]) \
                 == tuple(map(bool, events[n]))
             gain = link.sum() if sharing == "team" else link[n].sum()
             expected = gain - 0.125 * coll - 0.5 * bump - 0.25 * safe

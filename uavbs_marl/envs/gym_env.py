@@ -37,7 +37,7 @@ class UAVBSEnv(gym.Env):
     an obstacle leaves the UAV in place (a boundary hit, penalised). The safety controller replaces
     a move after which the UAV could not reach home in time by the first move along a shortest path
     home (penalised); after a boundary hit changed the parity of the way home, the UAV may be home
-    one move early and then stays landed for the last step, unpenalised (info "landed"). `info["action_mask"]` (int8[4]) marks the moves that do
+    one move early and then stays landed for the last step, unpenalised (info "early_landing"). `info["action_mask"]` (int8[4]) marks the moves that do
     neither; `env.action_space.sample(mask=info["action_mask"])` takes it.
 
     ## Observation Space
@@ -72,7 +72,7 @@ class UAVBSEnv(gym.Env):
       or "human" (a matplotlib window).
 
     Info keys as in `uavbs_v0`: "rates", "served_users", "safety_activations", "boundary_hits",
-    "collisions", "safety", "boundary_hit", "collision", "landed", "action_mask", "t".
+    "collisions", "safety", "boundary_hit", "collision", "early_landing", "landed", "action_mask", "t".
     """
 
     metadata = {"render_modes": list(RENDER_MODES), "render_fps": 10}

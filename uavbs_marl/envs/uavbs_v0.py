@@ -90,8 +90,8 @@ class EpisodeInfo:
         return [{
             "rates": self._zero_rates.copy(), "served_users": self._no_users.copy(),
             "safety_activations": 0, "boundary_hits": 0, "collisions": 0,
-            "safety": False, "boundary_hit": False, "collision": False, "landed": False,
-            "action_mask": masks[n], "t": t,
+            "safety": False, "boundary_hit": False, "collision": False, "early_landing": False,
+            "landed": False, "action_mask": masks[n], "t": t,
         } for n in range(self.n)]
 
     def step(self, out) -> list[dict]:
@@ -100,10 +100,13 @@ class EpisodeInfo:
         safety = out.safety[0].tolist()
         bump = out.bump[0].tolist()
         collide = out.collide[0].tolist()
-        landed = out.landed[0].tolist()
+        early = out.landed[0].tolist()
         rates = out.link_rate[0].copy()  # fresh: the world reuses its output arrays
         masks = world.action_masks()[0].astype(np.int8)  # int8, as Discrete.sample(mask=...) wants
         t = world.t
+        # landed: back on its own landing cell at the end of the flight, or held there early
+        home = (world.state.pos[0] == world.scenario.landing).all(axis=1).tolist()
+        over = t >= world.scenario.flight_time
         c_s, c_b, c_c = self.counts
         # 'all': every UAV serves every user; max_snr with one UAV: it serves them all too
         serves_all = self.all_mode or self.n == 1
@@ -117,7 +120,8 @@ class EpisodeInfo:
             infos.append({
                 "rates": rates[n], "served_users": users,
                 "safety_activations": c_s[n], "boundary_hits": c_b[n], "collisions": c_c[n],
-                "safety": safety[n], "boundary_hit": bump[n], "collision": collide[n], "landed": landed[n],
+                "safety": safety[n], "boundary_hit": bump[n], "collision": collide[n],
+                "early_landing": early[n], "landed": home[n] and (over or early[n]),
                 "action_mask": masks[n], "t": t,
             })
         return infos
@@ -155,7 +159,7 @@ class raw_env(ParallelEnv):
     * **Early landing**: a flight home and back has an even number of moves, so only after a
       boundary hit changed the parity can a UAV be back on its landing cell one move early, with
       no time for an excursion; it then stays landed for the last step, with no penalty
-      (info "landed").
+      (info "early_landing").
     * `infos[agent]["action_mask"]` (int8[4]) marks the moves that neither hit a boundary nor
       trigger the safety controller; `action_space(agent).sample(mask=...)` takes it directly.
 
@@ -201,8 +205,9 @@ class raw_env(ParallelEnv):
     Per agent: "rates" (float [K]: this UAV's rate to each user in the step, 0 where it does not
     serve the user), "served_users" (int indices of the users it serves), "safety_activations",
     "boundary_hits", "collisions" (counts so far in the episode), "safety", "boundary_hit",
-    "collision", "landed" (events of the step; "landed": held on the landing cell by early
-    landing), "action_mask" (int8 [4], for the next step), "t" (time after the step).
+    "collision", "early_landing" (events of the step; "early_landing": held on the landing cell
+    because no excursion fits in the time left), "landed" (on its landing cell with the flight
+    over: True for every UAV at t = T, or held there early), "action_mask" (int8 [4], for the next step), "t" (time after the step).
 
     ## Arguments
 
