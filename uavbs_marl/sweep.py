@@ -90,7 +90,7 @@ def plan(configs, seeds: int, mode: str, learners=("tabular", "dqn")) -> list[Ru
 def write_config(run: Run, config_dir: Path, run_dir: Path) -> Path:
     cfg = load_config(config_dir / f"{run.config}.toml")
     data = cfg.to_dict()
-    for section, values in VARIANTS[run.variant].items():
+    for section, values in VARIANTS.get(run.variant, {}).items():  # paper30's variants change no mode
         data[section].update(values)
     data["train"].update({"agent": run.learner, "seed": run.seed})
     data[run.learner]["episodes"] = run.episodes
@@ -179,7 +179,10 @@ def main(argv=None) -> int:
 
     def run_chain(chain):
         for r in chain:
-            run, msg, dt = execute(r, args.out, args.config_dir)
+            try:
+                run, msg, dt = execute(r, args.out, args.config_dir)
+            except Exception as err:  # a broken run must not hide the others' results
+                run, msg, dt = r, f"FAILED ({type(err).__name__}: {err})", 0.0
             with lock:
                 counts["done"] += 1
                 counts["failed"] += msg.startswith("FAILED")
