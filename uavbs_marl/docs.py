@@ -126,8 +126,10 @@ def multi_uav(sweep_dir: Path) -> str:
     rows = report.collect(sweep_dir)
     report.pictures(rows, ROOT / "docs" / "multi_uav")
     pics = sorted((ROOT / "docs" / "multi_uav").glob("*_trajectories.png"))
-    text = (f"From `{sweep_dir}` (`python -m uavbs_marl.report {sweep_dir}`).\n\n" + report.references(rows)
-            + "\n\n" + report.table(rows) + "\n")
+    text = (f"From `{sweep_dir}` (`python -m uavbs_marl.report {sweep_dir}`).\n\n**References**\n\n"
+            + report.references(rows) + "\n\n**Normalised scores** (learned - random) / (reference - random)\n\n"
+            + report.findings(rows) + "\n\n**All results** (mean ± standard deviation over seeds)\n\n"
+            + report.table(rows) + "\n")
     text += "\n" + "\n".join(f"![{p.stem}](docs/multi_uav/{p.name})" for p in pics) + "\n"
     return text
 

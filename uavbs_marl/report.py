@@ -74,6 +74,26 @@ def table(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
+def findings(rows: list[dict], goal: float = 0.9) -> str:
+    """Per multi-UAV config and learner: the base setting's normalised score and the best variant's,
+    mean over seeds, against the goal of `goal`."""
+    groups = defaultdict(list)
+    for r in rows:
+        if r["n"] > 1:
+            groups[(r["config"], r["learner"], r["variant"])].append(r["summary"]["normalised_score"])
+    lines = [f"| config | learner | base: normalised score (min over seeds) | best variant | its score (min) | goal {goal} reached by |",
+             "|---|---|---|---|---|---|"]
+    for config, learner in sorted({(c, l) for c, l, _ in groups}):
+        variants = {v: np.asarray(s) for (c, l, v), s in groups.items() if (c, l) == (config, learner)}
+        base = variants.get("base")
+        best = max(variants, key=lambda v: variants[v].mean())
+        ok = sorted(v for v, s in variants.items() if s.mean() >= goal)
+        base_text = f"{base.mean():.2f} ({base.min():.2f})" if base is not None else "-"
+        lines.append(f"| {config} | {learner} | {base_text} | {best} | {variants[best].mean():.2f} "
+                     f"({variants[best].min():.2f}) | {', '.join(ok) if ok else 'none'} |")
+    return "\n".join(lines)
+
+
 def references(rows: list[dict]) -> str:
     """Per config and association: the reference, its method, the random policy and the best single UAV."""
     from .agents.optimal import optimal_single
@@ -135,7 +155,8 @@ def main(argv=None) -> int:
     if not rows:
         print(f"error: no finished runs under {', '.join(map(str, args.roots))}", file=sys.stderr)
         return 2
-    text = "## References\n\n" + references(rows) + "\n\n## Results (mean ± standard deviation over seeds)\n\n" + table(rows) + "\n"
+    text = ("## References\n\n" + references(rows) + "\n\n## Normalised scores of the multi-UAV configs\n\n"
+            + findings(rows) + "\n\n## Results (mean ± standard deviation over seeds)\n\n" + table(rows) + "\n")
     print(text)
     if args.out:
         args.out.parent.mkdir(parents=True, exist_ok=True)
