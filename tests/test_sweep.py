@@ -24,7 +24,9 @@ def test_plan_covers_every_variant_once():
 def test_written_config_applies_the_variant(tmp_path, variant):
     learner = "tabular" if variant.startswith("same") else "dqn"
     run = sweep.Run("paper_n2", learner, variant, seed=2, episodes=123)
-    cfg = load_config(sweep.write_config(run, CONFIGS, tmp_path / run.name))
+    path = sweep.write_config(run, CONFIGS, tmp_path / run.name)
+    assert not (tmp_path / run.name).exists()  # train --force may replace the run directory
+    cfg = load_config(path)
     assert cfg.train.agent == learner and cfg.train.seed == 2
     assert getattr(cfg, learner).episodes == 123
     assert cfg.env.association == ("all" if variant == "assoc_all" else "max_snr")

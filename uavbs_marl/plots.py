@@ -33,18 +33,58 @@ def _pyplot():
     return plt
 
 
-def read_metrics(run_dir: Path) -> dict[str, dict[str, np.ndarray]]:
-    """metrics.csv as {learner: {column: array}}."""
+def read_metrics(run_dir: Path, max_points: int | None = None) -> dict[str, dict[str, np.ndarray]]:
+    """metrics.csv as {learner: {column: array}}, one value per episode.
+
+    With `max_points`, each learner's episodes are averaged in consecutive blocks so that at most
+    about 2 x max_points values remain ("episode" then holds each block's mean episode). The file is
+    read line by line, so a run of millions of episodes plots in constant memory."""
     path = Path(run_dir) / "metrics.csv"
     with path.open() as fh:
         header = fh.readline().strip().split(",")
-        rows = [ln.rstrip("\n").split(",") for ln in fh if ln.strip()]
-    out: dict[str, dict[str, list]] = {}
-    for row in rows:
-        d = out.setdefault(row[0], {h: [] for h in header[1:]})
-        for h, v in zip(header[1:], row[1:]):
-            d[h].append(v)
-    return {k: {h: np.asarray(v, dtype=np.float64) for h, v in cols.items()} for k, cols in out.items()}
+        if max_points is None:
+            out: dict[str, list] = {}
+            for line in fh:
+                row = line.rstrip("\n").split(",")
+                out.setdefault(row[0], []).append(row[1:])
+            return {k: dict(zip(header[1:], np.asarray(v, dtype=np.float64).T)) for k, v in out.items()}
+        bins: dict[str, _Bins] = {}
+        for line in fh:
+            kind, rest = line.split(",", 1)
+            bins.setdefault(kind, _Bins(len(header) - 1, max_points)).add(np.fromstring(rest, sep=","))
+    return {k: dict(zip(header[1:], b.means().T)) for k, b in bins.items()}
+
+
+class _Bins:
+    """Means of consecutive blocks of rows; the block doubles whenever the bins grow past 2 x limit."""
+
+    def __init__(self, width: int, limit: int):
+        self.limit, self.block = max(1, limit), 1
+        self.sums = np.zeros((2 * self.limit + 1, width))
+        self.counts = np.zeros(2 * self.limit + 1, dtype=np.int64)
+        self.n = 0  # bins in use
+
+    def add(self, row: np.ndarray) -> None:
+        if self.n == 0 or self.counts[self.n - 1] == self.block:
+            if self.n == 2 * self.limit + 1:
+                self._halve()
+            self.n += 1
+        self.sums[self.n - 1] += row
+        self.counts[self.n - 1] += 1
+
+    def _halve(self) -> None:
+        m = self.n // 2  # pairs of full bins merge; an odd last bin stays as it is
+        self.sums[:m] = self.sums[0:2 * m:2] + self.sums[1:2 * m:2]
+        self.counts[:m] = self.counts[0:2 * m:2] + self.counts[1:2 * m:2]
+        if self.n % 2:
+            self.sums[m], self.counts[m] = self.sums[self.n - 1], self.counts[self.n - 1]
+        self.n = m + self.n % 2
+        self.sums[self.n:] = 0
+        self.counts[self.n:] = 0
+        self.block *= 2
+
+    def means(self) -> np.ndarray:
+        return self.sums[: self.n] / self.counts[: self.n, None]
 
 
 def smooth(values: np.ndarray, window: int) -> np.ndarray:
@@ -106,9 +146,10 @@ def fig3_learning_curves(run_dir: Path, metrics: dict, summary: dict) -> Path:
     for ax, paper_axes in zip(axes, (True, False)):
         for kind, m in metrics.items():
             ep, rate = m["episode"], m["mean_sum_rate"]
-            window = max(10, len(rate) // 200)
+            per_point = (ep[-1] - ep[0]) / max(len(ep) - 1, 1) if len(ep) > 1 else 1.0  # episodes a value stands for
+            window = max(1, len(rate) // 200)
             ax.plot(ep, smooth(rate, window), color=COLORS.get(kind), lw=1.2,
-                    label=f"{LABELS.get(kind, kind)} (moving mean of {window})")
+                    label=f"{LABELS.get(kind, kind)} (moving mean of {window * per_point:,.0f} episodes)")
         if opt is not None:
             ax.axhline(opt, color=COLORS["optimum"], ls="--", lw=1, label=f"exact optimum {opt:.3f}")
         rand = summary["reference"].get("random_mean_sum_rate")
@@ -136,7 +177,7 @@ def make_figures(run_dir: str | Path) -> list[Path]:
     run_dir = Path(run_dir)
     scenario = Scenario.load(run_dir / "config.toml")
     summary = json.loads((run_dir / "summary.json").read_text())
-    metrics = read_metrics(run_dir)
+    metrics = read_metrics(run_dir, max_points=20_000)
     return [fig2_trajectory(run_dir, scenario, summary), fig3_learning_curves(run_dir, metrics, summary)]
 
 

@@ -96,8 +96,9 @@ def write_config(run: Run, config_dir: Path, run_dir: Path) -> Path:
     data[run.learner]["episodes"] = run.episodes
     from .config import config_from_dict
 
-    run_dir.mkdir(parents=True, exist_ok=True)
-    path = run_dir / "sweep_config.toml"
+    # Beside the run directory, not in it: train --force would replace the run directory's contents.
+    path = run_dir.parent / "_configs" / f"{run_dir.name}.toml"
+    path.parent.mkdir(parents=True, exist_ok=True)
     config_from_dict(data).save(path)
     return path
 
@@ -132,14 +133,16 @@ def execute(run: Run, out: Path, config_dir: Path) -> tuple[Run, str, float]:
         cmd += ["--resume", str(run_dir)]
     else:
         cfg = write_config(run, config_dir, run_dir)
-        cmd += ["--config", str(cfg), "--out", str(run_dir), "--force"]
+        cmd += ["--config", str(cfg), "--out", str(run_dir), "--force"]  # --force: leftovers of a crash
     env = dict(os.environ, OMP_NUM_THREADS="1", MKL_NUM_THREADS="1")  # one core per worker
     t0 = time.perf_counter()
-    with (run_dir / "train.log").open("a") as log:
+    log_path = out / "_logs" / f"{run.name}.log"
+    log_path.parent.mkdir(parents=True, exist_ok=True)
+    with log_path.open("a") as log:
         proc = subprocess.run(cmd, stdout=log, stderr=subprocess.STDOUT, env=env)
     dt = time.perf_counter() - t0
     if proc.returncode != 0:
-        return run, f"FAILED (exit {proc.returncode}, see {run_dir / 'train.log'})", dt
+        return run, f"FAILED (exit {proc.returncode}, see {log_path})", dt
     s = json.loads((run_dir / "summary.json").read_text())["learners"][run.learner]
     frac = s.get("fraction_of_optimum")
     return run, f"{s['mean_sum_rate']:.4f} bit/s/Hz" + (f" = {100 * frac:.1f} % of reference" if frac else ""), dt

@@ -130,14 +130,21 @@ class MetricsFile:
             path.write_text(",".join(self.HEADER) + "\n")
 
     def truncate(self, kind: str, episodes: int) -> None:
-        with self.path.open() as fh:
-            lines = fh.readlines()
-        keep = [lines[0]] + [ln for ln in lines[1:]
-                             if not ln.startswith(kind + ",") or int(ln.split(",", 2)[1]) < episodes]
-        if len(keep) != len(lines):
-            tmp = self.path.with_suffix(".tmp")
-            tmp.write_text("".join(keep))
+        """Drop `kind`'s rows from episode `episodes` on (written after its last checkpoint). Streams
+        the file, so it works for runs of millions of episodes."""
+        tmp = self.path.with_suffix(".tmp")
+        dropped = False
+        with self.path.open() as src, tmp.open("w") as dst:
+            dst.write(src.readline())
+            for line in src:
+                if line.startswith(kind + ",") and int(line.split(",", 2)[1]) >= episodes:
+                    dropped = True
+                    continue
+                dst.write(line)
+        if dropped:
             tmp.replace(self.path)
+        else:
+            tmp.unlink()
 
     def append(self, kind: str, first_episode: int, metrics: dict[str, np.ndarray]) -> None:
         n = len(metrics["mean_sum_rate"])
