@@ -20,7 +20,7 @@ def test_plan_covers_every_variant_once():
     assert not any(r.learner == "tabular" and r.variant == "observe_others" for r in runs)
 
 
-@pytest.mark.parametrize("variant", list(sweep.VARIANTS) + ["same_episodes", "same_wall_time"])
+@pytest.mark.parametrize("variant", list(sweep.VARIANTS) + list(sweep.GAP_VARIANTS) + ["same_episodes", "same_wall_time"])
 def test_written_config_applies_the_variant(tmp_path, variant):
     learner = "tabular" if variant.startswith("same") else "dqn"
     run = sweep.Run("paper_n2", learner, variant, seed=2, episodes=123)
@@ -30,7 +30,7 @@ def test_written_config_applies_the_variant(tmp_path, variant):
     assert cfg.train.agent == learner and cfg.train.seed == 2
     assert getattr(cfg, learner).episodes == 123
     assert cfg.env.association == ("all" if variant == "assoc_all" else "max_snr")
-    assert cfg.env.reward_sharing == ("own" if variant == "reward_own" else "team")
+    assert cfg.env.reward_sharing == ("own" if variant in ("reward_own", "own_paper_budget") else "team")
     assert cfg.env.observe_others == (variant == "observe_others")
     assert getattr(cfg, learner).share_parameters == (variant == "shared")
 
@@ -62,3 +62,9 @@ def test_bad_arguments_are_refused(capsys):
     assert sweep.main(["--workers", "0"]) == 2
     assert sweep.main(["--configs", "no_such_config"]) == 2
     assert "no_such_config" in capsys.readouterr().err
+
+
+def test_gap_plan():
+    runs = sweep.plan_gap(["clusters_n2"], seeds=2, mode="default")
+    assert {(r.learner, r.episodes) for r in runs} == {("tabular", 3_200_000), ("dqn", 27_000)}
+    assert len(runs) == 4 and all(r.variant == "own_paper_budget" for r in runs)

@@ -41,6 +41,10 @@ VARIANTS = {
     "observe_others": {"env": {"observe_others": True}},
     "shared": {"tabular": {"share_parameters": True}, "dqn": {"share_parameters": True}},
 }
+# Closing the gap (`--gap`): where independent learners missed the goal, the change that closes it:
+# each UAV rewarded for its own links (credit assignment), with the paper's training budget.
+GAP_VARIANTS = {"own_paper_budget": {"env": {"reward_sharing": "own"}}}
+GAP_EPISODES = {"default": {"tabular": 3_200_000, "dqn": 27_000}, "quick": {"tabular": 20_000, "dqn": 512}}
 # Episodes of each learner in the default and the quick sweep (the paper's counts are 800,000 / 27,000:
 # the default keeps the tabular count and trims the DQN's so that the sweep fits in an hour here).
 EPISODES = {"default": {"tabular": 800_000, "dqn": 6_000}, "quick": {"tabular": 20_000, "dqn": 512}}
@@ -75,6 +79,11 @@ def plan_paper30(seeds: int, mode: str) -> list[list[Run]]:
     return chains
 
 
+def plan_gap(configs, seeds: int, mode: str, learners=("tabular", "dqn")) -> list[Run]:
+    return [Run(c, learner, v, s, GAP_EPISODES[mode][learner])
+            for c in configs for learner in learners for v in GAP_VARIANTS for s in range(seeds)]
+
+
 def plan(configs, seeds: int, mode: str, learners=("tabular", "dqn")) -> list[Run]:
     runs = []
     for c in configs:
@@ -90,7 +99,7 @@ def plan(configs, seeds: int, mode: str, learners=("tabular", "dqn")) -> list[Ru
 def write_config(run: Run, config_dir: Path, run_dir: Path) -> Path:
     cfg = load_config(config_dir / f"{run.config}.toml")
     data = cfg.to_dict()
-    for section, values in VARIANTS.get(run.variant, {}).items():  # paper30's variants change no mode
+    for section, values in {**VARIANTS, **GAP_VARIANTS}.get(run.variant, {}).items():  # paper30's change no mode
         data[section].update(values)
     data["train"].update({"agent": run.learner, "seed": run.seed})
     data[run.learner]["episodes"] = run.episodes
@@ -156,6 +165,8 @@ def main(argv=None) -> int:
     p.add_argument("--configs", nargs="+", help=f"config names in configs/ (default: {' '.join(CONFIGS)})")
     p.add_argument("--learners", nargs="+", choices=("tabular", "dqn"), default=("tabular", "dqn"))
     p.add_argument("--no-paper30", action="store_true", help="leave out the city30_n1 table-against-DQN runs")
+    p.add_argument("--gap", action="store_true",
+                   help="run only the gap-closing variant (own rewards, the paper's budget) on --configs")
     p.add_argument("--config-dir", type=Path, help="folder of the experiment files (default: the repository's configs/)")
     p.add_argument("--out", type=Path, default=Path("runs/sweep"))
     args = p.parse_args(argv)
@@ -170,8 +181,11 @@ def main(argv=None) -> int:
             print(f"error: --configs: no {c}.toml in {args.config_dir}", file=sys.stderr)
             return 2
     seeds = 1 if args.quick and args.seeds == 3 else args.seeds
-    chains = [[r] for r in plan(configs, seeds, mode, tuple(args.learners))]
-    if not args.no_paper30 and not args.quick:
+    if args.gap:
+        chains = [[r] for r in plan_gap(configs, seeds, mode, tuple(args.learners))]
+    else:
+        chains = [[r] for r in plan(configs, seeds, mode, tuple(args.learners))]
+    if not args.no_paper30 and not args.quick and not args.gap:
         chains = plan_paper30(seeds, mode) + chains  # the longest runs first
     total = sum(len(c) for c in chains)
     args.out.mkdir(parents=True, exist_ok=True)
