@@ -38,49 +38,68 @@ def read_metrics(run_dir: Path, max_points: int | None = None) -> dict[str, dict
 
     With `max_points`, each learner's episodes are averaged in consecutive blocks so that at most
     about 2 x max_points values remain ("episode" then holds each block's mean episode). The file is
-    read line by line, so a run of millions of episodes plots in constant memory."""
+    parsed in chunks by numpy, so a run of millions of episodes plots in seconds and little memory."""
     path = Path(run_dir) / "metrics.csv"
+    full: dict[str, list[np.ndarray]] = {}
+    bins: dict[str, _Bins] = {}
     with path.open() as fh:
         header = fh.readline().strip().split(",")
-        if max_points is None:
-            out: dict[str, list] = {}
-            for line in fh:
-                row = line.rstrip("\n").split(",")
-                out.setdefault(row[0], []).append(row[1:])
-            return {k: dict(zip(header[1:], np.asarray(v, dtype=np.float64).T)) for k, v in out.items()}
-        bins: dict[str, _Bins] = {}
-        for line in fh:
-            kind, rest = line.split(",", 1)
-            bins.setdefault(kind, _Bins(len(header) - 1, max_points)).add(np.fromstring(rest, sep=","))
+        while True:
+            lines = fh.readlines(1 << 25)  # about 32 MB of text at a time
+            if not lines:
+                break
+            kinds = np.array([ln[: ln.index(",")] for ln in lines])
+            values = np.loadtxt(lines, delimiter=",", usecols=range(1, len(header)), ndmin=2)
+            for kind in dict.fromkeys(kinds.tolist()):
+                rows = values[kinds == kind]
+                if max_points is None:
+                    full.setdefault(kind, []).append(rows)
+                else:
+                    bins.setdefault(kind, _Bins(len(header) - 1, max_points)).add(rows)
+    if max_points is None:
+        return {k: dict(zip(header[1:], np.concatenate(v).T)) for k, v in full.items()}
     return {k: dict(zip(header[1:], b.means().T)) for k, b in bins.items()}
 
 
 class _Bins:
-    """Means of consecutive blocks of rows; the block doubles whenever the bins grow past 2 x limit."""
+    """Means of consecutive blocks of rows; the block doubles whenever the bins would pass 2 x limit."""
 
     def __init__(self, width: int, limit: int):
-        self.limit, self.block = max(1, limit), 1
-        self.sums = np.zeros((2 * self.limit + 1, width))
-        self.counts = np.zeros(2 * self.limit + 1, dtype=np.int64)
-        self.n = 0  # bins in use
+        self.cap, self.block = 2 * max(1, limit), 1
+        self.sums = np.zeros((self.cap, width))
+        self.counts = np.zeros(self.cap, dtype=np.int64)
+        self.n = 0  # bins in use; all but the last hold exactly `block` rows
 
-    def add(self, row: np.ndarray) -> None:
-        if self.n == 0 or self.counts[self.n - 1] == self.block:
-            if self.n == 2 * self.limit + 1:
+    def add(self, rows: np.ndarray) -> None:
+        i = 0
+        while i < len(rows):
+            if self.n and self.counts[self.n - 1] < self.block:  # top up the last bin
+                take = min(self.block - self.counts[self.n - 1], len(rows) - i)
+                self.sums[self.n - 1] += rows[i:i + take].sum(axis=0)
+                self.counts[self.n - 1] += take
+                i += take
+                continue
+            if self.n == self.cap:
                 self._halve()
-            self.n += 1
-        self.sums[self.n - 1] += row
-        self.counts[self.n - 1] += 1
+                continue
+            full = min((len(rows) - i) // self.block, self.cap - self.n)
+            if full == 0:  # fewer rows left than a block: they open a new, partial bin
+                self.n += 1
+                continue
+            blocks = rows[i:i + full * self.block].reshape(full, self.block, -1).sum(axis=1)
+            self.sums[self.n:self.n + full] = blocks
+            self.counts[self.n:self.n + full] = self.block
+            self.n += full
+            i += full * self.block
 
     def _halve(self) -> None:
-        m = self.n // 2  # pairs of full bins merge; an odd last bin stays as it is
+        """Merge pairs of (full) bins: half as many bins of twice the block."""
+        m = self.n // 2
         self.sums[:m] = self.sums[0:2 * m:2] + self.sums[1:2 * m:2]
         self.counts[:m] = self.counts[0:2 * m:2] + self.counts[1:2 * m:2]
-        if self.n % 2:
-            self.sums[m], self.counts[m] = self.sums[self.n - 1], self.counts[self.n - 1]
-        self.n = m + self.n % 2
-        self.sums[self.n:] = 0
-        self.counts[self.n:] = 0
+        self.sums[m:] = 0
+        self.counts[m:] = 0
+        self.n = m
         self.block *= 2
 
     def means(self) -> np.ndarray:
