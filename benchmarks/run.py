@@ -15,6 +15,8 @@ import argparse
 import json
 import os
 import platform
+import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -60,7 +62,9 @@ def run(quick: bool, out_dir: Path, only: list[str] | None = None) -> dict:
         print(f"== {name}", flush=True)
         if "--plot" in extra:
             Path(extra[1]).parent.mkdir(exist_ok=True)
-        mod.main(flag + ["--out", str(path)] + extra)
+        # One process per benchmark, so that each one's peak memory is its own.
+        subprocess.run([sys.executable, "-m", mod.__name__] + flag + ["--out", str(path)] + extra,
+                       check=True, cwd=HERE.parent)
         result[name] = json.loads(path.read_text())
     return result
 
@@ -105,8 +109,17 @@ def table(res: dict) -> str:
         if "peak_rss_mb" in tab:
             lines.append(f"| tabular: peak memory (process) | {tab['peak_rss_mb']:.0f} MB |")
     if dqn:
-        for key, label in dqn.get("readme_rows", {}).items():
-            lines.append(f"| DQN: {key} | {label} |")
+        walls = dqn["train_wall_s"]
+        lines.append(f"| DQN, {dqn['episodes']:,} episodes: wall time | {dqn['median_train_wall_s']:.1f} s "
+                     f"({min(walls):.1f} - {max(walls):.1f}, {len(walls)} seeds) |")
+        lines.append(f"| DQN: fraction of the optimum | {100 * dqn['median_fraction_of_optimum']:.2f} % "
+                     f"(min {100 * dqn['min_fraction_of_optimum']:.2f} %) |")
+        for r in dqn["runs"]:
+            f = r.get("first_97pct") or {}
+            if f:
+                lines.append(f"| DQN seed {r['seed']}: first at 97 % of the optimum | episode {f.get('episode', '?'):,}, "
+                             f"{f.get('train_s', float('nan')):.1f} s |")
+        lines.append(f"| DQN: peak memory (process) | {dqn['peak_rss_mib']:.0f} MiB |")
     lines.append("")
     sc = res.get("scaling")
     if sc:
