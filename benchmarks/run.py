@@ -74,6 +74,12 @@ def _m(d: dict, key: str, scale: float = 1.0, fmt: str = "{:,.0f}") -> str:
     return f"{fmt.format(r['median'] * scale)} ({fmt.format(r['min'] * scale)} - {fmt.format(r['max'] * scale)})"
 
 
+def _learner_rows(name, episodes, median_wall, walls, median_frac, min_frac) -> list[str]:
+    return [f"| {name}, {episodes:,} episodes: wall time | {median_wall:.2f} s "
+            f"({min(walls):.2f} - {max(walls):.2f}, {len(walls)} seeds) |",
+            f"| {name}: fraction of the optimum | {100 * median_frac:.2f} % (min {100 * min_frac:.2f} %) |"]
+
+
 def table(res: dict) -> str:
     """The README's speed tables, from a results.json."""
     m = res["machine"]
@@ -101,19 +107,13 @@ def table(res: dict) -> str:
     if tab or dqn:
         lines += ["| learning (paper scenario) | value |", "|---|---|"]
     if tab:
-        walls = tab["wall_s"]
-        lines.append(f"| tabular, {tab['episodes']:,} episodes: wall time | {tab['median_wall_s']:.2f} s "
-                     f"({min(walls):.2f} - {max(walls):.2f}, {len(walls)} seeds) |")
-        lines.append(f"| tabular: fraction of the optimum | {100 * tab['median_fraction_of_optimum']:.2f} % "
-                     f"(min {100 * tab['min_fraction_of_optimum']:.2f} %) |")
+        lines += _learner_rows("tabular", tab["episodes"], tab["median_wall_s"], tab["wall_s"],
+                               tab["median_fraction_of_optimum"], tab["min_fraction_of_optimum"])
         if "peak_rss_mb" in tab:
             lines.append(f"| tabular: peak memory (process) | {tab['peak_rss_mb']:.0f} MB |")
     if dqn:
-        walls = dqn["train_wall_s"]
-        lines.append(f"| DQN, {dqn['episodes']:,} episodes: wall time | {dqn['median_train_wall_s']:.1f} s "
-                     f"({min(walls):.1f} - {max(walls):.1f}, {len(walls)} seeds) |")
-        lines.append(f"| DQN: fraction of the optimum | {100 * dqn['median_fraction_of_optimum']:.2f} % "
-                     f"(min {100 * dqn['min_fraction_of_optimum']:.2f} %) |")
+        lines += _learner_rows("DQN", dqn["episodes"], dqn["median_train_wall_s"], dqn["train_wall_s"],
+                               dqn["median_fraction_of_optimum"], dqn["min_fraction_of_optimum"])
         for r in dqn["runs"]:
             f = r.get("first_97pct") or {}
             if f:
