@@ -1,8 +1,6 @@
 """The train and evaluate commands end to end: run directory, refusal of bad input, resume, evaluation."""
 
 import json
-import os
-import signal
 import subprocess
 import sys
 from pathlib import Path

@@ -9,10 +9,8 @@ checkpoint behind.
 
 from __future__ import annotations
 
-import io
 import json
 import os
-import zipfile
 from pathlib import Path
 from typing import Any
 
@@ -63,10 +61,7 @@ def load(run_dir: str | Path, kind: str, config: dict[str, Any]) -> tuple[dict[s
             # Our own files, holding numpy arrays and RNG states besides tensors: not weights-only.
             blob = torch.load(path, map_location="cpu", weights_only=False)
             header, state = blob["header"], blob["state"]
-    except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile, json.JSONDecodeError, RuntimeError,
-            TypeError, io.UnsupportedOperation) as err:
-        raise CheckpointError(f"{path} is corrupted or not a uavbs-marl checkpoint ({type(err).__name__}: {err})") from None
-    except Exception as err:  # unpickling garbage can raise almost anything
+    except Exception as err:  # a truncated zip, bad JSON, unpickling garbage: almost anything can be raised
         raise CheckpointError(f"{path} is corrupted or not a uavbs-marl checkpoint ({type(err).__name__}: {err})") from None
     if not isinstance(header, dict) or header.get("format") != FORMAT or header.get("kind") != kind:
         raise CheckpointError(f"{path} is not a uavbs-marl {kind} checkpoint (header {header!r:.200})")

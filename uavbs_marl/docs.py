@@ -36,7 +36,7 @@ def _default_text(v) -> str:
         return "true" if v else "false"
     if isinstance(v, str):
         return f'"{v}"'
-    return str(v).replace("[[", "[[").replace("], [", "], [")
+    return str(v)
 
 
 def config_reference() -> str:

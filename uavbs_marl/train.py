@@ -16,7 +16,6 @@ with status 130; --resume then ends where the uninterrupted run would have ended
 from __future__ import annotations
 
 import argparse
-import csv
 import json
 import shutil
 import signal

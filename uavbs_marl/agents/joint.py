@@ -120,7 +120,7 @@ def _shift(arr: np.ndarray, dx: int, dy: int, axes: tuple[int, int]) -> np.ndarr
 
 def best_response(scenario, association: str = "max_snr", max_rounds: int = 50) -> JointPlan:
     """Iterated best response from the UAVs' single optima, until no UAV improves the team's value."""
-    N, T = scenario.n_uavs, scenario.flight_time
+    N = scenario.n_uavs
     cells = np.stack([optimal_single(scenario, n).cells for n in range(N)], axis=1)  # [T + 1, N, 2]
     cells = _separate(scenario, cells, association)
     value = flight_value(scenario, cells, association)

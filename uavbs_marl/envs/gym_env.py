@@ -14,7 +14,7 @@ import numpy as np
 from gymnasium.spaces import Box, Discrete
 
 from ..validation import ConfigError, check_int
-from . import GYM_ENV_ID as ENV_ID
+from . import GYM_ENV_ID as ENV_ID  # noqa: F401 (re-exported: the id to pass to gymnasium.make)
 from .render import FlightRenderer
 from .uavbs_v0 import RENDER_MODES, EpisodeInfo, as_action, check_render_mode, resolve_scenario
 from .world import World
