@@ -13,32 +13,13 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import platform
 import subprocess
 import sys
-import time
 from pathlib import Path
 
+from uavbs_marl.machine import machine
+
 HERE = Path(__file__).resolve().parent
-
-
-def machine() -> dict:
-    import numba
-    import numpy
-    import torch
-
-    cpu = platform.processor()
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    return {"cpu": cpu, "cores": os.cpu_count(), "platform": platform.platform(), "python": platform.python_version(),
-            "numpy": numpy.__version__, "numba": numba.__version__, "torch": torch.__version__,
-            "date": time.strftime("%Y-%m-%d %H:%M")}
 
 
 def run(quick: bool, out_dir: Path, only: list[str] | None = None) -> dict:

@@ -20,10 +20,10 @@ CHECK = "--check" in sys.argv[1:]
 STALE = []
 
 
-def write(name: str, scenario: Scenario, note: str, env: dict | None = None) -> None:
-    cfg = config_from_dict({"scenario": scenario.replace(name=name).to_dict(), "env": env or {}})
+def write(name: str, scenario: Scenario, note: str, env: dict | None = None, dqn: dict | None = None) -> None:
+    cfg = config_from_dict({"scenario": scenario.replace(name=name).to_dict(), "env": env or {}, "dqn": dqn or {}})
     text = "".join(f"# {line}\n" if line else "#\n" for line in note.strip().splitlines())
-    path, content = HERE / f"{name}.toml", text + "\n" + _compact(cfg)
+    path, content = HERE / f"{name}.toml", text + "\n" + _compact(cfg, dqn or {})
     if CHECK:
         if not path.exists() or path.read_text() != content:
             STALE.append(path.name)
@@ -32,12 +32,15 @@ def write(name: str, scenario: Scenario, note: str, env: dict | None = None) -> 
     print(path)
 
 
-def _compact(cfg) -> str:
+def _compact(cfg, dqn: dict) -> str:
     """TOML with one row per line for point lists (what tomli-w writes is valid, but tall)."""
     from uavbs_marl.config import dump_toml
 
-    # Only the world and the modes: the learners' hyperparameters stay at their defaults (the paper's).
+    # The world and the modes; of the learners' hyperparameters only those that differ from the
+    # defaults (the paper's), as validated by the loader.
     data = {k: v for k, v in cfg.to_dict().items() if k in ("scenario", "env")}
+    if dqn:
+        data["dqn"] = {k: v for k, v in cfg.to_dict()["dqn"].items() if k in dqn}
     sc = data["scenario"]
     lists = {k: sc.pop(k) for k in ("users", "obstacles", "landing")}
     body = dump_toml(data)
@@ -56,15 +59,25 @@ The paper's map served by three UAVs, from the paper's depot: cells (0, 0), (1, 
 the three cells of the lower left corner, each UAV landing where it started.
 """)
 city = Scenario.random(30, 30, n_users=4, n_obstacles=4, seed=2018, altitude=20.0, snr_db=paper.snr_db)
+# The DQN's replay memory and target period are counted in transitions and gradient steps; their
+# defaults were set for T = 50 (the last 1,000 episodes; a target copy every 200 episodes). With
+# T = 116 the same counts cover 2.3 times fewer episodes, so they are scaled by 116 / 50.
+CITY_DQN = {"replay_size": 116_000, "target_every": 1_160}
+CITY_DQN_NOTE = """
+DQN: replay_size and target_every are the defaults (set for T = 50) scaled by T / 50, so that they
+span the same number of episodes as on the paper's map: the last 1,000 episodes in memory, a target
+copy every 200 episodes. With the defaults, 27,000 episodes reached 98.0, 90.8 and 96.5 % of the
+optimum (seeds 0, 1, 2); scaled, 99.0, 98.7 and 98.6 %.
+"""
 write("city30_n1", city, f"""
 The paper's larger experiment (Section VI): 30 x 30 cells, four users and four obstacles placed at
 random (Scenario.random, seed 2018), radio as in the paper map. The flight time T = {city.flight_time} is twice
 the flight distance to the farthest free cell, so every cell can be visited and the UAV returns.
-""")
+""" + CITY_DQN_NOTE, dqn=CITY_DQN)
 write("city30_n3", city.with_n_uavs(3).replace(landing=np.array([[0, 0], [1, 0], [0, 1]])), """
 The 30 x 30 city of city30_n1 served by three UAVs from the depot in the lower left corner,
 cells (0, 0), (1, 0), (0, 1).
-""")
+""" + CITY_DQN_NOTE, dqn=CITY_DQN)
 clusters = Scenario(
     width=20, height=20, flight_time=40,
     users=np.array([[2.5, 17.5], [4.0, 16.0], [3.0, 15.0], [17.5, 2.5], [16.0, 4.0], [15.0, 3.0]]),

@@ -21,6 +21,7 @@ CASES = [
     (Scenario.random(9, 8, 4, 3, seed=11).with_n_uavs(4), "all", "team"),
     (Scenario.random(7, 10, 3, 2, seed=12).with_n_uavs(2), "all", "own"),
     (Scenario.random(6, 6, 2, 1, seed=13).with_n_uavs(3).replace(fading=False), "max_snr", "own"),
+    (Scenario.random(8, 8, 4, 2, seed=14).with_n_uavs(3), "max_snr", "difference"),
 ]
 B = 6
 SEED = 1234

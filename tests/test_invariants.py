@@ -82,7 +82,7 @@ def run_episode(sc, seed, plan, **kw):
 
 
 @settings(max_examples=15, deadline=None)
-@given(sc=scenarios(), seed=st.integers(0, 2**62), share=st.sampled_from(["team", "own"]))
+@given(sc=scenarios(), seed=st.integers(0, 2**62), share=st.sampled_from(["team", "own", "difference"]))
 def test_seeded_episode_replays(sc, seed, share):
     plan = np.random.default_rng(seed % 1000).integers(0, 4, (sc.flight_time, sc.n_uavs))
     a = run_episode(sc, seed, plan, reward_sharing=share)

@@ -26,7 +26,7 @@ def fly(sc, association, sharing, seed=3, episodes=3):
 def test_all_modes_equal_for_one_uav():
     sc = Scenario.paper()
     ref_rew, ref_rate = fly(sc, "max_snr", "team")
-    for assoc, share in itertools.product(("max_snr", "all"), ("team", "own")):
+    for assoc, share in itertools.product(("max_snr", "all"), ("team", "own", "difference")):
         rew, rate = fly(sc, assoc, share)
         assert np.array_equal(rew, ref_rew), (assoc, share)
         assert np.array_equal(rate, ref_rate), (assoc, share)
@@ -42,6 +42,55 @@ def test_team_and_own_rewards_for_two_uavs():
     assert not np.allclose(own[..., 0], own[..., 1])  # the split depends on who serves whom
     every, _ = fly(sc, "all", "team")
     assert (every[..., 0] > team[..., 0] - 1e-12).all()  # serving on every link never earns less
+
+
+def test_difference_rewards_by_hand():
+    """Two UAVs without fading or penalties, on the paper's map: UAV 0 flies up the left edge, UAV 1
+    right along the bottom. Each user goes to the UAV with the larger gain; a UAV's difference reward
+    is, over the users it serves, its expected rate minus the other UAV's expected rate to that user
+    (who would serve the user without it)."""
+    sc = Scenario.paper().replace(landing=np.array([[0, 0], [1, 0]]), fading=False, boundary_penalty=0.0,
+                                  safety_penalty=0.0, collision_penalty=0.0)
+    w = World(sc, 1, "max_snr", "difference")
+    w.reset(seed=0)
+    erate, gain = sc._expected_rate, sc.gain_map
+    for t in range(6):
+        out = w.step(np.array([[0, 1]]))  # up, right
+        (x0, y0), (x1, y1) = w.state.pos[0]
+        assert (x0, y0, x1, y1) == (0, t + 1, t + 2, 0)
+        want = [0.0, 0.0]
+        for k in range(sc.n_users):
+            g0, g1 = gain[k, x0, y0], gain[k, x1, y1]
+            server = 0 if g0 >= g1 else 1  # ties to the lower index
+            r0, r1 = erate[k, x0, y0], erate[k, x1, y1]
+            want[server] += (r0 - r1) if server == 0 else (r1 - r0)
+            assert out.served[0, k] == server
+        assert np.allclose(out.reward[0], want, rtol=0, atol=1e-12)
+        # the link rates and so the sum rate are those of the other modes
+        team = World(sc, 1, "max_snr", "team")
+        team.reset(seed=0)
+        for _ in range(t + 1):
+            ref = team.step(np.array([[0, 1]]))
+        assert np.array_equal(out.link_rate, ref.link_rate)
+
+
+def test_difference_rewards_are_own_rewards_under_association_all():
+    sc = Scenario.paper().with_n_uavs(3)
+    diff, _ = fly(sc, "all", "difference")
+    own, _ = fly(sc, "all", "own")
+    assert np.allclose(diff, own, rtol=0, atol=1e-12)
+
+
+def test_difference_rewards_sum_to_at_most_the_team_reward_under_max_snr():
+    """Without fading, a user's server has the largest gain and so the largest expected rate: each
+    difference reward is >= 0 and the UAVs' differences add up to no more than the sum rate."""
+    sc = Scenario.paper().with_n_uavs(3).replace(fading=False, boundary_penalty=0.0, safety_penalty=0.0,
+                                                 collision_penalty=0.0)
+    diff, _ = fly(sc, "max_snr", "difference")
+    team, _ = fly(sc, "max_snr", "team")
+    assert (diff >= -1e-12).all()
+    assert (diff.sum(axis=-1) <= team[..., 0] + 1e-12).all()
+    assert (diff.sum(axis=-1) < team[..., 0] - 1e-6).any()  # a second UAV near a user takes part of its credit
 
 
 def test_set_rng_state_continues_the_streams():

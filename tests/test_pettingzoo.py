@@ -33,7 +33,7 @@ def run_checked(fn, *args, **kwargs):
 CONFIGS = [
     dict(n_uavs=1),
     dict(n_uavs=2, association="all", reward_sharing="own"),
-    dict(n_uavs=4, observe_others=True),
+    dict(n_uavs=4, observe_others=True, reward_sharing="difference"),
     dict(scenario=Scenario.random(8, 7, 3, 2, seed=3), n_uavs=3, observe_others=True, reward_sharing="own"),
 ]
 
@@ -341,7 +341,7 @@ def hand_rate(cell, user):
 
 
 @pytest.mark.parametrize("association", ["max_snr", "all"])
-@pytest.mark.parametrize("sharing", ["team", "own"])
+@pytest.mark.parametrize("sharing", ["team", "own", "difference"])
 def test_rewards_by_hand(association, sharing):
     sc = Scenario(**HAND)
     env = uavbs_v0.parallel_env(scenario=sc, association=association, reward_sharing=sharing)
@@ -350,16 +350,20 @@ def test_rewards_by_hand(association, sharing):
         _, rew, _, _, infos = env.step({"uav_0": acts[0], "uav_1": acts[1]})
         np.testing.assert_array_equal(env.world.state.pos[0], cells)
         link = np.array([[hand_rate(c, u) for u in HAND["users"]] for c in cells])  # [N, K]
+        raw = link.copy()
+        # difference: without UAV n the other one serves every user; n adds what it serves over that
+        diff = raw.sum(axis=1) if association == "all" else None
         if association == "max_snr":  # the nearer UAV (the larger gain) serves; ties to UAV 0
             d = np.array([[(c[0] + 0.5 - u[0]) ** 2 + (c[1] + 0.5 - u[1]) ** 2 for u in HAND["users"]]
                           for c in cells])
             server = np.where(d[1] < d[0], 1, 0)
             link = link * (np.arange(2)[:, None] == server[None, :])
+            diff = [sum(raw[n, k] - raw[1 - n, k] for k in range(len(server)) if server[k] == n) for n in range(2)]
         for n, a in enumerate(("uav_0", "uav_1")):
             coll, bump, safe, landed = events[n]
             assert (infos[a]["collision"], infos[a]["boundary_hit"], infos[a]["safety"], infos[a]["early_landing"]) \
                 == tuple(map(bool, events[n]))
-            gain = link.sum() if sharing == "team" else link[n].sum()
+            gain = {"team": link.sum(), "own": link[n].sum(), "difference": diff[n]}[sharing]
             expected = gain - 0.125 * coll - 0.5 * bump - 0.25 * safe
             assert rew[a] == pytest.approx(expected, rel=1e-12, abs=1e-12)
             np.testing.assert_allclose(infos[a]["rates"], link[n], rtol=1e-12)

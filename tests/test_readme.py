@@ -40,7 +40,7 @@ QUICK = {
     "python -m uavbs_marl.plots RUN_DIR": "python -m uavbs_marl.plots {run}",
     "python -m uavbs_marl.sweep": "python -m uavbs_marl.sweep --quick --learners tabular --out {tmp}/sweep",
     "python -m uavbs_marl.sweep --workers 2": "python -m uavbs_marl.sweep --quick --learners tabular --out {tmp}/sweep",
-    "python -m uavbs_marl.sweep --gap --configs clusters_n2 city30_n3 --seeds 1":
+    "python -m uavbs_marl.sweep --gap --configs clusters_n2 city30_n3":
         "python -m uavbs_marl.sweep --quick --gap --configs clusters_n2 --learners tabular --out {tmp}/sweep",
     "python -m uavbs_marl.report runs/sweep": "python -m uavbs_marl.report {tmp}/sweep",
     "python -m uavbs_marl.docs": "python -m uavbs_marl.docs --check",

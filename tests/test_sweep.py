@@ -30,7 +30,8 @@ def test_written_config_applies_the_variant(tmp_path, variant):
     assert cfg.train.agent == learner and cfg.train.seed == 2
     assert getattr(cfg, learner).episodes == 123
     assert cfg.env.association == ("all" if variant == "assoc_all" else "max_snr")
-    assert cfg.env.reward_sharing == ("own" if variant in ("reward_own", "own_paper_budget") else "team")
+    assert cfg.env.reward_sharing == ("own" if variant in ("reward_own", "own_paper_budget")
+                                      else "difference" if variant == "difference_paper_budget" else "team")
     assert cfg.env.observe_others == (variant == "observe_others")
     assert getattr(cfg, learner).share_parameters == (variant == "shared")
 
@@ -67,4 +68,87 @@ def test_bad_arguments_are_refused(capsys):
 def test_gap_plan():
     runs = sweep.plan_gap(["clusters_n2"], seeds=2, mode="default")
     assert {(r.learner, r.episodes) for r in runs} == {("tabular", 3_200_000), ("dqn", 27_000)}
-    assert len(runs) == 4 and all(r.variant == "own_paper_budget" for r in runs)
+    gap = [r for r in runs if r.config == "clusters_n2"]
+    assert sorted((r.learner, r.variant, r.seed) for r in gap) == sorted(
+        (learner, v, s) for learner in ("tabular", "dqn") for v in ("own_paper_budget", "difference_paper_budget")
+        for s in range(2))
+    # the memory ablation: city30_n1's DQN with the unscaled defaults, per seed
+    ablation = [r for r in runs if r.config != "clusters_n2"]
+    assert [(r.config, r.learner, r.variant, r.seed) for r in ablation] == [
+        ("city30_n1", "dqn", "default_memory", s) for s in range(2)]
+    assert all(r.config == "clusters_n2" for r in sweep.plan_gap(["clusters_n2"], 2, "default", ("tabular",)))
+
+
+def test_memory_ablation_restores_the_defaults(tmp_path):
+    from uavbs_marl.agents.dqn import DQNConfig
+
+    run = sweep.Run("city30_n1", "dqn", "default_memory", seed=1, episodes=27_000)
+    cfg = load_config(sweep.write_config(run, CONFIGS, tmp_path / run.name))
+    scaled = load_config(CONFIGS / "city30_n1.toml").dqn
+    assert (cfg.dqn.replay_size, cfg.dqn.target_every) == (DQNConfig().replay_size, DQNConfig().target_every)
+    assert (scaled.replay_size, scaled.target_every) != (cfg.dqn.replay_size, cfg.dqn.target_every)
+    assert cfg.env.reward_sharing == "team" and cfg.dqn.episodes == 27_000
+
+
+def test_sweep_timings_are_recorded_and_shown_for_invocations_that_ran(tmp_path):
+    from uavbs_marl.docs import sweep_timing
+
+    machine = {"cpu": "test cpu", "cores": 2, "date": "2026-12-14 01:00"}
+    whole = {"argv": [], "mode": "default", "workers": 2, "runs": 117, "ran": 117, "skipped": 0, "failed": 0,
+             "wall_s": 2400.0, "machine": machine}
+    idle = dict(whole, ran=0, skipped=117, wall_s=0.5)
+    resumed = dict(whole, argv=["--gap"], runs=15, ran=3, skipped=12, wall_s=600.0)
+    for entry in (whole, idle, resumed):
+        sweep.record_timing(tmp_path, entry)
+    assert sweep.timings(tmp_path) == [whole, idle, resumed]
+    lines = sweep_timing(tmp_path).splitlines()
+    # the invocation that ran nothing is left out; the others in order
+    rows = [line for line in lines if line.startswith("| `")]
+    assert len(rows) == 2
+    assert rows[0].startswith("| `python -m uavbs_marl.sweep` | 117 | 117 | 0 | 0 | 2 | 40.0 min | test cpu, 2 cores")
+    assert rows[1].startswith("| `python -m uavbs_marl.sweep --gap` | 15 | 3 | 12 | 0 | 2 | 10.0 min |")
+    assert sweep.timings(tmp_path / "none") == [] and sweep_timing(tmp_path / "none") == ""
+
+
+@pytest.mark.parametrize("name", ["city30_n1", "city30_n3"])
+def test_city_dqn_memory_spans_the_episodes_of_the_paper_defaults(name):
+    """The DQN's replay memory and target period count transitions and gradient steps; on the 30 x 30
+    map (T = 116) the configs scale them so they cover the episodes the defaults cover at T = 50."""
+    from uavbs_marl.agents.dqn import DQNConfig
+
+    cfg, default, paper_t = load_config(CONFIGS / f"{name}.toml"), DQNConfig(), 50
+    t = cfg.scenario.flight_time
+    assert cfg.dqn.replay_size / t == default.replay_size / paper_t
+    assert cfg.dqn.target_every * cfg.dqn.n_envs / t == default.target_every * default.n_envs / paper_t
+
+
+def _row(config, n, learner, variant, seed, score, episodes=100, wall=2.0, frac=0.9):
+    return {"config": config, "n": n, "learner": learner, "variant": variant, "seed": seed,
+            "summary": {"normalised_score": score, "episodes": episodes, "wall_time_s": wall,
+                        "fraction_of_optimum": frac}}
+
+
+def test_findings_mark_the_variants_that_reach_the_goal():
+    from uavbs_marl import report
+
+    rows = [_row("c2", 2, "dqn", "base", s, v) for s, v in enumerate((0.80, 0.84, 0.82))]
+    rows += [_row("c2", 2, "dqn", "reward_own", s, v) for s, v in enumerate((0.95, 0.89, 0.92))]
+    rows += [_row("c1", 1, "dqn", "base", 0, 0.1)]  # single-UAV runs are not multi-UAV findings
+    text = report.findings(rows)
+    # base: mean 0.82, min 0.80; best: reward_own, mean 0.92 (>= 0.9 although one seed is below), min 0.89
+    assert "| c2 | dqn | 0.82 (0.80) | reward_own | 0.92 (0.89) | reward_own |" in text
+    assert "c1" not in text
+    assert "| none |" in report.findings(rows, goal=0.95)
+
+
+def test_paper30_table_compares_equal_episodes_and_equal_wall_time():
+    from uavbs_marl import report
+
+    rows = [_row("city30_n1", 1, "dqn", "base", s, 0.9, 27_000, 300.0 + 10 * s) for s in range(3)]
+    rows += [_row("city30_n1", 1, "tabular", "same_episodes", s, 0.8, 27_000, 0.5) for s in range(3)]
+    rows += [_row("city30_n1", 1, "tabular", "same_wall_time", s, 0.99, 15_000_000 + s, 300.0) for s in range(3)]
+    lines = report.paper30(rows).splitlines()
+    assert lines[2].startswith("| dqn | the paper's budget | 3 | 27,000 | 310.0 ± 10.0 | 0.900 ± 0.000 | 0.90 ± 0.00 | 87 ± 3 |")
+    assert lines[3].startswith("| tabular | the DQN's episodes | 3 | 27,000 | 0.5 ± 0.0 |")
+    assert lines[4].startswith("| tabular | the DQN's wall time | 3 | 15,000,001 ± 1 |")
+    assert report.paper30([_row("paper_n2", 2, "dqn", "base", 0, 0.9)]) == ""

@@ -1,8 +1,12 @@
 """uavbs-marl: trajectory learning for flying base stations (Bayerlein et al., SPAWC 2018), N UAVs."""
 
-from .envs import register_gymnasium as _register_gymnasium
-from .scenario import Scenario
-from .validation import ConfigError
+from ._numba_cache import configure as _configure_numba_cache
+
+_configure_numba_cache()  # before any compiled function is defined: see _numba_cache
+
+from .envs import register_gymnasium as _register_gymnasium  # noqa: E402
+from .scenario import Scenario  # noqa: E402
+from .validation import ConfigError  # noqa: E402
 
 __version__ = "0.1.0"
 __all__ = ["Scenario", "ConfigError", "__version__"]

@@ -59,7 +59,11 @@ def to_table(obj) -> dict[str, Any]:
 class EnvConfig:
     n_uavs: int | None = param(None, int_in(1, 64), "UAVs; replaces the scenario's count (landing cells by the rule of Scenario.with_n_uavs)")
     association: str = param("max_snr", one_of("max_snr", "all"), "max_snr: each user served by the UAV with the best large-scale gain; all: by every UAV")
-    reward_sharing: str = param("team", one_of("team", "own"), "team: every UAV gets the total sum rate; own: the rate of the users it serves")
+    reward_sharing: str = param(
+        "team", one_of("team", "own", "difference"),
+        "team: every UAV gets the total sum rate; own: the rate of the users it serves; difference: the "
+        "sum rate minus the sum rate without that UAV (the rate it adds over the UAV that would serve "
+        "its users instead)")
     observe_others: bool = param(False, boolean(), "append the other UAVs' positions to each observation")
 
 

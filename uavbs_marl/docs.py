@@ -126,12 +126,33 @@ def multi_uav(sweep_dir: Path) -> str:
     rows = report.collect(sweep_dir)
     report.pictures(rows, ROOT / "docs" / "multi_uav")
     pics = sorted((ROOT / "docs" / "multi_uav").glob("*_trajectories.png"))
-    text = (f"From `{sweep_dir}` (`python -m uavbs_marl.report {sweep_dir}`).\n\n**References**\n\n"
-            + report.references(rows) + "\n\n**Normalised scores** (learned - random) / (reference - random)\n\n"
+    text = (f"From `{sweep_dir}` (`python -m uavbs_marl.report {sweep_dir}`).\n\n" + sweep_timing(sweep_dir)
+            + "**References**\n\n"
+            + report.references(rows) + "\n\n"
+            + ("**The paper's 30 x 30 claim** (`city30_n1`; mean ± standard deviation over seeds)\n\n"
+               + report.paper30(rows) + "\n\n" if report.paper30(rows) else "")
+            + "**Normalised scores** (learned - random) / (reference - random)\n\n"
             + report.findings(rows) + "\n\n**All results** (mean ± standard deviation over seeds)\n\n"
             + report.table(rows) + "\n")
     text += "\n" + "\n".join(f"![{p.stem}](docs/multi_uav/{p.name})" for p in pics) + "\n"
     return text
+
+
+def sweep_timing(sweep_dir: Path) -> str:
+    """How long the sweep's invocations took, from its own log: every invocation that ran a run."""
+    from .sweep import timings
+
+    ran = [t for t in timings(sweep_dir) if t["ran"] > 0]
+    if not ran:
+        return ""
+    lines = ["**Sweep wall time** (from `_sweeps.jsonl`, written by the sweep)\n",
+             "| command | runs | ran | skipped | failed | workers | wall time | machine |", "|---|---|---|---|---|---|---|---|"]
+    for t in ran:
+        m = t["machine"]
+        command = ("python -m uavbs_marl.sweep " + " ".join(t["argv"])).strip()
+        lines.append(f"| `{command}` | {t['runs']} | {t['ran']} | {t['skipped']} | "
+                     f"{t['failed']} | {t['workers']} | {t['wall_s'] / 60:.1f} min | {m['cpu']}, {m['cores']} cores, {m['date']} |")
+    return "\n".join(lines) + "\n\nAn invocation with skipped runs resumed an earlier one: its time is that of the runs it ran.\n\n"
 
 
 def benchmarks(results: Path) -> str:

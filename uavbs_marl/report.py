@@ -94,6 +94,29 @@ def findings(rows: list[dict], goal: float = 0.9) -> str:
     return "\n".join(lines)
 
 
+def paper30(rows: list[dict], config: str = "city30_n1") -> str:
+    """The paper's 30 x 30 claim: the DQN against the table at the same episodes and the same wall
+    time, over seeds (empty if the sweep has no such runs)."""
+    groups = defaultdict(list)
+    for r in rows:
+        if r["config"] == config:
+            groups[(r["learner"], r["variant"])].append(r["summary"])
+    if not groups:
+        return ""
+    label = {"base": "the paper's budget", "same_episodes": "the DQN's episodes", "same_wall_time": "the DQN's wall time",
+             "default_memory": "the paper's budget, replay memory and target period unscaled (set for T = 50)"}
+    lines = ["| learner | budget | seeds | episodes | wall time [s] | fraction of the optimum | normalised score | "
+             "episodes per second |", "|---|---|---|---|---|---|---|---|"]
+    for (learner, variant), s in sorted(groups.items(), key=lambda kv: (kv[0][0] != "dqn", kv[0][1])):
+        eps = [x["episodes"] for x in s]
+        episodes = f"{eps[0]:,}" if len(set(eps)) == 1 else _ms(eps, "{:,.0f}")
+        lines.append(f"| {learner} | {label.get(variant, variant)} | {len(s)} | {episodes} | "
+                     f"{_ms([x['wall_time_s'] for x in s], '{:.1f}')} | {_ms([x['fraction_of_optimum'] for x in s])} | "
+                     f"{_ms([x['normalised_score'] for x in s], '{:.2f}')} | "
+                     f"{_ms([x['episodes'] / x['wall_time_s'] for x in s], '{:,.0f}')} |")
+    return "\n".join(lines)
+
+
 def references(rows: list[dict]) -> str:
     """Per config and association: the reference, its method, the random policy and the best single UAV."""
     from .agents.optimal import optimal_single

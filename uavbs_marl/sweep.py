@@ -32,6 +32,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from .config import load_config
+from .machine import machine
 
 CONFIGS = ("paper_n2", "paper_n3", "city30_n3", "clusters_n2")
 VARIANTS = {
@@ -41,9 +42,15 @@ VARIANTS = {
     "observe_others": {"env": {"observe_others": True}},
     "shared": {"tabular": {"share_parameters": True}, "dqn": {"share_parameters": True}},
 }
-# Closing the gap (`--gap`): where independent learners missed the goal, the change that closes it:
-# each UAV rewarded for its own links (credit assignment), with the paper's training budget.
-GAP_VARIANTS = {"own_paper_budget": {"env": {"reward_sharing": "own"}}}
+# Closing the gap (`--gap`): where independent learners missed the goal, the changes that close it:
+# each UAV rewarded for its own links (credit assignment), with the paper's training budget; and
+# the difference reward (what the UAV adds to the sum rate), aligned with the team's objective.
+GAP_VARIANTS = {"own_paper_budget": {"env": {"reward_sharing": "own"}},
+                "difference_paper_budget": {"env": {"reward_sharing": "difference"}}}
+# And the change that closes the DQN's gap on the 30 x 30 map, shown by its ablation: city30_n1's DQN
+# at the paper's budget with the default replay memory and target period (set for T = 50) instead
+# of the config's, which scales them by T / 50.
+ABLATIONS = {"default_memory": {"dqn": {"replay_size": 50_000, "target_every": 500}}}
 GAP_EPISODES = {"default": {"tabular": 3_200_000, "dqn": 27_000}, "quick": {"tabular": 20_000, "dqn": 512}}
 # Episodes of each learner in the default and the quick sweep (the paper's counts are 800,000 / 27,000:
 # the default keeps the tabular count and trims the DQN's so that the sweep fits in an hour here).
@@ -80,8 +87,11 @@ def plan_paper30(seeds: int, mode: str) -> list[list[Run]]:
 
 
 def plan_gap(configs, seeds: int, mode: str, learners=("tabular", "dqn")) -> list[Run]:
-    return [Run(c, learner, v, s, GAP_EPISODES[mode][learner])
+    runs = [Run(c, learner, v, s, GAP_EPISODES[mode][learner])
             for c in configs for learner in learners for v in GAP_VARIANTS for s in range(seeds)]
+    if "dqn" in learners:
+        runs += [Run(PAPER30, "dqn", v, s, GAP_EPISODES[mode]["dqn"]) for v in ABLATIONS for s in range(seeds)]
+    return runs
 
 
 def plan(configs, seeds: int, mode: str, learners=("tabular", "dqn")) -> list[Run]:
@@ -99,7 +109,7 @@ def plan(configs, seeds: int, mode: str, learners=("tabular", "dqn")) -> list[Ru
 def write_config(run: Run, config_dir: Path, run_dir: Path) -> Path:
     cfg = load_config(config_dir / f"{run.config}.toml")
     data = cfg.to_dict()
-    for section, values in {**VARIANTS, **GAP_VARIANTS}.get(run.variant, {}).items():  # paper30's change no mode
+    for section, values in {**VARIANTS, **GAP_VARIANTS, **ABLATIONS}.get(run.variant, {}).items():  # paper30's change no mode
         data[section].update(values)
     data["train"].update({"agent": run.learner, "seed": run.seed})
     data[run.learner]["episodes"] = run.episodes
@@ -166,7 +176,8 @@ def main(argv=None) -> int:
     p.add_argument("--learners", nargs="+", choices=("tabular", "dqn"), default=("tabular", "dqn"))
     p.add_argument("--no-paper30", action="store_true", help="leave out the city30_n1 table-against-DQN runs")
     p.add_argument("--gap", action="store_true",
-                   help="run only the gap-closing variant (own rewards, the paper's budget) on --configs")
+                   help="run only the gap-closing variants (own or difference rewards, the paper's budget) on --configs, "
+                        f"and {PAPER30}'s DQN with the default (unscaled) replay memory")
     p.add_argument("--config-dir", type=Path, help="folder of the experiment files (default: the repository's configs/)")
     p.add_argument("--out", type=Path, default=Path("runs/sweep"))
     args = p.parse_args(argv)
@@ -190,7 +201,7 @@ def main(argv=None) -> int:
     total = sum(len(c) for c in chains)
     args.out.mkdir(parents=True, exist_ok=True)
     print(f"{total} runs, {args.workers} at a time, into {args.out}", flush=True)
-    counts = {"done": 0, "failed": 0}
+    counts = {"done": 0, "failed": 0, "skipped": 0}
     lock = threading.Lock()
     t0 = time.perf_counter()
 
@@ -203,6 +214,7 @@ def main(argv=None) -> int:
             with lock:
                 counts["done"] += 1
                 counts["failed"] += msg.startswith("FAILED")
+                counts["skipped"] += msg.startswith("skipped")
                 print(f"[{counts['done']:3d}/{total}] {run.name:48s} {dt:7.1f} s  {msg}", flush=True)
             if msg.startswith("FAILED"):
                 return  # later runs of the chain need this one
@@ -211,8 +223,25 @@ def main(argv=None) -> int:
         for fut in [pool.submit(run_chain, c) for c in chains]:
             fut.result()
     failed = counts["failed"]
-    print(f"sweep finished in {time.perf_counter() - t0:.0f} s; {failed} failed", flush=True)
+    wall = time.perf_counter() - t0
+    print(f"sweep finished in {wall:.0f} s; {failed} failed", flush=True)
+    record_timing(args.out, {
+        "argv": list(sys.argv[1:] if argv is None else argv), "mode": "gap" if args.gap else mode,
+        "workers": args.workers, "runs": total, "ran": counts["done"] - counts["skipped"],
+        "skipped": counts["skipped"], "failed": failed, "wall_s": round(wall, 1), "machine": machine()})
     return 1 if failed else 0
+
+
+def record_timing(out: Path, entry: dict) -> None:
+    """Append one line per sweep invocation to out/_sweeps.jsonl: the README's sweep time comes from
+    here (a sweep that skipped finished runs is no timing of the whole)."""
+    with (out / "_sweeps.jsonl").open("a") as fh:
+        fh.write(json.dumps(entry) + "\n")
+
+
+def timings(out: Path) -> list[dict]:
+    path = Path(out) / "_sweeps.jsonl"
+    return [json.loads(line) for line in path.read_text().splitlines() if line.strip()] if path.exists() else []
 
 
 if __name__ == "__main__":

@@ -57,8 +57,10 @@ class DQNConfig:
         "also ends at 99.6 %, but dipped to 95.5 % of the optimum mid-run (fewer updates per episode)")
     replay_size: int = param(
         50_000, int_in(1, 10**8),
-        "replay memory in transitions (one per environment and step); 50,000 = the last 1,000 episodes: "
-        "old enough to decorrelate the minibatches, recent enough to follow the improving policy")
+        "replay memory in transitions (one per environment and step); 50,000 = the last 1,000 episodes "
+        "of T = 50: old enough to decorrelate the minibatches, recent enough to follow the improving "
+        "policy. Scale it with T (the city30 configs: 116,000 for T = 116); unscaled, 27,000 episodes on "
+        "city30_n1 ended at 90.8-98.0 % of the optimum, scaled at 98.6-99.0 % (3 seeds)")
     batch_size: int = param(
         128, int_in(1, 65536),
         "transitions per gradient step (per network); the cost of a step is nearly proportional to it "
@@ -72,7 +74,8 @@ class DQNConfig:
     target_every: int = param(
         500, int_in(1, 10**8),
         "gradient steps between copies into the target network (Mnih et al. 2015's hard update); 500 "
-        "steps = 200 episodes at n_envs = 20, 135 copies in 27,000 episodes")
+        "steps = 200 episodes of T = 50 at n_envs = 20, 135 copies in 27,000 episodes. Scale it with T, "
+        "as replay_size (the city30 configs: 1,160)")
     double_dqn: bool = param(
         False, boolean(),
         "Double DQN target (van Hasselt et al., 2016): the online network picks the next action, the "

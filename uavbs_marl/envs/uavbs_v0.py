@@ -180,8 +180,11 @@ class raw_env(ParallelEnv):
     * `association="all"`: every UAV serves every user on its own link (the rates add up).
 
     The sum rate is the total over all served links. Each UAV's reward is, with
-    `reward_sharing="team"` (default), the sum rate, or with `reward_sharing="own"`, the rate of the
-    links it serves; minus its penalties of the step: the boundary penalty, the safety penalty,
+    `reward_sharing="team"` (default), the sum rate; with `reward_sharing="own"`, the rate of the
+    links it serves; with `reward_sharing="difference"`, the sum rate minus the sum rate had it not
+    flown (Wolpert and Tumer's difference reward: under max_snr, over the users it serves, its rate
+    minus the rate of the UAV that would serve them instead; under all, its own rate); minus its
+    penalties of the step: the boundary penalty, the safety penalty,
     and the collision penalty when two UAVs share a cell that is nobody's landing cell (both pay).
     The penalties (1.0 each by default) and the fading (`Scenario.fading=False` rewards the
     expected rate instead of a draw) are fields of the `Scenario`. A move's reward is earned at
@@ -222,7 +225,7 @@ class raw_env(ParallelEnv):
     * `scenario`: a `uavbs_marl.Scenario`, a path to a TOML file with a `[scenario]` table, or None
       for `Scenario.paper()`.
     * `association`: "max_snr" or "all" (see Rewards).
-    * `reward_sharing`: "team" or "own" (see Rewards).
+    * `reward_sharing`: "team", "own" or "difference" (see Rewards).
     * `observe_others`: append the other UAVs' positions to each observation.
     * `render_mode`: None, "rgb_array" (`render()` returns an RGB uint8 array [h, w, 3] of the map as
       in the paper's Fig. 2, with the trajectories so far) or "human" (a matplotlib window, redrawn

@@ -25,7 +25,8 @@ Step rules (documented for users in `uavbs_v0.raw_env`):
    UAV-user link in UAV-major order, whatever the association, so the random stream does not depend
    on the mode. Without fading the link's rate is its expectation over X.
 5. Rewards: team, every UAV gets the total sum rate; own, each UAV the rate of the links it serves;
-   minus that UAV's penalties.
+   difference, each UAV the sum rate minus the sum rate without it (its users served instead by the
+   best of the others: the rate it adds over theirs); minus that UAV's penalties.
 """
 
 from __future__ import annotations
@@ -39,7 +40,7 @@ from .channel import rate, rayleigh, seed_state, uniform
 
 ACTIONS = ("up", "right", "down", "left")
 ASSOCIATIONS = ("max_snr", "all")
-REWARD_SHARING = ("team", "own")
+REWARD_SHARING = ("team", "own", "difference")
 DX = np.array([0, 1, 0, -1], dtype=np.int64)
 DY = np.array([1, 0, -1, 0], dtype=np.int64)
 
@@ -93,6 +94,33 @@ def _mark_collisions(b, pos, home, collide):
 
 
 @njit(cache=True, inline="always", _nrt=False)
+def _difference_rewards(b, pos, gain, served, link_rate, reward):
+    """reward[b, n] = the sum rate minus the sum rate had UAV n not flown (Wolpert and Tumer's
+    difference reward), from every link's rate before the association zeroes the links that do not
+    serve. A user served by n would be served by the best of the other UAVs (max_snr: the largest
+    gain, ties to the lower index), so n is credited with the rate it adds over that UAV's; under
+    association all (served = -1) every link adds its own rate, and the difference reward is own."""
+    n_uavs = pos.shape[1]
+    for n in range(n_uavs):
+        reward[b, n] = 0.0
+    for k in range(gain.shape[0]):
+        s = served[b, k]
+        if s < 0:
+            for n in range(n_uavs):
+                reward[b, n] += link_rate[b, n, k]
+            continue
+        second = -1
+        second_gain = 0.0
+        for n in range(n_uavs):
+            if n != s:
+                g = gain[k, pos[b, n, 0], pos[b, n, 1]]
+                if second < 0 or g > second_gain:
+                    second = n
+                    second_gain = g
+        reward[b, s] += link_rate[b, s, k] - (link_rate[b, second, k] if second >= 0 else 0.0)
+
+
+@njit(cache=True, inline="always", _nrt=False)
 def step_env(b, actions, state, static, out):
     """Advance environment b of the batch by one time step (rules in the module docstring)."""
     pos = state.pos
@@ -125,27 +153,33 @@ def step_env(b, actions, state, static, out):
                     best_gain = g
                     best = n
         served[b, k] = best
-    # rates (fading drawn for every link, UAV-major, so the stream does not depend on the mode)
-    total = 0.0
+    # rates (fading drawn for every link, UAV-major, so the stream does not depend on the mode);
+    # first every link's rate as if it served, then the links that do not serve are zeroed
     for n in range(n_uavs):
         x = pos[b, n, 0]
         y = pos[b, n, 1]
         for k in range(n_users):
             if static.fading:
-                r = rate(gain[k, x, y], rayleigh(uniform(state.rng, b), static.sigma))
+                link_rate[b, n, k] = rate(gain[k, x, y], rayleigh(uniform(state.rng, b), static.sigma))
             else:
-                r = static.erate[k, x, y]
+                link_rate[b, n, k] = static.erate[k, x, y]
+    if static.share == 2:
+        _difference_rewards(b, pos, gain, served, link_rate, out.reward)
+    total = 0.0
+    for n in range(n_uavs):
+        for k in range(n_users):
             if served[b, k] >= 0 and served[b, k] != n:
-                r = 0.0
-            link_rate[b, n, k] = r
-            total += r
+                link_rate[b, n, k] = 0.0
+            total += link_rate[b, n, k]
     for n in range(n_uavs):
         if static.share == 0:
             rew = total
-        else:
+        elif static.share == 1:
             rew = 0.0
             for k in range(n_users):
                 rew += link_rate[b, n, k]
+        else:
+            rew = out.reward[b, n]
         if out.bump[b, n]:
             rew -= static.pen_bound
         if out.safety[b, n]:
@@ -238,7 +272,7 @@ class World:
         scenario: the `Scenario` (its landing cells fix N).
         n_envs: B.
         association: "max_snr" or "all".
-        reward_sharing: "team" or "own".
+        reward_sharing: "team", "own" or "difference".
     """
 
     def __init__(self, scenario, n_envs: int = 1, association: str = "max_snr", reward_sharing: str = "team"):

@@ -1,0 +1,26 @@
+"""What a measurement ran on: CPU model, core count, platform and the versions that set the speed."""
+
+from __future__ import annotations
+
+import os
+import platform
+import time
+from pathlib import Path
+
+
+def machine() -> dict:
+    import numba
+    import numpy
+    import torch
+
+    cpu = platform.processor()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return {"cpu": cpu, "cores": os.cpu_count(), "platform": platform.platform(), "python": platform.python_version(),
+            "numpy": numpy.__version__, "numba": numba.__version__, "torch": torch.__version__,
+            "date": time.strftime("%Y-%m-%d %H:%M")}
