@@ -45,6 +45,8 @@ QUICK = {
     # as logged in the README's sweep timing table
     "python -m uavbs_marl.sweep --gap --configs clusters_n2 city30_n3 --workers 2":
         "python -m uavbs_marl.sweep --quick --gap --configs clusters_n2 --learners tabular --out {tmp}/sweep",
+    "python -m uavbs_marl.sweep --gap --configs city30_n3 clusters_n2 --workers 2":
+        "python -m uavbs_marl.sweep --quick --gap --configs clusters_n2 --learners tabular --out {tmp}/sweep",
     "python -m uavbs_marl.report runs/sweep": "python -m uavbs_marl.report {tmp}/sweep",
     "python -m uavbs_marl.docs": "python -m uavbs_marl.docs --check",
     "python -m uavbs_marl.docs --paper runs/paper_n1_s0": None,  # rewrites the README: checked by --check

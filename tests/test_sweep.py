@@ -31,7 +31,8 @@ def test_written_config_applies_the_variant(tmp_path, variant):
     assert getattr(cfg, learner).episodes == 123
     assert cfg.env.association == ("all" if variant == "assoc_all" else "max_snr")
     assert cfg.env.reward_sharing == ("own" if variant in ("reward_own", "own_paper_budget")
-                                      else "difference" if variant == "difference_paper_budget" else "team")
+                                      else "difference" if variant.startswith("difference") else "team")
+    assert cfg.dqn.epsilon_decay == (7.0 if variant == "difference_explore" and learner == "dqn" else 14.0)
     assert cfg.env.observe_others == (variant == "observe_others")
     assert getattr(cfg, learner).share_parameters == (variant == "shared")
 
@@ -70,8 +71,8 @@ def test_gap_plan():
     assert {(r.learner, r.episodes) for r in runs} == {("tabular", 3_200_000), ("dqn", 27_000)}
     gap = [r for r in runs if r.config == "clusters_n2"]
     assert sorted((r.learner, r.variant, r.seed) for r in gap) == sorted(
-        (learner, v, s) for learner in ("tabular", "dqn") for v in ("own_paper_budget", "difference_paper_budget")
-        for s in range(2))
+        [(learner, v, s) for learner in ("tabular", "dqn") for v in ("own_paper_budget", "difference_paper_budget")
+         for s in range(2)] + [("dqn", "difference_explore", s) for s in range(2)])
     # the memory ablation: city30_n1's DQN with the unscaled defaults, per seed
     ablation = [r for r in runs if r.config != "clusters_n2"]
     assert [(r.config, r.learner, r.variant, r.seed) for r in ablation] == [

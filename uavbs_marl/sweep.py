@@ -46,7 +46,11 @@ VARIANTS = {
 # each UAV rewarded for its own links (credit assignment), with the paper's training budget; and
 # the difference reward (what the UAV adds to the sum rate), aligned with the team's objective.
 GAP_VARIANTS = {"own_paper_budget": {"env": {"reward_sharing": "own"}},
-                "difference_paper_budget": {"env": {"reward_sharing": "difference"}}}
+                "difference_paper_budget": {"env": {"reward_sharing": "difference"}},
+                # the DQN explores by epsilon alone: decayed half as fast, so that the UAVs try the
+                # far users longer before their policies settle
+                "difference_explore": {"env": {"reward_sharing": "difference"}, "dqn": {"epsilon_decay": 7.0}}}
+GAP_LEARNERS = {"difference_explore": ("dqn",)}  # a DQN setting only: the table's run would repeat another
 # And the change that closes the DQN's gap on the 30 x 30 map, shown by its ablation: city30_n1's DQN
 # at the paper's budget with the default replay memory and target period (set for T = 50) instead
 # of the config's, which scales them by T / 50.
@@ -88,7 +92,8 @@ def plan_paper30(seeds: int, mode: str) -> list[list[Run]]:
 
 def plan_gap(configs, seeds: int, mode: str, learners=("tabular", "dqn")) -> list[Run]:
     runs = [Run(c, learner, v, s, GAP_EPISODES[mode][learner])
-            for c in configs for learner in learners for v in GAP_VARIANTS for s in range(seeds)]
+            for c in configs for learner in learners for v in GAP_VARIANTS for s in range(seeds)
+            if learner in GAP_LEARNERS.get(v, learners)]
     if "dqn" in learners:
         runs += [Run(PAPER30, "dqn", v, s, GAP_EPISODES[mode]["dqn"]) for v in ABLATIONS for s in range(seeds)]
     return runs
