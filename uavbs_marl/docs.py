@@ -126,11 +126,12 @@ def multi_uav(sweep_dir: Path) -> str:
     rows = report.collect(sweep_dir)
     report.pictures(rows, ROOT / "docs" / "multi_uav")
     pics = sorted((ROOT / "docs" / "multi_uav").glob("*_trajectories.png"))
+    paper30 = report.paper30(rows)
     text = (f"From `{sweep_dir}` (`python -m uavbs_marl.report {sweep_dir}`).\n\n" + sweep_timing(sweep_dir)
             + "**References**\n\n"
             + report.references(rows) + "\n\n"
             + ("**The paper's 30 x 30 claim** (`city30_n1`; mean ± standard deviation over seeds)\n\n"
-               + report.paper30(rows) + "\n\n" if report.paper30(rows) else "")
+               + paper30 + "\n\n" if paper30 else "")
             + "**Normalised scores** (learned - random) / (reference - random)\n\n"
             + report.findings(rows) + "\n\n**All results** (mean ± standard deviation over seeds)\n\n"
             + report.table(rows) + "\n")
