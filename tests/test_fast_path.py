@@ -31,12 +31,12 @@ def batched_run(sc, assoc, share, actions):
     """Fly B envs with the compiled batch kernel; record what each step produced."""
     world = World(sc, B, assoc, share)
     world.reset(seed=SEED)
-    rec = {k: [] for k in ("pos", "obs", "reward", "link_rate", "served", "safety", "bump", "collide", "landed")}
+    rec = {k: [] for k in ("pos", "obs", "reward", "link_rate", "served", "safety", "bump", "collide", "early_landing")}
     for t in range(sc.flight_time):
         step_batch(np.ascontiguousarray(actions[t]), world.state, world.static, world.out)
         rec["pos"].append(world.state.pos.copy())
         rec["obs"].append(world.observations(observe_others=True))
-        for k in ("reward", "link_rate", "served", "safety", "bump", "collide", "landed"):
+        for k in ("reward", "link_rate", "served", "safety", "bump", "collide", "early_landing"):
             rec[k].append(getattr(world.out, k).copy())
     return {k: np.stack(v) for k, v in rec.items()}  # [T, B, ...]
 
@@ -74,7 +74,7 @@ def test_env_equals_batch_member(sc, assoc, share):
                 expected_users = np.arange(sc.n_users) if assoc == "all" else np.flatnonzero(served == n)
                 np.testing.assert_array_equal(i["served_users"], expected_users)
                 assert (i["safety"], i["boundary_hit"], i["collision"], i["early_landing"]) == (
-                    ref["safety"][t, b, n], ref["bump"][t, b, n], ref["collide"][t, b, n], ref["landed"][t, b, n])
+                    ref["safety"][t, b, n], ref["bump"][t, b, n], ref["collide"][t, b, n], ref["early_landing"][t, b, n])
                 assert i["safety_activations"] == ref["safety"][: t + 1, b, n].sum()
                 assert i["boundary_hits"] == ref["bump"][: t + 1, b, n].sum()
                 assert i["collisions"] == ref["collide"][: t + 1, b, n].sum()

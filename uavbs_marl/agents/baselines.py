@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..envs.world import DX, DY, World
+from ..envs.world import DX, DY, N_ACTIONS, World
 from .optimal import optimal_single, plan_flight
 from .rollout import Policy, random_policy
 
@@ -80,7 +80,7 @@ def circle_flights(scenario) -> tuple[np.ndarray, np.ndarray]:
                 break
         if best is None:  # only the landing cell itself is left: circle from there
             best = home
-        nbrs = [(best[0] + int(DX[a]), best[1] + int(DY[a])) for a in range(4)]
+        nbrs = [(best[0] + int(DX[a]), best[1] + int(DY[a])) for a in range(N_ACTIONS)]
         nbrs = [c for c in nbrs if 0 <= c[0] < W and 0 <= c[1] < H and free[c]]
         if not nbrs:
             raise ValueError(f"cell {best} has no free neighbour to circle with")
@@ -114,7 +114,7 @@ def circle_flights(scenario) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _move(a, b) -> int:
-    for k in range(4):
+    for k in range(N_ACTIONS):
         if (a[0] + int(DX[k]), a[1] + int(DY[k])) == tuple(b):
             return k
     raise AssertionError(f"{a} and {b} are not neighbours")

@@ -24,7 +24,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..envs.world import DX, DY
+from ..envs.world import DX, DY, N_ACTIONS, landing_mask
 from .optimal import NEG, optimal_single, plan_flight
 
 
@@ -69,8 +69,7 @@ def joint_optimum_2(scenario, association: str = "max_snr") -> JointPlan:
     else:
         first = gain[:, :, :, None, None] >= gain[:, None, None, :, :]
         pair = np.where(first, r0, r1).sum(axis=0)
-    home = np.zeros((W, H), dtype=bool)
-    home[tuple(scenario.landing.T)] = True
+    home = landing_mask(scenario)
     same = np.zeros((W, H, W, H), dtype=bool)
     idx = np.arange(W)[:, None], np.arange(H)[None, :]
     same[idx[0], idx[1], idx[0], idx[1]] = ~home
@@ -83,13 +82,13 @@ def joint_optimum_2(scenario, association: str = "max_snr") -> JointPlan:
         nxt = np.where(ok, pair + V, NEG)  # value of arriving in (c0, c1) at t + 1
         best = np.full((W, H, W, H), NEG)
         arg = np.zeros((W, H, W, H), dtype=np.int8)
-        for a0 in range(4):
+        for a0 in range(N_ACTIONS):
             s0 = _shift(nxt, DX[a0], DY[a0], axes=(0, 1))
-            for a1 in range(4):
+            for a1 in range(N_ACTIONS):
                 cand = _shift(s0, DX[a1], DY[a1], axes=(2, 3))
                 better = cand > best
                 best = np.where(better, cand, best)
-                arg = np.where(better, 4 * a0 + a1, arg)
+                arg = np.where(better, N_ACTIONS * a0 + a1, arg)
         V = best
         choices[t] = arg
     (x0, y0), (x1, y1) = scenario.landing.tolist()
@@ -98,7 +97,7 @@ def joint_optimum_2(scenario, association: str = "max_snr") -> JointPlan:
     cells = [[(x0, y0), (x1, y1)]]
     for t in range(T):
         a = int(choices[t, x0, y0, x1, y1])
-        a0, a1 = divmod(a, 4)
+        a0, a1 = divmod(a, N_ACTIONS)
         x0, y0, x1, y1 = x0 + DX[a0], y0 + DY[a0], x1 + DX[a1], y1 + DY[a1]
         cells.append([(int(x0), int(y0)), (int(x1), int(y1))])
     cells = np.array(cells)
@@ -157,8 +156,7 @@ def _cell_reward_given_others(scenario, cells, n, association, others=None) -> n
     others = [m for m in (range(N) if others is None else others) if m != n]
     erate = scenario.expected_rate_map()
     gain = scenario.gain_map
-    home = np.zeros((W, H), dtype=bool)
-    home[tuple(scenario.landing.T)] = True
+    home = landing_mask(scenario)
     reward = np.empty((T, W, H))
     for t in range(T):
         oc = cells[t + 1, others]  # [N-1, 2]

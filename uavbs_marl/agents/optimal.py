@@ -17,7 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..envs.world import DX, DY
+from ..envs.world import DX, DY, N_ACTIONS
 
 NEG = -np.inf
 
@@ -45,7 +45,7 @@ def plan_flight(free: np.ndarray, dist_home: np.ndarray, start, cell_reward: np.
         best = np.full((W, H), NEG)
         arg = np.zeros((W, H), dtype=np.int64)
         nxt = np.where(free & (dist_home <= T - t - 1), cell_reward[t] + V[t + 1], NEG)
-        for a in range(4):
+        for a in range(N_ACTIONS):
             cand = _shifted(nxt, DX[a], DY[a])  # value of arriving at (x + dx, y + dy)
             better = cand > best
             best = np.where(better, cand, best)
@@ -63,7 +63,7 @@ def plan_flight(free: np.ndarray, dist_home: np.ndarray, start, cell_reward: np.
         actions.append(a)
         x, y = x + int(DX[a]), y + int(DY[a])
         cells.append((x, y))
-    q = np.array([_q_start(V, free, dist_home, cell_reward, start, a) for a in range(4)])
+    q = np.array([_q_start(V, free, dist_home, cell_reward, start, a) for a in range(N_ACTIONS)])
     return Plan(value=float(V[0, start[0], start[1]]) / T, actions=np.array(actions), cells=np.array(cells),
                 q_start=q / T)
 

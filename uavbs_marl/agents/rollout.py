@@ -28,7 +28,7 @@ class Rollout:
     safety: np.ndarray  # [B, N] safety-controller activations
     bumps: np.ndarray  # [B, N] boundary hits
     collisions: np.ndarray  # [B, N] steps in collision
-    landed: np.ndarray  # [B] bool: every UAV on its landing cell at t = T
+    landed: np.ndarray  # [B] bool: every UAV landed (on its landing cell with no flight left, t = T)
     cells: np.ndarray  # [B, T + 1, N, 2] visited cells from t = 0 to t = T
 
 

@@ -50,7 +50,7 @@ from numba import njit
 
 from ..config import boolean, float_in, int_in, param
 from ..envs.channel import seed_state, uniform
-from ..envs.world import ASSOCIATIONS, REWARD_SHARING, World, step_env
+from ..envs.world import ASSOCIATIONS, N_ACTIONS, REWARD_SHARING, World, reset_env, step_env
 from ..validation import check_choice, check_int
 from .schedules import epsilon_nb
 
@@ -79,14 +79,11 @@ def _train(q, table_of, landing, e0, n_episodes, episodes, alpha, gamma, decay,
     `metrics` per episode. actions [1, N] and prev [N, 2] are scratch arrays."""
     n_uavs = landing.shape[0]
     n_users = out.link_rate.shape[2]
-    T = static.T
+    T = static.flight_time
     pos = state.pos
     for i in range(n_episodes):
         eps = epsilon_nb(float(e0 + i), float(episodes), decay)
-        for n in range(n_uavs):  # reset: every UAV on its landing cell at t = 0
-            pos[0, n, 0] = landing[n, 0]
-            pos[0, n, 1] = landing[n, 1]
-        state.t[0] = 0
+        reset_env(0, state, landing)
         sum_rate = 0.0
         ret = 0.0
         n_safety = 0
@@ -101,11 +98,11 @@ def _train(q, table_of, landing, e0, n_episodes, episodes, alpha, gamma, decay,
                 prev[n, 0] = x
                 prev[n, 1] = y
                 if uniform(lrng, 0) < eps:
-                    a = int(uniform(lrng, 0) * 4.0)
+                    a = int(uniform(lrng, 0) * N_ACTIONS)
                 else:
                     qs = q[table_of[n], x, y, t]
                     a = 0
-                    for b in range(1, 4):  # argmax, ties to the lowest action
+                    for b in range(1, N_ACTIONS):  # argmax, ties to the lowest action
                         if qs[b] > qs[a]:
                             a = b
                 actions[0, n] = a
@@ -120,7 +117,7 @@ def _train(q, table_of, landing, e0, n_episodes, episodes, alpha, gamma, decay,
                 if t + 1 < T:
                     qn = q[table_of[n], pos[0, n, 0], pos[0, n, 1], t + 1]
                     best = qn[0]
-                    for b in range(1, 4):
+                    for b in range(1, N_ACTIONS):
                         if qn[b] > best:
                             best = qn[b]
                     target += gamma * best
@@ -190,7 +187,7 @@ class TabularLearner:
         self.table_of = np.zeros(N, dtype=np.int64) if cfg.share_parameters else np.arange(N, dtype=np.int64)
         self.q_init = default_q_init(scenario, cfg.gamma, association, reward_sharing) if cfg.q_init is None \
             else float(cfg.q_init)
-        self.q = np.full((n_tables, W, H, T, 4), self.q_init)
+        self.q = np.full((n_tables, W, H, T, N_ACTIONS), self.q_init)
         self.episode = 0
         self.rng = np.array([seed_state(seed, LEARNER_STREAM)], dtype=np.uint64)
         self._landing = np.ascontiguousarray(scenario.landing, dtype=np.int64)

@@ -100,7 +100,7 @@ class EpisodeInfo:
         safety = out.safety[0].tolist()
         bump = out.bump[0].tolist()
         collide = out.collide[0].tolist()
-        early = out.landed[0].tolist()
+        early = out.early_landing[0].tolist()
         rates = out.link_rate[0].copy()  # fresh: the world reuses its output arrays
         masks = world.action_masks()[0].astype(np.int8)  # int8, as Discrete.sample(mask=...) wants
         t = world.t

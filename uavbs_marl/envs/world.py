@@ -38,18 +38,35 @@ from numba import njit
 
 from .channel import rate, rayleigh, seed_state, uniform
 
+# Moves, by action index (the order also breaks ties: greedy choices prefer the lower index).
+UP, RIGHT, DOWN, LEFT = 0, 1, 2, 3
+N_ACTIONS = 4
 ACTIONS = ("up", "right", "down", "left")
-ASSOCIATIONS = ("max_snr", "all")
-REWARD_SHARING = ("team", "own", "difference")
 DX = np.array([0, 1, 0, -1], dtype=np.int64)
 DY = np.array([1, 0, -1, 0], dtype=np.int64)
 
+# Mode codes of the compiled kernel; the names are the strings of the config and the env keywords.
+ASSOC_MAX_SNR, ASSOC_ALL = 0, 1
+ASSOCIATIONS = ("max_snr", "all")
+SHARE_TEAM, SHARE_OWN, SHARE_DIFFERENCE = 0, 1, 2
+REWARD_SHARING = ("team", "own", "difference")
+
 Static = namedtuple(
     "Static",
-    "free dist gain erate home T assoc share fading sigma pen_bound pen_safety pen_coll",
+    "free_cell dist_home gain expected_rate landing_cell flight_time association reward_sharing fading "
+    "rayleigh_scale boundary_penalty safety_penalty collision_penalty",
 )
+Static.__doc__ = """The scenario's arrays and constants, shared by the B environments of a World.
+
+free_cell [W, H] bool: not inside an obstacle; dist_home [N, W, H] int32: moves from each cell to UAV
+n's landing cell; gain [K, W, H]: each user's large-scale gain from each cell; expected_rate
+[K, W, H]: the link's rate averaged over the fading; landing_cell [W, H] bool: some UAV's landing
+cell (collisions do not count there); flight_time T; association ASSOC_*; reward_sharing SHARE_*;
+fading: draw Rayleigh fading (else expected rates); rayleigh_scale sigma; the three penalties."""
 State = namedtuple("State", "pos t rng")
-Out = namedtuple("Out", "reward link_rate served safety bump collide landed")
+# early_landing: the UAV was held on its landing cell because no excursion fits in the time left
+# (rule 2). "landed" alone always means: on its landing cell with no flight left.
+Out = namedtuple("Out", "reward link_rate served safety bump collide early_landing")
 
 
 @njit(cache=True, inline="always")
@@ -71,7 +88,7 @@ def resolve_move(n, x, y, a, rem, free, dist):
     d = dist[n, x, y]
     if d == 0:  # on the landing cell with no time for any excursion: stay landed
         return x, y, False, False, True
-    for a2 in range(4):
+    for a2 in range(N_ACTIONS):
         cx = x + DX[a2]
         cy = y + DY[a2]
         if 0 <= cx < w and 0 <= cy < h and free[cx, cy] and dist[n, cx, cy] == d - 1:
@@ -83,12 +100,12 @@ def resolve_move(n, x, y, a, rem, free, dist):
 # atomic increments and decrements on every array of the named tuples cost more than the physics
 # (measured: 250 ns against 80 ns a UAV-step). Loops elsewhere that call `step_env` do the same.
 @njit(cache=True, _nrt=False)
-def _mark_collisions(b, pos, home, collide):
+def _mark_collisions(b, pos, landing_cell, collide):
     """Two UAVs in one cell that is nobody's landing cell: both collide."""
     n_uavs = pos.shape[1]
     for n in range(n_uavs):
         for m in range(n + 1, n_uavs):
-            if pos[b, n, 0] == pos[b, m, 0] and pos[b, n, 1] == pos[b, m, 1] and not home[pos[b, n, 0], pos[b, n, 1]]:
+            if pos[b, n, 0] == pos[b, m, 0] and pos[b, n, 1] == pos[b, m, 1] and not landing_cell[pos[b, n, 0], pos[b, n, 1]]:
                 collide[b, n] = True
                 collide[b, m] = True
 
@@ -129,22 +146,22 @@ def step_env(b, actions, state, static, out):
     served = out.served
     n_uavs = pos.shape[1]
     n_users = gain.shape[0]
-    rem = static.T - state.t[b] - 1
+    rem = static.flight_time - state.t[b] - 1
     for n in range(n_uavs):
-        nx, ny, bumped, safety, landed = resolve_move(
-            n, pos[b, n, 0], pos[b, n, 1], actions[b, n], rem, static.free, static.dist)
+        nx, ny, bumped, safety, held = resolve_move(
+            n, pos[b, n, 0], pos[b, n, 1], actions[b, n], rem, static.free_cell, static.dist_home)
         pos[b, n, 0] = nx
         pos[b, n, 1] = ny
         out.bump[b, n] = bumped
         out.safety[b, n] = safety
-        out.landed[b, n] = landed
+        out.early_landing[b, n] = held
         out.collide[b, n] = False
     if n_uavs > 1:
-        _mark_collisions(b, pos, static.home, out.collide)
+        _mark_collisions(b, pos, static.landing_cell, out.collide)
     # association
     for k in range(n_users):
-        best = -1
-        if static.assoc == 0:
+        best = -1  # ASSOC_ALL: served by every UAV
+        if static.association == ASSOC_MAX_SNR:
             best = 0
             best_gain = gain[k, pos[b, 0, 0], pos[b, 0, 1]]
             for n in range(1, n_uavs):
@@ -160,10 +177,10 @@ def step_env(b, actions, state, static, out):
         y = pos[b, n, 1]
         for k in range(n_users):
             if static.fading:
-                link_rate[b, n, k] = rate(gain[k, x, y], rayleigh(uniform(state.rng, b), static.sigma))
+                link_rate[b, n, k] = rate(gain[k, x, y], rayleigh(uniform(state.rng, b), static.rayleigh_scale))
             else:
-                link_rate[b, n, k] = static.erate[k, x, y]
-    if static.share == 2:
+                link_rate[b, n, k] = static.expected_rate[k, x, y]
+    if static.reward_sharing == SHARE_DIFFERENCE:
         _difference_rewards(b, pos, gain, served, link_rate, out.reward)
     total = 0.0
     for n in range(n_uavs):
@@ -172,22 +189,37 @@ def step_env(b, actions, state, static, out):
                 link_rate[b, n, k] = 0.0
             total += link_rate[b, n, k]
     for n in range(n_uavs):
-        if static.share == 0:
+        if static.reward_sharing == SHARE_TEAM:
             rew = total
-        elif static.share == 1:
+        elif static.reward_sharing == SHARE_OWN:
             rew = 0.0
             for k in range(n_users):
                 rew += link_rate[b, n, k]
         else:
             rew = out.reward[b, n]
         if out.bump[b, n]:
-            rew -= static.pen_bound
+            rew -= static.boundary_penalty
         if out.safety[b, n]:
-            rew -= static.pen_safety
+            rew -= static.safety_penalty
         if out.collide[b, n]:
-            rew -= static.pen_coll
+            rew -= static.collision_penalty
         out.reward[b, n] = rew
     state.t[b] += 1
+
+
+@njit(cache=True, inline="always", _nrt=False)
+def reset_env(b, state, landing):
+    """Start environment b's episode: every UAV on its landing cell (landing [N, 2]) at t = 0."""
+    for n in range(landing.shape[0]):
+        state.pos[b, n, 0] = landing[n, 0]
+        state.pos[b, n, 1] = landing[n, 1]
+    state.t[b] = 0
+
+
+@njit(cache=True, _nrt=False)
+def reset_batch(state, landing):
+    for b in range(state.t.shape[0]):
+        reset_env(b, state, landing)
 
 
 @njit(cache=True, _nrt=False)
@@ -202,17 +234,17 @@ def action_masks(state, static, masks):
     controller. Where no move is allowed (landed early) every action is marked, all being equal."""
     pos = state.pos
     for b in range(pos.shape[0]):
-        rem = static.T - state.t[b] - 1
+        rem = static.flight_time - state.t[b] - 1
         for n in range(pos.shape[1]):
             any_ok = False
-            for a in range(4):
-                _, _, bumped, safety, landed = resolve_move(
-                    n, pos[b, n, 0], pos[b, n, 1], a, rem, static.free, static.dist)
-                ok = not (bumped or safety or landed)
+            for a in range(N_ACTIONS):
+                _, _, bumped, safety, held = resolve_move(
+                    n, pos[b, n, 0], pos[b, n, 1], a, rem, static.free_cell, static.dist_home)
+                ok = not (bumped or safety or held)
                 masks[b, n, a] = ok
                 any_ok = any_ok or ok
             if not any_ok:
-                for a in range(4):
+                for a in range(N_ACTIONS):
                     masks[b, n, a] = 1
 
 
@@ -222,24 +254,33 @@ def make_static(scenario, association: str = "max_snr", reward_sharing: str = "t
 
     check_choice("association", association, ASSOCIATIONS)
     check_choice("reward_sharing", reward_sharing, REWARD_SHARING)
-    home = np.zeros((scenario.width, scenario.height), dtype=np.bool_)
-    for x, y in scenario.landing:
-        home[x, y] = True
     return Static(
-        free=np.ascontiguousarray(scenario.free_mask, dtype=np.bool_),
-        dist=np.ascontiguousarray(scenario.distance_home, dtype=np.int32),
+        free_cell=np.ascontiguousarray(scenario.free_mask, dtype=np.bool_),
+        dist_home=np.ascontiguousarray(scenario.distance_home, dtype=np.int32),
         gain=np.ascontiguousarray(scenario.gain_map, dtype=np.float64),
-        erate=np.ascontiguousarray(scenario._expected_rate, dtype=np.float64),
-        home=home,
-        T=np.int64(scenario.flight_time),
-        assoc=np.int64(ASSOCIATIONS.index(association)),
-        share=np.int64(REWARD_SHARING.index(reward_sharing)),
+        expected_rate=np.ascontiguousarray(scenario._expected_rate, dtype=np.float64),
+        landing_cell=landing_mask(scenario),
+        flight_time=np.int64(scenario.flight_time),
+        association=np.int64(ASSOCIATIONS.index(association)),
+        reward_sharing=np.int64(REWARD_SHARING.index(reward_sharing)),
         fading=np.bool_(scenario.fading),
-        sigma=np.float64(scenario.rayleigh_scale),
-        pen_bound=np.float64(scenario.boundary_penalty),
-        pen_safety=np.float64(scenario.safety_penalty),
-        pen_coll=np.float64(scenario.collision_penalty),
+        rayleigh_scale=np.float64(scenario.rayleigh_scale),
+        boundary_penalty=np.float64(scenario.boundary_penalty),
+        safety_penalty=np.float64(scenario.safety_penalty),
+        collision_penalty=np.float64(scenario.collision_penalty),
     )
+
+
+def landing_mask(scenario) -> np.ndarray:
+    """bool [W, H]: True on every UAV's landing cell (where UAVs may share a cell without colliding)."""
+    mask = np.zeros((scenario.width, scenario.height), dtype=np.bool_)
+    mask[tuple(np.asarray(scenario.landing, dtype=np.int64).reshape(-1, 2).T)] = True
+    return mask
+
+
+def observation_size(n_uavs: int, observe_others: bool = False) -> int:
+    """D of `World.observations`: (x, y, t), plus the other UAVs' (x, y) if observed."""
+    return 3 + (2 * (n_uavs - 1) if observe_others else 0)
 
 
 def make_state(scenario, n_envs: int) -> State:
@@ -259,7 +300,7 @@ def make_out(scenario, n_envs: int) -> Out:
         safety=np.zeros((n_envs, n), dtype=np.bool_),
         bump=np.zeros((n_envs, n), dtype=np.bool_),
         collide=np.zeros((n_envs, n), dtype=np.bool_),
-        landed=np.zeros((n_envs, n), dtype=np.bool_),
+        early_landing=np.zeros((n_envs, n), dtype=np.bool_),
     )
 
 
@@ -286,7 +327,8 @@ class World:
         self.state = make_state(scenario, self.n_envs)
         self.out = make_out(scenario, self.n_envs)
         self._seeded = False
-        self._masks = np.zeros((self.n_envs, scenario.n_uavs, 4), dtype=np.uint8)
+        self._masks = np.zeros((self.n_envs, scenario.n_uavs, N_ACTIONS), dtype=np.uint8)
+        self._landing = np.ascontiguousarray(scenario.landing, dtype=np.int64)
         self._scale = np.array([max(scenario.width - 1, 1), max(scenario.height - 1, 1)], dtype=np.float32)
 
     @property
@@ -324,8 +366,7 @@ class World:
             self.seed(seed)
         elif not self._seeded:
             self.seed(int(np.random.SeedSequence().entropy % (1 << 63)))
-        self.state.pos[:] = self.scenario.landing[None]
-        self.state.t[:] = 0
+        reset_batch(self.state, self._landing)
 
     def step(self, actions) -> Out:
         """Advance all B environments by one step. actions: int array [B, N] of 0..3."""
@@ -335,7 +376,7 @@ class World:
                              f"got {actions.shape}")
         if actions.dtype.kind not in "iu":
             raise ValueError(f"actions must be integers 0..3, got dtype {actions.dtype}")
-        if actions.size and (actions.min() < 0 or actions.max() > 3):
+        if actions.size and (actions.min() < 0 or actions.max() >= N_ACTIONS):
             raise ValueError(f"actions must be in 0..3 (up, right, down, left), got {actions.min()}..{actions.max()}")
         if self.done:
             raise RuntimeError("the episode has ended (t = flight time): call reset() first")
@@ -349,7 +390,7 @@ class World:
         t = np.broadcast_to((self.state.t.astype(np.float32) / self.scenario.flight_time)[:, None, None],
                             (self.n_envs, self.n_uavs, 1))
         parts = [own, t]
-        if observe_others and self.n_uavs > 1:
+        if observation_size(self.n_uavs, observe_others) > 3:
             n = self.n_uavs
             idx = np.array([[m for m in range(n) if m != i] for i in range(n)])  # [N, N-1]
             others = own[:, idx, :].reshape(self.n_envs, n, 2 * (n - 1))
