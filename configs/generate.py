@@ -92,6 +92,29 @@ both: the joint optimum (9.37 bit/s/Hz) is 1.84 times the best single UAV (5.08)
 must split up, one to each cluster.
 """)
 
+# Fleets: eight clusters of two users on a ring around a central depot of a 40 x 40 map, four
+# 60 m towers between the clusters. With T = 60 a UAV reaches one cluster (or two neighbouring
+# ones) and comes back, so the team's value grows with the fleet up to one UAV per cluster.
+FLEET_CLUSTERS = [(5, 5), (20, 4), (35, 5), (36, 20), (35, 35), (20, 36), (5, 35), (4, 20)]
+FLEET_DEPOT = [[18, 19], [19, 19], [20, 19], [21, 19], [18, 20], [19, 20], [20, 20], [21, 20]]
+fleet = Scenario(
+    width=40, height=40, flight_time=60,
+    users=np.array([u for cx, cy in FLEET_CLUSTERS for u in ([cx - 1.5, cy + 0.5], [cx + 1.0, cy - 1.5])]),
+    obstacles=np.array([[12.0, 12.0, 15.0, 15.0, 60.0], [25.0, 12.0, 28.0, 15.0, 60.0],
+                        [25.0, 25.0, 28.0, 28.0, 60.0], [12.0, 25.0, 15.0, 28.0, 60.0]]),
+    landing=np.array(FLEET_DEPOT), cell_size=10.0, snr_db=30.0)
+FLEET_NOTE = """
+A fleet: 16 users in eight clusters of two on a ring around the depot at the centre of a 40 x 40
+map (cells of 10 m, P/N 30 dB), four 60 m towers between the clusters casting long shadows. With
+T = 60 a UAV can fly out to about one cluster and back, so each UAV added serves a cluster better
+until there is one per cluster. The reference (iterated best response from the single optima) is
+8.70 bit/s/Hz for four UAVs and 11.76 for eight, 1.35 times as much; random moves earn 1.70 with
+eight (measured with uavbs_marl.agents.joint.reference, expected rates).
+"""
+write("fleet_n4", fleet.with_n_uavs(4).replace(landing=np.array(FLEET_DEPOT[:4])), FLEET_NOTE
+      + "\nFour UAVs from the depot's lower row, cells (18, 19) to (21, 19).\n")
+write("fleet_n8", fleet, FLEET_NOTE + "\nEight UAVs from the depot's two rows, cells (18..21, 19) and (18..21, 20).\n")
+
 if CHECK:
     if STALE:
         print("stale (run python configs/generate.py): " + ", ".join(STALE), file=sys.stderr)
