@@ -24,8 +24,8 @@ INVALID = [
     ("width string", '[scenario]\nwidth = "15"', "scenario.width", "'15'", "must be an integer"),
     ("width bool", "[scenario]\nwidth = true", "scenario.width", "True", "must be an integer"),
     ("height too big", "[scenario]\nheight = 5000", "scenario.height", "5000", "[2, 4096]"),
-    ("cell_size zero", "[scenario]\ncell_size = 0.0", "scenario.cell_size", "0.0", "> 0.0"),
-    ("altitude negative", "[scenario]\naltitude = -20.0", "scenario.altitude", "-20.0", "> 0.0"),
+    ("cell_size zero", "[scenario]\ncell_size = 0.0", "scenario.cell_size", "0.0", "[0.001, 100000.0]"),
+    ("altitude negative", "[scenario]\naltitude = -20.0", "scenario.altitude", "-20.0", "[0.1, 100000.0]"),
     # users
     ("user outside x", "[scenario]\nusers = [[5, 12], [16, 8]]", "scenario.users[1]", "[16.0, 8.0]",
      "must lie on the map: 0 <= x <= 15"),
@@ -70,7 +70,7 @@ INVALID = [
     ("T float", "[scenario]\nflight_time = 50.0", "scenario.flight_time", "50.0", "must be an even integer"),
     # non-finite numbers
     ("snr nan", "[scenario]\nsnr_db = nan", "scenario.snr_db", "nan", "finite number in [-200.0, 300.0]"),
-    ("altitude inf", "[scenario]\naltitude = inf", "scenario.altitude", "inf", "finite number > 0.0"),
+    ("altitude inf", "[scenario]\naltitude = inf", "scenario.altitude", "inf", "finite number in [0.1, 100000.0]"),
     ("penalty -inf", "[scenario]\nsafety_penalty = -inf", "scenario.safety_penalty", "-inf",
      "finite number in [0.0, 1000000.0]"),
     ("alpha nan", "[tabular]\nalpha = nan", "tabular.alpha", "nan", "finite number in (0.0, 1.0]"),
@@ -87,6 +87,45 @@ INVALID = [
     ("fading yes", '[scenario]\nfading = "yes"', "scenario.fading", "'yes'", "true or false"),
     ("fading 1", "[scenario]\nfading = 1", "scenario.fading", "1", "true or false"),
     ("name number", "[scenario]\nname = 3", "scenario.name", "3", "must be a string"),
+    # numbers too large to convert (int64, float64) or to compute with
+    ("landing 1e300", "[scenario]\nlanding = [[1e300, 0]]", "scenario.landing[0]", "[1e+300, 0]", "magnitude <= 1e+06"),
+    ("landing 10**30", "[scenario]\nlanding = [[1000000000000000000000000000000, 0]]", "scenario.landing[0]",
+     "[1000000000000000000000000000000, 0]", "magnitude <= 1e+06"),
+    ("user 10**400", {"scenario": {"users": [[10**400, 1.0]]}}, "scenario.users[0]", "[1000000000", "2 finite numbers"),
+    ("obstacle height 1e300", "[scenario]\nobstacles = [[9, 3, 11, 7, 1e300]]", "scenario.obstacles[0]",
+     "1e+300", "magnitude <= 1e+06"),
+    ("altitude 1e300", "[scenario]\naltitude = 1e300", "scenario.altitude", "1e+300", "[0.1, 100000.0]"),
+    ("altitude 10**30", "[scenario]\naltitude = 1000000000000000000000000000000", "scenario.altitude",
+     "1000000000000000000000000000000", "[0.1, 100000.0]"),
+    ("snr 10**400", {"scenario": {"snr_db": 10**400}}, "scenario.snr_db", "1000000000", "finite number"),
+    ("alpha 10**400", {"tabular": {"alpha": 10**400}}, "tabular.alpha", "1000000000", "finite number in (0.0, 1.0]"),
+    ("cell_size 1e-300", "[scenario]\ncell_size = 1e-300", "scenario.cell_size", "1e-300", "[0.001, 100000.0]"),
+    ("width 10**30", "[scenario]\nwidth = 1000000000000000000000000000000", "scenario.width",
+     "1000000000000000000000000000000", "integer in [2, 4096]"),
+    ("seed 10**30", "[train]\nseed = 1000000000000000000000000000000", "train.seed", "1000000000000000000000000000000",
+     "integer in [0, "),
+    ("replay 10**30", "[dqn]\nreplay_size = 1000000000000000000000000000000", "dqn.replay_size",
+     "1000000000000000000000000000000", "integer in [1, 100000000]"),
+    ("q_init 1e300", "[tabular]\nq_init = 1e300", "tabular.q_init", "1e+300", "[-1000000000.0, 1000000000.0]"),
+    # counts and lengths
+    ("too many users", {"scenario": {"users": np.ones((4097, 2))}}, "scenario.users", "<4097 rows>", "at most 4096"),
+    ("too many obstacles", {"scenario": {"obstacles": np.tile([[1.0, 1.0, 2.0, 2.0, 5.0]], (4097, 1))}},
+     "scenario.obstacles", "<4097 rows>", "at most 4096 rows"),
+    ("too many landing cells", {"scenario": {"landing": [[i, 0] for i in range(15)] * 5}}, "scenario.landing",
+     "<75 rows>", "at most 64 rows"),
+    ("name too long", {"scenario": {"name": "x" * 201}}, "scenario.name", "xxxx", "at most 200 characters"),
+    ("name with NUL", {"scenario": {"name": "a\x00b"}}, "scenario.name", "'a\\x00b'", "without control characters"),
+    ("dqn hidden huge", "[dqn]\nhidden = 100000", "dqn.hidden", "100000", "integer in [1, 4096]"),
+    ("dqn n_envs huge", "[dqn]\nn_envs = 1000000", "dqn.n_envs", "1000000", "integer in [1, 65536]"),
+    ("T huge", "[scenario]\nflight_time = 2000000", "scenario.flight_time", "2000000", "even integer in [2, 1000000]"),
+    # tables given as something else
+    ("env a list", "env = [1, 2]", "env", "[1, 2]", "must be a table"),
+    ("env an empty list", "env = []", "env", "[]", "must be a table"),
+    ("train a number", "train = 5", "train", "5", "must be a table"),
+    ("scenario a number", "scenario = 3", "scenario", "3", "must be a table"),
+    ("tabular a string", 'tabular = "fast"', "tabular", "'fast'", "must be a table"),
+    ("dqn a bool", "dqn = true", "dqn", "True", "must be a table"),
+    ("top level a list", ([1, 2],), "configuration", "[1, 2]", "must be a table"),
     # unknown keys and sections
     ("unknown scenario key", "[scenario]\nwidht = 15", "scenario.widht", "15", "unknown key; allowed keys: width"),
     ("unknown env key", "[env]\nn_uav = 2", "env.n_uav", "2", "unknown key; allowed keys: n_uavs"),
@@ -141,6 +180,8 @@ def test_invalid_config_is_refused(tmp_path, case, source, field, value, allowed
             path = tmp_path / "bad.toml"
             path.write_text(source + "\n")
             load_config(path)
+        elif isinstance(source, tuple) and len(source) == 1:
+            config_from_dict(source[0])
         elif isinstance(source, tuple):
             Scenario.from_dict(source[1])
         else:
@@ -177,6 +218,50 @@ def test_file_errors(tmp_path):
     none.write_text("[env]\nn_uavs = 2\n")
     with pytest.raises(ConfigError, match=r"has no \[scenario\] table"):
         Scenario.load(none)
+
+
+def test_file_encoding_errors(tmp_path):
+    good = tmp_path / "good.toml"
+    good.write_text('[train]\nseed = 7\n[scenario]\nname = "café"\n', encoding="utf-8")
+    # a UTF-8 byte-order mark (Windows editors write one) is accepted: the same text
+    bom = tmp_path / "bom.toml"
+    bom.write_bytes(b"\xef\xbb\xbf" + good.read_bytes())
+    assert load_config(bom) == load_config(good)
+    assert load_config(good).scenario.name == "café"
+    latin1 = tmp_path / "latin1.toml"
+    latin1.write_bytes('[train]\nseed = 7\n[scenario]\nname = "café"\n'.encode("latin-1"))
+    with pytest.raises(ConfigError, match=r"is not UTF-8 text \(byte 0xe9 at line 4\); save it as UTF-8"):
+        load_config(latin1)
+    with pytest.raises(ConfigError, match="is not UTF-8"):
+        Scenario.load(latin1)
+
+
+def test_path_errors(tmp_path):
+    from uavbs_marl.envs import uavbs_v0
+
+    with pytest.raises(ConfigError, match="is a directory; give the path of a TOML file"):
+        load_config(tmp_path)
+    with pytest.raises(ConfigError, match="is a directory"):
+        Scenario.load(tmp_path)
+    with pytest.raises(ConfigError, match="is a directory"):  # the env faces read through Scenario.load
+        uavbs_v0.parallel_env(scenario=tmp_path)
+    with pytest.raises(ConfigError, match="is not a regular file"):
+        load_config("/dev/zero")  # would never end
+    with pytest.raises(ConfigError, match="cannot be read"):
+        load_config(str(tmp_path / "a\0b.toml"))
+    big = tmp_path / "big.toml"
+    with big.open("wb") as fh:  # sparse: no disk used
+        fh.truncate(17 * 2**20)
+    with pytest.raises(ConfigError, match="larger than 16 MiB"):
+        load_config(big)
+    deep = tmp_path / "deep.toml"
+    deep.write_text("x = " + "[" * 5000 + "]" * 5000 + "\n")
+    with pytest.raises(ConfigError, match="RecursionError"):
+        load_config(deep)
+    digits = tmp_path / "digits.toml"
+    digits.write_text("[train]\nseed = " + "1" * 5000 + "\n")
+    with pytest.raises(ConfigError, match="4300 digits"):
+        load_config(digits)
 
 
 # ---------------------------------------------------------------------- good configurations

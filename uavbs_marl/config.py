@@ -37,9 +37,11 @@ from .validation import (  # noqa: F401  (the rules are re-exported for the lear
 
 def from_table(cls, data: dict[str, Any] | None, section: str):
     """Build dataclass `cls` from a TOML table, validating every value and refusing unknown keys."""
-    data = dict(data or {})
+    if data is None:
+        data = {}
     names = [f.name for f in dataclasses.fields(cls)]
-    check_keys(section, data, names)
+    check_keys(section, data, names)  # also refuses a table given as a list or a number (`env = [1, 2]`)
+    data = dict(data)
     values = {}
     for f in dataclasses.fields(cls):
         v = data.get(f.name, f.default)

@@ -11,19 +11,53 @@ from dataclasses import field
 from typing import Any, Callable, Iterable, Sequence
 
 
+# A config file is a few kilobytes; a bound keeps `--config /dev/zero` (or a log file given by
+# mistake) from filling the memory before the parser says it is not TOML.
+MAX_TOML_BYTES = 16 * 1024 * 1024
+_BOM = b"\xef\xbb\xbf"
+
+
 def read_toml(path, what: str) -> dict:
-    """The tables of a TOML file; a missing or malformed file is a ConfigError naming it."""
+    """The tables of a TOML file; a missing, unreadable or malformed file is a ConfigError naming it.
+
+    A UTF-8 byte-order mark at the start is accepted and skipped (editors on Windows write one; the
+    text is the same), any other byte that is not UTF-8 is refused with its position."""
     import tomllib
     from pathlib import Path
 
     path = Path(path)
     try:
+        kind = "directory" if path.is_dir() else "special" if path.exists() and not path.is_file() else None
+    except (OSError, ValueError):  # a NUL in the name, a name too long: open() below says which
+        kind = None
+    if kind == "directory":
+        raise ConfigError(what, str(path), "is a directory; give the path of a TOML file")
+    if kind == "special":  # a FIFO or a device (/dev/zero) could block or never end
+        raise ConfigError(what, str(path), "is not a regular file; give the path of a TOML file")
+    try:
         with path.open("rb") as fh:
-            return tomllib.load(fh)
+            raw = fh.read(MAX_TOML_BYTES + 1)
     except FileNotFoundError:
         raise ConfigError(what, str(path), "no such file") from None
+    except (OSError, ValueError) as err:  # permission denied, a NUL in the name, a name too long, ...
+        raise ConfigError(what, str(path), f"cannot be read ({err})") from None
+    if len(raw) > MAX_TOML_BYTES:
+        raise ConfigError(what, str(path), f"is larger than {MAX_TOML_BYTES // 2**20} MiB: not a config file")
+    if raw.startswith(_BOM):
+        raw = raw[len(_BOM):]
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as err:
+        line = raw[: err.start].count(b"\n") + 1
+        raise ConfigError(what, str(path), f"is not UTF-8 text (byte {raw[err.start]:#04x} at line {line}); "
+                                           f"save it as UTF-8") from None
+    try:
+        return tomllib.loads(text)
     except tomllib.TOMLDecodeError as err:
         raise ConfigError(what, str(path), f"is not valid TOML ({err})") from None
+    except (ValueError, RecursionError) as err:  # an integer of > 4300 digits, arrays nested thousands deep
+        raise ConfigError(what, str(path), f"is not a TOML file this reader accepts ({type(err).__name__}: "
+                                           f"{str(err)[:120]})") from None
 
 
 class ConfigError(ValueError):
@@ -42,6 +76,16 @@ def _is_int(value: Any) -> bool:
 
 def _is_number(value: Any) -> bool:
     return isinstance(value, (int, float)) and not isinstance(value, bool)
+
+
+def _is_finite_number(value: Any) -> bool:
+    """A real number that converts to a finite float (an int of 400 digits does not: OverflowError)."""
+    if not _is_number(value):
+        return False
+    try:
+        return math.isfinite(float(value))
+    except OverflowError:
+        return False
 
 
 def check_int(field: str, value: Any, lo: int | None = None, hi: int | None = None) -> int:
@@ -68,7 +112,7 @@ def check_float(
     if hasattr(value, "item") and not isinstance(value, (list, tuple)):
         value = value.item()
     rng = _range_text(lo, hi, lo_open, hi_open)
-    if not _is_number(value) or not math.isfinite(value):
+    if not _is_finite_number(value):
         raise ConfigError(field, value, f"must be a finite number{rng}")
     v = float(value)
     if lo is not None and (v < lo or (lo_open and v == lo)):
@@ -90,14 +134,30 @@ def check_choice(field: str, value: Any, choices: Sequence[str]) -> str:
     return value
 
 
-def check_str(field: str, value: Any) -> str:
+def check_str(field: str, value: Any, max_len: int | None = None) -> str:
     if not isinstance(value, str):
-        raise ConfigError(field, value, "must be a string")
+        raise ConfigError(field, value, "must be a string" + (f" of at most {max_len} characters" if max_len else ""))
+    if max_len is not None and len(value) > max_len:
+        raise ConfigError(field, value[:40] + "...", f"must be a string of at most {max_len} characters")
+    if any(ord(c) < 32 or ord(c) == 127 for c in value):
+        raise ConfigError(field, value, "must be a string without control characters (tab, newline, NUL, ...)")
     return value
 
 
-def check_points(field: str, value: Any, width: int, allowed: str) -> list[list[Any]]:
-    """A list of rows of `width` numbers each (the value of a TOML array of arrays)."""
+# Coordinates and heights are bounded far beyond any map (4096 cells, heights in metres), so every
+# number converts to int64 and float64 and their arithmetic stays finite; the map's own bounds are
+# checked afterwards (`scenario._validate_geometry`) with the exact range in the message.
+MAX_COORDINATE = 1e6
+
+
+def check_points(field: str, value: Any, width: int, allowed: str, max_rows: int | None = None,
+                 bound: float = MAX_COORDINATE) -> list[list[Any]]:
+    """A list of at most `max_rows` rows of `width` numbers each, every one of magnitude <= bound
+    (the value of a TOML array of arrays)."""
+    shape = getattr(value, "shape", None)
+    n = shape[0] if shape else (len(value) if isinstance(value, (list, tuple)) else None)
+    if max_rows is not None and n is not None and n > max_rows:  # before converting a huge array
+        raise ConfigError(field, f"<{n} rows>", f"must hold at most {max_rows} rows of [{allowed}]")
     if hasattr(value, "tolist"):
         value = value.tolist()
     if not isinstance(value, (list, tuple)):
@@ -108,9 +168,12 @@ def check_points(field: str, value: Any, width: int, allowed: str) -> list[list[
             row = row.tolist()
         if not isinstance(row, (list, tuple)) or len(row) != width:
             raise ConfigError(f"{field}[{i}]", row, f"must be a list of {width} numbers [{allowed}]")
-        for j, v in enumerate(row):
-            if not _is_number(v) or not math.isfinite(v):
+        for v in row:
+            if not _is_finite_number(v):
                 raise ConfigError(f"{field}[{i}]", list(row), f"must hold {width} finite numbers [{allowed}]")
+            if abs(v) > bound:
+                raise ConfigError(f"{field}[{i}]", list(row), f"must hold {width} numbers [{allowed}] of "
+                                                              f"magnitude <= {bound:g}")
         rows.append(list(row))
     return rows
 
@@ -118,7 +181,7 @@ def check_points(field: str, value: Any, width: int, allowed: str) -> list[list[
 def check_keys(section: str, data: dict, allowed: Iterable[str]) -> None:
     """Refuse unknown keys, so a typo never silently falls back to a default."""
     if not isinstance(data, dict):
-        raise ConfigError(section, data, "must be a table of key = value pairs")
+        raise ConfigError(section or "configuration", data, "must be a table of key = value pairs")
     allowed = list(allowed)
     for key in data:
         if key not in allowed:
@@ -178,16 +241,18 @@ def boolean() -> Rule:
     return Rule(check_bool, "true or false")
 
 
-def text() -> Rule:
-    return Rule(check_str, "string")
+def text(max_len: int = 200) -> Rule:
+    return Rule(lambda name, v: check_str(name, v, max_len),
+                f"string of at most {max_len} characters, no control characters")
 
 
-def points(width: int, what: str, min_rows: int = 0, more: str = "") -> Rule:
+def points(width: int, what: str, min_rows: int = 0, more: str = "", max_rows: int = 4096) -> Rule:
     def check(name, v):
-        rows = check_points(name, v, width, what)
+        rows = check_points(name, v, width, what, max_rows)
         if len(rows) < min_rows:
             raise ConfigError(name, v, f"must hold at least {min_rows} row(s) of [{what}]")
         return rows
 
-    allowed = f"list of [{what}]" + (f", at least {min_rows}" if min_rows else "") + (f"; {more}" if more else "")
+    count = f"{min_rows} to {max_rows}" if min_rows else f"at most {max_rows}"
+    allowed = f"list of [{what}], {count}" + (f"; {more}" if more else "")
     return Rule(check, allowed)
