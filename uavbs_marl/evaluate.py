@@ -27,6 +27,9 @@ from .validation import ConfigError
 
 def evaluate_run(run_dir: Path, episodes: int, seed: int) -> dict:
     cfg = load_config(run_dir / "config.toml")
+    from .resources import check_evaluation  # memory, before loading any checkpoint or flying any episode
+
+    check_evaluation(cfg, episodes)
     config = cfg.to_dict()
     env = cfg.env
     policies = {}

@@ -23,9 +23,11 @@ from .validation import (
     boolean,
     check_int,
     check_keys,
+    check_float,
     check_points,
     float_in,
     int_in,
+    MAX_COORDINATE,
     param,
     points,
     read_toml,
@@ -33,6 +35,10 @@ from .validation import (
 )
 
 UNREACHABLE = 1 << 30
+# Counts of the list fields (the size of the maps they make is checked by `resources.check_scenario`).
+MAX_USERS = 4096
+MAX_OBSTACLES = 4096
+MAX_UAVS = 64
 
 # P/N for the paper scenario. The paper does not give it (nor the cell length). With cells of 1 m
 # (H = 20 m is then the dominant part of every distance, as in the figure's geometry), the value is
@@ -62,14 +68,14 @@ def _check_flight_time(name, value):
 
 
 def _check_users(name, value):
-    rows = check_points(name, value, 2, "x, y")
+    rows = check_points(name, value, 2, "x, y", MAX_USERS)
     if len(rows) == 0:
         raise ConfigError(name, value, "must hold at least one user")
     return rows
 
 
 def _check_landing(name, value):
-    rows = check_points(name, value, 2, "x, y")
+    rows = check_points(name, value, 2, "x, y", MAX_UAVS)
     if len(rows) == 0:
         raise ConfigError(name, value, "must hold at least one cell (one per UAV)")
     for i, (x, y) in enumerate(rows):
@@ -102,15 +108,18 @@ class Scenario:
 
     width: int = param(15, int_in(2, 4096), "grid cells along x")
     height: int = param(15, int_in(2, 4096), "grid cells along y")
-    cell_size: float = param(1.0, float_in(0.0, lo_open=True), "length of a cell side in metres")
-    altitude: float = param(20.0, float_in(0.0, lo_open=True), "flight altitude H in metres (paper: 20)")
+    # Lengths are bounded so every distance, gain and line-of-sight parameter stays a finite float
+    # (altitude / cell_size is the UAV's height in cells; d >= altitude, and d^-alpha <= 0.1^-10).
+    cell_size: float = param(1.0, float_in(0.001, 100_000.0), "length of a cell side in metres")
+    altitude: float = param(20.0, float_in(0.1, 100_000.0), "flight altitude H in metres (paper: 20)")
     flight_time: int = param(50, Rule(_check_flight_time, "even integer in [2, 1000000]"), "T, moves per episode (paper: 50)")
-    users: np.ndarray = param(np.array([[5.0, 12.0], [12.0, 8.0]]), Rule(_check_users, "list of [x, y], at least one; on the map"),
+    users: np.ndarray = param(np.array([[5.0, 12.0], [12.0, 8.0]]), Rule(_check_users, f"list of [x, y], 1 to {MAX_USERS}; on the map"),
                               "ground positions of the K users, grid units")
     obstacles: np.ndarray = param(np.array([[9.0, 3.0, 11.0, 7.0, 20.0]]),
-                                  points(5, "x0, y0, x1, y1, height", more="footprint on the map, x0 < x1, y0 < y1, height > 0 m"),
+                                  points(5, "x0, y0, x1, y1, height", max_rows=MAX_OBSTACLES,
+                                         more=f"footprint on the map, x0 < x1, y0 < y1, 0 < height <= {MAX_COORDINATE:g} m"),
                                   "cuboids: footprint in grid units, height in metres")
-    landing: np.ndarray = param(np.array([[0, 0]]), Rule(_check_landing, "list of [x, y] integer cells, at least one; free, distinct"),
+    landing: np.ndarray = param(np.array([[0, 0]]), Rule(_check_landing, f"list of [x, y] integer cells, 1 to {MAX_UAVS}; free, distinct"),
                                 "start and landing cell of each UAV (their number is N)")
     snr_db: float = param(PAPER_SNR_DB, float_in(-200.0, 300.0), "P/N in dB (calibrated, see PAPER_SNR_DB)")
     pathloss_exponent: float = param(2.0, float_in(0.0, 10.0), "alpha (paper: 2)")
@@ -124,8 +133,14 @@ class Scenario:
 
     # ------------------------------------------------------------------ construction and checks
     def __post_init__(self):
+        from . import resources
+
         d = self.to_dict()
         _validate(d)
+        # Refuse a scenario whose maps would not fit, before computing any (the geometry checks below
+        # already need the free mask and the distances home).
+        resources.check_scenario_size(d["width"], d["height"], len(d["users"]), len(d["obstacles"]),
+                                      len(d["landing"]))
         object.__setattr__(self, "users", np.array(d["users"], dtype=np.float64).reshape(-1, 2))
         object.__setattr__(self, "obstacles", np.array(d["obstacles"], dtype=np.float64).reshape(-1, 5))
         object.__setattr__(self, "landing", np.array(d["landing"], dtype=np.int64).reshape(-1, 2))
@@ -183,17 +198,15 @@ class Scenario:
         The rule: the first min(n, N) landing cells are kept; further UAVs land on the free cells
         nearest (by flight distance, then x, then y) to the first landing cell that no UAV uses yet.
         """
-        n_uavs = check_int("n_uavs", n_uavs, 1, 64)
+        n_uavs = check_int("n_uavs", n_uavs, 1, MAX_UAVS)
         if n_uavs == self.n_uavs:
             return self
         cells = [tuple(c) for c in self.landing[:n_uavs].tolist()]
         if n_uavs > len(cells):
             dist = self._bfs(tuple(self.landing[0]))
-            order = sorted(
-                ((int(dist[x, y]), x, y) for x in range(self.width) for y in range(self.height)
-                 if dist[x, y] < UNREACHABLE),
-            )
-            for _, x, y in order:
+            xs, ys = np.nonzero(dist < UNREACHABLE)
+            order = np.lexsort((ys, xs, dist[xs, ys]))  # by distance, then x, then y
+            for x, y in zip(xs[order].tolist(), ys[order].tolist()):
                 if len(cells) == n_uavs:
                     break
                 if (x, y) not in cells:
@@ -222,16 +235,20 @@ class Scenario:
         flight_time defaults to twice the flight distance to the farthest free cell (so every cell
         can be visited and the UAV still returns). All free cells are kept connected.
         """
+        from . import resources
+
         width = check_int("width", width, 2, 4096)
         height = check_int("height", height, 2, 4096)
-        n_users = check_int("n_users", n_users, 1, 4096)
-        n_obstacles = check_int("n_obstacles", n_obstacles, 0, 4096)
+        n_users = check_int("n_users", n_users, 1, MAX_USERS)
+        n_obstacles = check_int("n_obstacles", n_obstacles, 0, MAX_OBSTACLES)
         seed = check_int("seed", seed)
         max_obstacle_side = check_int("max_obstacle_side", max_obstacle_side, 1, 4096)
+        n_uavs = check_int("n_uavs", n_uavs, 1, MAX_UAVS)
+        resources.check_scenario_size(width, height, n_users, n_obstacles, n_uavs)  # before drawing any layout
         # An obstacle is narrower than the map, so that a way around it can exist.
         side_x, side_y = min(max_obstacle_side, width - 1), min(max_obstacle_side, height - 1)
         rng = np.random.default_rng(seed)
-        altitude = float(radio.pop("altitude", 20.0))
+        altitude = check_float("altitude", radio.pop("altitude", 20.0), 0.1, 100_000.0)
         for _attempt in range(1000):
             obstacles = []
             for _ in range(n_obstacles):

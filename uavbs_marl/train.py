@@ -70,7 +70,11 @@ def resolve_config(args: argparse.Namespace) -> ExperimentConfig:
     resolved = cfg.to_dict()
     resolved["scenario"] = cfg.resolved_scenario().to_dict()
     resolved["env"].pop("n_uavs", None)
-    return config_from_dict(resolved)
+    cfg = config_from_dict(resolved)
+    from .resources import check_experiment  # memory and setup time, before anything is written or computed
+
+    check_experiment(cfg)
+    return cfg
 
 
 def default_run_dir(cfg: ExperimentConfig) -> Path:

@@ -276,10 +276,12 @@ class World:
     """
 
     def __init__(self, scenario, n_envs: int = 1, association: str = "max_snr", reward_sharing: str = "team"):
+        from ..resources import check_world
         from ..validation import check_int
 
         self.scenario = scenario
         self.n_envs = check_int("n_envs", n_envs, 1, 1 << 24)
+        check_world(scenario, self.n_envs)  # the batch arrays' memory, before allocating them
         self.association = association
         self.reward_sharing = reward_sharing
         self.static = make_static(scenario, association, reward_sharing)

@@ -1,0 +1,142 @@
+"""Fuzzing the inputs: random TOML documents, random bytes and random command lines either load or are
+refused with a ConfigError (argparse's usage error, SystemExit 2, for the flags), never anything else."""
+
+import contextlib
+import dataclasses
+import io
+import string
+
+import tomli_w
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from uavbs_marl import ConfigError, Scenario
+from uavbs_marl.agents.dqn import DQNConfig
+from uavbs_marl.agents.tabular import TabularConfig
+from uavbs_marl.config import SECTIONS, EnvConfig, TrainConfig, config_from_dict, load_config
+
+KEYS = {
+    "scenario": [f.name for f in dataclasses.fields(Scenario)],
+    "env": [f.name for f in dataclasses.fields(EnvConfig)],
+    "train": [f.name for f in dataclasses.fields(TrainConfig)],
+    "tabular": [f.name for f in dataclasses.fields(TabularConfig)],
+    "dqn": [f.name for f in dataclasses.fields(DQNConfig)],
+}
+ALL_KEYS = sorted({k for keys in KEYS.values() for k in keys})
+FUZZ = settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.too_slow],
+                database=None)
+
+# Numbers near the edges: bounds of the rules, huge and tiny magnitudes, non-finite floats.
+numbers = st.one_of(
+    st.integers(-3, 70), st.integers(), st.sampled_from([0, 1, 2, 15, 50, 4096, 4097, 2**31, 2**63 - 1, 2**63, 10**30]),
+    st.floats(allow_nan=True, allow_infinity=True), st.sampled_from([0.0, 0.5, 1.0, 1e-300, 1e300, -1e300, 20.0]),
+)
+scalars = st.one_of(numbers, st.booleans(), st.text(max_size=8),
+                    st.sampled_from(["max_snr", "all", "team", "own", "difference", "tabular", "dqn", "both",
+                                     "cpu", "cuda", "auto", "huber", "mse", "paper"]))
+rows = st.lists(st.lists(numbers, min_size=0, max_size=6), max_size=5)
+values = st.one_of(scalars, rows, st.lists(scalars, max_size=4),
+                   st.dictionaries(st.text(max_size=4), scalars, max_size=3))
+keys = st.one_of(st.sampled_from(ALL_KEYS), st.text(string.ascii_lowercase + "_", min_size=1, max_size=10))
+tables = st.dictionaries(keys, values, max_size=6)
+documents = st.dictionaries(st.one_of(st.sampled_from(SECTIONS), st.text(min_size=1, max_size=6)),
+                            st.one_of(tables, scalars, st.lists(scalars, max_size=3)), max_size=5)
+
+
+def tomlable(doc) -> bool:
+    try:
+        tomli_w.dumps(doc)
+        return True
+    except (TypeError, ValueError):  # mixed-type arrays in old tomli_w, nan in none: not a TOML document
+        return False
+
+
+def loads_or_config_error(fn):
+    try:
+        fn()
+    except ConfigError as err:
+        assert str(err)  # a message, with the field first
+        assert str(err).startswith(f"{err.field} = ")
+
+
+@FUZZ
+@given(documents)
+def test_random_documents(tmp_path_factory, doc):
+    loads_or_config_error(lambda: config_from_dict(doc))
+    if tomlable(doc):
+        path = tmp_path_factory.mktemp("doc") / "c.toml"
+        path.write_text(tomli_w.dumps(doc), encoding="utf-8")
+        loads_or_config_error(lambda: load_config(path))
+        loads_or_config_error(lambda: Scenario.load(path))
+
+
+@FUZZ
+@given(st.dictionaries(st.sampled_from(KEYS["scenario"]), values, max_size=8))
+def test_random_scenario_tables(table):
+    """Most random documents fail on their first bad key; these reach the scenario's cross-field checks."""
+    loads_or_config_error(lambda: Scenario.from_dict(table))
+
+
+@FUZZ
+@given(st.one_of(st.binary(max_size=200),
+                 st.builds(lambda head, tail: head + tail, st.sampled_from(
+                     [b"\xef\xbb\xbf", b"[scenario]\n", b"[train]\nseed = ", b"x = [[", b"a = 1e", b""]),
+                     st.binary(max_size=60))))
+def test_random_bytes(tmp_path_factory, raw):
+    path = tmp_path_factory.mktemp("bytes") / "c.toml"
+    path.write_bytes(raw)
+    loads_or_config_error(lambda: load_config(path))
+
+
+FLAG_VALUES = st.one_of(st.sampled_from(["0", "-1", "1", "2", "3", "65", "200", "16000000", "1e5", "", "nan",
+                                         "99999999999999999999999999", "tabular", "dqn", "both", "cpu",
+                                         "cuda", "auto", "/", ".", "configs/paper_n1.toml", "configs"]),
+                        st.text(max_size=6))
+TRAIN_FLAGS = ["--n-uavs", "--config", "--agent", "--episodes", "--seed", "--out", "--device"]
+
+
+def parses_or_refuses(parse, resolve):
+    try:
+        args = parse()
+    except SystemExit as exc:  # argparse: usage error (2) or --help (0)
+        assert exc.code in (0, 2)
+        return
+    loads_or_config_error(lambda: resolve(args))
+
+
+@FUZZ
+@given(st.lists(st.tuples(st.sampled_from(TRAIN_FLAGS + ["--force", "--quiet", "--bogus"]), FLAG_VALUES),
+                max_size=5))
+def test_random_train_flags(pairs):
+    from uavbs_marl import train
+
+    argv = []
+    for flag, value in pairs:
+        argv += [flag] if flag in ("--force", "--quiet") else [flag, value]
+    with contextlib.redirect_stderr(io.StringIO()):  # argparse's usage messages
+        parses_or_refuses(lambda: train.parse_args(argv), train.resolve_config)
+
+
+@FUZZ
+@given(st.sampled_from(["", "--episodes", "--seed"]), FLAG_VALUES, st.sampled_from(["--episodes", "--seed"]),
+       FLAG_VALUES)
+def test_random_evaluate_flags(tmp_path_factory, f1, v1, f2, v2):
+    """The evaluator's flags up to its first real work: the run directory's config and the evaluation's
+    memory check (the paper's config in a directory without checkpoints)."""
+    from uavbs_marl import evaluate, resources
+    from uavbs_marl.config import load_config as load
+
+    run = tmp_path_factory.mktemp("run")
+    config_from_dict({}).save(run / "config.toml")
+    argv = [str(run)] + ([f1, v1] if f1 else []) + [f2, v2]
+    err = io.StringIO()
+    try:
+        with contextlib.redirect_stderr(err), contextlib.redirect_stdout(io.StringIO()):
+            code = evaluate.main(argv)
+    except SystemExit as exc:
+        assert exc.code in (0, 2)
+        return
+    assert code == 2  # no checkpoint, or a refused value: a message and status 2, never a traceback
+    err = err.getvalue()
+    assert err.startswith("error: "), err
+    loads_or_config_error(lambda: resources.check_evaluation(load(run / "config.toml"), 10))
