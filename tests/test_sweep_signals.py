@@ -185,7 +185,7 @@ def test_a_second_ctrl_c_kills_the_trainers_and_the_rerun_matches(config_dir, un
 
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="PR_SET_PDEATHSIG is Linux's")
-def test_trainers_of_a_killed_sweep_checkpoint_and_stop(config_dir, uninterrupted, tmp_path):
+def test_trainers_of_a_killed_sweep_checkpoint_and_stop(config_dir, tmp_path):
     out = tmp_path / "sweep"
     proc, trainers = start_until_training(config_dir, out)
     proc.kill()
@@ -194,10 +194,9 @@ def test_trainers_of_a_killed_sweep_checkpoint_and_stop(config_dir, uninterrupte
     while [p for p in trainers if alive(p)] and time.monotonic() < deadline:
         time.sleep(0.05)
     assert_none_left(trainers, out)
-    assert midway(out)  # they stopped as on SIGTERM, with a checkpoint
-    rerun = run_sweep(config_dir, out)
-    assert rerun.returncode == 0, rerun.stdout + rerun.stderr
-    assert_same_as(out, uninterrupted)
+    assert midway(out)  # they stopped as on SIGTERM, with a checkpoint: the first test's rerun resumes from that
+    assert all("SIGTERM: stopping after this chunk" in (out / "_logs" / f"{name}.log").read_text()
+               for name in midway(out))
 
 
 def test_a_locked_run_is_left_alone_and_a_corrupt_summary_is_resumed_from(config_dir, uninterrupted, tmp_path):
@@ -261,3 +260,30 @@ def test_bad_flags_and_inputs_get_messages(tmp_path, capsys):
         assert sweep.main(args) == 2
         assert message in capsys.readouterr().err
     assert (tmp_path / "file").read_text() == ""
+
+
+def test_a_trainer_that_ignores_the_stop_is_killed_after_the_grace_and_nothing_new_starts(monkeypatch, tmp_path,
+                                                                                           capsys):
+    """The loop itself, with stand-ins for trainers that ignore SIGTERM: the stop comes once two have started."""
+    interrupt, started = sweep.Interrupt(), []
+
+    def start(run, out, config_dir):
+        code = "import signal, time; signal.signal(signal.SIGTERM, signal.SIG_IGN); print(flush=True); time.sleep(60)"
+        proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, start_new_session=True)
+        proc.stdout.readline()  # SIGTERM is ignored from here on
+        started.append(proc)
+        if len(started) == 2:
+            interrupt.signum = signal.SIGTERM
+        return sweep.Job(run, proc, tmp_path / "log", time.perf_counter())
+
+    monkeypatch.setattr(sweep, "start", start)
+    monkeypatch.setattr(sweep, "STOP_GRACE_S", 0.5)
+    chains = [[sweep.Run("tiny", "tabular", v, 0, 10)] for v in ("base", "assoc_all", "reward_own")]
+    counts = sweep.run_chains(chains, tmp_path, tmp_path, workers=2, interrupt=interrupt)
+    assert len(started) == 2 and [p.returncode for p in started] == [-signal.SIGKILL] * 2
+    assert counts["stopped"] == [c[0].name for c in chains[:2]] and counts["done"] == 0
+    err = capsys.readouterr()
+    assert "still running after 0.5 s: killing 2 trainer(s)" in err.err
+    assert err.out.count("stopped by SIGKILL") == 2
+    for p in started:
+        p.stdout.close()
