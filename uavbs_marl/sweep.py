@@ -145,7 +145,7 @@ def read_summary(run_dir: Path) -> tuple[dict | None, str | None]:
         data = json.loads((run_dir / "summary.json").read_text(encoding="utf-8"))
     except FileNotFoundError:
         return None, None
-    except (OSError, UnicodeDecodeError, ValueError) as err:  # a torn write, a directory, not JSON
+    except (OSError, ValueError, RecursionError) as err:  # a torn write, a directory, not UTF-8 or not JSON
         return None, f"summary.json is unreadable ({type(err).__name__}: {err})"
     learners = data.get("learners") if isinstance(data, dict) else None
     if not isinstance(learners, dict) or not all(isinstance(v, dict) for v in learners.values()):
