@@ -6,8 +6,12 @@ One learner, read top to bottom:
 2. `QNets`: G multilayer perceptrons (x, y, t [, others' x, y]) -> 100 -> 100 -> 4 Q-values, stored as
    stacked weight tensors and evaluated with batched matrix products, so the N independent learners
    of N UAVs cost one forward pass (G = N; G = 1 with `share_parameters`).
-3. `DQNLearner`: collects experience from `n_envs` environments of the batched `World` in lockstep
-   with epsilon-greedy actions, stores it in a replay memory, and takes gradient steps on the TD
+3. What every Q-learner on the batched world shares (the value-decomposition learners of
+   `value_decomposition.py` call them too): `greedy_actions`, `uav_q_values`, `run_rollouts` (the
+   epsilon-greedy collection loop with the schedules and the per-episode metrics) and
+   `checkpoint_state` / `restore_checkpoint_state` (counters, networks, memory and every RNG).
+4. `DQNLearner`: collects experience from `n_envs` environments of the batched `World` in lockstep
+   with epsilon-greedy actions, stores it in a `ReplayMemory`, and takes gradient steps on the TD
    error against a target network (Mnih et al., 2015), Adam with the paper's decaying step size.
 
 Episodes: all B = `n_envs` episodes of a batched rollout start together and end together at t = T,
@@ -36,6 +40,7 @@ import torch
 
 from ..config import boolean, float_in, int_in, one_of, param
 from ..envs.world import World
+from .replay import ReplayMemory
 from .schedules import epsilon as epsilon_schedule
 from .schedules import step_size as step_size_schedule
 
@@ -123,6 +128,54 @@ class QNets(torch.nn.Module):
         h = torch.baddbmm(b[1], h, w[1]).relu()
         return torch.baddbmm(b[2], h, w[2])
 
+    @property
+    def n_nets(self) -> int:
+        return self.weights[0].shape[0]
+
+    def inputs(self, x: torch.Tensor) -> torch.Tensor:
+        """[M, N, ...] per-UAV rows -> [G, M', ...] network inputs (shared net: all M * N rows through it)."""
+        if self.n_nets == 1:
+            return x.reshape(1, -1, *x.shape[2:])
+        return x.transpose(0, 1)
+
+    def per_uav(self, y: torch.Tensor, n_uavs: int) -> torch.Tensor:
+        """The inverse of `inputs`: [G, M', ...] -> [M, N, ...]."""
+        if self.n_nets == 1:
+            return y.reshape(-1, n_uavs, *y.shape[2:])
+        return y.transpose(0, 1)
+
+
+def observation_size(n_uavs: int, observe_others: bool) -> int:
+    """D of `World.observations`: (x, y, t), then the others' (x, y) if observed."""
+    return 3 + (2 * (n_uavs - 1) if observe_others and n_uavs > 1 else 0)
+
+
+def greedy_actions(q: QNets, obs_np: np.ndarray, device: torch.device) -> np.ndarray:
+    """obs [B, N, D] -> each UAV's argmax of its own Q-values [B, N] (decentralised greedy acting)."""
+    with torch.no_grad():
+        obs = torch.from_numpy(obs_np).to(device)
+        a = q(q.inputs(obs)).argmax(-1)  # [G, B*N or B]
+        a = q.per_uav(a, obs_np.shape[1])
+    return a.cpu().numpy()
+
+
+def uav_q_values(q: QNets, obs, uav: int, n_uavs: int, device: torch.device) -> np.ndarray:
+    """Q-values [..., 4] of UAV `uav`'s network for observations [..., D] (normalised as World.observations)."""
+    obs_dim = q.weights[0].shape[1]
+    obs = np.asarray(obs, dtype=np.float32)
+    if obs.shape[-1:] != (obs_dim,):
+        raise ValueError(f"observations must end in dimension {obs_dim}, got shape {obs.shape}")
+    if not 0 <= uav < n_uavs:
+        raise ValueError(f"uav = {uav}: must be in 0..{n_uavs - 1}")
+    g = 0 if q.n_nets == 1 else uav
+    with torch.no_grad():
+        x = torch.from_numpy(obs.reshape(1, -1, obs_dim)).to(device)
+        w, b = q.weights, q.biases
+        h = torch.baddbmm(b[0][g:g + 1], x, w[0][g:g + 1]).relu()
+        h = torch.baddbmm(b[1][g:g + 1], h, w[1][g:g + 1]).relu()
+        out = torch.baddbmm(b[2][g:g + 1], h, w[2][g:g + 1])
+    return out.cpu().numpy().reshape(obs.shape[:-1] + (4,))
+
 
 def resolve_device(device: str) -> torch.device:
     if device == "auto":
@@ -132,6 +185,166 @@ def resolve_device(device: str) -> torch.device:
     if device == "cuda" and not torch.cuda.is_available():
         raise ValueError("device = 'cuda': no CUDA device is available (use 'cpu' or 'auto')")
     return torch.device(device)
+
+
+# --------------------------------------------------------------------------------------------------
+# What every Q-learner on the batched world shares
+# --------------------------------------------------------------------------------------------------
+
+METRICS = ("mean_sum_rate", "return", "safety", "bumps", "collisions", "epsilon", "step_size", "loss")
+
+
+def init_q_learner(learner, scenario, cfg_class, cfg, section: str, association: str, reward_sharing: str,
+                   world_reward_sharing: str, observe_others: bool, seed: int, device: str) -> None:
+    """Give a Q-learner what all of them have: its cfg (a `cfg_class`, default if None; every field
+    validated, errors naming `section`, its TOML table),
+    modes, seed, device, batched world (stepped with `world_reward_sharing`), counters, the three
+    seeded generators (torch for the weights and the replay sampling, numpy for exploration) and the
+    per-UAV networks with their target copy. The optimizer and the memory are the learner's own."""
+    from ..config import from_table, to_table
+    from ..validation import check_bool, check_int
+
+    cfg = cfg_class() if cfg is None else cfg
+    learner.cfg = c = from_table(cfg_class, to_table(cfg), section)  # validates every field
+    learner.scenario = scenario
+    learner.association = association
+    learner.reward_sharing = reward_sharing
+    learner.observe_others = check_bool("observe_others", observe_others)
+    learner.seed = check_int("seed", seed, 0, 2**63 - 1)
+    learner.device = resolve_device(device)
+    if c.torch_threads:
+        torch.set_num_threads(c.torch_threads)
+    learner.world = World(scenario, c.n_envs, association, world_reward_sharing)
+    learner.n_uavs = scenario.n_uavs
+    learner.obs_dim = observation_size(scenario.n_uavs, learner.observe_others)
+    learner.n_nets = 1 if c.share_parameters else scenario.n_uavs
+    learner.episode = 0
+    learner.grad_steps = 0
+    learner.env_steps = 0  # batched env steps taken (drives train_every)
+    learner._world_seeded = False
+    learner.torch_gen = torch.Generator(device="cpu").manual_seed(learner.seed)
+    learner.sample_gen = torch.Generator(device=learner.device).manual_seed(learner.seed + 1)
+    learner.np_rng = np.random.default_rng([learner.seed, 0xD0])
+    learner.q = QNets(learner.n_nets, learner.obs_dim, c.hidden, learner.torch_gen).to(learner.device)
+    learner.q_target = copy.deepcopy(learner.q)
+    learner.q_target.requires_grad_(False)
+
+
+def run_rollouts(learner, n_episodes: int, store, learn) -> dict[str, np.ndarray]:
+    """Train `learner` for its next `n_episodes` (rounded up to a multiple of n_envs); one value per episode.
+
+    The loop of every Q-learner here: B = n_envs episodes in lockstep, each UAV epsilon-greedy on its
+    own Q-values (environment b with its own episode's epsilon), the step size set once per rollout,
+    `learn()` called `gradient_steps` times every `train_every` batched steps once the memory holds
+    `learning_starts` transitions. What a transition is and how a step learns is the learner's:
+    `store(obs, act, out, next_obs, done)` puts one batched step into its memory and returns the
+    rewards it learns from, [B, k] (the N UAVs' own, or k = 1 team reward); `learn()` takes one
+    gradient step and returns its loss.
+
+    Reads the learner's cfg, world, q, device, np_rng, optimizer, memory, seed and observe_others;
+    advances its episode and env_steps counters. Metrics: mean_sum_rate (mean over the T steps of the
+    sampled sum rate of the served links), return (mean over the k columns of the undiscounted
+    return of the stored rewards), safety, bumps, collisions (summed over UAVs), epsilon, step_size
+    (the Adam step size of that rollout) and loss (mean loss of the gradient steps taken during that
+    rollout; NaN before learning starts).
+    """
+    from ..validation import check_int
+
+    c = learner.cfg
+    n_episodes = check_int("n_episodes", n_episodes, 0, 10**9)
+    B, N, T = c.n_envs, learner.n_uavs, learner.scenario.flight_time
+    n_rollouts = -(-n_episodes // B)
+    logs = {k: np.zeros(n_rollouts * B) for k in METRICS}
+    world = learner.world
+    for r in range(n_rollouts):
+        e0 = learner.episode
+        eps = epsilon_schedule(np.arange(e0, e0 + B), c.episodes, c.epsilon_decay)  # [B]
+        lr = step_size_schedule(e0, c.episodes, c.lr_start, c.lr_end, c.lr_decay)
+        for group in learner.optimizer.param_groups:
+            group["lr"] = lr
+        if learner._world_seeded:
+            world.reset()  # the fading streams continue
+        else:
+            world.reset(seed=learner.seed)
+            learner._world_seeded = True
+        sum_rate = np.zeros(B)
+        ret = 0.0
+        safety = np.zeros(B)
+        bumps = np.zeros(B)
+        coll = np.zeros(B)
+        losses = []
+        obs = world.observations(learner.observe_others)
+        for t in range(T):
+            # epsilon-greedy: environment b explores with its own episode's epsilon
+            act = greedy_actions(learner.q, obs, learner.device)
+            explore = learner.np_rng.random((B, N)) < eps[:, None]
+            act = np.where(explore, learner.np_rng.integers(0, 4, size=(B, N)), act)
+            out = world.step(act)
+            next_obs = world.observations(learner.observe_others)
+            ret = ret + store(obs, act, out, next_obs, t == T - 1)
+            obs = next_obs
+            sum_rate += out.link_rate.sum(axis=(1, 2))
+            safety += out.safety.sum(axis=1)
+            bumps += out.bump.sum(axis=1)
+            coll += out.collide.sum(axis=1)
+            learner.env_steps += 1
+            if len(learner.memory) >= max(c.learning_starts, 1) and learner.env_steps % c.train_every == 0:
+                for _ in range(c.gradient_steps):
+                    losses.append(learn())
+        s = slice(r * B, (r + 1) * B)
+        logs["mean_sum_rate"][s] = sum_rate / T
+        logs["return"][s] = ret.mean(axis=1)
+        logs["safety"][s] = safety
+        logs["bumps"][s] = bumps
+        logs["collisions"][s] = coll
+        logs["epsilon"][s] = eps
+        logs["step_size"][s] = lr
+        logs["loss"][s] = np.mean(losses) if losses else np.nan
+        learner.episode += B
+    return logs
+
+
+def checkpoint_state(learner) -> dict:
+    """The counters, networks, optimizer, replay memory and every RNG of a Q-learner (its state_dict
+    less what is its own): what a resumed run needs to continue exactly like an uninterrupted one."""
+    st = learner.world.state
+    return {
+        "episode": learner.episode,
+        "grad_steps": learner.grad_steps,
+        "env_steps": learner.env_steps,
+        "q": learner.q.state_dict(),
+        "q_target": learner.q_target.state_dict(),
+        "optimizer": learner.optimizer.state_dict(),
+        "memory": learner.memory.state_dict(),
+        "torch_gen": learner.torch_gen.get_state(),
+        "sample_gen": learner.sample_gen.get_state(),
+        "np_rng": learner.np_rng.bit_generator.state,
+        "world": {"rng": torch.from_numpy(st.rng.view(np.int64).copy()), "seeded": learner._world_seeded},
+    }
+
+
+def restore_checkpoint_state(learner, d: dict, what: str) -> None:
+    """Check `d`'s signature against the learner's `_signature()`, then restore `checkpoint_state`."""
+    if not isinstance(d, dict) or "signature" not in d:
+        raise ValueError(f"not a {what} checkpoint (no 'signature' entry)")
+    mine, theirs = learner._signature(), d["signature"]
+    diff = sorted(k for k in set(mine) | set(theirs) if mine.get(k) != theirs.get(k))
+    if diff:
+        raise ValueError(f"checkpoint does not match this learner: {', '.join(diff)} differ "
+                         f"(build the learner with the checkpoint's scenario and settings)")
+    learner.episode = int(d["episode"])
+    learner.grad_steps = int(d["grad_steps"])
+    learner.env_steps = int(d["env_steps"])
+    learner.q.load_state_dict(d["q"])
+    learner.q_target.load_state_dict(d["q_target"])
+    learner.optimizer.load_state_dict(d["optimizer"])
+    learner.memory.load_state_dict(d["memory"])
+    learner.torch_gen.set_state(d["torch_gen"])
+    learner.sample_gen.set_state(d["sample_gen"])
+    learner.np_rng.bit_generator.state = d["np_rng"]
+    # the fading streams continue where the checkpoint left them
+    learner.world.set_rng_state(d["world"]["rng"].numpy().view(np.uint64))
+    learner._world_seeded = bool(d["world"]["seeded"])
 
 
 # --------------------------------------------------------------------------------------------------
@@ -155,91 +368,32 @@ class DQNLearner:
     def __init__(self, scenario, cfg: DQNConfig | None = None, association: str = "max_snr",
                  reward_sharing: str = "team", observe_others: bool = False, seed: int = 0,
                  device: str = "cpu"):
-        from ..config import from_table, to_table
-        from ..validation import check_bool, check_int
-
-        cfg = DQNConfig() if cfg is None else cfg
-        self.cfg = from_table(DQNConfig, to_table(cfg), "dqn")  # validates every field
-        self.scenario = scenario
-        self.association = association
-        self.reward_sharing = reward_sharing
-        self.observe_others = check_bool("observe_others", observe_others)
-        self.seed = check_int("seed", seed, 0, 2**63 - 1)
-        self.device = resolve_device(device)
-        if self.cfg.torch_threads:
-            torch.set_num_threads(self.cfg.torch_threads)
-
-        c = self.cfg
-        self.world = World(scenario, c.n_envs, association, reward_sharing)
-        self.n_uavs = N = scenario.n_uavs
-        self.obs_dim = D = 3 + (2 * (N - 1) if observe_others and N > 1 else 0)
-        self.n_nets = 1 if c.share_parameters else N
-        self.episode = 0
-
-        # generators: torch for the weights and the replay sampling, numpy for exploration
-        self.torch_gen = torch.Generator(device="cpu").manual_seed(self.seed)
-        self.sample_gen = torch.Generator(device=self.device).manual_seed(self.seed + 1)
-        self.np_rng = np.random.default_rng([self.seed, 0xD0])
-        self.q = QNets(self.n_nets, D, c.hidden, self.torch_gen).to(self.device)
-        self.q_target = copy.deepcopy(self.q)
-        self.q_target.requires_grad_(False)
+        init_q_learner(self, scenario, DQNConfig, cfg, "dqn", association, reward_sharing, reward_sharing,
+                       observe_others, seed, device)
         # fused Adam: one kernel for all parameters (3x faster than the foreach version at this size)
-        self.optimizer = torch.optim.Adam(self.q.parameters(), lr=c.lr_start, fused=True)
-        self.grad_steps = 0
-        self.env_steps = 0  # batched env steps taken (drives train_every)
-
-        # replay memory: one row per (environment, time step), all UAVs together
-        cap = c.replay_size
-        dev = self.device
-        self.mem_obs = torch.zeros((cap, N, D), device=dev)
-        self.mem_next = torch.zeros((cap, N, D), device=dev)
-        self.mem_act = torch.zeros((cap, N), dtype=torch.int64, device=dev)
-        self.mem_rew = torch.zeros((cap, N), device=dev)
-        self.mem_done = torch.zeros(cap, device=dev)
-        self.mem_ptr = 0
-        self.mem_size = 0
-        self._world_seeded = False
+        self.optimizer = torch.optim.Adam(self.q.parameters(), lr=self.cfg.lr_start, fused=True)
+        # one row per (environment, time step), all UAVs together, each with its own reward
+        N, D, f32 = self.n_uavs, self.obs_dim, torch.float32
+        self.memory = ReplayMemory(self.cfg.replay_size, {
+            "obs": ((N, D), f32), "act": ((N,), torch.int64), "rew": ((N,), f32),
+            "next_obs": ((N, D), f32), "done": ((), f32)}, self.device)
 
     # ---------------------------------------------------------------------------------------------
     # acting
 
-    def _net_input(self, obs: torch.Tensor) -> torch.Tensor:
-        """[M, N, D] observations of all UAVs -> [G, M', D] input of the stacked networks."""
-        if self.n_nets == 1:
-            return obs.reshape(1, -1, obs.shape[-1])  # shared: all UAVs' rows through one net
-        return obs.transpose(0, 1)
-
-    def _greedy(self, obs_np: np.ndarray) -> np.ndarray:
-        """obs [B, N, D] -> greedy actions [B, N]."""
-        B = obs_np.shape[0]
-        with torch.no_grad():
-            obs = torch.from_numpy(obs_np).to(self.device)
-            q = self.q(self._net_input(obs))  # [G, B*N or B, 4]
-            a = q.argmax(-1)
-            a = a.reshape(B, self.n_uavs) if self.n_nets == 1 else a.transpose(0, 1)
-        return a.cpu().numpy()
+    def _net_input(self, x: torch.Tensor) -> torch.Tensor:
+        """[M, N, ...] rows of all UAVs -> [G, M', ...] input of the stacked networks."""
+        return self.q.inputs(x)
 
     def policy(self, world: World) -> np.ndarray:
         """Greedy actions [B, N] for the current state of `world` (a `rollout` policy)."""
         if world.n_uavs != self.n_uavs:
             raise ValueError(f"the world has {world.n_uavs} UAVs, the learner {self.n_uavs}")
-        return self._greedy(world.observations(self.observe_others))
+        return greedy_actions(self.q, world.observations(self.observe_others), self.device)
 
     def q_values(self, obs: np.ndarray, uav: int = 0) -> np.ndarray:
         """Q-values [..., 4] of UAV `uav` for observations [..., D] (normalised as World.observations)."""
-        obs = np.asarray(obs, dtype=np.float32)
-        if obs.shape[-1:] != (self.obs_dim,):
-            raise ValueError(f"observations must end in dimension {self.obs_dim}, got shape {obs.shape}")
-        if not 0 <= uav < self.n_uavs:
-            raise ValueError(f"uav = {uav}: must be in 0..{self.n_uavs - 1}")
-        g = 0 if self.n_nets == 1 else uav
-        with torch.no_grad():
-            x = torch.from_numpy(obs.reshape(1, -1, self.obs_dim)).to(self.device)
-            w, b = self.q.weights, self.q.biases
-            h = torch.baddbmm(b[0][g:g + 1], x, w[0][g:g + 1]).relu()
-            h = torch.baddbmm(b[1][g:g + 1], h, w[1][g:g + 1]).relu()
-            q = torch.baddbmm(b[2][g:g + 1], h, w[2][g:g + 1])
-        return q.cpu().numpy().reshape(obs.shape[:-1] + (4,))
+        return uav_q_values(self.q, obs, uav, self.n_uavs, self.device)
 
     # ---------------------------------------------------------------------------------------------
     # learning
@@ -283,87 +437,18 @@ class DQNLearner:
             self.q_target.load_state_dict(self.q.state_dict())
         return float(loss_per_net.detach().mean())
 
-    def _store(self, obs, act, rew, next_obs, done: bool) -> None:
-        B = obs.shape[0]
-        cap = self.cfg.replay_size
-        dev = self.device
-        idx = (self.mem_ptr + torch.arange(B, device=dev)) % cap
-        self.mem_obs[idx] = torch.from_numpy(obs).to(dev)
-        self.mem_next[idx] = torch.from_numpy(next_obs).to(dev)
-        self.mem_act[idx] = torch.from_numpy(act).to(dev)
-        self.mem_rew[idx] = torch.from_numpy(rew.astype(np.float32)).to(dev)
-        self.mem_done[idx] = float(done)
-        self.mem_ptr = (self.mem_ptr + B) % cap
-        self.mem_size = min(self.mem_size + B, cap)
+    def _store(self, obs, act, out, next_obs, done: bool) -> np.ndarray:
+        self.memory.add(obs=obs, act=act, rew=out.reward, next_obs=next_obs, done=done)
+        return out.reward
 
-    def _sample(self):
-        idx = torch.randint(self.mem_size, (self.cfg.batch_size,), device=self.device, generator=self.sample_gen)
-        return self.mem_obs[idx], self.mem_act[idx], self.mem_rew[idx], self.mem_next[idx], self.mem_done[idx]
+    def _learn(self) -> float:
+        m = self.memory.sample(self.cfg.batch_size, self.sample_gen)
+        return self.gradient_step(m["obs"], m["act"], m["rew"], m["next_obs"], m["done"])
 
     def train(self, n_episodes: int) -> dict[str, np.ndarray]:
-        """Train the next `n_episodes` (rounded up to a multiple of n_envs). One value per episode:
-
-        mean_sum_rate (mean over the T steps of the sampled sum rate of the served links), return (mean
-        over UAVs of the undiscounted return), safety, bumps, collisions (summed over UAVs), epsilon,
-        step_size (the Adam step size of that rollout) and loss (mean loss of the gradient steps taken
-        during that rollout; NaN before learning starts).
-        """
-        from ..validation import check_int
-
-        c = self.cfg
-        n_episodes = check_int("n_episodes", n_episodes, 0, 10**9)
-        B, N, T = c.n_envs, self.n_uavs, self.scenario.flight_time
-        n_rollouts = -(-n_episodes // B)
-        keys = ("mean_sum_rate", "return", "safety", "bumps", "collisions", "epsilon", "step_size", "loss")
-        logs = {k: np.zeros(n_rollouts * B) for k in keys}
-        world = self.world
-        for r in range(n_rollouts):
-            e0 = self.episode
-            eps = epsilon_schedule(np.arange(e0, e0 + B), c.episodes, c.epsilon_decay)  # [B]
-            lr = step_size_schedule(e0, c.episodes, c.lr_start, c.lr_end, c.lr_decay)
-            for group in self.optimizer.param_groups:
-                group["lr"] = lr
-            if self._world_seeded:
-                world.reset()  # the fading streams continue
-            else:
-                world.reset(seed=self.seed)
-                self._world_seeded = True
-            sum_rate = np.zeros(B)
-            ret = np.zeros((B, N))
-            safety = np.zeros(B)
-            bumps = np.zeros(B)
-            coll = np.zeros(B)
-            losses = []
-            obs = world.observations(self.observe_others)
-            for t in range(T):
-                # epsilon-greedy: environment b explores with its own episode's epsilon
-                act = self._greedy(obs)
-                explore = self.np_rng.random((B, N)) < eps[:, None]
-                act = np.where(explore, self.np_rng.integers(0, 4, size=(B, N)), act)
-                out = world.step(act)
-                next_obs = world.observations(self.observe_others)
-                self._store(obs, act, out.reward, next_obs, done=(t == T - 1))
-                obs = next_obs
-                sum_rate += out.link_rate.sum(axis=(1, 2))
-                ret += out.reward
-                safety += out.safety.sum(axis=1)
-                bumps += out.bump.sum(axis=1)
-                coll += out.collide.sum(axis=1)
-                self.env_steps += 1
-                if self.mem_size >= max(c.learning_starts, 1) and self.env_steps % c.train_every == 0:
-                    for _ in range(c.gradient_steps):
-                        losses.append(self.gradient_step(*self._sample()))
-            s = slice(r * B, (r + 1) * B)
-            logs["mean_sum_rate"][s] = sum_rate / T
-            logs["return"][s] = ret.mean(axis=1)
-            logs["safety"][s] = safety
-            logs["bumps"][s] = bumps
-            logs["collisions"][s] = coll
-            logs["epsilon"][s] = eps
-            logs["step_size"][s] = lr
-            logs["loss"][s] = np.mean(losses) if losses else np.nan
-            self.episode += B
-        return logs
+        """Train the next `n_episodes` (rounded up to a multiple of n_envs). One value per episode of
+        each of `METRICS` (see `run_rollouts`); return is the mean over UAVs of their own returns."""
+        return run_rollouts(self, n_episodes, self._store, self._learn)
 
     # ---------------------------------------------------------------------------------------------
     # checkpoints
@@ -381,56 +466,8 @@ class DQNLearner:
 
     def state_dict(self) -> dict:
         """Everything a resumed run needs to continue exactly like an uninterrupted one."""
-        st = self.world.state
-        return {
-            "signature": self._signature(),
-            "episode": self.episode,
-            "grad_steps": self.grad_steps,
-            "env_steps": self.env_steps,
-            "q": self.q.state_dict(),
-            "q_target": self.q_target.state_dict(),
-            "optimizer": self.optimizer.state_dict(),
-            "memory": {
-                "obs": self.mem_obs[: self.mem_size].cpu().clone(),
-                "next_obs": self.mem_next[: self.mem_size].cpu().clone(),
-                "act": self.mem_act[: self.mem_size].cpu().clone(),
-                "rew": self.mem_rew[: self.mem_size].cpu().clone(),
-                "done": self.mem_done[: self.mem_size].cpu().clone(),
-                "ptr": self.mem_ptr,
-                "size": self.mem_size,
-            },
-            "torch_gen": self.torch_gen.get_state(),
-            "sample_gen": self.sample_gen.get_state(),
-            "np_rng": self.np_rng.bit_generator.state,
-            "world": {"rng": torch.from_numpy(st.rng.view(np.int64).copy()), "seeded": self._world_seeded},
-        }
+        return {"signature": self._signature(), **checkpoint_state(self)}
 
     def load_state_dict(self, d: dict) -> None:
         """Restore a `state_dict`; refuses one of another scenario, configuration or shape."""
-        if not isinstance(d, dict) or "signature" not in d:
-            raise ValueError("not a DQNLearner checkpoint (no 'signature' entry)")
-        mine, theirs = self._signature(), d["signature"]
-        diff = sorted(k for k in set(mine) | set(theirs) if mine.get(k) != theirs.get(k))
-        if diff:
-            raise ValueError(f"checkpoint does not match this learner: {', '.join(diff)} differ "
-                             f"(build the learner with the checkpoint's scenario and settings)")
-        self.episode = int(d["episode"])
-        self.grad_steps = int(d["grad_steps"])
-        self.env_steps = int(d["env_steps"])
-        self.q.load_state_dict(d["q"])
-        self.q_target.load_state_dict(d["q_target"])
-        self.optimizer.load_state_dict(d["optimizer"])
-        m = d["memory"]
-        n = int(m["size"])
-        self.mem_obs[:n] = m["obs"].to(self.device)
-        self.mem_next[:n] = m["next_obs"].to(self.device)
-        self.mem_act[:n] = m["act"].to(self.device)
-        self.mem_rew[:n] = m["rew"].to(self.device)
-        self.mem_done[:n] = m["done"].to(self.device)
-        self.mem_ptr, self.mem_size = int(m["ptr"]), n
-        self.torch_gen.set_state(d["torch_gen"])
-        self.sample_gen.set_state(d["sample_gen"])
-        self.np_rng.bit_generator.state = d["np_rng"]
-        # the fading streams continue where the checkpoint left them
-        self.world.set_rng_state(d["world"]["rng"].numpy().view(np.uint64))
-        self._world_seeded = bool(d["world"]["seeded"])
+        restore_checkpoint_state(self, d, "DQNLearner")
