@@ -230,16 +230,17 @@ def init_q_learner(learner, scenario, cfg_class, cfg, section: str, association:
     learner.q_target.requires_grad_(False)
 
 
-def run_rollouts(learner, n_episodes: int, store, learn) -> dict[str, np.ndarray]:
+def run_rollouts(learner, n_episodes: int, store, learn, with_state: bool = False) -> dict[str, np.ndarray]:
     """Train `learner` for its next `n_episodes` (rounded up to a multiple of n_envs); one value per episode.
 
     The loop of every Q-learner here: B = n_envs episodes in lockstep, each UAV epsilon-greedy on its
     own Q-values (environment b with its own episode's epsilon), the step size set once per rollout,
     `learn()` called `gradient_steps` times every `train_every` batched steps once the memory holds
     `learning_starts` transitions. What a transition is and how a step learns is the learner's:
-    `store(obs, act, out, next_obs, done)` puts one batched step into its memory and returns the
-    rewards it learns from, [B, k] (the N UAVs' own, or k = 1 team reward); `learn()` takes one
-    gradient step and returns its loss.
+    `store(obs, act, out, next_obs, done, state, next_state)` puts one batched step into its memory
+    and returns the rewards it learns from, [B, k] (the N UAVs' own, or k = 1 team reward); the
+    global states before and after the step (`World.global_state`) are given `with_state`, else
+    None; `learn()` takes one gradient step and returns its loss.
 
     Reads the learner's cfg, world, q, device, np_rng, optimizer, memory, seed and observe_others;
     advances its episode and env_steps counters. Metrics: mean_sum_rate (mean over the T steps of the
@@ -274,6 +275,7 @@ def run_rollouts(learner, n_episodes: int, store, learn) -> dict[str, np.ndarray
         coll = np.zeros(B)
         losses = []
         obs = world.observations(learner.observe_others)
+        state = world.global_state() if with_state else None
         for t in range(T):
             # epsilon-greedy: environment b explores with its own episode's epsilon
             act = greedy_actions(learner.q, obs, learner.device)
@@ -281,8 +283,9 @@ def run_rollouts(learner, n_episodes: int, store, learn) -> dict[str, np.ndarray
             act = np.where(explore, learner.np_rng.integers(0, 4, size=(B, N)), act)
             out = world.step(act)
             next_obs = world.observations(learner.observe_others)
-            ret = ret + store(obs, act, out, next_obs, t == T - 1)
-            obs = next_obs
+            next_state = world.global_state() if with_state else None
+            ret = ret + store(obs, act, out, next_obs, t == T - 1, state, next_state)
+            obs, state = next_obs, next_state
             sum_rate += out.link_rate.sum(axis=(1, 2))
             safety += out.safety.sum(axis=1)
             bumps += out.bump.sum(axis=1)
@@ -437,7 +440,7 @@ class DQNLearner:
             self.q_target.load_state_dict(self.q.state_dict())
         return float(loss_per_net.detach().mean())
 
-    def _store(self, obs, act, out, next_obs, done: bool) -> np.ndarray:
+    def _store(self, obs, act, out, next_obs, done: bool, state=None, next_state=None) -> np.ndarray:
         self.memory.add(obs=obs, act=act, rew=out.reward, next_obs=next_obs, done=done)
         return out.reward
 

@@ -351,9 +351,7 @@ class raw_env(ParallelEnv):
 
     def state(self) -> np.ndarray:
         """float32 [2 N + 1]: every UAV's (x / (W-1), y / (H-1)) in index order, then t / T."""
-        w = self.world
-        pos = (w.state.pos[0].astype(np.float32) / w._scale).ravel()
-        return np.concatenate([pos, np.array([w.t / self.scenario.flight_time], dtype=np.float32)])
+        return self.world.global_state()[0]
 
     # ------------------------------------------------------------------ rendering
     def trajectory(self) -> np.ndarray:

@@ -356,6 +356,13 @@ class World:
             parts.append(others)
         return np.concatenate(parts, axis=-1)
 
+    def global_state(self) -> np.ndarray:
+        """float32 [B, 2 N + 1]: every UAV's (x / (W-1), y / (H-1)) in index order, then t / T (the
+        PettingZoo env's `state()`, per environment; what a centralised critic or mixer sees)."""
+        pos = (self.state.pos.astype(np.float32) / self._scale).reshape(self.n_envs, -1)
+        t = (self.state.t / self.scenario.flight_time).astype(np.float32)[:, None]
+        return np.concatenate([pos, t], axis=1)
+
     def action_masks(self) -> np.ndarray:
         """uint8 [B, N, 4]: 1 for moves that neither hit a boundary nor trigger the safety controller."""
         action_masks(self.state, self.static, self._masks)
