@@ -309,5 +309,6 @@ def test_short_run_on_paper_n2_clearly_beats_random_flight(make_cfg):
     logs = learner.train(1000)
     greedy = rollout(sc, learner.policy, expected=True)
     assert greedy.landed.all()
-    assert greedy.mean_sum_rate[0] > rand + 0.5 * (best - rand)
+    # at least two thirds of the way from random flight to the reference (seeds 0, 1 reach 0.90-0.94)
+    assert greedy.mean_sum_rate[0] > rand + (2 / 3) * (best - rand)
     assert logs["mean_sum_rate"][-100:].mean() > logs["mean_sum_rate"][:100].mean() + 0.1

@@ -196,11 +196,11 @@ METRICS = ("mean_sum_rate", "return", "safety", "bumps", "collisions", "epsilon"
 
 def init_q_learner(learner, scenario, cfg_class, cfg, section: str, association: str, reward_sharing: str,
                    world_reward_sharing: str, observe_others: bool, seed: int, device: str) -> None:
-    """Give a Q-learner what all of them have: its cfg (a `cfg_class`, default if None; every field
-    validated, errors naming `section`, its TOML table),
-    modes, seed, device, batched world (stepped with `world_reward_sharing`), counters, the three
-    seeded generators (torch for the weights and the replay sampling, numpy for exploration) and the
-    per-UAV networks with their target copy. The optimizer and the memory are the learner's own."""
+    """Give a Q-learner what all of them have: its cfg (a `cfg_class`, its default if None; every field
+    validated, errors naming `section`, its TOML table), modes, seed, device, the batched world
+    (stepped with `world_reward_sharing`), the counters, the three seeded generators (torch for the
+    weights and the replay sampling, numpy for exploration) and the per-UAV networks with their
+    target copy. The optimizer and the memory are the learner's own."""
     from ..config import from_table, to_table
     from ..validation import check_bool, check_int
 

@@ -38,7 +38,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 import torch
 
-from ..config import int_in, param
+from ..config import boolean, int_in, param
 from ..envs.world import World
 from ..validation import ConfigError
 from .dqn import (
@@ -58,7 +58,7 @@ class VDNConfig(DQNConfig):
     """The DQN's hyperparameters (the paper's Q-net, schedules and replay), trained on Q_tot = sum_n Q_n."""
 
     share_parameters: bool = param(
-        False, DQNConfig.__dataclass_fields__["share_parameters"].metadata["check"],
+        False, boolean(),
         "one network for all UAVs (else one per UAV); either way trained through Q_tot on the team reward")
 
 
