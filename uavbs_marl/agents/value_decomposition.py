@@ -167,7 +167,7 @@ class ValueDecompositionLearner:
         init_q_learner(self, scenario, type(cfg), cfg, self.mixer_kind, association, "team", "own",
                        observe_others, seed, device)
         c, N, D = self.cfg, self.n_uavs, self.obs_dim
-        self.state_dim = 2 * N + 1
+        self.state_dim = self.world.global_state().shape[1]  # 2 N + 1
         if self.mixer_kind == "qmix":
             self.mixer = QMixer(N, self.state_dim, c.mixing_embed, c.hypernet_hidden, self.torch_gen).to(self.device)
         else:
