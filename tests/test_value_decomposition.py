@@ -108,7 +108,10 @@ def test_qmix_mixer_is_the_papers_formula():
     mixer = QMixer(n_uavs=2, state_dim=5, embed=4, hyper_hidden=0, generator=gen)
     perturb(mixer, 3)
     q, s = torch.randn(6, 2, generator=gen), torch.rand(6, 5, generator=gen)
-    lin = lambda layer, x: x @ layer.weight.detach().double().numpy().T + layer.bias.detach().double().numpy()  # noqa: E731
+
+    def lin(layer, x):
+        return x @ layer.weight.detach().double().numpy().T + layer.bias.detach().double().numpy()
+
     sn, qn = s.double().numpy(), q.double().numpy()
     w1 = np.abs(lin(mixer.hyper_w1, sn)).reshape(6, 2, 4)
     hidden = np.einsum("mn,mne->me", qn, w1) + lin(mixer.hyper_b1, sn)
@@ -185,8 +188,9 @@ def test_target_networks_and_target_mixer_are_copied_every_target_every_steps():
     b = batch()
     for i in range(1, 5):
         learner.gradient_step(**b)
-        same = all(torch.equal(p, q) for p, q in zip([*learner.q.parameters(), *learner.mixer.parameters()],
-                                                      [*learner.q_target.parameters(), *learner.mixer_target.parameters()]))
+        online = [*learner.q.parameters(), *learner.mixer.parameters()]
+        target = [*learner.q_target.parameters(), *learner.mixer_target.parameters()]
+        same = all(torch.equal(p, q) for p, q in zip(online, target))
         assert same == (i % 2 == 0)
 
 

@@ -70,10 +70,12 @@ class ReplayMemory:
             raise ValueError(f"replay memory state lacks {', '.join(missing)}")
         n = int(d["size"])
         if not 0 <= n <= self.capacity or not 0 <= int(d["ptr"]) < self.capacity:
-            raise ValueError(f"replay memory state of size {n}, position {d['ptr']} does not fit capacity {self.capacity}")
+            raise ValueError(f"replay memory state of size {n}, position {d['ptr']} "
+                             f"does not fit capacity {self.capacity}")
         for name, buf in self.data.items():
             rows = d[name]
             if tuple(rows.shape) != (n, *buf.shape[1:]):
-                raise ValueError(f"replay memory field {name!r} has shape {tuple(rows.shape)}, expected {(n, *buf.shape[1:])}")
+                raise ValueError(f"replay memory field {name!r} has shape {tuple(rows.shape)}, "
+                                 f"expected {(n, *buf.shape[1:])}")
             buf[:n] = rows.to(self.device)
         self.ptr, self.size = int(d["ptr"]), n

@@ -161,7 +161,8 @@ class ValueDecompositionLearner:
             raise TypeError(f"cfg must be a VDNConfig or a QMIXConfig, got {type(cfg).__name__}")
         if reward_sharing != "team":
             raise ConfigError("reward_sharing", reward_sharing,
-                              "'team': VDN and QMIX learn from the team reward (the sum rate less every UAV's penalties)")
+                              "'team': VDN and QMIX learn from the team reward "
+                              "(the sum rate less every UAV's penalties)")
         self.mixer_kind = MIXERS[type(cfg)]
         # stepped with "own" rewards: their sum over the UAVs is r_team (see the module docstring)
         init_q_learner(self, scenario, type(cfg), cfg, self.mixer_kind, association, "team", "own",
