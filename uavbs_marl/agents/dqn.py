@@ -39,7 +39,7 @@ import numpy as np
 import torch
 
 from ..config import boolean, float_in, int_in, one_of, param
-from ..envs.world import World
+from ..envs.world import World, observation_size
 from .replay import ReplayMemory
 from .schedules import epsilon as epsilon_schedule
 from .schedules import step_size as step_size_schedule
@@ -143,11 +143,6 @@ class QNets(torch.nn.Module):
         if self.n_nets == 1:
             return y.reshape(-1, n_uavs, *y.shape[2:])
         return y.transpose(0, 1)
-
-
-def observation_size(n_uavs: int, observe_others: bool) -> int:
-    """D of `World.observations`: (x, y, t), then the others' (x, y) if observed."""
-    return 3 + (2 * (n_uavs - 1) if observe_others and n_uavs > 1 else 0)
 
 
 def greedy_actions(q: QNets, obs_np: np.ndarray, device: torch.device) -> np.ndarray:
