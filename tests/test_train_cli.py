@@ -76,13 +76,15 @@ def test_existing_out_is_refused_unless_force(tmp_path, capsys):
 
 
 @pytest.mark.parametrize("args, message", [
-    (["--n-uavs", "0"], "n_uavs"),
-    (["--episodes", "0"], "episodes"),
-    (["--seed", "-1"], "seed"),
+    (["--n-uavs", "0"], "--n-uavs = 0"),
+    (["--episodes", "0"], "--episodes = 0"),
+    (["--episodes", "0", "--agent", "dqn"], "--episodes = 0"),  # not tabular.episodes: the flag typed
+    (["--seed", "-1"], "--seed = -1"),
 ])
 def test_bad_command_line_values_are_refused(tmp_path, capsys, args, message):
     assert run_train(*args, "--out", tmp_path / "x") == 2
-    assert message in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert message in err and "tabular." not in err and "dqn." not in err
     assert not (tmp_path / "x").exists()
 
 

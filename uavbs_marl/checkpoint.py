@@ -1,67 +1,154 @@
 """Checkpoints of learners: Q-tables as .npz, networks as torch files, both carrying the config.
 
 A checkpoint records the resolved experiment config it was trained under, the episode count and the
-accumulated wall time. Loading one checks that it is intact and belongs to the run it is loaded into
-(same scenario and hyperparameters); otherwise it is refused with a message saying what differs.
-Writes go to a temporary file that is renamed into place, so an interruption never leaves half a
-checkpoint behind.
+accumulated wall time. Every checkpoint file, whatever its payload format, is
+
+    UAVBS-CHECKPOINT/2 sha256=<hex digest of the payload> size=<payload bytes> format=<name>\n
+    <payload: an .npz archive or a torch.save file>
+
+and loading verifies the digest and size before it parses anything, so a flipped or missing byte
+anywhere in the file is refused (torch does not check its own CRCs, and a zip's CRC leaves its
+headers unchecked). It also checks that the checkpoint belongs to the run it is loaded into (same
+scenario and hyperparameters). Writes go to a temporary file that is fsynced and renamed into place
+(`rundir.atomic_write`), so an interruption never leaves half a checkpoint behind.
+
+Payload formats are registered per learner kind (`register`): a file name, an encoder of
+(header, state) to bytes and a decoder back. The checksum framing is the same for all.
 """
 
 from __future__ import annotations
 
+import hashlib
+import io
 import json
-import os
+import re
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 
-FORMAT = "uavbs-marl-checkpoint/1"
-FILENAMES = {"tabular": "tabular.npz", "dqn": "dqn.pt"}
+from .rundir import atomic_write
+
+FORMAT = "uavbs-marl-checkpoint/1"  # the header inside the payload (kind, config, episode, ...)
+MAGIC = b"UAVBS-CHECKPOINT/2"
+_FRAME = re.compile(rb"UAVBS-CHECKPOINT/2 sha256=([0-9a-f]{64}) size=([0-9]{1,15}) format=([a-z0-9_.-]{1,32})\n")
+RECOVER = ("restore the file from a copy, or start the run over with --out DIR --force (the run's other files "
+           "are left as they are)")
 
 
 class CheckpointError(ValueError):
     """A checkpoint is missing, corrupted, or from another run."""
 
 
+@dataclass(frozen=True)
+class Format:
+    filename: str
+    encode: Callable[[dict, dict], bytes]  # (header, state) -> payload
+    decode: Callable[[bytes], tuple[dict, dict]]  # payload -> (header, state)
+
+
+FORMATS: dict[str, Format] = {}
+
+
+def register(kind: str, filename: str, encode: Callable[[dict, dict], bytes],
+             decode: Callable[[bytes], tuple[dict, dict]]) -> None:
+    """Add (or replace) learner `kind`'s checkpoint format."""
+    FORMATS[kind] = Format(filename, encode, decode)
+
+
 def checkpoint_path(run_dir: str | Path, kind: str) -> Path:
-    return Path(run_dir) / FILENAMES[kind]
+    return Path(run_dir) / FORMATS[kind].filename
+
+
+# --------------------------------------------------------------------------------------------------
+# the checksum frame, common to every format
+
+
+def frame(payload: bytes, fmt: str) -> bytes:
+    digest = hashlib.sha256(payload).hexdigest()
+    return MAGIC + f" sha256={digest} size={len(payload)} format={fmt}\n".encode() + payload
+
+
+def unframe(data: bytes, path: Path) -> bytes:
+    """The verified payload of a framed file; CheckpointError naming `path` if anything is off."""
+    m = _FRAME.match(data[:200])
+    if m is None:
+        if data[:2] == b"PK":  # a bare zip: written before checksums existed
+            raise CheckpointError(f"{path} has no checksum (written by an older uavbs-marl) and cannot be verified; "
+                                  f"retrain: start the run over with --out DIR --force")
+        raise CheckpointError(f"{path} is corrupted or not a uavbs-marl checkpoint (its checksum header is damaged "
+                              f"or missing); {RECOVER}")
+    payload = data[m.end():]
+    if len(payload) != int(m.group(2)):
+        raise CheckpointError(f"{path} is corrupted: {len(payload)} bytes of payload where {int(m.group(2))} were "
+                              f"written (truncated or appended to); {RECOVER}")
+    if hashlib.sha256(payload).hexdigest() != m.group(1).decode():
+        raise CheckpointError(f"{path} is corrupted: its sha256 checksum does not match its contents; {RECOVER}")
+    return payload
+
+
+# --------------------------------------------------------------------------------------------------
+# payload formats
+
+
+def _npz_encode(header: dict, state: dict) -> bytes:
+    buf = io.BytesIO()
+    np.savez(buf, header=np.array(json.dumps(header)), **{f"state/{k}": np.asarray(v) for k, v in state.items()})
+    return buf.getvalue()
+
+
+def _npz_decode(payload: bytes) -> tuple[dict, dict]:
+    with np.load(io.BytesIO(payload), allow_pickle=False) as data:
+        header = json.loads(str(data["header"]))
+        state = {k[len("state/"):]: _scalar(data[k]) for k in data.files if k.startswith("state/")}
+    return header, state
+
+
+def _torch_encode(header: dict, state: dict) -> bytes:
+    import torch
+
+    buf = io.BytesIO()
+    torch.save({"header": header, "state": state}, buf)
+    return buf.getvalue()
+
+
+def _torch_decode(payload: bytes) -> tuple[dict, dict]:
+    import torch
+
+    # Our own, checksum-verified files, holding numpy arrays and RNG states besides tensors: not weights-only.
+    blob = torch.load(io.BytesIO(payload), map_location="cpu", weights_only=False)
+    return blob["header"], blob["state"]
+
+
+register("tabular", "tabular.npz", _npz_encode, _npz_decode)
+register("dqn", "dqn.pt", _torch_encode, _torch_decode)
+
+
+# --------------------------------------------------------------------------------------------------
+# save and load
 
 
 def save(run_dir: str | Path, kind: str, state: dict[str, Any], config: dict[str, Any], meta: dict[str, Any]) -> Path:
     """Write learner `kind`'s state with the resolved config and meta (episode, wall_time_s)."""
-    path = checkpoint_path(run_dir, kind)
-    tmp = path.with_name(path.name + ".tmp")
+    fmt = FORMATS[kind]
     header = {"format": FORMAT, "kind": kind, "config": config, **meta}
-    if kind == "tabular":
-        arrays = {f"state/{k}": np.asarray(v) for k, v in state.items()}
-        with tmp.open("wb") as fh:
-            np.savez(fh, header=np.array(json.dumps(header)), **arrays)
-    else:
-        import torch
-
-        torch.save({"header": header, "state": state}, tmp)
-    os.replace(tmp, path)
-    return path
+    return atomic_write(checkpoint_path(run_dir, kind), frame(fmt.encode(header, state), kind))
 
 
 def load(run_dir: str | Path, kind: str, config: dict[str, Any]) -> tuple[dict[str, Any], dict[str, Any]]:
     """(state, header) of learner `kind` in run_dir; refuses corrupted or foreign checkpoints."""
     path = checkpoint_path(run_dir, kind)
-    if not path.exists():
-        raise CheckpointError(f"no {kind} checkpoint at {path}")
     try:
-        if kind == "tabular":
-            with np.load(path, allow_pickle=False) as data:
-                header = json.loads(str(data["header"]))
-                state = {k[len("state/"):]: _scalar(data[k]) for k in data.files if k.startswith("state/")}
-        else:
-            import torch
-
-            # Our own files, holding numpy arrays and RNG states besides tensors: not weights-only.
-            blob = torch.load(path, map_location="cpu", weights_only=False)
-            header, state = blob["header"], blob["state"]
-    except Exception as err:  # a truncated zip, bad JSON, unpickling garbage: almost anything can be raised
+        data = path.read_bytes()
+    except FileNotFoundError:
+        raise CheckpointError(f"no {kind} checkpoint at {path}") from None
+    except OSError as err:
+        raise CheckpointError(f"{path} cannot be read ({err.strerror})") from None
+    payload = unframe(data, path)
+    try:
+        header, state = FORMATS[kind].decode(payload)
+    except Exception as err:  # intact bytes but not what this kind writes: almost anything can be raised
         raise CheckpointError(f"{path} is corrupted or not a uavbs-marl checkpoint ({type(err).__name__}: {err})") from None
     if not isinstance(header, dict) or header.get("format") != FORMAT or header.get("kind") != kind:
         raise CheckpointError(f"{path} is not a uavbs-marl {kind} checkpoint (header {header!r:.200})")

@@ -1,11 +1,12 @@
 """Monte Carlo evaluation of a run's greedy policies, with sampled fading.
 
-    python -m uavbs_marl.evaluate RUN_DIR [--episodes 10000] [--seed 1]
+    python -m uavbs_marl.evaluate RUN_DIR [--episodes 10000] [--seed 1] [--device cpu]
 
 Flies each trained learner's greedy policy (and, for reference, random moves and, for one UAV, the
 exact optimum's flight) through `--episodes` episodes of the fading channel, prints a table of the
 mean sum rate (mean, standard deviation, 5th and 95th percentiles), safety activations, boundary
-hits, collisions and landing success, and writes it to RUN_DIR/evaluation.json.
+hits, collisions and landing success, and writes it to RUN_DIR/evaluation.json (atomically, holding
+the run directory's lock: a run that is still training is refused).
 """
 
 from __future__ import annotations
@@ -17,17 +18,22 @@ from pathlib import Path
 
 import numpy as np
 
-from . import checkpoint
+from . import checkpoint, rundir
 from .agents.joint import reference
 from .agents.rollout import flight_policy, random_policy, rollout
 from .config import load_config
-from .train import learners_of, make_learner
-from .validation import ConfigError
+from .train import check_device, learners_of, make_learner
+from .validation import ConfigError, check_int
+
+MAX_EPISODES = 1 << 24  # the batched world's limit on environments flown at once (World's n_envs)
 
 
-def evaluate_run(run_dir: Path, episodes: int, seed: int) -> dict:
+def evaluate_run(run_dir: Path, episodes: int, seed: int, device: str | None = None) -> dict:
+    """The report of run_dir's policies; `device` (default: the run's) is where the networks are flown."""
     cfg = load_config(run_dir / "config.toml")
     config = cfg.to_dict()
+    if device is not None:
+        cfg.train.device = device
     env = cfg.env
     policies = {}
     for kind in learners_of(cfg):
@@ -35,7 +41,15 @@ def evaluate_run(run_dir: Path, episodes: int, seed: int) -> dict:
             continue
         state, header = checkpoint.load(run_dir, kind, config)
         learner = make_learner(kind, cfg)
-        learner.load_state_dict(state)
+        if "sample_gen" in state:
+            # the replay-sampling generator belongs to the training device (a CUDA one cannot be restored
+            # on a CPU); evaluation never samples the replay memory, so the fresh one is kept
+            state = {**state, "sample_gen": learner.sample_gen.get_state()}
+        try:
+            learner.load_state_dict(state)
+        except (ValueError, RuntimeError, KeyError, TypeError) as err:
+            raise checkpoint.CheckpointError(f"{checkpoint.checkpoint_path(run_dir, kind)} does not fit this run's "
+                                             f"learner ({type(err).__name__}: {err})") from None
         policies[f"{kind} ({learner.episode:,} episodes)"] = learner.policy
     if not policies:
         raise checkpoint.CheckpointError(f"{run_dir} holds no learner checkpoint")
@@ -76,21 +90,32 @@ def main(argv=None) -> int:
     p.add_argument("run_dir", type=Path)
     p.add_argument("--episodes", type=int, default=10_000, help="Monte Carlo episodes per policy (default 10,000)")
     p.add_argument("--seed", type=int, default=1, help="seed of the fading draws (default 1)")
+    p.add_argument("--device", choices=("cpu", "cuda", "auto"), default="cpu",
+                   help="torch device of the DQN's network (default cpu, whatever the run was trained on)")
     args = p.parse_args(argv)
-    if args.episodes < 1:
-        print(f"error: --episodes = {args.episodes}: must be >= 1", file=sys.stderr)
-        return 2
-    if not (args.run_dir / "config.toml").exists():
-        print(f"error: {args.run_dir} is not a run directory (no config.toml)", file=sys.stderr)
-        return 2
     try:
-        report = evaluate_run(args.run_dir, args.episodes, args.seed)
-    except (ConfigError, checkpoint.CheckpointError) as err:
+        check_int("--episodes", args.episodes, 1, MAX_EPISODES)
+        check_int("--seed", args.seed, 0, 2**63 - 1)
+        rd = rundir.open_existing(str(args.run_dir), "RUN_DIR", writer="evaluate")
+    except ConfigError as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
-    print(format_table(report))
-    out = args.run_dir / "evaluation.json"
-    out.write_text(json.dumps(report, indent=1))
+    with rd:  # one writer: no evaluation of a run that is still training
+        try:
+            cfg = load_config(args.run_dir / "config.toml")
+            cfg.train.device = args.device
+            check_device(cfg, "--device")
+            report = evaluate_run(args.run_dir, args.episodes, args.seed, args.device)
+        except (ConfigError, checkpoint.CheckpointError) as err:
+            print(f"error: {err}", file=sys.stderr)
+            return 2
+        print(format_table(report))
+        out = args.run_dir / "evaluation.json"
+        try:
+            rundir.atomic_write(out, json.dumps(report, indent=1))
+        except OSError as err:
+            print(f"error: writing {out}: {rundir.disk_error_text(err)}", file=sys.stderr)
+            return 1
     print(f"written: {out}")
     return 0
 

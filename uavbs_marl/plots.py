@@ -142,10 +142,7 @@ def fig2_trajectory(run_dir: Path, scenario: Scenario, summary: dict) -> Path:
         ax.set_title(title, fontsize=10)
     fig.suptitle(f"{scenario.name}: greedy trajectories (expected mean sum rate, bit/s/Hz)")
     fig.tight_layout()
-    path = Path(run_dir) / "fig2_trajectory.png"
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _save(fig, Path(run_dir) / "fig2_trajectory.png")
 
 
 def _annotate_q(ax, scenario: Scenario, q) -> None:
@@ -186,9 +183,18 @@ def fig3_learning_curves(run_dir: Path, metrics: dict, summary: dict) -> Path:
             ax.set_title("whole run")
     axes[0].legend(loc="lower right", fontsize=8)
     fig.tight_layout()
-    path = Path(run_dir) / "fig3_learning_curves.png"
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    return _save(fig, Path(run_dir) / "fig3_learning_curves.png")
+
+
+def _save(fig, path: Path) -> Path:
+    """Write the figure atomically (a reader never sees half a PNG) and close it."""
+    from .rundir import atomic_open
+
+    try:
+        with atomic_open(path, "wb") as fh:
+            fig.savefig(fh, format="png", dpi=110)
+    finally:
+        _pyplot().close(fig)
     return path
 
 

@@ -9,15 +9,21 @@ metrics.csv (one row per episode and learner), the checkpoints (tabular.npz, dqn
 (per learner: the greedy policy's expected mean sum rate, the exact optimum, the fraction reached,
 safety activations and the trajectory) and the figures fig2_trajectory.png and fig3_learning_curves.png.
 
-Ctrl-C or SIGTERM stops at the end of the current chunk of episodes, writes a checkpoint and exits
-with status 130; --resume then ends where the uninterrupted run would have ended.
+Ctrl-C or SIGTERM stops within seconds: at the end of the current chunk of episodes (chunks are kept
+short), or, for a learner whose single rollout is slow, inside it (the run then goes back to its last
+checkpoint). It writes a checkpoint and exits with status 130; --resume then ends where the
+uninterrupted run would have ended. The run directory is locked while the trainer runs, and every
+file in it is written atomically (see uavbs_marl/rundir.py); --force replaces only a run directory
+this project wrote.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
+import inspect
 import json
-import shutil
+import os
 import signal
 import sys
 import time
@@ -26,13 +32,21 @@ from typing import Any
 
 import numpy as np
 
-from . import checkpoint
-from .config import ExperimentConfig, config_from_dict, load_config
+from . import checkpoint, rundir
+from .config import ExperimentConfig, config_from_dict, dump_toml, load_config
 from .validation import ConfigError
 
 LEARNERS = ("tabular", "dqn")
 METRIC_COLUMNS = ("mean_sum_rate", "return", "safety", "bumps", "collisions", "epsilon", "step_size", "loss")
-CHUNK = {"tabular": 20_000, "dqn": 512}  # episodes between progress updates (and chances to stop)
+CHUNK = {"tabular": 20_000, "dqn": 512}  # at most this many episodes between progress updates
+# A learner whose train() cannot be asked to stop (the compiled table loop) runs chunks of about this
+# many seconds, so a stop request waits no longer; the first chunk is small until the speed is known.
+CHUNK_SECONDS = 1.0
+FIRST_CHUNK = 1_000
+CHECKPOINT_SECONDS = 60.0  # a checkpoint at least this often, besides every checkpoint_every episodes
+# Command-line flags and the config fields they set: an error names what the user typed.
+FLAG_OF_FIELD = {"env.n_uavs": "n_uavs", "train.agent": "agent", "tabular.episodes": "episodes",
+                 "dqn.episodes": "episodes", "train.seed": "seed", "train.device": "device"}
 
 
 def parse_args(argv=None) -> argparse.Namespace:
@@ -43,17 +57,29 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--agent", choices=("tabular", "dqn", "both"), help="learners to train (default: both)")
     p.add_argument("--episodes", type=int, help="episodes per learner (default: the paper's, 800,000 / 27,000)")
     p.add_argument("--seed", type=int, help="seed of the environment and learners (default 0)")
-    p.add_argument("--out", type=Path, help="run directory (default: runs/<scenario>_n<N>_s<seed>)")
+    p.add_argument("--out", help="run directory (default: runs/<scenario>_n<N>_s<seed>)")
     p.add_argument("--device", choices=("cpu", "cuda", "auto"), help="torch device of the DQN (default cpu)")
     p.add_argument("--resume", type=Path, metavar="DIR", help="continue the interrupted run in DIR")
-    p.add_argument("--force", action="store_true", help="replace an existing run directory given by --out")
+    p.add_argument("--force", action="store_true",
+                   help="replace the run directory given by --out (only one this project wrote: it holds .uavbs-run)")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     return p.parse_args(argv)
 
 
 def resolve_config(args: argparse.Namespace) -> ExperimentConfig:
-    """The experiment's config with the command line applied; every value validated."""
+    """The experiment's config with the command line applied; every value validated, and an invalid
+    value given on the command line named by its flag."""
     cfg = load_config(args.config)
+    try:
+        return _apply_flags(cfg, args)
+    except ConfigError as err:
+        flag = FLAG_OF_FIELD.get(err.field)
+        if flag is not None and getattr(args, flag) is not None:
+            raise ConfigError(f"--{flag.replace('_', '-')}", err.value, err.allowed) from None
+        raise
+
+
+def _apply_flags(cfg: ExperimentConfig, args: argparse.Namespace) -> ExperimentConfig:
     data = cfg.to_dict()
     if args.n_uavs is not None:
         data["env"]["n_uavs"] = args.n_uavs
@@ -74,7 +100,8 @@ def resolve_config(args: argparse.Namespace) -> ExperimentConfig:
 
 
 def default_run_dir(cfg: ExperimentConfig) -> Path:
-    return Path("runs") / f"{cfg.scenario.name}_n{cfg.scenario.n_uavs}_s{cfg.train.seed}"
+    """runs/<scenario>_n<N>_s<seed>; the name is sanitised, so a scenario name cannot lead elsewhere."""
+    return rundir.default_path(cfg.scenario.name, cfg.scenario.n_uavs, cfg.train.seed)
 
 
 def learners_of(cfg: ExperimentConfig) -> list[str]:
@@ -93,6 +120,16 @@ def make_learner(kind: str, cfg: ExperimentConfig):
                       seed=cfg.train.seed, device=cfg.train.device)
 
 
+def check_device(cfg: ExperimentConfig, flag: str) -> None:
+    """Refuse `cuda` on a machine without a GPU before anything is trained or written."""
+    if cfg.train.device == "cuda" and "dqn" in learners_of(cfg):
+        import torch
+
+        if not torch.cuda.is_available():
+            raise ConfigError(flag, "cuda", "no CUDA device is available on this machine (torch.cuda.is_available() "
+                                            "is False): use cpu or auto")
+
+
 class StopRequest:
     """Turns Ctrl-C and SIGTERM into a flag checked between chunks of episodes."""
 
@@ -109,8 +146,7 @@ class StopRequest:
         if self.requested:  # a second Ctrl-C: the user insists
             raise KeyboardInterrupt
         self.requested = True
-        print(f"\n{signal.Signals(signum).name}: stopping after this chunk and writing a checkpoint ...",
-              file=sys.stderr, flush=True)
+        print(f"\n{signal.Signals(signum).name}: stopping and writing a checkpoint ...", file=sys.stderr, flush=True)
 
     def __exit__(self, *exc):
         for sig, old in self._old.items():
@@ -118,32 +154,107 @@ class StopRequest:
         return False
 
 
+class MetricsError(ValueError):
+    """metrics.csv is missing, corrupt, or does not match the checkpoints: resuming would lose data."""
+
+
 class MetricsFile:
-    """metrics.csv: appended chunk by chunk; on resume, rows past each checkpoint are dropped."""
+    """metrics.csv: appended chunk by chunk; on resume, checked against the checkpoints and cut back to them."""
 
     HEADER = ("learner", "episode") + METRIC_COLUMNS
 
     def __init__(self, path: Path):
         self.path = path
         if not path.exists():
-            path.write_text(",".join(self.HEADER) + "\n")
+            rundir.atomic_write(path, ",".join(self.HEADER) + "\n")
 
     def truncate(self, kind: str, episodes: int) -> None:
         """Drop `kind`'s rows from episode `episodes` on (written after its last checkpoint). Streams
         the file, so it works for runs of millions of episodes."""
-        tmp = self.path.with_suffix(".tmp")
-        dropped = False
-        with self.path.open() as src, tmp.open("w") as dst:
-            dst.write(src.readline())
-            for line in src:
-                if line.startswith(kind + ",") and int(line.split(",", 2)[1]) >= episodes:
-                    dropped = True
-                    continue
+        self.reconcile({kind: episodes}, check=False)
+
+    def reconcile(self, checkpoints: dict[str, int], check: bool = True) -> list[str]:
+        """Make the file match the checkpoints: learner k keeps exactly its rows 0 .. checkpoints[k] - 1.
+
+        Dropped (and returned as notes): a torn last line (no newline, or the wrong number of fields:
+        a write cut by a kill or a full disk) and rows past a checkpoint. Refused with `MetricsError`
+        (with `check`): another header, an unparseable row elsewhere, a learner not in `checkpoints`,
+        rows out of order, or fewer rows than a checkpoint's episodes. The file is rewritten atomically,
+        and only if something was dropped."""
+        seen = {k: 0 for k in checkpoints}
+        dropped = {k: 0 for k in checkpoints}
+        notes: list[str] = []
+
+        def bad(lineno: int, what: str):
+            return MetricsError(f"{self.path} line {lineno}: {what}. The file does not match the run's checkpoints; "
+                                f"restore it from a copy, or start the run over with --out {self.path.parent} --force")
+
+        try:
+            with self.path.open(newline="") as src, rundir.atomic_open(self.path, "w") as dst:
+                if not self._filter(src, dst, checkpoints, check, seen, dropped, notes, bad):
+                    raise _Unchanged  # abandons the temporary file: the file stays as it is
+        except _Unchanged:
+            pass
+        except UnicodeDecodeError as err:
+            raise bad(0, f"not text ({err})") from None
+        if check:
+            for kind, episodes in checkpoints.items():
+                if seen[kind] < episodes:
+                    raise MetricsError(
+                        f"{self.path} holds {seen[kind]:,} {kind} rows but its checkpoint is at episode "
+                        f"{episodes:,}: rows are missing. Restore the file from a copy, or start the run "
+                        f"over with --out {self.path.parent} --force")
+        notes += [f"dropped {n:,} {k} rows past its checkpoint (episode {checkpoints[k]:,})"
+                  for k, n in dropped.items() if n]
+        return notes
+
+    def _filter(self, src, dst, checkpoints, check, seen, dropped, notes, bad) -> bool:
+        """Copy the rows to keep from src to dst (see `reconcile`); True if any was left out."""
+        header = ",".join(self.HEADER) + "\n"
+        width = len(self.HEADER)
+        changed = False
+        first = src.readline()
+        if first != header:
+            if check:
+                raise bad(1, f"header {first.strip()[:80]!r} is not {header.strip()!r}")
+            first = header
+        dst.write(first)
+        line = src.readline()
+        lineno = 1
+        while line:
+            lineno += 1
+            nxt = src.readline()
+            last = not nxt
+            fields = line.rstrip("\n").split(",")
+            if last and (not line.endswith("\n") or len(fields) != width):
+                notes.append(f"dropped a torn last line ({line[:60]!r})")
+                changed = True
+                break
+            kind = fields[0]
+            if kind not in checkpoints:
+                if check:
+                    raise bad(lineno, f"learner {kind[:40]!r} is not one of this run's ({', '.join(checkpoints)})")
+                dst.write(line)  # another learner's row, kept as it is (truncate cuts one learner)
+                line = nxt
+                continue
+            try:
+                if len(fields) != width:
+                    raise ValueError(f"{len(fields)} fields where {width} belong")
+                episode = int(fields[1])
+                if check:
+                    list(map(float, fields[2:]))
+            except ValueError as err:
+                raise bad(lineno, f"unreadable row ({err})") from None
+            if episode >= checkpoints[kind]:
+                dropped[kind] += 1
+                changed = True
+            elif check and episode != seen[kind]:
+                raise bad(lineno, f"{kind} episode {episode} where episode {seen[kind]} comes next")
+            else:
+                seen[kind] += 1
                 dst.write(line)
-        if dropped:
-            tmp.replace(self.path)
-        else:
-            tmp.unlink()
+            line = nxt
+        return changed
 
     def append(self, kind: str, first_episode: int, metrics: dict[str, np.ndarray]) -> None:
         n = len(metrics["mean_sum_rate"])
@@ -154,45 +265,93 @@ class MetricsFile:
         with self.path.open("a") as fh:
             fh.write("\n".join([row % r for r in zip(*cols)]) + "\n")
 
+    def sync(self) -> None:
+        """Flush the rows to disk: called before each checkpoint, so no checkpoint is ahead of its rows."""
+        with contextlib.suppress(OSError):
+            fd = os.open(self.path, os.O_RDONLY)
+            try:
+                os.fsync(fd)
+            finally:
+                os.close(fd)
+
+
+class _Unchanged(Exception):
+    """Nothing to rewrite: abandons MetricsFile.reconcile's temporary file, leaving the file as it is."""
+
+
+def restore(kind: str, cfg: ExperimentConfig, run_dir: Path) -> tuple[Any, float]:
+    """Learner `kind` as its checkpoint in run_dir left it (a fresh one if there is none), and its wall time."""
+    learner = make_learner(kind, cfg)
+    if not checkpoint.checkpoint_path(run_dir, kind).exists():
+        return learner, 0.0
+    state, header = checkpoint.load(run_dir, kind, cfg.to_dict())
+    try:
+        learner.load_state_dict(state)
+    except (ValueError, RuntimeError, KeyError, TypeError) as err:  # intact file, state this learner cannot take
+        raise checkpoint.CheckpointError(f"{checkpoint.checkpoint_path(run_dir, kind)} does not fit this run's "
+                                         f"learner ({type(err).__name__}: {err})") from None
+    return learner, float(header.get("wall_time_s", 0.0))
+
 
 def train_learner(kind: str, cfg: ExperimentConfig, run_dir: Path, metrics: MetricsFile, stop: StopRequest,
-                  resume: bool, quiet: bool) -> tuple[Any, dict[str, Any]]:
-    """Train (or continue) one learner; returns it with its meta (episode, wall_time_s, finished)."""
+                  start: tuple[Any, float] | None, quiet: bool) -> tuple[Any, dict[str, Any]]:
+    """Train (or continue) one learner; returns it with its meta (episode, wall_time_s, finished).
+
+    `start`: the learner and wall time restored from its checkpoint (None: a fresh learner)."""
     from tqdm import tqdm
 
     config = cfg.to_dict()
-    learner = make_learner(kind, cfg)
-    wall = 0.0
-    if resume and checkpoint.checkpoint_path(run_dir, kind).exists():
-        state, header = checkpoint.load(run_dir, kind, config)
-        learner.load_state_dict(state)
-        wall = float(header.get("wall_time_s", 0.0))
-    metrics.truncate(kind, learner.episode)
+    learner, wall = start if start is not None else (make_learner(kind, cfg), 0.0)
     total = learner.cfg.episodes
     every = cfg.train.checkpoint_every or max(CHUNK[kind], total // 50)
-    last_saved = learner.episode
+    last_saved, last_saved_at = learner.episode, time.monotonic()
+    # A learner that can be asked to stop inside train() runs full chunks; another, chunks of about
+    # CHUNK_SECONDS. Neither changes a number: training in chunks is bit-identical to training at once.
+    stoppable = "should_stop" in inspect.signature(learner.train).parameters
+    step = getattr(learner.cfg, "n_envs", 1)  # train(n) rounds n up to a multiple of this
+    chunk = CHUNK[kind] if stoppable else min(CHUNK[kind], FIRST_CHUNK)
+    kwargs = {"should_stop": lambda: stop.requested} if stoppable else {}
 
     def save():
+        metrics.sync()
         checkpoint.save(run_dir, kind, learner.state_dict(), config,
                         {"episode": learner.episode, "wall_time_s": wall})
 
     bar = tqdm(total=total, initial=learner.episode, desc=f"{kind:7s}", unit="ep", disable=quiet,
                dynamic_ncols=True, smoothing=0.1)
+    interrupted = False
     while learner.episode < total and not stop.requested:
         first = learner.episode
-        n = min(CHUNK[kind], total - first)
+        n = min(chunk, total - first)
         t0 = time.perf_counter()
-        m = learner.train(n)
-        wall += time.perf_counter() - t0
+        try:
+            m = learner.train(n, **kwargs)
+        except _interrupted_errors():
+            # mid-rollout: this state cannot be saved; go back to the last checkpoint and its rows
+            interrupted = True
+            learner, wall = restore(kind, cfg, run_dir)
+            metrics.truncate(kind, learner.episode)
+            break
+        dt = time.perf_counter() - t0
+        wall += dt
         metrics.append(kind, first, m)
         bar.update(learner.episode - first)
         bar.set_postfix(rate=f"{np.mean(m['mean_sum_rate']):.3f}", eps=f"{m['epsilon'][-1]:.3f}")
-        if learner.episode - last_saved >= every:
+        if not stoppable:
+            chunk = int(min(CHUNK[kind], max(step, len(m) * CHUNK_SECONDS / max(dt, 1e-6))))
+        if learner.episode - last_saved >= every or time.monotonic() - last_saved_at >= CHECKPOINT_SECONDS:
             save()
-            last_saved = learner.episode
+            last_saved, last_saved_at = learner.episode, time.monotonic()
     bar.close()
-    save()
+    if not interrupted:
+        save()
     return learner, {"episode": learner.episode, "wall_time_s": wall, "finished": learner.episode >= total}
+
+
+def _interrupted_errors() -> tuple[type[BaseException], ...]:
+    from .agents.dqn import TrainingInterrupted
+
+    return (TrainingInterrupted,)
 
 
 def summarize(kind: str, learner, cfg: ExperimentConfig, meta: dict[str, Any], reference: dict[str, Any]) -> dict:
@@ -210,9 +369,12 @@ def summarize(kind: str, learner, cfg: ExperimentConfig, meta: dict[str, Any], r
         "wall_time_s": round(float(meta["wall_time_s"]), 3),
         "mean_sum_rate": value,
         "optimal_mean_sum_rate": opt,
-        "fraction_of_optimum": None if opt is None else value / opt,
+        "fraction_of_optimum": value / opt if opt else None,
         "random_mean_sum_rate": rand,
-        "normalised_score": None if opt is None else (value - rand) / (opt - rand),
+        # undefined (None) where the reference is no better than random moves (e.g. radio settings
+        # that give every position the same rate): there is nothing to normalise by
+        "normalised_score": (value - rand) / (opt - rand) if opt is not None and rand is not None
+        and opt - rand > 1e-12 * max(1.0, abs(opt)) else None,
         "safety_activations": int(r.safety.sum()),
         "boundary_hits": int(r.bumps.sum()),
         "collisions": int(r.collisions.sum()),
@@ -243,39 +405,86 @@ def reference_values(cfg: ExperimentConfig) -> dict[str, Any]:
     }
 
 
-def prepare_run_dir(args: argparse.Namespace) -> tuple[ExperimentConfig, Path, bool]:
+class Run:
+    """What main() trains: the config, the locked run directory, and the learners restored from it."""
+
+    def __init__(self, cfg: ExperimentConfig, rd: rundir.RunDir, restored: dict[str, tuple[Any, float]]):
+        self.cfg, self.dir, self.restored = cfg, rd, restored
+
+
+def prepare_run(args: argparse.Namespace) -> Run:
+    """Check every input, then lock the run directory, and only then touch anything in it."""
     if args.resume is not None:
-        given = [f"--{n.replace('_', '-')}" for n in ("n_uavs", "config", "agent", "episodes", "seed", "out")
-                 if getattr(args, n) is not None]
-        if given or args.force:
-            raise ConfigError("--resume", str(args.resume),
-                              f"takes its configuration from the run directory; drop {', '.join(given or ['--force'])}")
-        run_dir = args.resume
-        if not (run_dir / "config.toml").exists():
-            raise ConfigError("--resume", str(run_dir), "must be a run directory holding config.toml")
+        return _prepare_resume(args)
+    cfg = resolve_config(args)
+    check_device(cfg, "--device" if args.device is not None else "train.device")
+    rd = rundir.create(args.out if args.out is not None else str(default_run_dir(cfg)), args.force)
+    try:
+        rundir.atomic_write(rd.path / "config.toml", dump_toml(cfg.to_dict()))
+        MetricsFile(rd.path / "metrics.csv")
+    except OSError as err:
+        rd.close()
+        raise rundir.RunDirError("--out", str(rd.path), f"cannot be written ({rundir.disk_error_text(err)})") from None
+    return Run(cfg, rd, {})
+
+
+def _prepare_resume(args: argparse.Namespace) -> Run:
+    given = [f"--{n.replace('_', '-')}" for n in ("n_uavs", "config", "agent", "episodes", "seed", "out")
+             if getattr(args, n) is not None]
+    if given or args.force:
+        raise ConfigError("--resume", str(args.resume),
+                          f"takes its configuration from the run directory; drop {', '.join(given or ['--force'])}")
+    rd = rundir.open_existing(str(args.resume), "--resume")
+    try:
+        run_dir = rd.path
         cfg = load_config(run_dir / "config.toml")
         if args.device is not None:
             cfg.train.device = args.device
-        return cfg, run_dir, True
-    cfg = resolve_config(args)
-    run_dir = args.out or default_run_dir(cfg)
-    if run_dir.exists() and any(run_dir.iterdir()):
-        if not args.force:
-            raise ConfigError("--out", str(run_dir),
-                              "already exists and is not empty: pass --resume to continue it or --force to replace it")
-        shutil.rmtree(run_dir)
-    run_dir.mkdir(parents=True, exist_ok=True)
-    cfg.save(run_dir / "config.toml")
-    return cfg, run_dir, False
+        check_device(cfg, "--device" if args.device is not None else "train.device")
+        # Every checkpoint verified, and loaded into its learner, before anything is written: a corrupt
+        # one must not lead to another learner training on, nor to summary.json being rewritten.
+        restored = {kind: restore(kind, cfg, run_dir) for kind in learners_of(cfg)
+                    if checkpoint.checkpoint_path(run_dir, kind).exists()}
+        episodes = {kind: (restored[kind][0].episode if kind in restored else 0) for kind in learners_of(cfg)}
+        path = run_dir / "metrics.csv"
+        if not path.exists():
+            if restored:
+                raise MetricsError(f"{path} is missing but the run has checkpoints ("
+                                   + ", ".join(f"{k} at episode {e:,}" for k, e in episodes.items() if k in restored)
+                                   + f"): restore metrics.csv from a copy, or start the run over with "
+                                     f"--out {run_dir} --force")
+            MetricsFile(path)
+        for note in MetricsFile(path).reconcile(episodes):
+            print(f"metrics.csv: {note}", file=sys.stderr)
+        return Run(cfg, rd, restored)
+    except BaseException:
+        rd.close()
+        raise
 
 
 def main(argv=None) -> int:
     args = parse_args(argv)
     try:
-        cfg, run_dir, resume = prepare_run_dir(args)
-    except (ConfigError, checkpoint.CheckpointError) as err:
+        run = prepare_run(args)
+    except (ConfigError, checkpoint.CheckpointError, MetricsError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
+    except OSError as err:
+        print(f"error: {rundir.disk_error_text(err)}", file=sys.stderr)
+        return 1
+    with run.dir:  # the lock is held until the run is written
+        try:
+            return _train_run(args, run)
+        except checkpoint.CheckpointError as err:
+            print(f"error: {err}", file=sys.stderr)
+            return 2
+        except OSError as err:  # a full disk, a vanished directory: nothing written before is damaged
+            print(f"error: writing {run.dir.path}: {rundir.disk_error_text(err)}", file=sys.stderr)
+            return 1
+
+
+def _train_run(args: argparse.Namespace, run: Run) -> int:
+    cfg, run_dir = run.cfg, run.dir.path
     print(f"run directory: {run_dir}\n{cfg.scenario!r}", flush=True)
     metrics = MetricsFile(run_dir / "metrics.csv")
     reference = reference_values(cfg)
@@ -284,15 +493,12 @@ def main(argv=None) -> int:
     summary: dict[str, Any] = {"reference": reference, "learners": {}}
     with StopRequest() as stop:
         for kind in learners_of(cfg):
-            try:
-                learner, meta = train_learner(kind, cfg, run_dir, metrics, stop, resume, args.quiet)
-            except checkpoint.CheckpointError as err:
-                print(f"error: {err}", file=sys.stderr)
-                return 2
+            learner, meta = train_learner(kind, cfg, run_dir, metrics, stop, run.restored.pop(kind, None), args.quiet)
             summary["learners"][kind] = summarize(kind, learner, cfg, meta, reference)
+            del learner  # the next learner's memory, not both at once
             if stop.requested:
                 break
-    (run_dir / "summary.json").write_text(json.dumps(summary, indent=1))
+    rundir.atomic_write(run_dir / "summary.json", json.dumps(summary, indent=1))
     _print_summary(summary)
     if stop.requested:
         print(f"interrupted; checkpoint written. Continue with: python -m uavbs_marl.train --resume {run_dir}",

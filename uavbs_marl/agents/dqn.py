@@ -124,6 +124,12 @@ class QNets(torch.nn.Module):
         return torch.baddbmm(b[2], h, w[2])
 
 
+class TrainingInterrupted(Exception):
+    """`train`'s should_stop fired inside a rollout: the learner is mid-rollout (replay memory, networks
+    and generators moved on, the episode counter not), so its state must be discarded and the last
+    checkpoint loaded instead."""
+
+
 def resolve_device(device: str) -> torch.device:
     if device == "auto":
         return torch.device("cuda" if torch.cuda.is_available() else "cpu")
@@ -300,13 +306,18 @@ class DQNLearner:
         idx = torch.randint(self.mem_size, (self.cfg.batch_size,), device=self.device, generator=self.sample_gen)
         return self.mem_obs[idx], self.mem_act[idx], self.mem_rew[idx], self.mem_next[idx], self.mem_done[idx]
 
-    def train(self, n_episodes: int) -> dict[str, np.ndarray]:
+    def train(self, n_episodes: int, should_stop=None) -> dict[str, np.ndarray]:
         """Train the next `n_episodes` (rounded up to a multiple of n_envs). One value per episode:
 
         mean_sum_rate (mean over the T steps of the sampled sum rate of the served links), return (mean
         over UAVs of the undiscounted return), safety, bumps, collisions (summed over UAVs), epsilon,
         step_size (the Adam step size of that rollout) and loss (mean loss of the gradient steps taken
         during that rollout; NaN before learning starts).
+
+        `should_stop` (a callable, optional) is asked before every batched step, so a stop request is
+        seen within one step however large n_envs is; if it returns true, `TrainingInterrupted` is
+        raised and this learner must not be saved (reload the last checkpoint). Asking changes nothing
+        in the numbers.
         """
         from ..validation import check_int
 
@@ -336,6 +347,8 @@ class DQNLearner:
             losses = []
             obs = world.observations(self.observe_others)
             for t in range(T):
+                if should_stop is not None and should_stop():
+                    raise TrainingInterrupted(f"stopped inside the rollout of episodes {e0}..{e0 + B - 1}")
                 # epsilon-greedy: environment b explores with its own episode's epsilon
                 act = self._greedy(obs)
                 explore = self.np_rng.random((B, N)) < eps[:, None]
