@@ -70,8 +70,8 @@ def frame(payload: bytes, fmt: str) -> bytes:
     return MAGIC + f" sha256={digest} size={len(payload)} format={fmt}\n".encode() + payload
 
 
-def unframe(data: bytes, path: Path) -> bytes:
-    """The verified payload of a framed file; CheckpointError naming `path` if anything is off."""
+def unframe(data: bytes, path: Path, fmt: str) -> bytes:
+    """The verified payload of a file framed for format `fmt`; CheckpointError naming `path` if anything is off."""
     m = _FRAME.match(data[:200])
     if m is None:
         if data[:2] == b"PK":  # a bare zip: written before checksums existed
@@ -79,6 +79,8 @@ def unframe(data: bytes, path: Path) -> bytes:
                                   f"retrain: start the run over with --out DIR --force")
         raise CheckpointError(f"{path} is corrupted or not a uavbs-marl checkpoint (its checksum header is damaged "
                               f"or missing); {RECOVER}")
+    if m.group(3).decode() != fmt:
+        raise CheckpointError(f"{path} holds a {m.group(3).decode()!r} checkpoint where a {fmt!r} one belongs; {RECOVER}")
     payload = data[m.end():]
     if len(payload) != int(m.group(2)):
         raise CheckpointError(f"{path} is corrupted: {len(payload)} bytes of payload where {int(m.group(2))} were "
@@ -145,7 +147,7 @@ def load(run_dir: str | Path, kind: str, config: dict[str, Any]) -> tuple[dict[s
         raise CheckpointError(f"no {kind} checkpoint at {path}") from None
     except OSError as err:
         raise CheckpointError(f"{path} cannot be read ({err.strerror})") from None
-    payload = unframe(data, path)
+    payload = unframe(data, path, kind)
     try:
         header, state = FORMATS[kind].decode(payload)
     except Exception as err:  # intact bytes but not what this kind writes: almost anything can be raised

@@ -106,9 +106,9 @@ def disk_error_text(err: OSError) -> str:
 
 
 def safe_name(text: str) -> str:
-    """A single, harmless path component from a config value: letters, digits, '-', '_', '.', and
-    no leading dot (so never '.', '..' or a hidden name); everything else becomes '_'."""
-    name = re.sub(r"[^A-Za-z0-9._-]+", "_", str(text)).lstrip(".")
+    """A single, harmless path component from a config value: letters, digits, '-', '_' and single
+    dots, no leading dot (so never '.', '..' or a hidden name); everything else becomes '_'."""
+    name = re.sub(r"\.{2,}", ".", re.sub(r"[^A-Za-z0-9._-]+", "_", str(text))).lstrip(".")
     return name[:100] or "run"
 
 
@@ -220,7 +220,8 @@ def _refuse_dangerous(raw: str, flag: str) -> Path:
 
 
 def _entries(path: Path) -> list[Path]:
-    return [p for p in path.iterdir() if p.name != LOCK]
+    """What a directory holds besides what opening it leaves: the lock file and a marker cut short by a kill."""
+    return [p for p in path.iterdir() if p.name not in (LOCK, MARKER + ".tmp")]
 
 
 class RunDir:
