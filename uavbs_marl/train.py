@@ -327,8 +327,10 @@ def train_learner(kind: str, cfg: ExperimentConfig, run_dir: Path, metrics: Metr
         try:
             m = learner.train(n, **kwargs)
         except _interrupted_errors():
-            # mid-rollout: this state cannot be saved; go back to the last checkpoint and its rows
             interrupted = True
+        if interrupted:
+            # mid-rollout: this state cannot be saved; go back to the last checkpoint and its rows
+            learner = None  # (outside the except block: its memory goes before the restored learner's comes)
             learner, wall = restore(kind, cfg, run_dir)
             metrics.truncate(kind, learner.episode)
             break
@@ -501,7 +503,7 @@ def _train_run(args: argparse.Namespace, run: Run) -> int:
     rundir.atomic_write(run_dir / "summary.json", json.dumps(summary, indent=1))
     _print_summary(summary)
     if stop.requested:
-        print(f"interrupted; checkpoint written. Continue with: python -m uavbs_marl.train --resume {run_dir}",
+        print(f"interrupted; the checkpoints are written. Continue with: python -m uavbs_marl.train --resume {run_dir}",
               file=sys.stderr)
         return 130
     from .plots import make_figures
