@@ -172,6 +172,12 @@ def uav_q_values(q: QNets, obs, uav: int, n_uavs: int, device: torch.device) -> 
     return out.cpu().numpy().reshape(obs.shape[:-1] + (4,))
 
 
+class TrainingInterrupted(Exception):
+    """`train`'s should_stop fired inside a rollout: the learner is mid-rollout (replay memory, networks
+    and generators moved on, the episode counter not), so its state must be discarded and the last
+    checkpoint loaded instead."""
+
+
 def resolve_device(device: str) -> torch.device:
     if device == "auto":
         return torch.device("cuda" if torch.cuda.is_available() else "cpu")
@@ -225,7 +231,8 @@ def init_q_learner(learner, scenario, cfg_class, cfg, section: str, association:
     learner.q_target.requires_grad_(False)
 
 
-def run_rollouts(learner, n_episodes: int, store, learn, with_state: bool = False) -> dict[str, np.ndarray]:
+def run_rollouts(learner, n_episodes: int, store, learn, with_state: bool = False,
+                 should_stop=None) -> dict[str, np.ndarray]:
     """Train `learner` for its next `n_episodes` (rounded up to a multiple of n_envs); one value per episode.
 
     The loop of every Q-learner here: B = n_envs episodes in lockstep, each UAV epsilon-greedy on its
@@ -243,6 +250,10 @@ def run_rollouts(learner, n_episodes: int, store, learn, with_state: bool = Fals
     return of the stored rewards), safety, bumps, collisions (summed over UAVs), epsilon, step_size
     (the Adam step size of that rollout) and loss (mean loss of the gradient steps taken during that
     rollout; NaN before learning starts).
+
+    `should_stop` (a callable, optional) is asked before every batched step, so a stop request is seen
+    within one step however large n_envs is; if it returns true, `TrainingInterrupted` is raised and
+    the learner must not be saved (reload the last checkpoint). Asking changes nothing in the numbers.
     """
     from ..validation import check_int
 
@@ -272,6 +283,8 @@ def run_rollouts(learner, n_episodes: int, store, learn, with_state: bool = Fals
         obs = world.observations(learner.observe_others)
         state = world.global_state() if with_state else None
         for t in range(T):
+            if should_stop is not None and should_stop():
+                raise TrainingInterrupted(f"stopped inside the rollout of episodes {e0}..{e0 + B - 1}")
             # epsilon-greedy: environment b explores with its own episode's epsilon
             act = greedy_actions(learner.q, obs, learner.device)
             explore = learner.np_rng.random((B, N)) < eps[:, None]
@@ -443,10 +456,11 @@ class DQNLearner:
         m = self.memory.sample(self.cfg.batch_size, self.sample_gen)
         return self.gradient_step(m["obs"], m["act"], m["rew"], m["next_obs"], m["done"])
 
-    def train(self, n_episodes: int) -> dict[str, np.ndarray]:
+    def train(self, n_episodes: int, should_stop=None) -> dict[str, np.ndarray]:
         """Train the next `n_episodes` (rounded up to a multiple of n_envs). One value per episode of
-        each of `METRICS` (see `run_rollouts`); return is the mean over UAVs of their own returns."""
-        return run_rollouts(self, n_episodes, self._store, self._learn)
+        each of `METRICS` (see `run_rollouts`); return is the mean over UAVs of their own returns.
+        `should_stop`: see `run_rollouts`."""
+        return run_rollouts(self, n_episodes, self._store, self._learn, should_stop=should_stop)
 
     # ---------------------------------------------------------------------------------------------
     # checkpoints

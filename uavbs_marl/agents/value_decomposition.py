@@ -246,10 +246,11 @@ class ValueDecompositionLearner:
     def _learn(self) -> float:
         return self.gradient_step(**self.memory.sample(self.cfg.batch_size, self.sample_gen))
 
-    def train(self, n_episodes: int) -> dict[str, np.ndarray]:
+    def train(self, n_episodes: int, should_stop=None) -> dict[str, np.ndarray]:
         """Train the next `n_episodes` (rounded up to a multiple of n_envs). One value per episode of
         each of `dqn.METRICS` (see `dqn.run_rollouts`); return is the team return of r_team."""
-        return run_rollouts(self, n_episodes, self._store, self._learn, with_state=self.mixer_kind == "qmix")
+        return run_rollouts(self, n_episodes, self._store, self._learn, with_state=self.mixer_kind == "qmix",
+                            should_stop=should_stop)
 
     # ---------------------------------------------------------------------------------------------
     # checkpoints
