@@ -181,7 +181,7 @@ def test_learner_estimates():
     dqn = DQNLearner(sc, cfg, observe_others=True)
     dqn.train(40)  # Adam's moments exist after the first step
     parts = resources.dqn_bytes(sc, cfg, observe_others=True)
-    replay = sum(t.nbytes for t in (dqn.mem_obs, dqn.mem_next, dqn.mem_act, dqn.mem_rew, dqn.mem_done))
+    replay = sum(t.nbytes for t in dqn.memory.data.values())
     close(parts["DQN replay memory"], replay, 1.05)
     params = sum(p.nbytes for p in dqn.q.parameters())
     adam = sum(v.nbytes for st in dqn.optimizer.state.values() for v in st.values() if hasattr(v, "nbytes"))

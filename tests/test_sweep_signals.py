@@ -195,7 +195,7 @@ def test_trainers_of_a_killed_sweep_checkpoint_and_stop(config_dir, tmp_path):
         time.sleep(0.05)
     assert_none_left(trainers, out)
     assert midway(out)  # they stopped as on SIGTERM, with a checkpoint: the first test's rerun resumes from that
-    assert all("SIGTERM: stopping after this chunk" in (out / "_logs" / f"{name}.log").read_text()
+    assert all("SIGTERM: stopping and writing a checkpoint" in (out / "_logs" / f"{name}.log").read_text()
                for name in midway(out))
 
 
