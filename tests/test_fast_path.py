@@ -71,7 +71,7 @@ def test_env_equals_batch_member(sc, assoc, share):
                 i = infos[a]
                 np.testing.assert_array_equal(i["rates"], ref["link_rate"][t, b, n])
                 served = ref["served"][t, b]
-                expected_users = np.arange(sc.n_users) if assoc == "all" else np.flatnonzero(served == n)
+                expected_users = np.ones(sc.n_users, bool) if assoc == "all" else served == n
                 np.testing.assert_array_equal(i["served_users"], expected_users)
                 assert (i["safety"], i["boundary_hit"], i["collision"], i["early_landing"]) == (
                     ref["safety"][t, b, n], ref["bump"][t, b, n], ref["collide"][t, b, n], ref["landed"][t, b, n])

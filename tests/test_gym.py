@@ -101,3 +101,34 @@ def test_seeded_reset_reproduces():
 
     assert run(4) == run(4)
     assert run(4) != run(5)
+
+
+def test_action_masks_and_dict_observations():
+    """action_masks() (what MaskablePPO calls) is the info's mask of the current state; with
+    action_mask_in_obs=True observations are the Dict {"observation", "action_mask"}, in their space,
+    and Gymnasium's checker passes; the numbers are those of the default Box env."""
+    sc = Scenario.random(5, 6, 2, 1, seed=2)
+    checked(UAVBSEnv(scenario=sc, action_mask_in_obs=True))
+    plain, masked = UAVBSEnv(scenario=sc), UAVBSEnv(scenario=sc, action_mask_in_obs=True)
+    po, pi = plain.reset(seed=3)
+    mo, mi = masked.reset(seed=3)
+    rng = np.random.default_rng(1)
+    masks = set()
+    while True:
+        assert masked.observation_space.contains(mo)
+        np.testing.assert_array_equal(mo["observation"], po)
+        for env, info in ((plain, pi), (masked, mi)):
+            m = env.action_masks()
+            assert m.dtype == np.int8 and m.shape == (4,)
+            np.testing.assert_array_equal(m, info["action_mask"])
+        np.testing.assert_array_equal(mo["action_mask"], pi["action_mask"])
+        masks.add(tuple(pi["action_mask"]))
+        a = int(rng.integers(4))
+        po, pr, done, _, pi = plain.step(a)
+        mo, mr, _, _, mi = masked.step(a)
+        assert pr == mr
+        if done:
+            break
+    assert len(masks) > 1
+    with pytest.raises(ConfigError, match="action_mask_in_obs"):
+        UAVBSEnv(action_mask_in_obs="yes")

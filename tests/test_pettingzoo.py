@@ -144,10 +144,11 @@ def test_infos_consistent():
             assert i["action_mask"].dtype == np.int8 and i["action_mask"].shape == (4,)
             assert i["rates"].shape == (env.scenario.n_users,)
             # rates are zero exactly on the users this UAV does not serve (max_snr)
-            others = np.setdiff1d(np.arange(env.scenario.n_users), i["served_users"])
-            assert np.all(i["rates"][others] == 0) and np.all(i["rates"][i["served_users"]] > 0)
-            assert np.all(served_by[i["served_users"]] == -1)  # one UAV per user
-            served_by[i["served_users"]] = 0
+            mine = i["served_users"]
+            assert mine.dtype == np.bool_ and mine.shape == (env.scenario.n_users,)
+            assert np.all(i["rates"][~mine] == 0) and np.all(i["rates"][mine] > 0)
+            assert np.all(served_by[mine] == -1)  # one UAV per user
+            served_by[mine] = 0
             sums[a] += [i["safety"], i["boundary_hit"], i["collision"]]
             assert [i["safety_activations"], i["boundary_hits"], i["collisions"]] == sums[a].tolist()
             penalty = i["safety"] + i["boundary_hit"] + i["collision"]  # all penalties 1.0
@@ -378,3 +379,104 @@ def test_docstring_sections():
                  "## Starting State", "## Episode End", "## Arguments"]
         where = [doc.find(h) for h in heads]
         assert all(w >= 0 for w in where) and where == sorted(where), (cls.__name__, where)
+
+
+# ---------------------------------------------------------------------- infos, masks in observations, seeds
+def assert_infos_match_spec(infos, spec, where):
+    for agent, info in infos.items():
+        assert set(info) == set(spec), (where, agent)
+        for key, (shape, dtype) in spec.items():
+            value = np.asarray(info[key])
+            assert (value.shape, value.dtype) == (shape, dtype), (where, agent, key, value.shape, value.dtype)
+
+
+@pytest.mark.parametrize("association", ["max_snr", "all"])
+@pytest.mark.parametrize("n_uavs", range(1, 9))
+def test_info_values_keep_one_shape_and_dtype(n_uavs, association):
+    """Libraries size their buffers from the first infos (TorchRL, Tianshou): every info value has
+    the shape and dtype of `info_spec` from reset on, whoever serves whom, over random maps, moves
+    and reward modes. The served users are a bool mask that agrees with the rates."""
+    rng = np.random.default_rng(1000 * n_uavs + len(association))
+    served_counts = set()
+    for episode in range(6):
+        w, h = (int(v) for v in rng.integers(4, 8, size=2))
+        sc = Scenario.random(w, h, int(rng.integers(1, 5)), int(rng.integers(0, 3)), seed=int(rng.integers(1 << 30)),
+                             max_obstacle_side=2, flight_time=2 * int(rng.integers(2, 7)))
+        env = uavbs_v0.parallel_env(n_uavs=n_uavs, scenario=sc, association=association,
+                                    reward_sharing=["team", "own", "difference"][episode % 3])
+        spec = uavbs_v0.info_spec(sc.n_users)
+        _, infos = env.reset(seed=int(rng.integers(1 << 30)))
+        assert_infos_match_spec(infos, spec, "reset")
+        while env.agents:
+            *_, infos = env.step({a: int(rng.integers(4)) for a in env.agents})
+            assert_infos_match_spec(infos, spec, f"t = {env.world.t}")
+            served = np.stack([i["served_users"] for i in infos.values()])  # [N, K]
+            np.testing.assert_array_equal(served, np.stack([i["rates"] > 0 for i in infos.values()]))
+            if association == "all":
+                assert served.all()
+            else:
+                assert (served.sum(axis=0) == 1).all()  # one UAV per user
+            served_counts.update(served.sum(axis=1).tolist())
+    if n_uavs > 1 and association == "max_snr":
+        assert len(served_counts) > 1  # the number served changed: the test could fail on a variable length
+
+
+@pytest.mark.parametrize("kw", [dict(n_uavs=1), dict(n_uavs=3, observe_others=True)])
+def test_action_mask_in_obs(kw):
+    """action_mask_in_obs=True: Dict observations {"observation", "action_mask"}, in their space,
+    the observation as the default Box's and the mask as in infos; the API tests pass."""
+    sc = Scenario.random(6, 5, 2, 1, seed=3)
+    plain = uavbs_v0.parallel_env(scenario=sc, **kw)
+    masked = uavbs_v0.parallel_env(scenario=sc, action_mask_in_obs=True, **kw)
+    for a in masked.possible_agents:
+        space = masked.observation_space(a)
+        assert set(space.spaces) == {"observation", "action_mask"}
+        assert space["observation"] == plain.observation_space(a)
+        assert space["action_mask"].shape == (4,) and space["action_mask"].dtype == np.int8
+    rng = np.random.default_rng(0)
+    po, _ = plain.reset(seed=4)
+    mo, mi = masked.reset(seed=4)
+    seen_masks = set()
+    while masked.agents:
+        for a in masked.possible_agents:
+            assert masked.observation_space(a).contains(mo[a])
+            np.testing.assert_array_equal(mo[a]["observation"], po[a])
+            np.testing.assert_array_equal(mo[a]["action_mask"], mi[a]["action_mask"])
+            seen_masks.add(tuple(mo[a]["action_mask"]))
+        acts = {a: int(rng.integers(4)) for a in masked.agents}
+        po, pr, *_ = plain.step(acts)
+        mo, mr, _, _, mi = masked.step(acts)
+        assert pr == mr
+    assert len(seen_masks) > 1
+    run_checked(parallel_api_test, uavbs_v0.parallel_env(scenario=sc, action_mask_in_obs=True, **kw), num_cycles=60)
+    run_checked(api_test, uavbs_v0.env(scenario=sc, action_mask_in_obs=True, **kw), num_cycles=60)
+
+
+BAD_SEEDS = [-1, 2**63, 2**64, -(2**63), 1.0, "0", True, np.float64(3.0)]
+
+
+@pytest.mark.parametrize("seed", BAD_SEEDS)
+def test_one_seed_rule_for_both_faces(seed):
+    """Seeds are integers 0..2**63-1 (as train.seed) on both faces; a negative or larger one is refused
+    with the same ConfigError on each, before anything is seeded (2**64 would have wrapped to 0)."""
+    from uavbs_marl.envs.gym_env import UAVBSEnv
+
+    for face in (uavbs_v0.parallel_env(), uavbs_v0.env(), UAVBSEnv()):
+        with pytest.raises(ConfigError) as err:
+            face.reset(seed=seed)
+        assert err.value.field == "seed" and "[0, 9223372036854775807]" in str(err.value), str(err.value)
+
+
+def test_seed_range_ends_accepted():
+    from uavbs_marl.envs.gym_env import UAVBSEnv
+
+    def first_rewards(face, seed):
+        if isinstance(face, UAVBSEnv):
+            face.reset(seed=seed)
+            return [face.step(0)[1] for _ in range(5)]
+        face.reset(seed=seed)
+        return [face.step({"uav_0": 0})[1]["uav_0"] for _ in range(5)]
+
+    for seed in (0, 2**63 - 1, np.int64(2**63 - 1), np.uint64(7)):
+        assert first_rewards(uavbs_v0.parallel_env(), seed) == first_rewards(UAVBSEnv(), seed)
+    assert first_rewards(UAVBSEnv(), 0) != first_rewards(UAVBSEnv(), 2**63 - 1)

@@ -11,12 +11,13 @@ from __future__ import annotations
 
 import gymnasium as gym
 import numpy as np
-from gymnasium.spaces import Box, Discrete
+from gymnasium.spaces import Discrete
 
-from ..validation import ConfigError, check_int
+from ..validation import ConfigError, check_bool
 from . import GYM_ENV_ID as ENV_ID  # noqa: F401 (re-exported: the id to pass to gymnasium.make)
 from .render import FlightRenderer
-from .uavbs_v0 import RENDER_MODES, EpisodeInfo, as_action, check_render_mode, resolve_scenario
+from .uavbs_v0 import (RENDER_MODES, EpisodeInfo, as_action, check_render_mode, check_seed, observation_space,
+                       resolve_scenario)
 from .world import World
 
 
@@ -37,12 +38,14 @@ class UAVBSEnv(gym.Env):
     an obstacle leaves the UAV in place (a boundary hit, penalised). The safety controller replaces
     a move after which the UAV could not reach home in time by the first move along a shortest path
     home (penalised); after a boundary hit changed the parity of the way home, the UAV may be home
-    one move early and then stays landed for the last step, unpenalised (info "early_landing"). `info["action_mask"]` (int8[4]) marks the moves that do
-    neither; `env.action_space.sample(mask=info["action_mask"])` takes it.
+    one move early and then stays landed for the last step, unpenalised (info "early_landing").
+    `info["action_mask"]` and `env.action_masks()` (int8 [4], the method SB3-contrib's
+    MaskablePPO calls) mark the moves that do neither; `env.action_space.sample(mask=...)` takes it.
 
     ## Observation Space
 
-    `Box(0, 1, (3,), float32)`: (x / (W-1), y / (H-1), t / T).
+    `Box(0, 1, (3,), float32)`: (x / (W-1), y / (H-1), t / T). With `action_mask_in_obs=True`:
+    `Dict({"observation": that Box, "action_mask": Box(0, 1, (4,), int8)})`.
 
     ## Rewards
 
@@ -53,7 +56,7 @@ class UAVBSEnv(gym.Env):
     ## Starting State
 
     The UAV on its landing cell, t = 0; `reset(seed=s)` seeds the fading (stream 0 of s, as env 0
-    of a batched `World` reset with seed s).
+    of a batched `World` reset with seed s). Seeds are integers 0..2**63-1, as on `uavbs_v0`.
 
     ## Episode End
 
@@ -63,29 +66,35 @@ class UAVBSEnv(gym.Env):
     ## Arguments
 
     ```python
-    gymnasium.make("uavbs_marl/UAVBS-v0", scenario=None, render_mode=None)
+    gymnasium.make("uavbs_marl/UAVBS-v0", scenario=None, action_mask_in_obs=False, render_mode=None)
     ```
 
     * `scenario`: a `uavbs_marl.Scenario` with one landing cell, a path to a TOML file with a
       `[scenario]` table, or None for the paper's. For several UAVs use `uavbs_v0`.
+    * `action_mask_in_obs`: Dict observations with the action mask (see Observation Space).
     * `render_mode`: None, "rgb_array" (RGB uint8 [h, w, 3] of the map with the trajectory so far)
       or "human" (a matplotlib window).
 
-    Info keys as in `uavbs_v0`: "rates", "served_users", "safety_activations", "boundary_hits",
-    "collisions", "safety", "boundary_hit", "collision", "early_landing", "landed", "action_mask", "t".
+    ## Info
+
+    As in `uavbs_v0` (its Info section: one shape and dtype per key for the whole episode):
+    "rates" [K] float64, "served_users" [K] bool, "safety_activations", "boundary_hits",
+    "collisions" () int, "safety", "boundary_hit", "collision", "early_landing", "landed" () bool,
+    "action_mask" [4] int8, "t" () int.
     """
 
     metadata = {"render_modes": list(RENDER_MODES), "render_fps": 10}
 
-    def __init__(self, scenario=None, render_mode=None):
+    def __init__(self, scenario=None, action_mask_in_obs=False, render_mode=None):
         self.scenario = resolve_scenario(scenario, None)
         if self.scenario.n_uavs != 1:
             raise ConfigError("scenario.landing", self.scenario.landing.tolist(),
                               "the Gymnasium env flies one UAV (one landing cell); use "
                               "uavbs_marl.envs.uavbs_v0 for several, or scenario.with_n_uavs(1)")
+        self.action_mask_in_obs = check_bool("action_mask_in_obs", action_mask_in_obs)
         self.render_mode = check_render_mode(render_mode)
         self.world = World(self.scenario, 1)
-        self.observation_space = Box(0.0, 1.0, (3,), np.float32)
+        self.observation_space = observation_space(3, self.action_mask_in_obs)
         self.action_space = Discrete(4)
         self._actions = np.zeros((1, 1), dtype=np.int64)
         self._info = EpisodeInfo(self.world)
@@ -94,16 +103,29 @@ class UAVBSEnv(gym.Env):
         self._started = False
 
     def reset(self, *, seed=None, options=None):
+        if seed is not None:
+            seed = check_seed(seed)  # before Gymnasium's own seeding, which has another rule
         super().reset(seed=seed)
         if seed is not None:
-            self.world.seed(check_int("seed", seed))
+            self.world.seed(seed)
         self.world.reset()
         self._started = True
         self._cells[0] = self.world.state.pos[0]
         info = self._info.reset()[0]
         if self.render_mode == "human":
             self.render()
-        return self.world.observations()[0, 0], info
+        return self._observe(info), info
+
+    def _observe(self, info):
+        obs = self.world.observations()[0, 0]
+        if self.action_mask_in_obs:
+            return {"observation": obs, "action_mask": info["action_mask"].copy()}
+        return obs
+
+    def action_masks(self) -> np.ndarray:
+        """int8 [4]: 1 for the moves that neither hit a boundary nor trigger the safety controller
+        (what SB3-contrib's MaskablePPO asks for before each step)."""
+        return self.world.action_masks()[0, 0].astype(np.int8)
 
     def step(self, action):
         if not self._started:
@@ -119,7 +141,7 @@ class UAVBSEnv(gym.Env):
         info = self._info.step(out)[0]
         if self.render_mode == "human":
             self.render()
-        return (self.world.observations()[0, 0], float(out.reward[0, 0]),
+        return (self._observe(info), float(out.reward[0, 0]),
                 t >= self.scenario.flight_time, False, info)
 
     def render(self):

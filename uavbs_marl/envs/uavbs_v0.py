@@ -19,7 +19,7 @@ import os
 import warnings
 
 import numpy as np
-from gymnasium.spaces import Box, Discrete
+from gymnasium.spaces import Box, Dict, Discrete
 from pettingzoo import ParallelEnv
 from pettingzoo.utils import parallel_to_aec, wrappers
 
@@ -29,6 +29,36 @@ from .render import FlightRenderer
 from .world import ASSOCIATIONS, REWARD_SHARING, World
 
 RENDER_MODES = ("human", "rgb_array")
+SEED_MAX = 2**63 - 1  # the config's train.seed has the same range
+
+
+def check_seed(seed) -> int:
+    """The one seed rule of both env faces (and of the config's `train.seed`): an integer
+    0..2**63-1. A negative or larger seed is refused rather than wrapped: wrapping would make
+    seed 0 and seed 2**64 the same episode."""
+    return check_int("seed", seed, 0, SEED_MAX)
+
+
+def info_spec(n_users: int) -> dict[str, tuple[tuple[int, ...], np.dtype]]:
+    """Shape and dtype (as `np.asarray(value)` gives them) of every info value, per agent. They are
+    the same from reset on, for every N and both association modes: libraries such as TorchRL and
+    Tianshou size their buffers from the first infos they see."""
+    k = (n_users,)
+    spec = {"rates": (k, np.float64), "served_users": (k, np.bool_)}
+    spec.update(dict.fromkeys(("safety_activations", "boundary_hits", "collisions", "t"), ((), np.int64)))
+    spec.update(dict.fromkeys(("safety", "boundary_hit", "collision", "early_landing", "landed"), ((), np.bool_)))
+    spec["action_mask"] = ((4,), np.int8)
+    return {key: (shape, np.dtype(dtype)) for key, (shape, dtype) in spec.items()}
+
+
+def observation_space(dim: int, action_mask_in_obs: bool):
+    """The Box of (x, y, t[, others]); with the mask, PettingZoo's classic-env Dict
+    {"observation": Box, "action_mask": Box(0, 1, (4,), int8)} that Tianshou, TorchRL and
+    RLlib's masking modules read."""
+    box = Box(0.0, 1.0, (dim,), np.float32)
+    if not action_mask_in_obs:
+        return box
+    return Dict({"observation": box, "action_mask": Box(0, 1, (4,), np.int8)})
 
 
 def resolve_scenario(scenario, n_uavs) -> Scenario:
@@ -80,8 +110,8 @@ class EpisodeInfo:
         self.all_mode = world.association == "all"
         self.counts = [[0] * n, [0] * n, [0] * n]  # safety activations, boundary hits, collisions
         self._zero_rates = np.zeros(k)
-        self._no_users = np.zeros(0, dtype=np.int64)
-        self._all_users = np.arange(k, dtype=np.int64)
+        self._no_users = np.zeros(k, dtype=np.bool_)
+        self._all_users = np.ones(k, dtype=np.bool_)
 
     def reset(self) -> list[dict]:
         self.counts = [[0] * self.n, [0] * self.n, [0] * self.n]
@@ -116,7 +146,7 @@ class EpisodeInfo:
             c_s[n] += safety[n]
             c_b[n] += bump[n]
             c_c[n] += collide[n]
-            users = self._all_users.copy() if serves_all else np.flatnonzero(served == n)
+            users = self._all_users.copy() if serves_all else served == n  # bool [K], fixed length
             infos.append({
                 "rates": rates[n], "served_users": users,
                 "safety_activations": c_s[n], "boundary_hits": c_b[n], "collisions": c_c[n],
@@ -170,6 +200,19 @@ class raw_env(ParallelEnv):
     same way and in index order, follow: D = 3 + 2 (N - 1). `state()` (space `state_space`,
     `Box(0, 1, (2 N + 1,), float32)`) is the global state: every UAV's (x, y) normalised, then t / T.
 
+    With `action_mask_in_obs=True` each observation is instead the Dict of PettingZoo's classic
+    envs, `{"observation": Box as above, "action_mask": Box(0, 1, (4,), int8)}` (the mask as in
+    infos). Which library reads the mask where:
+
+    * TorchRL `PettingZooWrapper`: `infos[agent]["action_mask"]` (default observations) or the
+      Dict; it then masks its action spec and outputs `(group, "action_mask")`;
+    * Tianshou `PettingZooEnv` (on `env()`): the Dict; with a Box it marks every move allowed;
+    * RLlib: the Dict, read by a masking RLModule of the user's (RLlib's example module expects
+      the key "observations"); RLlib's PPO trains on the default Box too;
+    * SB3-contrib `MaskablePPO`: the Gymnasium face's `action_masks()` method (default Box).
+
+    Masks are optional: every move is legal, the mask only marks the moves that would be penalised.
+
     ## Rewards
 
     After all UAVs moved, each user is associated:
@@ -194,8 +237,9 @@ class raw_env(ParallelEnv):
 
     Every UAV on its landing cell, t = 0. The fading generator is seeded by `reset(seed=...)`
     (stream 0 of the seed, or stream b with `options={"stream": b}`: then the env flies exactly as
-    member b of a batched `World` reset with the same seed). Without a seed the streams continue,
-    or, at the first reset, are seeded from the OS.
+    member b of a batched `World` reset with the same seed). Seeds are integers 0..2**63-1 on both
+    faces (as the config's `train.seed`); others raise ConfigError. Without a seed the streams
+    continue, or, at the first reset, are seeded from the OS.
 
     ## Episode End
 
@@ -205,18 +249,25 @@ class raw_env(ParallelEnv):
 
     ## Info
 
-    Per agent: "rates" (float [K]: this UAV's rate to each user in the step, 0 where it does not
-    serve the user), "served_users" (int indices of the users it serves), "safety_activations",
-    "boundary_hits", "collisions" (counts so far in the episode), "safety", "boundary_hit",
-    "collision", "early_landing" (events of the step; "early_landing": held on the landing cell
-    because no excursion fits in the time left), "landed" (on its landing cell with the flight
-    over: True for every UAV at t = T, or held there early), "action_mask" (int8 [4], for the next step), "t" (time after the step).
+    Every value has one shape and dtype (as `np.asarray` gives them) for the whole episode, from
+    reset on, for every N and both association modes (`info_spec(K)` lists them; K users):
+
+    | key | shape, dtype | meaning |
+    |---|---|---|
+    | "rates" | [K] float64 | this UAV's rate to each user in the step, 0 where it does not serve it (zeros at reset) |
+    | "served_users" | [K] bool | True for the users this UAV serves in the step (all False at reset) |
+    | "safety_activations", "boundary_hits", "collisions" | () int | counts so far in the episode |
+    | "safety", "boundary_hit", "collision" | () bool | events of the step |
+    | "early_landing" | () bool | held on the landing cell: no excursion fits in the time left |
+    | "landed" | () bool | on its landing cell with the flight over (True for every UAV at t = T) or held there early |
+    | "action_mask" | [4] int8 | 1 for the moves of the next step that are neither a boundary hit nor overridden |
+    | "t" | () int | the time after the step (0 at reset) |
 
     ## Arguments
 
     ```python
-    uavbs_v0.parallel_env(n_uavs=None, scenario=None, association="max_snr",
-                          reward_sharing="team", observe_others=False, render_mode=None)
+    uavbs_v0.parallel_env(n_uavs=None, scenario=None, association="max_snr", reward_sharing="team",
+                          observe_others=False, action_mask_in_obs=False, render_mode=None)
     ```
 
     * `n_uavs`: number of UAVs; replaces the scenario's (None: keep it). The first min(n, N) landing
@@ -227,6 +278,7 @@ class raw_env(ParallelEnv):
     * `association`: "max_snr" or "all" (see Rewards).
     * `reward_sharing`: "team", "own" or "difference" (see Rewards).
     * `observe_others`: append the other UAVs' positions to each observation.
+    * `action_mask_in_obs`: Dict observations with the action mask (see Observation Space).
     * `render_mode`: None, "rgb_array" (`render()` returns an RGB uint8 array [h, w, 3] of the map as
       in the paper's Fig. 2, with the trajectories so far) or "human" (a matplotlib window, redrawn
       at every step).
@@ -237,11 +289,12 @@ class raw_env(ParallelEnv):
     metadata = {"name": "uavbs_v0", "render_modes": list(RENDER_MODES), "render_fps": 10, "is_parallelizable": True}
 
     def __init__(self, n_uavs=None, scenario=None, association="max_snr", reward_sharing="team",
-                 observe_others=False, render_mode=None):
+                 observe_others=False, action_mask_in_obs=False, render_mode=None):
         self.scenario = resolve_scenario(scenario, n_uavs)
         self.association = check_choice("association", association, ASSOCIATIONS)
         self.reward_sharing = check_choice("reward_sharing", reward_sharing, REWARD_SHARING)
         self.observe_others = check_bool("observe_others", observe_others)
+        self.action_mask_in_obs = check_bool("action_mask_in_obs", action_mask_in_obs)
         self.render_mode = check_render_mode(render_mode)
         self.world = World(self.scenario, 1, self.association, self.reward_sharing)
         sc = self.scenario
@@ -250,7 +303,7 @@ class raw_env(ParallelEnv):
         self.agents = []
         dim = 3 + 2 * (n - 1) if self.observe_others else 3
         # one space object per agent, returned as is on every call (so seeding it sticks)
-        self.observation_spaces = {a: Box(0.0, 1.0, (dim,), np.float32) for a in self.possible_agents}
+        self.observation_spaces = {a: observation_space(dim, self.action_mask_in_obs) for a in self.possible_agents}
         self.action_spaces = {a: Discrete(4) for a in self.possible_agents}
         self.state_space = Box(0.0, 1.0, (2 * n + 1,), np.float32)
         self._index = {a: i for i, a in enumerate(self.possible_agents)}
@@ -285,18 +338,23 @@ class raw_env(ParallelEnv):
                 if seed is None:
                     raise ConfigError("options['stream']", stream, "needs a seed: reset(seed=..., options=...)")
         if seed is not None:
-            seed = check_int("seed", seed)
-            self.world.seed(seed, stream)
+            self.world.seed(check_seed(seed), stream)
         self.world.reset()
         self.agents = self.possible_agents[:]
         self._started = True
         self._cells[0] = self.world.state.pos[0]
-        obs = self.world.observations(self.observe_others)[0]
         infos = self._info.reset()
+        obs = self._observe(infos)
         if self.render_mode == "human":
             self.render()
         return ({a: obs[i] for i, a in enumerate(self.agents)},
                 {a: infos[i] for i, a in enumerate(self.agents)})
+
+    def _observe(self, infos):
+        obs = self.world.observations(self.observe_others)[0]
+        if not self.action_mask_in_obs:
+            return obs
+        return [{"observation": obs[i], "action_mask": info["action_mask"].copy()} for i, info in enumerate(infos)]
 
     def step(self, actions):
         """Move every UAV; `actions` maps each live agent to a move 0..3.
@@ -322,9 +380,9 @@ class raw_env(ParallelEnv):
         t = world.t
         pos = world.state.pos[0]
         self._cells[t] = pos
-        obs = world.observations(self.observe_others)[0]
         rew = out.reward[0].tolist()
         infos = self._info.step(out)
+        obs = self._observe(infos)
         agents = self.agents
         done = t >= self.scenario.flight_time
         result = ({a: obs[i] for i, a in enumerate(agents)},
