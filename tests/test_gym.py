@@ -108,7 +108,7 @@ def test_action_masks_and_dict_observations():
     action_mask_in_obs=True observations are the Dict {"observation", "action_mask"}, in their space,
     and Gymnasium's checker passes; the numbers are those of the default Box env."""
     sc = Scenario.random(5, 6, 2, 1, seed=2)
-    checked(UAVBSEnv(scenario=sc, action_mask_in_obs=True))
+    checked(gymnasium.make(ENV_ID, scenario=sc, action_mask_in_obs=True).unwrapped)
     plain, masked = UAVBSEnv(scenario=sc), UAVBSEnv(scenario=sc, action_mask_in_obs=True)
     po, pi = plain.reset(seed=3)
     mo, mi = masked.reset(seed=3)
