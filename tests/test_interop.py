@@ -112,7 +112,7 @@ def test_stock_black_death_3_11_bug():
     """What fails without the workaround: SuperSuit 3.11's black_death_par.step tests
     `(terminations & truncations).all()`, which our env (terminated, not truncated) never meets:
     at t = T the done flags stay 0, the vector env does not reset, and the next step reaches the
-    finished env. If this test skips, upstream's fix (PR #265, `|`) is installed and
+    finished env. This test fails once upstream's fix (PR #265, `|`) is installed: then
     examples/supersuit_vector.black_death_fixed can be replaced by supersuit.black_death_v3."""
     sc = SMALL.with_n_uavs(2)
     T = sc.flight_time
@@ -123,9 +123,10 @@ def test_stock_black_death_3_11_bug():
     for _ in range(T - 1):
         vec.step(np.zeros(4, dtype=np.int64))
     _, _, terms, truncs, _ = vec.step(np.zeros(4, dtype=np.int64))
-    if terms.all():
-        pytest.skip("supersuit.black_death_v3 reports the end of the episode: the upstream fix is installed")
-    assert not terms.any() and not truncs.any()
+    # fails once upstream fixes it: then drop the workaround (README, examples/README.md)
+    assert not terms.any() and not truncs.any(), (
+        "supersuit.black_death_v3 now ends the episode: upstream fixed it; replace "
+        "examples/supersuit_vector.black_death_fixed by supersuit.black_death_v3")
     with pytest.raises(RuntimeError, match="episode has ended"):
         vec.step(np.zeros(4, dtype=np.int64))
 
@@ -291,3 +292,198 @@ def test_every_observation_in_its_space(n_uavs, observe_others):
                     break
                 obs, _, _, _, infos = env.step({a: int(rng.integers(4)) for a in env.agents})
             assert state[-1] == 1.0  # the last state checked is at t = T
+
+
+# ------------------------------------------------------------------ the MARL libraries, unchanged
+# Each library loads uavbs_v0 in its own documented way. The libraries are in the `interop` extra,
+# which the README's test command (make test) installs; without it these tests skip, saying so.
+def need(module):
+    return pytest.importorskip(module, reason=f"{module} is not installed: pip install -e '.[interop]' (CI installs it)")
+
+
+def replay_parallel(kw, seed, actions):
+    """Rewards [steps, N] and masks [steps, N, 4] of the plain ParallelEnv flown with `actions`
+    [steps, N] from reset(seed), resetting (unseeded: the fading stream goes on) at each episode's end."""
+    env = uavbs_v0.parallel_env(**kw)
+    env.reset(seed=seed)
+    rewards, masks = [], []
+    for row in actions:
+        if not env.agents:
+            env.reset()
+        _, rew, _, _, infos = env.step({a: int(row[i]) for i, a in enumerate(env.possible_agents)})
+        rewards.append([rew[a] for a in env.possible_agents])
+        masks.append([infos[a]["action_mask"] for a in env.possible_agents])
+    return np.array(rewards), np.array(masks)
+
+
+@pytest.mark.parametrize("n_uavs", [1, 2, 4])
+def test_torchrl_pettingzoo_wrapper(n_uavs):
+    """TorchRL's PettingZooWrapper on the ParallelEnv as it is: its spec check passes, a random
+    rollout across two episode ends samples only the moves the mask (from infos) allows, resets at
+    T, and gets the plain env's rewards for the same seed and moves."""
+    need("torchrl")
+    import torch
+    from torchrl.envs.libs.pettingzoo import PettingZooWrapper
+    from torchrl.envs.utils import check_env_specs
+
+    kw = dict(n_uavs=n_uavs, scenario=SMALL)
+    T = SMALL.flight_time
+    env = PettingZooWrapper(env=uavbs_v0.parallel_env(**kw), return_state=True)
+    check_env_specs(env)
+    env.set_seed(5)
+    steps = 2 * T + 3
+    td = env.rollout(steps, break_when_any_done=False)
+    assert td["uav", "observation"].shape == (steps, n_uavs, 3)
+    assert td["state"].shape == (steps, 2 * n_uavs + 1)
+    assert td["next", "uav", "info", "served_users"].shape == (steps, n_uavs, SMALL.n_users)
+    actions, masks = td["uav", "action"], td["uav", "action_mask"]
+    assert masks.shape == (steps, n_uavs, 4) and masks.dtype == torch.bool
+    assert masks.gather(-1, actions[..., None]).all()  # the random policy used the mask
+    assert not masks.all()  # and the mask did exclude moves
+    assert not td["next", "uav", "info", "safety"].any() and not td["next", "uav", "info", "boundary_hit"].any()
+    done_at = [s + 1 for s in range(steps) if td["next", "done"][s].item()]
+    assert done_at == [T, 2 * T]
+    assert (td["uav", "observation"][[0, T, 2 * T], :, 2] == 0).all()  # a fresh t = 0 after each end
+    rewards, raw_masks = replay_parallel(kw, 5, actions.numpy())
+    np.testing.assert_array_equal(td["next", "uav", "reward"][..., 0].numpy(), rewards.astype(np.float32))
+    np.testing.assert_array_equal(td["next", "uav", "action_mask"].numpy(), raw_masks.astype(bool))
+
+
+def test_tianshou_collector():
+    """Tianshou's PettingZooEnv on env() with action_mask_in_obs=True in a Collector over several
+    episodes, with Tianshou's masked random policies: every move taken is allowed by the mask,
+    episodes last N T turns and reset, and the rewards are the plain env's for the same moves."""
+    need("tianshou")
+    from tianshou.algorithm.multiagent.marl import MultiAgentOffPolicyAlgorithm
+    from tianshou.algorithm.random import MARLRandomDiscreteMaskedOffPolicyAlgorithm
+    from tianshou.data import Collector, VectorReplayBuffer
+    from tianshou.env import DummyVectorEnv, PettingZooEnv
+
+    n, T, episodes = 2, SMALL.flight_time, 3
+    kw = dict(n_uavs=n, scenario=SMALL)
+
+    def make():
+        return PettingZooEnv(uavbs_v0.env(action_mask_in_obs=True, **kw))
+
+    env = make()
+    algorithm = MultiAgentOffPolicyAlgorithm(
+        algorithms=[MARLRandomDiscreteMaskedOffPolicyAlgorithm(env.action_space) for _ in env.agents], env=env)
+    buffer = VectorReplayBuffer(n * T * episodes, 1)
+    collector = Collector(algorithm, DummyVectorEnv([make]), buffer)
+    collector.reset(gym_reset_kwargs={"seed": 8})
+    stats = collector.collect(n_episode=episodes)
+    assert stats.n_collected_episodes == episodes and (stats.lens == n * T).all()
+    assert len(buffer) == n * T * episodes
+    assert np.flatnonzero(buffer.terminated).tolist() == [n * T * (e + 1) - 1 for e in range(episodes)]
+    assert buffer.obs.agent_id.tolist() == ["uav_0", "uav_1"] * (T * episodes)
+    act, mask = buffer.act.astype(int), buffer.obs.mask
+    assert mask.shape == (n * T * episodes, 4) and mask[np.arange(len(act)), act].all() and not mask.all()
+    assert buffer.info.served_users.shape == (n * T * episodes, SMALL.n_users)
+    # the AEC turns of one cycle are one parallel step; its rewards come at the cycle's last turn
+    rewards, raw_masks = replay_parallel(kw, 8, act.reshape(-1, n))
+    np.testing.assert_array_equal(buffer.rew[n - 1::n], rewards)
+    # after a cycle the next turn is uav_0's: its observation carries uav_0's mask after the step
+    np.testing.assert_array_equal(buffer.obs_next.mask[n - 1::n], raw_masks[:, 0].astype(bool))
+    np.testing.assert_allclose(stats.returns, rewards.reshape(episodes, T, n).sum(axis=1))
+
+
+def test_rllib_env_checker_and_ppo():
+    """RLlib's ParallelPettingZooEnv passes RLlib's multi-agent env checker, gives the plain env's
+    rewards, and PPO (one shared policy, no remote workers, tiny batches) trains for two iterations
+    with every episode of T steps reset by RLlib."""
+    need("ray.rllib")
+    import ray
+    from ray.rllib.algorithms.ppo import PPOConfig
+    from ray.rllib.env.wrappers.pettingzoo_env import ParallelPettingZooEnv
+    from ray.rllib.utils.pre_checks.env import check_multiagent_environments
+    from ray.tune.registry import register_env
+
+    kw = dict(n_uavs=2, scenario=SMALL)
+    T = SMALL.flight_time
+    wrapped = ParallelPettingZooEnv(uavbs_v0.parallel_env(**kw))
+    check_multiagent_environments(wrapped)
+    wrapped.reset(seed=4)
+    actions = np.random.default_rng(0).integers(0, 4, size=(T, 2))
+    got = []
+    for t, row in enumerate(actions):
+        _, rew, terms, truncs, _ = wrapped.step({"uav_0": int(row[0]), "uav_1": int(row[1])})
+        got.append([rew["uav_0"], rew["uav_1"]])
+        assert terms["__all__"] is (t == T - 1) and truncs["__all__"] is False
+    np.testing.assert_array_equal(got, replay_parallel(kw, 4, actions)[0])
+
+    register_env("uavbs_v0_test", lambda cfg: ParallelPettingZooEnv(uavbs_v0.parallel_env(**kw)))
+    ray.init(num_cpus=1, include_dashboard=False, log_to_driver=False, ignore_reinit_error=True)
+    try:
+        config = (PPOConfig().environment("uavbs_v0_test")
+                  .env_runners(num_env_runners=0, rollout_fragment_length=4 * T)
+                  .multi_agent(policies={"shared"}, policy_mapping_fn=lambda agent_id, *a, **k: "shared")
+                  .training(train_batch_size_per_learner=8 * T, minibatch_size=4 * T, num_epochs=2)
+                  .debugging(seed=0))
+        algo = config.build_algo()
+        for i in range(2):
+            result = algo.train()["env_runners"]
+            # 8 T env steps (of both agents): 8 whole episodes of T steps each iteration
+            assert result["num_env_steps_sampled_lifetime"] == 8 * T * (i + 1)
+            assert result["num_episodes"] == 8 and result["episode_len_mean"] == T
+            assert np.isfinite(result["episode_return_mean"])
+        algo.stop()
+    finally:
+        ray.shutdown()
+
+
+def test_rllib_render_bug_still_present():
+    """Known RLlib bug: ParallelPettingZooEnv.render() calls par_env.render(self.render_mode), but
+    PettingZoo's render() takes no argument. Workaround (README): render the wrapped env,
+    `wrapped.par_env.render()`. This test fails once RLlib fixes it: then drop the workaround."""
+    need("ray.rllib")
+    from ray.rllib.env.wrappers.pettingzoo_env import ParallelPettingZooEnv
+
+    wrapped = ParallelPettingZooEnv(uavbs_v0.parallel_env(n_uavs=2, scenario=SMALL, render_mode="rgb_array"))
+    with pytest.raises(TypeError, match="positional argument"):
+        wrapped.render()
+    frame = wrapped.par_env.render()
+    assert frame.ndim == 3 and frame.dtype == np.uint8
+
+
+def test_sb3_check_env_ppo_and_maskable_ppo():
+    """SB3's check_env passes on UAVBS-v0 (Box and Dict observations); PPO and sb3-contrib's
+    MaskablePPO (reading action_masks()) train briefly; MaskablePPO's masked greedy moves are
+    allowed ones, and a Monitor's episode returns are the plain env's for the same seed and moves."""
+    need("stable_baselines3")
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.env_checker import check_env as sb3_check_env
+    from stable_baselines3.common.monitor import Monitor
+
+    from uavbs_marl.envs.gym_env import UAVBSEnv
+
+    sc = SMALL
+    T = sc.flight_time
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # SB3 reports API problems as warnings
+        sb3_check_env(UAVBSEnv(scenario=sc))
+        sb3_check_env(UAVBSEnv(scenario=sc, action_mask_in_obs=True))
+    model = PPO("MlpPolicy", Monitor(UAVBSEnv(scenario=sc)), n_steps=4 * T, batch_size=2 * T, n_epochs=2, seed=0,
+                device="cpu")
+    model.learn(8 * T)
+    assert model.num_timesteps == 8 * T and len(model.ep_info_buffer) == 8
+    assert all(info["l"] == T for info in model.ep_info_buffer)
+
+    need("sb3_contrib")
+    from sb3_contrib import MaskablePPO
+
+    env = Monitor(UAVBSEnv(scenario=sc))
+    model = MaskablePPO("MlpPolicy", env, n_steps=4 * T, batch_size=2 * T, n_epochs=2, seed=0, device="cpu")
+    model.learn(4 * T)
+    obs, info = env.reset(seed=6)
+    moves, total = [], 0.0
+    while True:
+        mask = env.unwrapped.action_masks()
+        action, _ = model.predict(obs, action_masks=mask, deterministic=True)
+        assert mask[int(action)] == 1
+        moves.append([int(action)])
+        obs, rew, done, _, info = env.step(int(action))
+        total += rew
+        if done:
+            break
+    assert env.get_episode_rewards()[-1] == pytest.approx(total)
+    assert total == pytest.approx(replay_parallel(dict(scenario=sc), 6, np.array(moves))[0].sum(), rel=1e-12)
