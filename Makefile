@@ -5,7 +5,7 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 TORCH ?= torch==2.13.0
 
-.PHONY: setup test test-fast run bench clean
+.PHONY: setup setup-interop test test-fast run bench clean
 
 setup: $(VENV)/.installed
 
@@ -16,7 +16,14 @@ $(VENV)/.installed: pyproject.toml
 	$(PY) -m pip install -q -e ".[dev]"
 	touch $@
 
-test: setup
+# the MARL libraries of tests/test_interop.py and examples/ (torch is already pinned by setup)
+setup-interop: $(VENV)/.interop
+
+$(VENV)/.interop: $(VENV)/.installed
+	$(PY) -m pip install -q "$(TORCH)" -e ".[dev,interop]"
+	touch $@
+
+test: setup-interop
 	$(PY) -m pytest -n 2 --dist loadfile
 
 run: setup
