@@ -1,6 +1,7 @@
 """Each example runs as a user would run it (python examples/X.py --quick) and says it worked."""
 
 import ast
+import math
 import os
 import pathlib
 import re
@@ -20,7 +21,13 @@ KEY_LINES = {
     "pettingzoo_conversions": ["round trips match the raw env: True", "max_cycles_test (max_cycles = flight_time): passed",
                                "render_test (rgb_array, human): passed"],
     "external_learner": ["learned beats random: True"],
+    # the libraries' examples: in quick mode they show that they run (a full run shows the learning)
+    "sb3_ppo": ["SB3 check_env: passed", "learned beats random: "],
+    "rllib_ppo": ["RLlib multi-agent env checker: passed", "learned beats random: "],
+    "torchrl_reinforce": ["TorchRL check_env_specs: passed", "learned beats random: "],
+    "tianshou_dqn": ["random allowed moves (Tianshou baseline)", "learned beats random: "],
 }
+LIBRARY = {"sb3_ppo": "sb3_contrib", "rllib_ppo": "ray.rllib", "torchrl_reinforce": "torchrl", "tianshou_dqn": "tianshou"}
 
 
 def run_example(name):
@@ -35,10 +42,15 @@ def test_every_example_is_tested():
 
 @pytest.mark.parametrize("name", sorted(KEY_LINES))
 def test_example_runs(name):
+    if name in LIBRARY:
+        pytest.importorskip(LIBRARY[name], reason=f"{LIBRARY[name]} is not installed: pip install -e '.[interop]'")
     proc = run_example(name)
     assert proc.returncode == 0, f"{name} failed:\n{proc.stdout}\n{proc.stderr}"
     for line in KEY_LINES[name]:
         assert line in proc.stdout, f"{name}: {line!r} not in output:\n{proc.stdout}"
+    returns = [float(v) for v in re.findall(r"mean (?:team |episode )?return, [^:]+: (-?[0-9.]+)", proc.stdout)]
+    if name in LIBRARY:  # the random baseline and the trained policy, both measured
+        assert len(returns) == 2 and all(map(math.isfinite, returns)), proc.stdout
     if name == "external_learner":
         rates = dict(re.findall(r"mean sum rate, (random moves|learned policy):\s+([0-9.]+)", proc.stdout))
         assert float(rates["learned policy"]) > float(rates["random moves"])
