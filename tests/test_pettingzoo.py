@@ -376,7 +376,7 @@ def test_docstring_sections():
     for cls in (uavbs_v0.raw_env, __import__("uavbs_marl.envs.gym_env", fromlist=["UAVBSEnv"]).UAVBSEnv):
         doc = cls.__doc__
         heads = ["## Description", "## Action Space", "## Observation Space", "## Rewards",
-                 "## Starting State", "## Episode End", "## Arguments"]
+                 "## Starting State", "## Episode End", "## Arguments", "## Info"]
         where = [doc.find(h) for h in heads]
         assert all(w >= 0 for w in where) and where == sorted(where), (cls.__name__, where)
 
@@ -480,3 +480,16 @@ def test_seed_range_ends_accepted():
     for seed in (0, 2**63 - 1, np.int64(2**63 - 1), np.uint64(7)):
         assert first_rewards(uavbs_v0.parallel_env(), seed) == first_rewards(UAVBSEnv(), seed)
     assert first_rewards(UAVBSEnv(), 0) != first_rewards(UAVBSEnv(), 2**63 - 1)
+
+
+def test_every_info_key_documented():
+    """The Info sections of both faces name every key of info_spec with its dtype."""
+    from uavbs_marl.envs.gym_env import UAVBSEnv
+
+    spec = uavbs_v0.info_spec(3)
+    for cls in (uavbs_v0.raw_env, UAVBSEnv):
+        info_doc = cls.__doc__.split("## Info")[1]
+        for key, (_, dtype) in spec.items():
+            assert f'"{key}"' in info_doc, (cls.__name__, key)
+        for dtype in ("float64", "bool", "int8", "int"):
+            assert dtype in info_doc

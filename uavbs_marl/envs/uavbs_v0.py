@@ -247,22 +247,6 @@ class raw_env(ParallelEnv):
     landing cell: all agents terminate together (terminations True, truncations False) and `agents`
     becomes []. There is no truncation. Stepping after the end raises RuntimeError; call reset().
 
-    ## Info
-
-    Every value has one shape and dtype (as `np.asarray` gives them) for the whole episode, from
-    reset on, for every N and both association modes (`info_spec(K)` lists them; K users):
-
-    | key | shape, dtype | meaning |
-    |---|---|---|
-    | "rates" | [K] float64 | this UAV's rate to each user in the step, 0 where it does not serve it (zeros at reset) |
-    | "served_users" | [K] bool | True for the users this UAV serves in the step (all False at reset) |
-    | "safety_activations", "boundary_hits", "collisions" | () int | counts so far in the episode |
-    | "safety", "boundary_hit", "collision" | () bool | events of the step |
-    | "early_landing" | () bool | held on the landing cell: no excursion fits in the time left |
-    | "landed" | () bool | on its landing cell with the flight over (True for every UAV at t = T) or held there early |
-    | "action_mask" | [4] int8 | 1 for the moves of the next step that are neither a boundary hit nor overridden |
-    | "t" | () int | the time after the step (0 at reset) |
-
     ## Arguments
 
     ```python
@@ -284,6 +268,22 @@ class raw_env(ParallelEnv):
       at every step).
 
     Bad values raise `uavbs_marl.ConfigError` (a ValueError) naming the argument.
+
+    ## Info
+
+    Every value has one shape and dtype (as `np.asarray` gives them) for the whole episode, from
+    reset on, for every N and both association modes (`info_spec(K)` lists them; K users):
+
+    | key | shape, dtype | meaning |
+    |---|---|---|
+    | "rates" | [K] float64 | this UAV's rate to each user in the step, 0 where it does not serve it (zeros at reset) |
+    | "served_users" | [K] bool | True for the users this UAV serves in the step (all False at reset) |
+    | "safety_activations", "boundary_hits", "collisions" | () int | counts so far in the episode |
+    | "safety", "boundary_hit", "collision" | () bool | events of the step |
+    | "early_landing" | () bool | held on the landing cell: no excursion fits in the time left |
+    | "landed" | () bool | on its landing cell with the flight over (True for every UAV at t = T) or held there early |
+    | "action_mask" | [4] int8 | 1 for the moves of the next step that are neither a boundary hit nor overridden |
+    | "t" | () int | the time after the step (0 at reset) |
     """
 
     metadata = {"name": "uavbs_v0", "render_modes": list(RENDER_MODES), "render_fps": 10, "is_parallelizable": True}
