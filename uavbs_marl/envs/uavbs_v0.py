@@ -26,7 +26,7 @@ from pettingzoo.utils import parallel_to_aec, wrappers
 from ..scenario import Scenario
 from ..validation import ConfigError, check_bool, check_choice, check_int
 from .render import FlightRenderer
-from .world import ASSOCIATIONS, REWARD_SHARING, World
+from .world import ASSOCIATIONS, REWARD_SHARING, World, observation_size
 
 RENDER_MODES = ("human", "rgb_array")
 SEED_MAX = 2**63 - 1  # the config's train.seed has the same range
@@ -301,7 +301,7 @@ class raw_env(ParallelEnv):
         n = sc.n_uavs
         self.possible_agents = [f"uav_{i}" for i in range(n)]
         self.agents = []
-        dim = 3 + 2 * (n - 1) if self.observe_others else 3
+        dim = observation_size(n, self.observe_others)
         # one space object per agent, returned as is on every call (so seeding it sticks)
         self.observation_spaces = {a: observation_space(dim, self.action_mask_in_obs) for a in self.possible_agents}
         self.action_spaces = {a: Discrete(4) for a in self.possible_agents}
