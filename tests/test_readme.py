@@ -53,6 +53,7 @@ QUICK = {
     "python -m uavbs_marl.docs --sweep runs/sweep": None,
     "python -m uavbs_marl.docs --bench benchmarks/results.json": None,
     "python configs/generate.py": "python configs/generate.py --check",
+    "python -m benchmarks.interference": "python -m benchmarks.interference --quick",
 }
 
 

@@ -43,6 +43,10 @@ SECONDS_PER_BFS_CELL = 1.5e-6  # the landing cells' breadth-first search, pure P
 SECONDS_PER_SINGLE_DP = 1.5e-7  # one (t, cell) of the single-UAV dynamic programme
 SECONDS_PER_JOINT_DP = 7e-8  # one (t, cell pair) of the two-UAV dynamic programme (16 joint moves)
 SECONDS_PER_BEST_RESPONSE = 1e-5  # one (round, UAV, t, user) iteration of the best-response reward
+# Shared links: the expected rate of one (cell pair, user, quadrature node); the tables' nodes Q (at most
+# this many for gains up to about 1e6; channel.interference_tables sets 3.5 per unit of ln z).
+SECONDS_PER_INTERFERENCE_TERM = 3e-9
+INTERFERENCE_NODES = 256
 BEST_RESPONSE_ROUNDS = 3  # rounds it usually takes to converge (at most 50)
 SHADOW_BYTES_PER_TEST = 128  # peak of `shadow.segments_cross_boxes` per (user, cell, obstacle): measured 122-126
 REFERENCE_RANDOM_EPISODES = 2000  # train.reference_values flies the random policy in 2,000 episodes
@@ -203,6 +207,15 @@ def reference_estimate(scenario, association: str = "max_snr") -> Estimate:
         mem = {"best response: cell rewards, values and choices [T, W, H]": 24 * T * C + 16 * T * N + 64 * C}
         secs = {"best response": SECONDS_PER_BEST_RESPONSE * BEST_RESPONSE_ROUNDS * N * T * K
                 + SECONDS_PER_SINGLE_DP * BEST_RESPONSE_ROUNDS * N * T * C}
+    if getattr(scenario, "links", "orthogonal") == "shared":
+        Q = INTERFERENCE_NODES
+        mem["interference tables A, M [K, W, H, Q]"] = 16 * K * C * Q
+        if N == 2:
+            mem["joint optimum: pair rates [(W H)^2]"] = 8 * C * C
+            secs["pair rates under interference"] = SECONDS_PER_INTERFERENCE_TERM * K * C * C * Q
+        elif N > 2:
+            secs["best response: rates under interference"] = (SECONDS_PER_INTERFERENCE_TERM * BEST_RESPONSE_ROUNDS
+                                                               * N * T * C * K * N * Q)
     return Estimate({}, {"reference": mem}, secs)
 
 

@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from .envs.channel import expected_rate, large_scale_gain
+from .envs.channel import expected_rate, interference_tables, large_scale_gain
 from .envs.shadow import shadow_map
 from .validation import (
     ConfigError,
@@ -28,6 +28,7 @@ from .validation import (
     float_in,
     int_in,
     MAX_COORDINATE,
+    one_of,
     param,
     points,
     read_toml,
@@ -35,6 +36,7 @@ from .validation import (
 )
 
 UNREACHABLE = 1 << 30
+LINKS = ("orthogonal", "shared")
 # Counts of the list fields (the size of the maps they make is checked by `resources.check_scenario`).
 MAX_USERS = 4096
 MAX_OBSTACLES = 4096
@@ -104,6 +106,11 @@ class Scenario:
         rayleigh_scale: sigma of the Rayleigh fading X.
         fading: draw X per link and step; if false, the reward uses the rate's expectation over X.
         boundary_penalty, safety_penalty, collision_penalty: subtracted from the reward per event.
+        links: "orthogonal" (the paper: every UAV-user link on its own channel) or "shared" (every UAV
+            transmits on one band: a served user's rate is log2(1 + SINR), the other transmitting
+            UAVs' received powers adding to the noise; `envs.world` states the formula).
+        idle_transmit: with shared links, whether a UAV serving no user still transmits (and
+            interferes). Default false: a base station with nobody to serve is silent.
     """
 
     width: int = param(15, int_in(2, 4096), "grid cells along x")
@@ -130,6 +137,11 @@ class Scenario:
     safety_penalty: float = param(1.0, float_in(0.0, 1e6), "subtracted when the safety controller overrides a move")
     collision_penalty: float = param(1.0, float_in(0.0, 1e6), "subtracted from both UAVs in one cell in flight")
     name: str = param("paper", text(), "label of the scenario (run directory names)")
+    links: str = param("orthogonal", one_of(*LINKS),
+                       "orthogonal: each UAV-user link on its own channel (paper); shared: one band, rate "
+                       "log2(1 + SINR) with the other transmitting UAVs as interference (association max_snr)")
+    idle_transmit: bool = param(False, boolean(), "shared links: a UAV serving no user still transmits "
+                                "(false: it is silent and does not interfere)")
 
     # ------------------------------------------------------------------ construction and checks
     def __post_init__(self):
@@ -340,6 +352,16 @@ class Scenario:
         sigma = self.rayleigh_scale
         return expected_rate(self.gain_map, sigma)
 
+    @cached_property
+    def interference_tables(self) -> tuple[np.ndarray, np.ndarray]:
+        """(A, M), each [K, W, H, Q]: the tables of the expected rate under shared links
+        (`envs.channel.interference_tables`): a user served from cell c with interferers in cells
+        c_j gets sum_q A[k, c, q] prod_j M[k, c_j, q] bit/s/Hz on average over every link's fading."""
+        a, m = interference_tables(self.gain_map, self.rayleigh_scale)
+        a.setflags(write=False)
+        m.setflags(write=False)
+        return a, m
+
     def __repr__(self) -> str:
         return (f"Scenario(name={self.name!r}, {self.width}x{self.height} cells of {self.cell_size} m, "
                 f"H={self.altitude} m, T={self.flight_time}, K={self.n_users} users, "
@@ -388,6 +410,14 @@ def _validate(d: dict[str, Any]) -> None:
     """Field-by-field checks (types, signs, finiteness, ranges): each field's own rule."""
     for f in fields(Scenario):
         f.metadata["check"]("scenario." + f.name, d[f.name])
+
+
+def check_links(scenario, association: str, field: str = "env.association") -> None:
+    """Refuse a mode the shared band does not define: association "all" gives every user a link from
+    every UAV, each on its own channel; on one band those links would be one another's interference."""
+    if scenario.links == "shared" and association != "max_snr":
+        raise ConfigError(field, association, "must be max_snr with scenario.links = \"shared\" (with "
+                          "association all every UAV serves every user: on one band there is no such link)")
 
 
 def _validate_geometry(sc: Scenario) -> None:

@@ -8,6 +8,12 @@ are scored by. The team's sum rate at a step depends on where all UAVs are:
 * association "all": every UAV serves every user, so the sum splits into one term per UAV and the
   joint optimum is each UAV's own optimum.
 
+* links "shared" (association max_snr): the interference of the other transmitting UAVs makes a
+  user's rate depend on every UAV's cell; the team's expected sum rate is evaluated by the world's
+  own compiled rules (`envs.world.score_cells` and `pair_sum_rates`, from the exact expected-rate
+  tables of `envs.channel.interference_tables`), so a flight's value here is what a rollout with
+  expected rates scores.
+
 Joint flights avoid collisions (two UAVs in one cell that is nobody's landing cell), which the
 world penalises and which can never help the sum rate.
 
@@ -24,7 +30,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..envs.world import DX, DY, N_ACTIONS, landing_mask
+from ..envs.world import DX, DY, N_ACTIONS, Out, State, landing_mask, make_static, pair_sum_rates, score_cells
+from ..scenario import check_links
 from .optimal import NEG, optimal_single, plan_flight
 
 
@@ -35,8 +42,49 @@ class JointPlan:
     method: str  # "single optimum", "joint dynamic programming", "iterated best response"
 
 
+def _expected_world(scenario, association: str, n_uavs: int | None = None):
+    """Static (expected rates) and a one-environment scratch State and Out for `n_uavs` UAVs."""
+    sc = scenario.replace(fading=False) if scenario.fading else scenario
+    static = make_static(sc, association, "team")
+    n = sc.n_uavs if n_uavs is None else n_uavs
+    state = State(pos=np.zeros((1, n, 2), dtype=np.int64), t=np.zeros(1, dtype=np.int64),
+                  rng=np.zeros(1, dtype=np.uint64))
+    flags = {name: np.zeros((1, n), dtype=np.bool_) for name in ("safety", "bump", "collide", "early_landing")}
+    out = Out(reward=np.zeros((1, n)), link_rate=np.zeros((1, n, sc.n_users)),
+              served=np.zeros((1, sc.n_users), dtype=np.int64), transmit=np.ones((1, n), dtype=np.bool_), **flags)
+    return static, state, out
+
+
+def _scored(scenario, cells: np.ndarray, association: str) -> np.ndarray:
+    """The world's expected sum rate for each row of UAV cells [S, N', 2] (N' <= N UAVs flying)."""
+    cells = np.ascontiguousarray(cells, dtype=np.int64)
+    static, state, out = _expected_world(scenario, association, cells.shape[1])
+    sum_rate = np.empty(cells.shape[0])
+    score_cells(cells, state, static, out, sum_rate)
+    return sum_rate
+
+
+def pair_rate_map(scenario, association: str = "max_snr") -> np.ndarray:
+    """[W, H, W, H]: the team's expected sum rate with UAV 0 in (x0, y0) and UAV 1 in (x1, y1)."""
+    if scenario.links == "shared":
+        static, state, out = _expected_world(scenario, association, 2)
+        pair = np.empty((scenario.width, scenario.height) * 2)
+        pair_sum_rates(state, static, out, pair)
+        return pair
+    erate = scenario.expected_rate_map()
+    gain = scenario.gain_map
+    r0 = erate[:, :, :, None, None]
+    r1 = erate[:, None, None, :, :]
+    if association == "all":
+        return (r0 + r1).sum(axis=0)
+    first = gain[:, :, :, None, None] >= gain[:, None, None, :, :]
+    return np.where(first, r0, r1).sum(axis=0)
+
+
 def team_rate(scenario, cells: np.ndarray, association: str = "max_snr") -> np.ndarray:
     """Expected sum rate at each step for UAV cells [S, N, 2] (S steps): float [S]."""
+    if scenario.links == "shared":
+        return _scored(scenario, cells, association)
     erate = scenario.expected_rate_map()  # [K, W, H]
     gain = scenario.gain_map
     xs, ys = cells[..., 0], cells[..., 1]  # [S, N]
@@ -59,16 +107,8 @@ def joint_optimum_2(scenario, association: str = "max_snr") -> JointPlan:
     W, H, T = scenario.width, scenario.height, scenario.flight_time
     free = scenario.free_mask
     dist = scenario.distance_home
-    erate = scenario.expected_rate_map()
-    gain = scenario.gain_map
-    # Team reward of the cell pair (c0, c1): [W, H, W, H].
-    r0 = erate[:, :, :, None, None]
-    r1 = erate[:, None, None, :, :]
-    if association == "all":
-        pair = (r0 + r1).sum(axis=0)
-    else:
-        first = gain[:, :, :, None, None] >= gain[:, None, None, :, :]
-        pair = np.where(first, r0, r1).sum(axis=0)
+    check_links(scenario, association)
+    pair = pair_rate_map(scenario, association)  # team reward of the cell pair (c0, c1): [W, H, W, H]
     home = landing_mask(scenario)
     same = np.zeros((W, H, W, H), dtype=bool)
     idx = np.arange(W)[:, None], np.arange(H)[None, :]
@@ -119,6 +159,7 @@ def _shift(arr: np.ndarray, dx: int, dy: int, axes: tuple[int, int]) -> np.ndarr
 
 def best_response(scenario, association: str = "max_snr", max_rounds: int = 50) -> JointPlan:
     """Iterated best response from the UAVs' single optima, until no UAV improves the team's value."""
+    check_links(scenario, association)
     N = scenario.n_uavs
     cells = np.stack([optimal_single(scenario, n).cells for n in range(N)], axis=1)  # [T + 1, N, 2]
     cells = _separate(scenario, cells, association)
@@ -158,9 +199,18 @@ def _cell_reward_given_others(scenario, cells, n, association, others=None) -> n
     gain = scenario.gain_map
     home = landing_mask(scenario)
     reward = np.empty((T, W, H))
+    if scenario.links == "shared":
+        # every cell of UAV n with the others where they are, in index order, by the world's rules
+        grid = np.stack(np.meshgrid(np.arange(W), np.arange(H), indexing="ij"), axis=-1).reshape(-1, 2)
+        flying = sorted(others + [n])
     for t in range(T):
         oc = cells[t + 1, others]  # [N-1, 2]
-        if association == "all":
+        if scenario.links == "shared":
+            rows = np.empty((W * H, len(flying), 2), dtype=np.int64)
+            for i, m in enumerate(flying):
+                rows[:, i] = grid if m == n else cells[t + 1, m]
+            reward[t] = _scored(scenario, rows, association).reshape(W, H)
+        elif association == "all":
             reward[t] = erate.sum(axis=0) + erate[:, oc[:, 0], oc[:, 1]].sum()
         else:
             total = np.zeros((W, H))
@@ -180,6 +230,7 @@ def _cell_reward_given_others(scenario, cells, n, association, others=None) -> n
 
 def reference(scenario, association: str = "max_snr") -> JointPlan:
     """The reference every result is scored against: exact for N <= 2, best response beyond."""
+    check_links(scenario, association)
     if scenario.n_uavs == 1:
         plan = optimal_single(scenario)
         return JointPlan(plan.value, plan.cells[:, None, :], "single optimum")

@@ -155,6 +155,9 @@ def scenario_digest(scenario, association: str, reward_sharing: str) -> int:
     """A 63-bit fingerprint of the world a table was learned in (the scenario's physics, not its name)."""
     d = scenario.to_dict()
     d.pop("name")
+    for key, default in (("links", "orthogonal"), ("idle_transmit", False)):  # added later: tables learned
+        if d[key] == default:                                                # before them keep their digest
+            d.pop(key)
     d["association"] = association
     d["reward_sharing"] = reward_sharing
     h = hashlib.sha256(json.dumps(d, sort_keys=True).encode()).digest()

@@ -102,3 +102,79 @@ def expected_rate(gain: np.ndarray, sigma: float) -> np.ndarray:
     if sigma == 0.0:
         return np.log2(1.0 + gain)
     return _expected_rate(gain, float(sigma), _GL_NODES, _GL_WEIGHTS)
+
+
+# ---------------------------------------------------------------------- co-channel interference
+# With shared links a served user's rate is log2(1 + S_s / (1 + I)), I = sum of the other transmitting
+# UAVs' S_j, every S_n = g_n 10^(X_n/10) with independent fading. Its expectation is an integral over
+# the fading of every link; Hamdi's lemma turns it into one integral over z for any number of links:
+#
+#     E[ln(1 + S / (1 + I))] = int_0^inf e^-z / z * (1 - M_S(z)) * prod_j M_j(z) dz,
+#     M_n(z) = E[exp(-z S_n)]  (the moment generating function of one link, a 1-D integral over X).
+#
+# (From ln(1 + a) = int_0^inf (1 - e^-az) e^-z / z dz with a = S / (1 + I), then the same with
+# a = S + I and a = I: ln(1 + S/(1+I)) = ln(1 + S + I) - ln(1 + I), and independence factors the
+# expectation of e^-z(S + I).) With z = e^u the integrand is smooth and bounded in u, so a
+# Gauss-Legendre rule in u evaluates it; the weights, e^-z and 1/ln 2 fold into the serving link's
+# table A and the interferers contribute M: rate = sum_q A_s[q] prod_j M_j[q].
+# Nodes per unit of u: 3.5 gives 1e-13 against a direct 2-D quadrature over both links' fading.
+NODES_PER_UNIT = 3.5
+MIN_NODES = 128
+# Past z = 40, e^-z < 5e-18; below z = 1e-14 / (largest S), 1 - M_S(z) < 1e-14 relative.
+_Z_MAX = 40.0
+
+
+@njit(cache=True)
+def _mgf_tables(gain, sigma, u_nodes, u_weights, x_nodes, x_weights, table_a, table_m):
+    """table_m[i, q] = E[exp(-z_q g_i 10^(X/10))], table_a[i, q] = w_q e^-z_q (1 - table_m[i, q]) / ln 2."""
+    half = 6.0 * sigma
+    for i in range(gain.size):
+        g = gain[i]
+        for q in range(u_nodes.size):
+            z = np.exp(u_nodes[q])
+            m = 0.0
+            one_minus = 0.0
+            if sigma == 0.0:
+                m = np.exp(-z * g)
+                one_minus = -np.expm1(-z * g)
+            else:
+                for j in range(x_nodes.size):
+                    x = half * (x_nodes[j] + 1.0)
+                    w = x_weights[j] * half * x / (sigma * sigma) * np.exp(-x * x / (2.0 * sigma * sigma))
+                    c = z * g * np.exp(x * _LN10_OVER_10)
+                    m += w * np.exp(-c)
+                    one_minus += w * -np.expm1(-c)
+            table_m[i, q] = m
+            table_a[i, q] = u_weights[q] * np.exp(-z) * one_minus * _INV_LN2
+
+
+def interference_tables(gain: np.ndarray, sigma: float, nodes: int | None = None):
+    """(A, M), each gain.shape + (Q,): the tables of the shared-link expected rate (see above).
+
+    The u range covers every gain in `gain` (its lower end follows the largest S); Q = `nodes`, by
+    default NODES_PER_UNIT per unit of u (at least MIN_NODES)."""
+    gain = np.ascontiguousarray(gain, dtype=np.float64)
+    g_max = float(gain.max(initial=0.0)) * 10.0 ** (12.0 * sigma / 10.0)  # S at the largest X of the rule
+    u_lo = np.log(1e-14 / max(g_max, 1e-300)) if g_max > 0 else np.log(1e-14)
+    u_hi = np.log(_Z_MAX)
+    if nodes is None:
+        nodes = max(MIN_NODES, int(np.ceil(NODES_PER_UNIT * (u_hi - u_lo))))
+    t, w = np.polynomial.legendre.leggauss(nodes)
+    u = u_lo + (u_hi - u_lo) * (t + 1.0) / 2.0
+    w = w * (u_hi - u_lo) / 2.0
+    a = np.empty((gain.size, nodes))
+    m = np.empty((gain.size, nodes))
+    _mgf_tables(gain.ravel(), float(sigma), u, w, _GL_NODES, _GL_WEIGHTS, a, m)
+    return a.reshape(gain.shape + (nodes,)), m.reshape(gain.shape + (nodes,))
+
+
+@njit(cache=True, inline="always")
+def received_power(gain, fading_db):
+    """S = P/N d^-alpha beta 10^(X/10), the received signal over the noise (what `rate` takes the log of)."""
+    return gain * np.exp(fading_db * _LN10_OVER_10)
+
+
+@njit(cache=True, inline="always")
+def sinr_rate(signal, interference):
+    """log2(1 + S / (1 + I)) with S = g 10^(X/10) of the serving link and I the others' sum (shared links)."""
+    return np.log(1.0 + signal / (1.0 + interference)) * _INV_LN2

@@ -27,6 +27,17 @@ Step rules (documented for users in `uavbs_v0.raw_env`):
 5. Rewards: team, every UAV gets the total sum rate; own, each UAV the rate of the links it serves;
    difference, each UAV the sum rate minus the sum rate without it (its users served instead by the
    best of the others: the rate it adds over theirs); minus that UAV's penalties.
+
+Shared links (scenario.links = "shared", association max_snr): every UAV transmits on one band. With
+S_n = P/N d_n^-alpha 10^(X_n/10) beta_n the received power of UAV n at user k over the noise (the same
+links, fading draws and shadowing as above), the user served by s gets
+
+    R_k = log2(1 + S_s / (1 + sum_{j != s, j transmits} S_j)),
+
+where UAV j transmits when it serves some user (or always, with scenario.idle_transmit). With one UAV
+that is eq. (3) exactly. Without fading the link's rate is its expectation over every link's fading
+(`envs.channel.interference_tables`). The difference reward removes UAV n altogether: its users go to
+the best of the others, and its interference goes too (and a UAV that served nobody may now transmit).
 """
 
 from __future__ import annotations
@@ -36,7 +47,7 @@ from collections import namedtuple
 import numpy as np
 from numba import njit
 
-from .channel import rate, rayleigh, seed_state, uniform
+from .channel import rate, rayleigh, received_power, seed_state, sinr_rate, uniform
 
 # Moves, by action index (the order also breaks ties: greedy choices prefer the lower index).
 UP, RIGHT, DOWN, LEFT = 0, 1, 2, 3
@@ -50,11 +61,14 @@ ASSOC_MAX_SNR, ASSOC_ALL = 0, 1
 ASSOCIATIONS = ("max_snr", "all")
 SHARE_TEAM, SHARE_OWN, SHARE_DIFFERENCE = 0, 1, 2
 REWARD_SHARING = ("team", "own", "difference")
+LINKS_ORTHOGONAL, LINKS_SHARED = 0, 1
+LINKS = ("orthogonal", "shared")
 
 Static = namedtuple(
     "Static",
     "free_cell dist_home gain expected_rate landing_cell flight_time association reward_sharing fading "
-    "rayleigh_scale boundary_penalty safety_penalty collision_penalty",
+    "rayleigh_scale boundary_penalty safety_penalty collision_penalty links idle_transmit interference_a "
+    "interference_m",
 )
 Static.__doc__ = """The scenario's arrays and constants, shared by the B environments of a World.
 
@@ -62,11 +76,16 @@ free_cell [W, H] bool: not inside an obstacle; dist_home [N, W, H] int32: moves 
 n's landing cell; gain [K, W, H]: each user's large-scale gain from each cell; expected_rate
 [K, W, H]: the link's rate averaged over the fading; landing_cell [W, H] bool: some UAV's landing
 cell (collisions do not count there); flight_time T; association ASSOC_*; reward_sharing SHARE_*;
-fading: draw Rayleigh fading (else expected rates); rayleigh_scale sigma; the three penalties."""
+fading: draw Rayleigh fading (else expected rates); rayleigh_scale sigma; the three penalties; links
+LINKS_*; idle_transmit (shared links: a UAV serving nobody still transmits); interference_a,
+interference_m [K, W, H, Q]: the tables of the expected rate under shared links (empty with
+orthogonal links)."""
 State = namedtuple("State", "pos t rng")
 # early_landing: the UAV was held on its landing cell because no excursion fits in the time left
 # (rule 2). "landed" alone always means: on its landing cell with no flight left.
-Out = namedtuple("Out", "reward link_rate served safety bump collide early_landing")
+# transmit: with shared links, the UAV transmitted in the step (it served someone, or idle_transmit);
+# always True with orthogonal links (each link its own channel: nothing to switch off).
+Out = namedtuple("Out", "reward link_rate served safety bump collide early_landing transmit")
 
 
 @njit(cache=True, inline="always")
@@ -138,26 +157,110 @@ def _difference_rewards(b, pos, gain, served, link_rate, reward):
 
 
 @njit(cache=True, inline="always", _nrt=False)
-def step_env(b, actions, state, static, out):
-    """Advance environment b of the batch by one time step (rules in the module docstring)."""
+def _server_without(b, k, skip, pos, gain, served):
+    """The UAV serving user k had UAV `skip` not flown (skip = -1: as served): the best of the others
+    by large-scale gain, ties to the lower index; -1 if there is no other."""
+    s = served[b, k]
+    if s != skip:
+        return s
+    best = -1
+    best_gain = 0.0
+    for n in range(pos.shape[1]):
+        if n != skip:
+            g = gain[k, pos[b, n, 0], pos[b, n, 1]]
+            if best < 0 or g > best_gain:
+                best = n
+                best_gain = g
+    return best
+
+
+@njit(cache=True, inline="always", _nrt=False)
+def _transmits_without(b, j, skip, pos, static, out):
+    """Whether UAV j transmits had UAV `skip` not flown (skip = -1: in the step as flown)."""
+    if out.transmit[b, j]:
+        return True  # it keeps its users without `skip`, and idle_transmit is in out.transmit already
+    if skip < 0:
+        return False
+    for k in range(static.gain.shape[0]):
+        if out.served[b, k] == skip and _server_without(b, k, skip, pos, static.gain, out.served) == j:
+            return True
+    return False
+
+
+@njit(cache=True, inline="always", _nrt=False)
+def _shared_rate(b, k, skip, pos, static, out):
+    """User k's rate on the shared band had UAV `skip` not flown (skip = -1: as flown). With fading,
+    out.link_rate[b, :, k] holds the received powers S_n of the step's draws."""
+    s = _server_without(b, k, skip, pos, static.gain, out.served)
+    if s < 0:
+        return 0.0
+    sx = pos[b, s, 0]
+    sy = pos[b, s, 1]
+    n_uavs = pos.shape[1]
+    if static.fading:
+        interference = 0.0
+        for j in range(n_uavs):
+            if j != s and j != skip and _transmits_without(b, j, skip, pos, static, out):
+                interference += out.link_rate[b, j, k]
+        return sinr_rate(out.link_rate[b, s, k], interference)
+    # expected: sum_q A_s[q] prod_j M_j[q] over the transmitting interferers j (channel.py)
+    alone = True
+    for j in range(n_uavs):
+        if j != s and j != skip and _transmits_without(b, j, skip, pos, static, out):
+            alone = False
+    if alone:
+        return static.expected_rate[k, sx, sy]
+    acc = 0.0
+    for q in range(static.interference_a.shape[3]):
+        p = static.interference_a[k, sx, sy, q]
+        for j in range(n_uavs):
+            if j != s and j != skip and _transmits_without(b, j, skip, pos, static, out):
+                p *= static.interference_m[k, pos[b, j, 0], pos[b, j, 1], q]
+        acc += p
+    return acc
+
+
+@njit(cache=True, inline="always", _nrt=False)
+def _serve_shared(b, state, static, out):
+    """Rules 4-5 on the shared band (module docstring); returns the step's sum rate. The reward of
+    difference sharing is accumulated in out.reward; the others are set by the caller."""
+    pos = state.pos
+    gain = static.gain
+    link_rate = out.link_rate
+    n_uavs = pos.shape[1]
+    n_users = gain.shape[0]
+    for n in range(n_uavs):
+        out.transmit[b, n] = static.idle_transmit
+        out.reward[b, n] = 0.0
+    for k in range(n_users):
+        out.transmit[b, out.served[b, k]] = True
+    if static.fading:  # received powers, drawn for every link UAV-major as with orthogonal links
+        for n in range(n_uavs):
+            x = pos[b, n, 0]
+            y = pos[b, n, 1]
+            for k in range(n_users):
+                link_rate[b, n, k] = received_power(gain[k, x, y], rayleigh(uniform(state.rng, b), static.rayleigh_scale))
+    total = 0.0
+    for k in range(n_users):  # column k of link_rate is read (powers) before it is overwritten (rates)
+        r = _shared_rate(b, k, -1, pos, static, out)
+        if static.reward_sharing == SHARE_DIFFERENCE:
+            for n in range(n_uavs):
+                out.reward[b, n] += r - _shared_rate(b, k, n, pos, static, out)
+        for n in range(n_uavs):
+            link_rate[b, n, k] = r if n == out.served[b, k] else 0.0
+        total += r
+    return total
+
+
+@njit(cache=True, inline="always", _nrt=False)
+def _serve(b, state, static, out):
+    """Rules 4 and 5 (module docstring) for the UAVs where they are: association, rates, rewards."""
     pos = state.pos
     gain = static.gain
     link_rate = out.link_rate
     served = out.served
     n_uavs = pos.shape[1]
     n_users = gain.shape[0]
-    rem = static.flight_time - state.t[b] - 1
-    for n in range(n_uavs):
-        nx, ny, bumped, safety, held = resolve_move(
-            n, pos[b, n, 0], pos[b, n, 1], actions[b, n], rem, static.free_cell, static.dist_home)
-        pos[b, n, 0] = nx
-        pos[b, n, 1] = ny
-        out.bump[b, n] = bumped
-        out.safety[b, n] = safety
-        out.early_landing[b, n] = held
-        out.collide[b, n] = False
-    if n_uavs > 1:
-        _mark_collisions(b, pos, static.landing_cell, out.collide)
     # association
     for k in range(n_users):
         best = -1  # ASSOC_ALL: served by every UAV
@@ -170,24 +273,27 @@ def step_env(b, actions, state, static, out):
                     best_gain = g
                     best = n
         served[b, k] = best
-    # rates (fading drawn for every link, UAV-major, so the stream does not depend on the mode);
-    # first every link's rate as if it served, then the links that do not serve are zeroed
-    for n in range(n_uavs):
-        x = pos[b, n, 0]
-        y = pos[b, n, 1]
-        for k in range(n_users):
-            if static.fading:
-                link_rate[b, n, k] = rate(gain[k, x, y], rayleigh(uniform(state.rng, b), static.rayleigh_scale))
-            else:
-                link_rate[b, n, k] = static.expected_rate[k, x, y]
-    if static.reward_sharing == SHARE_DIFFERENCE:
-        _difference_rewards(b, pos, gain, served, link_rate, out.reward)
-    total = 0.0
-    for n in range(n_uavs):
-        for k in range(n_users):
-            if served[b, k] >= 0 and served[b, k] != n:
-                link_rate[b, n, k] = 0.0
-            total += link_rate[b, n, k]
+    if static.links == LINKS_SHARED:
+        total = _serve_shared(b, state, static, out)
+    else:
+        # rates (fading drawn for every link, UAV-major, so the stream does not depend on the mode);
+        # first every link's rate as if it served, then the links that do not serve are zeroed
+        for n in range(n_uavs):
+            x = pos[b, n, 0]
+            y = pos[b, n, 1]
+            for k in range(n_users):
+                if static.fading:
+                    link_rate[b, n, k] = rate(gain[k, x, y], rayleigh(uniform(state.rng, b), static.rayleigh_scale))
+                else:
+                    link_rate[b, n, k] = static.expected_rate[k, x, y]
+        if static.reward_sharing == SHARE_DIFFERENCE:
+            _difference_rewards(b, pos, gain, served, link_rate, out.reward)
+        total = 0.0
+        for n in range(n_uavs):
+            for k in range(n_users):
+                if served[b, k] >= 0 and served[b, k] != n:
+                    link_rate[b, n, k] = 0.0
+                total += link_rate[b, n, k]
     for n in range(n_uavs):
         if static.reward_sharing == SHARE_TEAM:
             rew = total
@@ -204,7 +310,67 @@ def step_env(b, actions, state, static, out):
         if out.collide[b, n]:
             rew -= static.collision_penalty
         out.reward[b, n] = rew
+
+
+@njit(cache=True, inline="always", _nrt=False)
+def step_env(b, actions, state, static, out):
+    """Advance environment b of the batch by one time step (rules in the module docstring)."""
+    pos = state.pos
+    n_uavs = pos.shape[1]
+    rem = static.flight_time - state.t[b] - 1
+    for n in range(n_uavs):
+        nx, ny, bumped, safety, held = resolve_move(
+            n, pos[b, n, 0], pos[b, n, 1], actions[b, n], rem, static.free_cell, static.dist_home)
+        pos[b, n, 0] = nx
+        pos[b, n, 1] = ny
+        out.bump[b, n] = bumped
+        out.safety[b, n] = safety
+        out.early_landing[b, n] = held
+        out.collide[b, n] = False
+    if n_uavs > 1:
+        _mark_collisions(b, pos, static.landing_cell, out.collide)
+    _serve(b, state, static, out)
     state.t[b] += 1
+
+
+@njit(cache=True, _nrt=False)
+def score_cells(cells, state, static, out, sum_rate):
+    """sum_rate[i] = the step's sum rate with the UAVs in cells[i] ([S, N, 2]), by the step's own
+    rules (`static` without fading: the expected rate), in environment 0 of state/out (scratch)."""
+    for i in range(cells.shape[0]):
+        for n in range(cells.shape[1]):
+            state.pos[0, n, 0] = cells[i, n, 0]
+            state.pos[0, n, 1] = cells[i, n, 1]
+            out.bump[0, n] = False
+            out.safety[0, n] = False
+            out.collide[0, n] = False
+        _serve(0, state, static, out)
+        total = 0.0
+        for n in range(cells.shape[1]):
+            for k in range(out.link_rate.shape[2]):
+                total += out.link_rate[0, n, k]
+        sum_rate[i] = total
+
+
+@njit(cache=True, _nrt=False)
+def pair_sum_rates(state, static, out, pair):
+    """pair[x0, y0, x1, y1] = the expected sum rate with UAV 0 in (x0, y0) and UAV 1 in (x1, y1): the
+    step's rules for every pair of cells (two UAVs; `static` without fading)."""
+    w, h = static.free_cell.shape
+    for x0 in range(w):
+        for y0 in range(h):
+            for x1 in range(w):
+                for y1 in range(h):
+                    state.pos[0, 0, 0] = x0
+                    state.pos[0, 0, 1] = y0
+                    state.pos[0, 1, 0] = x1
+                    state.pos[0, 1, 1] = y1
+                    _serve(0, state, static, out)
+                    total = 0.0
+                    for n in range(2):
+                        for k in range(out.link_rate.shape[2]):
+                            total += out.link_rate[0, n, k]
+                    pair[x0, y0, x1, y1] = total
 
 
 @njit(cache=True, inline="always", _nrt=False)
@@ -250,10 +416,15 @@ def action_masks(state, static, masks):
 
 def make_static(scenario, association: str = "max_snr", reward_sharing: str = "team") -> Static:
     """The arrays and constants of one scenario in the form the compiled step takes."""
+    from ..scenario import check_links
     from ..validation import check_choice
 
     check_choice("association", association, ASSOCIATIONS)
     check_choice("reward_sharing", reward_sharing, REWARD_SHARING)
+    check_links(scenario, association, "association")
+    shared = scenario.links == "shared"
+    # The tables are needed for expected rates only (fading draws use the gains).
+    table_a, table_m = scenario.interference_tables if shared and not scenario.fading else (_NO_TABLE, _NO_TABLE)
     return Static(
         free_cell=np.ascontiguousarray(scenario.free_mask, dtype=np.bool_),
         dist_home=np.ascontiguousarray(scenario.distance_home, dtype=np.int32),
@@ -268,7 +439,14 @@ def make_static(scenario, association: str = "max_snr", reward_sharing: str = "t
         boundary_penalty=np.float64(scenario.boundary_penalty),
         safety_penalty=np.float64(scenario.safety_penalty),
         collision_penalty=np.float64(scenario.collision_penalty),
+        links=np.int64(LINKS.index(scenario.links)),
+        idle_transmit=np.bool_(scenario.idle_transmit),
+        interference_a=np.ascontiguousarray(table_a, dtype=np.float64),
+        interference_m=np.ascontiguousarray(table_m, dtype=np.float64),
     )
+
+
+_NO_TABLE = np.zeros((0, 0, 0, 0))
 
 
 def landing_mask(scenario) -> np.ndarray:
@@ -301,6 +479,7 @@ def make_out(scenario, n_envs: int) -> Out:
         bump=np.zeros((n_envs, n), dtype=np.bool_),
         collide=np.zeros((n_envs, n), dtype=np.bool_),
         early_landing=np.zeros((n_envs, n), dtype=np.bool_),
+        transmit=np.ones((n_envs, n), dtype=np.bool_),
     )
 
 
