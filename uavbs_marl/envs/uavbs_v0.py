@@ -190,6 +190,11 @@ class raw_env(ParallelEnv):
     expected rate instead of a draw) are fields of the `Scenario`. A move's reward is earned at
     the cell it arrives in.
 
+    With `Scenario.links="shared"` (association max_snr) all UAVs use one band: the user served by
+    UAV s gets log2(1 + S_s / (1 + sum_{j != s, j transmits} S_j)), S_n = P/N d_n^-alpha
+    10^(X_n/10) beta_n, where a UAV transmits when it serves someone (or always, with
+    `Scenario.idle_transmit`); the difference reward then also removes the UAV's interference.
+
     ## Starting State
 
     Every UAV on its landing cell, t = 0. The fading generator is seeded by `reset(seed=...)`
