@@ -115,6 +115,29 @@ write("fleet_n4", fleet.with_n_uavs(4).replace(landing=np.array(FLEET_DEPOT[:4])
       + "\nFour UAVs from the depot's lower row, cells (18, 19) to (21, 19).\n")
 write("fleet_n8", fleet, FLEET_NOTE + "\nEight UAVs from the depot's two rows, cells (18..21, 19) and (18..21, 20).\n")
 
+# Streets: a 30 x 30 city of nine 6 x 6 blocks (cells of 5 m), three cells of street between them;
+# the blocks alternate 40 m towers (the UAVs fly around them) and 15 m houses (they only shadow).
+BLOCKS = [(x0, y0) for y0 in (3, 12, 21) for x0 in (3, 12, 21)]
+street = Scenario(
+    width=30, height=30, flight_time=60, cell_size=5.0, snr_db=30.0,
+    obstacles=np.array([[x0, y0, x0 + 6, y0 + 6, 40.0 if i % 2 == 0 else 15.0] for i, (x0, y0) in enumerate(BLOCKS)]),
+    users=np.array([[10.5, 1.5], [1.5, 19.5], [10.5, 10.5], [28.5, 28.5]]),
+    routes=[[[10.5, 28.5]],                                  # up the street x = 10.5 and back
+            [[28.5, 19.5]],                                  # along the street y = 19.5 and back
+            [[19.5, 10.5], [19.5, 19.5], [10.5, 19.5]],      # around the central block
+            [[19.5, 28.5], [19.5, 19.5], [28.5, 19.5]]],     # around the upper right block
+    user_speed=0.5, route_end="bounce", landing=np.array([[0, 0], [1, 0]]))
+write("street_n2", street, """
+Moving users: a 30 x 30 city of nine blocks (cells of 5 m, P/N 30 dB) with streets three cells wide
+between them; the blocks alternate 40 m towers, which the UAVs fly around, and 15 m houses, which
+only shadow. Four users walk the streets at 0.5 cells (2.5 m) per step, turning back at their
+route's end: one up the street x = 10.5, one along y = 19.5, two around a block. Line of sight is
+tested exactly at every position. Two UAVs from the lower left corner, cells (0, 0) and (1, 0),
+T = 60. The users' positions are functions of t, so (x, y, t) stays the state and the joint optimum
+is exact: 2.00 bit/s/Hz (the best single UAV 1.52; random moves 0.07, measured with
+uavbs_marl.agents.joint.reference, expected rates).
+""")
+
 if CHECK:
     if STALE:
         print("stale (run python configs/generate.py): " + ", ".join(STALE), file=sys.stderr)

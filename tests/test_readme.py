@@ -54,6 +54,7 @@ QUICK = {
     "python -m uavbs_marl.docs --bench benchmarks/results.json": None,
     "python configs/generate.py": "python configs/generate.py --check",
     "python -m benchmarks.interference": "python -m benchmarks.interference --quick",
+    "python -m benchmarks.los": "python -m benchmarks.los",
 }
 
 

@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 
 from .envs.channel import expected_rate, interference_tables, large_scale_gain
-from .envs.shadow import shadow_map
+from .envs.shadow import segments_cross_boxes, shadow_map
 from .validation import (
     ConfigError,
     Rule,
@@ -37,6 +37,15 @@ from .validation import (
 
 UNREACHABLE = 1 << 30
 LINKS = ("orthogonal", "shared")
+ROUTE_ENDS = ("loop", "bounce")
+MAX_WAYPOINTS = 4096
+
+
+def _check_routes(name, value):
+    if not isinstance(value, (list, tuple)):
+        raise ConfigError(name, value, "must be a list with one list of [x, y] waypoints per user (or [])")
+    return [[list(map(float, p)) for p in check_points(f"{name}[{k}]", r, 2, "x, y", MAX_WAYPOINTS)]
+            for k, r in enumerate(value)]
 # Counts of the list fields (the size of the maps they make is checked by `resources.check_scenario`).
 MAX_USERS = 4096
 MAX_OBSTACLES = 4096
@@ -111,6 +120,11 @@ class Scenario:
             UAVs' received powers adding to the noise; `envs.world` states the formula).
         idle_transmit: with shared links, whether a UAV serving no user still transmits (and
             interferes). Default false: a base station with nobody to serve is silent.
+        routes: moving users. Empty (default): every user stands at `users`. Else one list of
+            waypoints per user ([] for a user who stands): user k walks the polyline users[k],
+            routes[k][0], routes[k][1], ... at `user_speed` cells per step, and at its end either
+            goes on around the closed polygon back to users[k] ("loop") or turns back ("bounce").
+            Positions are fixed functions of t, so (x, y, t) stays the state.
     """
 
     width: int = param(15, int_in(2, 4096), "grid cells along x")
@@ -142,6 +156,12 @@ class Scenario:
                        "log2(1 + SINR) with the other transmitting UAVs as interference (association max_snr)")
     idle_transmit: bool = param(False, boolean(), "shared links: a UAV serving no user still transmits "
                                 "(false: it is silent and does not interfere)")
+    routes: list = param([], Rule(_check_routes, f"[] or one list of [x, y] waypoints per user (up to "
+                                                 f"{MAX_WAYPOINTS}), on the map and outside obstacles"),
+                         "moving users: waypoints per user, walked from the user's position ([] : stands)")
+    user_speed: float = param(0.0, float_in(0.0, 1e6), "moving users: cells walked per step along the route")
+    route_end: str = param("loop", one_of(*ROUTE_ENDS),
+                           "moving users at the route's end: loop (back to the start) or bounce (turn back)")
 
     # ------------------------------------------------------------------ construction and checks
     def __post_init__(self):
@@ -156,7 +176,8 @@ class Scenario:
         object.__setattr__(self, "users", np.array(d["users"], dtype=np.float64).reshape(-1, 2))
         object.__setattr__(self, "obstacles", np.array(d["obstacles"], dtype=np.float64).reshape(-1, 5))
         object.__setattr__(self, "landing", np.array(d["landing"], dtype=np.int64).reshape(-1, 2))
-        for name in ("cell_size", "altitude", "snr_db", "pathloss_exponent", "shadow_attenuation",
+        object.__setattr__(self, "routes", [list(map(list, r)) for r in d["routes"]])
+        for name in ("cell_size", "altitude", "snr_db", "user_speed", "pathloss_exponent", "shadow_attenuation",
                      "rayleigh_scale", "boundary_penalty", "safety_penalty", "collision_penalty"):
             object.__setattr__(self, name, float(getattr(self, name)))
         for arr in (self.users, self.obstacles, self.landing):
@@ -352,6 +373,58 @@ class Scenario:
         sigma = self.rayleigh_scale
         return expected_rate(self.gain_map, sigma)
 
+    # ------------------------------------------------------------------ moving users
+    @property
+    def moving(self) -> bool:
+        """Some user walks a route (routes given and user_speed > 0)."""
+        return self.user_speed > 0 and any(len(r) for r in self.routes)
+
+    def user_positions(self) -> np.ndarray:
+        """float [T + 1, K, 2]: every user's position at t = 0..T (static users: `users` throughout)."""
+        return self._positions.copy()
+
+    @cached_property
+    def _positions(self) -> np.ndarray:
+        T = self.flight_time
+        pos = np.repeat(self.users[None], T + 1, axis=0)
+        for k, route in enumerate(self.routes):
+            if len(route) and self.user_speed > 0:
+                pos[:, k] = walk(np.vstack([self.users[k], route]), self.user_speed * np.arange(T + 1), self.route_end)
+        pos.setflags(write=False)
+        return pos
+
+    @cached_property
+    def _step_maps(self) -> tuple[np.ndarray, np.ndarray]:
+        """(gain, expected rate), each [T, K, W, H]: the maps of step t (0-based), the users where they
+        are when the UAVs arrive, at t + 1. Line of sight exactly per position (the segment-box test),
+        once per distinct position of a user."""
+        T, K = self.flight_time, self.n_users
+        gain = np.empty((T, K, self.width, self.height))
+        cache: dict = {}
+        positions = self._positions[1:]
+        for t in range(T):
+            for k in range(K):
+                key = tuple(positions[t, k].tolist())
+                if key not in cache:
+                    cache[key] = self.replace(users=positions[t, k][None], routes=[]).gain_map[0]
+                gain[t, k] = cache[key]
+        rate = expected_rate(gain, self.rayleigh_scale)
+        gain.setflags(write=False)
+        rate.setflags(write=False)
+        return gain, rate
+
+    def step_gain_map(self) -> np.ndarray:
+        """float [T, K, W, H]: the large-scale gains of step t (users at t + 1); static users: gain_map."""
+        if not self.moving:
+            return np.broadcast_to(self.gain_map, (self.flight_time,) + self.gain_map.shape)
+        return self._step_maps[0]
+
+    def step_expected_rate_map(self) -> np.ndarray:
+        """float [T, K, W, H]: the expected rates of step t (users at t + 1); static: expected_rate_map."""
+        if not self.moving:
+            return np.broadcast_to(self._expected_rate, (self.flight_time,) + self._expected_rate.shape)
+        return self._step_maps[1]
+
     @cached_property
     def interference_tables(self) -> tuple[np.ndarray, np.ndarray]:
         """(A, M), each [K, W, H, Q]: the tables of the expected rate under shared links
@@ -374,6 +447,28 @@ class Scenario:
 
 
 # ---------------------------------------------------------------------- helpers
+def walk(polyline: np.ndarray, distance: np.ndarray, end: str) -> np.ndarray:
+    """Points [len(distance), 2] at the given distances along the polyline [P, 2] (P >= 2), which is
+    closed back to its first point ("loop") or walked back and forth ("bounce")."""
+    pts = np.asarray(polyline, dtype=np.float64)
+    if end == "loop":
+        pts = np.vstack([pts, pts[:1]])
+    seg = np.linalg.norm(np.diff(pts, axis=0), axis=1)
+    length = seg.sum()
+    if length == 0:
+        return np.repeat(pts[:1], len(distance), axis=0)
+    s = np.asarray(distance, dtype=np.float64)
+    if end == "loop":
+        s = np.mod(s, length)
+    else:
+        s = np.mod(s, 2 * length)
+        s = np.where(s > length, 2 * length - s, s)
+    cum = np.concatenate([[0.0], np.cumsum(seg)])
+    i = np.clip(np.searchsorted(cum, s, side="right") - 1, 0, len(seg) - 1)
+    frac = np.where(seg[i] > 0, (s - cum[i]) / np.where(seg[i] > 0, seg[i], 1.0), 0.0)
+    return pts[i] + frac[:, None] * (pts[i + 1] - pts[i])
+
+
 def _free_mask(width, height, obstacles, altitude) -> np.ndarray:
     cx = (np.arange(width) + 0.5)[:, None]
     cy = (np.arange(height) + 0.5)[None, :]
@@ -435,6 +530,29 @@ def _validate_geometry(sc: Scenario) -> None:
                               f"0 <= x0 < x1 <= {sc.width}, 0 <= y0 < y1 <= {sc.height}")
         if not h > 0:
             raise ConfigError(f"{s}obstacles[{i}]", row, "height must be > 0 metres")
+    if sc.routes and len(sc.routes) != sc.n_users:
+        raise ConfigError(f"{s}routes", sc.routes, f"must hold one list of waypoints per user ({sc.n_users}), or be []")
+    boxes = np.zeros((len(sc.obstacles), 6))
+    boxes[:, [0, 1, 3, 4]] = sc.obstacles[:, :4]
+    boxes[:, 2], boxes[:, 5] = -1.0, 1.0  # the footprints, as boxes around the ground plane z = 0
+    for k, route in enumerate(sc.routes):
+        for i, (x, y) in enumerate(route):
+            if not (0 <= x <= sc.width and 0 <= y <= sc.height):
+                raise ConfigError(f"{s}routes[{k}][{i}]", [x, y],
+                                  f"must lie on the map: 0 <= x <= {sc.width}, 0 <= y <= {sc.height}")
+            if any(x0 < x < x1 and y0 < y < y1 for x0, y0, x1, y1, _ in sc.obstacles.tolist()):
+                raise ConfigError(f"{s}routes[{k}][{i}]", [x, y], "must not lie inside an obstacle")
+        if not route:
+            continue
+        path = np.vstack([sc.users[k], route] + ([sc.users[k][None]] if sc.route_end == "loop" else []))
+        for i in range(len(path) - 1):
+            a, b = np.append(path[i], 0.0), np.append(path[i + 1], 0.0)
+            if segments_cross_boxes(a, b, boxes):
+                raise ConfigError(f"{s}routes[{k}]", route,
+                                  f"the walk from {path[i].tolist()} to {path[i + 1].tolist()} crosses an obstacle")
+    if sc.moving and sc.links == "shared":
+        raise ConfigError(f"{s}links", sc.links, "must be \"orthogonal\" with moving users (shared links with "
+                          "routes are not supported yet)")
     seen = set()
     for i, (x, y) in enumerate(sc.landing.tolist()):
         if not (0 <= x < sc.width and 0 <= y < sc.height):

@@ -64,15 +64,15 @@ def _scored(scenario, cells: np.ndarray, association: str) -> np.ndarray:
     return sum_rate
 
 
-def pair_rate_map(scenario, association: str = "max_snr") -> np.ndarray:
-    """[W, H, W, H]: the team's expected sum rate with UAV 0 in (x0, y0) and UAV 1 in (x1, y1)."""
+def pair_rate_map(scenario, association: str = "max_snr", step: int | None = None) -> np.ndarray:
+    """[W, H, W, H]: the team's expected sum rate with UAV 0 in (x0, y0) and UAV 1 in (x1, y1) (at
+    step `step`, 0-based, when users move)."""
     if scenario.links == "shared":
         static, state, out = _expected_world(scenario, association, 2)
         pair = np.empty((scenario.width, scenario.height) * 2)
         pair_sum_rates(state, static, out, pair)
         return pair
-    erate = scenario.expected_rate_map()
-    gain = scenario.gain_map
+    erate, gain = _maps(scenario, step)
     r0 = erate[:, :, :, None, None]
     r1 = erate[:, None, None, :, :]
     if association == "all":
@@ -81,12 +81,26 @@ def pair_rate_map(scenario, association: str = "max_snr") -> np.ndarray:
     return np.where(first, r0, r1).sum(axis=0)
 
 
+def _maps(scenario, step: int | None):
+    """(expected rate, gain), each [K, W, H]: of step `step` with moving users, else the static maps."""
+    if scenario.moving:
+        if step is None:
+            raise ValueError("with moving users the rates depend on the step: give it")
+        return scenario.step_expected_rate_map()[step], scenario.step_gain_map()[step]
+    return scenario.expected_rate_map(), scenario.gain_map
+
+
 def team_rate(scenario, cells: np.ndarray, association: str = "max_snr") -> np.ndarray:
-    """Expected sum rate at each step for UAV cells [S, N, 2] (S steps): float [S]."""
+    """Expected sum rate at each step for UAV cells [S, N, 2] (S steps; with moving users row s is
+    step s, so S = T for a flight's cells[1:]): float [S]."""
     if scenario.links == "shared":
         return _scored(scenario, cells, association)
-    erate = scenario.expected_rate_map()  # [K, W, H]
-    gain = scenario.gain_map
+    if scenario.moving:
+        return np.concatenate([_team_rate(*_maps(scenario, s), cells[s:s + 1], association) for s in range(len(cells))])
+    return _team_rate(scenario.expected_rate_map(), scenario.gain_map, cells, association)
+
+
+def _team_rate(erate, gain, cells, association):
     xs, ys = cells[..., 0], cells[..., 1]  # [S, N]
     r = erate[:, xs, ys]  # [K, S, N]
     if association == "all":
@@ -108,7 +122,8 @@ def joint_optimum_2(scenario, association: str = "max_snr") -> JointPlan:
     free = scenario.free_mask
     dist = scenario.distance_home
     check_links(scenario, association)
-    pair = pair_rate_map(scenario, association)  # team reward of the cell pair (c0, c1): [W, H, W, H]
+    # team reward of the cell pair (c0, c1): [W, H, W, H] (per step, below, when users move)
+    pair = None if scenario.moving else pair_rate_map(scenario, association)
     home = landing_mask(scenario)
     same = np.zeros((W, H, W, H), dtype=bool)
     idx = np.arange(W)[:, None], np.arange(H)[None, :]
@@ -118,6 +133,8 @@ def joint_optimum_2(scenario, association: str = "max_snr") -> JointPlan:
     choices = np.zeros((T, W, H, W, H), dtype=np.int8)
     for t in range(T - 1, -1, -1):
         rem = T - t - 1
+        if scenario.moving:  # the users where they are at the end of step t
+            pair = pair_rate_map(scenario, association, t)
         ok = allowed_cell & (dist[0][:, :, None, None] <= rem) & (dist[1][None, None, :, :] <= rem)
         nxt = np.where(ok, pair + V, NEG)  # value of arriving in (c0, c1) at t + 1
         best = np.full((W, H, W, H), NEG)
@@ -195,8 +212,6 @@ def _cell_reward_given_others(scenario, cells, n, association, others=None) -> n
     N, T = scenario.n_uavs, scenario.flight_time
     W, H = scenario.width, scenario.height
     others = [m for m in (range(N) if others is None else others) if m != n]
-    erate = scenario.expected_rate_map()
-    gain = scenario.gain_map
     home = landing_mask(scenario)
     reward = np.empty((T, W, H))
     if scenario.links == "shared":
@@ -205,6 +220,7 @@ def _cell_reward_given_others(scenario, cells, n, association, others=None) -> n
         flying = sorted(others + [n])
     for t in range(T):
         oc = cells[t + 1, others]  # [N-1, 2]
+        erate, gain = _maps(scenario, t) if scenario.links != "shared" else (None, None)
         if scenario.links == "shared":
             rows = np.empty((W * H, len(flying), 2), dtype=np.int64)
             for i, m in enumerate(flying):

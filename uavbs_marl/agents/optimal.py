@@ -6,6 +6,8 @@ hovering, as in the paper: a boundary hit only costs and is never optimal) and e
 cell at t = T. Among the flights with the best value, ties go to the first action in the order
 up, right, down, left, so the trajectory is reproducible.
 
+With moving users (deterministic routes) the rates depend on t and the same recursion is exact.
+
 `best_response` is the same recursion with a per-cell, per-step reward that may depend on time
 (used for the multi-UAV reference, where the other UAVs' fixed trajectories change what a cell is
 worth at each step).
@@ -91,6 +93,9 @@ def _shifted(arr: np.ndarray, dx: int, dy: int) -> np.ndarray:
 
 def optimal_single(scenario, uav: int = 0) -> Plan:
     """The exact optimum of UAV `uav` flying alone: the best expected mean sum rate and its flight."""
-    rates = scenario.expected_rate_map().sum(axis=0)  # [W, H], all users served by the one UAV
-    reward = np.broadcast_to(rates, (scenario.flight_time,) + rates.shape)
+    if scenario.moving:  # the rates of each step, the users where they are (Scenario.step_expected_rate_map)
+        reward = scenario.step_expected_rate_map().sum(axis=1)  # [T, W, H]
+    else:
+        rates = scenario.expected_rate_map().sum(axis=0)  # [W, H], all users served by the one UAV
+        reward = np.broadcast_to(rates, (scenario.flight_time,) + rates.shape)
     return plan_flight(scenario.free_mask, scenario.distance_home[uav], scenario.landing[uav], reward)

@@ -143,7 +143,8 @@ def _train(q, table_of, landing, e0, n_episodes, episodes, alpha, gamma, decay,
 
 def default_q_init(scenario, gamma: float, association: str = "max_snr", reward_sharing: str = "team") -> float:
     """The optimistic initial value: r_max (1 - gamma^T) / (1 - gamma) (module docstring)."""
-    r_max = float(scenario.expected_rate_map().max(axis=(1, 2)).sum())
+    rates = scenario.step_expected_rate_map() if scenario.moving else scenario.expected_rate_map()[None]
+    r_max = float(rates.max(axis=(0, 2, 3)).sum())  # moving users: each user's best rate at any step
     if association == "all" and reward_sharing == "team":
         r_max *= scenario.n_uavs
     T = scenario.flight_time
@@ -155,7 +156,8 @@ def scenario_digest(scenario, association: str, reward_sharing: str) -> int:
     """A 63-bit fingerprint of the world a table was learned in (the scenario's physics, not its name)."""
     d = scenario.to_dict()
     d.pop("name")
-    for key, default in (("links", "orthogonal"), ("idle_transmit", False)):  # added later: tables learned
+    for key, default in (("links", "orthogonal"), ("idle_transmit", False), ("routes", []), ("user_speed", 0.0),
+                         ("route_end", "loop")):  # added later: tables learned
         if d[key] == default:                                                # before them keep their digest
             d.pop(key)
     d["association"] = association

@@ -38,6 +38,11 @@ where UAV j transmits when it serves some user (or always, with scenario.idle_tr
 that is eq. (3) exactly. Without fading the link's rate is its expectation over every link's fading
 (`envs.channel.interference_tables`). The difference reward removes UAV n altogether: its users go to
 the best of the others, and its interference goes too (and a UAV that served nobody may now transmit).
+
+Moving users (scenario.routes, user_speed, route_end): user k's position p_k(t) is a fixed function of
+t (the walk along its route), and step t's rates use p_k(t + 1), where the users are when the UAVs
+arrive: the gain of step t is P/N d(c, p_k(t + 1))^-alpha beta(c, p_k(t + 1)), line of sight tested
+exactly for each position.
 """
 
 from __future__ import annotations
@@ -68,7 +73,7 @@ Static = namedtuple(
     "Static",
     "free_cell dist_home gain expected_rate landing_cell flight_time association reward_sharing fading "
     "rayleigh_scale boundary_penalty safety_penalty collision_penalty links idle_transmit interference_a "
-    "interference_m",
+    "interference_m moving step_gain step_expected_rate",
 )
 Static.__doc__ = """The scenario's arrays and constants, shared by the B environments of a World.
 
@@ -79,7 +84,9 @@ cell (collisions do not count there); flight_time T; association ASSOC_*; reward
 fading: draw Rayleigh fading (else expected rates); rayleigh_scale sigma; the three penalties; links
 LINKS_*; idle_transmit (shared links: a UAV serving nobody still transmits); interference_a,
 interference_m [K, W, H, Q]: the tables of the expected rate under shared links (empty with
-orthogonal links)."""
+orthogonal links); moving: users walk routes, and step_gain, step_expected_rate [T, K, W, H] are the maps
+of each step t (users where they are at t + 1; empty for standing users, who use gain and
+expected_rate)."""
 State = namedtuple("State", "pos t rng")
 # early_landing: the UAV was held on its landing cell because no excursion fits in the time left
 # (rule 2). "landed" alone always means: on its landing cell with no flight left.
@@ -256,7 +263,12 @@ def _serve_shared(b, state, static, out):
 def _serve(b, state, static, out):
     """Rules 4 and 5 (module docstring) for the UAVs where they are: association, rates, rewards."""
     pos = state.pos
-    gain = static.gain
+    if static.moving:  # the users where they are at the end of step t
+        gain = static.step_gain[state.t[b]]
+        expected = static.step_expected_rate[state.t[b]]
+    else:
+        gain = static.gain
+        expected = static.expected_rate
     link_rate = out.link_rate
     served = out.served
     n_uavs = pos.shape[1]
@@ -285,7 +297,7 @@ def _serve(b, state, static, out):
                 if static.fading:
                     link_rate[b, n, k] = rate(gain[k, x, y], rayleigh(uniform(state.rng, b), static.rayleigh_scale))
                 else:
-                    link_rate[b, n, k] = static.expected_rate[k, x, y]
+                    link_rate[b, n, k] = expected[k, x, y]
         if static.reward_sharing == SHARE_DIFFERENCE:
             _difference_rewards(b, pos, gain, served, link_rate, out.reward)
         total = 0.0
@@ -425,6 +437,7 @@ def make_static(scenario, association: str = "max_snr", reward_sharing: str = "t
     shared = scenario.links == "shared"
     # The tables are needed for expected rates only (fading draws use the gains).
     table_a, table_m = scenario.interference_tables if shared and not scenario.fading else (_NO_TABLE, _NO_TABLE)
+    moving = scenario.moving
     return Static(
         free_cell=np.ascontiguousarray(scenario.free_mask, dtype=np.bool_),
         dist_home=np.ascontiguousarray(scenario.distance_home, dtype=np.int32),
@@ -443,6 +456,10 @@ def make_static(scenario, association: str = "max_snr", reward_sharing: str = "t
         idle_transmit=np.bool_(scenario.idle_transmit),
         interference_a=np.ascontiguousarray(table_a, dtype=np.float64),
         interference_m=np.ascontiguousarray(table_m, dtype=np.float64),
+        moving=np.bool_(moving),
+        step_gain=np.ascontiguousarray(scenario.step_gain_map() if moving else _NO_TABLE, dtype=np.float64),
+        step_expected_rate=np.ascontiguousarray(scenario.step_expected_rate_map() if moving else _NO_TABLE,
+                                                dtype=np.float64),
     )
 
 
