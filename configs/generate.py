@@ -12,8 +12,9 @@ from pathlib import Path
 
 import numpy as np
 
-from uavbs_marl import Scenario
-from uavbs_marl.config import config_from_dict
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))  # this checkout's code, not another install
+from uavbs_marl import Scenario  # noqa: E402
+from uavbs_marl.config import config_from_dict  # noqa: E402
 
 HERE = Path(__file__).parent
 CHECK = "--check" in sys.argv[1:]
