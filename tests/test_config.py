@@ -140,7 +140,7 @@ INVALID = [
      "one of 'max_snr', 'all'"),
     ("reward_sharing mine", '[env]\nreward_sharing = "mine"', "env.reward_sharing", "'mine'",
      "one of 'team', 'own'"),
-    ("agent ppo", '[train]\nagent = "ppo"', "train.agent", "'ppo'", "one of 'tabular', 'dqn', 'both'"),
+    ("agent ppo", '[train]\nagent = "ppo"', "train.agent", "'ppo'", "one of 'tabular', 'dqn', 'vdn', 'qmix', 'both'"),
     ("device tpu", '[train]\ndevice = "tpu"', "train.device", "'tpu'", "one of 'cpu', 'cuda', 'auto'"),
     ("observe_others string", '[env]\nobserve_others = "no"', "env.observe_others", "'no'", "true or false"),
     # learner hyperparameters
@@ -343,7 +343,7 @@ def test_resolved_config_written_and_read_back(tmp_path):
     resolved = cfg.resolved_scenario()
     assert resolved.landing.tolist() == [[0, 0], [0, 1], [1, 0]]
     # what a run directory holds: the config with the resolved scenario written out in full
-    written = ExperimentConfig(resolved, cfg.env, cfg.train, cfg.tabular, cfg.dqn)
+    written = ExperimentConfig(resolved, cfg.env, cfg.train, cfg.learners)
     path = tmp_path / "resolved.toml"
     written.save(path)
     back = load_config(path)

@@ -2,6 +2,7 @@
 writers. Every case ends in a clear message (exit code != 0, no traceback) or in a run that is, after
 --resume, identical to one that was never interrupted."""
 
+import dataclasses
 import errno
 import json
 import os
@@ -16,6 +17,7 @@ import numpy as np
 import pytest
 
 from uavbs_marl import checkpoint, rundir, train
+from uavbs_marl.agents import registry
 from uavbs_marl.evaluate import main as evaluate_main
 
 from test_train_cli import small_config
@@ -67,7 +69,7 @@ def assert_same_run(a: Path, b: Path) -> None:
     sa, sb = (no_wall(json.loads((d / "summary.json").read_text())) for d in (a, b))
     assert sa == sb
     cfg = train.load_config(a / "config.toml").to_dict()
-    for kind in train.LEARNERS:
+    for kind in ("tabular", "dqn"):
         (state_a, head_a), (state_b, head_b) = (checkpoint.load(d, kind, cfg) for d in (a, b))
         head_a.pop("wall_time_s"), head_b.pop("wall_time_s")
         assert head_a == head_b and deep_equal(state_a, state_b), kind
@@ -81,7 +83,9 @@ import os, signal, sys
 import uavbs_marl.rundir as R
 import uavbs_marl.train as T
 
-T.CHUNK = {'tabular': 32, 'dqn': 32}  # many appends and checkpoints: many moments to be cut in
+import dataclasses, uavbs_marl.agents.registry as REG
+for k in ('tabular', 'dqn'):  # many appends and checkpoints: many moments to be cut in
+    REG.LEARNERS[k] = dataclasses.replace(REG.LEARNERS[k], chunk=32)
 left = [int(os.environ.get('KILL_AT', '0'))]
 
 def tick():  # SIGKILL at the KILL_AT-th moment
@@ -155,9 +159,14 @@ def test_two_writers_are_refused_and_a_killed_holder_does_not_block(tmp_path, ca
 # ---------------------------------------------------------------------------------------- full disk
 
 
+def small_chunks(monkeypatch, n: int):
+    for kind in ("tabular", "dqn"):
+        monkeypatch.setitem(registry.LEARNERS, kind, dataclasses.replace(registry.LEARNERS[kind], chunk=n))
+
+
 def interrupt_at(monkeypatch, kind: str, first: int):
     """SIGINT to this process after metrics of `kind` from episode `first` are appended (chunks of 64)."""
-    monkeypatch.setattr(train, "CHUNK", {"tabular": 64, "dqn": 64})
+    small_chunks(monkeypatch, 64)
     orig = train.MetricsFile.append
 
     def append(self, k, f, m):
@@ -183,7 +192,7 @@ def test_full_disk_while_appending_metrics(tmp_path, monkeypatch, capsys, refere
         orig(self, kind, first, m)
 
     monkeypatch.setattr(train.MetricsFile, "append", append)
-    monkeypatch.setattr(train, "CHUNK", {"tabular": 64, "dqn": 64})
+    small_chunks(monkeypatch, 64)
     assert run_train("--config", config(tmp_path), "--episodes", EPISODES, "--out", run) == 1
     err = capsys.readouterr().err
     assert "disk is full" in err and "--resume" in err and "Traceback" not in err
@@ -207,7 +216,7 @@ def test_full_disk_while_writing_a_checkpoint(tmp_path, monkeypatch, capsys, ref
         real_replace(src, dst)
 
     monkeypatch.setattr(rundir.os, "replace", replace)
-    monkeypatch.setattr(train, "CHUNK", {"tabular": 64, "dqn": 64})  # a checkpoint every 64 episodes
+    small_chunks(monkeypatch, 64)  # a checkpoint every 64 episodes
     assert run_train("--config", config(tmp_path), "--episodes", EPISODES, "--out", run) == 1
     err = capsys.readouterr().err
     assert "disk is full" in err and "Traceback" not in err
@@ -292,7 +301,7 @@ def flip_positions(data: bytes) -> list[int]:
                   | set(spread))
 
 
-@pytest.mark.parametrize("kind", sorted(checkpoint.FORMATS))
+@pytest.mark.parametrize("kind", ["tabular", "dqn"])  # the reference run's learners: one format each
 def test_a_flipped_bit_anywhere_in_a_checkpoint_is_refused(reference_run, kind):
     path = checkpoint.checkpoint_path(reference_run, kind)
     data = path.read_bytes()
@@ -359,7 +368,9 @@ STOP_INSIDE = (
     "import os, signal, sys\n"
     "import uavbs_marl.train as T\n"
     "from uavbs_marl.agents import dqn\n"
-    "T.CHUNK = {'tabular': 10**9, 'dqn': 10**9}\n"  # one chunk for the whole run: only a check inside can stop it
+    "import dataclasses, uavbs_marl.agents.registry as R\n"
+    "for k in ('tabular', 'dqn'): R.LEARNERS[k] = dataclasses.replace(R.LEARNERS[k], chunk=10**9)\n"  # one chunk
+    # for the whole run: only a check inside can stop it
     "orig = dqn.DQNLearner.gradient_step\n"
     "def step(self, *a):\n"
     "    if self.grad_steps == 300: os.kill(os.getpid(), signal.SIGTERM)\n"

@@ -13,7 +13,7 @@ from hypothesis import strategies as st
 from uavbs_marl import ConfigError, Scenario
 from uavbs_marl.agents.dqn import DQNConfig
 from uavbs_marl.agents.tabular import TabularConfig
-from uavbs_marl.config import SECTIONS, EnvConfig, TrainConfig, config_from_dict, load_config
+from uavbs_marl.config import EnvConfig, TrainConfig, config_from_dict, load_config, sections
 
 KEYS = {
     "scenario": [f.name for f in dataclasses.fields(Scenario)],
@@ -39,7 +39,7 @@ values = st.one_of(scalars, rows, st.lists(scalars, max_size=4),
                    st.dictionaries(st.text(max_size=4), scalars, max_size=3))
 keys = st.one_of(st.sampled_from(ALL_KEYS), st.text(string.ascii_lowercase + "_", min_size=1, max_size=10))
 tables = st.dictionaries(keys, values, max_size=6)
-documents = st.dictionaries(st.one_of(st.sampled_from(SECTIONS), st.text(min_size=1, max_size=6)),
+documents = st.dictionaries(st.one_of(st.sampled_from(sections()), st.text(min_size=1, max_size=6)),
                             st.one_of(tables, scalars, st.lists(scalars, max_size=3)), max_size=5)
 
 

@@ -135,7 +135,7 @@ def test_paper_configs_are_small():
 
     from uavbs_marl.config import load_config
 
-    for path in sorted((Path(__file__).parents[1] / "configs").glob("*.toml")):
+    for path in sorted((Path(__file__).parents[1] / "configs").glob("*_n*.toml")):  # sweep.toml: the sweep's plan
         est = resources.check_experiment(load_config(path))
         assert est.peak < 200 * 2**20, path
 

@@ -7,12 +7,16 @@ import pytest
 
 from uavbs_marl import sweep
 from uavbs_marl.config import load_config
+from uavbs_marl.validation import ConfigError
 
 CONFIGS = Path(__file__).parent.parent / "configs"
 
 
+PLAN = sweep.load_plan()
+
+
 def test_plan_covers_every_variant_once():
-    runs = sweep.plan(["paper_n2", "clusters_n2"], seeds=3, mode="default")
+    runs = sweep.plan(["paper_n2", "clusters_n2"], seeds=3, mode="default", learners=("tabular", "dqn"))
     names = [r.name for r in runs]
     assert len(names) == len(set(names))
     # 5 variants for the DQN, 4 for the table (a table over joint positions is out of reach)
@@ -20,7 +24,7 @@ def test_plan_covers_every_variant_once():
     assert not any(r.learner == "tabular" and r.variant == "observe_others" for r in runs)
 
 
-@pytest.mark.parametrize("variant", list(sweep.VARIANTS) + list(sweep.GAP_VARIANTS) + ["same_episodes", "same_wall_time"])
+@pytest.mark.parametrize("variant", list(PLAN.variants) + list(PLAN.gap_variants) + ["same_episodes", "same_wall_time"])
 def test_written_config_applies_the_variant(tmp_path, variant):
     learner = "tabular" if variant.startswith("same") else "dqn"
     run = sweep.Run("paper_n2", learner, variant, seed=2, episodes=123)
@@ -60,6 +64,94 @@ def test_status_of_run_directories(tmp_path):
     assert sweep.status(d) == "done"
 
 
+# The plan as sweep.py's constants held it before it became configs/sweep.toml (values copied, not imported).
+OLD_CONFIGS = ("paper_n2", "paper_n3", "city30_n3", "clusters_n2")
+OLD_VARIANTS = {"base": {}, "assoc_all": {"env": {"association": "all"}}, "reward_own": {"env": {"reward_sharing": "own"}},
+                "observe_others": {"env": {"observe_others": True}},
+                "shared": {"tabular": {"share_parameters": True}, "dqn": {"share_parameters": True}}}
+OLD_GAP_VARIANTS = {"own_paper_budget": {"env": {"reward_sharing": "own"}},
+                    "difference_paper_budget": {"env": {"reward_sharing": "difference"}},
+                    "difference_explore": {"env": {"reward_sharing": "difference"}, "dqn": {"epsilon_decay": 7.0}}}
+OLD_GAP_LEARNERS = {"difference_explore": ("dqn",)}
+OLD_ABLATIONS = {"default_memory": {"dqn": {"replay_size": 50_000, "target_every": 500}}}
+OLD_GAP_EPISODES = {"default": {"tabular": 3_200_000, "dqn": 27_000}, "quick": {"tabular": 20_000, "dqn": 512}}
+OLD_EPISODES = {"default": {"tabular": 800_000, "dqn": 6_000}, "quick": {"tabular": 20_000, "dqn": 512}}
+
+
+def _old_plan(mode, seeds=3, learners=("tabular", "dqn")):
+    """(name, config, learner, variant, seed, episodes, changes) of the old default, gap and paper30 plans."""
+    runs = []
+    for c in OLD_CONFIGS:
+        for learner in learners:
+            for v in OLD_VARIANTS:
+                if not (v == "observe_others" and learner == "tabular"):
+                    runs += [(c, learner, v, s, OLD_EPISODES[mode][learner], OLD_VARIANTS[v]) for s in range(seeds)]
+    gap = [(c, learner, v, s, OLD_GAP_EPISODES[mode][learner], OLD_GAP_VARIANTS[v])
+           for c in OLD_CONFIGS for learner in learners for v in OLD_GAP_VARIANTS for s in range(seeds)
+           if learner in OLD_GAP_LEARNERS.get(v, learners)]
+    gap += [("city30_n1", "dqn", v, s, OLD_GAP_EPISODES[mode]["dqn"], OLD_ABLATIONS[v]) for v in OLD_ABLATIONS
+            for s in range(seeds)]
+    n = 27_000 if mode == "default" else 512
+    paper30 = [[("city30_n1", "dqn", "base", s, n, {}), ("city30_n1", "tabular", "same_episodes", s, n, {}),
+                ("city30_n1", "tabular", "same_wall_time", s, 0, {})] for s in range(seeds)]
+    return runs, gap, paper30
+
+
+@pytest.mark.parametrize("mode", ["default", "quick"])
+def test_the_plan_from_sweep_toml_is_the_old_plan_for_tabular_and_dqn(tmp_path, mode):
+    old, old_gap, old_paper30 = _old_plan(mode)
+    new = sweep.plan(OLD_CONFIGS, 3, mode, ("tabular", "dqn"))
+    new_gap = sweep.plan_gap(OLD_CONFIGS, 3, mode, ("tabular", "dqn"))
+    new_paper30 = sweep.plan_paper30(3, mode)
+    as_tuples = lambda runs: [(r.config, r.learner, r.variant, r.seed, r.episodes) for r in runs]  # noqa: E731
+    assert as_tuples(new) == [o[:5] for o in old]
+    assert as_tuples(new_gap) == [o[:5] for o in old_gap]
+    assert [as_tuples(c) for c in new_paper30] == [[o[:5] for o in c] for c in old_paper30]
+    # and each run's resolved config: the old constants applied to the config file, against write_config's
+    # (the sections that make a run: its world, modes, training and its learner's table)
+    picked = old[::7] + old_gap[::5] + [c[0] for c in old_paper30]
+    for config, learner, variant, seed, episodes, changes in picked:
+        data = load_config(CONFIGS / f"{config}.toml").to_dict()
+        for section, values in changes.items():
+            data[section].update(values)
+        data["train"].update({"agent": learner, "seed": seed})
+        data[learner]["episodes"] = episodes
+        run = sweep.Run(config, learner, variant, seed, episodes)
+        written = load_config(sweep.write_config(run, CONFIGS, tmp_path / run.name)).to_dict()
+        for section in ("scenario", "env", "train", learner):
+            assert written[section] == data[section], (run.name, section)
+
+
+def test_vdn_and_qmix_run_on_multi_uav_configs_with_the_team_reward_only():
+    n_uavs = {"paper_n2": 2, "city30_n1": 1}
+    runs = sweep.plan(["paper_n2", "city30_n1"], 1, "default", ("vdn", "qmix"), n_uavs=n_uavs)
+    assert {r.config for r in runs} == {"paper_n2"}  # one UAV: the mix is the DQN
+    assert sorted({r.variant for r in runs}) == ["assoc_all", "base", "observe_others", "shared"]  # no own reward
+    assert all(r.episodes == 6_000 for r in runs)
+    assert not sweep.plan_gap(["paper_n2"], 1, "default", ("vdn", "qmix"))  # own / difference rewards only
+
+
+@pytest.mark.parametrize("text, field", [
+    ('[sweep]\nconfigs = ["a"]\nquick_configs = ["a"]\nlearners = ["tabular", "nope"]', "sweep.learners[1]"),
+    ('[sweep]\nconfigs = ["a"]\nquick_configs = ["a"]\nlearners = ["tabular"]\n[episodes.default]\ntabular = 0',
+     "episodes.default.tabular"),
+    ('[sweep]\nconfigs = ["a"]\nquick_configs = ["a"]\nlearners = ["dqn"]\n[episodes.default]\ntabular = 5',
+     "episodes.default"),
+    ('[sweep]\nconfigs = ["a"]\nquick_configs = ["a"]\nlearners = ["tabular"]\ncolour = 1', "sweep.colour"),
+    ('[sweep]\nconfigs = ["a"]\nquick_configs = ["a"]\nlearners = ["tabular"]\n'
+     '[episodes]\ndefault = {tabular = 1}\nquick = {tabular = 1}\n[variants]\nx = {envv = {a = 1}}', "variants.x.envv"),
+])
+def test_a_bad_sweep_plan_is_refused_naming_the_key(tmp_path, capsys, text, field):
+    path = tmp_path / "sweep.toml"
+    path.write_text(text)
+    with pytest.raises(ConfigError) as info:
+        sweep.load_plan(path)
+    assert info.value.field == field
+    assert sweep.main(["--plan", str(path)]) == 2
+    err = capsys.readouterr().err
+    assert field in err and "Traceback" not in err
+
+
 def test_bad_arguments_are_refused(capsys):
     assert sweep.main(["--workers", "0"]) == 2
     assert sweep.main(["--configs", "no_such_config"]) == 2
@@ -67,7 +159,7 @@ def test_bad_arguments_are_refused(capsys):
 
 
 def test_gap_plan():
-    runs = sweep.plan_gap(["clusters_n2"], seeds=2, mode="default")
+    runs = sweep.plan_gap(["clusters_n2"], seeds=2, mode="default", learners=("tabular", "dqn"))
     assert {(r.learner, r.episodes) for r in runs} == {("tabular", 3_200_000), ("dqn", 27_000)}
     gap = [r for r in runs if r.config == "clusters_n2"]
     assert sorted((r.learner, r.variant, r.seed) for r in gap) == sorted(

@@ -97,7 +97,8 @@ def test_resume_ends_where_an_uninterrupted_run_ends(tmp_path):
     code = (
         "import os, signal, sys\n"
         "import uavbs_marl.train as T\n"
-        "T.CHUNK = {'tabular': 64, 'dqn': 64}\n"
+        "import dataclasses, uavbs_marl.agents.registry as R\n"
+        "for k in ('tabular', 'dqn'): R.LEARNERS[k] = dataclasses.replace(R.LEARNERS[k], chunk=64)\n"
         "orig = T.MetricsFile.append\n"
         "def append(self, kind, first, m):\n"
         "    orig(self, kind, first, m)\n"

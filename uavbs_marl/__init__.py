@@ -1,6 +1,8 @@
 """uavbs-marl: trajectory learning for flying base stations (Bayerlein et al., SPAWC 2018), N UAVs."""
 
-from ._numba_cache import configure as _configure_numba_cache
+__version__ = "0.1.0"  # first: modules that the imports below load read it (rundir's marker)
+
+from ._numba_cache import configure as _configure_numba_cache  # noqa: E402
 
 _configure_numba_cache()  # before any compiled function is defined: see _numba_cache
 
@@ -8,7 +10,6 @@ from .envs import register_gymnasium as _register_gymnasium  # noqa: E402
 from .scenario import Scenario  # noqa: E402
 from .validation import ConfigError  # noqa: E402
 
-__version__ = "0.1.0"
 __all__ = ["Scenario", "ConfigError", "__version__"]
 
 _register_gymnasium()  # gymnasium.make("uavbs_marl/UAVBS-v0") works after `import uavbs_marl`

@@ -94,37 +94,36 @@ def unframe(data: bytes, path: Path, fmt: str) -> bytes:
 # payload formats
 
 
-def _npz_encode(header: dict, state: dict) -> bytes:
+def npz_encode(header: dict, state: dict) -> bytes:
     buf = io.BytesIO()
     np.savez(buf, header=np.array(json.dumps(header)), **{f"state/{k}": np.asarray(v) for k, v in state.items()})
     return buf.getvalue()
 
 
-def _npz_decode(payload: bytes) -> tuple[dict, dict]:
+def npz_decode(payload: bytes) -> tuple[dict, dict]:
     with np.load(io.BytesIO(payload), allow_pickle=False) as data:
         header = json.loads(str(data["header"]))
         state = {k[len("state/"):]: _scalar(data[k]) for k in data.files if k.startswith("state/")}
     return header, state
 
 
-def _torch_encode(header: dict, state: dict) -> bytes:
-    import torch
+def torch_encode(header: dict, state: dict) -> bytes:
+    import torch  # only a torch learner's checkpoint needs torch: reading a table's stays free of it
 
     buf = io.BytesIO()
     torch.save({"header": header, "state": state}, buf)
     return buf.getvalue()
 
 
-def _torch_decode(payload: bytes) -> tuple[dict, dict]:
-    import torch
+def torch_decode(payload: bytes) -> tuple[dict, dict]:
+    import torch  # as in torch_encode
 
     # Our own, checksum-verified files, holding numpy arrays and RNG states besides tensors: not weights-only.
     blob = torch.load(io.BytesIO(payload), map_location="cpu", weights_only=False)
     return blob["header"], blob["state"]
 
 
-register("tabular", "tabular.npz", _npz_encode, _npz_decode)
-register("dqn", "dqn.pt", _torch_encode, _torch_decode)
+# The learners' formats are registered by `agents.registry` (each learner's file is named after it).
 
 
 # --------------------------------------------------------------------------------------------------

@@ -1,12 +1,12 @@
 """Experiment configuration: one TOML file, validated on load, written back into every run directory.
 
-An experiment file has up to five tables; every key is optional and defaults to the paper's setup:
+An experiment file has these tables; every key is optional and defaults to the paper's setup:
 
     [scenario]  the world (`uavbs_marl.Scenario` fields)
     [env]       n_uavs, association, reward_sharing, observe_others
     [train]     agent, episodes, seed, device, checkpoint_every
-    [tabular]   the Q-table learner's hyperparameters (`agents.tabular.TabularConfig`)
-    [dqn]       the Q-net learner's hyperparameters (`agents.dqn.DQNConfig`)
+    [<learner>] one per registered learner (`agents.registry`): its hyperparameters, e.g. [tabular]
+                (`agents.tabular.TabularConfig`), [dqn] (`agents.dqn.DQNConfig`), [vdn], [qmix]
 
 Hyperparameter dataclasses declare their own checks in field metadata (``check=``), so the rule
 for a value lives next to the value; `from_table` applies them and refuses unknown keys.
@@ -14,47 +14,25 @@ for a value lives next to the value; `from_table` applies them and refuses unkno
 
 from __future__ import annotations
 
-import dataclasses
-import math
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import tomli_w
-
+from .agents import registry
 from .scenario import Scenario
-from .validation import (  # noqa: F401  (the rules are re-exported for the learners' configs)
+from .validation import (  # noqa: F401  (from_table, to_table and dump_toml: imported from here by older code)
     ConfigError,
     boolean,
     check_keys,
-    float_in,
+    dump_toml,
+    from_table,
     int_in,
     one_of,
+    one_of_now,
     param,
     read_toml,
+    to_table,
 )
-
-
-def from_table(cls, data: dict[str, Any] | None, section: str):
-    """Build dataclass `cls` from a TOML table, validating every value and refusing unknown keys."""
-    if data is None:
-        data = {}
-    names = [f.name for f in dataclasses.fields(cls)]
-    check_keys(section, data, names)  # also refuses a table given as a list or a number (`env = [1, 2]`)
-    data = dict(data)
-    values = {}
-    for f in dataclasses.fields(cls):
-        v = data.get(f.name, f.default)
-        check = f.metadata.get("check")
-        # None means "unset" only where it is the default (TOML has no null; a dict may pass one)
-        unset = v is None and f.default is None
-        values[f.name] = check(f"{section}.{f.name}", v) if check is not None and not unset else v
-    return cls(**values)
-
-
-def to_table(obj) -> dict[str, Any]:
-    """A dataclass as a TOML table (None values are left out: TOML has no null)."""
-    return {k: v for k, v in dataclasses.asdict(obj).items() if v is not None}
 
 
 @dataclass
@@ -71,20 +49,28 @@ class EnvConfig:
 
 @dataclass
 class TrainConfig:
-    agent: str = param("both", one_of("tabular", "dqn", "both"), "which learners to train")
+    agent: str = param("both", one_of_now(registry.agent_choices),
+                       "which learner to train; both: the paper's two, tabular and dqn")
     episodes: int | None = param(None, int_in(1, 10**9), "episodes per learner (default: each learner's own, the paper's)")
     seed: int = param(0, int_in(0, 2**63 - 1), "seed of the environment and the learners")
-    device: str = param("cpu", one_of("cpu", "cuda", "auto"), "torch device for the DQN")
+    device: str = param("cpu", one_of("cpu", "cuda", "auto"), "torch device of the learners that use torch")
     checkpoint_every: int = param(0, int_in(0, 10**9), "episodes between checkpoints (0: a checkpoint every 2% of training)")
 
 
 @dataclass
 class ExperimentConfig:
+    """The resolved experiment; each registered learner's config is `learners[name]`, also `cfg.<name>`."""
+
     scenario: Scenario
     env: EnvConfig
     train: TrainConfig
-    tabular: Any
-    dqn: Any
+    learners: dict[str, Any]
+
+    def __getattr__(self, name: str):
+        learners = self.__dict__.get("learners")
+        if learners is not None and name in learners:
+            return learners[name]
+        raise AttributeError(f"{type(self).__name__} has no attribute or learner table {name!r}")
 
     def resolved_scenario(self) -> Scenario:
         """The scenario with the env table's n_uavs applied."""
@@ -92,36 +78,39 @@ class ExperimentConfig:
             return self.scenario
         return self.scenario.with_n_uavs(self.env.n_uavs)
 
+    def learner_names(self) -> list[str]:
+        """The learners train.agent selects, in the order they train."""
+        return registry.learners_of(self.train.agent)
+
+    def learner_specs(self) -> list[registry.LearnerSpec]:
+        return [registry.get(name) for name in self.learner_names()]
+
     def to_dict(self) -> dict[str, Any]:
-        return {
-            "scenario": self.scenario.to_dict(),
-            "env": to_table(self.env),
-            "train": to_table(self.train),
-            "tabular": to_table(self.tabular),
-            "dqn": to_table(self.dqn),
-        }
+        return {"scenario": self.scenario.to_dict(), "env": to_table(self.env), "train": to_table(self.train),
+                **{name: to_table(hyper) for name, hyper in self.learners.items()}}
 
     def save(self, path: str | Path) -> None:
         Path(path).write_text(dump_toml(self.to_dict()))
 
 
-SECTIONS = ("scenario", "env", "train", "tabular", "dqn")
+def sections() -> tuple[str, ...]:
+    """The tables an experiment file may have: scenario, env, train and one per registered learner."""
+    return ("scenario", "env", "train", *registry.names())
 
 
 def config_from_dict(data: dict[str, Any]) -> ExperimentConfig:
-    from .agents.dqn import DQNConfig
-    from .agents.tabular import TabularConfig
-
-    check_keys("", data, SECTIONS)
+    check_keys("", data, sections())
     scenario_table = data.get("scenario")
     scenario = Scenario() if scenario_table is None else Scenario.from_dict(scenario_table)
-    return ExperimentConfig(
+    cfg = ExperimentConfig(
         scenario=scenario,
         env=from_table(EnvConfig, data.get("env"), "env"),
         train=from_table(TrainConfig, data.get("train"), "train"),
-        tabular=from_table(TabularConfig, data.get("tabular"), "tabular"),
-        dqn=from_table(DQNConfig, data.get("dqn"), "dqn"),
+        learners={name: from_table(spec.config, data.get(name), name) for name, spec in registry.LEARNERS.items()},
     )
+    for name in cfg.learner_names():
+        registry.check_modes(name, cfg.env)
+    return cfg
 
 
 def load_config(path: str | Path | None = None) -> ExperimentConfig:
@@ -129,20 +118,3 @@ def load_config(path: str | Path | None = None) -> ExperimentConfig:
     if path is None:
         return config_from_dict({})
     return config_from_dict(read_toml(path, "config file"))
-
-
-def dump_toml(data: dict[str, Any]) -> str:
-    """TOML text; floats are written so that reading them back gives the same float."""
-    _check_finite(data, "")
-    return tomli_w.dumps(data, multiline_strings=False)
-
-
-def _check_finite(data, where):
-    if isinstance(data, dict):
-        for k, v in data.items():
-            _check_finite(v, f"{where}.{k}" if where else k)
-    elif isinstance(data, (list, tuple)):
-        for i, v in enumerate(data):
-            _check_finite(v, f"{where}[{i}]")
-    elif isinstance(data, float) and not math.isfinite(data):
-        raise ConfigError(where, data, "must be finite to be written")

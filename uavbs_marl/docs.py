@@ -23,6 +23,13 @@ import shutil
 import sys
 from pathlib import Path
 
+from . import evaluate, plots, report, sweep, train
+from .agents import registry
+from .config import EnvConfig, TrainConfig
+from .envs import uavbs_v0
+from .plots import _pyplot
+from .scenario import Scenario
+
 ROOT = Path(__file__).resolve().parent.parent
 README = ROOT / "README.md"
 
@@ -40,14 +47,9 @@ def _default_text(v) -> str:
 
 
 def config_reference() -> str:
-    from .agents.dqn import DQNConfig
-    from .agents.tabular import TabularConfig
-    from .config import EnvConfig, TrainConfig
-    from .scenario import Scenario
-
     out = []
-    for section, cls in (("scenario", Scenario), ("env", EnvConfig), ("train", TrainConfig),
-                         ("tabular", TabularConfig), ("dqn", DQNConfig)):
+    tables = [("scenario", Scenario), ("env", EnvConfig), ("train", TrainConfig)]
+    for section, cls in tables + [(name, spec.config) for name, spec in registry.LEARNERS.items()]:
         out.append(f"**[{section}]**\n")
         out.append("| key | default | allowed | meaning |\n|---|---|---|---|")
         defaults = cls() if cls is not Scenario else Scenario.paper()
@@ -61,8 +63,6 @@ def config_reference() -> str:
 
 
 def cli_reference() -> str:
-    from . import evaluate, plots, report, sweep, train
-
     os.environ["COLUMNS"] = "100"  # argparse wraps to the terminal: fix the width so the text is stable
     out = []
     for name, mod in (("train", train), ("evaluate", evaluate), ("sweep", sweep), ("report", report), ("plots", plots)):
@@ -79,9 +79,6 @@ def cli_reference() -> str:
 
 def paper_map() -> Path:
     """docs/paper_map.png: the paper scenario as env.render() draws it."""
-    from .envs import uavbs_v0
-    from .plots import _pyplot
-
     plt = _pyplot()
     env = uavbs_v0.parallel_env(render_mode="rgb_array")
     env.reset(seed=0)
@@ -121,8 +118,6 @@ def reproduction(paper_run: Path) -> str:
 
 
 def multi_uav(sweep_dir: Path) -> str:
-    from . import report
-
     rows = report.collect(sweep_dir)
     report.pictures(rows, ROOT / "docs" / "multi_uav")
     pics = sorted((ROOT / "docs" / "multi_uav").glob("*_trajectories.png"))
@@ -141,9 +136,7 @@ def multi_uav(sweep_dir: Path) -> str:
 
 def sweep_timing(sweep_dir: Path) -> str:
     """How long the sweep's invocations took, from its own log: every invocation that ran a run."""
-    from .sweep import timings
-
-    ran = [t for t in timings(sweep_dir) if t["ran"] > 0]
+    ran = [t for t in sweep.timings(sweep_dir) if t["ran"] > 0]
     if not ran:
         return ""
     lines = ["**Sweep wall time** (from `_sweeps.jsonl`, written by the sweep)\n",

@@ -20,9 +20,10 @@ import numpy as np
 
 from . import checkpoint, rundir
 from .agents.joint import reference
+from .agents.registry import check_device, make_learner
 from .agents.rollout import flight_policy, random_policy, rollout
 from .config import load_config
-from .train import check_device, learners_of, make_learner
+from .resources import check_evaluation
 from .validation import ConfigError, check_int
 
 MAX_EPISODES = 1 << 24  # the batched world's limit on environments flown at once (World's n_envs)
@@ -31,15 +32,13 @@ MAX_EPISODES = 1 << 24  # the batched world's limit on environments flown at onc
 def evaluate_run(run_dir: Path, episodes: int, seed: int, device: str | None = None) -> dict:
     """The report of run_dir's policies; `device` (default: the run's) is where the networks are flown."""
     cfg = load_config(run_dir / "config.toml")
-    from .resources import check_evaluation  # memory, before loading any checkpoint or flying any episode
-
-    check_evaluation(cfg, episodes)
+    check_evaluation(cfg, episodes)  # memory, before loading any checkpoint or flying any episode
     config = cfg.to_dict()
     if device is not None:
         cfg.train.device = device
     env = cfg.env
     policies = {}
-    for kind in learners_of(cfg):
+    for kind in cfg.learner_names():
         if not checkpoint.checkpoint_path(run_dir, kind).exists():
             continue
         state, header = checkpoint.load(run_dir, kind, config)
@@ -94,7 +93,7 @@ def main(argv=None) -> int:
     p.add_argument("--episodes", type=int, default=10_000, help="Monte Carlo episodes per policy (default 10,000)")
     p.add_argument("--seed", type=int, default=1, help="seed of the fading draws (default 1)")
     p.add_argument("--device", choices=("cpu", "cuda", "auto"), default="cpu",
-                   help="torch device of the DQN's network (default cpu, whatever the run was trained on)")
+                   help="torch device of the learners' networks (default cpu, whatever the run was trained on)")
     args = p.parse_args(argv)
     try:
         check_int("--episodes", args.episodes, 1, MAX_EPISODES)

@@ -7,12 +7,12 @@ import platform
 import time
 from pathlib import Path
 
+import numba
+import numpy
+import torch
+
 
 def machine() -> dict:
-    import numba
-    import numpy
-    import torch
-
     cpu = platform.processor()
     try:
         for line in Path("/proc/cpuinfo").read_text().splitlines():

@@ -17,14 +17,26 @@ from pathlib import Path
 
 import numpy as np
 
+from .agents import registry
+from .envs.render import draw_map
+from .rundir import atomic_open
 from .scenario import Scenario
 
-COLORS = {"tabular": "tab:blue", "dqn": "tab:red", "optimum": "tab:green"}
-LABELS = {"tabular": "Q-table", "dqn": "Q-net (DQN)", "optimum": "exact optimum"}
+OPTIMUM_LABEL, OPTIMUM_COLOR = "exact optimum", "tab:green"
+
+
+def label(kind: str) -> str:
+    """A learner's name in figures and tables: its registry entry's label (the name itself if it is not
+    registered in this process, e.g. a plugin's run read without the plugin)."""
+    return registry.LEARNERS[kind].label if kind in registry.LEARNERS else kind
+
+
+def color(kind: str) -> str | None:
+    return registry.LEARNERS[kind].color if kind in registry.LEARNERS else None
 
 
 def _pyplot():
-    import matplotlib
+    import matplotlib  # imported when a figure is drawn, not by every module that imports this one
 
     if matplotlib.get_backend().lower() not in ("agg", "pdf", "svg", "cairo"):
         matplotlib.use("Agg")  # figures are files; never open a window from a training run
@@ -118,8 +130,6 @@ def smooth(values: np.ndarray, window: int) -> np.ndarray:
 
 
 def fig2_trajectory(run_dir: Path, scenario: Scenario, summary: dict) -> Path:
-    from .envs.render import draw_map
-
     plt = _pyplot()
     panels = [(k, s["trajectory"]) for k, s in summary["learners"].items()]
     ref = summary["reference"]
@@ -131,10 +141,10 @@ def fig2_trajectory(run_dir: Path, scenario: Scenario, summary: dict) -> Path:
         draw_map(ax, scenario, trajectories=cells, legend=i == len(panels) - 1)
         if kind == "optimum":
             value = ref["optimal_mean_sum_rate"]
-            title = f"{LABELS[kind]}: {value:.3f} bit/s/Hz"
+            title = f"{OPTIMUM_LABEL}: {value:.3f} bit/s/Hz"
         else:
             s = summary["learners"][kind]
-            title = f"{LABELS[kind]}, {s['episodes']:,} episodes: {s['mean_sum_rate']:.3f}"
+            title = f"{label(kind)}, {s['episodes']:,} episodes: {s['mean_sum_rate']:.3f}"
             if s.get("fraction_of_optimum"):
                 title += f" ({100 * s['fraction_of_optimum']:.1f} %)"
             if "q_start" in s:
@@ -164,10 +174,10 @@ def fig3_learning_curves(run_dir: Path, metrics: dict, summary: dict) -> Path:
             ep, rate = m["episode"], m["mean_sum_rate"]
             per_point = (ep[-1] - ep[0]) / max(len(ep) - 1, 1) if len(ep) > 1 else 1.0  # episodes a value stands for
             window = max(1, len(rate) // 200)
-            ax.plot(ep, smooth(rate, window), color=COLORS.get(kind), lw=1.2,
-                    label=f"{LABELS.get(kind, kind)} (moving mean of {window * per_point:,.0f} episodes)")
+            ax.plot(ep, smooth(rate, window), color=color(kind), lw=1.2,
+                    label=f"{label(kind)} (moving mean of {window * per_point:,.0f} episodes)")
         if opt is not None:
-            ax.axhline(opt, color=COLORS["optimum"], ls="--", lw=1, label=f"exact optimum {opt:.3f}")
+            ax.axhline(opt, color=OPTIMUM_COLOR, ls="--", lw=1, label=f"{OPTIMUM_LABEL} {opt:.3f}")
         rand = summary["reference"].get("random_mean_sum_rate")
         if rand is not None:
             ax.axhline(rand, color="gray", ls=":", lw=1, label=f"random moves {rand:.3f}")
@@ -188,8 +198,6 @@ def fig3_learning_curves(run_dir: Path, metrics: dict, summary: dict) -> Path:
 
 def _save(fig, path: Path) -> Path:
     """Write the figure atomically (a reader never sees half a PNG) and close it."""
-    from .rundir import atomic_open
-
     try:
         with atomic_open(path, "wb") as fh:
             fig.savefig(fh, format="png", dpi=110)

@@ -19,7 +19,10 @@ from pathlib import Path
 
 import numpy as np
 
+from .agents.optimal import optimal_single
 from .config import load_config
+from .envs.render import draw_map
+from .plots import _pyplot, label
 
 
 def collect(root: Path) -> list[dict]:
@@ -37,7 +40,7 @@ def collect(root: Path) -> list[dict]:
                 "run_dir": run_dir, "config": cfg.scenario.name, "n": cfg.scenario.n_uavs, "learner": learner,
                 "variant": variant, "modes": f"{cfg.env.association}/{cfg.env.reward_sharing}"
                 + ("/obs" if cfg.env.observe_others else "")
-                + ("/shared" if getattr(cfg, learner).share_parameters else ""),
+                + ("/shared" if getattr(getattr(cfg, learner, None), "share_parameters", False) else ""),
                 "association": cfg.env.association,
                 "seed": cfg.train.seed, "summary": s, "reference": summary["reference"],
             })
@@ -119,8 +122,6 @@ def paper30(rows: list[dict], config: str = "city30_n1") -> str:
 
 def references(rows: list[dict]) -> str:
     """Per config and association: the reference, its method, the random policy and the best single UAV."""
-    from .agents.optimal import optimal_single
-
     seen = {}
     for r in rows:
         seen.setdefault((r["config"], r["association"]), r)
@@ -139,9 +140,6 @@ def references(rows: list[dict]) -> str:
 
 def pictures(rows: list[dict], out_dir: Path) -> list[Path]:
     """One picture per config: the reference and each learner's base-variant greedy flight (lowest seed)."""
-    from .envs.render import draw_map
-    from .plots import _pyplot
-
     plt = _pyplot()
     out_dir.mkdir(parents=True, exist_ok=True)
     by_config = defaultdict(dict)
@@ -153,7 +151,8 @@ def pictures(rows: list[dict], out_dir: Path) -> list[Path]:
         first = next(iter(learners.values()))
         sc = load_config(first["run_dir"] / "config.toml").scenario
         panels = [("reference", first["reference"]["optimal_trajectory"], first["reference"]["optimal_mean_sum_rate"])]
-        panels += [(k, r["summary"]["trajectory"], r["summary"]["mean_sum_rate"]) for k, r in sorted(learners.items())]
+        panels += [(label(k), r["summary"]["trajectory"], r["summary"]["mean_sum_rate"])
+                   for k, r in sorted(learners.items())]
         fig, axes = plt.subplots(1, len(panels), figsize=(5 * len(panels), 5.2), squeeze=False)
         for i, (ax, (label, traj, value)) in enumerate(zip(axes[0], panels)):
             cells = np.stack([np.asarray(traj[f"uav_{n}"]) for n in range(sc.n_uavs)], axis=1)

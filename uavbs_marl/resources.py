@@ -46,7 +46,6 @@ SECONDS_PER_BEST_RESPONSE = 1e-5  # one (round, UAV, t, user) iteration of the b
 BEST_RESPONSE_ROUNDS = 3  # rounds it usually takes to converge (at most 50)
 SHADOW_BYTES_PER_TEST = 128  # peak of `shadow.segments_cross_boxes` per (user, cell, obstacle): measured 122-126
 REFERENCE_RANDOM_EPISODES = 2000  # train.reference_values flies the random policy in 2,000 episodes
-TRAIN_CHUNK = {"tabular": 20_000, "dqn": 512}  # train.CHUNK: episodes per call of learner.train
 
 
 class ResourceError(ConfigError):
@@ -207,45 +206,60 @@ def reference_estimate(scenario, association: str = "max_snr") -> Estimate:
 
 
 # ---------------------------------------------------------------------------------------------- learners
-def tabular_bytes(scenario, cfg) -> dict[str, int]:
+# Each learner estimates itself: its registry entry (`agents.registry.LearnerSpec.memory`) names one of
+# these functions (or its own). The experiment is handed its learners' entries by the config
+# (`ExperimentConfig.learner_specs`), so this module needs no list of learners.
+def tabular_bytes(scenario, cfg, chunk: int = 20_000) -> dict[str, int]:
+    """`agents.tabular.TabularLearner`: the Q-tables and a chunk's metrics (`chunk`: the trainer's)."""
     C, T, N = scenario.width * scenario.height, scenario.flight_time, scenario.n_uavs
     tables = 1 if cfg.share_parameters else N
-    chunk = min(TRAIN_CHUNK["tabular"], cfg.episodes)
+    chunk = min(chunk, cfg.episodes)
     return {"Q-tables [N, W, H, T, 4]": 32 * tables * C * T,
             "tabular metrics of a chunk": 512 * chunk + world_bytes(1, N, scenario.n_users)}
 
 
-def dqn_bytes(scenario, cfg, observe_others: bool = False) -> dict[str, int]:
-    """`agents.dqn.DQNLearner`: replay memory, networks with target, gradients and Adam moments, its
+def observation_dim(n_uavs: int, observe_others: bool) -> int:
+    return 3 + (2 * (n_uavs - 1) if observe_others and n_uavs > 1 else 0)
+
+
+def dqn_bytes(scenario, cfg, observe_others: bool = False, chunk: int = 512, label: str = "DQN",
+              replay_row: int | None = None) -> dict[str, int]:
+    """`agents.dqn.DQNLearner` (and the learners built from its parts, named by `label`, whose replay
+    rows are `replay_row` bytes): replay memory, networks with target, gradients and Adam moments, its
     World of n_envs, and the activations of acting (B x N rows) or of a gradient step (batch x N rows)."""
     N, K = scenario.n_uavs, scenario.n_users
-    D = 3 + (2 * (N - 1) if observe_others and N > 1 else 0)
+    D = observation_dim(N, observe_others)
     G = 1 if cfg.share_parameters else N
     h, B = cfg.hidden, cfg.n_envs
     params = G * (D * h + h + h * h + h + 4 * h + 4)
     acting = B * N * (12 * h + 3 * 4 * D + 4 * 8 + 16)  # three [B N, hidden] float32 activations, obs, exploration
     step = cfg.batch_size * N * (4 * 12 * h + 16 * D + 64)  # forward with saved activations, target, backward
-    n_rollouts = -(-min(TRAIN_CHUNK["dqn"], cfg.episodes) // B)
+    n_rollouts = -(-min(chunk, cfg.episodes) // B)
     return {
-        "DQN replay memory": cfg.replay_size * (8 * N * D + 12 * N + 4),
-        "DQN networks, target, gradients and Adam moments": 20 * params,
-        "DQN world and activations": world_bytes(B, N, K) + max(acting, step),
-        "DQN metrics of a chunk": 512 * n_rollouts * B,
+        f"{label} replay memory": cfg.replay_size * (8 * N * D + 12 * N + 4 if replay_row is None else replay_row),
+        f"{label} networks, target, gradients and Adam moments": 20 * params,
+        f"{label} world and activations": world_bytes(B, N, K) + max(acting, step),
+        f"{label} metrics of a chunk": 512 * n_rollouts * B,
     }
 
 
-def learners_estimate(cfg, kinds) -> dict[str, int]:
+def q_net_policy_bytes(n_episodes: int, n_uavs: int, cfg, observe_others: bool) -> int:
+    """Temporaries of a Q-net's greedy policy over B = n_episodes environments."""
+    D = observation_dim(n_uavs, observe_others)
+    return n_episodes * n_uavs * (12 * cfg.hidden + 12 * D + 16)
+
+
+def table_policy_bytes(n_episodes: int, n_uavs: int, cfg=None, observe_others: bool = False) -> int:
+    """Temporaries of a table's greedy policy: the gathered Q-values [B, N, 4] and the argmax."""
+    return n_episodes * n_uavs * 40
+
+
+def learners_estimate(cfg) -> dict[str, int]:
     sc, env = cfg.resolved_scenario(), cfg.env
     parts: dict[str, int] = {}
-    if "tabular" in kinds:
-        parts.update(tabular_bytes(sc, cfg.tabular))
-    if "dqn" in kinds:
-        parts.update(dqn_bytes(sc, cfg.dqn, env.observe_others))
+    for spec in cfg.learner_specs():
+        parts.update(spec.memory(sc, getattr(cfg, spec.name), env))
     return parts
-
-
-def _kinds(cfg) -> list[str]:
-    return ["tabular", "dqn"] if cfg.train.agent == "both" else [cfg.train.agent]
 
 
 def experiment_estimate(cfg) -> Estimate:
@@ -257,7 +271,7 @@ def experiment_estimate(cfg) -> Estimate:
     est.phases["random reference flights"] = {
         "random reference flights [2000, T + 1, N, 2]":
             rollout_bytes(REFERENCE_RANDOM_EPISODES, sc.n_uavs, sc.n_users, sc.flight_time)}
-    est.phases["training"] = learners_estimate(cfg, _kinds(cfg))
+    est.phases["training"] = learners_estimate(cfg)
     return est
 
 
@@ -266,12 +280,12 @@ def _describe(cfg):
     sc = cfg.resolved_scenario()
 
     def describe(part: str):
-        if part.startswith("Q-tables"):
-            return "scenario.flight_time", sc.flight_time, "use a smaller map or a shorter flight (tables: N W H T 4)"
-        if part.startswith("DQN replay"):
-            return "dqn.replay_size", cfg.dqn.replay_size, "use a smaller replay memory"
-        if part.startswith("DQN"):
-            return "dqn.n_envs", cfg.dqn.n_envs, "use fewer environments (n_envs) or a smaller network (hidden)"
+        for spec in cfg.learner_specs():  # a learner's part: the learner says which of its fields drives it
+            hyper = getattr(cfg, spec.name)
+            if part in spec.memory(sc, hyper, cfg.env):
+                found = spec.describe(part, hyper, sc) if spec.describe is not None else None
+                if found is not None:
+                    return found
         if part.startswith(("random reference", "optimum", "best response")):
             return "scenario.flight_time", sc.flight_time, "use a shorter flight or a smaller map"
         text = _scenario_text(sc.width, sc.height, sc.n_users, len(sc.obstacles), sc.n_uavs)
@@ -295,10 +309,8 @@ def _evaluation_rollout_bytes(cfg, episodes: int) -> int:
     sc = cfg.resolved_scenario()
     B, N, K, T = episodes, sc.n_uavs, sc.n_users, sc.flight_time
     per_policy = 16 * B * (T + 1) * N + B * (40 * N + 24)
-    policy_temp = B * N * 40  # tabular: the gathered Q-values [B, N, 4] and the argmax
-    if "dqn" in _kinds(cfg):
-        D = 3 + (2 * (N - 1) if cfg.env.observe_others and N > 1 else 0)
-        policy_temp = max(policy_temp, B * N * (12 * cfg.dqn.hidden + 12 * D + 16))
+    policy_temp = max([spec.policy_memory(B, N, getattr(cfg, spec.name), cfg.env.observe_others)
+                       for spec in cfg.learner_specs()] + [table_policy_bytes(B, N)])  # random moves, reference
     return 2 * per_policy + world_bytes(B, N, K) + policy_temp + 48 * B  # 48 B: mean, std, percentiles
 
 
@@ -311,7 +323,7 @@ def evaluation_estimate(cfg, episodes: int) -> Estimate:
     sc = cfg.resolved_scenario()
     est = scenario_estimate(sc.width, sc.height, sc.n_users, len(sc.obstacles), sc.n_uavs)
     est = est.add(reference_estimate(sc, cfg.env.association))
-    est.kept.update(learners_estimate(cfg, _kinds(cfg)))
+    est.kept.update(learners_estimate(cfg))
     est.phases[EVALUATION] = {EVALUATION: _evaluation_rollout_bytes(cfg, episodes)}
     return est
 

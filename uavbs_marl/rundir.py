@@ -29,6 +29,7 @@ import time
 from pathlib import Path
 from typing import IO, Iterator
 
+from . import __version__
 from .validation import ConfigError
 
 MARKER = ".uavbs-run"
@@ -193,8 +194,6 @@ def is_legacy_run(path: Path) -> bool:
 
 
 def _write_marker(path: Path) -> None:
-    from . import __version__
-
     atomic_write(path / MARKER, json.dumps({"format": MARKER_FORMAT, "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
                                             "version": __version__}) + "\n")
 

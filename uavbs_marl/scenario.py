@@ -15,19 +15,21 @@ from typing import Any
 
 import numpy as np
 
+from . import resources
 from .envs.channel import expected_rate, large_scale_gain
 from .envs.shadow import shadow_map
 from .validation import (
+    MAX_COORDINATE,
     ConfigError,
     Rule,
     boolean,
+    check_float,
     check_int,
     check_keys,
-    check_float,
     check_points,
+    dump_toml,
     float_in,
     int_in,
-    MAX_COORDINATE,
     param,
     points,
     read_toml,
@@ -133,8 +135,6 @@ class Scenario:
 
     # ------------------------------------------------------------------ construction and checks
     def __post_init__(self):
-        from . import resources
-
         d = self.to_dict()
         _validate(d)
         # Refuse a scenario whose maps would not fit, before computing any (the geometry checks below
@@ -185,8 +185,6 @@ class Scenario:
 
     def save(self, path: str | Path) -> None:
         """Write as a TOML file with one ``[scenario]`` table; `Scenario.load` reads it back exactly."""
-        from .config import dump_toml
-
         Path(path).write_text(dump_toml({"scenario": self.to_dict()}))
 
     def replace(self, **changes) -> "Scenario":
@@ -235,8 +233,6 @@ class Scenario:
         flight_time defaults to twice the flight distance to the farthest free cell (so every cell
         can be visited and the UAV still returns). All free cells are kept connected.
         """
-        from . import resources
-
         width = check_int("width", width, 2, 4096)
         height = check_int("height", height, 2, 4096)
         n_users = check_int("n_users", n_users, 1, MAX_USERS)

@@ -14,14 +14,12 @@ _sweeps.jsonl, prints how to resume (the same command) and exits 130 (Ctrl-C) or
 trainer whose sweep was killed outright gets SIGTERM from the kernel and stops the same way. A run directory
 locked by a trainer that is still running (another sweep's) is reported and left alone.
 
-The variants: a base setting (association max_snr, team reward, own observation, one network or
-table per UAV), and one change at a time from it: association all, own reward, the other UAVs'
-positions in the observation (DQN only: a table over joint positions is out of reach), and
-parameter sharing. Every variant on every config, for each learner and seed.
-
-Beside them, the paper's 30 x 30 claim on city30_n1: the DQN for its 27,000 episodes, the table for
-the same 27,000 episodes, and the table for as many episodes as fit in the DQN's wall time (measured
-in the same sweep: the DQN's wall time over the table's time per episode).
+What it runs is data, configs/sweep.toml (`--plan`; validated by `load_plan`): the configs, the learners,
+the episode counts, the variants (a base setting and one change at a time from it: association all,
+own reward, the other UAVs' positions in the observation, parameter sharing), each run for every
+learner that accepts it and every seed; the gap-closing variants and ablations of `--gap`; and the
+paper's 30 x 30 claim on city30_n1 (the DQN for its 27,000 episodes, the table for the same 27,000
+episodes, and the table for as many episodes as fit in the DQN's wall time, measured in the same sweep).
 """
 
 from __future__ import annotations
@@ -40,38 +38,124 @@ from collections import deque
 from dataclasses import dataclass
 from pathlib import Path
 
-from .config import load_config
+from .agents import registry
+from .config import config_from_dict, load_config, sections
 from .machine import machine
-from .validation import ConfigError
+from .validation import ConfigError, check_int, check_keys, check_str, read_toml
 
-CONFIGS = ("paper_n2", "paper_n3", "city30_n3", "clusters_n2")
-VARIANTS = {
-    "base": {},
-    "assoc_all": {"env": {"association": "all"}},
-    "reward_own": {"env": {"reward_sharing": "own"}},
-    "observe_others": {"env": {"observe_others": True}},
-    "shared": {"tabular": {"share_parameters": True}, "dqn": {"share_parameters": True}},
-}
-# Closing the gap (`--gap`): where independent learners missed the goal, the changes that close it:
-# each UAV rewarded for its own links (credit assignment), with the paper's training budget; and
-# the difference reward (what the UAV adds to the sum rate), aligned with the team's objective.
-GAP_VARIANTS = {"own_paper_budget": {"env": {"reward_sharing": "own"}},
-                "difference_paper_budget": {"env": {"reward_sharing": "difference"}},
-                # the DQN explores by epsilon alone: decayed half as fast, so that the UAVs try the
-                # far users longer before their policies settle
-                "difference_explore": {"env": {"reward_sharing": "difference"}, "dqn": {"epsilon_decay": 7.0}}}
-GAP_LEARNERS = {"difference_explore": ("dqn",)}  # a DQN setting only: the table's run would repeat another
-# And the change that closes the DQN's gap on the 30 x 30 map, shown by its ablation: city30_n1's DQN
-# at the paper's budget with the default replay memory and target period (set for T = 50) instead
-# of the config's, which scales them by T / 50.
-ABLATIONS = {"default_memory": {"dqn": {"replay_size": 50_000, "target_every": 500}}}
-GAP_EPISODES = {"default": {"tabular": 3_200_000, "dqn": 27_000}, "quick": {"tabular": 20_000, "dqn": 512}}
-# Episodes of each learner in the default and the quick sweep (the paper's counts are 800,000 / 27,000:
-# the default keeps the tabular count and trims the DQN's so that the sweep fits in an hour here).
-EPISODES = {"default": {"tabular": 800_000, "dqn": 6_000}, "quick": {"tabular": 20_000, "dqn": 512}}
+ROOT = Path(__file__).resolve().parent.parent
+PLAN_FILE = ROOT / "configs" / "sweep.toml"
+MODES = ("default", "quick")
 
 
-PAPER30 = "city30_n1"
+@dataclass(frozen=True)
+class Ablation:
+    config: str
+    learner: str
+    changes: dict
+
+
+@dataclass(frozen=True)
+class SweepPlan:
+    """configs/sweep.toml, validated: what the sweep runs (see the file for the meaning of each key)."""
+
+    configs: tuple[str, ...]
+    quick_configs: tuple[str, ...]
+    learners: tuple[str, ...]
+    multi_uav_only: tuple[str, ...]
+    episodes: dict  # mode -> learner -> episodes
+    variants: dict  # name -> {table: {key: value}}
+    gap_variants: dict
+    gap_only: dict  # gap variant -> the learners it runs for
+    gap_episodes: dict
+    ablations: dict  # name -> Ablation
+    paper30: dict  # config, learner, rival, episodes {mode: n}
+
+    def changes(self, variant: str) -> dict:
+        """The tables a variant changes (the paper30 chain's variants change none)."""
+        if variant in self.ablations:
+            return self.ablations[variant].changes
+        return {**self.variants, **self.gap_variants}.get(variant, {})
+
+
+def _names(where: str, value, allowed=None) -> tuple[str, ...]:
+    if not isinstance(value, list) or not value:
+        raise ConfigError(where, value, "must be a non-empty list of names")
+    for i, v in enumerate(value):
+        check_str(f"{where}[{i}]", v, 100)
+        if allowed is not None and v not in allowed:
+            raise ConfigError(f"{where}[{i}]", v, "must be one of " + ", ".join(allowed))
+    return tuple(value)
+
+
+def _learner_names(where: str, value) -> tuple[str, ...]:
+    return _names(where, value, registry.names())
+
+
+def _table(where: str, value, keys=None) -> dict:
+    if not isinstance(value, dict):
+        raise ConfigError(where, value, "must be a table")
+    if keys is not None:
+        check_keys(where, value, keys)
+    return value
+
+
+def _variants(where: str, value) -> dict:
+    """{name: {table: {key: value}}}; the tables are those of an experiment file (their values are
+    checked when a run's config is written, as every config's)."""
+    out = {}
+    for name, changes in _table(where, value).items():
+        check_keys(f"{where}.{name}", _table(f"{where}.{name}", changes), sections())
+        for section, values in changes.items():
+            _table(f"{where}.{name}.{section}", values)
+        out[name] = changes
+    return out
+
+
+def _episodes(where: str, value, learners) -> dict:
+    out = {}
+    for mode in MODES:
+        table = _table(f"{where}.{mode}", _table(where, value, MODES).get(mode), registry.names())
+        missing = [name for name in learners if name not in table]
+        if missing:
+            raise ConfigError(f"{where}.{mode}", table, f"must give the episodes of {', '.join(missing)}")
+        out[mode] = {k: check_int(f"{where}.{mode}.{k}", v, 1, 10**9) for k, v in table.items()}
+    return out
+
+
+def load_plan(path: Path = PLAN_FILE) -> SweepPlan:
+    """Read and validate the sweep's plan; a ConfigError names the key that is wrong."""
+    data = read_toml(path, "sweep plan")
+    check_keys("", data, ("sweep", "episodes", "variants", "gap", "ablations", "paper30"))
+    sw = _table("sweep", data.get("sweep", {}), ("configs", "quick_configs", "learners", "multi_uav_only"))
+    configs = _names("sweep.configs", sw.get("configs"))
+    quick_configs = _names("sweep.quick_configs", sw.get("quick_configs"))
+    learners = _learner_names("sweep.learners", sw.get("learners"))
+    multi_uav_only = _learner_names("sweep.multi_uav_only", sw["multi_uav_only"]) if "multi_uav_only" in sw else ()
+    episodes = _episodes("episodes", data.get("episodes"), learners)
+    variants = _variants("variants", data.get("variants", {"base": {}}))
+    gap = _table("gap", data.get("gap", {}), ("only", "episodes", "variants"))
+    gap_variants = _variants("gap.variants", gap.get("variants", {}))
+    gap_only = {}
+    for name, only in _table("gap.only", gap.get("only", {}), list(gap_variants)).items():
+        gap_only[name] = _learner_names(f"gap.only.{name}", only)
+    ablations = {}
+    for name, a in _table("ablations", data.get("ablations", {})).items():
+        a = _table(f"ablations.{name}", a, ("config", "learner", "changes"))
+        ablations[name] = Ablation(check_str(f"ablations.{name}.config", a.get("config"), 100),
+                                   _learner_names(f"ablations.{name}.learner", [a.get("learner")])[0],
+                                   _variants("ablations", {name: a.get("changes", {})})[name])
+    # the gap runs the learners that have episodes here; the ablations' learners must have them
+    gap_episodes = _episodes("gap.episodes", gap.get("episodes", {"default": {}, "quick": {}}),
+                             sorted({a.learner for a in ablations.values()}))
+    p30 = _table("paper30", data.get("paper30"), ("config", "learner", "rival", "episodes"))
+    paper30 = {"config": check_str("paper30.config", p30.get("config"), 100),
+               "learner": _learner_names("paper30.learner", [p30.get("learner")])[0],
+               "rival": _learner_names("paper30.rival", [p30.get("rival")])[0],
+               "episodes": {m: check_int(f"paper30.episodes.{m}", _table("paper30.episodes", p30.get("episodes"),
+                                                                         MODES).get(m), 1, 10**9) for m in MODES}}
+    return SweepPlan(configs, quick_configs, learners, multi_uav_only, episodes, variants, gap_variants, gap_only,
+                     gap_episodes, ablations, paper30)
 
 
 @dataclass
@@ -88,48 +172,68 @@ class Run:
         return f"{self.config}__{self.learner}__{self.variant}__s{self.seed}"
 
 
-def plan_paper30(seeds: int, mode: str) -> list[list[Run]]:
-    """Per seed, a chain: DQN 27,000 episodes -> table 27,000 -> table for the DQN's wall time."""
-    n = 27_000 if mode == "default" else 512
+def accepts(learner: str, changes: dict) -> bool:
+    """Whether a learner can run a variant: it reads observe_others if the variant sets it, and learns
+    from the variant's reward mode."""
+    spec = registry.get(learner)
+    env = changes.get("env", {})
+    if env.get("observe_others") and not spec.observe_others:
+        return False
+    return env.get("reward_sharing", "team") in spec.reward_sharing
+
+
+def plan_paper30(seeds: int, mode: str, sp: SweepPlan | None = None) -> list[list[Run]]:
+    """Per seed, a chain: the learner (DQN) for its episodes -> the rival (table) for as many -> the rival
+    for the learner's wall time."""
+    p = (sp or load_plan()).paper30
+    n = p["episodes"][mode]
     chains = []
     for s in range(seeds):
-        dqn = Run(PAPER30, "dqn", "base", s, n)
-        same = Run(PAPER30, "tabular", "same_episodes", s, n)
-        wall = Run(PAPER30, "tabular", "same_wall_time", s, 0, after=(dqn.name, same.name))
-        chains.append([dqn, same, wall])
+        first = Run(p["config"], p["learner"], "base", s, n)
+        same = Run(p["config"], p["rival"], "same_episodes", s, n)
+        wall = Run(p["config"], p["rival"], "same_wall_time", s, 0, after=(first.name, same.name))
+        chains.append([first, same, wall])
     return chains
 
 
-def plan_gap(configs, seeds: int, mode: str, learners=("tabular", "dqn")) -> list[Run]:
-    runs = [Run(c, learner, v, s, GAP_EPISODES[mode][learner])
-            for c in configs for learner in learners for v in GAP_VARIANTS for s in range(seeds)
-            if learner in GAP_LEARNERS.get(v, learners)]
-    if "dqn" in learners:
-        runs += [Run(PAPER30, "dqn", v, s, GAP_EPISODES[mode]["dqn"]) for v in ABLATIONS for s in range(seeds)]
+def plan_gap(configs, seeds: int, mode: str, learners=None, sp: SweepPlan | None = None) -> list[Run]:
+    sp = sp or load_plan()
+    learners = sp.learners if learners is None else learners
+    runs = [Run(c, learner, v, s, sp.gap_episodes[mode][learner])
+            for c in configs for learner in learners for v, changes in sp.gap_variants.items() for s in range(seeds)
+            if learner in sp.gap_only.get(v, learners) and accepts(learner, changes)
+            and learner in sp.gap_episodes[mode]]
+    runs += [Run(a.config, a.learner, v, s, sp.gap_episodes[mode][a.learner])
+             for v, a in sp.ablations.items() if a.learner in learners for s in range(seeds)]
     return runs
 
 
-def plan(configs, seeds: int, mode: str, learners=("tabular", "dqn")) -> list[Run]:
+def plan(configs, seeds: int, mode: str, learners=None, sp: SweepPlan | None = None,
+         n_uavs: dict[str, int] | None = None) -> list[Run]:
+    """Every variant on every config, for each learner (that accepts it) and seed. `n_uavs`: each config's
+    UAV count, for the plan's multi_uav_only learners (not given: every config counts as multi-UAV)."""
+    sp = sp or load_plan()
+    learners = sp.learners if learners is None else learners
     runs = []
     for c in configs:
         for learner in learners:
-            for variant in VARIANTS:
-                if variant == "observe_others" and learner == "tabular":
+            if learner in sp.multi_uav_only and n_uavs is not None and n_uavs[c] < 2:
+                continue
+            for variant, changes in sp.variants.items():
+                if not accepts(learner, changes):
                     continue
                 for s in range(seeds):
-                    runs.append(Run(c, learner, variant, s, EPISODES[mode][learner]))
+                    runs.append(Run(c, learner, variant, s, sp.episodes[mode][learner]))
     return runs
 
 
-def write_config(run: Run, config_dir: Path, run_dir: Path) -> Path:
+def write_config(run: Run, config_dir: Path, run_dir: Path, sp: SweepPlan | None = None) -> Path:
     cfg = load_config(config_dir / f"{run.config}.toml")
     data = cfg.to_dict()
-    for section, values in {**VARIANTS, **GAP_VARIANTS, **ABLATIONS}.get(run.variant, {}).items():  # paper30's change no mode
+    for section, values in (sp or load_plan()).changes(run.variant).items():
         data[section].update(values)
     data["train"].update({"agent": run.learner, "seed": run.seed})
     data[run.learner]["episodes"] = run.episodes
-    from .config import config_from_dict
-
     # Beside the run directory, not in it: train --force would replace the run directory's contents.
     path = run_dir.parent / "_configs" / f"{run_dir.name}.toml"
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -183,10 +287,11 @@ def lock_holder(run_dir: Path) -> int | None:
 
 
 def _episodes_in_wall_time(run: Run, out: Path) -> int:
-    """Table episodes that fit in the DQN's wall time, at the table's measured time per episode."""
-    dqn_name, table_name = run.after
-    wall = json.loads((out / dqn_name / "summary.json").read_text())["learners"]["dqn"]["wall_time_s"]
-    tab = json.loads((out / table_name / "summary.json").read_text())["learners"]["tabular"]
+    """Episodes of the rival (the table) that fit in the learner's (the DQN's) wall time, at the rival's
+    measured time per episode. The runs' learners are the second part of their names."""
+    first, same = run.after
+    wall = json.loads((out / first / "summary.json").read_text())["learners"][first.split("__")[1]]["wall_time_s"]
+    tab = json.loads((out / same / "summary.json").read_text())["learners"][same.split("__")[1]]
     per_episode = tab["wall_time_s"] / tab["episodes"]
     return max(1, int(wall / per_episode))
 
@@ -227,7 +332,7 @@ class Job:
     rest: tuple[Run, ...] = ()
 
 
-def start(run: Run, out: Path, config_dir: Path) -> Job | str:
+def start(run: Run, out: Path, config_dir: Path, sp: SweepPlan | None = None) -> Job | str:
     """Start run's trainer in a process group of its own (Ctrl-C on the terminal reaches the sweep only, which
     stops the trainers itself); or say why not: finished already, or locked by another trainer."""
     run_dir = out / run.name
@@ -247,7 +352,7 @@ def start(run: Run, out: Path, config_dir: Path) -> Job | str:
         problem = read_summary(run_dir)[1]
         note = f" ({problem}: resumed from the checkpoint)" if problem else ""
     else:
-        cfg = write_config(run, config_dir, run_dir)
+        cfg = write_config(run, config_dir, run_dir, sp)
         cmd += ["--config", str(cfg), "--out", str(run_dir), "--force"]  # --force: leftovers of a crash
     env = dict(os.environ, OMP_NUM_THREADS="1", MKL_NUM_THREADS="1")  # one core per worker
     log_path = out / "_logs" / f"{run.name}.log"
@@ -318,7 +423,8 @@ STOP_GRACE_S = 60  # after a stop signal: the time each trainer has to write its
 POLL_S = 0.1
 
 
-def run_chains(chains: list[list[Run]], out: Path, config_dir: Path, workers: int, interrupt: Interrupt) -> dict:
+def run_chains(chains: list[list[Run]], out: Path, config_dir: Path, workers: int, interrupt: Interrupt,
+               sp: SweepPlan | None = None) -> dict:
     """Run the chains, `workers` trainers at a time, each chain's runs in order; one line per run. On a stop
     signal: start nothing new, send every trainer's process group SIGTERM, wait for them (STOP_GRACE_S, or until a
     second signal), then SIGKILL what is left. Returns the counts and the names of the runs stopped midway."""
@@ -342,7 +448,7 @@ def run_chains(chains: list[list[Run]], out: Path, config_dir: Path, workers: in
     def launch(chain: list[Run]):
         for i, run in enumerate(chain):
             try:
-                job = start(run, out, config_dir)
+                job = start(run, out, config_dir, sp)
             except Exception as err:  # a broken run must not hide the others' results
                 job = f"FAILED ({type(err).__name__}: {err})"
             if isinstance(job, Job):
@@ -390,33 +496,46 @@ def main(argv=None) -> int:
     p.add_argument("--workers", type=int, default=2, help="runs at once (default 2: this machine's cores)")
     p.add_argument("--seeds", type=int, default=3, help="seeds per setting (default 3)")
     p.add_argument("--quick", action="store_true", help="few episodes and one config: minutes, for CI")
-    p.add_argument("--configs", nargs="+", help=f"config names in configs/ (default: {' '.join(CONFIGS)})")
-    p.add_argument("--learners", nargs="+", choices=("tabular", "dqn"), default=("tabular", "dqn"))
-    p.add_argument("--no-paper30", action="store_true", help="leave out the city30_n1 table-against-DQN runs")
+    p.add_argument("--configs", nargs="+", help="config names in configs/ (default: the plan's, configs/sweep.toml)")
+    p.add_argument("--learners", nargs="+", choices=registry.names(),
+                   help="learners to run (default: the plan's)")
+    p.add_argument("--no-paper30", action="store_true", help="leave out the paper's 30 x 30 table-against-DQN runs")
     p.add_argument("--gap", action="store_true",
-                   help="run only the gap-closing variants (own or difference rewards, the paper's budget) on --configs, "
-                        f"and {PAPER30}'s DQN with the default (unscaled) replay memory")
-    p.add_argument("--episodes", type=int, help="episodes of every run, both learners (default: the mode's)")
+                   help="run only the plan's gap-closing variants (own or difference rewards, the paper's budget) on "
+                        "--configs, and its ablations")
+    p.add_argument("--episodes", type=int, help="episodes of every run, every learner (default: the plan's)")
+    p.add_argument("--plan", type=Path, default=PLAN_FILE, help="the sweep's plan (default: configs/sweep.toml)")
     p.add_argument("--config-dir", type=Path, help="folder of the experiment files (default: the repository's configs/)")
     p.add_argument("--out", type=Path, default=Path("runs/sweep"))
     args = p.parse_args(argv)
-    args.config_dir = args.config_dir or Path(__file__).resolve().parent.parent / "configs"
+    args.config_dir = args.config_dir or ROOT / "configs"
+    try:
+        sp = load_plan(args.plan)
+    except ConfigError as err:
+        print(f"error: {args.plan}: {err}", file=sys.stderr)
+        return 2
     if args.workers < 1 or args.seeds < 1 or (args.episodes is not None and args.episodes < 1):
         print("error: --workers, --seeds and --episodes must be >= 1", file=sys.stderr)
         return 2
     mode = "quick" if args.quick else "default"
-    configs = args.configs or (("paper_n2",) if args.quick else CONFIGS)
+    configs = args.configs or (sp.quick_configs if args.quick else sp.configs)
+    learners = tuple(args.learners or sp.learners)
     for c in configs:
         if not (args.config_dir / f"{c}.toml").is_file():
             print(f"error: --configs: no {c}.toml in {args.config_dir}", file=sys.stderr)
             return 2
     seeds = 1 if args.quick and args.seeds == 3 else args.seeds
+    try:
+        n_uavs = {c: load_config(args.config_dir / f"{c}.toml").scenario.n_uavs for c in configs}
+    except ConfigError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
     if args.gap:
-        chains = [[r] for r in plan_gap(configs, seeds, mode, tuple(args.learners))]
+        chains = [[r] for r in plan_gap(configs, seeds, mode, learners, sp)]
     else:
-        chains = [[r] for r in plan(configs, seeds, mode, tuple(args.learners))]
+        chains = [[r] for r in plan(configs, seeds, mode, learners, sp, n_uavs)]
     if not args.no_paper30 and not args.quick and not args.gap:
-        chains = plan_paper30(seeds, mode) + chains  # the longest runs first
+        chains = plan_paper30(seeds, mode, sp) + chains  # the longest runs first
     for run in (r for chain in chains for r in chain):
         if args.episodes and run.episodes:  # 0 stays: the table's run in the DQN's wall time
             run.episodes = args.episodes
@@ -424,7 +543,7 @@ def main(argv=None) -> int:
         try:
             load_config(args.config_dir / f"{c}.toml")
         except ConfigError as err:
-            hint = "" if c in configs else f" (the {PAPER30} runs need it: --no-paper30 leaves them out)"
+            hint = "" if c in configs else " (the paper30 runs or an ablation need it: --no-paper30 leaves them out)"
             print(f"error: {err}{hint}", file=sys.stderr)
             return 2
     try:
@@ -436,7 +555,7 @@ def main(argv=None) -> int:
     print(f"{total} runs, {args.workers} at a time, into {args.out}", flush=True)
     t0 = time.perf_counter()
     with Interrupt() as interrupt:  # still held while the result is recorded: a late Ctrl-C tears no line
-        counts = run_chains(chains, args.out, args.config_dir, args.workers, interrupt)
+        counts = run_chains(chains, args.out, args.config_dir, args.workers, interrupt, sp)
         wall = time.perf_counter() - t0
         failed, skipped, locked, stopped = counts["failed"], counts["skipped"], counts["locked"], counts["stopped"]
         entry = {"argv": argv, "mode": "gap" if args.gap else mode, "workers": args.workers, "runs": total,

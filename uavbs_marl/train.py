@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import inspect
 import json
 import os
 import signal
@@ -32,21 +31,33 @@ from typing import Any
 
 import numpy as np
 
-from . import checkpoint, rundir
-from .config import ExperimentConfig, config_from_dict, dump_toml, load_config
-from .validation import ConfigError
+from tqdm import tqdm
 
-LEARNERS = ("tabular", "dqn")
-METRIC_COLUMNS = ("mean_sum_rate", "return", "safety", "bumps", "collisions", "epsilon", "step_size", "loss")
-CHUNK = {"tabular": 20_000, "dqn": 512}  # at most this many episodes between progress updates
-# A learner whose train() cannot be asked to stop (the compiled table loop) runs chunks of about this
-# many seconds, so a stop request waits no longer; the first chunk is small until the speed is known.
+from . import checkpoint, rundir
+from .agents import registry
+from .agents.joint import reference
+from .agents.learner import METRICS, TrainingInterrupted
+from .agents.registry import check_device, make_learner
+from .agents.rollout import random_policy, rollout
+from .config import ExperimentConfig, config_from_dict, load_config
+from .plots import make_figures
+from .resources import check_experiment
+from .validation import ConfigError, dump_toml
+
+# A learner whose train() cannot be asked to stop inside a chunk (the compiled table loop) runs chunks
+# of about this many seconds, so a stop request waits no longer; the first chunk is small until the
+# speed is known.
 CHUNK_SECONDS = 1.0
 FIRST_CHUNK = 1_000
 CHECKPOINT_SECONDS = 60.0  # a checkpoint at least this often, besides every checkpoint_every episodes
-# Command-line flags and the config fields they set: an error names what the user typed.
-FLAG_OF_FIELD = {"env.n_uavs": "n_uavs", "train.agent": "agent", "tabular.episodes": "episodes",
-                 "dqn.episodes": "episodes", "train.seed": "seed", "train.device": "device"}
+
+
+def flag_of_field(field: str) -> str | None:
+    """The command-line flag that sets a config field, so that an error names what the user typed."""
+    fixed = {"env.n_uavs": "n_uavs", "train.agent": "agent", "train.seed": "seed", "train.device": "device"}
+    if field in fixed:
+        return fixed[field]
+    return "episodes" if field in {f"{name}.episodes" for name in registry.names()} else None
 
 
 def parse_args(argv=None) -> argparse.Namespace:
@@ -54,11 +65,14 @@ def parse_args(argv=None) -> argparse.Namespace:
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--n-uavs", type=int, help="number of UAVs (replaces the scenario's; landing cells by rule)")
     p.add_argument("--config", type=Path, help="experiment TOML file (default: the paper's setup)")
-    p.add_argument("--agent", choices=("tabular", "dqn", "both"), help="learners to train (default: both)")
-    p.add_argument("--episodes", type=int, help="episodes per learner (default: the paper's, 800,000 / 27,000)")
+    p.add_argument("--agent", choices=registry.agent_choices(),
+                   help="learner to train (default: both, the paper's tabular and dqn)")
+    p.add_argument("--episodes", type=int, help="episodes per learner (default: each learner's own; the paper's "
+                                                "800,000 / 27,000 for tabular / dqn)")
     p.add_argument("--seed", type=int, help="seed of the environment and learners (default 0)")
     p.add_argument("--out", help="run directory (default: runs/<scenario>_n<N>_s<seed>)")
-    p.add_argument("--device", choices=("cpu", "cuda", "auto"), help="torch device of the DQN (default cpu)")
+    p.add_argument("--device", choices=("cpu", "cuda", "auto"),
+                   help="torch device of the learners that use torch (default cpu)")
     p.add_argument("--resume", type=Path, metavar="DIR", help="continue the interrupted run in DIR")
     p.add_argument("--force", action="store_true",
                    help="replace the run directory given by --out (only one this project wrote: it holds .uavbs-run)")
@@ -73,7 +87,7 @@ def resolve_config(args: argparse.Namespace) -> ExperimentConfig:
     try:
         return _apply_flags(cfg, args)
     except ConfigError as err:
-        flag = FLAG_OF_FIELD.get(err.field)
+        flag = flag_of_field(err.field)
         if flag is not None and getattr(args, flag) is not None:
             raise ConfigError(f"--{flag.replace('_', '-')}", err.value, err.allowed) from None
         raise
@@ -89,17 +103,15 @@ def _apply_flags(cfg: ExperimentConfig, args: argparse.Namespace) -> ExperimentC
             data["train"][name] = value
     episodes = data["train"].pop("episodes", None)
     if episodes is not None:  # the resolved file names each learner's own count
-        data["tabular"]["episodes"] = episodes
-        data["dqn"]["episodes"] = episodes
+        for name in registry.names():
+            data[name]["episodes"] = episodes
     cfg = config_from_dict(data)
     # Apply n_uavs to the scenario itself, so config.toml's [scenario] is the world that was flown.
     resolved = cfg.to_dict()
     resolved["scenario"] = cfg.resolved_scenario().to_dict()
     resolved["env"].pop("n_uavs", None)
     cfg = config_from_dict(resolved)
-    from .resources import check_experiment  # memory and setup time, before anything is written or computed
-
-    check_experiment(cfg)
+    check_experiment(cfg)  # memory and setup time, before anything is written or computed
     return cfg
 
 
@@ -109,29 +121,7 @@ def default_run_dir(cfg: ExperimentConfig) -> Path:
 
 
 def learners_of(cfg: ExperimentConfig) -> list[str]:
-    return list(LEARNERS) if cfg.train.agent == "both" else [cfg.train.agent]
-
-
-def make_learner(kind: str, cfg: ExperimentConfig):
-    env = cfg.env
-    if kind == "tabular":
-        from .agents.tabular import TabularLearner
-
-        return TabularLearner(cfg.resolved_scenario(), cfg.tabular, env.association, env.reward_sharing, seed=cfg.train.seed)
-    from .agents.dqn import DQNLearner
-
-    return DQNLearner(cfg.resolved_scenario(), cfg.dqn, env.association, env.reward_sharing, env.observe_others,
-                      seed=cfg.train.seed, device=cfg.train.device)
-
-
-def check_device(cfg: ExperimentConfig, flag: str) -> None:
-    """Refuse `cuda` on a machine without a GPU before anything is trained or written."""
-    if cfg.train.device == "cuda" and "dqn" in learners_of(cfg):
-        import torch
-
-        if not torch.cuda.is_available():
-            raise ConfigError(flag, "cuda", "no CUDA device is available on this machine (torch.cuda.is_available() "
-                                            "is False): use cpu or auto")
+    return cfg.learner_names()
 
 
 class StopRequest:
@@ -165,7 +155,7 @@ class MetricsError(ValueError):
 class MetricsFile:
     """metrics.csv: appended chunk by chunk; on resume, checked against the checkpoints and cut back to them."""
 
-    HEADER = ("learner", "episode") + METRIC_COLUMNS
+    HEADER = ("learner", "episode") + METRICS
 
     def __init__(self, path: Path):
         self.path = path
@@ -263,9 +253,9 @@ class MetricsFile:
     def append(self, kind: str, first_episode: int, metrics: dict[str, np.ndarray]) -> None:
         n = len(metrics["mean_sum_rate"])
         # one %-format per row: 7 times faster than numpy's char.mod + join (a tabular run writes 10^6 rows)
-        row = kind.replace("%", "%%") + ",%d" + ",%.6g" * len(METRIC_COLUMNS)
+        row = kind.replace("%", "%%") + ",%d" + ",%.6g" * len(METRICS)
         cols = [range(first_episode, first_episode + n)]
-        cols += [np.asarray(metrics[c], dtype=np.float64).tolist() for c in METRIC_COLUMNS]
+        cols += [np.asarray(metrics[c], dtype=np.float64).tolist() for c in METRICS]
         with self.path.open("a") as fh:
             fh.write("\n".join([row % r for r in zip(*cols)]) + "\n")
 
@@ -302,18 +292,17 @@ def train_learner(kind: str, cfg: ExperimentConfig, run_dir: Path, metrics: Metr
     """Train (or continue) one learner; returns it with its meta (episode, wall_time_s, finished).
 
     `start`: the learner and wall time restored from its checkpoint (None: a fresh learner)."""
-    from tqdm import tqdm
-
+    spec = registry.get(kind)
     config = cfg.to_dict()
     learner, wall = start if start is not None else (make_learner(kind, cfg), 0.0)
     total = learner.cfg.episodes
-    every = cfg.train.checkpoint_every or max(CHUNK[kind], total // 50)
+    every = cfg.train.checkpoint_every or max(spec.chunk, total // 50)
     last_saved, last_saved_at = learner.episode, time.monotonic()
     # A learner that can be asked to stop inside train() runs full chunks; another, chunks of about
     # CHUNK_SECONDS. Neither changes a number: training in chunks is bit-identical to training at once.
-    stoppable = "should_stop" in inspect.signature(learner.train).parameters
+    stoppable = spec.stops_inside
     step = getattr(learner.cfg, "n_envs", 1)  # train(n) rounds n up to a multiple of this
-    chunk = CHUNK[kind] if stoppable else min(CHUNK[kind], FIRST_CHUNK)
+    chunk = spec.chunk if stoppable else min(spec.chunk, FIRST_CHUNK)
     kwargs = {"should_stop": lambda: stop.requested} if stoppable else {}
 
     def save():
@@ -330,7 +319,7 @@ def train_learner(kind: str, cfg: ExperimentConfig, run_dir: Path, metrics: Metr
         t0 = time.perf_counter()
         try:
             m = learner.train(n, **kwargs)
-        except _interrupted_errors():
+        except TrainingInterrupted:
             interrupted = True
         if interrupted:
             # mid-rollout: this state cannot be saved; go back to the last checkpoint and its rows
@@ -344,7 +333,7 @@ def train_learner(kind: str, cfg: ExperimentConfig, run_dir: Path, metrics: Metr
         bar.update(learner.episode - first)
         bar.set_postfix(rate=f"{np.mean(m['mean_sum_rate']):.3f}", eps=f"{m['epsilon'][-1]:.3f}")
         if not stoppable:
-            chunk = int(min(CHUNK[kind], max(step, len(m) * CHUNK_SECONDS / max(dt, 1e-6))))
+            chunk = int(min(spec.chunk, max(step, (learner.episode - first) * CHUNK_SECONDS / max(dt, 1e-6))))
         if learner.episode - last_saved >= every or time.monotonic() - last_saved_at >= CHECKPOINT_SECONDS:
             save()
             last_saved, last_saved_at = learner.episode, time.monotonic()
@@ -354,16 +343,8 @@ def train_learner(kind: str, cfg: ExperimentConfig, run_dir: Path, metrics: Metr
     return learner, {"episode": learner.episode, "wall_time_s": wall, "finished": learner.episode >= total}
 
 
-def _interrupted_errors() -> tuple[type[BaseException], ...]:
-    from .agents.dqn import TrainingInterrupted
-
-    return (TrainingInterrupted,)
-
-
 def summarize(kind: str, learner, cfg: ExperimentConfig, meta: dict[str, Any], reference: dict[str, Any]) -> dict:
     """The greedy policy's expected performance, against the reference, with its trajectory."""
-    from .agents.rollout import rollout
-
     env = cfg.env
     r = rollout(cfg.scenario, learner.policy, 1, cfg.train.seed, env.association, env.reward_sharing, expected=True)
     value = float(r.mean_sum_rate[0])
@@ -387,18 +368,15 @@ def summarize(kind: str, learner, cfg: ExperimentConfig, meta: dict[str, Any], r
         "landed": bool(r.landed[0]),
         "trajectory": {f"uav_{n}": r.cells[0, :, n].tolist() for n in range(cfg.scenario.n_uavs)},
     }
-    if kind == "tabular":
-        x, y = cfg.scenario.landing[0]
-        out["q_start"] = [float(q) for q in learner.q_values(0, int(x), int(y), 0)]
+    summary = registry.get(kind).summary
+    if summary is not None:
+        out.update(summary(learner, cfg))
     return out
 
 
 def reference_values(cfg: ExperimentConfig) -> dict[str, Any]:
     """The reference flight (exact optimum for N <= 2, iterated best response beyond) and the random
     policy's expected mean sum rate."""
-    from .agents.joint import reference
-    from .agents.rollout import random_policy, rollout
-
     env = cfg.env
     plan = reference(cfg.scenario, env.association)
     rand = rollout(cfg.scenario, random_policy(cfg.train.seed), 2000, cfg.train.seed, env.association,
@@ -510,8 +488,6 @@ def _train_run(args: argparse.Namespace, run: Run) -> int:
         print(f"interrupted; the checkpoints are written. Continue with: python -m uavbs_marl.train --resume {run_dir}",
               file=sys.stderr)
         return 130
-    from .plots import make_figures
-
     for path in make_figures(run_dir):
         print(f"figure: {path}")
     return 0

@@ -6,9 +6,14 @@ so a bad value is refused with a message that names the field, the value and wha
 
 from __future__ import annotations
 
+import dataclasses
 import math
+import tomllib
 from dataclasses import field
+from pathlib import Path
 from typing import Any, Callable, Iterable, Sequence
+
+import tomli_w
 
 
 # A config file is a few kilobytes; a bound keeps `--config /dev/zero` (or a log file given by
@@ -22,9 +27,6 @@ def read_toml(path, what: str) -> dict:
 
     A UTF-8 byte-order mark at the start is accepted and skipped (editors on Windows write one; the
     text is the same), any other byte that is not UTF-8 is refused with its position."""
-    import tomllib
-    from pathlib import Path
-
     path = Path(path)
     try:
         kind = "directory" if path.is_dir() else "special" if path.exists() and not path.is_file() else None
@@ -204,11 +206,16 @@ class Rule:
     """A check of one field, callable as rule(field_name, value) -> value, that can describe itself.
 
     The description (`allowed`) is what the generated config reference prints, so the documented
-    range and the enforced one are the same object."""
+    range and the enforced one are the same object. It may be given as a function, for a rule whose
+    choices are only known when it is used (the learners of the registry, plugins included)."""
 
-    def __init__(self, fn: Callable[[str, Any], Any], allowed: str):
+    def __init__(self, fn: Callable[[str, Any], Any], allowed: str | Callable[[], str]):
         self.fn = fn
-        self.allowed = allowed
+        self._allowed = allowed
+
+    @property
+    def allowed(self) -> str:
+        return self._allowed() if callable(self._allowed) else self._allowed
 
     def __call__(self, name: str, value: Any) -> Any:
         return self.fn(name, value)
@@ -237,6 +244,12 @@ def one_of(*choices) -> Rule:
     return Rule(lambda name, v: check_choice(name, v, choices), "one of " + ", ".join(f'"{c}"' for c in choices))
 
 
+def one_of_now(choices: Callable[[], Sequence[str]]) -> Rule:
+    """`one_of` with the choices read when a value is checked (e.g. the names of the registered learners)."""
+    return Rule(lambda name, v: check_choice(name, v, tuple(choices())),
+                lambda: "one of " + ", ".join(f'"{c}"' for c in choices()))
+
+
 def boolean() -> Rule:
     return Rule(check_bool, "true or false")
 
@@ -256,3 +269,43 @@ def points(width: int, what: str, min_rows: int = 0, more: str = "", max_rows: i
     count = f"{min_rows} to {max_rows}" if min_rows else f"at most {max_rows}"
     allowed = f"list of [{what}], {count}" + (f"; {more}" if more else "")
     return Rule(check, allowed)
+
+
+# ---------------------------------------------------------------------- dataclasses as TOML tables
+def from_table(cls, data: dict[str, Any] | None, section: str):
+    """Build dataclass `cls` from a TOML table, validating every value and refusing unknown keys."""
+    if data is None:
+        data = {}
+    names = [f.name for f in dataclasses.fields(cls)]
+    check_keys(section, data, names)  # also refuses a table given as a list or a number (`env = [1, 2]`)
+    data = dict(data)
+    values = {}
+    for f in dataclasses.fields(cls):
+        v = data.get(f.name, f.default)
+        check = f.metadata.get("check")
+        # None means "unset" only where it is the default (TOML has no null; a dict may pass one)
+        unset = v is None and f.default is None
+        values[f.name] = check(f"{section}.{f.name}", v) if check is not None and not unset else v
+    return cls(**values)
+
+
+def to_table(obj) -> dict[str, Any]:
+    """A dataclass as a TOML table (None values are left out: TOML has no null)."""
+    return {k: v for k, v in dataclasses.asdict(obj).items() if v is not None}
+
+
+def dump_toml(data: dict[str, Any]) -> str:
+    """TOML text; floats are written so that reading them back gives the same float."""
+    _check_finite(data, "")
+    return tomli_w.dumps(data, multiline_strings=False)
+
+
+def _check_finite(data, where):
+    if isinstance(data, dict):
+        for k, v in data.items():
+            _check_finite(v, f"{where}.{k}" if where else k)
+    elif isinstance(data, (list, tuple)):
+        for i, v in enumerate(data):
+            _check_finite(v, f"{where}[{i}]")
+    elif isinstance(data, float) and not math.isfinite(data):
+        raise ConfigError(where, data, "must be finite to be written")

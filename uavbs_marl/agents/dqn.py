@@ -38,8 +38,9 @@ from dataclasses import asdict, dataclass
 import numpy as np
 import torch
 
-from ..config import boolean, float_in, int_in, one_of, param
 from ..envs.world import World, observation_size
+from ..validation import boolean, check_bool, check_int, float_in, from_table, int_in, one_of, param, to_table
+from .learner import METRICS, TrainingInterrupted
 from .replay import ReplayMemory
 from .schedules import epsilon as epsilon_schedule
 from .schedules import step_size as step_size_schedule
@@ -172,12 +173,6 @@ def uav_q_values(q: QNets, obs, uav: int, n_uavs: int, device: torch.device) -> 
     return out.cpu().numpy().reshape(obs.shape[:-1] + (4,))
 
 
-class TrainingInterrupted(Exception):
-    """`train`'s should_stop fired inside a rollout: the learner is mid-rollout (replay memory, networks
-    and generators moved on, the episode counter not), so its state must be discarded and the last
-    checkpoint loaded instead."""
-
-
 def resolve_device(device: str) -> torch.device:
     if device == "auto":
         return torch.device("cuda" if torch.cuda.is_available() else "cpu")
@@ -192,9 +187,6 @@ def resolve_device(device: str) -> torch.device:
 # What every Q-learner on the batched world shares
 # --------------------------------------------------------------------------------------------------
 
-METRICS = ("mean_sum_rate", "return", "safety", "bumps", "collisions", "epsilon", "step_size", "loss")
-
-
 def init_q_learner(learner, scenario, cfg_class, cfg, section: str, association: str, reward_sharing: str,
                    world_reward_sharing: str, observe_others: bool, seed: int, device: str) -> None:
     """Give a Q-learner what all of them have: its cfg (a `cfg_class`, its default if None; every field
@@ -202,9 +194,6 @@ def init_q_learner(learner, scenario, cfg_class, cfg, section: str, association:
     (stepped with `world_reward_sharing`), the counters, the three seeded generators (torch for the
     weights and the replay sampling, numpy for exploration) and the per-UAV networks with their
     target copy. The optimizer and the memory are the learner's own."""
-    from ..config import from_table, to_table
-    from ..validation import check_bool, check_int
-
     cfg = cfg_class() if cfg is None else cfg
     learner.cfg = c = from_table(cfg_class, to_table(cfg), section)  # validates every field
     learner.scenario = scenario
@@ -255,8 +244,6 @@ def run_rollouts(learner, n_episodes: int, store, learn, with_state: bool = Fals
     within one step however large n_envs is; if it returns true, `TrainingInterrupted` is raised and
     the learner must not be saved (reload the last checkpoint). Asking changes nothing in the numbers.
     """
-    from ..validation import check_int
-
     c = learner.cfg
     n_episodes = check_int("n_episodes", n_episodes, 0, 10**9)
     B, N, T = c.n_envs, learner.n_uavs, learner.scenario.flight_time

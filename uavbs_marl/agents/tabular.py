@@ -48,10 +48,10 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from ..config import boolean, float_in, int_in, param
 from ..envs.channel import seed_state, uniform
 from ..envs.world import ASSOCIATIONS, N_ACTIONS, REWARD_SHARING, World, reset_env, step_env
-from ..validation import check_choice, check_int
+from ..validation import boolean, check_choice, check_int, float_in, int_in, param
+from .learner import METRICS
 from .schedules import epsilon_nb
 
 
@@ -67,9 +67,6 @@ class TabularConfig:
 
 # The learner's random stream index: one no world uses (environment b of a World draws from stream b).
 LEARNER_STREAM = 1 << 40
-
-# Columns of the per-episode metrics the compiled loop writes.
-METRICS = ("mean_sum_rate", "return", "safety", "bumps", "collisions", "epsilon", "step_size", "loss")
 
 
 @njit(cache=True, _nrt=False)
@@ -196,8 +193,11 @@ class TabularLearner:
         self._digest = scenario_digest(scenario, association, reward_sharing)
 
     # ------------------------------------------------------------------ training
-    def train(self, n_episodes: int) -> dict[str, np.ndarray]:
-        """Train the next `n_episodes` episodes; one value per episode for each of `METRICS`."""
+    def train(self, n_episodes: int, should_stop=None) -> dict[str, np.ndarray]:
+        """Train the next `n_episodes` episodes; one value per episode for each of `METRICS`.
+
+        `should_stop` is not asked: the compiled loop cannot call back into Python, so the trainer
+        keeps this learner's chunks short instead (its registry entry says `stops_inside=False`)."""
         n_episodes = check_int("n_episodes", n_episodes, 0, 10**9)
         cfg = self.cfg
         metrics = np.zeros((n_episodes, len(METRICS)))

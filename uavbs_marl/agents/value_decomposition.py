@@ -38,9 +38,8 @@ from dataclasses import asdict, dataclass
 import numpy as np
 import torch
 
-from ..config import boolean, int_in, param
 from ..envs.world import World
-from ..validation import ConfigError
+from ..validation import ConfigError, boolean, int_in, param
 from .dqn import (
     DQNConfig,
     checkpoint_state,

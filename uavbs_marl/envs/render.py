@@ -11,6 +11,7 @@ the cell centres.
 
 from __future__ import annotations
 
+import warnings
 from typing import Sequence
 
 import numpy as np
@@ -213,8 +214,6 @@ class FrameRenderer:
             self.fig = plt.figure(figsize=figsize, dpi=dpi)
             self._window = _interactive_backend()
             if not self._window:
-                import warnings
-
                 warnings.warn("render_mode='human': matplotlib has no interactive backend "
                               f"({__import__('matplotlib').get_backend()}); no window is shown", stacklevel=3)
         else:

@@ -36,6 +36,8 @@ from collections import namedtuple
 import numpy as np
 from numba import njit
 
+from ..resources import check_world
+from ..validation import check_choice, check_int
 from .channel import rate, rayleigh, seed_state, uniform
 
 # Moves, by action index (the order also breaks ties: greedy choices prefer the lower index).
@@ -250,8 +252,6 @@ def action_masks(state, static, masks):
 
 def make_static(scenario, association: str = "max_snr", reward_sharing: str = "team") -> Static:
     """The arrays and constants of one scenario in the form the compiled step takes."""
-    from ..validation import check_choice
-
     check_choice("association", association, ASSOCIATIONS)
     check_choice("reward_sharing", reward_sharing, REWARD_SHARING)
     return Static(
@@ -317,9 +317,6 @@ class World:
     """
 
     def __init__(self, scenario, n_envs: int = 1, association: str = "max_snr", reward_sharing: str = "team"):
-        from ..resources import check_world
-        from ..validation import check_int
-
         self.scenario = scenario
         self.n_envs = check_int("n_envs", n_envs, 1, 1 << 24)
         check_world(scenario, self.n_envs)  # the batch arrays' memory, before allocating them

@@ -1,0 +1,125 @@
+"""The package's modules import each other without circles, and at module top.
+
+Every `import` / `from ... import` of a package module, at the top of a module or inside a function,
+is an edge of the graph; a cycle fails the test with its path. Inside functions only imports of the
+optional or heavy third-party libraries listed in FUNCTION_LEVEL are allowed, each for its reason.
+"""
+
+import ast
+from pathlib import Path
+
+PACKAGE = "uavbs_marl"
+ROOT = Path(__file__).resolve().parents[1] / PACKAGE
+
+# Function-level imports that stay, and why (none of them is of a package module).
+FUNCTION_LEVEL = {
+    "matplotlib": "drawing only: the compiled core and the CLIs load without it until a figure is made",
+    "torch": "checkpoint.py: a table's checkpoint is read and written without importing torch",
+    "gymnasium": "envs/__init__: the Gymnasium registration, without loading gymnasium for the core",
+    "numba": "_numba_cache configures numba's cache directory when called, before any compiled function",
+    "benchmarks": "docs.py: the benchmarks package lives beside the package, not in it (not installed)",
+}
+
+
+def module_name(path: Path) -> str:
+    parts = list(path.relative_to(ROOT.parent).with_suffix("").parts)
+    if parts[-1] == "__init__":
+        parts.pop()
+    return ".".join(parts)
+
+
+def modules() -> dict[str, Path]:
+    return {module_name(p): p for p in sorted(ROOT.rglob("*.py"))}
+
+
+def _resolve(current: str, is_package: bool, node: ast.ImportFrom) -> str:
+    if node.level == 0:
+        return node.module or ""
+    base = current.split(".") if is_package else current.split(".")[:-1]
+    base = base[: len(base) - (node.level - 1)]
+    return ".".join(base + ([node.module] if node.module else []))
+
+
+def imports(name: str, path: Path, known: dict[str, Path]):
+    """(target module, line, inside a function) for every import in the module."""
+    tree = ast.parse(path.read_text(), str(path))
+    top = {id(n) for n in tree.body}
+    is_package = path.name == "__init__.py"
+    for node in ast.walk(tree):
+        nested = id(node) not in top
+        if isinstance(node, ast.Import):
+            for alias in node.names:
+                yield alias.name, node.lineno, nested
+        elif isinstance(node, ast.ImportFrom):
+            target = _resolve(name, is_package, node)
+            submodules = [f"{target}.{a.name}" for a in node.names if f"{target}.{a.name}" in known]
+            # `from . import checkpoint` depends on the submodule, not on what the package's __init__ holds
+            if len(submodules) < len(node.names):
+                yield target, node.lineno, nested
+            for sub in submodules:
+                yield sub, node.lineno, nested
+
+
+def graph() -> dict[str, set[str]]:
+    known = modules()
+    edges = {name: set() for name in known}
+    for name, path in known.items():
+        for target, _, _ in imports(name, path, known):
+            if target in known and target != name:
+                edges[name].add(target)
+    return edges
+
+
+def find_cycle(edges: dict[str, set[str]]) -> list[str] | None:
+    state: dict[str, int] = {}  # 1: on the current path, 2: done
+    path: list[str] = []
+
+    def visit(n):
+        state[n] = 1
+        path.append(n)
+        for m in sorted(edges[n]):
+            if state.get(m) == 1:
+                return path[path.index(m):] + [m]
+            if m not in state:
+                found = visit(m)
+                if found:
+                    return found
+        path.pop()
+        state[n] = 2
+        return None
+
+    for n in sorted(edges):
+        if n not in state:
+            found = visit(n)
+            if found:
+                return found
+    return None
+
+
+def test_no_import_cycle_among_the_package_modules():
+    cycle = find_cycle(graph())
+    assert cycle is None, "import cycle: " + " -> ".join(cycle)
+
+
+def test_the_cycle_finder_finds_a_cycle():
+    assert find_cycle({"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": set()}) == ["a", "b", "c", "a"]
+    assert find_cycle({"a": {"b"}, "b": set()}) is None
+
+
+def test_the_graph_sees_relative_imports_and_submodules():
+    edges = graph()
+    assert "uavbs_marl.agents.registry" in edges["uavbs_marl.config"]  # from .agents import registry
+    assert "uavbs_marl.validation" in edges["uavbs_marl.agents.dqn"]  # from ..validation import ...
+    assert "uavbs_marl.resources" in edges["uavbs_marl.envs.world"]
+
+
+def test_function_level_imports_are_only_of_optional_heavy_libraries():
+    known = modules()
+    bad = []
+    for name, path in known.items():
+        for target, line, nested in imports(name, path, known):
+            if not nested:
+                continue
+            if target == PACKAGE or target.startswith(PACKAGE + ".") or target.split(".")[0] not in FUNCTION_LEVEL:
+                bad.append(f"{path.relative_to(ROOT.parent)}:{line}: {target}")
+    assert not bad, "imports inside functions (move them to the module's top): " + ", ".join(bad)

@@ -1,0 +1,244 @@
+"""The learners the CLIs know: one registry, name -> `LearnerSpec`.
+
+The trainer, the evaluator, the config, the checkpoints, the sweep, the report, the plots, the docs and
+the resource estimates loop over `LEARNERS`; none of them names a learner. Adding a learner is one
+module (its config dataclass and a class that follows `agents.learner.Learner`) and one `register`:
+
+    register(LearnerSpec(name="mine", config=MyConfig, build=build_mine, chunk=512, checkpoint="npz",
+                         label="my learner", color="tab:purple"))
+
+`build(scenario, hyper, env, seed, device)` makes the learner from the resolved scenario, its config
+(`[mine]` table), the `[env]` table, the seed and the torch device. A package outside this repository
+adds one through the entry-point group ``uavbs_marl.learners``, whose entries load to a `LearnerSpec`
+(or a function returning one); they are registered when this module is imported.
+"""
+
+from __future__ import annotations
+
+import importlib.metadata
+import warnings
+from dataclasses import dataclass, field
+from typing import Any, Callable
+
+import torch
+
+from .. import checkpoint, resources
+from ..envs.world import REWARD_SHARING
+from ..validation import ConfigError
+from .dqn import DQNConfig, DQNLearner
+from .learner import Learner
+from .tabular import TabularConfig, TabularLearner
+from .value_decomposition import QMIXConfig, ValueDecompositionLearner, VDNConfig
+
+ENTRY_POINT_GROUP = "uavbs_marl.learners"
+DEFAULT_PAIR = "both"  # --agent both: the learners of the paper (spec.default)
+# Checkpoint payload formats: "npz" for state dicts of numpy arrays and numbers, "torch" for ones
+# holding tensors and generator states; the file is <name>.<extension>.
+CHECKPOINT_FORMATS = {"npz": ("npz", checkpoint.npz_encode, checkpoint.npz_decode),
+                      "torch": ("pt", checkpoint.torch_encode, checkpoint.torch_decode)}
+
+
+def _no_memory(scenario, hyper, env) -> dict[str, int]:
+    return {}
+
+
+@dataclass(frozen=True)
+class LearnerSpec:
+    """What the CLIs need to know of a learner.
+
+    name: the `--agent` value, the TOML table `[name]`, the checkpoint file's stem and metrics.csv's
+        learner column.
+    config: the dataclass of its hyperparameters (fields made with `validation.param`, one of them
+        `episodes`).
+    build: (scenario, hyper, env, seed, device) -> a `Learner`.
+    chunk: at most this many episodes between progress updates (and checkpoint opportunities).
+    checkpoint: "npz" or "torch" (`CHECKPOINT_FORMATS`).
+    label, color: its name and colour in the figures and the report.
+    reward_sharing: the env.reward_sharing modes it learns from; any other is refused on load.
+    observe_others: whether it reads env.observe_others (the sweep's observe_others variant runs only
+        for those that do; the others ignore the flag).
+    stops_inside: train() asks should_stop within a chunk (else the trainer keeps chunks to ~1 s).
+    default: one of the paper's learners, trained by `--agent both`.
+    uses_device: runs on train.device (torch), so a missing CUDA device is refused before training.
+    memory: (scenario, hyper, env) -> bytes by part while it trains (`resources.check_experiment`).
+    describe: (part, hyper, scenario) -> (field, value, advice) for a part of `memory` too large, or None.
+    policy_memory: (episodes, n_uavs, hyper, observe_others) -> bytes of its greedy policy's temporaries.
+    summary: (learner, cfg) -> extra entries of its summary.json record.
+    """
+
+    name: str
+    config: type
+    build: Callable[..., Learner]
+    chunk: int
+    checkpoint: str
+    label: str
+    color: str | None = None
+    reward_sharing: tuple[str, ...] = REWARD_SHARING
+    observe_others: bool = True
+    stops_inside: bool = True
+    default: bool = False
+    uses_device: bool = False
+    memory: Callable[[Any, Any, Any], dict[str, int]] = _no_memory
+    describe: Callable[[str, Any, Any], tuple[str, Any, str] | None] | None = None
+    policy_memory: Callable[[int, int, Any, bool], int] = resources.table_policy_bytes
+    summary: Callable[[Any, Any], dict] | None = None
+    extra: dict = field(default_factory=dict, compare=False)  # room for a plugin's own notes
+
+
+LEARNERS: dict[str, LearnerSpec] = {}
+
+
+def register(spec: LearnerSpec, replace: bool = False) -> LearnerSpec:
+    """Add a learner (with its checkpoint format); `replace` allows re-registering a name."""
+    if not isinstance(spec, LearnerSpec):
+        raise TypeError(f"register takes a LearnerSpec, got {type(spec).__name__}")
+    if spec.name in LEARNERS and not replace:
+        raise ValueError(f"a learner named {spec.name!r} is registered already")
+    if spec.name in ("scenario", "env", "train", DEFAULT_PAIR) or not spec.name.replace("_", "").isalnum() \
+            or spec.name != spec.name.lower():
+        raise ValueError(f"learner name {spec.name!r}: must be lower-case letters, digits and _, and not a "
+                         f"table of its own (scenario, env, train) or {DEFAULT_PAIR!r}")
+    if spec.checkpoint not in CHECKPOINT_FORMATS:
+        raise ValueError(f"checkpoint = {spec.checkpoint!r}: must be one of {', '.join(CHECKPOINT_FORMATS)}")
+    ext, encode, decode = CHECKPOINT_FORMATS[spec.checkpoint]
+    checkpoint.register(spec.name, f"{spec.name}.{ext}", encode, decode)
+    LEARNERS[spec.name] = spec
+    return spec
+
+
+def get(name: str) -> LearnerSpec:
+    return LEARNERS[name]
+
+
+def names() -> tuple[str, ...]:
+    return tuple(LEARNERS)
+
+
+def agent_choices() -> tuple[str, ...]:
+    """The values of train.agent / --agent: every learner, and the paper's pair."""
+    return (*LEARNERS, DEFAULT_PAIR)
+
+
+def learners_of(agent: str) -> list[str]:
+    """The learners that train.agent = `agent` trains, in registration order."""
+    if agent == DEFAULT_PAIR:
+        return [s.name for s in LEARNERS.values() if s.default]
+    return [agent]
+
+
+def make_learner(name: str, cfg) -> Learner:
+    """Learner `name` of an `ExperimentConfig`, fresh."""
+    env = cfg.env
+    return LEARNERS[name].build(cfg.resolved_scenario(), getattr(cfg, name), env, cfg.train.seed, cfg.train.device)
+
+
+def check_modes(name: str, env) -> None:
+    """Refuse env modes learner `name` cannot learn from, naming the field."""
+    spec = LEARNERS[name]
+    if env.reward_sharing not in spec.reward_sharing:
+        raise ConfigError("env.reward_sharing", env.reward_sharing,
+                          f"{name} learns from {' or '.join(repr(m) for m in spec.reward_sharing)} rewards only")
+
+
+def check_device(cfg, flag: str) -> None:
+    """Refuse `cuda` on a machine without a GPU before anything is trained or written."""
+    if cfg.train.device == "cuda" and any(LEARNERS[k].uses_device for k in learners_of(cfg.train.agent)) \
+            and not torch.cuda.is_available():
+        raise ConfigError(flag, "cuda", "no CUDA device is available on this machine (torch.cuda.is_available() "
+                                        "is False): use cpu or auto")
+
+
+def load_plugins() -> list[str]:
+    """Register the learners of installed packages' ``uavbs_marl.learners`` entry points; their names.
+    A plugin that fails to load is reported (a warning) and skipped: the others still work."""
+    added = []
+    for ep in importlib.metadata.entry_points(group=ENTRY_POINT_GROUP):
+        try:
+            obj = ep.load()
+            spec = obj if isinstance(obj, LearnerSpec) else obj()
+            register(spec)
+        except Exception as err:  # a third party's code: anything can be raised
+            warnings.warn(f"learner plugin {ep.name!r} ({ep.value}) not registered: {type(err).__name__}: {err}",
+                          stacklevel=2)
+            continue
+        added.append(spec.name)
+    return added
+
+
+# ---------------------------------------------------------------------------------------------- entries
+
+
+def _tabular(scenario, hyper, env, seed, device):
+    return TabularLearner(scenario, hyper, env.association, env.reward_sharing, seed=seed)
+
+
+def _tabular_summary(learner, cfg) -> dict:
+    x, y = cfg.scenario.landing[0]
+    return {"q_start": [float(q) for q in learner.q_values(0, int(x), int(y), 0)]}
+
+
+def _tabular_describe(part, hyper, scenario):
+    if part.startswith("Q-tables"):
+        return "scenario.flight_time", scenario.flight_time, "use a smaller map or a shorter flight (tables: N W H T 4)"
+    return None
+
+
+def _q_net(cls):
+    def build(scenario, hyper, env, seed, device):
+        return cls(scenario, hyper, env.association, env.reward_sharing, env.observe_others, seed=seed, device=device)
+
+    return build
+
+
+def _q_net_describe(section: str):
+    def describe(part, hyper, scenario):
+        if "replay memory" in part:
+            return f"{section}.replay_size", hyper.replay_size, "use a smaller replay memory"
+        return f"{section}.n_envs", hyper.n_envs, "use fewer environments (n_envs) or a smaller network (hidden)"
+
+    return describe
+
+
+def _q_net_memory(label: str, chunk: int, team: bool = False, states: bool = False):
+    """dqn_bytes for a Q-net learner; value decomposition stores one team reward per row (and, for
+    QMIX, the global states before and after: 2 N + 1 floats each)."""
+    def memory(scenario, hyper, env):
+        row = None
+        if team:
+            N, D = scenario.n_uavs, resources.observation_dim(scenario.n_uavs, env.observe_others)
+            row = 8 * N * D + 8 * N + 8 + (8 * (2 * N + 1) if states else 0)
+        return resources.dqn_bytes(scenario, hyper, env.observe_others, chunk, label, row)
+
+    return memory
+
+
+def _q_net_policy(episodes, n_uavs, hyper, observe_others):
+    return resources.q_net_policy_bytes(episodes, n_uavs, hyper, observe_others)
+
+
+def _vd_build(scenario, hyper, env, seed, device):
+    return ValueDecompositionLearner(scenario, hyper, env.association, env.reward_sharing, env.observe_others,
+                                     seed=seed, device=device)
+
+
+TABULAR_CHUNK = 20_000  # the compiled loop runs this many episodes in about a second on the paper map
+Q_NET_CHUNK = 512  # a few seconds of batched rollouts
+
+register(LearnerSpec(
+    "tabular", TabularConfig, _tabular, TABULAR_CHUNK, "npz", "Q-table", "tab:blue", observe_others=False,
+    stops_inside=False, default=True,
+    memory=lambda sc, hyper, env: resources.tabular_bytes(sc, hyper, TABULAR_CHUNK),
+    describe=_tabular_describe, summary=_tabular_summary))
+register(LearnerSpec(
+    "dqn", DQNConfig, _q_net(DQNLearner), Q_NET_CHUNK, "torch", "Q-net (DQN)", "tab:red", default=True,
+    uses_device=True, memory=_q_net_memory("DQN", Q_NET_CHUNK), describe=_q_net_describe("dqn"),
+    policy_memory=_q_net_policy))
+register(LearnerSpec(
+    "vdn", VDNConfig, _vd_build, Q_NET_CHUNK, "torch", "VDN", "tab:orange", reward_sharing=("team",),
+    uses_device=True, memory=_q_net_memory("VDN", Q_NET_CHUNK, team=True), describe=_q_net_describe("vdn"),
+    policy_memory=_q_net_policy))
+register(LearnerSpec(
+    "qmix", QMIXConfig, _vd_build, Q_NET_CHUNK, "torch", "QMIX", "tab:purple", reward_sharing=("team",),
+    uses_device=True, memory=_q_net_memory("QMIX", Q_NET_CHUNK, team=True, states=True),
+    describe=_q_net_describe("qmix"), policy_memory=_q_net_policy))
+load_plugins()
