@@ -14,16 +14,19 @@ import numpy as np
 
 from uavbs_marl import Scenario
 from uavbs_marl.config import config_from_dict
+from uavbs_marl.validation import dump_toml
 
 HERE = Path(__file__).parent
 CHECK = "--check" in sys.argv[1:]
 STALE = []
 
 
-def write(name: str, scenario: Scenario, note: str, env: dict | None = None, dqn: dict | None = None) -> None:
-    cfg = config_from_dict({"scenario": scenario.replace(name=name).to_dict(), "env": env or {}, "dqn": dqn or {}})
+def write(name: str, scenario: Scenario, note: str, env: dict | None = None, learners: dict | None = None) -> None:
+    """learners: {learner: the hyperparameters that differ from its defaults}."""
+    learners = learners or {}
+    cfg = config_from_dict({"scenario": scenario.replace(name=name).to_dict(), "env": env or {}, **learners})
     text = "".join(f"# {line}\n" if line else "#\n" for line in note.strip().splitlines())
-    path, content = HERE / f"{name}.toml", text + "\n" + _compact(cfg, dqn or {})
+    path, content = HERE / f"{name}.toml", text + "\n" + _compact(cfg, learners)
     if CHECK:
         if not path.exists() or path.read_text() != content:
             STALE.append(path.name)
@@ -32,15 +35,13 @@ def write(name: str, scenario: Scenario, note: str, env: dict | None = None, dqn
     print(path)
 
 
-def _compact(cfg, dqn: dict) -> str:
+def _compact(cfg, learners: dict) -> str:
     """TOML with one row per line for point lists (what tomli-w writes is valid, but tall)."""
-    from uavbs_marl.config import dump_toml
-
     # The world and the modes; of the learners' hyperparameters only those that differ from the
     # defaults (the paper's), as validated by the loader.
     data = {k: v for k, v in cfg.to_dict().items() if k in ("scenario", "env")}
-    if dqn:
-        data["dqn"] = {k: v for k, v in cfg.to_dict()["dqn"].items() if k in dqn}
+    for learner, changed in learners.items():
+        data[learner] = {k: v for k, v in cfg.to_dict()[learner].items() if k in changed}
     sc = data["scenario"]
     lists = {k: sc.pop(k) for k in ("users", "obstacles", "landing")}
     body = dump_toml(data)
@@ -69,15 +70,17 @@ span the same number of episodes as on the paper's map: the last 1,000 episodes 
 copy every 200 episodes. With the defaults, 27,000 episodes reached 98.0, 90.8 and 96.5 % of the
 optimum (seeds 0, 1, 2); scaled, 99.0, 98.7 and 98.6 %.
 """
+# VDN and QMIX share the DQN's replay memory and target network, counted the same way: the same scaling.
+CITY_VD_NOTE = "VDN and QMIX: the same scaling (they share the DQN's replay memory and target network).\n"
 write("city30_n1", city, f"""
 The paper's larger experiment (Section VI): 30 x 30 cells, four users and four obstacles placed at
 random (Scenario.random, seed 2018), radio as in the paper map. The flight time T = {city.flight_time} is twice
 the flight distance to the farthest free cell, so every cell can be visited and the UAV returns.
-""" + CITY_DQN_NOTE, dqn=CITY_DQN)
+""" + CITY_DQN_NOTE, learners={"dqn": CITY_DQN})
 write("city30_n3", city.with_n_uavs(3).replace(landing=np.array([[0, 0], [1, 0], [0, 1]])), """
 The 30 x 30 city of city30_n1 served by three UAVs from the depot in the lower left corner,
 cells (0, 0), (1, 0), (0, 1).
-""" + CITY_DQN_NOTE, dqn=CITY_DQN)
+""" + CITY_DQN_NOTE + CITY_VD_NOTE, learners={"dqn": CITY_DQN, "vdn": CITY_DQN, "qmix": CITY_DQN})
 clusters = Scenario(
     width=20, height=20, flight_time=40,
     users=np.array([[2.5, 17.5], [4.0, 16.0], [3.0, 15.0], [17.5, 2.5], [16.0, 4.0], [15.0, 3.0]]),

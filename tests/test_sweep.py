@@ -245,3 +245,10 @@ def test_paper30_table_compares_equal_episodes_and_equal_wall_time():
     assert lines[3].startswith("| tabular | the DQN's episodes | 3 | 27,000 | 0.5 ± 0.0 |")
     assert lines[4].startswith("| tabular | the DQN's wall time | 3 | 15,000,001 ± 1 |")
     assert report.paper30([_row("paper_n2", 2, "dqn", "base", 0, 0.9)]) == ""
+
+
+def test_city30_n3_scales_vdn_and_qmix_as_its_dqn():
+    cfg = load_config(CONFIGS / "city30_n3.toml")
+    for kind in ("vdn", "qmix"):
+        assert (getattr(cfg, kind).replay_size, getattr(cfg, kind).target_every) == (
+            cfg.dqn.replay_size, cfg.dqn.target_every), kind

@@ -316,3 +316,98 @@ def test_short_run_on_paper_n2_clearly_beats_random_flight(make_cfg):
     # at least two thirds of the way from random flight to the reference (seeds 0, 1 reach 0.90-0.94)
     assert greedy.mean_sum_rate[0] > rand + (2 / 3) * (best - rand)
     assert logs["mean_sum_rate"][-100:].mean() > logs["mean_sum_rate"][:100].mean() + 0.1
+
+
+# ------------------------------------------------------------------------------------------ the CLIs
+
+TINY_CONFIG = """
+[scenario]
+name = "tiny2"
+width = 6
+height = 6
+cell_size = 10.0
+flight_time = 16
+users = [[5.5, 4.5], [3.5, 5.5]]
+obstacles = []
+landing = [[0, 0], [1, 0]]
+[vdn]
+n_envs = 8
+batch_size = 32
+learning_starts = 64
+replay_size = 500
+target_every = 25
+[qmix]
+n_envs = 8
+batch_size = 32
+learning_starts = 64
+replay_size = 500
+target_every = 25
+mixing_embed = 8
+hypernet_hidden = 16
+"""
+
+
+@pytest.mark.parametrize("kind", ["vdn", "qmix"])
+def test_train_resume_evaluate_sweep_and_report_through_the_clis(tmp_path, kind, monkeypatch, capsys):
+    """--agent vdn|qmix: a torch checkpoint, --resume bit-identical to the uninterrupted run, evaluate,
+    the sweep's --learners and the report."""
+    import json
+    import os
+    import signal
+
+    from uavbs_marl import checkpoint, report, sweep, train
+    from uavbs_marl.config import load_config
+    from uavbs_marl.evaluate import main as evaluate_main
+
+    cfg_path = tmp_path / "tiny2.toml"
+    cfg_path.write_text(TINY_CONFIG)
+    full, part = tmp_path / "full", tmp_path / "part"
+    args = ["--config", str(cfg_path), "--agent", kind, "--episodes", "48", "--quiet"]
+    assert train.main(args + ["--out", str(full)]) == 0
+    assert (full / f"{kind}.pt").exists()
+    append = train.MetricsFile.append
+
+    def stop_after(self, k, first, m):
+        append(self, k, first, m)
+        if first == 16:
+            os.kill(os.getpid(), signal.SIGINT)
+
+    monkeypatch.setattr(train.MetricsFile, "append", stop_after)
+    monkeypatch.setitem(train.registry.LEARNERS, kind, __import__("dataclasses").replace(
+        train.registry.LEARNERS[kind], chunk=16))
+    assert train.main(args + ["--out", str(part)]) == 130
+    monkeypatch.undo()
+    assert train.main(["--resume", str(part), "--quiet"]) == 0
+    assert (part / "metrics.csv").read_bytes() == (full / "metrics.csv").read_bytes()
+    config = load_config(full / "config.toml").to_dict()
+    (a, _), (b, _) = checkpoint.load(full, kind, config), checkpoint.load(part, kind, config)
+    assert all(torch.equal(a["q"][k], b["q"][k]) for k in a["q"]) and a["episode"] == b["episode"] == 48
+    assert all(torch.equal(a["mixer"][k], b["mixer"][k]) for k in a["mixer"])
+    s_full, s_part = (json.loads((d / "summary.json").read_text())["learners"][kind] for d in (full, part))
+    assert s_full["trajectory"] == s_part["trajectory"] and s_full["mean_sum_rate"] == s_part["mean_sum_rate"]
+
+    capsys.readouterr()
+    assert evaluate_main([str(full), "--episodes", "10"]) == 0
+    assert f"{kind} (48 episodes)" in json.loads((full / "evaluation.json").read_text())["policies"]
+
+    configs, out = tmp_path / "configs", tmp_path / "sweep"
+    configs.mkdir()
+    (configs / "tiny2.toml").write_text(TINY_CONFIG)
+    assert sweep.main(["--configs", "tiny2", "--learners", kind, "--quick", "--episodes", "16", "--seeds", "1",
+                       "--config-dir", str(configs), "--out", str(out), "--workers", "2"]) == 0
+    done = sorted(p.name for p in out.iterdir() if p.name.startswith("tiny2__"))
+    assert done == [f"tiny2__{kind}__{v}__s0" for v in ("assoc_all", "base", "observe_others", "shared")]
+    assert report.main([str(out)]) == 0
+    assert f"| tiny2 | 2 | {kind} | base |" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("kind", ["vdn", "qmix"])
+def test_other_reward_modes_are_refused_naming_the_field(tmp_path, kind, capsys):
+    from uavbs_marl import train
+
+    cfg_path = tmp_path / "tiny2.toml"
+    cfg_path.write_text(TINY_CONFIG + '[env]\nreward_sharing = "own"\n')
+    assert train.main(["--config", str(cfg_path), "--agent", kind, "--out", str(tmp_path / "r"), "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert "env.reward_sharing = 'own'" in err and "'team'" in err and "Traceback" not in err
+    assert not (tmp_path / "r").exists()
