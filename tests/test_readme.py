@@ -1,5 +1,5 @@
-"""The README as a new user reads it: every command it shows runs (in quick mode), and the sections
-generated from the code are current."""
+"""The README and the pages under docs/ as a new user reads them: every command they show runs (in
+quick mode), and the sections generated from the code are current."""
 
 import re
 import shlex
@@ -10,7 +10,8 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).parent.parent
-README = (ROOT / "README.md").read_text()
+PAGES = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
+README = "\n".join(p.read_text() for p in PAGES)  # the README and the pages it links to, read as one
 
 
 def readme_commands() -> list[str]:
@@ -85,4 +86,14 @@ def test_generated_sections_are_current():
 
 @pytest.mark.parametrize("name", ["reproduction", "multi-uav", "benchmarks", "config-reference", "cli-reference"])
 def test_readme_has_generated_section(name):
-    assert f"<!-- generated:{name} -->" in README and f"<!-- /generated:{name} -->" in README
+    from uavbs_marl.docs import PAGES as SECTION_PAGES
+
+    text = SECTION_PAGES[name].read_text()
+    assert f"<!-- generated:{name} -->" in text and f"<!-- /generated:{name} -->" in text
+
+
+def test_the_readme_links_every_page_and_stays_short():
+    readme = (ROOT / "README.md").read_text()
+    for page in PAGES[1:]:
+        assert f"(docs/{page.name})" in readme, page.name
+    assert len(readme.splitlines()) < 300

@@ -1,13 +1,14 @@
-"""Regenerate the README's generated sections from the code and from run directories.
+"""Regenerate the generated sections of the README and of the pages under docs/, from the code and
+from run directories.
 
     python -m uavbs_marl.docs                       # config reference and CLI help (from the code)
     python -m uavbs_marl.docs --paper runs/paper_n1 --sweep runs/sweep --bench benchmarks/results.json
     python -m uavbs_marl.docs --check               # fail if the code-derived sections are stale
 
-A section lies between ``<!-- generated:NAME -->`` and ``<!-- /generated:NAME -->``; everything
-between the markers is replaced, everything else in the README is left as written. Sections from
-run directories or benchmark results are only rewritten when their source is given, and figures of
-the paper run are copied into docs/ so the README can show them.
+A section lies between ``<!-- generated:NAME -->`` and ``<!-- /generated:NAME -->`` in its page
+(`PAGES`); everything between the markers is replaced, everything else is left as written. Sections
+from run directories or benchmark results are only rewritten when their source is given, and figures
+of the paper run are copied into docs/ so the README can show them.
 """
 
 from __future__ import annotations
@@ -32,6 +33,11 @@ from .scenario import Scenario
 
 ROOT = Path(__file__).resolve().parent.parent
 README = ROOT / "README.md"
+DOCS = ROOT / "docs"
+# Where each generated section lives: the README keeps what a newcomer reads, the long tables have pages.
+PAGES = {"reproduction": README, "multi-uav": DOCS / "sweep.md", "benchmarks": DOCS / "benchmarks.md",
+         "config-reference": DOCS / "config.md", "cli-reference": DOCS / "cli.md"}
+CODE_SECTIONS = ("config-reference", "cli-reference")  # from the code alone: what --check checks
 
 
 def _default_text(v) -> str:
@@ -130,7 +136,7 @@ def multi_uav(sweep_dir: Path) -> str:
             + "**Normalised scores** (learned - random) / (reference - random)\n\n"
             + report.findings(rows) + "\n\n**All results** (mean ± standard deviation over seeds)\n\n"
             + report.table(rows) + "\n")
-    text += "\n" + "\n".join(f"![{p.stem}](docs/multi_uav/{p.name})" for p in pics) + "\n"
+    text += "\n" + "\n".join(f"![{p.stem}](multi_uav/{p.name})" for p in pics) + "\n"  # relative to docs/sweep.md
     return text
 
 
@@ -155,11 +161,11 @@ def benchmarks(results: Path) -> str:
     return table(json.loads(results.read_text()))
 
 
-def replace_section(text: str, name: str, body: str) -> str:
+def replace_section(text: str, name: str, body: str, page: str = "README") -> str:
     start, end = f"<!-- generated:{name} -->", f"<!-- /generated:{name} -->"
     pattern = re.compile(re.escape(start) + r".*?" + re.escape(end), re.S)
     if not pattern.search(text):
-        raise SystemExit(f"README has no section {start} ... {end}")
+        raise SystemExit(f"{page} has no section {start} ... {end}")
     return pattern.sub(lambda _: f"{start}\n{body}{end}", text)
 
 
@@ -168,26 +174,31 @@ def main(argv=None) -> int:
     p.add_argument("--paper", type=Path, help="run directory of the paper reproduction")
     p.add_argument("--sweep", type=Path, help="folder of the multi-UAV sweep's run directories")
     p.add_argument("--bench", type=Path, help="benchmarks/results.json")
-    p.add_argument("--readme", type=Path, default=README)
     p.add_argument("--check", action="store_true", help="only check that the code-derived sections are current")
     args = p.parse_args(argv)
-    text = args.readme.read_text()
-    new = replace_section(text, "config-reference", config_reference())
-    new = replace_section(new, "cli-reference", cli_reference())
-    if args.check:
+    bodies = {"config-reference": config_reference, "cli-reference": cli_reference}
+    if not args.check:
+        paper_map()
+        if args.paper:
+            bodies["reproduction"] = lambda: reproduction(args.paper)
+        if args.sweep:
+            bodies["multi-uav"] = lambda: multi_uav(args.sweep)
+        if args.bench:
+            bodies["benchmarks"] = lambda: benchmarks(args.bench)
+    stale = []
+    for name, make in bodies.items():
+        path = PAGES[name]
+        text = path.read_text()
+        new = replace_section(text, name, make(), str(path.relative_to(ROOT)))
         if new != text:
-            print("README.md is stale: run python -m uavbs_marl.docs", file=sys.stderr)
-            return 1
-        return 0
-    paper_map()
-    if args.paper:
-        new = replace_section(new, "reproduction", reproduction(args.paper))
-    if args.sweep:
-        new = replace_section(new, "multi-uav", multi_uav(args.sweep))
-    if args.bench:
-        new = replace_section(new, "benchmarks", benchmarks(args.bench))
-    args.readme.write_text(new)
-    print(f"written: {args.readme}")
+            stale.append(path)
+            if not args.check:
+                path.write_text(new)
+                print(f"written: {path.relative_to(ROOT)} ({name})")
+    if args.check and stale:
+        print("stale: " + ", ".join(str(p.relative_to(ROOT)) for p in stale) + ": run python -m uavbs_marl.docs",
+              file=sys.stderr)
+        return 1
     return 0
 
 

@@ -58,15 +58,13 @@ class DQNConfig:
     n_envs: int = param(
         20, int_in(1, 65536),
         "episodes collected in parallel on the batched world; train(n) runs n rounded up to a multiple of "
-        "this. 20 divides 27,000 and gives 67,500 batched steps (= gradient steps) in 27,000 episodes: "
-        "about 90 s on one core, 99.2-99.6 % of the optimum (seeds 0-2). 40 halves the time (50 s) and "
-        "also ends at 99.6 %, but dipped to 95.5 % of the optimum mid-run (fewer updates per episode)")
+        "this. 20 divides 27,000 and gives one gradient step per 20 new transitions: more environments "
+        "per step are faster per episode but update less often (measured: benchmarks/README.md)")
     replay_size: int = param(
         50_000, int_in(1, 10**8),
         "replay memory in transitions (one per environment and step); 50,000 = the last 1,000 episodes "
         "of T = 50: old enough to decorrelate the minibatches, recent enough to follow the improving "
-        "policy. Scale it with T (the city30 configs: 116,000 for T = 116); unscaled, 27,000 episodes on "
-        "city30_n1 ended at 90.8-98.0 % of the optimum, scaled at 98.6-99.0 % (3 seeds)")
+        "policy. Scale it with T (the city30 configs: 116,000 for T = 116; measured: benchmarks/README.md)")
     batch_size: int = param(
         128, int_in(1, 65536),
         "transitions per gradient step (per network); the cost of a step is nearly proportional to it "
@@ -93,10 +91,9 @@ class DQNConfig:
     share_parameters: bool = param(False, boolean(), "one network for all UAVs (else one per UAV, each learning from its own reward)")
     torch_threads: int = param(
         1, int_in(0, 1024),
-        "torch.set_num_threads at construction (process-wide; 0: leave as is). Measured on 2 cores, "
-        "27,000 episodes: 1 thread 85-94 s; 2 threads 77 s on an idle machine but 356 s while another "
-        "process held the second core (every small op waits for both threads). The thread count must "
-        "stay fixed for bit-identical runs")
+        "torch.set_num_threads at construction (process-wide; 0: leave as is). 1: the networks' small "
+        "matrix products gain little from a second thread, and every op waits for it while another "
+        "process holds that core (measured: benchmarks/README.md). Keep it fixed for bit-identical runs")
 
 
 # --------------------------------------------------------------------------------------------------
