@@ -12,9 +12,10 @@ from pathlib import Path
 
 import numpy as np
 
-from uavbs_marl import Scenario
-from uavbs_marl.config import config_from_dict
-from uavbs_marl.validation import dump_toml
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))  # the checkout's package, whatever is installed
+from uavbs_marl import Scenario  # noqa: E402
+from uavbs_marl.config import config_from_dict  # noqa: E402
+from uavbs_marl.validation import dump_toml  # noqa: E402
 
 HERE = Path(__file__).parent
 CHECK = "--check" in sys.argv[1:]

@@ -10,17 +10,15 @@ import random
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
 import pytest
+from test_train_cli import small_config
 
 from uavbs_marl import checkpoint, rundir, train
 from uavbs_marl.agents import registry
 from uavbs_marl.evaluate import main as evaluate_main
-
-from test_train_cli import small_config
 
 ROOT = Path(__file__).parent.parent
 EPISODES = 512

@@ -12,6 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import pytest
+from test_train_cli import run_train, small_config
 
 from uavbs_marl import checkpoint, report
 from uavbs_marl.agents import registry
@@ -19,12 +20,9 @@ from uavbs_marl.agents.learner import METRICS
 from uavbs_marl.agents.rollout import rollout
 from uavbs_marl.config import load_config
 from uavbs_marl.evaluate import main as evaluate_main
+from uavbs_marl.plots import read_metrics
 from uavbs_marl.train import MetricsFile
 from uavbs_marl.validation import int_in, param
-
-from uavbs_marl.plots import read_metrics
-
-from test_train_cli import run_train, small_config
 
 
 @dataclass

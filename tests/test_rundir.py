@@ -8,12 +8,11 @@ import sys
 from pathlib import Path
 
 import pytest
+from test_train_cli import SMALL, small_config
 
 from uavbs_marl import rundir
 from uavbs_marl.evaluate import main as evaluate_main
 from uavbs_marl.train import main as train_main
-
-from test_train_cli import SMALL, small_config
 
 ROOT = Path(__file__).parent.parent
 

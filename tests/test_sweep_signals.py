@@ -267,7 +267,7 @@ def test_a_trainer_that_ignores_the_stop_is_killed_after_the_grace_and_nothing_n
     """The loop itself, with stand-ins for trainers that ignore SIGTERM: the stop comes once two have started."""
     interrupt, started = sweep.Interrupt(), []
 
-    def start(run, out, config_dir):
+    def start(run, out, config_dir, plan=None):
         code = "import signal, time; signal.signal(signal.SIGTERM, signal.SIG_IGN); print(flush=True); time.sleep(60)"
         proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, start_new_session=True)
         proc.stdout.readline()  # SIGTERM is ignored from here on

@@ -13,7 +13,7 @@ import torch
 from uavbs_marl.agents.dqn import DQNConfig, DQNLearner
 from uavbs_marl.agents.joint import reference
 from uavbs_marl.agents.rollout import random_policy, rollout
-from uavbs_marl.agents.value_decomposition import QMixer, QMIXConfig, SumMixer, ValueDecompositionLearner, VDNConfig
+from uavbs_marl.agents.value_decomposition import QMIXConfig, QMixer, SumMixer, ValueDecompositionLearner, VDNConfig
 from uavbs_marl.config import from_table
 from uavbs_marl.envs import uavbs_v0
 from uavbs_marl.envs.world import World

@@ -86,8 +86,8 @@ def findings(rows: list[dict], goal: float = 0.9) -> str:
             groups[(r["config"], r["learner"], r["variant"])].append(r["summary"]["normalised_score"])
     lines = [f"| config | learner | base: normalised score (min over seeds) | best variant | its score (min) | goal {goal} reached by |",
              "|---|---|---|---|---|---|"]
-    for config, learner in sorted({(c, l) for c, l, _ in groups}):
-        variants = {v: np.asarray(s) for (c, l, v), s in groups.items() if (c, l) == (config, learner)}
+    for config, learner in sorted({(c, k) for c, k, _ in groups}):
+        variants = {v: np.asarray(s) for (c, k, v), s in groups.items() if (c, k) == (config, learner)}
         base = variants.get("base")
         best = max(variants, key=lambda v: variants[v].mean())
         ok = sorted(v for v, s in variants.items() if s.mean() >= goal)
@@ -154,10 +154,10 @@ def pictures(rows: list[dict], out_dir: Path) -> list[Path]:
         panels += [(label(k), r["summary"]["trajectory"], r["summary"]["mean_sum_rate"])
                    for k, r in sorted(learners.items())]
         fig, axes = plt.subplots(1, len(panels), figsize=(5 * len(panels), 5.2), squeeze=False)
-        for i, (ax, (label, traj, value)) in enumerate(zip(axes[0], panels)):
+        for i, (ax, (title, traj, value)) in enumerate(zip(axes[0], panels)):
             cells = np.stack([np.asarray(traj[f"uav_{n}"]) for n in range(sc.n_uavs)], axis=1)
             draw_map(ax, sc, trajectories=cells, legend=i == len(panels) - 1)
-            ax.set_title(f"{label}: {value:.3f} bit/s/Hz", fontsize=10)
+            ax.set_title(f"{title}: {value:.3f} bit/s/Hz", fontsize=10)
         fig.suptitle(f"{name}: greedy flights of all UAVs")
         fig.tight_layout()
         path = out_dir / f"{name}_trajectories.png"

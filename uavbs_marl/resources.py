@@ -71,7 +71,7 @@ class Estimate:
             parts.update(phase)
         return max(parts.items(), key=lambda kv: kv[1])
 
-    def add(self, other: "Estimate") -> "Estimate":
+    def add(self, other: Estimate) -> Estimate:
         return Estimate({**self.kept, **other.kept}, {**self.phases, **other.phases},
                         {**self.seconds, **other.seconds})
 

@@ -26,8 +26,9 @@ import os
 import re
 import shutil
 import time
+from collections.abc import Iterator
 from pathlib import Path
-from typing import IO, Iterator
+from typing import IO
 
 from . import __version__
 from .validation import ConfigError
@@ -237,7 +238,7 @@ class RunDir:
     def close(self) -> None:
         self.lock.release()
 
-    def __enter__(self) -> "RunDir":
+    def __enter__(self) -> RunDir:
         return self
 
     def __exit__(self, *exc) -> bool:

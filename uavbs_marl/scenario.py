@@ -152,12 +152,12 @@ class Scenario:
         _validate_geometry(self)
 
     @classmethod
-    def paper(cls) -> "Scenario":
+    def paper(cls) -> Scenario:
         """The scenario of Fig. 2: 15 x 15 cells, two users, one obstacle, start and landing at (0, 0)."""
         return cls()
 
     @classmethod
-    def from_dict(cls, data: dict[str, Any], section: str = "scenario") -> "Scenario":
+    def from_dict(cls, data: dict[str, Any], section: str = "scenario") -> Scenario:
         """Build from a TOML-style table, refusing unknown keys and bad values with a clear message."""
         check_keys(section, data, [f.name for f in fields(cls)])
         try:
@@ -176,7 +176,7 @@ class Scenario:
         return out
 
     @classmethod
-    def load(cls, path: str | Path) -> "Scenario":
+    def load(cls, path: str | Path) -> Scenario:
         """Read the ``[scenario]`` table of a TOML file (a scenario file or a whole experiment config)."""
         data = read_toml(path, "scenario file")
         if "scenario" not in data:
@@ -187,10 +187,10 @@ class Scenario:
         """Write as a TOML file with one ``[scenario]`` table; `Scenario.load` reads it back exactly."""
         Path(path).write_text(dump_toml({"scenario": self.to_dict()}))
 
-    def replace(self, **changes) -> "Scenario":
+    def replace(self, **changes) -> Scenario:
         return replace(self, **changes)
 
-    def with_n_uavs(self, n_uavs: int) -> "Scenario":
+    def with_n_uavs(self, n_uavs: int) -> Scenario:
         """The same scenario flown by `n_uavs` UAVs.
 
         The rule: the first min(n, N) landing cells are kept; further UAVs land on the free cells
@@ -225,7 +225,7 @@ class Scenario:
         flight_time: int | None = None,
         max_obstacle_side: int = 5,
         **radio: Any,
-    ) -> "Scenario":
+    ) -> Scenario:
         """A seeded random scenario: obstacles of 1..max_obstacle_side cells a side, as tall as the
         altitude; users anywhere on the ground outside obstacles; the first UAV lands on the first
         free cell of the bottom row, further ones by the rule of `with_n_uavs`.

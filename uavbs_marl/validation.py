@@ -9,12 +9,12 @@ from __future__ import annotations
 import dataclasses
 import math
 import tomllib
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import field
 from pathlib import Path
-from typing import Any, Callable, Iterable, Sequence
+from typing import Any
 
 import tomli_w
-
 
 # A config file is a few kilobytes; a bound keeps `--config /dev/zero` (or a log file given by
 # mistake) from filling the memory before the parser says it is not TOML.

@@ -15,7 +15,8 @@ through the CLIs once it is registered (`agents.registry.register`):
 
 from __future__ import annotations
 
-from typing import Any, Callable, Protocol
+from collections.abc import Callable
+from typing import Any, Protocol
 
 import numpy as np
 

@@ -11,8 +11,8 @@ merit of the paper and of `summary.json`).
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable
 
 import numpy as np
 
