@@ -11,8 +11,6 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
-import numpy as np
-
 from uavbs_marl import Scenario
 from uavbs_marl.config import load_config
 

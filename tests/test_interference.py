@@ -43,8 +43,8 @@ def direct_expected_rate(g_serving, g_interferer, sigma):
     w = _GL_WEIGHTS * 6.0 * sigma * x / sigma**2 * np.exp(-x * x / (2 * sigma**2))
     f = 10.0 ** (x / 10.0)
     S = np.multiply.outer(np.asarray(g_serving, dtype=float), f)[..., :, None]
-    I = np.multiply.outer(np.asarray(g_interferer, dtype=float), f)[..., None, :]
-    return (np.log2(1.0 + S / (1.0 + I)) * w[:, None] * w[None, :]).sum(axis=(-1, -2))
+    interf = np.multiply.outer(np.asarray(g_interferer, dtype=float), f)[..., None, :]
+    return (np.log2(1.0 + S / (1.0 + interf)) * w[:, None] * w[None, :]).sum(axis=(-1, -2))
 
 
 @pytest.mark.parametrize("reward_sharing", ["team", "own", "difference"])

@@ -26,9 +26,11 @@ import os
 import re
 import shutil
 import time
+from collections.abc import Iterator
 from pathlib import Path
-from typing import IO, Iterator
+from typing import IO
 
+from . import __version__
 from .validation import ConfigError
 
 MARKER = ".uavbs-run"
@@ -193,8 +195,6 @@ def is_legacy_run(path: Path) -> bool:
 
 
 def _write_marker(path: Path) -> None:
-    from . import __version__
-
     atomic_write(path / MARKER, json.dumps({"format": MARKER_FORMAT, "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
                                             "version": __version__}) + "\n")
 
@@ -238,7 +238,7 @@ class RunDir:
     def close(self) -> None:
         self.lock.release()
 
-    def __enter__(self) -> "RunDir":
+    def __enter__(self) -> RunDir:
         return self
 
     def __exit__(self, *exc) -> bool:

@@ -15,19 +15,21 @@ from typing import Any
 
 import numpy as np
 
+from . import resources
 from .envs.channel import expected_rate, interference_tables, large_scale_gain
 from .envs.shadow import segments_cross_boxes, shadow_map
 from .validation import (
+    MAX_COORDINATE,
     ConfigError,
     Rule,
     boolean,
+    check_float,
     check_int,
     check_keys,
-    check_float,
     check_points,
+    dump_toml,
     float_in,
     int_in,
-    MAX_COORDINATE,
     one_of,
     param,
     points,
@@ -165,8 +167,6 @@ class Scenario:
 
     # ------------------------------------------------------------------ construction and checks
     def __post_init__(self):
-        from . import resources
-
         d = self.to_dict()
         _validate(d)
         # Refuse a scenario whose maps would not fit, before computing any (the geometry checks below
@@ -185,12 +185,12 @@ class Scenario:
         _validate_geometry(self)
 
     @classmethod
-    def paper(cls) -> "Scenario":
+    def paper(cls) -> Scenario:
         """The scenario of Fig. 2: 15 x 15 cells, two users, one obstacle, start and landing at (0, 0)."""
         return cls()
 
     @classmethod
-    def from_dict(cls, data: dict[str, Any], section: str = "scenario") -> "Scenario":
+    def from_dict(cls, data: dict[str, Any], section: str = "scenario") -> Scenario:
         """Build from a TOML-style table, refusing unknown keys and bad values with a clear message."""
         check_keys(section, data, [f.name for f in fields(cls)])
         try:
@@ -209,7 +209,7 @@ class Scenario:
         return out
 
     @classmethod
-    def load(cls, path: str | Path) -> "Scenario":
+    def load(cls, path: str | Path) -> Scenario:
         """Read the ``[scenario]`` table of a TOML file (a scenario file or a whole experiment config)."""
         data = read_toml(path, "scenario file")
         if "scenario" not in data:
@@ -218,14 +218,12 @@ class Scenario:
 
     def save(self, path: str | Path) -> None:
         """Write as a TOML file with one ``[scenario]`` table; `Scenario.load` reads it back exactly."""
-        from .config import dump_toml
-
         Path(path).write_text(dump_toml({"scenario": self.to_dict()}))
 
-    def replace(self, **changes) -> "Scenario":
+    def replace(self, **changes) -> Scenario:
         return replace(self, **changes)
 
-    def with_n_uavs(self, n_uavs: int) -> "Scenario":
+    def with_n_uavs(self, n_uavs: int) -> Scenario:
         """The same scenario flown by `n_uavs` UAVs.
 
         The rule: the first min(n, N) landing cells are kept; further UAVs land on the free cells
@@ -260,7 +258,7 @@ class Scenario:
         flight_time: int | None = None,
         max_obstacle_side: int = 5,
         **radio: Any,
-    ) -> "Scenario":
+    ) -> Scenario:
         """A seeded random scenario: obstacles of 1..max_obstacle_side cells a side, as tall as the
         altitude; users anywhere on the ground outside obstacles; the first UAV lands on the first
         free cell of the bottom row, further ones by the rule of `with_n_uavs`.
@@ -268,8 +266,6 @@ class Scenario:
         flight_time defaults to twice the flight distance to the farthest free cell (so every cell
         can be visited and the UAV still returns). All free cells are kept connected.
         """
-        from . import resources
-
         width = check_int("width", width, 2, 4096)
         height = check_int("height", height, 2, 4096)
         n_users = check_int("n_users", n_users, 1, MAX_USERS)
@@ -505,14 +501,6 @@ def _validate(d: dict[str, Any]) -> None:
     """Field-by-field checks (types, signs, finiteness, ranges): each field's own rule."""
     for f in fields(Scenario):
         f.metadata["check"]("scenario." + f.name, d[f.name])
-
-
-def check_links(scenario, association: str, field: str = "env.association") -> None:
-    """Refuse a mode the shared band does not define: association "all" gives every user a link from
-    every UAV, each on its own channel; on one band those links would be one another's interference."""
-    if scenario.links == "shared" and association != "max_snr":
-        raise ConfigError(field, association, "must be max_snr with scenario.links = \"shared\" (with "
-                          "association all every UAV serves every user: on one band there is no such link)")
 
 
 def _validate_geometry(sc: Scenario) -> None:

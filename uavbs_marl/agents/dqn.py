@@ -38,8 +38,9 @@ from dataclasses import asdict, dataclass
 import numpy as np
 import torch
 
-from ..config import boolean, float_in, int_in, one_of, param
 from ..envs.world import World, observation_size
+from ..validation import boolean, check_bool, check_int, float_in, from_table, int_in, one_of, param, to_table
+from .learner import METRICS, TrainingInterrupted
 from .replay import ReplayMemory
 from .schedules import epsilon as epsilon_schedule
 from .schedules import step_size as step_size_schedule
@@ -57,15 +58,13 @@ class DQNConfig:
     n_envs: int = param(
         20, int_in(1, 65536),
         "episodes collected in parallel on the batched world; train(n) runs n rounded up to a multiple of "
-        "this. 20 divides 27,000 and gives 67,500 batched steps (= gradient steps) in 27,000 episodes: "
-        "about 90 s on one core, 99.2-99.6 % of the optimum (seeds 0-2). 40 halves the time (50 s) and "
-        "also ends at 99.6 %, but dipped to 95.5 % of the optimum mid-run (fewer updates per episode)")
+        "this. 20 divides 27,000 and gives one gradient step per 20 new transitions: more environments "
+        "per step are faster per episode but update less often (measured: benchmarks/README.md)")
     replay_size: int = param(
         50_000, int_in(1, 10**8),
         "replay memory in transitions (one per environment and step); 50,000 = the last 1,000 episodes "
         "of T = 50: old enough to decorrelate the minibatches, recent enough to follow the improving "
-        "policy. Scale it with T (the city30 configs: 116,000 for T = 116); unscaled, 27,000 episodes on "
-        "city30_n1 ended at 90.8-98.0 % of the optimum, scaled at 98.6-99.0 % (3 seeds)")
+        "policy. Scale it with T (the city30 configs: 116,000 for T = 116; measured: benchmarks/README.md)")
     batch_size: int = param(
         128, int_in(1, 65536),
         "transitions per gradient step (per network); the cost of a step is nearly proportional to it "
@@ -92,10 +91,9 @@ class DQNConfig:
     share_parameters: bool = param(False, boolean(), "one network for all UAVs (else one per UAV, each learning from its own reward)")
     torch_threads: int = param(
         1, int_in(0, 1024),
-        "torch.set_num_threads at construction (process-wide; 0: leave as is). Measured on 2 cores, "
-        "27,000 episodes: 1 thread 85-94 s; 2 threads 77 s on an idle machine but 356 s while another "
-        "process held the second core (every small op waits for both threads). The thread count must "
-        "stay fixed for bit-identical runs")
+        "torch.set_num_threads at construction (process-wide; 0: leave as is). 1: the networks' small "
+        "matrix products gain little from a second thread, and every op waits for it while another "
+        "process holds that core (measured: benchmarks/README.md). Keep it fixed for bit-identical runs")
 
 
 # --------------------------------------------------------------------------------------------------
@@ -172,12 +170,6 @@ def uav_q_values(q: QNets, obs, uav: int, n_uavs: int, device: torch.device) -> 
     return out.cpu().numpy().reshape(obs.shape[:-1] + (4,))
 
 
-class TrainingInterrupted(Exception):
-    """`train`'s should_stop fired inside a rollout: the learner is mid-rollout (replay memory, networks
-    and generators moved on, the episode counter not), so its state must be discarded and the last
-    checkpoint loaded instead."""
-
-
 def resolve_device(device: str) -> torch.device:
     if device == "auto":
         return torch.device("cuda" if torch.cuda.is_available() else "cpu")
@@ -192,9 +184,6 @@ def resolve_device(device: str) -> torch.device:
 # What every Q-learner on the batched world shares
 # --------------------------------------------------------------------------------------------------
 
-METRICS = ("mean_sum_rate", "return", "safety", "bumps", "collisions", "epsilon", "step_size", "loss")
-
-
 def init_q_learner(learner, scenario, cfg_class, cfg, section: str, association: str, reward_sharing: str,
                    world_reward_sharing: str, observe_others: bool, seed: int, device: str) -> None:
     """Give a Q-learner what all of them have: its cfg (a `cfg_class`, its default if None; every field
@@ -202,9 +191,6 @@ def init_q_learner(learner, scenario, cfg_class, cfg, section: str, association:
     (stepped with `world_reward_sharing`), the counters, the three seeded generators (torch for the
     weights and the replay sampling, numpy for exploration) and the per-UAV networks with their
     target copy. The optimizer and the memory are the learner's own."""
-    from ..config import from_table, to_table
-    from ..validation import check_bool, check_int
-
     cfg = cfg_class() if cfg is None else cfg
     learner.cfg = c = from_table(cfg_class, to_table(cfg), section)  # validates every field
     learner.scenario = scenario
@@ -255,8 +241,6 @@ def run_rollouts(learner, n_episodes: int, store, learn, with_state: bool = Fals
     within one step however large n_envs is; if it returns true, `TrainingInterrupted` is raised and
     the learner must not be saved (reload the last checkpoint). Asking changes nothing in the numbers.
     """
-    from ..validation import check_int
-
     c = learner.cfg
     n_episodes = check_int("n_episodes", n_episodes, 0, 10**9)
     B, N, T = c.n_envs, learner.n_uavs, learner.scenario.flight_time

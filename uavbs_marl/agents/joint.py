@@ -30,8 +30,18 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..envs.world import DX, DY, N_ACTIONS, Out, State, landing_mask, make_static, pair_sum_rates, score_cells
-from ..scenario import check_links
+from ..envs.world import (
+    DX,
+    DY,
+    N_ACTIONS,
+    Out,
+    State,
+    check_links,
+    landing_mask,
+    make_static,
+    pair_sum_rates,
+    score_cells,
+)
 from .optimal import NEG, optimal_single, plan_flight
 
 

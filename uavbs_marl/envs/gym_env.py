@@ -16,8 +16,15 @@ from gymnasium.spaces import Discrete
 from ..validation import ConfigError, check_bool
 from . import GYM_ENV_ID as ENV_ID  # noqa: F401 (re-exported: the id to pass to gymnasium.make)
 from .render import FlightRenderer
-from .uavbs_v0 import (RENDER_MODES, EpisodeInfo, as_action, check_render_mode, check_seed, observation_space,
-                       resolve_scenario)
+from .uavbs_v0 import (
+    RENDER_MODES,
+    EpisodeInfo,
+    as_action,
+    check_render_mode,
+    check_seed,
+    observation_space,
+    resolve_scenario,
+)
 from .world import World
 
 

@@ -52,6 +52,8 @@ from collections import namedtuple
 import numpy as np
 from numba import njit
 
+from ..resources import check_world
+from ..validation import ConfigError, check_choice, check_int
 from .channel import rate, rayleigh, received_power, seed_state, sinr_rate, uniform
 
 # Moves, by action index (the order also breaks ties: greedy choices prefer the lower index).
@@ -426,11 +428,16 @@ def action_masks(state, static, masks):
                     masks[b, n, a] = 1
 
 
+def check_links(scenario, association: str, field: str = "env.association") -> None:
+    """Refuse a mode the shared band does not define: association "all" gives every user a link from
+    every UAV, each on its own channel; on one band those links would be one another's interference."""
+    if scenario.links == "shared" and association != "max_snr":
+        raise ConfigError(field, association, "must be max_snr with scenario.links = \"shared\" (with "
+                          "association all every UAV serves every user: on one band there is no such link)")
+
+
 def make_static(scenario, association: str = "max_snr", reward_sharing: str = "team") -> Static:
     """The arrays and constants of one scenario in the form the compiled step takes."""
-    from ..scenario import check_links
-    from ..validation import check_choice
-
     check_choice("association", association, ASSOCIATIONS)
     check_choice("reward_sharing", reward_sharing, REWARD_SHARING)
     check_links(scenario, association, "association")
@@ -513,9 +520,6 @@ class World:
     """
 
     def __init__(self, scenario, n_envs: int = 1, association: str = "max_snr", reward_sharing: str = "team"):
-        from ..resources import check_world
-        from ..validation import check_int
-
         self.scenario = scenario
         self.n_envs = check_int("n_envs", n_envs, 1, 1 << 24)
         check_world(scenario, self.n_envs)  # the batch arrays' memory, before allocating them
