@@ -27,6 +27,7 @@ in the same sweep: the DQN's wall time over the table's time per episode).
 from __future__ import annotations
 
 import argparse
+import contextlib
 import fcntl
 import json
 import os
@@ -227,9 +228,10 @@ class Job:
     rest: tuple[Run, ...] = ()
 
 
-def start(run: Run, out: Path, config_dir: Path) -> Job | str:
+def start(run: Run, out: Path, config_dir: Path, backend=None) -> Job | str:
     """Start run's trainer in a process group of its own (Ctrl-C on the terminal reaches the sweep only, which
-    stops the trainers itself); or say why not: finished already, or locked by another trainer."""
+    stops the trainers itself), or as a task of `backend` (distributed.RayBackend); or say why not: finished
+    already, or locked by another trainer."""
     run_dir = out / run.name
     state = status(run_dir)
     if state == "done":
@@ -241,7 +243,7 @@ def start(run: Run, out: Path, config_dir: Path) -> Job | str:
     if run.episodes == 0:
         run.episodes = _episodes_in_wall_time(run, out)
     cmd = [sys.executable, "-m", "uavbs_marl.train", "--quiet"]
-    note = ""
+    note, cfg = "", None
     if state == "partial":
         cmd += ["--resume", str(run_dir)]
         problem = read_summary(run_dir)[1]
@@ -252,6 +254,8 @@ def start(run: Run, out: Path, config_dir: Path) -> Job | str:
     env = dict(os.environ, OMP_NUM_THREADS="1", MKL_NUM_THREADS="1")  # one core per worker
     log_path = out / "_logs" / f"{run.name}.log"
     log_path.parent.mkdir(parents=True, exist_ok=True)
+    if backend is not None:  # the same trainer command, run by a Ray task on some node (cfg None: resume)
+        return Job(run, backend.launch(run, run_dir, cfg, log_path), log_path, time.perf_counter(), note)
     with log_path.open("a") as log:
         proc = subprocess.Popen(guarded(cmd), stdout=log, stderr=subprocess.STDOUT, env=env, start_new_session=True)
     return Job(run, proc, log_path, time.perf_counter(), note)
@@ -281,6 +285,9 @@ def finish(job: Job, out: Path, stopping: bool) -> tuple[str, str]:
 
 
 def _signal_group(job: Job, sig: int) -> None:
+    if hasattr(job.proc, "signal_group"):  # a Ray task (distributed.RayTrainer): it tells its trainer
+        job.proc.signal_group(sig)
+        return
     if job.proc.returncode is None:  # not reaped yet, so its PID (= its group's) cannot have been reused
         try:
             os.killpg(job.proc.pid, sig)
@@ -318,7 +325,8 @@ STOP_GRACE_S = 60  # after a stop signal: the time each trainer has to write its
 POLL_S = 0.1
 
 
-def run_chains(chains: list[list[Run]], out: Path, config_dir: Path, workers: int, interrupt: Interrupt) -> dict:
+def run_chains(chains: list[list[Run]], out: Path, config_dir: Path, workers: int, interrupt: Interrupt,
+               backend=None) -> dict:
     """Run the chains, `workers` trainers at a time, each chain's runs in order; one line per run. On a stop
     signal: start nothing new, send every trainer's process group SIGTERM, wait for them (STOP_GRACE_S, or until a
     second signal), then SIGKILL what is left. Returns the counts and the names of the runs stopped midway."""
@@ -342,7 +350,7 @@ def run_chains(chains: list[list[Run]], out: Path, config_dir: Path, workers: in
     def launch(chain: list[Run]):
         for i, run in enumerate(chain):
             try:
-                job = start(run, out, config_dir)
+                job = start(run, out, config_dir, backend)
             except Exception as err:  # a broken run must not hide the others' results
                 job = f"FAILED ({type(err).__name__}: {err})"
             if isinstance(job, Job):
@@ -387,7 +395,12 @@ def run_chains(chains: list[list[Run]], out: Path, config_dir: Path, workers: in
 def main(argv=None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     p = argparse.ArgumentParser(prog="python -m uavbs_marl.sweep", description=__doc__.split("\n\n")[0])
-    p.add_argument("--workers", type=int, default=2, help="runs at once (default 2: this machine's cores)")
+    p.add_argument("--workers", type=int, help="runs at once (default: 2, this machine's cores; with --backend ray, "
+                                                "the cluster's CPUs)")
+    p.add_argument("--backend", choices=("local", "ray"), default="local",
+                   help="local processes (default), or Ray tasks on a cluster (pip install -e '.[ray]')")
+    p.add_argument("--address", metavar="HOST:PORT",
+                   help="with --backend ray: the cluster's head (default: Ray started here for this sweep)")
     p.add_argument("--seeds", type=int, default=3, help="seeds per setting (default 3)")
     p.add_argument("--quick", action="store_true", help="few episodes and one config: minutes, for CI")
     p.add_argument("--configs", nargs="+", help=f"config names in configs/ (default: {' '.join(CONFIGS)})")
@@ -401,7 +414,10 @@ def main(argv=None) -> int:
     p.add_argument("--out", type=Path, default=Path("runs/sweep"))
     args = p.parse_args(argv)
     args.config_dir = args.config_dir or Path(__file__).resolve().parent.parent / "configs"
-    if args.workers < 1 or args.seeds < 1 or (args.episodes is not None and args.episodes < 1):
+    if args.address and args.backend != "ray":
+        print("error: --address is for --backend ray", file=sys.stderr)
+        return 2
+    if (args.workers is not None and args.workers < 1) or args.seeds < 1 or (args.episodes is not None and args.episodes < 1):
         print("error: --workers, --seeds and --episodes must be >= 1", file=sys.stderr)
         return 2
     mode = "quick" if args.quick else "default"
@@ -432,14 +448,27 @@ def main(argv=None) -> int:
     except OSError as err:
         print(f"error: --out {args.out}: cannot be made a folder ({err.strerror or err})", file=sys.stderr)
         return 2
+    with contextlib.ExitStack() as stack:
+        backend = None
+        if args.backend == "ray":
+            from .distributed import RayBackend
+
+            backend = stack.enter_context(RayBackend(args.address, args.workers))
+            print(backend.describe(), flush=True)
+        args.workers = args.workers or (backend.cpus() if backend else 2)
+        return _sweep(args, argv, chains, mode, backend)
+
+
+def _sweep(args, argv, chains, mode, backend) -> int:
     total = sum(len(c) for c in chains)
     print(f"{total} runs, {args.workers} at a time, into {args.out}", flush=True)
     t0 = time.perf_counter()
     with Interrupt() as interrupt:  # still held while the result is recorded: a late Ctrl-C tears no line
-        counts = run_chains(chains, args.out, args.config_dir, args.workers, interrupt)
+        counts = run_chains(chains, args.out, args.config_dir, args.workers, interrupt, backend)
         wall = time.perf_counter() - t0
         failed, skipped, locked, stopped = counts["failed"], counts["skipped"], counts["locked"], counts["stopped"]
-        entry = {"argv": argv, "mode": "gap" if args.gap else mode, "workers": args.workers, "runs": total,
+        entry = {"argv": argv, "mode": "gap" if args.gap else mode, "backend": args.backend, "workers": args.workers,
+                 "runs": total,
                  "ran": counts["done"] - skipped - locked, "skipped": skipped, "failed": failed,
                  "wall_s": round(wall, 1), "machine": machine()}
         if locked:
