@@ -260,12 +260,12 @@ class RayTrainer:
     Holds the run directory's lock from start to end; applies the task's snapshots as they come; resubmits the run
     (from what reached the driver) when its task fails, up to ATTEMPTS times."""
 
-    def __init__(self, backend: "RayBackend", name: str, rd: rundir.RunDir, config_text: str, log: Path):
-        self.backend, self.name, self.rd, self.config_text, self.log = backend, name, rd, config_text, log
+    def __init__(self, backend: "RayBackend", job, rd: rundir.RunDir, config_text: str | None):
+        self.backend, self.job, self.rd, self.config_text = backend, job, rd, config_text
+        self.name, self.log = job.run.name, job.log
         self.returncode: int | None = None
         self.attempts = 0
         self.killed = self.stopping = False
-        self.notes: list[str] = []
         self._submit()
 
     def _submit(self) -> None:
@@ -307,7 +307,7 @@ class RayTrainer:
             return
         episodes = _checkpoint_episode(self.rd.path)
         where = f"from its checkpoint at episode {episodes:,}" if episodes else "from the start"
-        self.notes.append(f"retried {where} after {type(err).__name__}")
+        self.job.note += f" (retried {where} after {type(err).__name__})"  # said in the run's progress line
         self._write_log(f"attempt {self.attempts} failed ({what}); retrying {where}\n", "")
         self._submit()
 
@@ -357,12 +357,23 @@ class RayBackend:
         self.address, self.workers = address, workers
 
     def __enter__(self) -> "RayBackend":
+        if self.address and self.address.rsplit(":", 1)[0] in ("127.0.0.1", "localhost", "::1", "[::1]"):
+            # A cluster on this host's loopback (`ray start --head --node-ip-address 127.0.0.1`): on Linux, Ray
+            # replaces 127.0.0.1 by the host's network address, where that cluster does not listen; this flag
+            # (read when ray is imported) makes it keep the loopback address.
+            os.environ.setdefault("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")
         self.ray = ray = require_ray()
         kwargs = dict(include_dashboard=False, log_to_driver=False, logging_level="WARNING")
         if self.address:
             ray.init(address=self.address, **kwargs)
         else:
-            ray.init(num_cpus=self.workers, **kwargs)
+            # Ray's own processes started here ignore Ctrl-C, which a terminal sends to the sweep's whole process
+            # group: the sweep handles it (its trainers stop with a checkpoint that still has to reach it)
+            old = signal.signal(signal.SIGINT, signal.SIG_IGN)
+            try:
+                ray.init(num_cpus=self.workers, **kwargs)
+            finally:
+                signal.signal(signal.SIGINT, old)
         from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy
 
         here = ray.get_runtime_context().get_node_id()
@@ -385,15 +396,15 @@ class RayBackend:
         self.ray.shutdown()
         return False
 
-    def launch(self, run, run_dir: Path, config_path: Path | None, log: Path):
-        """The trainer of `run` as a Ray task (sweep.start's seam): config_path None resumes run_dir."""
+    def launch(self, job, run_dir: Path, config_path: Path | None):
+        """sweep.start's seam: `job` (a sweep.Job) gets a Ray task as its trainer; config_path None resumes run_dir."""
         if config_path is None:
             rd = rundir.open_existing(str(run_dir), "--out")
         else:
             rd = rundir.create(str(run_dir), force=True)
         try:
-            text = config_path.read_text() if config_path is not None else None
-            return RayTrainer(self, run.name, rd, text, log)
+            job.proc = RayTrainer(self, job, rd, config_path.read_text() if config_path is not None else None)
+            return job
         except BaseException:
             rd.close()
             raise

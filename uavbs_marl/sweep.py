@@ -255,7 +255,7 @@ def start(run: Run, out: Path, config_dir: Path, backend=None) -> Job | str:
     log_path = out / "_logs" / f"{run.name}.log"
     log_path.parent.mkdir(parents=True, exist_ok=True)
     if backend is not None:  # the same trainer command, run by a Ray task on some node (cfg None: resume)
-        return Job(run, backend.launch(run, run_dir, cfg, log_path), log_path, time.perf_counter(), note)
+        return backend.launch(Job(run, None, log_path, time.perf_counter(), note), run_dir, cfg)
     with log_path.open("a") as log:
         proc = subprocess.Popen(guarded(cmd), stdout=log, stderr=subprocess.STDOUT, env=env, start_new_session=True)
     return Job(run, proc, log_path, time.perf_counter(), note)

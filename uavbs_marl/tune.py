@@ -1,0 +1,225 @@
+"""Hyperparameter search on Ray Tune: Optuna's sampler, ASHA early stopping, the normalised score over seeds.
+
+    python -m uavbs_marl.tune --config configs/city30_n1.toml --agent dqn --space space.toml --samples 20 --seeds 3
+
+The search space is a TOML file over any config key, one table per key:
+
+    [dqn.learning_rate]
+    loguniform = [1e-4, 3e-3]
+    [dqn.epsilon_decay]
+    uniform = [7.0, 28.0]
+    [dqn.batch_size]
+    choice = [32, 64, 128]
+
+Each trial trains the learner on every seed (0 .. S-1) side by side, in chunks of --chunk episodes; after each
+chunk it reports the greedy policies' normalised score (0: random moves, 1: the reference flight), mean and minimum
+over the seeds, and ASHA stops the trials whose learning curve falls behind. Every seed of every trial is a run
+directory (config.toml, metrics.csv, summary.json, the checkpoint) that `python -m uavbs_marl.report` reads.
+
+Written into --out: trials/<trial>/s<seed>/ (the run directories), trials.csv (every trial: its setting, the chunks
+it ran, its score mean and minimum) and best.toml (--config with the best setting: `train --config best.toml`
+runs it as it is). With --address the trials run on a Ray cluster; --out must then be a folder every node sees.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import io
+import json
+import math
+import sys
+import time
+from pathlib import Path
+
+from . import rundir
+from .config import config_from_dict, dump_toml, load_config
+from .validation import ConfigError, read_toml
+
+DISTRIBUTIONS = ("uniform", "loguniform", "choice")
+
+
+def load_space(path: Path, base: dict) -> dict[str, tuple[str, list]]:
+    """{"section.key": (distribution, values)} from the space file; every key must be a config key, and every
+    bound and choice a valid value of it (checked by the config's own rules)."""
+    data = read_toml(path, "search space")
+    space = {}
+    for section, table in data.items():
+        if section not in base or not isinstance(table, dict):
+            raise ConfigError(f"space.{section}", section, f"a config section: one of {', '.join(base)}")
+        for key, spec in table.items():
+            name = f"{section}.{key}"
+            if section == "scenario" or key not in _fields(section):
+                raise ConfigError(f"space.{name}", key, f"a key of [{section}] (not the scenario): "
+                                                          f"{', '.join(_fields(section))}")
+            if not isinstance(spec, dict) or len(spec) != 1 or next(iter(spec)) not in DISTRIBUTIONS:
+                raise ConfigError(f"space.{name}", spec, "a table with one of uniform = [low, high], "
+                                                         "loguniform = [low, high], choice = [v1, v2, ...]")
+            dist, values = next(iter(spec.items()))
+            if not isinstance(values, list) or not values or (dist != "choice" and len(values) != 2):
+                raise ConfigError(f"space.{name}.{dist}", values,
+                                  "[low, high]" if dist != "choice" else "a non-empty list of values")
+            if dist != "choice":
+                if not all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in values) \
+                        or not values[0] < values[1] or (dist == "loguniform" and values[0] <= 0):
+                    raise ConfigError(f"space.{name}.{dist}", values, "two finite numbers low < high"
+                                      + (", low > 0" if dist == "loguniform" else ""))
+            for v in values:  # the config's own rules, naming the key and the value
+                trial = json.loads(json.dumps(base))
+                trial[section][key] = v
+                try:
+                    config_from_dict(trial)
+                except ConfigError as err:
+                    raise ConfigError(f"space.{name}", v, f"a valid {err.field}: {err.allowed}") from None
+            space[name] = (dist, values)
+    if not space:
+        raise ConfigError("space", str(path), "at least one key to search over")
+    return space
+
+
+def _fields(section: str) -> list[str]:
+    import dataclasses
+
+    cfg = config_from_dict({})
+    return [f.name for f in dataclasses.fields(getattr(cfg, section))]
+
+
+def apply(base: dict, setting: dict) -> dict:
+    data = json.loads(json.dumps(base))
+    for name, value in setting.items():
+        section, key = name.split(".", 1)
+        data[section][key] = value.item() if hasattr(value, "item") else value  # numpy scalars from a sampler
+    return data
+
+
+def trial(setting: dict, base: dict, agent: str, seeds: int, chunk: int, out: str) -> None:
+    """One trial (a Tune function trainable): every seed trained side by side, chunk by chunk, each in its run
+    directory; the normalised score over the seeds reported after every chunk."""
+    import argparse as _argparse
+
+    from ray import tune
+
+    from . import checkpoint, train
+
+    data = apply(base, setting)
+    data["train"]["agent"] = agent
+    name = tune.get_context().get_trial_id()
+    runs = []
+    for seed in range(seeds):
+        args = _argparse.Namespace(n_uavs=None, agent=agent, episodes=None, seed=seed, device=None)
+        cfg = train._apply_flags(config_from_dict(data), args)  # the trainer's resolution: config.toml as it writes
+        rd = rundir.create(str(Path(out) / "trials" / name / f"s{seed}"), force=True)
+        rundir.atomic_write(rd.path / "config.toml", dump_toml(cfg.to_dict()))
+        runs.append({"cfg": cfg, "dir": rd, "metrics": train.MetricsFile(rd.path / "metrics.csv"),
+                     "learner": train.make_learner(agent, cfg), "reference": train.reference_values(cfg), "wall": 0.0})
+    total = getattr(runs[0]["cfg"], agent).episodes
+
+    try:
+        while runs[0]["learner"].episode < total:
+            scores = []
+            for r in runs:
+                learner, first = r["learner"], r["learner"].episode
+                t0 = time.perf_counter()
+                m = learner.train(min(chunk, total - first))
+                r["wall"] += time.perf_counter() - t0
+                r["metrics"].append(agent, first, m)
+                meta = {"episode": learner.episode, "wall_time_s": r["wall"], "finished": learner.episode >= total}
+                summary = {"reference": r["reference"],
+                           "learners": {agent: train.summarize(agent, learner, r["cfg"], meta, r["reference"])}}
+                r["metrics"].sync()
+                checkpoint.save(r["dir"].path, agent, learner.state_dict(), r["cfg"].to_dict(),
+                                {"episode": learner.episode, "wall_time_s": r["wall"]})
+                rundir.atomic_write(r["dir"].path / "summary.json", json.dumps(summary, indent=1))
+                scores.append(summary["learners"][agent]["normalised_score"] or 0.0)
+            tune.report({"score": sum(scores) / len(scores), "score_min": min(scores),
+                         "episodes": runs[0]["learner"].episode})
+    finally:
+        for r in runs:
+            r["dir"].close()
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(prog="python -m uavbs_marl.tune", description=__doc__.split("\n\n")[0])
+    p.add_argument("--config", type=Path, required=True, help="experiment TOML file: the setting searched around")
+    p.add_argument("--agent", choices=("tabular", "dqn"), default="dqn", help="the learner to tune (default dqn)")
+    p.add_argument("--space", type=Path, required=True, help="the search space (TOML, see above)")
+    p.add_argument("--samples", type=int, default=20, help="trials (default 20)")
+    p.add_argument("--seeds", type=int, default=3, help="seeds per trial, 0 .. S-1 (default 3)")
+    p.add_argument("--episodes", type=int, help="episodes per seed (default: the config's)")
+    p.add_argument("--chunk", type=int, help="episodes between reports to ASHA (default: a tenth of the episodes)")
+    p.add_argument("--workers", type=int, help="trials at once (default: the CPUs Ray has)")
+    p.add_argument("--address", metavar="HOST:PORT", help="a Ray cluster's head (default: Ray started here)")
+    p.add_argument("--out", type=Path, default=Path("runs/tune"))
+    args = p.parse_args(argv)
+    for flag in ("samples", "seeds", "episodes", "chunk", "workers"):
+        value = getattr(args, flag)
+        if value is not None and value < 1:
+            print(f"error: --{flag} must be >= 1 (got {value})", file=sys.stderr)
+            return 2
+    try:
+        base = load_config(args.config).to_dict()
+        if args.episodes:
+            base[args.agent]["episodes"] = args.episodes
+            config_from_dict(base)
+        space = load_space(args.space, base)
+    except ConfigError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    try:
+        from ray import tune
+        from ray.tune.schedulers import ASHAScheduler
+        from ray.tune.search.optuna import OptunaSearch
+    except ImportError:
+        print("error: the search needs Ray Tune and Optuna: pip install -e '.[ray]'", file=sys.stderr)
+        return 2
+    from .distributed import RayBackend
+
+    episodes = getattr(config_from_dict(base), args.agent).episodes
+    chunk = args.chunk or max(1, episodes // 10)
+    out = args.out.resolve()
+    out.mkdir(parents=True, exist_ok=True)
+    dist = {"uniform": tune.uniform, "loguniform": tune.loguniform, "choice": tune.choice}
+    param_space = {name: (dist[d](*v) if d != "choice" else tune.choice(v)) for name, (d, v) in space.items()}
+    with RayBackend(args.address, args.workers) as backend:
+        print(backend.describe(), flush=True)
+        trainable = tune.with_parameters(trial, base=base, agent=args.agent, seeds=args.seeds, chunk=chunk,
+                                         out=str(out))
+        tuner = tune.Tuner(
+            tune.with_resources(trainable, {"cpu": 1}),
+            param_space=param_space,
+            tune_config=tune.TuneConfig(
+                metric="score", mode="max", num_samples=args.samples,
+                search_alg=OptunaSearch(seed=0), max_concurrent_trials=args.workers or backend.cpus(),
+                scheduler=ASHAScheduler(max_t=math.ceil(episodes / chunk), grace_period=1, reduction_factor=3)),
+            run_config=tune.RunConfig(storage_path=str(out / "ray"), name="study", verbose=0))
+        results = tuner.fit()
+    rows = []
+    for r in results:
+        if r.metrics is None or "score" not in r.metrics:
+            continue
+        rows.append({"trial": r.metrics["trial_id"], **{k: r.config[k] for k in space},
+                     "episodes": r.metrics["episodes"], "score": r.metrics["score"], "score_min": r.metrics["score_min"],
+                     "early_stopped": r.metrics["episodes"] < episodes,
+                     "run_dirs": " ".join(str(out / "trials" / r.metrics["trial_id"] / f"s{s}")
+                                          for s in range(args.seeds))})
+    if not rows:
+        print("error: no trial reported a score (see the log above)", file=sys.stderr)
+        return 1
+    rows.sort(key=lambda row: (not row["early_stopped"], row["score"]), reverse=True)
+    buf = io.StringIO()
+    writer = csv.DictWriter(buf, fieldnames=list(rows[0]))
+    writer.writeheader()
+    writer.writerows(rows)
+    rundir.atomic_write(out / "trials.csv", buf.getvalue())
+    best = rows[0]
+    best_cfg = config_from_dict(apply(base, {k: best[k] for k in space}))
+    best_cfg.train.agent = args.agent
+    rundir.atomic_write(out / "best.toml", dump_toml(best_cfg.to_dict()))
+    print(f"{len(rows)} trials; best {best['trial']}: score {best['score']:.3f} (min over seeds {best['score_min']:.3f}) "
+          f"with " + ", ".join(f"{k} = {best[k]!r}" for k in space) + f"\nwrote {out / 'trials.csv'} and "
+          f"{out / 'best.toml'} (run it: python -m uavbs_marl.train --config {out / 'best.toml'})", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
