@@ -48,6 +48,13 @@ QUICK = {
     "python -m uavbs_marl.sweep --gap --configs city30_n3 clusters_n2 --workers 2":
         "python -m uavbs_marl.sweep --quick --gap --configs clusters_n2 --learners tabular --out {tmp}/sweep",
     "python -m uavbs_marl.report runs/sweep": "python -m uavbs_marl.report {tmp}/sweep",
+    # Ray: tests/test_ray.py runs each of these (the --quick sweep on Ray, a cluster by --address, the search)
+    "python -m uavbs_marl.sweep --backend ray": None,
+    "python -m uavbs_marl.sweep --quick --backend ray": None,
+    "python -m uavbs_marl.sweep --backend ray --address HEAD_IP:6379": None,
+    "python -m uavbs_marl.tune": None,
+    "python -m uavbs_marl.tune --config configs/city30_n1.toml --agent dqn --space configs/spaces/dqn.toml "
+    "--samples 20 --seeds 3": None,
     "python -m uavbs_marl.docs": "python -m uavbs_marl.docs --check",
     "python -m uavbs_marl.docs --paper runs/paper_n1_s0": None,  # rewrites the README: checked by --check
     "python -m uavbs_marl.docs --sweep runs/sweep": None,
