@@ -38,7 +38,7 @@ def sweep_cmd(*args) -> list[str]:
 
 
 def run(cmd, **kw) -> subprocess.CompletedProcess:
-    return subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=TIMEOUT, **kw)
+    return subprocess.run(list(map(str, cmd)), cwd=ROOT, capture_output=True, text=True, timeout=TIMEOUT, **kw)
 
 
 @pytest.fixture(scope="module")
