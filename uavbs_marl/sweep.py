@@ -350,7 +350,7 @@ def run_chains(chains: list[list[Run]], out: Path, config_dir: Path, workers: in
     def launch(chain: list[Run]):
         for i, run in enumerate(chain):
             try:
-                job = start(run, out, config_dir, backend)
+                job = start(run, out, config_dir, backend) if backend else start(run, out, config_dir)
             except Exception as err:  # a broken run must not hide the others' results
                 job = f"FAILED ({type(err).__name__}: {err})"
             if isinstance(job, Job):
