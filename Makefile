@@ -16,11 +16,12 @@ $(VENV)/.installed: pyproject.toml
 	$(PY) -m pip install -q -e ".[dev]"
 	touch $@
 
-# the MARL libraries of tests/test_interop.py and examples/ (torch is already pinned by setup)
+# the MARL libraries of tests/test_interop.py and examples/, and Ray for tests/test_ray.py (torch is
+# already pinned by setup; the core runs without either: `make run` needs only setup)
 setup-interop: $(VENV)/.interop
 
 $(VENV)/.interop: $(VENV)/.installed
-	$(PY) -m pip install -q "$(TORCH)" -e ".[dev,interop]"
+	$(PY) -m pip install -q "$(TORCH)" -e ".[dev,interop,ray]"
 	touch $@
 
 test: setup-interop

@@ -24,7 +24,7 @@ import shutil
 import sys
 from pathlib import Path
 
-from . import evaluate, plots, report, sweep, train
+from . import evaluate, plots, report, sweep, train, tune
 from .agents import registry
 from .config import EnvConfig, TrainConfig
 from .envs import uavbs_v0
@@ -71,7 +71,8 @@ def config_reference() -> str:
 def cli_reference() -> str:
     os.environ["COLUMNS"] = "100"  # argparse wraps to the terminal: fix the width so the text is stable
     out = []
-    for name, mod in (("train", train), ("evaluate", evaluate), ("sweep", sweep), ("report", report), ("plots", plots)):
+    for name, mod in (("train", train), ("evaluate", evaluate), ("sweep", sweep), ("tune", tune), ("report", report),
+                      ("plots", plots)):
         buf = io.StringIO()
         with contextlib.redirect_stdout(buf), contextlib.suppress(SystemExit):
             if name == "train":
