@@ -136,8 +136,12 @@ class StopRequest:
         return self
 
     def _handle(self, signum, frame):
-        if self.requested:  # a second Ctrl-C: the user insists
-            raise KeyboardInterrupt
+        if self.requested:
+            if signum == signal.SIGINT:  # a second Ctrl-C: the user insists
+                raise KeyboardInterrupt
+            # A repeated SIGTERM asks for what is already under way (a supervisor, or the kernel's
+            # parent-death signal, may send it more than once): the checkpoint still gets written.
+            return
         self.requested = True
         print(f"\n{signal.Signals(signum).name}: stopping and writing a checkpoint ...", file=sys.stderr, flush=True)
 
