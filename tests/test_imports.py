@@ -18,6 +18,7 @@ FUNCTION_LEVEL = {
     "gymnasium": "envs/__init__: the Gymnasium registration, without loading gymnasium for the core",
     "numba": "_numba_cache configures numba's cache directory when called, before any compiled function",
     "benchmarks": "docs.py: the benchmarks package lives beside the package, not in it (not installed)",
+    "ray": "distributed.py and tune.py: Ray is an optional extra, imported where a Ray backend or search runs",
 }
 
 

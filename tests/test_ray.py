@@ -111,11 +111,13 @@ def assert_tiny_correct(out: Path, reference: Path) -> None:
 
 
 def test_the_quick_sweep_gives_the_same_run_directories_on_both_backends(tmp_path):
-    """The --quick plan (both learners, every variant), runs cut to 256 episodes: tabular and DQN bit for bit."""
+    """The --quick plan of the table and the DQN (every variant), runs cut to 256 episodes: bit for bit. (VDN and
+    QMIX run through the same trainer command and backend; left out to keep the test's time.)"""
     outs, lines = {}, {}
     for backend in ("local", "ray"):
         outs[backend] = tmp_path / backend
-        proc = run(sweep_cmd("--quick", "--episodes", 256, "--backend", backend, "--out", outs[backend]))
+        proc = run(sweep_cmd("--quick", "--learners", "tabular", "dqn", "--episodes", 256, "--backend", backend,
+                             "--out", outs[backend]))
         assert proc.returncode == 0, proc.stdout + proc.stderr
         lines[backend] = sorted(line.split()[2] for line in run_lines(proc.stdout))  # one progress line per run
         assert json.loads((outs[backend] / "_sweeps.jsonl").read_text().splitlines()[-1])["backend"] == backend

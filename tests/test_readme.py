@@ -51,6 +51,7 @@ QUICK = {
     "python -m uavbs_marl.report runs/sweep": "python -m uavbs_marl.report {tmp}/sweep",
     # Ray: tests/test_ray.py runs each of these (the --quick sweep on Ray, a cluster by --address, the search)
     "python -m uavbs_marl.sweep --backend ray": None,
+    "python -m uavbs_marl.sweep --backend ray [--address HOST:PORT]": None,
     "python -m uavbs_marl.sweep --quick --backend ray": None,
     "python -m uavbs_marl.sweep --backend ray --address HEAD_IP:6379": None,
     "python -m uavbs_marl.tune": None,

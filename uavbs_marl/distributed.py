@@ -42,6 +42,7 @@ from __future__ import annotations
 import hashlib
 import io
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -51,7 +52,11 @@ import time
 import zlib
 from pathlib import Path
 
-from . import rundir
+from . import checkpoint, rundir
+from .config import load_config
+from .orphan import guarded
+
+PACKAGE_DIR = Path(__file__).resolve().parent
 
 SNAPSHOT_FILES = ("config.toml", "tabular.npz", "dqn.pt", "evaluation.json", "fig2_trajectory.png",
                   "fig3_learning_curves.png", "summary.json")  # the order they are applied in: summary.json last
@@ -147,13 +152,9 @@ def run_task(name: str, config_text: str | None, archive: bytes | None, digest: 
     """The Ray task of one run (a generator: a snapshot per checkpoint, then the final one with "rc" and "log")."""
     import ray
 
-    import uavbs_marl
-
-    from .sweep import guarded
-
     here = ray.get_runtime_context().get_node_id()
     if source_digest() != digest:
-        raise RuntimeError(f"node {here} runs other uavbs_marl sources ({uavbs_marl.__file__}) than the driver: "
+        raise RuntimeError(f"node {here} runs other uavbs_marl sources ({PACKAGE_DIR}) than the driver: "
                            "install the driver's version on every node")
     scratch = Path(tempfile.mkdtemp(prefix="uavbs-ray-"))
     try:
@@ -168,7 +169,7 @@ def run_task(name: str, config_text: str | None, archive: bytes | None, digest: 
             (scratch / "config.toml").write_text(config_text)
             cmd += ["--config", str(scratch / "config.toml"), "--out", str(run_dir)]
         watcher = _Watcher(run_dir)
-        package_root = str(Path(uavbs_marl.__file__).resolve().parent.parent)  # the code just checked, nothing else
+        package_root = str(PACKAGE_DIR.parent)  # the code just checked, nothing else
         env = dict(os.environ, OMP_NUM_THREADS="1", MKL_NUM_THREADS="1",
                    PYTHONPATH=os.pathsep.join([package_root, os.environ.get("PYTHONPATH", "")]).rstrip(os.pathsep))
         log_path = scratch / "train.log"
@@ -199,8 +200,6 @@ def run_task(name: str, config_text: str | None, archive: bytes | None, digest: 
         final["node"] = here
         yield final
     finally:
-        import shutil
-
         shutil.rmtree(scratch, ignore_errors=True)
 
 
@@ -339,9 +338,6 @@ class RayTrainer:
 def _checkpoint_episode(run_dir: Path) -> int:
     """The episode of the run directory's verified checkpoint, for the retry's message (0: none, or unreadable,
     in which case the trainer's resume says why)."""
-    from . import checkpoint
-    from .config import load_config
-
     try:
         config = load_config(run_dir / "config.toml").to_dict()
         for kind in checkpoint.FORMATS:

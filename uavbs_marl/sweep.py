@@ -41,7 +41,9 @@ from pathlib import Path
 
 from .agents import registry
 from .config import config_from_dict, load_config, sections
+from .distributed import RayBackend
 from .machine import machine
+from .orphan import guarded
 from .validation import ConfigError, check_int, check_keys, check_str, read_toml
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -297,31 +299,6 @@ def _episodes_in_wall_time(run: Run, out: Path) -> int:
     return max(1, int(wall / per_episode))
 
 
-# Runs first in each trainer's process on Linux, then becomes the trainer (exec; the setting survives it): the
-# kernel sends the trainer SIGTERM when the sweep dies, even by SIGKILL, so no trainer goes on unsupervised, and
-# SIGTERM makes it write its checkpoint and exit as a Ctrl-C would. Chosen over the trainer polling os.getppid(),
-# which needs a thread in the trainer and notices late, and over a preexec_fn, which runs between fork and exec
-# where the sweep's other threads (numpy's) make it unsafe. Elsewhere (macOS has no PR_SET_PDEATHSIG) the trainers
-# of a killed sweep end with their run, and the run directory's lock keeps a rerun from racing them.
-ORPHAN_GUARD = """\
-import ctypes, os, signal, sys
-try:
-    ctypes.CDLL(None).prctl(1, signal.SIGTERM, 0, 0, 0)  # PR_SET_PDEATHSIG
-except (OSError, AttributeError):
-    pass
-if os.getppid() != int(sys.argv[1]):  # the sweep died before the line above took effect
-    sys.exit(143)
-os.execv(sys.executable, [sys.executable] + sys.argv[2:])
-"""
-
-
-def guarded(cmd: list[str]) -> list[str]:
-    """cmd (a Python command line) behind ORPHAN_GUARD where Linux offers it."""
-    if not sys.platform.startswith("linux"):
-        return cmd
-    return [cmd[0], "-c", ORPHAN_GUARD, str(os.getpid()), *cmd[1:]]
-
-
 @dataclass
 class Job:
     """A run's trainer process, and the runs of its chain that wait for it."""
@@ -569,8 +546,6 @@ def main(argv=None) -> int:
     with contextlib.ExitStack() as stack:
         backend = None
         if args.backend == "ray":
-            from .distributed import RayBackend
-
             backend = stack.enter_context(RayBackend(args.address, args.workers))
             print(backend.describe(), flush=True)
         args.workers = args.workers or (backend.cpus() if backend else 2)

@@ -485,7 +485,8 @@ def _train_run(args: argparse.Namespace, run: Run) -> int:
             del learner  # the next learner's memory, not both at once
             if stop.requested:
                 break
-    rundir.atomic_write(run_dir / "summary.json", json.dumps(summary, indent=1))
+        # still under the handlers: a late SIGTERM (a supervisor repeating itself) waits for the summary
+        rundir.atomic_write(run_dir / "summary.json", json.dumps(summary, indent=1))
     _print_summary(summary)
     if stop.requested:
         print(f"interrupted; the checkpoints are written. Continue with: python -m uavbs_marl.train --resume {run_dir}",

@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import dataclasses
 import io
 import json
 import math
@@ -32,8 +33,9 @@ import sys
 import time
 from pathlib import Path
 
-from . import rundir
+from . import checkpoint, rundir, train
 from .config import config_from_dict, dump_toml, load_config
+from .distributed import RayBackend
 from .validation import ConfigError, read_toml
 
 DISTRIBUTIONS = ("uniform", "loguniform", "choice")
@@ -78,8 +80,6 @@ def load_space(path: Path, base: dict) -> dict[str, tuple[str, list]]:
 
 
 def _fields(section: str) -> list[str]:
-    import dataclasses
-
     cfg = config_from_dict({})
     return [f.name for f in dataclasses.fields(getattr(cfg, section))]
 
@@ -95,18 +95,14 @@ def apply(base: dict, setting: dict) -> dict:
 def trial(setting: dict, base: dict, agent: str, seeds: int, chunk: int, out: str) -> None:
     """One trial (a Tune function trainable): every seed trained side by side, chunk by chunk, each in its run
     directory; the normalised score over the seeds reported after every chunk."""
-    import argparse as _argparse
-
     from ray import tune
-
-    from . import checkpoint, train
 
     data = apply(base, setting)
     data["train"]["agent"] = agent
     name = tune.get_context().get_trial_id()
     runs = []
     for seed in range(seeds):
-        args = _argparse.Namespace(n_uavs=None, agent=agent, episodes=None, seed=seed, device=None)
+        args = argparse.Namespace(n_uavs=None, agent=agent, episodes=None, seed=seed, device=None)
         cfg = train._apply_flags(config_from_dict(data), args)  # the trainer's resolution: config.toml as it writes
         rd = rundir.create(str(Path(out) / "trials" / name / f"s{seed}"), force=True)
         rundir.atomic_write(rd.path / "config.toml", dump_toml(cfg.to_dict()))
@@ -172,8 +168,6 @@ def main(argv=None) -> int:
     except ImportError:
         print("error: the search needs Ray Tune and Optuna: pip install -e '.[ray]'", file=sys.stderr)
         return 2
-    from .distributed import RayBackend
-
     episodes = getattr(config_from_dict(base), args.agent).episodes
     chunk = args.chunk or max(1, episodes // 10)
     out = args.out.resolve()
