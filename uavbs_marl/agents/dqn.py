@@ -299,6 +299,20 @@ def run_rollouts(learner, n_episodes: int, store, learn, with_state: bool = Fals
     return logs
 
 
+def q_learner_signature(learner) -> dict:
+    """What a Q-learner's checkpoint must match to be loaded: the world, the hyperparameters, the modes and
+    the networks' shapes."""
+    return {
+        "scenario": learner.scenario.to_dict(),
+        "cfg": asdict(learner.cfg),
+        "association": learner.association,
+        "reward_sharing": learner.reward_sharing,
+        "observe_others": learner.observe_others,
+        "n_nets": learner.n_nets,
+        "obs_dim": learner.obs_dim,
+    }
+
+
 def checkpoint_state(learner) -> dict:
     """The counters, networks, optimizer, replay memory and every RNG of a Q-learner (its state_dict
     less what is its own): what a resumed run needs to continue exactly like an uninterrupted one."""
@@ -450,15 +464,7 @@ class DQNLearner:
     # checkpoints
 
     def _signature(self) -> dict:
-        return {
-            "scenario": self.scenario.to_dict(),
-            "cfg": asdict(self.cfg),
-            "association": self.association,
-            "reward_sharing": self.reward_sharing,
-            "observe_others": self.observe_others,
-            "n_nets": self.n_nets,
-            "obs_dim": self.obs_dim,
-        }
+        return q_learner_signature(self)
 
     def state_dict(self) -> dict:
         """Everything a resumed run needs to continue exactly like an uninterrupted one."""

@@ -33,7 +33,7 @@ from __future__ import annotations
 
 import copy
 import math
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 
 import numpy as np
 import torch
@@ -45,6 +45,7 @@ from .dqn import (
     checkpoint_state,
     greedy_actions,
     init_q_learner,
+    q_learner_signature,
     restore_checkpoint_state,
     run_rollouts,
     uav_q_values,
@@ -255,16 +256,7 @@ class ValueDecompositionLearner:
     # checkpoints
 
     def _signature(self) -> dict:
-        return {
-            "learner": self.mixer_kind,
-            "scenario": self.scenario.to_dict(),
-            "cfg": asdict(self.cfg),
-            "association": self.association,
-            "reward_sharing": self.reward_sharing,
-            "observe_others": self.observe_others,
-            "n_nets": self.n_nets,
-            "obs_dim": self.obs_dim,
-        }
+        return {"learner": self.mixer_kind, **q_learner_signature(self)}
 
     def state_dict(self) -> dict:
         """Everything a resumed run needs to continue exactly like an uninterrupted one."""
