@@ -15,6 +15,8 @@ import pytest
 
 ray = pytest.importorskip("ray", reason="Ray is not installed: pip install -e '.[ray]' (CI installs it)")
 
+from uavbs_marl import distributed  # noqa: E402  (after the skip: without Ray this module has nothing to test)
+
 ROOT = Path(__file__).parent.parent
 TINY = """
 [scenario]
@@ -196,8 +198,13 @@ def test_a_killed_worker_is_retried_from_its_checkpoint_and_ctrl_c_then_rerun_re
         while not (out / victim / "summary.json").exists():
             assert proc.poll() is None and time.monotonic() < deadline, "the retried run did not end"
             time.sleep(0.05)
-        wait_for_shipped_checkpoint(out, proc, lambda name, pid: name != victim)
+        flying, in_flight = wait_for_shipped_checkpoint(out, proc, lambda name, pid: name != victim)
+        # Frozen, that run cannot end before the stop reaches its trainer (relayed by the task, which asks every
+        # CONTROL_S), however loaded the machine; the SIGTERM waits for it and is taken when it goes on.
+        os.kill(in_flight, signal.SIGSTOP)
         os.killpg(proc.pid, signal.SIGINT)
+        time.sleep(3 * distributed.CONTROL_S + 2)
+        os.kill(in_flight, signal.SIGCONT)
         stdout, stderr = proc.communicate(timeout=TIMEOUT)
     finally:
         if proc.poll() is None:
@@ -207,7 +214,10 @@ def test_a_killed_worker_is_retried_from_its_checkpoint_and_ctrl_c_then_rerun_re
     assert "Resume with:" in stderr
     line = next(line for line in run_lines(stdout) if victim in line)
     assert "retried from its checkpoint at episode" in line and "% of reference" in line, stdout
-    assert "checkpoint written" in stdout  # the runs in flight at the stop: their trainers wrote one, and it came
+    flying_line = next((line for line in run_lines(stdout) if flying in line), "")
+    # the runs in flight at the stop: their trainers wrote a checkpoint, and it came. (Rarely the frozen run's
+    # trainer still ends first: the relayed SIGTERM can reach it after its last chunk; then it is done, not torn.)
+    assert "checkpoint written" in stdout or "% of reference" in flying_line, stdout
     assert no_trainer_left(), "a trainer outlived its sweep"
     partial = [n for n in RUNS if not (out / n / "summary.json").exists()
                or not json.loads((out / n / "summary.json").read_text())["learners"]["tabular"]["finished"]]
