@@ -152,6 +152,13 @@ def greedy_actions(q: QNets, obs_np: np.ndarray, device: torch.device) -> np.nda
     return a.cpu().numpy()
 
 
+def greedy_policy(learner, world: World) -> np.ndarray:
+    """A Q-learner's greedy actions [B, N] in `world`: each UAV's argmax on its own observation."""
+    if world.n_uavs != learner.n_uavs:
+        raise ValueError(f"the world has {world.n_uavs} UAVs, the learner {learner.n_uavs}")
+    return greedy_actions(learner.q, world.observations(learner.observe_others), learner.device)
+
+
 def uav_q_values(q: QNets, obs, uav: int, n_uavs: int, device: torch.device) -> np.ndarray:
     """Q-values [..., 4] of UAV `uav`'s network for observations [..., D] (normalised as World.observations)."""
     obs_dim = q.weights[0].shape[1]
@@ -396,9 +403,7 @@ class DQNLearner:
 
     def policy(self, world: World) -> np.ndarray:
         """Greedy actions [B, N] for the current state of `world` (a `rollout` policy)."""
-        if world.n_uavs != self.n_uavs:
-            raise ValueError(f"the world has {world.n_uavs} UAVs, the learner {self.n_uavs}")
-        return greedy_actions(self.q, world.observations(self.observe_others), self.device)
+        return greedy_policy(self, world)
 
     def q_values(self, obs: np.ndarray, uav: int = 0) -> np.ndarray:
         """Q-values [..., 4] of UAV `uav` for observations [..., D] (normalised as World.observations)."""

@@ -43,7 +43,7 @@ from ..validation import ConfigError, boolean, int_in, param
 from .dqn import (
     DQNConfig,
     checkpoint_state,
-    greedy_actions,
+    greedy_policy,
     init_q_learner,
     q_learner_signature,
     restore_checkpoint_state,
@@ -188,9 +188,7 @@ class ValueDecompositionLearner:
 
     def policy(self, world: World) -> np.ndarray:
         """Greedy actions [B, N] for the current state of `world` (a `rollout` policy)."""
-        if world.n_uavs != self.n_uavs:
-            raise ValueError(f"the world has {world.n_uavs} UAVs, the learner {self.n_uavs}")
-        return greedy_actions(self.q, world.observations(self.observe_others), self.device)
+        return greedy_policy(self, world)
 
     def q_values(self, obs: np.ndarray, uav: int = 0) -> np.ndarray:
         """Q-values [..., 4] of UAV `uav` for observations [..., D] (normalised as World.observations)."""
