@@ -49,6 +49,7 @@ from .validation import ConfigError, check_int, check_keys, check_str, read_toml
 ROOT = Path(__file__).resolve().parent.parent
 PLAN_FILE = ROOT / "configs" / "sweep.toml"
 MODES = ("default", "quick")
+GOAL = "goal"  # the variant name of the goal runs: each learner's one multi-UAV setting ([goal] in the plan)
 
 
 @dataclass(frozen=True)
@@ -73,9 +74,15 @@ class SweepPlan:
     gap_episodes: dict
     ablations: dict  # name -> Ablation
     paper30: dict  # config, learner, rival, episodes {mode: n}
+    goal_configs: tuple[str, ...] = ()
+    goal_settings: dict | None = None  # learner -> {table: {key: value}}: its one setting for multi-UAV configs
+    goal_episodes: dict | None = None  # mode -> learner -> episodes
 
-    def changes(self, variant: str) -> dict:
-        """The tables a variant changes (the paper30 chain's variants change none)."""
+    def changes(self, variant: str, learner: str | None = None) -> dict:
+        """The tables a variant changes (the paper30 chain's variants change none); the goal variant's
+        depend on the learner."""
+        if variant == GOAL:
+            return self.goal_settings[learner]
         if variant in self.ablations:
             return self.ablations[variant].changes
         return {**self.variants, **self.gap_variants}.get(variant, {})
@@ -129,7 +136,7 @@ def _episodes(where: str, value, learners) -> dict:
 def load_plan(path: Path = PLAN_FILE) -> SweepPlan:
     """Read and validate the sweep's plan; a ConfigError names the key that is wrong."""
     data = read_toml(path, "sweep plan")
-    check_keys("", data, ("sweep", "episodes", "variants", "gap", "ablations", "paper30"))
+    check_keys("", data, ("sweep", "episodes", "variants", "gap", "ablations", "paper30", "goal"))
     sw = _table("sweep", data.get("sweep", {}), ("configs", "quick_configs", "learners", "multi_uav_only"))
     configs = _names("sweep.configs", sw.get("configs"))
     quick_configs = _names("sweep.quick_configs", sw.get("quick_configs"))
@@ -157,8 +164,20 @@ def load_plan(path: Path = PLAN_FILE) -> SweepPlan:
                "rival": _learner_names("paper30.rival", [p30.get("rival")])[0],
                "episodes": {m: check_int(f"paper30.episodes.{m}", _table("paper30.episodes", p30.get("episodes"),
                                                                          MODES).get(m), 1, 10**9) for m in MODES}}
+    goal = _table("goal", data.get("goal", {}), ("configs", "settings", "episodes"))
+    goal_settings = _variants("goal.settings", goal.get("settings", {}))
+    check_keys("goal.settings", goal_settings, registry.names())
+    for learner, changes in goal_settings.items():
+        if not accepts(learner, changes):
+            raise ConfigError(f"goal.settings.{learner}", changes, f"must be a setting that {learner} accepts "
+                              "(its reward modes; observe_others only for learners that read it)")
+    goal_configs = _names("goal.configs", goal["configs"]) if "configs" in goal else ()
+    goal_episodes = _episodes("goal.episodes", goal.get("episodes", {"default": {}, "quick": {}}), list(goal_settings))
+    clash = [v for v in (*variants, *gap_variants, *ablations) if v == GOAL]
+    if clash:
+        raise ConfigError("variants", GOAL, "is the name of the goal runs: give the variant another name")
     return SweepPlan(configs, quick_configs, learners, multi_uav_only, episodes, variants, gap_variants, gap_only,
-                     gap_episodes, ablations, paper30)
+                     gap_episodes, ablations, paper30, goal_configs, goal_settings, goal_episodes)
 
 
 @dataclass
@@ -211,6 +230,18 @@ def plan_gap(configs, seeds: int, mode: str, learners=None, sp: SweepPlan | None
     return runs
 
 
+def plan_goal(configs, seeds: int, mode: str, learners=None, sp: SweepPlan | None = None,
+              n_uavs: dict[str, int] | None = None) -> list[Run]:
+    """Each learner's one multi-UAV setting ([goal] in the plan) on every config and seed, all named
+    variant "goal"; the plan's multi_uav_only learners skip single-UAV configs as in `plan`."""
+    sp = sp or load_plan()
+    learners = sp.learners if learners is None else learners
+    return [Run(c, learner, GOAL, s, sp.goal_episodes[mode][learner])
+            for c in configs for learner in learners if learner in sp.goal_settings
+            if not (learner in sp.multi_uav_only and n_uavs is not None and n_uavs[c] < 2)
+            for s in range(seeds)]
+
+
 def plan(configs, seeds: int, mode: str, learners=None, sp: SweepPlan | None = None,
          n_uavs: dict[str, int] | None = None) -> list[Run]:
     """Every variant on every config, for each learner (that accepts it) and seed. `n_uavs`: each config's
@@ -233,7 +264,7 @@ def plan(configs, seeds: int, mode: str, learners=None, sp: SweepPlan | None = N
 def write_config(run: Run, config_dir: Path, run_dir: Path, sp: SweepPlan | None = None) -> Path:
     cfg = load_config(config_dir / f"{run.config}.toml")
     data = cfg.to_dict()
-    for section, values in (sp or load_plan()).changes(run.variant).items():
+    for section, values in (sp or load_plan()).changes(run.variant, run.learner).items():
         data[section].update(values)
     data["train"].update({"agent": run.learner, "seed": run.seed})
     data[run.learner]["episodes"] = run.episodes
@@ -492,6 +523,9 @@ def main(argv=None) -> int:
     p.add_argument("--gap", action="store_true",
                    help="run only the plan's gap-closing variants (own or difference rewards, the paper's budget) on "
                         "--configs, and its ablations")
+    p.add_argument("--goal", action="store_true",
+                   help="run only each learner's one multi-UAV setting (the plan's [goal]) on its goal configs "
+                        "(or --configs), the runs the report's goal table scores")
     p.add_argument("--episodes", type=int, help="episodes of every run, every learner (default: the plan's)")
     p.add_argument("--plan", type=Path, default=PLAN_FILE, help="the sweep's plan (default: configs/sweep.toml)")
     p.add_argument("--config-dir", type=Path, help="folder of the experiment files (default: the repository's configs/)")
@@ -509,8 +543,14 @@ def main(argv=None) -> int:
     if (args.workers is not None and args.workers < 1) or args.seeds < 1 or (args.episodes is not None and args.episodes < 1):
         print("error: --workers, --seeds and --episodes must be >= 1", file=sys.stderr)
         return 2
+    if args.gap and args.goal:
+        print("error: --gap and --goal are different plans: give one of them", file=sys.stderr)
+        return 2
+    if args.goal and not sp.goal_settings:
+        print(f"error: {args.plan}: has no [goal] settings for --goal", file=sys.stderr)
+        return 2
     mode = "quick" if args.quick else "default"
-    configs = args.configs or (sp.quick_configs if args.quick else sp.configs)
+    configs = args.configs or (sp.quick_configs if args.quick else sp.goal_configs if args.goal else sp.configs)
     learners = tuple(args.learners or sp.learners)
     for c in configs:
         if not (args.config_dir / f"{c}.toml").is_file():
@@ -524,9 +564,11 @@ def main(argv=None) -> int:
         return 2
     if args.gap:
         chains = [[r] for r in plan_gap(configs, seeds, mode, learners, sp)]
+    elif args.goal:
+        chains = [[r] for r in plan_goal(configs, seeds, mode, learners, sp, n_uavs)]
     else:
         chains = [[r] for r in plan(configs, seeds, mode, learners, sp, n_uavs)]
-    if not args.no_paper30 and not args.quick and not args.gap:
+    if not args.no_paper30 and not args.quick and not args.gap and not args.goal:
         chains = plan_paper30(seeds, mode, sp) + chains  # the longest runs first
     for run in (r for chain in chains for r in chain):
         if args.episodes and run.episodes:  # 0 stays: the table's run in the DQN's wall time
@@ -560,7 +602,7 @@ def _sweep(args, argv, chains, mode, sp, backend) -> int:
         counts = run_chains(chains, args.out, args.config_dir, args.workers, interrupt, sp, backend)
         wall = time.perf_counter() - t0
         failed, skipped, locked, stopped = counts["failed"], counts["skipped"], counts["locked"], counts["stopped"]
-        entry = {"argv": argv, "mode": "gap" if args.gap else mode, "backend": args.backend, "workers": args.workers,
+        entry = {"argv": argv, "mode": "gap" if args.gap else GOAL if args.goal else mode, "backend": args.backend, "workers": args.workers,
                  "runs": total,
                  "ran": counts["done"] - skipped - locked, "skipped": skipped, "failed": failed,
                  "wall_s": round(wall, 1), "machine": machine()}
