@@ -147,3 +147,15 @@ if CHECK:
         print("stale (run python configs/generate.py): " + ", ".join(STALE), file=sys.stderr)
         sys.exit(1)
     print("configs are current")
+
+# Co-channel interference: the same two maps with every UAV on one band (docs/models.md). The
+# references come from the exact expected SINR rates of every pair of cells (benchmarks/interference.py).
+SHARED_NOTE = """
+Every UAV transmits on one band: a served user's rate is log2(1 + SINR), the other transmitting UAV's
+signal counting as interference (a UAV that serves nobody is silent). The exact joint optimum uses
+the expected SINR rates of every pair of cells (benchmarks/interference.py).
+"""
+write("paper_n2_shared", paper.replace(landing=np.array([[0, 0], [1, 0]]), links="shared"),
+      "paper_n2 (the paper's map, two UAVs from its depot) with co-channel interference.\n" + SHARED_NOTE)
+write("clusters_n2_shared", clusters.replace(links="shared"),
+      "clusters_n2 (two clusters in opposite corners, two UAVs) with co-channel interference.\n" + SHARED_NOTE)
