@@ -7,6 +7,9 @@ off-screen figure (or one window, in human mode) and redraws it per frame.
 Coordinates are the scenario's: cell (i, j) is the square [i, i+1] x [j, j+1], x to the right and y
 upwards, users and obstacles in grid units. A trajectory is a sequence of cells; it is drawn through
 the cell centres.
+
+Moving users (`Scenario.moving`) are drawn where they are at a step t, with their routes; a scenario
+whose users stand is drawn as before routes existed, pixel for pixel, whatever t.
 """
 
 from __future__ import annotations
@@ -16,16 +19,62 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from ..validation import check_int
+from .shadow import shadow_map
+
 # Gray of a cell shadowed for one user and for all users (1 = white); several users in between.
 SHADOW_ONE = 0.84
 SHADOW_ALL = 0.58
 OBSTACLE_COLOR = "0.25"
 USER_COLOR = "black"
+# Routes in the users' (black) colour family, lighter and dashed so they read as paths, not as the
+# grid or a UAV's trajectory.
+ROUTE_COLOR = "0.3"
 
 
-def shadow_levels(scenario) -> np.ndarray:
-    """int [width, height]: for how many users each cell is shadowed (0..K)."""
-    return scenario.shadow_map().sum(axis=0)
+def check_step(scenario, t, name: str = "t") -> int | None:
+    """`t` as a step of the flight: None (the start) or an integer in [0, T]; else a ConfigError."""
+    if t is None:
+        return None
+    return check_int(name, t, 0, scenario.flight_time)
+
+
+def user_positions_at(scenario, t: int | None = None) -> np.ndarray:
+    """float [K, 2]: where the users are at step t (None: the start, i.e. `scenario.users`)."""
+    t = check_step(scenario, t)
+    if t is None or not scenario.moving:
+        return scenario.users
+    return scenario.user_positions()[t]
+
+
+def shadow_levels(scenario, t: int | None = None) -> np.ndarray:
+    """int [width, height]: for how many users each cell is shadowed (0..K), the users where they are
+    at step t (line of sight tested exactly, as for the rates)."""
+    t = check_step(scenario, t)
+    if t is None or not scenario.moving:
+        return scenario.shadow_map().sum(axis=0)
+    users = scenario.user_positions()[t]
+    return shadow_map(scenario.width, scenario.height, scenario.cell_size, scenario.altitude, users,
+                      scenario.obstacles).sum(axis=0)
+
+
+def default_marks(scenario, n: int = 3) -> tuple[int, ...]:
+    """n steps spread over the flight (T/4, T/2, 3T/4 for n = 3), at which trajectory pictures of moving
+    users mark where the users and the UAVs are."""
+    T = scenario.flight_time
+    return tuple(sorted({int(round(T * (i + 1) / (n + 1))) for i in range(n)}))
+
+
+def route_polyline(scenario, k: int) -> np.ndarray:
+    """float [P, 2]: the path user k walks: its start, its waypoints and, for route_end "loop", the
+    closing segment back to the start (empty [0, 2] for a user who stands)."""
+    route = scenario.routes[k] if scenario.moving and k < len(scenario.routes) else []
+    if not len(route):
+        return np.zeros((0, 2))
+    pts = [scenario.users[k][None], np.asarray(route, dtype=np.float64)]
+    if scenario.route_end == "loop":
+        pts.append(scenario.users[k][None])
+    return np.vstack(pts)
 
 
 def shadow_gray(count: np.ndarray, n_users: int) -> np.ndarray:
@@ -82,6 +131,9 @@ def draw_map(
     legend: bool = True,
     title: str | None = None,
     linewidth: float = 2.0,
+    t: int | None = None,
+    marks: Sequence[int] = (),
+    show_routes: bool = True,
 ):
     """Draw `scenario` on the matplotlib Axes `ax` in the manner of the paper's Fig. 2.
 
@@ -106,6 +158,9 @@ def draw_map(
         legend: add a legend (outside the map, to the right).
         title: axes title.
         linewidth: trajectory line width in points.
+        t: the step whose user positions are drawn, in [0, T]; None: the start (the same as 0).
+        marks: steps in [0, T] at which the users' and the UAVs' positions are marked.
+        show_routes: draw the moving users' routes.
 
     Returns:
         `ax`, with equal aspect and limits [0, width] x [0, height].
@@ -114,6 +169,8 @@ def draw_map(
     from matplotlib.patches import Patch, Rectangle
 
     W, H = scenario.width, scenario.height
+    t = check_step(scenario, t)
+    marks = [check_step(scenario, s, f"marks[{i}]") for i, s in enumerate(marks)]
     trajs = _as_trajectories(trajectories)
     n_lines = max(len(trajs), scenario.n_uavs if show_landing else 0)
     colors = list(colors) if colors is not None else uav_colors(n_lines)
@@ -123,7 +180,7 @@ def draw_map(
     handles = []
 
     if show_shadow:
-        count = shadow_levels(scenario)
+        count = shadow_levels(scenario, t)
         gray = shadow_gray(count, scenario.n_users)  # [W, H]
         img = np.repeat(gray.T[:, :, None], 3, axis=2)  # imshow wants rows = y
         ax.imshow(img, origin="lower", extent=(0, W, 0, H), interpolation="nearest", zorder=0, vmin=0, vmax=1)
@@ -147,10 +204,12 @@ def draw_map(
     if len(scenario.obstacles):
         handles.append(Patch(facecolor=OBSTACLE_COLOR if blocking else "none", edgecolor="black",
                              hatch="///" if blocking else "...", label="obstacle"))
-    users = scenario.users
+    users = user_positions_at(scenario, t)
     ax.plot(users[:, 0], users[:, 1], linestyle="none", marker="^", markersize=9, color=USER_COLOR,
-            markeredgecolor="white", zorder=5)
+            markeredgecolor="white", zorder=5, gid="users")
     handles.append(Line2D([], [], linestyle="none", marker="^", color=USER_COLOR, label="user"))
+    if show_routes and scenario.moving:
+        handles += _draw_routes(ax, scenario)
     if label_users:
         for k, (ux, uy) in enumerate(users):
             ax.annotate(str(k + 1), (ux, uy), xytext=(4, 4), textcoords="offset points", fontsize=8,
@@ -177,6 +236,8 @@ def draw_map(
         ax.plot(xs[-1:], ys[-1:], marker="o", markersize=7, color=c, markeredgecolor="black", zorder=6)
         handles.append(Line2D([], [], color=c, linewidth=linewidth, marker="o", markeredgecolor="black",
                               label=labels[n] if n < len(labels) else f"UAV {n}"))
+    if marks:
+        handles += _draw_marks(ax, scenario, trajs, colors, marks)
     ax.set_xlim(0, W)
     ax.set_ylim(0, H)
     ax.set_aspect("equal")
@@ -187,6 +248,60 @@ def draw_map(
     if legend:
         ax.legend(handles=handles, loc="upper left", bbox_to_anchor=(1.02, 1.0), fontsize=8, frameon=False)
     return ax
+
+
+def _draw_routes(ax, scenario) -> list:
+    """The moving users' routes (see `draw_map`); returns the legend handles."""
+    from matplotlib.lines import Line2D
+
+    for k in range(scenario.n_users):
+        path = route_polyline(scenario, k)
+        if not len(path):
+            continue
+        ax.plot(path[:, 0], path[:, 1], color=ROUTE_COLOR, linewidth=1.0, linestyle=(0, (4, 2)), zorder=3.5,
+                gid=f"route {k}")
+        ax.plot(path[:1, 0], path[:1, 1], linestyle="none", marker="^", markersize=9, color=USER_COLOR,
+                alpha=0.3, markeredgecolor="none", zorder=3.6, gid=f"route {k} start")
+        seg = next((i for i in range(len(path) - 1) if np.any(path[i + 1] != path[i])), None)
+        if seg is not None:  # the walking direction, halfway along the first segment
+            a, b = path[seg], path[seg + 1]
+            ax.annotate("", xy=a + 0.6 * (b - a), xytext=a + 0.4 * (b - a), zorder=3.6,
+                        arrowprops=dict(arrowstyle="-|>", color=ROUTE_COLOR, linewidth=1.0, mutation_scale=10))
+        if scenario.route_end == "bounce":
+            ax.plot(path[-1:, 0], path[-1:, 1], linestyle="none", marker="o", markersize=6, markerfacecolor="white",
+                    markeredgecolor=ROUTE_COLOR, markeredgewidth=1.0, zorder=3.6, gid=f"route {k} turn")
+    end = "turns back at o" if scenario.route_end == "bounce" else "loops back to its start"
+    return [Line2D([], [], color=ROUTE_COLOR, linewidth=1.0, linestyle=(0, (4, 2)), label=f"user route ({end})")]
+
+
+def _draw_marks(ax, scenario, trajs, colors, marks) -> list:
+    """Users' positions and UAVs' cells at the steps `marks`, labelled with the step; legend handles."""
+    from matplotlib.lines import Line2D
+
+    handles = []
+    text = dict(textcoords="offset points", xytext=(3, -9), fontsize=7, zorder=6)
+    positions = scenario.user_positions()
+    for s in marks:
+        if scenario.moving:
+            p = positions[s]
+            ax.plot(p[:, 0], p[:, 1], linestyle="none", marker="^", markersize=6, markerfacecolor="none",
+                    markeredgecolor=USER_COLOR, markeredgewidth=0.9, zorder=5, gid=f"users at {s}")
+            for ux, uy in p:
+                ax.annotate(str(s), (ux, uy), color=USER_COLOR, **text)
+        for n, cells in enumerate(trajs):
+            if s < len(cells):
+                x, y = cells[s] + 0.5
+                ax.plot([x], [y], linestyle="none", marker="s", markersize=5, color=colors[n],
+                        markeredgecolor="black", markeredgewidth=0.6, zorder=6, gid=f"trajectory {n} at {s}")
+                ax.annotate(str(s), (x, y), color=colors[n], **text)
+    steps = ", ".join(map(str, marks))
+    if scenario.moving:
+        handles.append(Line2D([], [], linestyle="none", marker="^", markerfacecolor="none", markeredgecolor=USER_COLOR,
+                              label=f"user at t = {steps}"))
+    if trajs:
+        handles.append(Line2D([], [], linestyle="none", marker="s", color="0.6", markeredgecolor="black",
+                              label=f"UAV at t = {steps}"))
+    return handles
 
 
 def _interactive_backend() -> bool:
@@ -228,10 +343,11 @@ class FrameRenderer:
         self.ax = self.fig.add_axes((0.08, 0.1, 0.6, 0.82))
         self.ax.set_anchor("W")
 
-    def draw(self, trajectories, title: str | None = None):
-        """Redraw the frame; returns an RGB uint8 array [height, width, 3] in rgb_array mode, else None."""
+    def draw(self, trajectories, title: str | None = None, t: int | None = None):
+        """Redraw the frame (the users where they are at step t); returns an RGB uint8 array
+        [height, width, 3] in rgb_array mode, else None."""
         self.ax.clear()
-        draw_map(self.ax, self.scenario, trajectories, title=title)
+        draw_map(self.ax, self.scenario, trajectories, title=title, t=t)
         if self.mode == "human":
             if self._window:
                 if not self._shown:
@@ -260,11 +376,12 @@ class FlightRenderer:
         self._frames = None
 
     def draw(self, cells: np.ndarray, t: int, started: bool):
-        """cells: [T + 1, N, 2], filled up to index t."""
+        """cells: [T + 1, N, 2], filled up to index t; the users are drawn where they are at t."""
         if self._frames is None:
             self._frames = FrameRenderer(self.scenario, self.mode, fps=self.fps)
         shown = cells[: t + 1] if started else self.scenario.landing[None]
-        return self._frames.draw(shown, title=f"t = {t if started else 0} / {self.scenario.flight_time}")
+        step = t if started else 0
+        return self._frames.draw(shown, title=f"t = {step} / {self.scenario.flight_time}", t=step)
 
     def close(self):
         if self._frames is not None:
