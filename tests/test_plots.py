@@ -1,7 +1,9 @@
-"""Reading metrics.csv for plots: exact per episode, or block means in bounded memory."""
+"""Reading metrics.csv for plots: exact per episode, or block means in bounded memory; the
+trajectory figure with moving users."""
 
 import numpy as np
 
+from uavbs_marl import Scenario, plots
 from uavbs_marl.plots import _Bins, read_metrics, smooth
 from uavbs_marl.train import MetricsFile
 
@@ -55,3 +57,24 @@ def test_smooth_is_a_moving_mean():
     v = np.arange(10, dtype=float)
     s = smooth(v, 4)
     assert s[3] == np.mean(v[0:4]) and s[9] == np.mean(v[6:10]) and s[0] == 0.0 and s[1] == 0.5
+
+
+def test_trajectory_figure_shows_routes_and_marked_steps(tmp_path, monkeypatch):
+    """fig2_trajectory of moving users: every panel has the routes and the users' and UAVs' positions at
+    T/4, T/2, 3T/4; with standing users none of that."""
+    drawn = []
+    monkeypatch.setattr(plots, "_save", lambda fig, path: drawn.append(fig) or path)
+    flight = [[0, 0], [0, 1]] * 25 + [[0, 0]]  # T = 50 moves up and back
+    summary = {"learners": {"tabular": {"trajectory": {"uav_0": flight}, "episodes": 10, "mean_sum_rate": 1.0}},
+               "reference": {"optimal_trajectory": {"uav_0": flight}, "optimal_mean_sum_rate": 1.2}}
+    moving = Scenario.paper().replace(routes=[[[2.0, 12.0]], []], user_speed=1.0)
+    for sc in (moving, Scenario.paper()):
+        plots.fig2_trajectory(tmp_path, sc, summary)
+        gids = [{ln.get_gid() for ln in ax.lines} for ax in drawn.pop().axes]
+        assert len(gids) == 2
+        marks = plots.flight_marks(sc)
+        assert marks == ((12, 25, 38) if sc.moving else ())
+        for g in gids:
+            assert ("route 0" in g) == sc.moving and "route 1" not in g
+            assert {f"users at {s}" for s in marks} | {f"trajectory 0 at {s}" for s in marks} <= g
+            assert sc.moving or not any("at" in (x or "").split() for x in g)

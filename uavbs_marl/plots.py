@@ -3,7 +3,8 @@
     python -m uavbs_marl.plots RUN_DIR [RUN_DIR ...]
 
 fig2_trajectory.png: each learner's greedy trajectory on the Fig. 2 map, the exact optimum's beside
-it, and the table's four Q-values at the start cell, as in the paper's Fig. 2.
+it, and the table's four Q-values at the start cell, as in the paper's Fig. 2. With moving users,
+their routes too, and the users' and UAVs' positions at a few marked steps.
 fig3_learning_curves.png: the mean sum rate of each training episode, smoothed, on the paper's axes
 (episodes 0 to 160,000, rate 0 to 2), the optimum as a line; a second panel shows the whole run.
 """
@@ -18,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from .agents import registry
-from .envs.render import draw_map
+from .envs.render import default_marks, draw_map
 from .rundir import atomic_open
 from .scenario import Scenario
 
@@ -138,7 +139,7 @@ def fig2_trajectory(run_dir: Path, scenario: Scenario, summary: dict) -> Path:
     fig, axes = plt.subplots(1, len(panels), figsize=(5.2 * len(panels), 5.4), squeeze=False)
     for i, (ax, (kind, traj)) in enumerate(zip(axes[0], panels)):
         cells = np.stack([np.asarray(traj[f"uav_{n}"]) for n in range(scenario.n_uavs)], axis=1)  # [T+1, N, 2]
-        draw_map(ax, scenario, trajectories=cells, legend=i == len(panels) - 1)
+        draw_map(ax, scenario, trajectories=cells, legend=i == len(panels) - 1, marks=flight_marks(scenario))
         if kind == "optimum":
             value = ref["optimal_mean_sum_rate"]
             title = f"{OPTIMUM_LABEL}: {value:.3f} bit/s/Hz"
@@ -153,6 +154,12 @@ def fig2_trajectory(run_dir: Path, scenario: Scenario, summary: dict) -> Path:
     fig.suptitle(f"{scenario.name}: greedy trajectories (expected mean sum rate, bit/s/Hz)")
     fig.tight_layout()
     return _save(fig, Path(run_dir) / "fig2_trajectory.png")
+
+
+def flight_marks(scenario: Scenario) -> tuple[int, ...]:
+    """The steps a trajectory picture marks: a few spread over the flight when users move (who was near
+    whom when), none when they stand (the trajectory says it all)."""
+    return default_marks(scenario) if scenario.moving else ()
 
 
 def _annotate_q(ax, scenario: Scenario, q) -> None:

@@ -22,7 +22,7 @@ import numpy as np
 from .agents.optimal import optimal_single
 from .config import load_config
 from .envs.render import draw_map
-from .plots import _pyplot, label
+from .plots import _pyplot, flight_marks, label
 
 
 def collect(root: Path) -> list[dict]:
@@ -156,7 +156,7 @@ def pictures(rows: list[dict], out_dir: Path) -> list[Path]:
         fig, axes = plt.subplots(1, len(panels), figsize=(5 * len(panels), 5.2), squeeze=False)
         for i, (ax, (title, traj, value)) in enumerate(zip(axes[0], panels)):
             cells = np.stack([np.asarray(traj[f"uav_{n}"]) for n in range(sc.n_uavs)], axis=1)
-            draw_map(ax, sc, trajectories=cells, legend=i == len(panels) - 1)
+            draw_map(ax, sc, trajectories=cells, legend=i == len(panels) - 1, marks=flight_marks(sc))
             ax.set_title(f"{title}: {value:.3f} bit/s/Hz", fontsize=10)
         fig.suptitle(f"{name}: greedy flights of all UAVs")
         fig.tight_layout()
