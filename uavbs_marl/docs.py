@@ -97,6 +97,25 @@ def paper_map() -> Path:
     return path
 
 
+def street_map() -> Path:
+    """docs/street_n2_map.png: the moving users' routes on street_n2 and the exact joint optimum's flight,
+    with where the users and the UAVs are at a few marked steps (the joint DP takes about 15 s)."""
+    from .agents.joint import reference  # noqa: PLC0415 (only this figure needs the planner)
+    from .config import load_config  # noqa: PLC0415
+    from .envs.render import draw_map  # noqa: PLC0415
+
+    cfg = load_config(ROOT / "configs" / "street_n2.toml")
+    sc = cfg.scenario
+    plan = reference(sc, cfg.env.association)
+    marks = plots.flight_marks(sc)
+    fig = _pyplot().figure(figsize=(8.4, 5.6))
+    ax = fig.add_axes((0.07, 0.09, 0.6, 0.82))
+    draw_map(ax, sc, plan.cells, marks=marks, title=f"{sc.name}: the users' routes and the optimal flights "
+             f"({plan.method}, {plan.value:.2f} bit/s/Hz)")
+    ax.title.set_fontsize(9)
+    return plots._save(fig, DOCS / "street_n2_map.png")
+
+
 def reproduction(paper_run: Path) -> str:
     summary = json.loads((paper_run / "summary.json").read_text())
     ref = summary["reference"]
@@ -180,6 +199,7 @@ def main(argv=None) -> int:
     bodies = {"config-reference": config_reference, "cli-reference": cli_reference}
     if not args.check:
         paper_map()
+        street_map()
         if args.paper:
             bodies["reproduction"] = lambda: reproduction(args.paper)
         if args.sweep:
