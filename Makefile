@@ -5,7 +5,7 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 TORCH ?= torch==2.13.0
 
-.PHONY: setup setup-interop test test-fast run bench clean
+.PHONY: setup setup-interop setup-benchmarl test test-fast run bench clean
 
 setup: $(VENV)/.installed
 
@@ -24,8 +24,28 @@ $(VENV)/.interop: $(VENV)/.installed
 	$(PY) -m pip install -q "$(TORCH)" -e ".[dev,interop,ray]"
 	touch $@
 
-test: setup-interop
+# BenchMARL 1.5.2 needs torchrl 0.11 (the interop extra has 0.15) and lists torchvision, which does not import
+# beside torch 2.13.0 CPU and which BenchMARL's experiments do not use: its own venv, BenchMARL and the project
+# installed without their dependencies after these pins (docs/interop.md). tests/test_benchmarl.py runs there.
+BM_VENV ?= .venv-benchmarl
+BM_PY := $(BM_VENV)/bin/python
+BM_PINS ?= torchrl==0.11.1 tensordict==0.11.0 hydra-core==1.3.8 av==13.1.0 pettingzoo==1.28.0 gymnasium==1.2.2 \
+	numpy==2.4.6 numba==0.68.1 matplotlib==3.11.2 tqdm==4.70.1 tomli-w==1.2.0 pytest==9.2.0
+
+setup-benchmarl: $(BM_VENV)/.installed
+
+$(BM_VENV)/.installed: pyproject.toml Makefile
+	$(PYTHON) -m venv $(BM_VENV)
+	$(BM_PY) -m pip install -q --upgrade pip
+	$(BM_PY) -m pip install -q "$(TORCH)"
+	$(BM_PY) -m pip install -q "$(TORCH)" $(BM_PINS)
+	$(BM_PY) -m pip install -q --no-deps benchmarl==1.5.2
+	$(BM_PY) -m pip install -q --no-deps -e .
+	touch $@
+
+test: setup-interop setup-benchmarl
 	$(PY) -m pytest -n 2 --dist loadfile
+	$(BM_PY) -m pytest -p no:cacheprovider tests/test_benchmarl.py
 
 run: setup
 	$(PY) -m uavbs_marl.train --n-uavs 1
@@ -34,4 +54,4 @@ bench: setup
 	$(PY) -m benchmarks.run
 
 clean:
-	rm -rf $(VENV) .pytest_cache .hypothesis
+	rm -rf $(VENV) $(BM_VENV) .pytest_cache .hypothesis

@@ -3,6 +3,7 @@ from run directories.
 
     python -m uavbs_marl.docs                       # config reference and CLI help (from the code)
     python -m uavbs_marl.docs --paper runs/paper_n1 --sweep runs/sweep --bench benchmarks/results.json
+    python -m uavbs_marl.docs --ecosystem runs/ecosystem   # the study of BenchMARL's and our learners
     python -m uavbs_marl.docs --check               # fail if the code-derived sections are stale
 
 A section lies between ``<!-- generated:NAME -->`` and ``<!-- /generated:NAME -->`` in its page
@@ -35,7 +36,7 @@ ROOT = Path(__file__).resolve().parent.parent
 README = ROOT / "README.md"
 DOCS = ROOT / "docs"
 # Where each generated section lives: the README keeps what a newcomer reads, the long tables have pages.
-PAGES = {"reproduction": README, "multi-uav": DOCS / "sweep.md", "benchmarks": DOCS / "benchmarks.md",
+PAGES = {"reproduction": README, "ecosystem": README, "multi-uav": DOCS / "sweep.md", "benchmarks": DOCS / "benchmarks.md",
          "config-reference": DOCS / "config.md", "cli-reference": DOCS / "cli.md"}
 CODE_SECTIONS = ("config-reference", "cli-reference")  # from the code alone: what --check checks
 
@@ -141,6 +142,14 @@ def multi_uav(sweep_dir: Path) -> str:
     return text
 
 
+def ecosystem(study_dir: Path) -> str:
+    """The README's table of every library's learners at one budget of environment steps."""
+    rows = report.collect(study_dir)
+    return (f"From `{study_dir}` (`python -m uavbs_marl.report {study_dir}`); normalised score (learned - random) / "
+            "(reference - random), the reference being the exact joint optimum (N = 2).\n\n" + sweep_timing(study_dir)
+            + report.ecosystem(rows) + "\n")
+
+
 def sweep_timing(sweep_dir: Path) -> str:
     """How long the sweep's invocations took, from its own log: every invocation that ran a run."""
     ran = [t for t in sweep.timings(sweep_dir) if t["ran"] > 0]
@@ -150,7 +159,7 @@ def sweep_timing(sweep_dir: Path) -> str:
              "| command | runs | ran | skipped | failed | workers | wall time | machine |", "|---|---|---|---|---|---|---|---|"]
     for t in ran:
         m = t["machine"]
-        command = ("python -m uavbs_marl.sweep " + " ".join(t["argv"])).strip()
+        command = t.get("command") or ("python -m uavbs_marl.sweep " + " ".join(t["argv"])).strip()
         lines.append(f"| `{command}` | {t['runs']} | {t['ran']} | {t['skipped']} | "
                      f"{t['failed']} | {t['workers']} | {t['wall_s'] / 60:.1f} min | {m['cpu']}, {m['cores']} cores, {m['date']} |")
     return "\n".join(lines) + "\n\nAn invocation with skipped runs resumed an earlier one: its time is that of the runs it ran.\n\n"
@@ -175,6 +184,8 @@ def main(argv=None) -> int:
     p.add_argument("--paper", type=Path, help="run directory of the paper reproduction")
     p.add_argument("--sweep", type=Path, help="folder of the multi-UAV sweep's run directories")
     p.add_argument("--bench", type=Path, help="benchmarks/results.json")
+    p.add_argument("--ecosystem", type=Path, help="folder of the ecosystem study's run directories "
+                                                  "(python -m uavbs_marl.integrations.benchmarl study)")
     p.add_argument("--check", action="store_true", help="only check that the code-derived sections are current")
     args = p.parse_args(argv)
     bodies = {"config-reference": config_reference, "cli-reference": cli_reference}
@@ -184,6 +195,8 @@ def main(argv=None) -> int:
             bodies["reproduction"] = lambda: reproduction(args.paper)
         if args.sweep:
             bodies["multi-uav"] = lambda: multi_uav(args.sweep)
+        if args.ecosystem:
+            bodies["ecosystem"] = lambda: ecosystem(args.ecosystem)
         if args.bench:
             bodies["benchmarks"] = lambda: benchmarks(args.bench)
     stale = []

@@ -43,6 +43,7 @@ def collect(root: Path) -> list[dict]:
                 + ("/shared" if getattr(getattr(cfg, learner, None), "share_parameters", False) else ""),
                 "association": cfg.env.association,
                 "seed": cfg.train.seed, "summary": s, "reference": summary["reference"],
+                "env_steps": s.get("env_steps", s["episodes"] * cfg.scenario.flight_time),  # older runs: episodes x T
             })
     return rows
 
@@ -120,6 +121,25 @@ def paper30(rows: list[dict], config: str = "city30_n1") -> str:
     return "\n".join(lines)
 
 
+def ecosystem(rows: list[dict]) -> str:
+    """Learners of every library at one budget of environment steps (one per t, all UAVs together), per
+    config: env steps, wall time, env steps per wall-clock minute and the normalised score, mean and
+    minimum over seeds (the study of `python -m uavbs_marl.integrations.benchmarl study`)."""
+    groups = defaultdict(list)
+    for r in rows:
+        groups[(r["config"], r["learner"])].append(r)
+    lines = ["| config | learner | seeds | env steps | wall time [s] | env steps per minute | normalised score: mean | min |",
+             "|---|---|---|---|---|---|---|---|"]
+    for (config, learner), g in sorted(groups.items()):
+        steps = [r["env_steps"] for r in g]
+        walls = [r["summary"]["wall_time_s"] for r in g]
+        scores = np.asarray([r["summary"]["normalised_score"] for r in g], dtype=float)
+        lines.append(f"| {config} | {learner} | {len(g)} | {_ms(steps, '{:,.0f}')} | {_ms(walls, '{:.1f}')} | "
+                     f"{_ms([60 * n / max(w, 1e-9) for n, w in zip(steps, walls)], '{:,.0f}')} | "
+                     f"{scores.mean():.2f} | {scores.min():.2f} |")
+    return "\n".join(lines)
+
+
 def references(rows: list[dict]) -> str:
     """Per config and association: the reference, its method, the random policy and the best single UAV."""
     seen = {}
@@ -179,6 +199,8 @@ def main(argv=None) -> int:
         return 2
     text = ("## References\n\n" + references(rows) + "\n\n## Normalised scores of the multi-UAV configs\n\n"
             + findings(rows) + "\n\n## Results (mean ± standard deviation over seeds)\n\n" + table(rows) + "\n")
+    if any(r["learner"].startswith("benchmarl-") for r in rows):  # another library's runs: compare at equal env steps
+        text += "\n## Every library at the same budget of environment steps\n\n" + ecosystem(rows) + "\n"
     print(text)
     if args.out:
         args.out.parent.mkdir(parents=True, exist_ok=True)

@@ -364,14 +364,25 @@ def start(run: Run, out: Path, config_dir: Path, sp: SweepPlan | None = None, ba
     else:
         cfg = write_config(run, config_dir, run_dir, sp)
         cmd += ["--config", str(cfg), "--out", str(run_dir), "--force"]  # --force: leftovers of a crash
-    env = dict(os.environ, OMP_NUM_THREADS="1", MKL_NUM_THREADS="1")  # one core per worker
-    log_path = out / "_logs" / f"{run.name}.log"
-    log_path.parent.mkdir(parents=True, exist_ok=True)
     if backend is not None:  # the same trainer command, run by a Ray task on some node (cfg None: resume)
-        return backend.launch(Job(run, None, log_path, time.perf_counter(), note), run_dir, cfg)
-    with log_path.open("a") as log:
-        proc = subprocess.Popen(guarded(cmd), stdout=log, stderr=subprocess.STDOUT, env=env, start_new_session=True)
-    return Job(run, proc, log_path, time.perf_counter(), note)
+        return backend.launch(Job(run, None, log_path(run, out), time.perf_counter(), note), run_dir, cfg)
+    return spawn(run, cmd, out, note)
+
+
+def log_path(run: Run, out: Path) -> Path:
+    path = out / "_logs" / f"{run.name}.log"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    return path
+
+
+def spawn(run: Run, cmd: list[str], out: Path, note: str = "") -> Job:
+    """Run's command (a Python command line) as a trainer of the sweep: one core, its output in out/_logs, in a
+    process group of its own, behind the orphan guard."""
+    env = dict(os.environ, OMP_NUM_THREADS="1", MKL_NUM_THREADS="1")  # one core per worker
+    log = log_path(run, out)
+    with log.open("a") as fh:
+        proc = subprocess.Popen(guarded(cmd), stdout=fh, stderr=subprocess.STDOUT, env=env, start_new_session=True)
+    return Job(run, proc, log, time.perf_counter(), note)
 
 
 def finish(job: Job, out: Path, stopping: bool) -> tuple[str, str]:
@@ -439,10 +450,12 @@ POLL_S = 0.1
 
 
 def run_chains(chains: list[list[Run]], out: Path, config_dir: Path, workers: int, interrupt: Interrupt,
-               sp: SweepPlan | None = None, backend=None) -> dict:
+               sp: SweepPlan | None = None, backend=None, starter=None) -> dict:
     """Run the chains, `workers` trainers at a time, each chain's runs in order; one line per run. On a stop
     signal: start nothing new, send every trainer's process group SIGTERM, wait for them (STOP_GRACE_S, or until a
-    second signal), then SIGKILL what is left. Returns the counts and the names of the runs stopped midway."""
+    second signal), then SIGKILL what is left. Returns the counts and the names of the runs stopped midway.
+    `starter(run, out, config_dir, sp)` starts a run (default `start`, the trainer's)."""
+    starter = starter or start
     total = sum(len(c) for c in chains)
     queue = deque(chains)
     jobs: list[Job] = []
@@ -463,7 +476,7 @@ def run_chains(chains: list[list[Run]], out: Path, config_dir: Path, workers: in
     def launch(chain: list[Run]):
         for i, run in enumerate(chain):
             try:
-                job = start(run, out, config_dir, sp, backend) if backend else start(run, out, config_dir, sp)
+                job = starter(run, out, config_dir, sp, backend) if backend else starter(run, out, config_dir, sp)
             except Exception as err:  # a broken run must not hide the others' results
                 job = f"FAILED ({type(err).__name__}: {err})"
             if isinstance(job, Job):

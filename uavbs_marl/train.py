@@ -348,13 +348,26 @@ def train_learner(kind: str, cfg: ExperimentConfig, run_dir: Path, metrics: Metr
 
 def summarize(kind: str, learner, cfg: ExperimentConfig, meta: dict[str, Any], reference: dict[str, Any]) -> dict:
     """The greedy policy's expected performance, against the reference, with its trajectory."""
+    out = summarize_policy(learner.policy, cfg, meta, reference)
+    summary = registry.get(kind).summary
+    if summary is not None:
+        out.update(summary(learner, cfg))
+    return out
+
+
+def summarize_policy(policy, cfg: ExperimentConfig, meta: dict[str, Any], reference: dict[str, Any]) -> dict:
+    """summary.json's entry of one deterministic `policy(world)` (any learner's, ours or another library's):
+    its expected mean sum rate against the reference, its events and its trajectory. `meta`: episode,
+    finished, wall_time_s, and env_steps where they are not episodes x T."""
     env = cfg.env
-    r = rollout(cfg.scenario, learner.policy, 1, cfg.train.seed, env.association, env.reward_sharing, expected=True)
+    r = rollout(cfg.scenario, policy, 1, cfg.train.seed, env.association, env.reward_sharing, expected=True)
     value = float(r.mean_sum_rate[0])
     opt = reference.get("optimal_mean_sum_rate")
     rand = reference.get("random_mean_sum_rate")
     out = {
         "episodes": int(meta["episode"]),
+        # environment steps, one per t with all UAVs together: the budget that compares learners of any library
+        "env_steps": int(meta.get("env_steps", int(meta["episode"]) * cfg.scenario.flight_time)),
         "finished": bool(meta["finished"]),
         "wall_time_s": round(float(meta["wall_time_s"]), 3),
         "mean_sum_rate": value,
@@ -371,9 +384,6 @@ def summarize(kind: str, learner, cfg: ExperimentConfig, meta: dict[str, Any], r
         "landed": bool(r.landed[0]),
         "trajectory": {f"uav_{n}": r.cells[0, :, n].tolist() for n in range(cfg.scenario.n_uavs)},
     }
-    summary = registry.get(kind).summary
-    if summary is not None:
-        out.update(summary(learner, cfg))
     return out
 
 
