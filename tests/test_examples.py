@@ -26,8 +26,12 @@ KEY_LINES = {
     "rllib_ppo": ["RLlib multi-agent env checker: passed", "learned beats random: "],
     "torchrl_reinforce": ["TorchRL check_env_specs: passed", "learned beats random: "],
     "tianshou_dqn": ["random allowed moves (Tianshou baseline)", "learned beats random: "],
+    # BenchMARL's venv only (.venv-benchmarl): tests/test_benchmarl.py runs it there and checks it beats random
+    "benchmarl_mappo": ["learned beats random: True"],
 }
-LIBRARY = {"sb3_ppo": "sb3_contrib", "rllib_ppo": "ray.rllib", "torchrl_reinforce": "torchrl", "tianshou_dqn": "tianshou"}
+LIBRARY = {"benchmarl_mappo": "benchmarl", "sb3_ppo": "sb3_contrib", "rllib_ppo": "ray.rllib", "torchrl_reinforce": "torchrl", "tianshou_dqn": "tianshou"}
+
+RATES = ("external_learner", "benchmarl_mappo")  # examples scored by mean sum rate on our world, not by returns
 
 
 def run_example(name):
@@ -49,9 +53,9 @@ def test_example_runs(name):
     for line in KEY_LINES[name]:
         assert line in proc.stdout, f"{name}: {line!r} not in output:\n{proc.stdout}"
     returns = [float(v) for v in re.findall(r"mean (?:team |episode )?return, [^:]+: (-?[0-9.]+)", proc.stdout)]
-    if name in LIBRARY:  # the random baseline and the trained policy, both measured
+    if name in LIBRARY and name not in RATES:  # the random baseline and the trained policy, both measured
         assert len(returns) == 2 and all(map(math.isfinite, returns)), proc.stdout
-    if name == "external_learner":
+    if name in RATES:  # flown on our world: mean sum rates
         rates = dict(re.findall(r"mean sum rate, (random moves|learned policy):\s+([0-9.]+)", proc.stdout))
         assert float(rates["learned policy"]) > float(rates["random moves"])
 

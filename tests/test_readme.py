@@ -57,6 +57,13 @@ QUICK = {
     "python -m uavbs_marl.tune": None,
     "python -m uavbs_marl.tune --config configs/city30_n1.toml --agent dqn --space configs/spaces/dqn.toml "
     "--samples 20 --seeds 3": None,
+    # BenchMARL's venv only: tests/test_benchmarl.py runs the task's command (quick) and the study's machinery
+    "make setup-benchmarl": None,
+    "python -m uavbs_marl.integrations.benchmarl --algorithm mappo --config configs/clusters_n2.toml": None,
+    "python -m uavbs_marl.integrations.benchmarl study --out runs/ecosystem --workers 2": None,
+    "python -m uavbs_marl.docs --ecosystem runs/ecosystem": None,  # rewrites the README: checked by --check
+    "python -m uavbs_marl.report": "python -m uavbs_marl.report {tmp}/sweep",
+    "python -m uavbs_marl.report runs/ecosystem": "python -m uavbs_marl.report {tmp}/sweep",  # the same program
     "python -m uavbs_marl.docs": "python -m uavbs_marl.docs --check",
     "python -m uavbs_marl.docs --paper runs/paper_n1_s0": None,  # rewrites the README: checked by --check
     "python -m uavbs_marl.docs --sweep runs/sweep": None,

@@ -42,7 +42,6 @@ from ..config import ExperimentConfig, load_config
 from ..envs import uavbs_v0
 from ..machine import machine
 from ..scenario import Scenario
-from ..orphan import guarded
 from ..validation import ConfigError, check_int, dump_toml
 
 try:  # BenchMARL lives in its own venv (.venv-benchmarl): without it the module still loads, to say so
@@ -50,7 +49,8 @@ try:  # BenchMARL lives in its own venv (.venv-benchmarl): without it the module
     from benchmarl.algorithms import IppoConfig, IqlConfig, IsacConfig, MappoConfig, MasacConfig, QmixConfig, VdnConfig
     from benchmarl.environments import Task
     from benchmarl.environments.pettingzoo.common import PettingZooClass
-    from benchmarl.experiment import Experiment, ExperimentConfig as BenchmarlConfig
+    from benchmarl.experiment import Experiment
+    from benchmarl.experiment import ExperimentConfig as BenchmarlConfig
     from benchmarl.models.mlp import MlpConfig
     from tensordict import TensorDict
     from torchrl.envs.libs.pettingzoo import PettingZooWrapper
@@ -76,7 +76,7 @@ OFF_POLICY_UPDATES_PER_FRAME = 1000 / 6000  # off_policy_n_optimizer_steps per c
 STUDY_CONFIGS = ("paper_n2", "clusters_n2")
 STUDY_LEARNERS = ("benchmarl-mappo", "benchmarl-qmix", "benchmarl-iql", "tabular", "dqn")
 STUDY_VARIANT = "study"
-STUDY_STEPS = 200_000  # env steps per run: sized so the study takes about 45 min with 2 workers (docs/interop.md)
+STUDY_STEPS = 50_000  # env steps per run: about 45 min for the study, 2 workers, on an idle machine (docs/interop.md)
 QUICK_STEPS = 2_000
 
 warnings.filterwarnings("ignore", message="PettingZoo in TorchRL is tested")  # tested here with 1.28
