@@ -43,9 +43,13 @@ $(BM_VENV)/.installed: pyproject.toml Makefile
 	$(BM_PY) -m pip install -q --no-deps -e .
 	touch $@
 
-test: setup-interop setup-benchmarl
-	$(PY) -m pytest -n 2 --dist loadfile
-	$(BM_PY) -m pytest -p no:cacheprovider tests/test_benchmarl.py
+# BenchMARL's venv is built while the main suite runs (pip mostly waits on the disk), then its tests run there.
+test: setup-interop
+	@$(MAKE) --no-print-directory setup-benchmarl > $(BM_VENV).log 2>&1 & setup=$$!; \
+	$(PY) -m pytest -n 2 --dist loadfile --durations=15; status=$$?; \
+	if ! wait $$setup; then cat $(BM_VENV).log; echo "make setup-benchmarl failed (log above)"; exit 1; fi; \
+	[ $$status -eq 0 ] || exit $$status; \
+	$(BM_PY) -m pytest -p no:cacheprovider --durations=5 tests/test_benchmarl.py
 
 run: setup
 	$(PY) -m uavbs_marl.train --n-uavs 1

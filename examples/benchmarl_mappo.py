@@ -28,8 +28,7 @@ scenario = Scenario.random(6, 6, 3, 1, seed=0).with_n_uavs(2)  # T = 20
 cfg = config_from_dict({"scenario": scenario.to_dict()})
 experiment_config = ExperimentConfig.get_from_yaml()
 for key, value in batch_plan(frames, "mappo", quick=args.quick).items():  # BenchMARL's defaults, sized to the budget
-    setattr(experiment_config, key, value)
-experiment_config.lr = 1e-3  # BenchMARL's 5e-5 learns too slowly for a budget this small
+    setattr(experiment_config, key, value)  # (and lr 1e-3: BenchMARL's 5e-5 learns too slowly for a budget this small)
 experiment_config.loggers = []
 experiment_config.checkpoint_at_end = False
 experiment_config.save_folder = tempfile.mkdtemp(prefix="benchmarl_")  # BenchMARL writes its config there

@@ -76,7 +76,7 @@ OFF_POLICY_UPDATES_PER_FRAME = 1000 / 6000  # off_policy_n_optimizer_steps per c
 STUDY_CONFIGS = ("paper_n2", "clusters_n2")
 STUDY_LEARNERS = ("benchmarl-mappo", "benchmarl-qmix", "benchmarl-iql", "tabular", "dqn")
 STUDY_VARIANT = "study"
-STUDY_STEPS = 50_000  # env steps per run: about 45 min for the study, 2 workers, on an idle machine (docs/interop.md)
+STUDY_STEPS = 30_000  # env steps per run: the 30 runs of the study fit in about half an hour on 2 workers here (docs/interop.md)
 QUICK_STEPS = 2_000
 
 warnings.filterwarnings("ignore", message="PettingZoo in TorchRL is tested")  # tested here with 1.28
@@ -144,6 +144,11 @@ class UavbsTask(Task):
 # the experiment
 
 
+# BenchMARL's default learning rate, 5e-5, is set for budgets of millions of frames; with tens of thousands
+# (the study's, the example's) its policies barely move from the initial ones. 1e-3 learns at these budgets.
+BUDGET_LR = 1e-3
+
+
 def batch_plan(frames: int, algorithm: str, quick: bool = False) -> dict:
     """BenchMARL's experiment settings for a budget of `frames` environment steps: its defaults, with the
     frames per iteration (6,000) cut to give at least MIN_ITERATIONS iterations, chosen to divide the
@@ -156,7 +161,8 @@ def batch_plan(frames: int, algorithm: str, quick: bool = False) -> dict:
     evaluations = 2 if quick else 5
     plan = {"max_n_frames": frames, "max_n_iters": None, "evaluation_interval": batch * max(1, iterations // evaluations),
             "evaluation_episodes": 2 if quick else 10, "render": False, "loggers": ["csv"], "create_json": False,
-            "checkpoint_interval": 0, "checkpoint_at_end": True, "exclude_buffer_from_checkpoint": True}
+            "checkpoint_interval": 0, "checkpoint_at_end": True, "exclude_buffer_from_checkpoint": True,
+            "lr": BUDGET_LR}
     if algorithm in ON_POLICY:
         plan.update(on_policy_collected_frames_per_batch=batch, on_policy_n_envs_per_worker=n_envs,
                     on_policy_minibatch_size=min(400, batch))
