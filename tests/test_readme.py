@@ -48,7 +48,9 @@ QUICK = {
         "python -m uavbs_marl.sweep --quick --gap --configs clusters_n2 --learners tabular --out {tmp}/sweep",
     "python -m uavbs_marl.sweep --gap --configs city30_n3 clusters_n2 --workers 2":
         "python -m uavbs_marl.sweep --quick --gap --configs clusters_n2 --learners tabular --out {tmp}/sweep",
+    "python -m uavbs_marl.sweep --goal --workers 2": "python -m uavbs_marl.sweep --quick --goal --learners tabular --out {tmp}/goal",
     "python -m uavbs_marl.report runs/sweep": "python -m uavbs_marl.report {tmp}/sweep",
+    "python -m uavbs_marl.report runs/goal": "python -m uavbs_marl.report {tmp}/goal",
     # Ray: tests/test_ray.py runs each of these (the --quick sweep on Ray, a cluster by --address, the search)
     "python -m uavbs_marl.sweep --backend ray": None,
     "python -m uavbs_marl.sweep --backend ray [--address HOST:PORT]": None,
@@ -60,6 +62,7 @@ QUICK = {
     "python -m uavbs_marl.docs": "python -m uavbs_marl.docs --check",
     "python -m uavbs_marl.docs --paper runs/paper_n1_s0": None,  # rewrites the README: checked by --check
     "python -m uavbs_marl.docs --sweep runs/sweep": None,
+    "python -m uavbs_marl.docs --goal runs/goal": None,
     "python -m uavbs_marl.docs --bench benchmarks/results.json": None,
     "python configs/generate.py": "python configs/generate.py --check",
     "python -m benchmarks.interference": "python -m benchmarks.interference --quick",
@@ -94,7 +97,8 @@ def test_generated_sections_are_current():
     assert main(["--check"]) == 0, "README.md is stale: run python -m uavbs_marl.docs"
 
 
-@pytest.mark.parametrize("name", ["reproduction", "multi-uav", "benchmarks", "config-reference", "cli-reference"])
+@pytest.mark.parametrize("name", ["reproduction", "goal-headline", "multi-uav", "goal", "benchmarks", "config-reference",
+                                  "cli-reference"])
 def test_readme_has_generated_section(name):
     from uavbs_marl.docs import PAGES as SECTION_PAGES
 

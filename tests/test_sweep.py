@@ -252,3 +252,155 @@ def test_city30_n3_scales_vdn_and_qmix_as_its_dqn():
     for kind in ("vdn", "qmix"):
         assert (getattr(cfg, kind).replay_size, getattr(cfg, kind).target_every) == (
             cfg.dqn.replay_size, cfg.dqn.target_every), kind
+
+
+# The goal runs (--goal): each learner's one multi-UAV setting on every goal config.
+N_UAVS = {c: load_config(CONFIGS / f"{c}.toml").scenario.n_uavs for c in (*PLAN.goal_configs, "city30_n1")}
+GOAL_REWARD = {"tabular": "difference", "dqn": "difference", "vdn": "team", "qmix": "team"}
+
+
+def test_goal_plan_runs_each_learners_one_setting_on_every_multi_uav_config(tmp_path):
+    assert PLAN.goal_configs == ("paper_n2", "paper_n3", "clusters_n2", "city30_n3", "fleet_n4", "fleet_n8")
+    runs = sweep.plan_goal(PLAN.goal_configs, 3, "default", sp=PLAN, n_uavs=N_UAVS)
+    names = [r.name for r in runs]
+    assert len(runs) == 6 * 4 * 3 == len(set(names))
+    assert "fleet_n8__qmix__goal__s2" in names and {r.variant for r in runs} == {"goal"}
+    assert {(r.learner, r.episodes) for r in runs} == {("tabular", 800_000), ("dqn", 6_000), ("vdn", 6_000),
+                                                         ("qmix", 6_000)}
+    # one setting per learner, the same on every config: what its written config flies
+    for learner, reward in GOAL_REWARD.items():
+        assert PLAN.changes("goal", learner) == ({"env": {"reward_sharing": reward}} if reward != "team" else {})
+        for config in ("paper_n3", "fleet_n8"):
+            run = sweep.Run(config, learner, "goal", seed=1, episodes=7)
+            cfg = load_config(sweep.write_config(run, CONFIGS, tmp_path / run.name, PLAN))
+            assert (cfg.env.reward_sharing, cfg.train.agent, getattr(cfg, learner).episodes) == (reward, learner, 7)
+            assert cfg.scenario.n_uavs == N_UAVS[config]
+    # VDN and QMIX skip a single-UAV config, as in the default plan; --quick's episodes
+    quick = sweep.plan_goal(["city30_n1", "paper_n2"], 1, "quick", sp=PLAN, n_uavs=N_UAVS)
+    assert [(r.config, r.learner, r.episodes) for r in quick] == [
+        ("city30_n1", "tabular", 20_000), ("city30_n1", "dqn", 512),
+        ("paper_n2", "tabular", 20_000), ("paper_n2", "dqn", 512), ("paper_n2", "vdn", 512), ("paper_n2", "qmix", 512)]
+    assert [r.learner for r in sweep.plan_goal(["paper_n2"], 1, "default", ("vdn",), PLAN)] == ["vdn"]
+
+
+MINIMAL_PLAN = """[sweep]
+configs = ["a"]
+quick_configs = ["a"]
+learners = ["tabular"]
+[episodes]
+default = {tabular = 1}
+quick = {tabular = 1}
+[paper30]
+config = "a"
+learner = "dqn"
+rival = "tabular"
+episodes = {default = 1, quick = 1}
+"""
+GOAL_EPISODES = "\n[goal.episodes]\ndefault = {tabular = 1, vdn = 1}\nquick = {tabular = 1, vdn = 1}\n"
+
+
+@pytest.mark.parametrize("extra, field", [
+    ('[goal]\nsettings = {tabular = {}, nope = {}}' + GOAL_EPISODES, "goal.settings.nope"),
+    ('[goal]\nsettings = {tabular = {}, vdn = {env = {reward_sharing = "difference"}}}' + GOAL_EPISODES,
+     "goal.settings.vdn"),
+    ('[goal]\nsettings = {tabular = {env = {observe_others = true}}}' + GOAL_EPISODES, "goal.settings.tabular"),
+    ('[goal]\nsettings = {tabular = {}, vdn = {}}\n[goal.episodes]\ndefault = {tabular = 1}\nquick = {tabular = 1}',
+     "goal.episodes.default"),
+    ('[goal]\nsettings = {tabular = {}}\ncolour = 1' + GOAL_EPISODES, "goal.colour"),
+    ('[variants]\nbase = {}\ngoal = {env = {association = "all"}}', "variants"),
+])
+def test_a_bad_goal_plan_is_refused_naming_the_key(tmp_path, capsys, extra, field):
+    path = tmp_path / "sweep.toml"
+    path.write_text(MINIMAL_PLAN + '[goal]\nsettings = {tabular = {}, vdn = {}}' + GOAL_EPISODES)
+    assert sweep.load_plan(path).goal_settings == {"tabular": {}, "vdn": {}}  # the plan without the fault loads
+    path.write_text(MINIMAL_PLAN + extra)
+    with pytest.raises(ConfigError) as info:
+        sweep.load_plan(path)
+    assert info.value.field == field
+    assert sweep.main(["--plan", str(path), "--goal"]) == 2
+    err = capsys.readouterr().err
+    assert field in err and "Traceback" not in err
+
+
+def test_goal_is_refused_with_gap_and_without_goal_settings(tmp_path, capsys):
+    assert sweep.main(["--goal", "--gap", "--out", str(tmp_path / "out")]) == 2
+    assert "--gap and --goal" in capsys.readouterr().err
+    path = tmp_path / "sweep.toml"
+    path.write_text(MINIMAL_PLAN)
+    assert sweep.main(["--plan", str(path), "--goal", "--out", str(tmp_path / "out")]) == 2
+    assert "no [goal] settings" in capsys.readouterr().err
+    assert not (tmp_path / "out").exists()
+
+
+TINY2 = """[scenario]
+name = "tiny2"
+width = 6
+height = 6
+cell_size = 10.0
+flight_time = 16
+users = [[5.5, 4.5], [3.5, 5.5]]
+obstacles = []
+landing = [[0, 0], [1, 0]]
+[vdn]
+n_envs = 8
+batch_size = 32
+learning_starts = 64
+replay_size = 500
+"""
+
+
+def test_goal_quick_sweep_end_to_end_with_its_table_and_pictures(tmp_path, capsys, monkeypatch):
+    from uavbs_marl import docs, report
+
+    configs, out = tmp_path / "configs", tmp_path / "goal"
+    configs.mkdir()
+    (configs / "tiny2.toml").write_text(TINY2)
+    (configs / "tiny1.toml").write_text(TINY2.replace('"tiny2"', '"tiny1"').replace("[[0, 0], [1, 0]]", "[[0, 0]]"))
+    assert sweep.main(["--goal", "--quick", "--configs", "tiny2", "tiny1", "--learners", "tabular", "vdn",
+                       "--episodes", "16", "--config-dir", str(configs), "--out", str(out), "--workers", "2"]) == 0
+    done = sorted(p.name for p in out.iterdir() if p.name.startswith("tiny"))
+    assert done == ["tiny1__tabular__goal__s0", "tiny2__tabular__goal__s0", "tiny2__vdn__goal__s0"]
+    assert load_config(out / "tiny2__tabular__goal__s0" / "config.toml").env.reward_sharing == "difference"
+    assert sweep.timings(out)[-1]["mode"] == "goal"
+    capsys.readouterr()
+    assert report.main([str(out), "--figures", str(tmp_path / "figs")]) == 0
+    text = capsys.readouterr().out
+    assert "## The goal: one setting per learner" in text and "| tiny2 | 2 | tabular | max_snr/difference | 1 | 16 |" in text
+    assert "| tiny2 | 2 | vdn | max_snr/team | 1 | 16 |" in text
+    assert sorted(p.name for p in (tmp_path / "figs").iterdir()) == ["tiny1_trajectories.png", "tiny2_trajectories.png"]
+    # the pages' sections, with the pictures written beside the test, not into docs/
+    monkeypatch.setattr(docs, "GOAL_PICTURES", tmp_path / "pictures")
+    page = docs.goal(out)
+    assert "**The goal row of each config**" in page and "![tiny2_trajectories](multi_uav/goal/tiny2_trajectories.png)" in page
+    assert (tmp_path / "pictures" / "tiny2_trajectories.png").is_file()
+    headline = docs.goal_headline(out).splitlines()
+    assert headline[2] == "| config | N | tabular | vdn | goal reached by |"
+    assert headline[4].startswith("| tiny1 | 1 | ") and headline[4].endswith(" | - | none |")  # no VDN with one UAV
+    assert headline[5].startswith("| tiny2 | 2 | ")
+    with pytest.raises(SystemExit, match="no finished goal runs"):
+        docs.goal(tmp_path / "configs")
+
+
+def _goal_row(config, n, learner, seed, score, wall=10.0, modes="max_snr/difference"):
+    return dict(_row(config, n, learner, "goal", seed, score, wall=wall), modes=modes)
+
+
+def test_goal_table_marks_the_learners_that_reach_the_goal():
+    from uavbs_marl import report
+
+    rows = [_goal_row("c2", 2, "tabular", s, v) for s, v in enumerate((0.96, 0.97, 0.95))]  # mean 0.96, min 0.95: yes
+    rows += [_goal_row("c2", 2, "dqn", s, v) for s, v in enumerate((0.99, 0.99, 0.89))]  # mean 0.957, min 0.89: no
+    rows += [_goal_row("c2", 2, "vdn", s, v, modes="max_snr/team") for s, v in enumerate((0.93, 0.94, 0.95))]  # mean: no
+    rows += [_goal_row("c2", 2, "qmix", s, v, wall=20.0 + 2 * s) for s, v in enumerate((0.99, 0.97))]  # 2 seeds so far
+    rows += [_goal_row("c4", 4, "tabular", s, 0.5) for s in range(3)]
+    rows += [_row("c2", 2, "tabular", "base", s, 0.1) for s in range(3)]  # other variants are not goal runs
+    head, rule, c2, c4 = report.goal_rows(rows).splitlines()
+    assert head == "| config | N | tabular | dqn | vdn | qmix | goal reached by |"
+    assert c2 == "| c2 | 2 | 0.96 (0.95) | 0.96 (0.89) | 0.94 (0.93) | 0.98 (0.97) | tabular, qmix (2 of 3 seeds) |"
+    assert c4 == "| c4 | 4 | 0.50 (0.50) | - | - | - | none |"
+    lines = report.goal_table(rows).splitlines()
+    assert lines[2] == "| c2 | 2 | tabular | max_snr/difference | 3 | 100 | 0.960 | 0.950 | yes | 10.0 ± 0.0 |"
+    assert lines[3].startswith("| c2 | 2 | dqn | max_snr/difference | 3 | 100 | 0.957 | 0.890 | no |")
+    assert lines[4].startswith("| c2 | 2 | vdn | max_snr/team | 3 | 100 | 0.940 | 0.930 | no |")
+    assert lines[5] == "| c2 | 2 | qmix | max_snr/difference | 2 | 100 | 0.980 | 0.970 | yes (2 of 3 seeds) | 21.0 ± 1.4 |"
+    assert report.goal_table(rows[-3:]) == report.goal_rows(rows[-3:]) == ""

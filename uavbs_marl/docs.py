@@ -3,6 +3,7 @@ from run directories.
 
     python -m uavbs_marl.docs                       # config reference and CLI help (from the code)
     python -m uavbs_marl.docs --paper runs/paper_n1 --sweep runs/sweep --bench benchmarks/results.json
+    python -m uavbs_marl.docs --goal runs/goal      # the goal table (README headline, docs/sweep.md in full)
     python -m uavbs_marl.docs --check               # fail if the code-derived sections are stale
 
 A section lies between ``<!-- generated:NAME -->`` and ``<!-- /generated:NAME -->`` in its page
@@ -35,8 +36,8 @@ ROOT = Path(__file__).resolve().parent.parent
 README = ROOT / "README.md"
 DOCS = ROOT / "docs"
 # Where each generated section lives: the README keeps what a newcomer reads, the long tables have pages.
-PAGES = {"reproduction": README, "multi-uav": DOCS / "sweep.md", "benchmarks": DOCS / "benchmarks.md",
-         "config-reference": DOCS / "config.md", "cli-reference": DOCS / "cli.md"}
+PAGES = {"reproduction": README, "goal-headline": README, "multi-uav": DOCS / "sweep.md", "goal": DOCS / "sweep.md",
+         "benchmarks": DOCS / "benchmarks.md", "config-reference": DOCS / "config.md", "cli-reference": DOCS / "cli.md"}
 CODE_SECTIONS = ("config-reference", "cli-reference")  # from the code alone: what --check checks
 
 
@@ -141,6 +142,43 @@ def multi_uav(sweep_dir: Path) -> str:
     return text
 
 
+GOAL_PICTURES = DOCS / "multi_uav" / "goal"
+
+
+def _goal_rows(goal_dir: Path) -> list[dict]:
+    rows = [r for r in report.collect(goal_dir) if r["variant"] == sweep.GOAL]
+    if not rows:
+        raise SystemExit(f"--goal {goal_dir}: no finished goal runs (made by python -m uavbs_marl.sweep --goal)")
+    return rows
+
+
+def _goal_caption() -> str:
+    return (f"normalised score (learned - random) / (reference - random), mean (min) over seeds; the goal is "
+            f"{report.GOAL_MEAN} mean and {report.GOAL_MIN} min over {report.GOAL_SEEDS} seeds")
+
+
+def goal_headline(goal_dir: Path) -> str:
+    """The README's goal table: one row per multi-UAV config, each learner's score and who reaches the goal."""
+    return (f"From `{goal_dir}` ({_goal_caption()}):\n\n" + report.goal_rows(_goal_rows(goal_dir)) + "\n")
+
+
+def goal(goal_dir: Path) -> str:
+    """docs/sweep.md's goal section: the goal rows, the full table, the references and the pictures of the
+    worst seeds, from a `sweep --goal` folder."""
+    rows = _goal_rows(goal_dir)
+    GOAL_PICTURES.mkdir(parents=True, exist_ok=True)
+    for old in GOAL_PICTURES.glob("*_trajectories.png"):  # this folder's pictures are all written here
+        old.unlink()
+    pics = report.pictures(rows, GOAL_PICTURES, sweep.GOAL)
+    return (f"From `{goal_dir}` (`python -m uavbs_marl.report {goal_dir}`).\n\n" + sweep_timing(goal_dir)
+            + f"**The goal row of each config** ({_goal_caption()})\n\n" + report.goal_rows(rows) + "\n\n"
+            + "**Each learner's goal runs** (wall time: mean ± standard deviation over seeds)\n\n"
+            + report.goal_table(rows) + "\n\n**References**\n\n" + report.references(rows) + "\n\n"
+            + "Each picture: the reference's flight and each learner's at its worst seed, the one that decides "
+              "whether it reaches the goal.\n\n"
+            + "\n".join(f"![{p.stem}](multi_uav/goal/{p.name})" for p in sorted(pics)) + "\n")
+
+
 def sweep_timing(sweep_dir: Path) -> str:
     """How long the sweep's invocations took, from its own log: every invocation that ran a run."""
     ran = [t for t in sweep.timings(sweep_dir) if t["ran"] > 0]
@@ -174,6 +212,7 @@ def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m uavbs_marl.docs", description=__doc__.split("\n\n")[0])
     p.add_argument("--paper", type=Path, help="run directory of the paper reproduction")
     p.add_argument("--sweep", type=Path, help="folder of the multi-UAV sweep's run directories")
+    p.add_argument("--goal", type=Path, help="folder of the goal sweep's run directories (sweep --goal)")
     p.add_argument("--bench", type=Path, help="benchmarks/results.json")
     p.add_argument("--check", action="store_true", help="only check that the code-derived sections are current")
     args = p.parse_args(argv)
@@ -184,6 +223,9 @@ def main(argv=None) -> int:
             bodies["reproduction"] = lambda: reproduction(args.paper)
         if args.sweep:
             bodies["multi-uav"] = lambda: multi_uav(args.sweep)
+        if args.goal:
+            bodies["goal-headline"] = lambda: goal_headline(args.goal)
+            bodies["goal"] = lambda: goal(args.goal)
         if args.bench:
             bodies["benchmarks"] = lambda: benchmarks(args.bench)
     stale = []

@@ -7,6 +7,8 @@ greedy policies' expected mean sum rate, the fraction of the reference (exact jo
 N <= 2, iterated best response beyond), the normalised score (learned - random) / (reference - random),
 wall time, safety activations, collisions and landing success. Also: for each config, how much the
 reference gains over the best single UAV, and one picture with all UAVs' greedy trajectories.
+For the goal runs (`python -m uavbs_marl.sweep --goal`, variant "goal": each learner's one multi-UAV
+setting), the goal table: per config and learner, whether its seeds reach GOAL_MEAN and GOAL_MIN.
 """
 
 from __future__ import annotations
@@ -19,10 +21,18 @@ from pathlib import Path
 
 import numpy as np
 
+from .agents import registry
 from .agents.optimal import optimal_single
 from .config import load_config
 from .envs.render import draw_map
 from .plots import _pyplot, label
+from .sweep import GOAL
+
+# The goal of the multi-UAV configs (issue 11): one setting per learner reaches a normalised score of
+# GOAL_MEAN on average over GOAL_SEEDS seeds and GOAL_MIN at its worst seed, on every multi-UAV config.
+GOAL_MEAN = 0.95
+GOAL_MIN = 0.9
+GOAL_SEEDS = 3
 
 
 def collect(root: Path) -> list[dict]:
@@ -138,27 +148,108 @@ def references(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
-def pictures(rows: list[dict], out_dir: Path) -> list[Path]:
-    """One picture per config: the reference and each learner's base-variant greedy flight (lowest seed)."""
+def _goal_groups(rows: list[dict]) -> dict:
+    """(config, N) -> learner -> the goal runs of that learner on that config, by seed."""
+    groups = defaultdict(lambda: defaultdict(list))
+    for r in sorted(rows, key=lambda r: r["seed"]):
+        if r["variant"] == GOAL:
+            groups[(r["config"], r["n"])][r["learner"]].append(r)
+    return groups
+
+
+def _learner_order(learners) -> list[str]:
+    known = registry.names()
+    return sorted(learners, key=lambda k: (known.index(k) if k in known else len(known), k))
+
+
+def reaches_goal(scores) -> bool:
+    s = np.asarray(scores, dtype=float)
+    return bool(s.mean() >= GOAL_MEAN and s.min() >= GOAL_MIN)
+
+
+def _reached_text(scores) -> str:
+    """yes / no, and how many seeds it is judged on where they are fewer than GOAL_SEEDS (a sweep under way)."""
+    text = "yes" if reaches_goal(scores) else "no"
+    return text + (f" ({len(scores)} of {GOAL_SEEDS} seeds)" if len(scores) < GOAL_SEEDS else "")
+
+
+def _scores(runs: list[dict]) -> list[float]:
+    return [r["summary"]["normalised_score"] for r in runs]
+
+
+def goal_table(rows: list[dict]) -> str:
+    """Per config and learner of the goal runs: the setting, the seeds, the normalised score's mean and
+    minimum over them, whether they reach the goal, and the wall time of one run ("" without goal runs)."""
+    groups = _goal_groups(rows)
+    if not groups:
+        return ""
+    lines = ["| config | N | learner | setting | seeds | episodes | normalised score: mean | min | "
+             f"goal (mean >= {GOAL_MEAN}, min >= {GOAL_MIN}) | wall time per run [s] |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
+    for (config, n), by_learner in sorted(groups.items()):
+        for learner in _learner_order(by_learner):
+            runs = by_learner[learner]
+            scores = np.asarray(_scores(runs))
+            modes = sorted({r["modes"] for r in runs})
+            episodes = sorted({r["summary"]["episodes"] for r in runs})
+            lines.append(f"| {config} | {n} | {learner} | {', '.join(modes)} | {len(runs)} | "
+                         f"{', '.join(f'{e:,}' for e in episodes)} | {scores.mean():.3f} | {scores.min():.3f} | "
+                         f"{_reached_text(scores)} | {_ms([r['summary']['wall_time_s'] for r in runs], '{:.1f}')} |")
+    return "\n".join(lines)
+
+
+def goal_rows(rows: list[dict]) -> str:
+    """The goal row of each config: every learner's normalised score, mean (min) over its seeds, and
+    which learners reach the goal there ("" without goal runs)."""
+    groups = _goal_groups(rows)
+    if not groups:
+        return ""
+    learners = _learner_order({k for by_learner in groups.values() for k in by_learner})
+    lines = ["| config | N | " + " | ".join(learners) + " | goal reached by |", "|---|---|" + "---|" * len(learners) + "---|"]
+    for (config, n), by_learner in sorted(groups.items()):
+        cells, reached = [], []
+        for learner in learners:
+            runs = by_learner.get(learner)
+            if not runs:
+                cells.append("-")
+                continue
+            scores = np.asarray(_scores(runs))
+            cells.append(f"{scores.mean():.2f} ({scores.min():.2f})")
+            if reaches_goal(scores):
+                reached.append(learner + (f" ({len(runs)} of {GOAL_SEEDS} seeds)" if len(runs) < GOAL_SEEDS else ""))
+        lines.append(f"| {config} | {n} | " + " | ".join(cells) + f" | {', '.join(reached) or 'none'} |")
+    return "\n".join(lines)
+
+
+def pictures(rows: list[dict], out_dir: Path, variant: str = "base") -> list[Path]:
+    """One picture per config: the reference and each learner's greedy flight of `variant`: base (a
+    single run's rows count as base) at its lowest seed; the goal runs at each learner's worst seed, the
+    one that decides whether it reaches the goal."""
     plt = _pyplot()
     out_dir.mkdir(parents=True, exist_ok=True)
     by_config = defaultdict(dict)
-    for r in sorted(rows, key=lambda r: r["seed"]):
-        if r["variant"] in ("base", "-"):
-            by_config[r["config"]].setdefault(r["learner"], r)
+    if variant == GOAL:
+        for (config, _), by_learner in _goal_groups(rows).items():
+            by_config[config] = {k: min(runs, key=lambda r: r["summary"]["normalised_score"])
+                                 for k, runs in by_learner.items()}
+    else:
+        for r in sorted(rows, key=lambda r: r["seed"]):
+            if r["variant"] in (variant, "-"):
+                by_config[r["config"]].setdefault(r["learner"], r)
     paths = []
     for name, learners in sorted(by_config.items()):
         first = next(iter(learners.values()))
         sc = load_config(first["run_dir"] / "config.toml").scenario
         panels = [("reference", first["reference"]["optimal_trajectory"], first["reference"]["optimal_mean_sum_rate"])]
-        panels += [(label(k), r["summary"]["trajectory"], r["summary"]["mean_sum_rate"])
+        panels += [(label(k) + (f", worst seed {r['seed']} (score {r['summary']['normalised_score']:.2f})"
+                               if variant == GOAL else ""), r["summary"]["trajectory"], r["summary"]["mean_sum_rate"])
                    for k, r in sorted(learners.items())]
         fig, axes = plt.subplots(1, len(panels), figsize=(5 * len(panels), 5.2), squeeze=False)
         for i, (ax, (title, traj, value)) in enumerate(zip(axes[0], panels)):
             cells = np.stack([np.asarray(traj[f"uav_{n}"]) for n in range(sc.n_uavs)], axis=1)
             draw_map(ax, sc, trajectories=cells, legend=i == len(panels) - 1)
             ax.set_title(f"{title}: {value:.3f} bit/s/Hz", fontsize=10)
-        fig.suptitle(f"{name}: greedy flights of all UAVs")
+        fig.suptitle(f"{name}: greedy flights of all UAVs" + (", each learner's goal setting" if variant == GOAL else ""))
         fig.tight_layout()
         path = out_dir / f"{name}_trajectories.png"
         fig.savefig(path, dpi=90)
@@ -177,14 +268,20 @@ def main(argv=None) -> int:
     if not rows:
         print(f"error: no finished runs under {', '.join(map(str, args.roots))}", file=sys.stderr)
         return 2
-    text = ("## References\n\n" + references(rows) + "\n\n## Normalised scores of the multi-UAV configs\n\n"
+    goal = goal_table(rows)
+    text = ("## References\n\n" + references(rows)
+            + (f"\n\n## The goal: one setting per learner (normalised score >= {GOAL_MEAN} mean, >= {GOAL_MIN} min "
+               f"over {GOAL_SEEDS} seeds)\n\n" + goal_rows(rows) + "\n\n" + goal if goal else "")
+            + "\n\n## Normalised scores of the multi-UAV configs\n\n"
             + findings(rows) + "\n\n## Results (mean ± standard deviation over seeds)\n\n" + table(rows) + "\n")
     print(text)
     if args.out:
         args.out.parent.mkdir(parents=True, exist_ok=True)
         args.out.write_text(f"<!-- generated by: python -m uavbs_marl.report {' '.join(map(str, args.roots))} -->\n" + text)
     if args.figures:
-        for path in pictures(rows, args.figures):
+        # a folder of goal runs only (a --goal sweep's) gets their pictures, any other the base variant's
+        variant = GOAL if all(r["variant"] == GOAL for r in rows) else "base"
+        for path in pictures(rows, args.figures, variant):
             print(f"figure: {path}")
     return 0
 
