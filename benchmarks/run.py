@@ -4,9 +4,10 @@
     python -m benchmarks.run --quick    # seconds to a minute: keeps the benchmarks working (CI)
 
 Runs, in order: the environment (ParallelEnv, AEC, batched core, shadow map), the scaling of the
-world with grid, users, obstacles and UAVs, the tabular learner's 800,000 paper episodes, and the
-DQN's 27,000 (wall time, time to 97 % of the optimum, peak memory). Each number is a median of
-repeats with its spread, and the file records the machine it was measured on.
+world with grid, users, obstacles and UAVs, the tabular learner's 800,000 paper episodes, the
+DQN's 27,000 (wall time, time to 97 % of the optimum, peak memory), and every learner's training time
+on fleet_n8's map flown by 1, 2, 4 and 8 UAVs (`bench_fleet`). Each number is a median of repeats
+with its spread, and the file records the machine it was measured on.
 """
 
 from __future__ import annotations
@@ -17,13 +18,15 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
+
 from uavbs_marl.machine import machine
 
 HERE = Path(__file__).resolve().parent
 
 
 def run(quick: bool, out_dir: Path, only: list[str] | None = None) -> dict:
-    from . import bench_dqn, bench_env, bench_scaling, bench_tabular
+    from . import bench_dqn, bench_env, bench_fleet, bench_scaling, bench_tabular
 
     out_dir.mkdir(parents=True, exist_ok=True)
     flag = ["--quick"] if quick else []
@@ -33,6 +36,7 @@ def run(quick: bool, out_dir: Path, only: list[str] | None = None) -> dict:
                     [] if quick else ["--plot", str(HERE.parent / "docs" / "scaling.png")]),
         "tabular": (bench_tabular, out_dir / "results_tabular.json", []),
         "dqn": (bench_dqn, out_dir / "results_dqn.json", []),
+        "fleet": (bench_fleet, out_dir / "results_fleet.json", []),
     }
     result = {"quick": quick, "machine": machine()}
     for name, (mod, path, extra) in parts.items():
@@ -113,14 +117,38 @@ def table(res: dict) -> str:
                              f"{r['shadow_map_ms']['median']:.2f} | {r['world_bytes'] / 1e6:.2f} |")
         if (HERE.parent / "docs" / "scaling.png").exists():
             lines += ["", "![scaling](docs/scaling.png)"]
+    if res.get("fleet"):
+        lines += [""] + fleet_table(res["fleet"])
     return "\n".join(lines) + "\n"
+
+
+def fleet_table(fleet: dict) -> list[str]:
+    """Each learner's seconds per 1,000 training episodes against N, and the growth over its smallest N,
+    with the exponent a of growth = (N / N_0)^a from the smallest N to the largest."""
+    ns = fleet["n_uavs"]
+    reps = {r["s_per_1000_episodes"]["repeats"] for rows in fleet["learners"].values() for r in rows}
+    lines = [f"Training time against the number of UAVs (`bench_fleet`: {fleet['config']}'s map flown by the first N "
+             "of its UAVs, each learner with its goal setting; seconds per 1,000 episodes, median (min - max) of "
+             f"{', '.join(map(str, sorted(reps)))} repeats, x: against the learner's smallest N):", "",
+             "| learner | " + " | ".join(f"N = {n}" for n in ns) + " | a in (N / N_0)^a |",
+             "|---|" + "---|" * len(ns) + "---|"]
+    for learner, rows in fleet["learners"].items():
+        by_n = {r["n_uavs"]: r for r in rows}
+        cells = []
+        for n in ns:
+            r = by_n.get(n)
+            cells.append("-" if r is None else f"{_m(r, 's_per_1000_episodes', fmt='{:.2f}')}, x {r['growth']:.1f}")
+        first, last = rows[0], rows[-1]
+        a = np.log(last["growth"]) / np.log(last["n_uavs"] / first["n_uavs"]) if len(rows) > 1 else float("nan")
+        lines.append(f"| {learner} | " + " | ".join(cells) + f" | {a:.2f} |")
+    return lines
 
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m benchmarks.run", description=__doc__.split("\n\n")[0])
     p.add_argument("--quick", action="store_true", help="seconds to a minute; results go to --out-dir")
     p.add_argument("--out-dir", type=Path, help="folder of the JSON files (default: benchmarks/, quick: a temp dir)")
-    p.add_argument("--only", nargs="+", choices=("env", "scaling", "tabular", "dqn"),
+    p.add_argument("--only", nargs="+", choices=("env", "scaling", "tabular", "dqn", "fleet"),
                    help="run only these; the others are read from earlier results")
     args = p.parse_args(argv)
     if args.out_dir is None:

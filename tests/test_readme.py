@@ -35,6 +35,7 @@ QUICK = {
     "make bench": "python -m benchmarks.run --quick --only env tabular --out-dir {tmp}/bench",
     "python -m benchmarks.run": "python -m benchmarks.run --quick --only env tabular --out-dir {tmp}/bench",
     "python -m benchmarks.run [--quick]": "python -m benchmarks.run --quick --only env tabular --out-dir {tmp}/bench",
+    "python -m benchmarks.run --only fleet": "python -m benchmarks.run --quick --only fleet --out-dir {tmp}/bench",
     "python -m uavbs_marl.evaluate RUN_DIR": "python -m uavbs_marl.evaluate {run} --episodes 100",
     "python -m uavbs_marl.evaluate runs/paper_n1_s0 --episodes 10000": "python -m uavbs_marl.evaluate {run} --episodes 100",
     "python -m uavbs_marl.train": "python -m uavbs_marl.train --config configs/paper_n2.toml --agent dqn --episodes 40 --out {tmp}/n2",

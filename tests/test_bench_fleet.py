@@ -1,0 +1,43 @@
+"""The training-time-against-N benchmark (benchmarks/bench_fleet.py): what it flies, and its table."""
+
+import numpy as np
+import pytest
+
+from benchmarks import bench_fleet
+from benchmarks.run import fleet_table
+from uavbs_marl.config import load_config
+
+
+@pytest.mark.parametrize("learner, reward", [("tabular", "difference"), ("dqn", "difference"), ("qmix", "team")])
+def test_each_n_flies_fleet_n8s_map_with_its_first_landing_cells_and_the_goal_setting(learner, reward):
+    fleet = load_config(bench_fleet.CONFIG).scenario
+    for n in (1, 4, 8):
+        cfg = bench_fleet.experiment(learner, n, seed=2)
+        sc = cfg.resolved_scenario()
+        assert sc.n_uavs == n and np.array_equal(sc.landing, fleet.landing[:n])
+        assert np.array_equal(sc.users, fleet.users) and sc.width == fleet.width == 40
+        assert (cfg.env.reward_sharing, cfg.train.seed) == (reward, 2)
+        assert getattr(cfg, learner).episodes == (800_000 if learner == "tabular" else 6_000)  # a goal run's schedules
+
+
+def test_a_timing_counts_the_timed_episodes_only():
+    r = bench_fleet.time_learner("tabular", 2, episodes=500, repeats=2)
+    assert r["n_uavs"] == 2 and r["episodes"] == 500 and len(r["wall_s"]) == 2
+    s = r["s_per_1000_episodes"]
+    assert s["min"] <= s["median"] <= s["max"] and s["max"] == pytest.approx(max(r["wall_s"]) * 2, rel=1e-3)
+
+
+def _timing(n, seconds, growth):
+    return {"n_uavs": n, "s_per_1000_episodes": {"median": seconds, "min": seconds, "max": seconds, "repeats": 3},
+            "growth": growth}
+
+
+def test_fleet_table_gives_growth_against_the_smallest_n():
+    fleet = {"config": "fleet_n8", "n_uavs": [1, 2, 4, 8], "learners": {
+        "dqn": [_timing(1, 10.0, 1.0), _timing(2, 20.0, 2.0), _timing(4, 40.0, 4.0), _timing(8, 80.0, 8.0)],
+        "vdn": [_timing(2, 10.0, 1.0), _timing(4, 20.0, 2.0), _timing(8, 20.0, 2.0)]}}
+    lines = fleet_table(fleet)
+    assert lines[2] == "| learner | N = 1 | N = 2 | N = 4 | N = 8 | a in (N / N_0)^a |"
+    assert lines[4].startswith("| dqn | 10.00 (10.00 - 10.00), x 1.0 | 20.00 (20.00 - 20.00), x 2.0 |")
+    assert lines[4].endswith("| 1.00 |")  # linear in N
+    assert lines[5].startswith("| vdn | - | 10.00 ") and lines[5].endswith("| 0.50 |")  # x 2 from N = 2 to 8
