@@ -396,8 +396,8 @@ def test_goal_table_marks_the_learners_that_reach_the_goal():
     rows += [_row("c2", 2, "tabular", "base", s, 0.1) for s in range(3)]  # other variants are not goal runs
     head, rule, c2, c4 = report.goal_rows(rows).splitlines()
     assert head == "| config | N | tabular | dqn | vdn | qmix | goal reached by |"
-    assert c2 == "| c2 | 2 | 0.96 (0.95) | 0.96 (0.89) | 0.94 (0.93) | 0.98 (0.97) | tabular, qmix (2 of 3 seeds) |"
-    assert c4 == "| c4 | 4 | 0.50 (0.50) | - | - | - | none |"
+    assert c2 == "| c2 | 2 | 0.960 (0.950) | 0.957 (0.890) | 0.940 (0.930) | 0.980 (0.970) | tabular, qmix (2 of 3 seeds) |"
+    assert c4 == "| c4 | 4 | 0.500 (0.500) | - | - | - | none |"
     lines = report.goal_table(rows).splitlines()
     assert lines[2] == "| c2 | 2 | tabular | max_snr/difference | 3 | 100 | 0.960 | 0.950 | yes | 10.0 ± 0.0 |"
     assert lines[3].startswith("| c2 | 2 | dqn | max_snr/difference | 3 | 100 | 0.957 | 0.890 | no |")

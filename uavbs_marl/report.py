@@ -214,7 +214,7 @@ def goal_rows(rows: list[dict]) -> str:
                 cells.append("-")
                 continue
             scores = np.asarray(_scores(runs))
-            cells.append(f"{scores.mean():.2f} ({scores.min():.2f})")
+            cells.append(f"{scores.mean():.3f} ({scores.min():.3f})")  # 3 digits: 0.947 must not read as 0.95
             if reaches_goal(scores):
                 reached.append(learner + (f" ({len(runs)} of {GOAL_SEEDS} seeds)" if len(runs) < GOAL_SEEDS else ""))
         lines.append(f"| {config} | {n} | " + " | ".join(cells) + f" | {', '.join(reached) or 'none'} |")
@@ -241,9 +241,9 @@ def pictures(rows: list[dict], out_dir: Path, variant: str = "base") -> list[Pat
         first = next(iter(learners.values()))
         sc = load_config(first["run_dir"] / "config.toml").scenario
         panels = [("reference", first["reference"]["optimal_trajectory"], first["reference"]["optimal_mean_sum_rate"])]
-        panels += [(label(k) + (f", worst seed {r['seed']} (score {r['summary']['normalised_score']:.2f})"
+        panels += [(label(k) + (f", worst seed {r['seed']} (score {r['summary']['normalised_score']:.3f})"
                                if variant == GOAL else ""), r["summary"]["trajectory"], r["summary"]["mean_sum_rate"])
-                   for k, r in sorted(learners.items())]
+                   for k, r in ((k, learners[k]) for k in _learner_order(learners))]
         fig, axes = plt.subplots(1, len(panels), figsize=(5 * len(panels), 5.2), squeeze=False)
         for i, (ax, (title, traj, value)) in enumerate(zip(axes[0], panels)):
             cells = np.stack([np.asarray(traj[f"uav_{n}"]) for n in range(sc.n_uavs)], axis=1)
