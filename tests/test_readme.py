@@ -35,6 +35,7 @@ QUICK = {
     "make bench": "python -m benchmarks.run --quick --only env tabular --out-dir {tmp}/bench",
     "python -m benchmarks.run": "python -m benchmarks.run --quick --only env tabular --out-dir {tmp}/bench",
     "python -m benchmarks.run [--quick]": "python -m benchmarks.run --quick --only env tabular --out-dir {tmp}/bench",
+    "python -m benchmarks.run --only fleet": "python -m benchmarks.run --quick --only fleet --out-dir {tmp}/bench",
     "python -m uavbs_marl.evaluate RUN_DIR": "python -m uavbs_marl.evaluate {run} --episodes 100",
     "python -m uavbs_marl.evaluate runs/paper_n1_s0 --episodes 10000": "python -m uavbs_marl.evaluate {run} --episodes 100",
     "python -m uavbs_marl.train": "python -m uavbs_marl.train --config configs/paper_n2.toml --agent dqn --episodes 40 --out {tmp}/n2",
@@ -48,7 +49,9 @@ QUICK = {
         "python -m uavbs_marl.sweep --quick --gap --configs clusters_n2 --learners tabular --out {tmp}/sweep",
     "python -m uavbs_marl.sweep --gap --configs city30_n3 clusters_n2 --workers 2":
         "python -m uavbs_marl.sweep --quick --gap --configs clusters_n2 --learners tabular --out {tmp}/sweep",
+    "python -m uavbs_marl.sweep --goal --workers 2": "python -m uavbs_marl.sweep --quick --goal --learners tabular --out {tmp}/goal",
     "python -m uavbs_marl.report runs/sweep": "python -m uavbs_marl.report {tmp}/sweep",
+    "python -m uavbs_marl.report runs/goal": "python -m uavbs_marl.report {tmp}/goal",
     # Ray: tests/test_ray.py runs each of these (the --quick sweep on Ray, a cluster by --address, the search)
     "python -m uavbs_marl.sweep --backend ray": None,
     "python -m uavbs_marl.sweep --backend ray [--address HOST:PORT]": None,
@@ -67,6 +70,7 @@ QUICK = {
     "python -m uavbs_marl.docs": "python -m uavbs_marl.docs --check",
     "python -m uavbs_marl.docs --paper runs/paper_n1_s0": None,  # rewrites the README: checked by --check
     "python -m uavbs_marl.docs --sweep runs/sweep": None,
+    "python -m uavbs_marl.docs --goal runs/goal": None,
     "python -m uavbs_marl.docs --bench benchmarks/results.json": None,
     "python configs/generate.py": "python configs/generate.py --check",
     "python -m benchmarks.interference": "python -m benchmarks.interference --quick",
@@ -101,7 +105,8 @@ def test_generated_sections_are_current():
     assert main(["--check"]) == 0, "README.md is stale: run python -m uavbs_marl.docs"
 
 
-@pytest.mark.parametrize("name", ["reproduction", "multi-uav", "benchmarks", "config-reference", "cli-reference"])
+@pytest.mark.parametrize("name", ["reproduction", "goal-headline", "multi-uav", "goal", "benchmarks", "config-reference",
+                                  "cli-reference"])
 def test_readme_has_generated_section(name):
     from uavbs_marl.docs import PAGES as SECTION_PAGES
 
