@@ -28,8 +28,10 @@ from pathlib import Path
 
 from . import evaluate, plots, report, sweep, train, tune
 from .agents import registry
-from .config import EnvConfig, TrainConfig
+from .agents.joint import reference
+from .config import EnvConfig, TrainConfig, load_config
 from .envs import uavbs_v0
+from .envs.render import draw_map
 from .plots import _pyplot
 from .scenario import Scenario
 
@@ -103,10 +105,6 @@ def paper_map() -> Path:
 def street_map() -> Path:
     """docs/street_n2_map.png: the moving users' routes on street_n2 and the exact joint optimum's flight,
     with where the users and the UAVs are at a few marked steps (the joint DP takes about 15 s)."""
-    from .agents.joint import reference  # noqa: PLC0415 (only this figure needs the planner)
-    from .config import load_config  # noqa: PLC0415
-    from .envs.render import draw_map  # noqa: PLC0415
-
     cfg = load_config(ROOT / "configs" / "street_n2.toml")
     sc = cfg.scenario
     plan = reference(sc, cfg.env.association)
