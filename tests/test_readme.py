@@ -71,6 +71,9 @@ QUICK = {
     "python -m uavbs_marl.docs --paper runs/paper_n1_s0": None,  # rewrites the README: checked by --check
     "python -m uavbs_marl.docs --sweep runs/sweep": None,
     "python -m uavbs_marl.docs --goal runs/goal": None,
+    "python -m uavbs_marl.sweep --goal --configs paper_n2_shared clusters_n2_shared street_n2 --out runs/models":
+        "python -m uavbs_marl.sweep --quick --goal --configs paper_n2_shared --learners tabular --out {tmp}/models",
+    "python -m uavbs_marl.docs --models runs/models runs/goal": None,  # rewrites the README: checked by --check
     "python -m uavbs_marl.docs --bench benchmarks/results.json": None,
     "python configs/generate.py": "python configs/generate.py --check",
     "python -m benchmarks.interference": "python -m benchmarks.interference --quick",
@@ -105,7 +108,7 @@ def test_generated_sections_are_current():
     assert main(["--check"]) == 0, "README.md is stale: run python -m uavbs_marl.docs"
 
 
-@pytest.mark.parametrize("name", ["reproduction", "goal-headline", "multi-uav", "goal", "benchmarks", "config-reference",
+@pytest.mark.parametrize("name", ["reproduction", "goal-headline", "ecosystem", "models", "multi-uav", "goal", "benchmarks", "config-reference",
                                   "cli-reference"])
 def test_readme_has_generated_section(name):
     from uavbs_marl.docs import PAGES as SECTION_PAGES

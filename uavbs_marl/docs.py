@@ -5,6 +5,7 @@ from run directories.
     python -m uavbs_marl.docs --paper runs/paper_n1 --sweep runs/sweep --bench benchmarks/results.json
     python -m uavbs_marl.docs --ecosystem runs/ecosystem   # the study of BenchMARL's and our learners
     python -m uavbs_marl.docs --goal runs/goal      # the goal table (README headline, docs/sweep.md in full)
+    python -m uavbs_marl.docs --models runs/models runs/goal   # interference and moving users vs their references
     python -m uavbs_marl.docs --check               # fail if the code-derived sections are stale
 
 A section lies between ``<!-- generated:NAME -->`` and ``<!-- /generated:NAME -->`` in its page
@@ -39,7 +40,7 @@ ROOT = Path(__file__).resolve().parent.parent
 README = ROOT / "README.md"
 DOCS = ROOT / "docs"
 # Where each generated section lives: the README keeps what a newcomer reads, the long tables have pages.
-PAGES = {"reproduction": README, "goal-headline": README, "ecosystem": README, "multi-uav": DOCS / "sweep.md",
+PAGES = {"reproduction": README, "goal-headline": README, "ecosystem": README, "models": README, "multi-uav": DOCS / "sweep.md",
          "goal": DOCS / "sweep.md", "benchmarks": DOCS / "benchmarks.md", "config-reference": DOCS / "config.md",
          "cli-reference": DOCS / "cli.md"}
 CODE_SECTIONS = ("config-reference", "cli-reference")  # from the code alone: what --check checks
@@ -169,6 +170,19 @@ def ecosystem(study_dir: Path) -> str:
             + report.ecosystem(rows) + "\n")
 
 
+def models(roots: list[Path]) -> str:
+    """The README's table of the model extensions (interference, moving users) against their exact
+    references: the goal runs of `sweep --goal` on the *_shared configs and street_n2, beside the
+    orthogonal configs' goal runs."""
+    rows = [r for root in roots for r in report.collect(root)]
+    table = report.models_table(rows)
+    if not table:
+        raise SystemExit(f"--models {' '.join(map(str, roots))}: no goal runs on *_shared or moving-user configs")
+    return (f"From `{'`, `'.join(map(str, roots))}` (`python -m uavbs_marl.report` on them); each learner's goal "
+            "setting, normalised score mean (min) over 3 seeds, and the mean distance in cells between the two "
+            "UAVs over the flight (its lowest seed):\n\n" + table + "\n")
+
+
 GOAL_PICTURES = DOCS / "multi_uav" / "goal"
 
 
@@ -240,6 +254,8 @@ def main(argv=None) -> int:
     p.add_argument("--paper", type=Path, help="run directory of the paper reproduction")
     p.add_argument("--sweep", type=Path, help="folder of the multi-UAV sweep's run directories")
     p.add_argument("--goal", type=Path, help="folder of the goal sweep's run directories (sweep --goal)")
+    p.add_argument("--models", type=Path, nargs="+", metavar="DIR",
+                   help="folders of goal runs on the model extensions and their orthogonal configs (runs/models runs/goal)")
     p.add_argument("--bench", type=Path, help="benchmarks/results.json")
     p.add_argument("--ecosystem", type=Path, help="folder of the ecosystem study's run directories "
                                                   "(python -m uavbs_marl.integrations.benchmarl study)")
@@ -258,6 +274,8 @@ def main(argv=None) -> int:
         if args.goal:
             bodies["goal-headline"] = lambda: goal_headline(args.goal)
             bodies["goal"] = lambda: goal(args.goal)
+        if args.models:
+            bodies["models"] = lambda: models(args.models)
         if args.bench:
             bodies["benchmarks"] = lambda: benchmarks(args.bench)
     stale = []

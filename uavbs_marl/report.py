@@ -51,7 +51,7 @@ def collect(root: Path) -> list[dict]:
                 "variant": variant, "modes": f"{cfg.env.association}/{cfg.env.reward_sharing}"
                 + ("/obs" if cfg.env.observe_others else "")
                 + ("/shared" if getattr(getattr(cfg, learner, None), "share_parameters", False) else ""),
-                "association": cfg.env.association,
+                "association": cfg.env.association, "links": cfg.scenario.links, "moving": cfg.scenario.moving,
                 "seed": cfg.train.seed, "summary": s, "reference": summary["reference"],
                 "env_steps": s.get("env_steps", s["episodes"] * cfg.scenario.flight_time),  # older runs: episodes x T
             })
@@ -239,6 +239,56 @@ def goal_rows(rows: list[dict]) -> str:
                 reached.append(learner + (f" ({len(runs)} of {GOAL_SEEDS} seeds)" if len(runs) < GOAL_SEEDS else ""))
         lines.append(f"| {config} | {n} | " + " | ".join(cells) + f" | {', '.join(reached) or 'none'} |")
     return "\n".join(lines)
+
+
+SHARED_SUFFIX = "_shared"  # configs/X_shared.toml is X with co-channel interference (links = "shared")
+
+
+def mean_distance(trajectory: dict) -> float:
+    """Mean distance in cells between UAV 0 and UAV 1 over the flight, t = 1..T (they start side by side)."""
+    a, b = (np.asarray(trajectory[f"uav_{n}"], dtype=float) for n in (0, 1))
+    return float(np.linalg.norm(a - b, axis=1)[1:].mean())
+
+
+def models_table(rows: list[dict]) -> str:
+    """The model extensions against their exact references, from goal runs: each `X_shared` config beside
+    X (orthogonal links), and the configs with moving users. Per config: links, users, the reference, the
+    optimal UAVs' mean distance, and each learner's normalised score mean (min) over seeds with its
+    flights' mean distance (the lowest seed's greedy flight). "" without such runs."""
+    groups = _goal_groups(rows)
+    names = {c for c, _ in groups}
+    picked = sorted({c for c in names if c.endswith(SHARED_SUFFIX)}
+                    | {c[: -len(SHARED_SUFFIX)] for c in names if c.endswith(SHARED_SUFFIX)} & names
+                    | {c for c, _ in groups if _first(groups, c)["moving"]},
+                    key=lambda c: (c.removesuffix(SHARED_SUFFIX), c))
+    if not picked:
+        return ""
+    learners = _learner_order({k for (c, _), by in groups.items() if c in picked for k in by})
+    lines = ["| config | links | users | reference | its UAVs' mean distance | "
+             + " | ".join(f"{k}: score (min), distance" for k in learners) + " |",
+             "|---|---|---|---|---|" + "---|" * len(learners)]
+    for (config, n), by_learner in sorted(groups.items(), key=lambda kv: picked.index(kv[0][0]) if kv[0][0] in picked else -1):
+        if config not in picked:
+            continue
+        first = _first(groups, config)
+        ref = first["reference"]
+        cells = []
+        for learner in learners:
+            runs = by_learner.get(learner)
+            if not runs:
+                cells.append("-")
+                continue
+            scores = np.asarray(_scores(runs))
+            cells.append(f"{scores.mean():.3f} ({scores.min():.3f}), {mean_distance(runs[0]['summary']['trajectory']):.1f}")
+        lines.append(f"| {config} | {first['links']} | {'moving' if first['moving'] else 'standing'} | "
+                     f"{ref['optimal_mean_sum_rate']:.4f} | {mean_distance(ref['optimal_trajectory']):.2f} | "
+                     + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def _first(groups: dict, config: str) -> dict:
+    by_learner = next(by for (c, _), by in groups.items() if c == config)
+    return next(iter(by_learner.values()))[0]
 
 
 def pictures(rows: list[dict], out_dir: Path, variant: str = "base") -> list[Path]:
