@@ -267,7 +267,7 @@ def models_table(rows: list[dict]) -> str:
     lines = ["| config | links | users | reference | its UAVs' mean distance | "
              + " | ".join(f"{k}: score (min), distance" for k in learners) + " |",
              "|---|---|---|---|---|" + "---|" * len(learners)]
-    for (config, n), by_learner in sorted(groups.items(), key=lambda kv: picked.index(kv[0][0]) if kv[0][0] in picked else -1):
+    for (config, _), by_learner in sorted(groups.items(), key=lambda kv: picked.index(kv[0][0]) if kv[0][0] in picked else -1):
         if config not in picked:
             continue
         first = _first(groups, config)
