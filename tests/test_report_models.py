@@ -1,0 +1,33 @@
+"""report.models_table: the model extensions (interference, moving users) beside their orthogonal configs."""
+
+import pytest
+
+from uavbs_marl import report
+from uavbs_marl.sweep import GOAL
+
+
+def test_mean_distance_counts_the_flight_after_the_start():
+    traj = {"uav_0": [[0, 0], [0, 1], [0, 2]], "uav_1": [[1, 0], [3, 1], [0, 6]]}
+    assert report.mean_distance(traj) == pytest.approx((3.0 + 4.0) / 2)  # t = 1, 2; t = 0 left out
+
+
+def _row(config, learner, seed, score, links="orthogonal", moving=False):
+    traj = {"uav_0": [[0, 0], [0, 0]], "uav_1": [[1, 0], [0, 2]]}
+    return {"config": config, "n": 2, "learner": learner, "variant": GOAL, "seed": seed, "links": links,
+            "moving": moving, "summary": {"normalised_score": score, "trajectory": traj},
+            "reference": {"optimal_mean_sum_rate": 1.5, "optimal_trajectory": traj}}
+
+
+def test_models_table_pairs_shared_configs_with_their_orthogonal_ones_and_adds_moving_users():
+    rows = [_row("paper_n2", "tabular", s, 0.9 + s / 100) for s in range(3)]
+    rows += [_row("paper_n2_shared", "tabular", s, 0.8, links="shared") for s in range(3)]
+    rows += [_row("street_n2", "qmix", 0, 0.7, moving=True)]
+    rows += [_row("clusters_n2", "tabular", 0, 0.5)]  # no shared twin, standing users: not a model extension
+    lines = report.models_table(rows).splitlines()
+    assert [line.split(" | ")[0].strip("| ") for line in lines[2:]] == ["paper_n2", "paper_n2_shared", "street_n2"]
+    assert "tabular: score (min), distance" in lines[0] and "qmix: score (min), distance" in lines[0]
+    paper, shared, street = lines[2:]
+    assert "| orthogonal | standing | 1.5000 | 2.00 | 0.910 (0.900), 2.0 | - |" in paper
+    assert "| shared | standing |" in shared and "0.800 (0.800)" in shared
+    assert "| moving |" in street and street.endswith("| - | 0.700 (0.700), 2.0 |")
+    assert report.models_table([_row("clusters_n2", "tabular", 0, 0.5)]) == ""
