@@ -88,13 +88,13 @@ def test_every_readme_command_has_a_quick_form():
 
 def test_readme_commands_run_in_quick_mode(tmp_path):
     run = tmp_path / "paper"
-    def stage(cmd):  # producers before consumers: train, then sweep, then the rest, report last
-        q = QUICK[cmd]
+    def stage(q):  # producers before consumers: train, then sweep, then the rest, report last
         return 0 if ".train" in q else 1 if ".sweep" in q else 3 if ".report" in q else 2
 
-    order = sorted((c for c in readme_commands() if QUICK.get(c)), key=stage)
-    for cmd in order:
-        line = QUICK[cmd].format(tmp=tmp_path, run=run)
+    # each distinct quick command once: several README commands share one (make bench, benchmarks.run)
+    order = sorted(dict.fromkeys(QUICK[c] for c in readme_commands() if QUICK.get(c)), key=stage)
+    for quick in order:
+        line = quick.format(tmp=tmp_path, run=run)
         args = shlex.split(line)
         args = [sys.executable] + args[1:] if args[0] == "python" else args
         proc = subprocess.run(args, cwd=ROOT, capture_output=True, text=True, timeout=600,
