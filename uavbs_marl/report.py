@@ -218,6 +218,15 @@ def goal_table(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
+def _score_cell(runs: list[dict] | None) -> str:
+    """A learner's normalised score over its seeds as "mean (min)", "-" without runs; 3 digits, so that
+    0.947 does not read as 0.95."""
+    if not runs:
+        return "-"
+    scores = np.asarray(_scores(runs))
+    return f"{scores.mean():.3f} ({scores.min():.3f})"
+
+
 def goal_rows(rows: list[dict]) -> str:
     """The goal row of each config: every learner's normalised score, mean (min) over its seeds, and
     which learners reach the goal there ("" without goal runs)."""
@@ -230,12 +239,8 @@ def goal_rows(rows: list[dict]) -> str:
         cells, reached = [], []
         for learner in learners:
             runs = by_learner.get(learner)
-            if not runs:
-                cells.append("-")
-                continue
-            scores = np.asarray(_scores(runs))
-            cells.append(f"{scores.mean():.3f} ({scores.min():.3f})")  # 3 digits: 0.947 must not read as 0.95
-            if reaches_goal(scores):
+            cells.append(_score_cell(runs))
+            if runs and reaches_goal(_scores(runs)):
                 reached.append(learner + (f" ({len(runs)} of {GOAL_SEEDS} seeds)" if len(runs) < GOAL_SEEDS else ""))
         lines.append(f"| {config} | {n} | " + " | ".join(cells) + f" | {', '.join(reached) or 'none'} |")
     return "\n".join(lines)
@@ -275,11 +280,7 @@ def models_table(rows: list[dict]) -> str:
         cells = []
         for learner in learners:
             runs = by_learner.get(learner)
-            if not runs:
-                cells.append("-")
-                continue
-            scores = np.asarray(_scores(runs))
-            cells.append(f"{scores.mean():.3f} ({scores.min():.3f}), {mean_distance(runs[0]['summary']['trajectory']):.1f}")
+            cells.append(_score_cell(runs) + (f", {mean_distance(runs[0]['summary']['trajectory']):.1f}" if runs else ""))
         lines.append(f"| {config} | {first['links']} | {'moving' if first['moving'] else 'standing'} | "
                      f"{ref['optimal_mean_sum_rate']:.4f} | {mean_distance(ref['optimal_trajectory']):.2f} | "
                      + " | ".join(cells) + " |")
