@@ -144,9 +144,10 @@ def ecosystem(rows: list[dict]) -> str:
         steps = [r["env_steps"] for r in g]
         walls = [r["summary"]["wall_time_s"] for r in g]
         scores = np.asarray([r["summary"]["normalised_score"] for r in g], dtype=float)
-        lines.append(f"| {config} | {learner} | {len(g)} | {_ms(steps, '{:,.0f}')} | {_ms(walls, '{:.1f}')} | "
+        budget = f"{steps[0]:,}" if len(set(steps)) == 1 else _ms(steps, "{:,.0f}")
+        lines.append(f"| {config} | {learner} | {len(g)} | {budget} | {_ms(walls, '{:.3g}')} | "
                      f"{_ms([60 * n / max(w, 1e-9) for n, w in zip(steps, walls)], '{:,.0f}')} | "
-                     f"{scores.mean():.2f} | {scores.min():.2f} |")
+                     f"{scores.mean():.3f} | {scores.min():.3f} |")
     return "\n".join(lines)
 
 
