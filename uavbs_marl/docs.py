@@ -165,8 +165,11 @@ def multi_uav(sweep_dir: Path) -> str:
 def ecosystem(study_dir: Path) -> str:
     """The README's table of every library's learners at one budget of environment steps."""
     rows = report.collect(study_dir)
+    took = [t for t in sweep.timings(study_dir) if t["ran"] > 0]
+    timing = "".join(f" The study ran {t['ran']} runs in {t['wall_s'] / 60:.1f} min on {t['workers']} workers "
+                     f"({_machine(t)})." for t in took[-1:])
     return (f"From `{study_dir}` (`python -m uavbs_marl.report {study_dir}`); normalised score (learned - random) / "
-            "(reference - random), the reference being the exact joint optimum (N = 2).\n\n" + sweep_timing(study_dir)
+            f"(reference - random), the reference being the exact joint optimum (N = 2).{timing}\n\n"
             + report.ecosystem(rows) + "\n")
 
 
@@ -220,6 +223,11 @@ def goal(goal_dir: Path) -> str:
             + "\n".join(f"![{p.stem}](multi_uav/goal/{p.name})" for p in sorted(pics)) + "\n")
 
 
+def _machine(timing: dict) -> str:
+    m = timing["machine"]
+    return f"{m['cpu']}, {m['cores']} cores, {m['date']}"
+
+
 def sweep_timing(sweep_dir: Path) -> str:
     """How long the sweep's invocations took, from its own log: every invocation that ran a run."""
     ran = [t for t in sweep.timings(sweep_dir) if t["ran"] > 0]
@@ -228,10 +236,9 @@ def sweep_timing(sweep_dir: Path) -> str:
     lines = ["**Sweep wall time** (from `_sweeps.jsonl`, written by the sweep)\n",
              "| command | runs | ran | skipped | failed | workers | wall time | machine |", "|---|---|---|---|---|---|---|---|"]
     for t in ran:
-        m = t["machine"]
         command = t.get("command") or ("python -m uavbs_marl.sweep " + " ".join(t["argv"])).strip()
         lines.append(f"| `{command}` | {t['runs']} | {t['ran']} | {t['skipped']} | "
-                     f"{t['failed']} | {t['workers']} | {t['wall_s'] / 60:.1f} min | {m['cpu']}, {m['cores']} cores, {m['date']} |")
+                     f"{t['failed']} | {t['workers']} | {t['wall_s'] / 60:.1f} min | {_machine(t)} |")
     return "\n".join(lines) + "\n\nAn invocation with skipped runs resumed an earlier one: its time is that of the runs it ran.\n\n"
 
 
