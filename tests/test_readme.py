@@ -50,6 +50,9 @@ QUICK = {
     "python -m uavbs_marl.sweep --gap --configs city30_n3 clusters_n2 --workers 2":
         "python -m uavbs_marl.sweep --quick --gap --configs clusters_n2 --learners tabular --out {tmp}/sweep",
     "python -m uavbs_marl.sweep --goal --workers 2": "python -m uavbs_marl.sweep --quick --goal --learners tabular --out {tmp}/goal",
+    # as logged in docs/sweep.md's goal timing table (the longest configs first)
+    "python -m uavbs_marl.sweep --goal --workers 2 --configs fleet_n8 fleet_n4 city30_n3 clusters_n2 paper_n3 paper_n2 "
+    "--out runs/goal": "python -m uavbs_marl.sweep --quick --goal --learners tabular --out {tmp}/goal",
     "python -m uavbs_marl.report runs/sweep": "python -m uavbs_marl.report {tmp}/sweep",
     "python -m uavbs_marl.report runs/goal": "python -m uavbs_marl.report {tmp}/goal",
     # Ray: tests/test_ray.py runs each of these (the --quick sweep on Ray, a cluster by --address, the search)
