@@ -58,7 +58,7 @@ def time_learner(learner: str, n_uavs: int, episodes: int, repeats: int) -> dict
         agent.train(episodes)
         walls.append(time.perf_counter() - t0)
     per_1000 = np.asarray(walls) * 1_000 / episodes
-    return {"n_uavs": n_uavs, "episodes": episodes, "wall_s": [round(w, 4) for w in walls],
+    return {"n_uavs": n_uavs, "episodes": episodes, "wall_s": [round(w, 6) for w in walls],
             "s_per_1000_episodes": {"median": float(np.median(per_1000)), "min": float(per_1000.min()),
                                     "max": float(per_1000.max()), "repeats": repeats}}
 

@@ -497,12 +497,16 @@ def _train_run(args: argparse.Namespace, run: Run) -> int:
                 break
         # still under the handlers: a late SIGTERM (a supervisor repeating itself) waits for the summary
         rundir.atomic_write(run_dir / "summary.json", json.dumps(summary, indent=1))
+        finished = not stop.requested
+        # a finished summary.json marks the run done (a sweep skips it): its figures are drawn under the handlers
+        # too, so that a stop arriving now waits for them instead of leaving a done run without its figures
+        figures = make_figures(run_dir) if finished else []
     _print_summary(summary)
-    if stop.requested:
+    if not finished:
         print(f"interrupted; the checkpoints are written. Continue with: python -m uavbs_marl.train --resume {run_dir}",
               file=sys.stderr)
         return 130
-    for path in make_figures(run_dir):
+    for path in figures:
         print(f"figure: {path}")
     return 0
 
