@@ -261,36 +261,27 @@ def models_table(rows: list[dict]) -> str:
     X (orthogonal links), and the configs with moving users. Per config: links, users, the reference, the
     optimal UAVs' mean distance, and each learner's normalised score mean (min) over seeds with its
     flights' mean distance (the lowest seed's greedy flight). "" without such runs."""
-    groups = _goal_groups(rows)
-    names = {c for c, _ in groups}
-    picked = sorted({c for c in names if c.endswith(SHARED_SUFFIX)}
-                    | {c[: -len(SHARED_SUFFIX)] for c in names if c.endswith(SHARED_SUFFIX)} & names
-                    | {c for c, _ in groups if _first(groups, c)["moving"]},
-                    key=lambda c: (c.removesuffix(SHARED_SUFFIX), c))
+    by_config = {config: by_learner for (config, _), by_learner in _goal_groups(rows).items()}
+    first = {config: next(iter(by_learner.values()))[0] for config, by_learner in by_config.items()}
+    twins = {c for c in by_config if c.endswith(SHARED_SUFFIX)}
+    picked = sorted(twins | ({c.removesuffix(SHARED_SUFFIX) for c in twins} & set(by_config))
+                    | {c for c in by_config if first[c]["moving"]}, key=lambda c: (c.removesuffix(SHARED_SUFFIX), c))
     if not picked:
         return ""
-    learners = _learner_order({k for (c, _), by in groups.items() if c in picked for k in by})
+    learners = _learner_order({k for c in picked for k in by_config[c]})
     lines = ["| config | links | users | reference | its UAVs' mean distance | "
              + " | ".join(f"{k}: score (min), distance" for k in learners) + " |",
              "|---|---|---|---|---|" + "---|" * len(learners)]
-    for (config, _), by_learner in sorted(groups.items(), key=lambda kv: picked.index(kv[0][0]) if kv[0][0] in picked else -1):
-        if config not in picked:
-            continue
-        first = _first(groups, config)
-        ref = first["reference"]
+    for config in picked:
+        run, ref = first[config], first[config]["reference"]
         cells = []
         for learner in learners:
-            runs = by_learner.get(learner)
+            runs = by_config[config].get(learner)
             cells.append(_score_cell(runs) + (f", {mean_distance(runs[0]['summary']['trajectory']):.1f}" if runs else ""))
-        lines.append(f"| {config} | {first['links']} | {'moving' if first['moving'] else 'standing'} | "
+        lines.append(f"| {config} | {run['links']} | {'moving' if run['moving'] else 'standing'} | "
                      f"{ref['optimal_mean_sum_rate']:.4f} | {mean_distance(ref['optimal_trajectory']):.2f} | "
                      + " | ".join(cells) + " |")
     return "\n".join(lines)
-
-
-def _first(groups: dict, config: str) -> dict:
-    by_learner = next(by for (c, _), by in groups.items() if c == config)
-    return next(iter(by_learner.values()))[0]
 
 
 def pictures(rows: list[dict], out_dir: Path, variant: str = "base") -> list[Path]:
