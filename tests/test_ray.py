@@ -288,7 +288,8 @@ choice = [8, 16]
 """
 
 
-def test_tune_writes_every_trial_and_a_best_config_that_train_runs(config_dir, tmp_path):
+def test_tune_writes_every_trial_a_best_config_that_train_runs_and_checks_it_on_fresh_seeds(config_dir, tmp_path):
+    from uavbs_marl import docs, report
     from uavbs_marl.config import load_config
 
     cfg = config_dir / "tiny_dqn.toml"
@@ -296,8 +297,10 @@ def test_tune_writes_every_trial_and_a_best_config_that_train_runs(config_dir, t
     space = tmp_path / "space.toml"
     space.write_text(SPACE)
     out = tmp_path / "tune"
-    proc = run([sys.executable, "-m", "uavbs_marl.tune", "--config", cfg, "--agent", "dqn", "--space", space,
-                "--samples", 3, "--seeds", 2, "--chunk", 32, "--workers", 2, "--out", out])
+    cmd = [sys.executable, "-m", "uavbs_marl.tune", "--config", cfg, "--agent", "dqn", "--space", space,
+           "--samples", 3, "--seeds", 2, "--chunk", 32, "--workers", 2, "--out", out, "--fresh-seeds", 1,
+           "--fresh-episodes", 64, 40]
+    proc = run(cmd)
     assert proc.returncode == 0, proc.stdout + proc.stderr
     import csv
 
@@ -319,6 +322,57 @@ def test_tune_writes_every_trial_and_a_best_config_that_train_runs(config_dir, t
     proc = run([sys.executable, "-m", "uavbs_marl.train", "--config", out / "best.toml", "--out", tmp_path / "best",
                 "--quiet"])
     assert proc.returncode == 0, proc.stdout + proc.stderr
+
+    # The check: seed 2, which the search (seeds 0, 1) never saw; the config as it is and with the best setting,
+    # at both budgets, each a finished run directory whose config says so.
+    base = load_config(cfg)
+    fresh = sorted(p.name for p in (out / "fresh").iterdir() if not p.name.startswith("_"))
+    assert fresh == sorted(f"tiny_dqn__dqn__{arm}_e{n}__s2" for arm in ("default", "tuned") for n in (40, 64)), fresh
+    for name in fresh:
+        c = load_config(out / "fresh" / name / "config.toml")
+        want = best if "__tuned_" in name else base
+        assert (c.dqn.lr_start, c.dqn.epsilon_decay, c.dqn.hidden) == (
+            want.dqn.lr_start, want.dqn.epsilon_decay, want.dqn.hidden), name
+        assert c.train.seed == 2 and c.dqn.episodes == int(name.split("_e")[1].split("__")[0])
+    study = json.loads((out / "study.json").read_text())
+    assert study["trials"] == 3 and study["fresh_seeds"] == [2] and study["fresh_episodes"] == [64, 40]
+    assert study["search_wall_s"] > 0 and study["check_ran"] == 4 and "--check-only" not in study["command"]
+
+    st = report.tune_study(out)
+    scores = {k: json.loads((out / "fresh" / f"tiny_dqn__dqn__{k[0]}_e{k[1]}__s2" / "summary.json").read_text())
+              ["learners"]["dqn"]["normalised_score"] for k in st["fresh"]}
+    assert {k: v[0] for k, v in st["fresh"].items()} == scores
+    text = docs.tune_detail([out])
+    assert "| tiny_dqn | 64 | 2 |" in text and "| tiny_dqn | 3 (" in text and study["command"] in text
+
+    # --check-only on the finished search: every run is skipped, nothing is trained again
+    before = {p: p.stat().st_mtime_ns for p in (out / "fresh").rglob("metrics.csv")}
+    proc = run([*cmd, "--check-only"])
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert proc.stdout.count("skipped (done)") == 4
+    assert {p: p.stat().st_mtime_ns for p in (out / "fresh").rglob("metrics.csv")} == before
+
+
+def test_the_check_adopts_a_setting_only_if_it_wins_on_average_and_at_its_worst_seed():
+    from uavbs_marl.report import tuned_wins
+
+    assert tuned_wins([0.90, 0.92, 0.94], [0.93, 0.95, 0.94])
+    assert not tuned_wins([0.90, 0.92, 0.94], [0.80, 0.99, 0.99])  # better on average, worse at its worst seed
+    assert not tuned_wins([0.5, 0.75, 1.0], [0.75, 0.75, 0.75])  # the same mean is no win
+    assert not tuned_wins([0.90, 0.92], [])
+
+
+def test_check_only_needs_a_finished_search(tmp_path, capsys):
+    from uavbs_marl import tune
+
+    space = tmp_path / "space.toml"
+    space.write_text(SPACE)
+    args = ["--config", str(ROOT / "configs" / "paper_n2.toml"), "--space", str(space), "--out", str(tmp_path / "out")]
+    assert tune.main([*args, "--check-only"]) == 2
+    assert "no finished search" in capsys.readouterr().err
+    assert tune.main([*args, "--fresh-episodes", "0"]) == 2
+    assert "--fresh-episodes" in capsys.readouterr().err
+    assert not (tmp_path / "out").exists()
 
 
 @pytest.mark.parametrize("text, field", [

@@ -63,6 +63,17 @@ QUICK = {
     "python -m uavbs_marl.tune": None,
     "python -m uavbs_marl.tune --config configs/city30_n1.toml --agent dqn --space configs/spaces/dqn.toml "
     "--samples 20 --seeds 3": None,
+    # the study's commands, as study.json records them (tests/test_ray.py runs the search and its check)
+    **{f"python -m uavbs_marl.tune --config configs/{c}.toml --agent dqn --space configs/spaces/dqn.toml --samples 20 "
+       f"--seeds 3 --episodes 13500 --workers 2 --out runs/tune/{c} --fresh-episodes 13500 27000": None
+       for c in ("city30_n1", "city30_n3")},
+    "python -m uavbs_marl.docs --tune runs/tune/city30_n1 runs/tune/city30_n3": None,  # checked by --check
+    # docs/cluster.md's measurement of the backends: the same plan on each (the Ray one: tests/test_ray.py)
+    "python -m uavbs_marl.sweep --configs paper_n2 --no-paper30 --workers 2 --out runs/backends/local":
+        "python -m uavbs_marl.sweep --quick --learners tabular --out {tmp}/sweep",
+    "python -m uavbs_marl.sweep --configs paper_n2 --no-paper30 --workers 2 --out runs/backends/ray --backend ray": None,
+    "python -m uavbs_marl.docs --scale runs/backends/local runs/backends/ray --costs runs/backends/local "
+    "runs/tune/city30_n1/fresh runs/goal": None,  # checked by --check
     # BenchMARL's venv only: tests/test_benchmarl.py runs the task's command (quick) and the study's machinery
     "make setup-benchmarl": None,
     "python -m uavbs_marl.integrations.benchmarl --algorithm mappo --config configs/clusters_n2.toml": None,
@@ -111,8 +122,8 @@ def test_generated_sections_are_current():
     assert main(["--check"]) == 0, "README.md is stale: run python -m uavbs_marl.docs"
 
 
-@pytest.mark.parametrize("name", ["reproduction", "goal-headline", "ecosystem", "models", "multi-uav", "goal", "benchmarks", "config-reference",
-                                  "cli-reference"])
+@pytest.mark.parametrize("name", ["reproduction", "goal-headline", "ecosystem", "models", "multi-uav", "goal", "benchmarks",
+                                  "tune", "tune-detail", "scale", "config-reference", "cli-reference"])
 def test_readme_has_generated_section(name):
     from uavbs_marl.docs import PAGES as SECTION_PAGES
 

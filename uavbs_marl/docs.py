@@ -40,7 +40,8 @@ ROOT = Path(__file__).resolve().parent.parent
 README = ROOT / "README.md"
 DOCS = ROOT / "docs"
 # Where each generated section lives: the README keeps what a newcomer reads, the long tables have pages.
-PAGES = {"reproduction": README, "goal-headline": README, "ecosystem": README, "models": README, "multi-uav": DOCS / "sweep.md",
+PAGES = {"reproduction": README, "goal-headline": README, "ecosystem": README, "models": README, "tune": README,
+         "tune-detail": DOCS / "cluster.md", "scale": DOCS / "cluster.md", "multi-uav": DOCS / "sweep.md",
          "goal": DOCS / "sweep.md", "benchmarks": DOCS / "benchmarks.md", "config-reference": DOCS / "config.md",
          "cli-reference": DOCS / "cli.md"}
 CODE_SECTIONS = ("config-reference", "cli-reference")  # from the code alone: what --check checks
@@ -186,6 +187,87 @@ def models(roots: list[Path]) -> str:
             "UAVs over the flight (its lowest seed):\n\n" + table + "\n")
 
 
+def _tune_studies(dirs: list[Path]) -> list[dict]:
+    try:
+        return [report.tune_study(d) for d in dirs]
+    except (OSError, ValueError) as err:
+        raise SystemExit(f"--tune: {err} (a folder of python -m uavbs_marl.tune, its check run)") from None
+
+
+def _tune_intro(studies: list[dict]) -> str:
+    runs = "; ".join(
+        f"{st['name']}: {st['trials']} trials x {st['seeds']} seeds of {st['episodes']:,} episodes, "
+        + (f"{st['search_wall_s'] / 60:.0f} min" if st.get("search_wall_s") else "time not recorded")
+        + (f", then the check's {st['check_ran']} runs in {st['check_wall_s'] / 60:.0f} min" if st.get("check_ran") else "")
+        + f" on {st.get('check_workers', '?')} workers ({_machine(st)})" for st in studies)
+    commands = "\n".join(st["command"] for st in studies)
+    return (f"From `{'`, `'.join(str(st['dir']) for st in studies)}`, made by\n\n```bash\n{commands}\n```\n\n({runs}). "
+            "Normalised score (learned - random) / (reference - random); the check runs the config as it is "
+            "(default) and with the best setting (tuned) on fresh seeds, which the search never saw. The tuned "
+            "setting wins if its mean is higher and its worst seed no worse.\n\n")
+
+
+def tune_result(dirs: list[Path]) -> str:
+    """The README's Tune result: the best setting of each search against the config's default on fresh seeds."""
+    studies = _tune_studies(dirs)
+    return _tune_intro(studies) + report.tune_fresh_table(studies) + "\n"
+
+
+def tune_detail(dirs: list[Path]) -> str:
+    """docs/cluster.md's Tune section: each search, its best setting, and the fresh-seed check."""
+    studies = _tune_studies(dirs)
+    return (_tune_intro(studies) + "**The searches** (each trial's setting and score: `trials.csv` in its folder)\n\n"
+            + report.tune_search_table(studies) + "\n\n**The check on fresh seeds**\n\n"
+            + report.tune_fresh_table(studies) + "\n")
+
+
+def _backend_runs(sweep_dir: Path) -> dict:
+    """A sweep folder's last invocation that ran something, and its runs' training time: the per-run overhead is
+    what the workers spent beyond training, (workers x wall time - training time) / runs."""
+    ran = [t for t in sweep.timings(sweep_dir) if t["ran"] > 0 and not t.get("interrupted")]
+    if not ran:
+        raise SystemExit(f"--scale {sweep_dir}: no finished sweep invocation in its _sweeps.jsonl")
+    t = ran[-1]
+    train_s = sum(r["summary"]["wall_time_s"] for r in report.collect(sweep_dir))
+    return {**t, "dir": sweep_dir, "train_s": train_s, "overhead_s": (t["workers"] * t["wall_s"] - train_s) / t["ran"]}
+
+
+def scale(measured: list[Path], cost_dirs: list[Path]) -> str:
+    """docs/cluster.md's sweep wall time: measured on each backend, and the default sweep's on paper for
+    report.SCALE_CORES cores, costed by finished runs of the same configs, learners and episodes."""
+    runs = [_backend_runs(d) for d in measured]
+    lines = ["| sweep | backend | runs | workers | wall time | training time | overhead per run | machine |",
+             "|---|---|---|---|---|---|---|---|"]
+    for t in runs:
+        lines.append(f"| `python -m uavbs_marl.sweep {' '.join(t['argv'])}` | {t['backend']} | {t['ran']} | "
+                     f"{t['workers']} | {t['wall_s'] / 60:.1f} min | {t['train_s'] / 60:.1f} min | "
+                     f"{t['overhead_s']:.1f} s | {_machine(t)} |")
+    by = {t["backend"]: t for t in runs}
+    extra = by["ray"]["overhead_s"] - by["local"]["overhead_s"] if {"ray", "local"} <= by.keys() else 0.0
+    sp = sweep.load_plan()
+    n_uavs = {c: load_config(ROOT / "configs" / f"{c}.toml").scenario.n_uavs for c in sp.configs}
+    chains = sweep.plan_paper30(3, "default", sp) + [[r] for r in sweep.plan(sp.configs, 3, "default", None, sp, n_uavs)]
+    cost = report.plan_cost(chains, [report.collect(d) for d in cost_dirs])
+    per_run = max(t["overhead_s"] for t in runs)  # the larger backend's: the projection's per-task overhead
+    proj = ["| cores | wall time of the default sweep |", "|---|---|"] + [
+        f"| {w} | {report.projected_wall_s(cost, per_run, w) / 60:.0f} min"
+        + (" (the longest chain)" if report.projected_wall_s(cost, per_run, w) == cost["chain_s"] else "") + " |"
+        for w in report.SCALE_CORES]
+    missing = (f" {len(cost['missing'])} planned runs have no finished run of the same config, learner and episodes "
+               f"to cost them ({', '.join(cost['missing'][:3])}{', ...' if len(cost['missing']) > 3 else ''}); "
+               "they count as nothing." if cost["missing"] else "")
+    return ("**Measured** (the same plan on each backend, one after the other; training time: the runs' own, from "
+            "their summaries)\n\n" + "\n".join(lines) + "\n\n"
+            + (f"A Ray task costs {extra:.1f} s more than a local process here.\n\n" if by.keys() >= {"ray", "local"} else "")
+            + f"**On paper: the default sweep** (`python -m uavbs_marl.sweep`: {cost['runs']} runs). Each run is costed by "
+              f"the finished runs of its config, learner and episodes in `{'`, `'.join(map(str, cost_dirs))}`: "
+              f"{cost['core_s'] / 3600:.1f} core-hours in all, its longest chain {cost['chain_s'] / 60:.0f} min."
+            + missing + f" Wall time = max((core-seconds + {cost['runs']} x {per_run:.1f} s of overhead) / cores, the "
+              "longest chain). A run is costed by the first folder that has its kind; runs timed with other work on "
+              "the machine (the goal sweep's) make it an upper bound.\n\n"
+            + "\n".join(proj) + "\n")
+
+
 GOAL_PICTURES = DOCS / "multi_uav" / "goal"
 
 
@@ -266,6 +348,13 @@ def main(argv=None) -> int:
     p.add_argument("--bench", type=Path, help="benchmarks/results.json")
     p.add_argument("--ecosystem", type=Path, help="folder of the ecosystem study's run directories "
                                                   "(python -m uavbs_marl.integrations.benchmarl study)")
+    p.add_argument("--tune", type=Path, nargs="+", metavar="DIR",
+                   help="folders of python -m uavbs_marl.tune (search and fresh-seed check): runs/tune/city30_n1 ...")
+    p.add_argument("--scale", type=Path, nargs="+", metavar="DIR",
+                   help="folders of one sweep plan run on each backend (runs/backends/local runs/backends/ray)")
+    p.add_argument("--costs", type=Path, nargs="+", metavar="DIR", default=[Path("runs/goal")],
+                   help="with --scale: folders of finished runs that cost the default sweep's, the first that has a "
+                        "run's config, learner and episodes costing it (default runs/goal)")
     p.add_argument("--check", action="store_true", help="only check that the code-derived sections are current")
     args = p.parse_args(argv)
     bodies = {"config-reference": config_reference, "cli-reference": cli_reference}
@@ -283,6 +372,11 @@ def main(argv=None) -> int:
             bodies["goal"] = lambda: goal(args.goal)
         if args.models:
             bodies["models"] = lambda: models(args.models)
+        if args.tune:
+            bodies["tune"] = lambda: tune_result(args.tune)
+            bodies["tune-detail"] = lambda: tune_detail(args.tune)
+        if args.scale:
+            bodies["scale"] = lambda: scale(args.scale, args.costs)
         if args.bench:
             bodies["benchmarks"] = lambda: benchmarks(args.bench)
     stale = []

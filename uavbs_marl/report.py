@@ -321,6 +321,100 @@ def pictures(rows: list[dict], out_dir: Path, variant: str = "base") -> list[Pat
     return paths
 
 
+SCALE_CORES = (2, 16, 64, 256)  # the cluster sizes of the sweep's projected wall time
+
+
+def plan_cost(chains, sources: list[list[dict]]) -> dict:
+    """A sweep plan's cost from finished runs: each planned run costs the mean wall time of the finished runs with
+    its config, learner and episodes in the first source that has any (a table run sized to the DQN's wall time
+    costs that wall time). Returns the core-seconds, the longest chain's seconds, the runs, and the names of the
+    runs nothing costs."""
+    times: dict = {}
+    for rows in sources:
+        found = defaultdict(list)
+        for r in rows:
+            found[(r["config"], r["learner"], r["summary"]["episodes"])].append(r["summary"]["wall_time_s"])
+        times = {**found, **times}  # an earlier source's times stand
+    core_s, longest, missing = 0.0, 0.0, []
+    for chain in chains:
+        cost: dict[str, float] = {}
+        for run in chain:
+            if run.episodes == 0:  # sweep.plan_paper30's third run: as long as the chain's first
+                t = cost.get(run.after[0]) if run.after else None
+            else:
+                seen = times.get((run.config, run.learner, run.episodes))
+                t = float(np.mean(seen)) if seen else None
+            if t is None:
+                missing.append(run.name)
+                continue
+            cost[run.name] = t
+        core_s += sum(cost.values())
+        longest = max(longest, sum(cost.values()))
+    return {"core_s": core_s, "chain_s": longest, "runs": sum(len(c) for c in chains), "missing": missing}
+
+
+def projected_wall_s(cost: dict, overhead_s: float, cores: int) -> float:
+    """runs x (time per run + the per-task overhead) / cores, but never below the longest chain."""
+    return max((cost["core_s"] + cost["runs"] * overhead_s) / cores, cost["chain_s"])
+
+
+def tune_study(study_dir: Path) -> dict:
+    """A `python -m uavbs_marl.tune` folder: study.json, the trials (trials.csv, best first) and the fresh-seed
+    check's normalised scores by (arm, episodes), in seed order."""
+    import csv
+
+    study_dir = Path(study_dir)
+    study = json.loads((study_dir / "study.json").read_text())
+    with (study_dir / "trials.csv").open(newline="") as fh:
+        trials = list(csv.DictReader(fh))
+    fresh = defaultdict(list)
+    for r in sorted(collect(study_dir / "fresh"), key=lambda r: r["seed"]):
+        arm, budget = r["variant"].rsplit("_e", 1)
+        fresh[(arm, int(budget))].append(r["summary"]["normalised_score"])
+    return {"dir": study_dir, "name": Path(study["config"]).stem, **study, "rows": trials, "fresh": dict(fresh)}
+
+
+def tuned_wins(default, tuned) -> bool:
+    """The tuned setting replaces the default only if it is better on average and no worse at its worst seed,
+    on the same fresh seeds."""
+    return len(tuned) == len(default) > 0 and np.mean(tuned) > np.mean(default) and min(tuned) >= min(default)
+
+
+def _setting(row: dict, space) -> str:
+    """"lr_start 0.0038, batch_size 256": a trial's setting (trials.csv's text), three significant digits."""
+    def fmt(text: str) -> str:
+        return text if text.lstrip("-").isdigit() else f"{float(text):.3g}"
+    return ", ".join(f"{name.split('.', 1)[1]} {fmt(row[name])}" for name in space)
+
+
+def tune_search_table(studies: list[dict]) -> str:
+    """Per search: its trials (how many ASHA stopped early), its wall time and the best setting's score on the
+    search's own seeds."""
+    lines = ["| config | trials (stopped early) | episodes per seed | seeds | wall time | best setting | "
+             "its score, mean (min) |", "|---|---|---|---|---|---|---|"]
+    for st in studies:
+        best = st["rows"][0]
+        stopped = sum(row["early_stopped"] == "True" for row in st["rows"])
+        wall = f"{st['search_wall_s'] / 60:.1f} min" if st.get("search_wall_s") else "-"
+        lines.append(f"| {st['name']} | {len(st['rows'])} ({stopped}) | {st['episodes']:,} | {st['seeds']} | {wall} | "
+                     f"{_setting(best, st['space'])} | {float(best['score']):.3f} ({float(best['score_min']):.3f}) |")
+    return "\n".join(lines)
+
+
+def tune_fresh_table(studies: list[dict]) -> str:
+    """Per search and budget: the config's default setting against the best one on the fresh seeds."""
+    lines = ["| config | episodes per seed | fresh seeds | default: mean (min) | tuned: mean (min) | tuned wins |",
+             "|---|---|---|---|---|---|"]
+    for st in studies:
+        for budget in sorted({n for _, n in st["fresh"]}):
+            d, t = st["fresh"].get(("default", budget), []), st["fresh"].get(("tuned", budget), [])
+            cell = lambda v: f"{np.mean(v):.3f} ({min(v):.3f})" if v else "-"  # noqa: E731
+            seeds = st.get("fresh_seeds") or []
+            lines.append(f"| {st['name']} | {budget:,} | {', '.join(map(str, seeds))} | {cell(d)} | {cell(t)} | "
+                         f"{'yes' if tuned_wins(d, t) else 'no'} |")
+    return "\n".join(lines)
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m uavbs_marl.report", description=__doc__.split("\n\n")[0])
     p.add_argument("roots", nargs="+", type=Path, help="directories searched for run directories")

@@ -19,6 +19,13 @@ directory (config.toml, metrics.csv, summary.json, the checkpoint) that `python 
 Written into --out: trials/<trial>/s<seed>/ (the run directories), trials.csv (every trial: its setting, the chunks
 it ran, its score mean and minimum) and best.toml (--config with the best setting: `train --config best.toml`
 runs it as it is). With --address the trials run on a Ray cluster; --out must then be a folder every node sees.
+
+Then the check on fresh seeds, which the search never saw (S .. S + --fresh-seeds - 1): --config as it is
+("default") and with the best setting ("tuned"), each at every --fresh-episodes budget (default: the search's),
+run by the sweep's machinery (sweep.run_chains: one line per run, resumable, Ctrl-C / SIGTERM stop with a
+checkpoint) into --out/fresh/<config>__<agent>__<arm>_e<episodes>__s<seed>. study.json records the command and the
+search's and the check's wall times; `python -m uavbs_marl.docs --tune DIR` makes the tables. --check-only runs
+the check alone on a finished search (the same command plus --check-only; finished runs are skipped).
 """
 
 from __future__ import annotations
@@ -29,16 +36,22 @@ import dataclasses
 import io
 import json
 import math
+import shlex
+import signal
 import sys
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
-from . import checkpoint, rundir, train
+from . import checkpoint, rundir, sweep, train
+from .agents import registry
 from .config import config_from_dict, dump_toml, load_config
 from .distributed import RayBackend
+from .machine import machine
 from .validation import ConfigError, read_toml
 
 DISTRIBUTIONS = ("uniform", "loguniform", "choice")
+ARMS = ("default", "tuned")  # the fresh-seed check: the config as it is, and with the search's best setting
 
 
 def load_space(path: Path, base: dict) -> dict[str, tuple[str, list]]:
@@ -134,10 +147,84 @@ def trial(setting: dict, base: dict, agent: str, seeds: int, chunk: int, out: st
             r["dir"].close()
 
 
+@dataclass(frozen=True)
+class FreshPlan:
+    """The fresh-seed check as a sweep plan (`changes` is all that sweep.write_config asks of one): the tuned
+    arm's runs change the searched keys to the best setting, the default arm's change nothing."""
+
+    tuned: dict  # {section: {key: value}}
+
+    def changes(self, variant: str, learner: str | None = None) -> dict:
+        return self.tuned if arm_of(variant) == "tuned" else {}
+
+
+def arm_of(variant: str) -> str:
+    """"tuned_e27000" -> "tuned": the arm of a fresh run's variant (arm and budget)."""
+    return variant.rsplit("_e", 1)[0]
+
+
+def fresh_runs(config: str, agent: str, seeds, budgets) -> list[sweep.Run]:
+    """Both arms on every fresh seed at every budget; arms side by side so that a stopped check leaves pairs."""
+    return [sweep.Run(config, agent, f"{arm}_e{n}", s, n) for n in budgets for s in seeds for arm in ARMS]
+
+
+def best_setting(out: Path, space: dict) -> dict:
+    """{section: {key: value}}: the searched keys as best.toml has them."""
+    best = load_config(out / "best.toml").to_dict()
+    tuned: dict = {}
+    for name in space:
+        section, key = name.split(".", 1)
+        tuned.setdefault(section, {})[key] = best[section][key]
+    return tuned
+
+
+def search_wall_s(out: Path) -> float | None:
+    """The search's wall time from Tune's own records (each trial's result.json: when each report came and how
+    long its iteration took): the first trial's start to the last trial's last report."""
+    starts, ends = [], []
+    for path in (out / "ray" / "study").glob("*/result.json"):
+        lines = [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+        if lines:
+            starts.append(lines[0]["timestamp"] - lines[0]["time_this_iter_s"])
+            ends.append(lines[-1]["timestamp"])
+    return round(max(ends) - min(starts), 1) if starts else None
+
+
+def check(args, out: Path, space: dict, episodes: int, backend) -> int:
+    """The fresh-seed check (see the module's docstring); 0, 1 if a run failed, 128 + signal if stopped."""
+    tuned = best_setting(out, space)
+    seeds = range(args.seeds, args.seeds + args.fresh_seeds)
+    budgets = args.fresh_episodes or [episodes]
+    runs = fresh_runs(args.config.stem, args.agent, seeds, budgets)
+    workers = args.workers or backend.cpus()
+    print(f"fresh-seed check: {len(runs)} runs ({', '.join(ARMS)} x seeds {seeds.start}..{seeds.stop - 1} x "
+          f"{'/'.join(map(str, budgets))} episodes), {workers} at a time, into {out / 'fresh'}", flush=True)
+    t0 = time.perf_counter()
+    with sweep.Interrupt() as interrupt:
+        counts = sweep.run_chains([[r] for r in runs], out / "fresh", args.config.parent, workers, interrupt,
+                                  FreshPlan(tuned), backend)
+    wall = time.perf_counter() - t0
+    if interrupt.signum is not None:
+        print(f"{signal.Signals(interrupt.signum).name}: the check stopped; resume it with the same command plus "
+              "--check-only", file=sys.stderr, flush=True)
+        return 128 + interrupt.signum
+    record(out, {"fresh_seeds": list(seeds), "fresh_episodes": budgets, "check_wall_s": round(wall, 1),
+                 "check_ran": counts["done"] - counts["skipped"], "check_workers": workers})
+    return 1 if counts["failed"] or counts["locked"] else 0
+
+
+def record(out: Path, entries: dict) -> None:
+    """study.json: what the study ran and how long it took, updated by each step (search, check)."""
+    path = out / "study.json"
+    data = json.loads(path.read_text()) if path.exists() else {}
+    data.update(entries)
+    rundir.atomic_write(path, json.dumps(data, indent=1))
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m uavbs_marl.tune", description=__doc__.split("\n\n")[0])
     p.add_argument("--config", type=Path, required=True, help="experiment TOML file: the setting searched around")
-    p.add_argument("--agent", choices=("tabular", "dqn"), default="dqn", help="the learner to tune (default dqn)")
+    p.add_argument("--agent", choices=registry.names(), default="dqn", help="the learner to tune (default dqn)")
     p.add_argument("--space", type=Path, required=True, help="the search space (TOML, see above)")
     p.add_argument("--samples", type=int, default=20, help="trials (default 20)")
     p.add_argument("--seeds", type=int, default=3, help="seeds per trial, 0 .. S-1 (default 3)")
@@ -146,12 +233,30 @@ def main(argv=None) -> int:
     p.add_argument("--workers", type=int, help="trials at once (default: the CPUs Ray has)")
     p.add_argument("--address", metavar="HOST:PORT", help="a Ray cluster's head (default: Ray started here)")
     p.add_argument("--out", type=Path, default=Path("runs/tune"))
+    p.add_argument("--fresh-seeds", type=int, default=3,
+                   help="seeds of the check after the search, S .. S + K - 1 (default 3; 0: no check)")
+    p.add_argument("--fresh-episodes", type=int, nargs="+", metavar="N",
+                   help="the check's budgets, episodes per seed (default: the search's)")
+    p.add_argument("--check-only", action="store_true", help="only the check, on the finished search in --out")
+    argv = list(sys.argv[1:] if argv is None else argv)
     args = p.parse_args(argv)
     for flag in ("samples", "seeds", "episodes", "chunk", "workers"):
         value = getattr(args, flag)
         if value is not None and value < 1:
             print(f"error: --{flag} must be >= 1 (got {value})", file=sys.stderr)
             return 2
+    if args.fresh_seeds < 0 or any(n < 1 for n in args.fresh_episodes or ()):
+        print("error: --fresh-seeds must be >= 0 and every --fresh-episodes >= 1", file=sys.stderr)
+        return 2
+    if args.config.suffix != ".toml":
+        print(f"error: --config {args.config}: an experiment file ending in .toml", file=sys.stderr)
+        return 2
+    if args.check_only and not (args.out / "best.toml").is_file():
+        print(f"error: --check-only: no finished search in {args.out} (no best.toml)", file=sys.stderr)
+        return 2
+    if args.check_only and not args.fresh_seeds:
+        print("error: --check-only with --fresh-seeds 0 checks nothing", file=sys.stderr)
+        return 2
     try:
         base = load_config(args.config).to_dict()
         if args.episodes:
@@ -162,9 +267,8 @@ def main(argv=None) -> int:
         print(f"error: {err}", file=sys.stderr)
         return 2
     try:
-        from ray import tune
-        from ray.tune.schedulers import ASHAScheduler
-        from ray.tune.search.optuna import OptunaSearch
+        import optuna  # noqa: F401  (only checked here: the search imports it through Tune)
+        from ray import tune  # noqa: F401
     except ImportError:
         print("error: the search needs Ray Tune and Optuna: pip install -e '.[ray]'", file=sys.stderr)
         return 2
@@ -172,21 +276,40 @@ def main(argv=None) -> int:
     chunk = args.chunk or max(1, episodes // 10)
     out = args.out.resolve()
     out.mkdir(parents=True, exist_ok=True)
-    dist = {"uniform": tune.uniform, "loguniform": tune.loguniform, "choice": tune.choice}
-    param_space = {name: (dist[d](*v) if d != "choice" else tune.choice(v)) for name, (d, v) in space.items()}
     with RayBackend(args.address, args.workers) as backend:
         print(backend.describe(), flush=True)
-        trainable = tune.with_parameters(trial, base=base, agent=args.agent, seeds=args.seeds, chunk=chunk,
-                                         out=str(out))
-        tuner = tune.Tuner(
-            tune.with_resources(trainable, {"cpu": 1}),
-            param_space=param_space,
-            tune_config=tune.TuneConfig(
-                metric="score", mode="max", num_samples=args.samples,
-                search_alg=OptunaSearch(seed=0), max_concurrent_trials=args.workers or backend.cpus(),
-                scheduler=ASHAScheduler(max_t=math.ceil(episodes / chunk), grace_period=1, reduction_factor=3)),
-            run_config=tune.RunConfig(storage_path=str(out / "ray"), name="study", verbose=0))
-        results = tuner.fit()
+        record(out, {"command": shlex.join(["python", "-m", "uavbs_marl.tune", *(a for a in argv if a != "--check-only")]),
+                     "config": str(args.config), "agent": args.agent, "space": {k: list(v) for k, v in space.items()},
+                     "samples": args.samples, "seeds": args.seeds, "episodes": episodes, "chunk": chunk,
+                     "machine": machine()})
+        if args.check_only:  # the search's figures, from its own files (a search run before study.json existed)
+            with (out / "trials.csv").open(newline="") as fh:
+                record(out, {"trials": sum(1 for _ in csv.DictReader(fh)), "search_wall_s": search_wall_s(out)})
+        else:
+            code = search(args, base, space, episodes, chunk, out, backend)
+            if code:
+                return code
+        return check(args, out, space, episodes, backend) if args.fresh_seeds else 0
+
+
+def search(args, base: dict, space: dict, episodes: int, chunk: int, out: Path, backend) -> int:
+    """The search on Ray Tune: trials.csv and best.toml in out."""
+    from ray import tune
+    from ray.tune.schedulers import ASHAScheduler
+    from ray.tune.search.optuna import OptunaSearch
+
+    dist = {"uniform": tune.uniform, "loguniform": tune.loguniform, "choice": tune.choice}
+    param_space = {name: (dist[d](*v) if d != "choice" else tune.choice(v)) for name, (d, v) in space.items()}
+    trainable = tune.with_parameters(trial, base=base, agent=args.agent, seeds=args.seeds, chunk=chunk, out=str(out))
+    tuner = tune.Tuner(
+        tune.with_resources(trainable, {"cpu": 1}),
+        param_space=param_space,
+        tune_config=tune.TuneConfig(
+            metric="score", mode="max", num_samples=args.samples,
+            search_alg=OptunaSearch(seed=0), max_concurrent_trials=args.workers or backend.cpus(),
+            scheduler=ASHAScheduler(max_t=math.ceil(episodes / chunk), grace_period=1, reduction_factor=3)),
+        run_config=tune.RunConfig(storage_path=str(out / "ray"), name="study", verbose=0))
+    results = tuner.fit()
     rows = []
     for r in results:
         if r.metrics is None or "score" not in r.metrics:
@@ -212,6 +335,7 @@ def main(argv=None) -> int:
     print(f"{len(rows)} trials; best {best['trial']}: score {best['score']:.3f} (min over seeds {best['score_min']:.3f}) "
           f"with " + ", ".join(f"{k} = {best[k]!r}" for k in space) + f"\nwrote {out / 'trials.csv'} and "
           f"{out / 'best.toml'} (run it: python -m uavbs_marl.train --config {out / 'best.toml'})", flush=True)
+    record(out, {"trials": len(rows), "search_wall_s": search_wall_s(out)})
     return 0
 
 
