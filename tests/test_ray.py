@@ -5,6 +5,7 @@ Tiny tabular runs (seconds each) except the --quick plan's comparison, whose run
 
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -345,12 +346,19 @@ def test_tune_writes_every_trial_a_best_config_that_train_runs_and_checks_it_on_
     text = docs.tune_detail([out])
     assert "| tiny_dqn | 64 | 2 |" in text and "| tiny_dqn | 3 (" in text and study["command"] in text
 
-    # --check-only on the finished search: every run is skipped, nothing is trained again
+    # The config adopts the best setting; --check-only then skips every finished run and keeps the check's time,
+    # and a default run made again is the config as it was searched (base.toml), not the adopted one.
+    cfg.write_text(TINY + f"[dqn]\nepisodes = 64\nlr_start = {best.dqn.lr_start}\n")
+    redo = out / "fresh" / "tiny_dqn__dqn__default_e40__s2"
+    shutil.rmtree(redo)
     before = {p: p.stat().st_mtime_ns for p in (out / "fresh").rglob("metrics.csv")}
     proc = run([*cmd, "--check-only"])
     assert proc.returncode == 0, proc.stdout + proc.stderr
-    assert proc.stdout.count("skipped (done)") == 4
-    assert {p: p.stat().st_mtime_ns for p in (out / "fresh").rglob("metrics.csv")} == before
+    assert proc.stdout.count("skipped (done)") == 3
+    assert {p: p.stat().st_mtime_ns for p in (out / "fresh").rglob("metrics.csv") if redo not in p.parents} == before
+    assert load_config(redo / "config.toml").dqn.lr_start == base.dqn.lr_start != best.dqn.lr_start
+    again = json.loads((out / "study.json").read_text())
+    assert again["check_ran"] == 1 and again["search_wall_s"] == study["search_wall_s"]
 
 
 def test_the_check_adopts_a_setting_only_if_it_wins_on_average_and_at_its_worst_seed():

@@ -69,9 +69,9 @@ QUICK = {
        for c in ("city30_n1", "city30_n3")},
     "python -m uavbs_marl.docs --tune runs/tune/city30_n1 runs/tune/city30_n3": None,  # checked by --check
     # docs/cluster.md's measurement of the backends: the same plan on each (the Ray one: tests/test_ray.py)
-    "python -m uavbs_marl.sweep --configs paper_n2 --no-paper30 --workers 2 --out runs/backends/local":
+    "python -m uavbs_marl.sweep --configs paper_n2 --no-paper30 --seeds 1 --workers 2 --out runs/backends/local":
         "python -m uavbs_marl.sweep --quick --learners tabular --out {tmp}/sweep",
-    "python -m uavbs_marl.sweep --configs paper_n2 --no-paper30 --workers 2 --out runs/backends/ray --backend ray": None,
+    "python -m uavbs_marl.sweep --configs paper_n2 --no-paper30 --seeds 1 --workers 2 --out runs/backends/ray --backend ray": None,
     "python -m uavbs_marl.docs --scale runs/backends/local runs/backends/ray --costs runs/backends/local "
     "runs/tune/city30_n1/fresh runs/goal": None,  # checked by --check
     # BenchMARL's venv only: tests/test_benchmarl.py runs the task's command (quick) and the study's machinery

@@ -196,12 +196,13 @@ def _tune_studies(dirs: list[Path]) -> list[dict]:
 
 def _tune_intro(studies: list[dict]) -> str:
     runs = "; ".join(
-        f"{st['name']}: {st['trials']} trials x {st['seeds']} seeds of {st['episodes']:,} episodes, "
-        + (f"{st['search_wall_s'] / 60:.0f} min" if st.get("search_wall_s") else "time not recorded")
+        f"{st['name']}: {st['trials']} trials x {st['seeds']} seeds of {st['episodes']:,} episodes in "
+        + (f"{st['search_wall_s'] / 60:.0f} min" if st.get("search_wall_s") else "a time not recorded")
         + (f", then the check's {st['check_ran']} runs in {st['check_wall_s'] / 60:.0f} min" if st.get("check_ran") else "")
-        + f" on {st.get('check_workers', '?')} workers ({_machine(st)})" for st in studies)
+        + f", on {st.get('workers') or st.get('check_workers')} workers" for st in studies)
     commands = "\n".join(st["command"] for st in studies)
-    return (f"From `{'`, `'.join(str(st['dir']) for st in studies)}`, made by\n\n```bash\n{commands}\n```\n\n({runs}). "
+    return (f"From `{'`, `'.join(str(st['dir']) for st in studies)}`, made by\n\n```bash\n{commands}\n```\n\n({runs}; "
+            f"{_machine(studies[0])}). "
             "Normalised score (learned - random) / (reference - random); the check runs the config as it is "
             "(default) and with the best setting (tuned) on fresh seeds, which the search never saw. The tuned "
             "setting wins if its mean is higher and its worst seed no worse.\n\n")

@@ -20,8 +20,8 @@ Written into --out: trials/<trial>/s<seed>/ (the run directories), trials.csv (e
 it ran, its score mean and minimum) and best.toml (--config with the best setting: `train --config best.toml`
 runs it as it is). With --address the trials run on a Ray cluster; --out must then be a folder every node sees.
 
-Then the check on fresh seeds, which the search never saw (S .. S + --fresh-seeds - 1): --config as it is
-("default") and with the best setting ("tuned"), each at every --fresh-episodes budget (default: the search's),
+Then the check on fresh seeds, which the search never saw (S .. S + --fresh-seeds - 1): the config searched
+around (base.toml, written by the search: "default") and with the best setting ("tuned"), each at every --fresh-episodes budget (default: the search's),
 run by the sweep's machinery (sweep.run_chains: one line per run, resumable, Ctrl-C / SIGTERM stop with a
 checkpoint) into --out/fresh/<config>__<agent>__<arm>_e<episodes>__s<seed>. study.json records the command and the
 search's and the check's wall times; `python -m uavbs_marl.docs --tune DIR` makes the tables. --check-only runs
@@ -149,13 +149,15 @@ def trial(setting: dict, base: dict, agent: str, seeds: int, chunk: int, out: st
 
 @dataclass(frozen=True)
 class FreshPlan:
-    """The fresh-seed check as a sweep plan (`changes` is all that sweep.write_config asks of one): the tuned
-    arm's runs change the searched keys to the best setting, the default arm's change nothing."""
+    """The fresh-seed check as a sweep plan (`changes` is all that sweep.write_config asks of one): the searched
+    keys as base.toml has them (the config searched around, as it was: a config that later adopts the best
+    setting still gets checked against its old one) or as best.toml has them."""
 
-    tuned: dict  # {section: {key: value}}
+    default: dict  # {section: {key: value}}
+    tuned: dict
 
     def changes(self, variant: str, learner: str | None = None) -> dict:
-        return self.tuned if arm_of(variant) == "tuned" else {}
+        return self.tuned if arm_of(variant) == "tuned" else self.default
 
 
 def arm_of(variant: str) -> str:
@@ -168,14 +170,14 @@ def fresh_runs(config: str, agent: str, seeds, budgets) -> list[sweep.Run]:
     return [sweep.Run(config, agent, f"{arm}_e{n}", s, n) for n in budgets for s in seeds for arm in ARMS]
 
 
-def best_setting(out: Path, space: dict) -> dict:
-    """{section: {key: value}}: the searched keys as best.toml has them."""
-    best = load_config(out / "best.toml").to_dict()
-    tuned: dict = {}
+def setting_of(path: Path, space: dict) -> dict:
+    """{section: {key: value}}: the searched keys as the config file at path has them."""
+    data = load_config(path).to_dict()
+    setting: dict = {}
     for name in space:
         section, key = name.split(".", 1)
-        tuned.setdefault(section, {})[key] = best[section][key]
-    return tuned
+        setting.setdefault(section, {})[key] = data[section][key]
+    return setting
 
 
 def search_wall_s(out: Path) -> float | None:
@@ -192,7 +194,7 @@ def search_wall_s(out: Path) -> float | None:
 
 def check(args, out: Path, space: dict, episodes: int, backend) -> int:
     """The fresh-seed check (see the module's docstring); 0, 1 if a run failed, 128 + signal if stopped."""
-    tuned = best_setting(out, space)
+    plan = FreshPlan(setting_of(out / "base.toml", space), setting_of(out / "best.toml", space))
     seeds = range(args.seeds, args.seeds + args.fresh_seeds)
     budgets = args.fresh_episodes or [episodes]
     runs = fresh_runs(args.config.stem, args.agent, seeds, budgets)
@@ -201,23 +203,26 @@ def check(args, out: Path, space: dict, episodes: int, backend) -> int:
           f"{'/'.join(map(str, budgets))} episodes), {workers} at a time, into {out / 'fresh'}", flush=True)
     t0 = time.perf_counter()
     with sweep.Interrupt() as interrupt:
-        counts = sweep.run_chains([[r] for r in runs], out / "fresh", args.config.parent, workers, interrupt,
-                                  FreshPlan(tuned), backend)
+        counts = sweep.run_chains([[r] for r in runs], out / "fresh", args.config.parent, workers, interrupt, plan,
+                                  backend)
     wall = time.perf_counter() - t0
     if interrupt.signum is not None:
         print(f"{signal.Signals(interrupt.signum).name}: the check stopped; resume it with the same command plus "
               "--check-only", file=sys.stderr, flush=True)
         return 128 + interrupt.signum
-    record(out, {"fresh_seeds": list(seeds), "fresh_episodes": budgets, "check_wall_s": round(wall, 1),
-                 "check_ran": counts["done"] - counts["skipped"], "check_workers": workers})
+    ran = counts["done"] - counts["skipped"]
+    if ran:  # a rerun that found every run done keeps the time of the check that ran them
+        record(out, {"fresh_seeds": list(seeds), "fresh_episodes": budgets, "check_wall_s": round(wall, 1),
+                     "check_ran": ran, "check_workers": workers})
     return 1 if counts["failed"] or counts["locked"] else 0
 
 
-def record(out: Path, entries: dict) -> None:
-    """study.json: what the study ran and how long it took, updated by each step (search, check)."""
+def record(out: Path, entries: dict, keep: tuple[str, ...] = ()) -> None:
+    """study.json: what the study ran and how long it took, updated by each step (search, check); the keys in
+    `keep` stay as they are where study.json has them."""
     path = out / "study.json"
     data = json.loads(path.read_text()) if path.exists() else {}
-    data.update(entries)
+    data.update({k: v for k, v in entries.items() if k not in keep or k not in data})
     rundir.atomic_write(path, json.dumps(data, indent=1))
 
 
@@ -281,10 +286,14 @@ def main(argv=None) -> int:
         record(out, {"command": shlex.join(["python", "-m", "uavbs_marl.tune", *(a for a in argv if a != "--check-only")]),
                      "config": str(args.config), "agent": args.agent, "space": {k: list(v) for k, v in space.items()},
                      "samples": args.samples, "seeds": args.seeds, "episodes": episodes, "chunk": chunk,
-                     "machine": machine()})
+                     "workers": args.workers or backend.cpus(), "machine": machine()},
+               keep=("machine", "workers") if args.check_only else ())  # the search's, not the rerun's
+        if not args.check_only or not (out / "base.toml").is_file():  # the config searched around, as it is now
+            rundir.atomic_write(out / "base.toml", dump_toml(config_from_dict(base).to_dict()))
         if args.check_only:  # the search's figures, from its own files (a search run before study.json existed)
             with (out / "trials.csv").open(newline="") as fh:
-                record(out, {"trials": sum(1 for _ in csv.DictReader(fh)), "search_wall_s": search_wall_s(out)})
+                record(out, {"trials": sum(1 for _ in csv.DictReader(fh)), "search_wall_s": search_wall_s(out)},
+                       keep=("trials", "search_wall_s"))
         else:
             code = search(args, base, space, episodes, chunk, out, backend)
             if code:
