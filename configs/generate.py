@@ -71,13 +71,24 @@ span the same number of episodes as on the paper's map: the last 1,000 episodes 
 copy every 200 episodes. With the defaults, 27,000 episodes reached 98.0, 90.8 and 96.5 % of the
 optimum (seeds 0, 1, 2); scaled, 99.0, 98.7 and 98.6 %.
 """
+# The DQN's step sizes, exploration and minibatch on city30_n1: the best of `python -m uavbs_marl.tune`'s 20
+# trials x 3 seeds (docs/cluster.md), adopted because it beat the paper's setting on fresh seeds 3, 4 and 5 at
+# the config's 27,000 episodes, on average and at the worst seed. Exactly the values the check ran.
+CITY30_N1_TUNED = {"lr_start": 0.007541290506602471, "lr_end": 0.00012180931644265337,
+                   "epsilon_decay": 12.978865149450282, "batch_size": 256}
+CITY30_N1_TUNED_NOTE = """
+DQN: lr_start, lr_end, epsilon_decay and batch_size are the best setting of the Tune search (20 trials x
+3 seeds of 13,500 episodes; docs/cluster.md), adopted because it beat the paper's setting (0.005 ->
+0.00005, 14, 128) on fresh seeds 3, 4, 5 at 27,000 episodes: normalised score 0.972 (min 0.943) against
+0.921 (min 0.872).
+"""
 # VDN and QMIX share the DQN's replay memory and target network, counted the same way: the same scaling.
 CITY_VD_NOTE = "VDN and QMIX: the same scaling (they share the DQN's replay memory and target network).\n"
 write("city30_n1", city, f"""
 The paper's larger experiment (Section VI): 30 x 30 cells, four users and four obstacles placed at
 random (Scenario.random, seed 2018), radio as in the paper map. The flight time T = {city.flight_time} is twice
 the flight distance to the farthest free cell, so every cell can be visited and the UAV returns.
-""" + CITY_DQN_NOTE, learners={"dqn": CITY_DQN})
+""" + CITY_DQN_NOTE + CITY30_N1_TUNED_NOTE, learners={"dqn": {**CITY_DQN, **CITY30_N1_TUNED}})
 write("city30_n3", city.with_n_uavs(3).replace(landing=np.array([[0, 0], [1, 0], [0, 1]])), """
 The 30 x 30 city of city30_n1 served by three UAVs from the depot in the lower left corner,
 cells (0, 0), (1, 0), (0, 1).
