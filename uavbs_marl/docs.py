@@ -203,9 +203,9 @@ def _tune_intro(studies: list[dict]) -> str:
     commands = "\n".join(st["command"] for st in studies)
     return (f"From `{'`, `'.join(str(st['dir']) for st in studies)}`, made by\n\n```bash\n{commands}\n```\n\n({runs}; "
             f"{_machine(studies[0])}). "
-            "Normalised score (learned - random) / (reference - random); the check runs the config as it is "
-            "(default) and with the best setting (tuned) on fresh seeds, which the search never saw. The tuned "
-            "setting wins if its mean is higher and its worst seed no worse.\n\n")
+            "Normalised score (learned - random) / (reference - random); the check runs the config searched around, "
+            "as it was (default: the study's base.toml), and with the best setting (tuned), on fresh seeds that the "
+            "search never saw. The tuned setting wins if its mean is higher and its worst seed no worse.\n\n")
 
 
 def tune_result(dirs: list[Path]) -> str:
@@ -258,7 +258,8 @@ def scale(measured: list[Path], cost_dirs: list[Path]) -> str:
                f"to cost them ({', '.join(cost['missing'][:3])}{', ...' if len(cost['missing']) > 3 else ''}); "
                "they count as nothing." if cost["missing"] else "")
     return ("**Measured** (the same plan on each backend, one after the other; training time: the runs' own, from "
-            "their summaries)\n\n" + "\n".join(lines) + "\n\n"
+            "their summaries; overhead per run: the workers' time beyond training, i.e. start, reference, evaluation, "
+            "figures and the idle tail)\n\n" + "\n".join(lines) + "\n\n"
             + (f"A Ray task costs {extra:.1f} s more than a local process here.\n\n" if by.keys() >= {"ray", "local"} else "")
             + f"**On paper: the default sweep** (`python -m uavbs_marl.sweep`: {cost['runs']} runs). Each run is costed by "
               f"the finished runs of its config, learner and episodes in `{'`, `'.join(map(str, cost_dirs))}`: "
