@@ -19,6 +19,7 @@ FUNCTION_LEVEL = {
     "numba": "_numba_cache configures numba's cache directory when called, before any compiled function",
     "benchmarks": "docs.py: the benchmarks package lives beside the package, not in it (not installed)",
     "ray": "distributed.py and tune.py: Ray is an optional extra, imported where a Ray backend or search runs",
+    "optuna": "tune.py: the search's sampler, in the ray extra with Ray Tune",
     # integrations/benchmarl.py imports them at its top inside a try: BenchMARL lives in its own venv (torchrl 0.11),
     # and without it the module still loads, to say so
     "benchmarl": "integrations/benchmarl.py: BenchMARL's own venv (.venv-benchmarl) only",

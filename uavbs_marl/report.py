@@ -14,6 +14,7 @@ setting), the goal table: per config and learner, whether its seeds reach GOAL_M
 from __future__ import annotations
 
 import argparse
+import csv
 import json
 import sys
 from collections import defaultdict
@@ -361,8 +362,6 @@ def projected_wall_s(cost: dict, overhead_s: float, cores: int) -> float:
 def tune_study(study_dir: Path) -> dict:
     """A `python -m uavbs_marl.tune` folder: study.json, the trials (trials.csv, best first) and the fresh-seed
     check's normalised scores by (arm, episodes), in seed order."""
-    import csv
-
     study_dir = Path(study_dir)
     study = json.loads((study_dir / "study.json").read_text())
     with (study_dir / "trials.csv").open(newline="") as fh:
