@@ -199,7 +199,7 @@ def _tune_intro(studies: list[dict]) -> str:
         f"{st['name']}: {st['trials']} trials x {st['seeds']} seeds of {st['episodes']:,} episodes in "
         + (f"{st['search_wall_s'] / 60:.0f} min" if st.get("search_wall_s") else "a time not recorded")
         + (f", then the check's {st['check_ran']} runs in {st['check_wall_s'] / 60:.0f} min" if st.get("check_ran") else "")
-        + f", on {st.get('workers') or st.get('check_workers')} workers" for st in studies)
+        + f", on {st['workers']} workers" for st in studies)
     commands = "\n".join(st["command"] for st in studies)
     return (f"From `{'`, `'.join(str(st['dir']) for st in studies)}`, made by\n\n```bash\n{commands}\n```\n\n({runs}; "
             f"{_machine(studies[0])}). "
@@ -244,23 +244,24 @@ def scale(measured: list[Path], cost_dirs: list[Path]) -> str:
                      f"{t['workers']} | {t['wall_s'] / 60:.1f} min | {t['train_s'] / 60:.1f} min | "
                      f"{t['overhead_s']:.1f} s | {_machine(t)} |")
     by = {t["backend"]: t for t in runs}
-    extra = by["ray"]["overhead_s"] - by["local"]["overhead_s"] if {"ray", "local"} <= by.keys() else 0.0
+    both = (f"A Ray task costs {by['ray']['overhead_s'] - by['local']['overhead_s']:.1f} s more than a local process "
+            "here.\n\n" if {"ray", "local"} <= by.keys() else "")
     sp = sweep.load_plan()
     n_uavs = {c: load_config(ROOT / "configs" / f"{c}.toml").scenario.n_uavs for c in sp.configs}
     chains = sweep.plan_paper30(3, "default", sp) + [[r] for r in sweep.plan(sp.configs, 3, "default", None, sp, n_uavs)]
     cost = report.plan_cost(chains, [report.collect(d) for d in cost_dirs])
     per_run = max(t["overhead_s"] for t in runs)  # the larger backend's: the projection's per-task overhead
-    proj = ["| cores | wall time of the default sweep |", "|---|---|"] + [
-        f"| {w} | {report.projected_wall_s(cost, per_run, w) / 60:.0f} min"
-        + (" (the longest chain)" if report.projected_wall_s(cost, per_run, w) == cost["chain_s"] else "") + " |"
-        for w in report.SCALE_CORES]
+    proj = ["| cores | wall time of the default sweep |", "|---|---|"]
+    for w in report.SCALE_CORES:
+        wall = report.projected_wall_s(cost, per_run, w)
+        proj.append(f"| {w} | {wall / 60:.0f} min" + (" (the longest chain)" if wall == cost["chain_s"] else "") + " |")
     missing = (f" {len(cost['missing'])} planned runs have no finished run of the same config, learner and episodes "
                f"to cost them ({', '.join(cost['missing'][:3])}{', ...' if len(cost['missing']) > 3 else ''}); "
                "they count as nothing." if cost["missing"] else "")
     return ("**Measured** (the same plan on each backend, one after the other; training time: the runs' own, from "
             "their summaries; overhead per run: the workers' time beyond training, i.e. start, reference, evaluation, "
             "figures and the idle tail)\n\n" + "\n".join(lines) + "\n\n"
-            + (f"A Ray task costs {extra:.1f} s more than a local process here.\n\n" if by.keys() >= {"ray", "local"} else "")
+            + both
             + f"**On paper: the default sweep** (`python -m uavbs_marl.sweep`: {cost['runs']} runs). Each run is costed by "
               f"the finished runs of its config, learner and episodes in `{'`, `'.join(map(str, cost_dirs))}`: "
               f"{cost['core_s'] / 3600:.1f} core-hours in all, its longest chain {cost['chain_s'] / 60:.0f} min."

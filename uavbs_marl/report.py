@@ -22,6 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
+from . import tune
 from .agents import registry
 from .agents.optimal import optimal_single
 from .config import load_config
@@ -221,11 +222,15 @@ def goal_table(rows: list[dict]) -> str:
 
 
 def _score_cell(runs: list[dict] | None) -> str:
-    """A learner's normalised score over its seeds as "mean (min)", "-" without runs; 3 digits, so that
-    0.947 does not read as 0.95."""
-    if not runs:
+    """A learner's normalised score over its seeds as "mean (min)", "-" without runs."""
+    return _mean_min(_scores(runs) if runs else [])
+
+
+def _mean_min(scores) -> str:
+    """Scores over seeds as "mean (min)", "-" without any; 3 digits, so that 0.947 does not read as 0.95."""
+    if not len(scores):
         return "-"
-    scores = np.asarray(_scores(runs))
+    scores = np.asarray(scores)
     return f"{scores.mean():.3f} ({scores.min():.3f})"
 
 
@@ -368,8 +373,7 @@ def tune_study(study_dir: Path) -> dict:
         trials = list(csv.DictReader(fh))
     fresh = defaultdict(list)
     for r in sorted(collect(study_dir / "fresh"), key=lambda r: r["seed"]):
-        arm, budget = r["variant"].rsplit("_e", 1)
-        fresh[(arm, int(budget))].append(r["summary"]["normalised_score"])
+        fresh[tune.fresh_arm(r["variant"])].append(r["summary"]["normalised_score"])
     return {"dir": study_dir, "name": Path(study["config"]).stem, **study, "rows": trials, "fresh": dict(fresh)}
 
 
@@ -405,11 +409,10 @@ def tune_fresh_table(studies: list[dict]) -> str:
     lines = ["| config | episodes per seed | fresh seeds | default: mean (min) | tuned: mean (min) | tuned wins |",
              "|---|---|---|---|---|---|"]
     for st in studies:
+        seeds = ", ".join(map(str, st.get("fresh_seeds") or []))
         for budget in sorted({n for _, n in st["fresh"]}):
             d, t = st["fresh"].get(("default", budget), []), st["fresh"].get(("tuned", budget), [])
-            cell = lambda v: f"{np.mean(v):.3f} ({min(v):.3f})" if v else "-"  # noqa: E731
-            seeds = st.get("fresh_seeds") or []
-            lines.append(f"| {st['name']} | {budget:,} | {', '.join(map(str, seeds))} | {cell(d)} | {cell(t)} | "
+            lines.append(f"| {st['name']} | {budget:,} | {seeds} | {_mean_min(d)} | {_mean_min(t)} | "
                          f"{'yes' if tuned_wins(d, t) else 'no'} |")
     return "\n".join(lines)
 

@@ -157,17 +157,23 @@ class FreshPlan:
     tuned: dict
 
     def changes(self, variant: str, learner: str | None = None) -> dict:
-        return self.tuned if arm_of(variant) == "tuned" else self.default
+        return self.tuned if fresh_arm(variant)[0] == "tuned" else self.default
 
 
-def arm_of(variant: str) -> str:
-    """"tuned_e27000" -> "tuned": the arm of a fresh run's variant (arm and budget)."""
-    return variant.rsplit("_e", 1)[0]
+def fresh_variant(arm: str, episodes: int) -> str:
+    """A fresh run's variant: its arm and budget, "tuned_e27000"."""
+    return f"{arm}_e{episodes}"
+
+
+def fresh_arm(variant: str) -> tuple[str, int]:
+    """"tuned_e27000" -> ("tuned", 27000): the arm and budget of a fresh run's variant."""
+    arm, episodes = variant.rsplit("_e", 1)
+    return arm, int(episodes)
 
 
 def fresh_runs(config: str, agent: str, seeds, budgets) -> list[sweep.Run]:
     """Both arms on every fresh seed at every budget; arms side by side so that a stopped check leaves pairs."""
-    return [sweep.Run(config, agent, f"{arm}_e{n}", s, n) for n in budgets for s in seeds for arm in ARMS]
+    return [sweep.Run(config, agent, fresh_variant(arm, n), s, n) for n in budgets for s in seeds for arm in ARMS]
 
 
 def setting_of(path: Path, space: dict) -> dict:
