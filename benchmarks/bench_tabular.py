@@ -25,8 +25,8 @@ from pathlib import Path
 import numpy as np
 
 from uavbs_marl import Scenario
-from uavbs_marl.agents.optimal import optimal_single
-from uavbs_marl.agents.rollout import rollout
+from uavbs_marl.references.optimal import optimal_single
+from uavbs_marl.envs.rollout import rollout
 from uavbs_marl.agents.tabular import TabularConfig, TabularLearner
 
 # Fig. 3's Q-table curve (episode: sum rate), read off the figure (/work/shared/paper/figures.md).

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from uavbs_marl.agents.joint import reference
+from uavbs_marl.references.joint import reference
 from uavbs_marl.config import load_config
 
 CONFIGS = Path(__file__).resolve().parent.parent / "configs"

@@ -7,8 +7,9 @@ import numpy as np
 import pytest
 
 from uavbs_marl import Scenario
-from uavbs_marl.agents.joint import best_response, flight_value, joint_optimum_2, pair_rate_map, reference
-from uavbs_marl.agents.rollout import flight_policy, random_policy, rollout
+from uavbs_marl.references.bracket import certify
+from uavbs_marl.references.joint import best_response, flight_value, joint_optimum_2, pair_rate_map
+from uavbs_marl.envs.rollout import flight_policy, random_policy, rollout
 from uavbs_marl.envs.channel import _GL_NODES, _GL_WEIGHTS, interference_tables, rayleigh, seed_state, uniform
 from uavbs_marl.envs.world import DX, DY, World
 from uavbs_marl.validation import ConfigError
@@ -152,7 +153,7 @@ def test_joint_optimum_under_interference_equals_brute_force():
     best = max(np.mean([pair[a + b] for a, b in zip(f0[1:], f1[1:])])
                for f0 in flights[0] for f1 in flights[1]
                if not any(a == b and a not in home for a, b in zip(f0, f1)))
-    plan = joint_optimum_2(sc)
+    plan = joint_optimum_2(sc, stays=False)  # the brute force flies the paper's moves only
     assert plan.value == pytest.approx(best, abs=1e-9)
     assert plan.value < joint_optimum_2(sc.replace(links="orthogonal")).value  # interference costs
 
@@ -182,7 +183,7 @@ def test_links_option_is_validated():
         Scenario.paper().replace(idle_transmit="yes")
     assert err.value.field == "scenario.idle_transmit"
     shared = Scenario.paper().with_n_uavs(2).replace(links="shared")
-    for build in (lambda: World(shared, 1, "all"), lambda: reference(shared, "all")):
+    for build in (lambda: World(shared, 1, "all"), lambda: certify(shared, "all", cache=False)):
         with pytest.raises(ConfigError) as err:
             build()
         assert err.value.value == "all" and "max_snr" in err.value.allowed

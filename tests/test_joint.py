@@ -6,9 +6,10 @@ import numpy as np
 import pytest
 
 from uavbs_marl import Scenario
-from uavbs_marl.agents.joint import best_response, flight_value, joint_optimum_2, reference, team_rate
-from uavbs_marl.agents.optimal import optimal_single
-from uavbs_marl.agents.rollout import flight_policy, rollout
+from uavbs_marl.references.bracket import certify
+from uavbs_marl.references.joint import best_response, flight_value, joint_optimum_2, team_rate
+from uavbs_marl.references.optimal import optimal_single
+from uavbs_marl.envs.rollout import flight_policy, rollout
 from uavbs_marl.envs.world import DX, DY
 
 
@@ -18,30 +19,35 @@ def tiny(T=4, landing=((0, 0), (1, 0))):
                     name="tiny")
 
 
-def brute_force_pair(sc, association):
-    """Best collision-free pair of closed flights by enumerating every pair of move sequences."""
-    T = sc.flight_time
-    flights = []
-    for n in range(2):
-        fl = []
-        for seq in itertools.product(range(4), repeat=T):
-            x, y = sc.landing[n]
-            cells = [(x, y)]
-            ok = True
-            for a in seq:
-                x, y = x + DX[a], y + DY[a]
-                if not (0 <= x < sc.width and 0 <= y < sc.height and sc.free_mask[x, y]):
-                    ok = False
-                    break
-                cells.append((x, y))
-            if ok and tuple(cells[-1]) == tuple(sc.landing[n]):
-                fl.append(np.array(cells))
-        flights.append(fl)
+def env_flights(sc, n):
+    """Every distinct flight of UAV n under the env's rules: each of the 4^T action sequences, a blocked
+    move leaving the UAV in place, held on its landing cell at the last step; those that end at home."""
+    T, home = sc.flight_time, tuple(sc.landing[n])
+    out = {}
+    for seq in itertools.product(range(4), repeat=T):
+        x, y = home
+        cells = [(x, y)]
+        for t, a in enumerate(seq):
+            nx, ny = x + DX[a], y + DY[a]
+            if not (0 <= nx < sc.width and 0 <= ny < sc.height and sc.free_mask[nx, ny]) or (
+                    t == T - 1 and (x, y) == home):
+                nx, ny = x, y
+            x, y = int(nx), int(ny)
+            cells.append((x, y))
+        if (x, y) == home:
+            out[tuple(cells)] = np.array(cells)
+    return list(out.values())
+
+
+def brute_force_pair(sc, association, collisions=False):
+    """Best pair of closed flights by enumerating every pair of the env's flights (collision-free ones only,
+    unless collisions)."""
+    flights = [env_flights(sc, n) for n in range(2)]
     home = {tuple(c) for c in sc.landing.tolist()}
     best = -np.inf
     for f0 in flights[0]:
         for f1 in flights[1]:
-            if any(tuple(a) == tuple(b) and tuple(a) not in home for a, b in zip(f0, f1)):
+            if not collisions and any(tuple(a) == tuple(b) and tuple(a) not in home for a, b in zip(f0, f1)):
                 continue
             best = max(best, flight_value(sc, np.stack([f0, f1], axis=1), association))
     return best
@@ -53,6 +59,8 @@ def test_joint_optimum_equals_brute_force(association):
     plan = joint_optimum_2(sc, association)
     assert plan.value == pytest.approx(brute_force_pair(sc, association), abs=1e-12)
     assert plan.value == pytest.approx(flight_value(sc, plan.cells, association), abs=1e-12)
+    free_for_all = joint_optimum_2(sc, association, collisions=True)
+    assert free_for_all.value == pytest.approx(brute_force_pair(sc, association, collisions=True), abs=1e-12)
 
 
 @pytest.mark.parametrize("association", ["max_snr", "all"])
@@ -83,9 +91,11 @@ def test_best_response_is_a_lower_bound_of_the_joint_optimum_and_beats_one_uav()
 
 
 def test_reference_dispatch():
-    assert reference(Scenario.paper()).method == "single optimum"
-    assert reference(Scenario.paper().with_n_uavs(2)).method == "joint dynamic programming"
-    assert reference(Scenario.paper().with_n_uavs(3)).method == "iterated best response"
+    assert certify(Scenario.paper(), cache=False).lower_method == "single optimum"
+    assert certify(Scenario.paper().with_n_uavs(2), cache=False).lower_method == "joint dynamic programming"
+    three = certify(Scenario.paper().with_n_uavs(3), cache=False)
+    assert three.upper_method == "Lagrangian relaxation of the association"
+    assert three.lower_method in ("iterated best response", "Lagrangian iterate polished by best response")
 
 
 def test_coordination_config_needs_two_uavs():
@@ -95,4 +105,4 @@ def test_coordination_config_needs_two_uavs():
     from uavbs_marl.config import load_config
 
     sc = load_config(Path(__file__).parent.parent / "configs" / "clusters_n2.toml").scenario
-    assert reference(sc).value > 1.5 * optimal_single(sc).value
+    assert certify(sc, cache=False).lower > 1.5 * optimal_single(sc).value

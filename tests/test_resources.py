@@ -190,13 +190,13 @@ def test_learner_estimates():
 
 
 def test_rollout_and_reference_estimates():
-    from uavbs_marl.agents.joint import reference
-    from uavbs_marl.agents.rollout import random_policy, rollout
+    from uavbs_marl.references.bracket import certify
+    from uavbs_marl.envs.rollout import random_policy, rollout
 
     for n_uavs, T in ((1, 200), (2, 24), (3, 60)):
         sc = Scenario.random(14, 12, n_users=4, n_obstacles=2, n_uavs=n_uavs, flight_time=T)
         sc.gain_map, sc._expected_rate  # computed before: not part of the reference
-        peak = traced_peak(lambda: reference(sc))
+        peak = traced_peak(lambda: certify(sc, cache=False))
         est = sum(resources.reference_estimate(sc).phases["reference"].values())
         close(est, peak)
         peak = traced_peak(lambda: rollout(sc, random_policy(0), 2000, 0, expected=False))

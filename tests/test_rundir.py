@@ -246,4 +246,4 @@ def test_reference_equal_to_random_gives_an_undefined_score(tmp_path):
     assert ref["optimal_mean_sum_rate"] == pytest.approx(ref["random_mean_sum_rate"], rel=1e-12)
     for s in summary["learners"].values():
         assert s["normalised_score"] is None
-        assert s["fraction_of_optimum"] == pytest.approx(1.0)
+        assert s["fraction_of_reference"] == pytest.approx(1.0)

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from uavbs_marl import ConfigError, Scenario
-from uavbs_marl.scenario import UNREACHABLE
+from uavbs_marl.envs.scenario import UNREACHABLE
 
 
 def test_paper_values():

@@ -218,7 +218,7 @@ def test_city_dqn_memory_spans_the_episodes_of_the_paper_defaults(name):
 def _row(config, n, learner, variant, seed, score, episodes=100, wall=2.0, frac=0.9):
     return {"config": config, "n": n, "learner": learner, "variant": variant, "seed": seed,
             "summary": {"normalised_score": score, "episodes": episodes, "wall_time_s": wall,
-                        "fraction_of_optimum": frac}}
+                        "fraction_of_reference": frac}}
 
 
 def test_findings_mark_the_variants_that_reach_the_goal():

@@ -52,7 +52,7 @@ def test_run_directory_contents(tmp_path):
         s = summary["learners"][kind]
         assert s["episodes"] == 256
         assert 0 < s["mean_sum_rate"] <= s["optimal_mean_sum_rate"] + 1e-9
-        assert s["fraction_of_optimum"] == pytest.approx(s["mean_sum_rate"] / s["optimal_mean_sum_rate"])
+        assert s["fraction_of_reference"] == pytest.approx(s["mean_sum_rate"] / s["optimal_mean_sum_rate"])
         traj = s["trajectory"]["uav_0"]
         assert len(traj) == 12 + 1 and traj[0] == [0, 0] and traj[-1] == [0, 0]
     metrics = read_metrics(out)

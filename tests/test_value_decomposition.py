@@ -11,13 +11,13 @@ import pytest
 import torch
 
 from uavbs_marl.agents.dqn import DQNConfig, DQNLearner
-from uavbs_marl.agents.joint import reference
-from uavbs_marl.agents.rollout import random_policy, rollout
+from uavbs_marl.references.bracket import certify
+from uavbs_marl.envs.rollout import random_policy, rollout
 from uavbs_marl.agents.value_decomposition import QMIXConfig, QMixer, SumMixer, ValueDecompositionLearner, VDNConfig
 from uavbs_marl.config import from_table
 from uavbs_marl.envs import uavbs_v0
 from uavbs_marl.envs.world import World
-from uavbs_marl.scenario import Scenario
+from uavbs_marl.envs.scenario import Scenario
 from uavbs_marl.validation import ConfigError
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -307,7 +307,7 @@ def test_bad_arguments_are_refused_with_the_field_named():
 @pytest.mark.parametrize("make_cfg", [VDNConfig, QMIXConfig])
 def test_short_run_on_paper_n2_clearly_beats_random_flight(make_cfg):
     sc = Scenario.load(ROOT / "configs" / "paper_n2.toml")
-    best = reference(sc).value
+    best = certify(sc).lower
     rand = rollout(sc, random_policy(0), n_envs=500).mean_sum_rate.mean()
     learner = ValueDecompositionLearner(sc, make_cfg(episodes=1000), seed=0)
     logs = learner.train(1000)

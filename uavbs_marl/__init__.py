@@ -7,7 +7,7 @@ from ._numba_cache import configure as _configure_numba_cache  # noqa: E402
 _configure_numba_cache()  # before any compiled function is defined: see _numba_cache
 
 from .envs import register_gymnasium as _register_gymnasium  # noqa: E402
-from .scenario import Scenario  # noqa: E402
+from .envs.scenario import Scenario  # noqa: E402
 from .validation import ConfigError  # noqa: E402
 
 __all__ = ["Scenario", "ConfigError", "__version__"]

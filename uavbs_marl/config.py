@@ -20,7 +20,7 @@ from typing import Any
 
 from .agents import registry
 from .envs.world import check_links
-from .scenario import Scenario
+from .envs.scenario import Scenario
 from .validation import (  # noqa: F401  (from_table, to_table and dump_toml: imported from here by older code)
     ConfigError,
     boolean,

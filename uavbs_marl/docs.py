@@ -29,12 +29,12 @@ from pathlib import Path
 
 from . import evaluate, plots, report, sweep, train, tune
 from .agents import registry
-from .agents.joint import reference
+from .references.bracket import certify
 from .config import EnvConfig, TrainConfig, load_config
 from .envs import uavbs_v0
 from .envs.render import draw_map
 from .plots import _pyplot
-from .scenario import Scenario
+from .envs.scenario import Scenario
 
 ROOT = Path(__file__).resolve().parent.parent
 README = ROOT / "README.md"
@@ -109,12 +109,12 @@ def street_map() -> Path:
     with where the users and the UAVs are at a few marked steps (the joint DP takes about 15 s)."""
     cfg = load_config(ROOT / "configs" / "street_n2.toml")
     sc = cfg.scenario
-    plan = reference(sc, cfg.env.association)
+    ref = certify(sc, cfg.env.association)
     marks = plots.flight_marks(sc)
     fig = _pyplot().figure(figsize=(8.4, 5.6))
     ax = fig.add_axes((0.07, 0.09, 0.6, 0.82))
-    draw_map(ax, sc, plan.cells, marks=marks, title=f"{sc.name}: the users' routes and the optimal flights "
-             f"({plan.method}, {plan.value:.2f} bit/s/Hz)")
+    draw_map(ax, sc, ref.cells, marks=marks, title=f"{sc.name}: the users' routes and the optimal flights "
+             f"({ref.lower_method}, {ref.lower:.2f} bit/s/Hz)")
     ax.title.set_fontsize(9)
     return plots._save(fig, DOCS / "street_n2_map.png")
 
@@ -122,13 +122,13 @@ def street_map() -> Path:
 def reproduction(paper_run: Path) -> str:
     summary = json.loads((paper_run / "summary.json").read_text())
     ref = summary["reference"]
-    lines = [f"Run directory `{paper_run}`; exact optimum {ref['optimal_mean_sum_rate']:.4f} bit/s/Hz, "
+    lines = [f"Run directory `{paper_run}`; exact optimum {ref['lower']:.4f} bit/s/Hz, "
              f"random moves {ref['random_mean_sum_rate']:.4f}.\n",
              "| learner | episodes | wall time [s] | expected mean sum rate | fraction of optimum | "
              "safety activations | landed |", "|---|---|---|---|---|---|---|"]
     for kind, s in summary["learners"].items():
         lines.append(f"| {kind} | {s['episodes']:,} | {s['wall_time_s']:.1f} | {s['mean_sum_rate']:.4f} | "
-                     f"{100 * s['fraction_of_optimum']:.2f} % | {s['safety_activations']} | {s['landed']} |")
+                     f"{100 * s['fraction_of_reference']:.2f} % | {s['safety_activations']} | {s['landed']} |")
     ev = paper_run / "evaluation.json"
     if ev.exists():
         e = json.loads(ev.read_text())

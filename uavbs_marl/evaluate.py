@@ -19,9 +19,9 @@ from pathlib import Path
 import numpy as np
 
 from . import checkpoint, rundir
-from .agents.joint import reference
+from .references.bracket import certify
 from .agents.registry import check_device, make_learner
-from .agents.rollout import flight_policy, random_policy, rollout
+from .envs.rollout import flight_policy, random_policy, rollout
 from .config import load_config
 from .resources import check_evaluation
 from .validation import ConfigError, check_int
@@ -55,8 +55,8 @@ def evaluate_run(run_dir: Path, episodes: int, seed: int, device: str | None = N
         policies[f"{kind} ({learner.episode:,} episodes)"] = learner.policy
     if not policies:
         raise checkpoint.CheckpointError(f"{run_dir} holds no learner checkpoint")
-    plan = reference(cfg.scenario, env.association)
-    policies[f"reference ({plan.method})"] = flight_policy(plan.cells)
+    ref = certify(cfg.scenario, env.association)
+    policies[f"reference ({ref.lower_method})"] = flight_policy(ref.cells)
     policies["random moves"] = random_policy(seed)
     results = {}
     for name, policy in policies.items():

@@ -21,7 +21,7 @@ import numpy as np
 from .agents import registry
 from .envs.render import default_marks, draw_map
 from .rundir import atomic_open
-from .scenario import Scenario
+from .envs.scenario import Scenario
 
 OPTIMUM_LABEL, OPTIMUM_COLOR = "exact optimum", "tab:green"
 
@@ -134,26 +134,32 @@ def fig2_trajectory(run_dir: Path, scenario: Scenario, summary: dict) -> Path:
     plt = _pyplot()
     panels = [(k, s["trajectory"]) for k, s in summary["learners"].items()]
     ref = summary["reference"]
-    if ref.get("optimal_trajectory"):
-        panels.append(("optimum", ref["optimal_trajectory"]))
+    if ref.get("trajectory"):
+        panels.append(("optimum", ref["trajectory"]))
     fig, axes = plt.subplots(1, len(panels), figsize=(5.2 * len(panels), 5.4), squeeze=False)
     for i, (ax, (kind, traj)) in enumerate(zip(axes[0], panels)):
         cells = np.stack([np.asarray(traj[f"uav_{n}"]) for n in range(scenario.n_uavs)], axis=1)  # [T+1, N, 2]
         draw_map(ax, scenario, trajectories=cells, legend=i == len(panels) - 1, marks=flight_marks(scenario))
         if kind == "optimum":
-            value = ref["optimal_mean_sum_rate"]
-            title = f"{OPTIMUM_LABEL}: {value:.3f} bit/s/Hz"
+            title = f"{reference_label(ref)}: {ref['lower']:.3f} bit/s/Hz"
         else:
             s = summary["learners"][kind]
             title = f"{label(kind)}, {s['episodes']:,} episodes: {s['mean_sum_rate']:.3f}"
-            if s.get("fraction_of_optimum"):
-                title += f" ({100 * s['fraction_of_optimum']:.1f} %)"
+            if s.get("fraction_of_reference"):
+                title += f" ({100 * s['fraction_of_reference']:.1f} %)"
             if "q_start" in s:
                 _annotate_q(ax, scenario, s["q_start"])
         ax.set_title(title, fontsize=10)
     fig.suptitle(f"{scenario.name}: greedy trajectories (expected mean sum rate, bit/s/Hz)")
     fig.tight_layout()
     return _save(fig, Path(run_dir) / "fig2_trajectory.png")
+
+
+def reference_label(ref: dict) -> str:
+    """'exact optimum' where the bracket is closed, else the best flights found with the certified gap."""
+    if ref["upper"] - ref["lower"] <= 1e-12 * max(1.0, abs(ref["upper"])):
+        return OPTIMUM_LABEL
+    return f"best flights found (within {100 * ref['gap']:.2f} % of the optimum)"
 
 
 def flight_marks(scenario: Scenario) -> tuple[int, ...]:
@@ -174,7 +180,7 @@ def _annotate_q(ax, scenario: Scenario, q) -> None:
 
 def fig3_learning_curves(run_dir: Path, metrics: dict, summary: dict) -> Path:
     plt = _pyplot()
-    opt = summary["reference"].get("optimal_mean_sum_rate")
+    opt = summary["reference"].get("lower")
     fig, axes = plt.subplots(1, 2, figsize=(12, 4.4))
     for ax, paper_axes in zip(axes, (True, False)):
         for kind, m in metrics.items():
@@ -184,7 +190,7 @@ def fig3_learning_curves(run_dir: Path, metrics: dict, summary: dict) -> Path:
             ax.plot(ep, smooth(rate, window), color=color(kind), lw=1.2,
                     label=f"{label(kind)} (moving mean of {window * per_point:,.0f} episodes)")
         if opt is not None:
-            ax.axhline(opt, color=OPTIMUM_COLOR, ls="--", lw=1, label=f"{OPTIMUM_LABEL} {opt:.3f}")
+            ax.axhline(opt, color=OPTIMUM_COLOR, ls="--", lw=1, label=f"{reference_label(summary['reference'])} {opt:.3f}")
         rand = summary["reference"].get("random_mean_sum_rate")
         if rand is not None:
             ax.axhline(rand, color="gray", ls=":", lw=1, label=f"random moves {rand:.3f}")

@@ -24,7 +24,7 @@ import numpy as np
 
 from . import tune
 from .agents import registry
-from .agents.optimal import optimal_single
+from .references.optimal import optimal_single
 from .config import load_config
 from .envs.render import draw_map
 from .plots import _pyplot, flight_marks, label
@@ -81,7 +81,7 @@ def table(rows: list[dict]) -> str:
             key[0], str(key[1]), key[2], key[3], key[4], str(len(g)), f"{s[0]['episodes']:,}",
             _ms([x["wall_time_s"] for x in s], "{:.1f}"),
             _ms([x["mean_sum_rate"] for x in s]),
-            _ms([x["fraction_of_optimum"] for x in s]),
+            _ms([x["fraction_of_reference"] for x in s]),
             _ms([x["normalised_score"] for x in s], "{:.2f}"),
             _ms([x["safety_activations"] for x in s], "{:.1f}"),
             _ms([x["collisions"] for x in s], "{:.1f}"),
@@ -127,7 +127,7 @@ def paper30(rows: list[dict], config: str = "city30_n1") -> str:
         eps = [x["episodes"] for x in s]
         episodes = f"{eps[0]:,}" if len(set(eps)) == 1 else _ms(eps, "{:,.0f}")
         lines.append(f"| {learner} | {label.get(variant, variant)} | {len(s)} | {episodes} | "
-                     f"{_ms([x['wall_time_s'] for x in s], '{:.1f}')} | {_ms([x['fraction_of_optimum'] for x in s])} | "
+                     f"{_ms([x['wall_time_s'] for x in s], '{:.1f}')} | {_ms([x['fraction_of_reference'] for x in s])} | "
                      f"{_ms([x['normalised_score'] for x in s], '{:.2f}')} | "
                      f"{_ms([x['episodes'] / x['wall_time_s'] for x in s], '{:,.0f}')} |")
     return "\n".join(lines)
@@ -158,17 +158,28 @@ def references(rows: list[dict]) -> str:
     seen = {}
     for r in rows:
         seen.setdefault((r["config"], r["association"]), r)
-    lines = ["| config | N | association | reference | method | best single UAV | gain of N UAVs over one | random moves |",
-             "|---|---|---|---|---|---|---|---|"]
+    lines = ["| config | N | association | reference: lower | upper | gap | methods | best single UAV | gain of N UAVs over one "
+             "| random moves |", "|---|---|---|---|---|---|---|---|---|---|"]
     for key in sorted(seen):
         r = seen[key]
         sc = load_config(r["run_dir"] / "config.toml").scenario
         single = max(optimal_single(sc, n).value for n in range(sc.n_uavs))
         ref = r["reference"]
-        lines.append(f"| {key[0]} | {r['n']} | {key[1]} | {ref['optimal_mean_sum_rate']:.4f} | {ref.get('reference_method', '')} | "
-                     f"{single:.4f} | {100 * (ref['optimal_mean_sum_rate'] / single - 1):+.1f} % | "
+        lines.append(f"| {key[0]} | {r['n']} | {key[1]} | {ref['lower']:.4f} | {ref['upper']:.4f} | {gap_cell(ref)} | "
+                     f"{methods_cell(ref)} | {single:.4f} | {100 * (ref['lower'] / single - 1):+.1f} % | "
                      f"{ref['random_mean_sum_rate']:.4f} |")
     return "\n".join(lines)
+
+
+def gap_cell(ref: dict) -> str:
+    """The certified gap (upper - lower) / upper: 'exact' where the bracket is closed."""
+    return "exact" if ref["upper"] - ref["lower"] <= 1e-12 * max(1.0, abs(ref["upper"])) else f"{100 * ref['gap']:.2f} %"
+
+
+def methods_cell(ref: dict) -> str:
+    if ref["lower_method"] == ref["upper_method"]:
+        return ref["lower_method"]
+    return f"{ref['lower_method']}; {ref['upper_method']}"
 
 
 def _goal_groups(rows: list[dict]) -> dict:
@@ -285,7 +296,7 @@ def models_table(rows: list[dict]) -> str:
             runs = by_config[config].get(learner)
             cells.append(_score_cell(runs) + (f", {mean_distance(runs[0]['summary']['trajectory']):.1f}" if runs else ""))
         lines.append(f"| {config} | {run['links']} | {'moving' if run['moving'] else 'standing'} | "
-                     f"{ref['optimal_mean_sum_rate']:.4f} | {mean_distance(ref['optimal_trajectory']):.2f} | "
+                     f"{ref['lower']:.4f} | {mean_distance(ref['trajectory']):.2f} | "
                      + " | ".join(cells) + " |")
     return "\n".join(lines)
 
@@ -309,7 +320,7 @@ def pictures(rows: list[dict], out_dir: Path, variant: str = "base") -> list[Pat
     for name, learners in sorted(by_config.items()):
         first = next(iter(learners.values()))
         sc = load_config(first["run_dir"] / "config.toml").scenario
-        panels = [("reference", first["reference"]["optimal_trajectory"], first["reference"]["optimal_mean_sum_rate"])]
+        panels = [("reference", first["reference"]["trajectory"], first["reference"]["lower"])]
         panels += [(label(k) + (f", worst seed {r['seed']} (score {r['summary']['normalised_score']:.3f})"
                                if variant == GOAL else ""), r["summary"]["trajectory"], r["summary"]["mean_sum_rate"])
                    for k, r in ((k, learners[k]) for k in _learner_order(learners))]

@@ -48,6 +48,8 @@ SECONDS_PER_BEST_RESPONSE = 1e-5  # one (round, UAV, t, user) iteration of the b
 SECONDS_PER_INTERFERENCE_TERM = 3e-9
 INTERFERENCE_NODES = 256
 BEST_RESPONSE_ROUNDS = 3  # rounds it usually takes to converge (at most 50)
+BOUND_ITERATIONS = 100  # the Lagrangian bound's iterations to a 0.1 % gap on the fleets (benchmarks/bench_reference.py)
+BOUND_SECONDS = 60.0  # and its time limit (references.bracket.TIME_LIMIT)
 SHADOW_BYTES_PER_TEST = 128  # peak of `shadow.segments_cross_boxes` per (user, cell, obstacle): measured 122-126
 REFERENCE_RANDOM_EPISODES = 2000  # train.reference_values flies the random policy in 2,000 episodes
 
@@ -186,14 +188,15 @@ def check_world(scenario, n_envs: int) -> Estimate:
 
 
 def rollout_bytes(n_envs: int, n_uavs: int, n_users: int, T: int) -> int:
-    """`agents.rollout.rollout` of B episodes: its World, the cells [B, T + 1, N, 2] and the counters."""
+    """`envs.rollout.rollout` of B episodes: its World, the cells [B, T + 1, N, 2] and the counters."""
     B, N = n_envs, n_uavs
     return world_bytes(B, N, n_users) + 16 * B * (T + 1) * N + B * (40 * N + 24)
 
 
 # ---------------------------------------------------------------------------------------------- reference
 def reference_estimate(scenario, association: str = "max_snr") -> Estimate:
-    """`agents.joint.reference`: the exact optimum for N <= 2 (dynamic programming), best response beyond."""
+    """`references.bracket.certify`: the exact optimum for N <= 2 (dynamic programming), the Lagrangian bound and
+    best response beyond."""
     C, T, K, N = scenario.width * scenario.height, scenario.flight_time, scenario.n_users, scenario.n_uavs
     if N == 1:
         mem = {"optimum: values and choices [T, W, H]": 16 * T * C + 64 * C}
@@ -203,9 +206,14 @@ def reference_estimate(scenario, association: str = "max_snr") -> Estimate:
                "joint optimum: values and pair rewards [(W H)^2]": max(9 * K + 8, 64) * C * C}
         secs = {"joint optimum (dynamic programming over cell pairs)": SECONDS_PER_JOINT_DP * T * C * C}
     else:
-        mem = {"best response: cell rewards, values and choices [T, W, H]": 24 * T * C + 16 * T * N + 64 * C}
+        # the Lagrangian bound (references.bound) and best response: the rates of every step [T, K, W, H] (one
+        # copy each), the priced cell rewards, a DP's values and choices [T, W, H]
+        mem = {"bound and best response: rates [T, K, W, H]": 16 * T * K * C,
+               "cell rewards, values and choices [T, W, H]": 33 * T * C + 16 * T * N + 64 * C}
+        iterations = BOUND_ITERATIONS * (1 + BEST_RESPONSE_ROUNDS * N / 5)  # a polish every 5th iterate
         secs = {"best response": SECONDS_PER_BEST_RESPONSE * BEST_RESPONSE_ROUNDS * N * T * K
-                + SECONDS_PER_SINGLE_DP * BEST_RESPONSE_ROUNDS * N * T * C}
+                + SECONDS_PER_SINGLE_DP * BEST_RESPONSE_ROUNDS * N * T * C,
+                "Lagrangian bound": min(BOUND_SECONDS, SECONDS_PER_SINGLE_DP * iterations * (N + K) * T * C)}
     if getattr(scenario, "links", "orthogonal") == "shared":
         Q = INTERFERENCE_NODES
         mem["interference tables A, M [K, W, H, Q]"] = 16 * K * C * Q

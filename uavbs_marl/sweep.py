@@ -393,7 +393,7 @@ def finish(job: Job, out: Path, stopping: bool) -> tuple[str, str]:
     mine = (summary or {}).get("learners", {}).get(run.learner, {})
     if status(run_dir) == "done":  # exit 0; or 130 where the stop came during the last chunk
         try:
-            frac = mine.get("fraction_of_optimum")
+            frac = mine.get("fraction_of_reference")
             return "ok", (f"{mine['mean_sum_rate']:.4f} bit/s/Hz" + (f" = {100 * frac:.1f} % of reference" if frac else "")
                           + job.note)
         except (KeyError, TypeError, ValueError) as err:

@@ -34,10 +34,10 @@ from tqdm import tqdm
 
 from . import checkpoint, rundir
 from .agents import registry
-from .agents.joint import reference
+from .references.bracket import certify
 from .agents.learner import METRICS, TrainingInterrupted
 from .agents.registry import check_device, make_learner
-from .agents.rollout import random_policy, rollout
+from .envs.rollout import random_policy, rollout
 from .config import ExperimentConfig, config_from_dict, load_config
 from .plots import make_figures
 from .resources import check_experiment
@@ -362,7 +362,7 @@ def summarize_policy(policy, cfg: ExperimentConfig, meta: dict[str, Any], refere
     env = cfg.env
     r = rollout(cfg.scenario, policy, 1, cfg.train.seed, env.association, env.reward_sharing, expected=True)
     value = float(r.mean_sum_rate[0])
-    opt = reference.get("optimal_mean_sum_rate")
+    lower, upper = reference.get("lower"), reference.get("upper")
     rand = reference.get("random_mean_sum_rate")
     out = {
         "episodes": int(meta["episode"]),
@@ -371,13 +371,14 @@ def summarize_policy(policy, cfg: ExperimentConfig, meta: dict[str, Any], refere
         "finished": bool(meta["finished"]),
         "wall_time_s": round(float(meta["wall_time_s"]), 3),
         "mean_sum_rate": value,
-        "optimal_mean_sum_rate": opt,
-        "fraction_of_optimum": value / opt if opt else None,
+        "reference_lower": lower,
+        "reference_upper": upper,
+        "fraction_of_reference": value / lower if lower else None,
         "random_mean_sum_rate": rand,
-        # undefined (None) where the reference is no better than random moves (e.g. radio settings
-        # that give every position the same rate): there is nothing to normalise by
-        "normalised_score": (value - rand) / (opt - rand) if opt is not None and rand is not None
-        and opt - rand > 1e-12 * max(1.0, abs(opt)) else None,
+        # against the best flights found (lower), and against the proven upper bound (certified: a score that
+        # no later solver can lower)
+        "normalised_score": normalised(value, lower, rand),
+        "certified_score": normalised(value, upper, rand),
         "safety_activations": int(r.safety.sum()),
         "boundary_hits": int(r.bumps.sum()),
         "collisions": int(r.collisions.sum()),
@@ -387,19 +388,24 @@ def summarize_policy(policy, cfg: ExperimentConfig, meta: dict[str, Any], refere
     return out
 
 
+def normalised(value: float, reference: float | None, random: float | None) -> float | None:
+    """(value - random) / (reference - random): 0 for random moves, 1 for the reference. Undefined (None)
+    where the reference is no better than random moves (e.g. radio settings that give every position the
+    same rate): there is nothing to normalise by."""
+    if reference is None or random is None or reference - random <= 1e-12 * max(1.0, abs(reference)):
+        return None
+    return (value - random) / (reference - random)
+
+
 def reference_values(cfg: ExperimentConfig) -> dict[str, Any]:
-    """The reference flight (exact optimum for N <= 2, iterated best response beyond) and the random
-    policy's expected mean sum rate."""
+    """The reference bracket (`references.bracket.certify`: the best flights found and a proven upper
+    bound, cached per scenario) and the random policy's expected mean sum rate."""
     env = cfg.env
-    plan = reference(cfg.scenario, env.association)
+    out = certify(cfg.scenario, env.association).to_dict()
     rand = rollout(cfg.scenario, random_policy(cfg.train.seed), 2000, cfg.train.seed, env.association,
                    env.reward_sharing, expected=True)
-    return {
-        "optimal_mean_sum_rate": plan.value,
-        "reference_method": plan.method,
-        "optimal_trajectory": {f"uav_{n}": plan.cells[:, n].tolist() for n in range(cfg.scenario.n_uavs)},
-        "random_mean_sum_rate": float(rand.mean_sum_rate.mean()),
-    }
+    out["random_mean_sum_rate"] = float(rand.mean_sum_rate.mean())
+    return out
 
 
 class Run:
@@ -485,8 +491,7 @@ def _train_run(args: argparse.Namespace, run: Run) -> int:
     print(f"run directory: {run_dir}\n{cfg.scenario!r}", flush=True)
     metrics = MetricsFile(run_dir / "metrics.csv")
     reference = reference_values(cfg)
-    print(f"reference ({reference['reference_method']}): {reference['optimal_mean_sum_rate']:.4f} bit/s/Hz; "
-          f"random moves: {reference['random_mean_sum_rate']:.4f}", flush=True)
+    print(reference_line(reference), flush=True)
     summary: dict[str, Any] = {"reference": reference, "learners": {}}
     with StopRequest() as stop:
         for kind in learners_of(cfg):
@@ -501,7 +506,7 @@ def _train_run(args: argparse.Namespace, run: Run) -> int:
         # a finished summary.json marks the run done (a sweep skips it): its figures are drawn under the handlers
         # too, so that a stop arriving now waits for them instead of leaving a done run without its figures
         figures = make_figures(run_dir) if finished else []
-    _print_summary(summary)
+    print_summary(summary)
     if not finished:
         print(f"interrupted; the checkpoints are written. Continue with: python -m uavbs_marl.train --resume {run_dir}",
               file=sys.stderr)
@@ -511,11 +516,21 @@ def _train_run(args: argparse.Namespace, run: Run) -> int:
     return 0
 
 
-def _print_summary(summary: dict) -> None:
+def reference_line(ref: dict) -> str:
+    """One line: the bracket and the random moves."""
+    if ref["upper"] - ref["lower"] <= 1e-12 * max(1.0, abs(ref["upper"])):
+        head = f"reference ({ref['lower_method']}, exact): {ref['lower']:.4f} bit/s/Hz"
+    else:
+        head = (f"reference: {ref['lower']:.4f} ({ref['lower_method']}) .. {ref['upper']:.4f} bit/s/Hz "
+                f"({ref['upper_method']}), gap {100 * ref['gap']:.2f} %")
+    return f"{head}; random moves: {ref['random_mean_sum_rate']:.4f}"
+
+
+def print_summary(summary: dict) -> None:
     for kind, s in summary["learners"].items():
-        frac = s["fraction_of_optimum"]
+        frac = s["fraction_of_reference"]
         print(f"{kind:8s} episodes {s['episodes']:>9,d}  wall {s['wall_time_s']:8.1f} s  "
-              f"mean sum rate {s['mean_sum_rate']:.4f}" + (f"  = {100 * frac:.1f} % of the optimum" if frac else "")
+              f"mean sum rate {s['mean_sum_rate']:.4f}" + (f"  = {100 * frac:.1f} % of the reference" if frac else "")
               + f"  safety activations {s['safety_activations']}  landed {s['landed']}")
 
 

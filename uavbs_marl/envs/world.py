@@ -428,6 +428,27 @@ def action_masks(state, static, masks):
                     masks[b, n, a] = 1
 
 
+def flight_actions(free: np.ndarray, cells: np.ndarray) -> np.ndarray:
+    """int [T]: the actions that fly one UAV along cells [T + 1, 2]: each step a move, or, to stay in
+    place, the first move that is blocked (a boundary hit; on the landing cell at the last step every
+    move holds the UAV there: action 0)."""
+    W, H = free.shape
+    steps = np.diff(np.asarray(cells, dtype=np.int64), axis=0)
+    actions = np.zeros(len(steps), dtype=np.int64)
+    for t, (dx, dy) in enumerate(steps.tolist()):
+        if dx == 0 and dy == 0:
+            x, y = int(cells[t][0]), int(cells[t][1])
+            blocked = [a for a in range(N_ACTIONS) if not (0 <= x + DX[a] < W and 0 <= y + DY[a] < H
+                                                            and free[x + DX[a], y + DY[a]])]
+            actions[t] = blocked[0] if blocked else 0
+        else:
+            hit = np.flatnonzero((DX == dx) & (DY == dy))
+            if len(hit) != 1:
+                raise ValueError(f"cells {cells[t].tolist()} -> {cells[t + 1].tolist()} at step {t} is not one move")
+            actions[t] = int(hit[0])
+    return actions
+
+
 def check_links(scenario, association: str, field: str = "env.association") -> None:
     """Refuse a mode the shared band does not define: association "all" gives every user a link from
     every UAV, each on its own channel; on one band those links would be one another's interference."""

@@ -41,7 +41,7 @@ from .. import rundir, sweep, train
 from ..config import ExperimentConfig, load_config
 from ..envs import uavbs_v0
 from ..machine import machine
-from ..scenario import Scenario
+from ..envs.scenario import Scenario
 from ..validation import ConfigError, check_int, dump_toml
 
 try:  # BenchMARL lives in its own venv (.venv-benchmarl): without it the module still loads, to say so
@@ -189,7 +189,7 @@ def make_experiment(algorithm: str, cfg: ExperimentConfig, frames: int, save_fol
 
 
 def world_policy(experiment, observe_others: bool):
-    """The experiment's policy as a `policy(world)` of uavbs_marl.agents.rollout: deterministic (the mode
+    """The experiment's policy as a `policy(world)` of uavbs_marl.envs.rollout: deterministic (the mode
     of its distribution, or the greedy Q-value), fed our World's observations, masks and state as the
     PettingZooWrapper feeds the env's."""
     policy = experiment.policy
@@ -281,7 +281,7 @@ def _train(algorithm: str, cfg: ExperimentConfig, frames: int, run_dir: Path, qu
                  benchmarl_output=str(Path(experiment.folder_name).relative_to(run_dir)))
     summary = {"reference": reference, "learners": {name: entry}}
     rundir.atomic_write(run_dir / "summary.json", json.dumps(summary, indent=1))
-    train._print_summary(summary)  # the trainer's one-line result
+    train.print_summary(summary)  # the trainer's one-line result
     return 0
 
 

@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..envs.world import World
+from .world import World, flight_actions
 
 Policy = Callable[[World], np.ndarray]
 
@@ -76,12 +76,16 @@ def random_policy(seed: int = 0) -> Policy:
 
 
 def flight_policy(cells: np.ndarray) -> Policy:
-    """Replay a planned team flight, cells [T + 1, N, 2], in every environment of the batch."""
-    steps = np.diff(np.asarray(cells), axis=0)  # [T, N, 2]
-    moves = {(0, 1): 0, (1, 0): 1, (0, -1): 2, (-1, 0): 3}
-    actions = np.array([[moves[tuple(d)] for d in row] for row in steps.tolist()], dtype=np.int64)  # [T, N]
+    """Replay a planned team flight, cells [T + 1, N, 2], in every environment of the batch. A stay in
+    place is flown as a boundary hit (the first blocked move, `world.flight_actions`)."""
+    cells = np.asarray(cells, dtype=np.int64)
+    actions = None
 
     def act(world: World) -> np.ndarray:
+        nonlocal actions
+        if actions is None:
+            actions = np.stack([flight_actions(world.scenario.free_mask, cells[:, n]) for n in range(cells.shape[1])],
+                               axis=1)  # [T, N]
         return np.broadcast_to(actions[world.t], (world.n_envs, world.n_uavs))
 
     return act

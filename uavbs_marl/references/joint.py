@@ -14,11 +14,14 @@ are scored by. The team's sum rate at a step depends on where all UAVs are:
   tables of `envs.channel.interference_tables`), so a flight's value here is what a rollout with
   expected rates scores.
 
-Joint flights avoid collisions (two UAVs in one cell that is nobody's landing cell), which the
-world penalises and which can never help the sum rate.
+The flights found avoid collisions (two UAVs in one cell that is nobody's landing cell), which the
+world penalises. The env allows them all the same (and stays in place, by a boundary hit), so the
+upper bounds (`joint_optimum_2(collisions=True)`, `bound`) include every flight the env allows; see
+`bracket` for how lower and upper are put together.
 
 `joint_optimum_2`: dynamic programming over (cell of UAV 0, cell of UAV 1, t): with W x H = 225 and
-T = 50 about 2.5 million states, 16 joint moves each, vectorised over all cell pairs at once.
+T = 50 about 2.5 million states, 25 joint moves each (4 moves or a stay), vectorised over all cell
+pairs at once.
 `best_response`: starting from each UAV's single optimum, each UAV in turn replans its exact best
 flight given the others' flights (`optimal.plan_flight` with a time-dependent cell reward), until no
 UAV improves: a strong centralised baseline, a lower bound of the joint optimum.
@@ -29,6 +32,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 from ..envs.world import (
     DX,
@@ -42,7 +46,7 @@ from ..envs.world import (
     pair_sum_rates,
     score_cells,
 )
-from .optimal import NEG, optimal_single, plan_flight
+from .optimal import NEG, optimal_single, plan_flight, stay_mask, step_rates
 
 
 @dataclass
@@ -124,8 +128,12 @@ def flight_value(scenario, cells: np.ndarray, association: str = "max_snr") -> f
     return float(team_rate(scenario, cells[1:], association).mean())
 
 
-def joint_optimum_2(scenario, association: str = "max_snr") -> JointPlan:
-    """Exact best pair of flights for two UAVs (dynamic programming over both cells and time)."""
+def joint_optimum_2(scenario, association: str = "max_snr", collisions: bool = False, stays: bool = True) -> JointPlan:
+    """Exact best pair of flights for two UAVs (dynamic programming over both cells and time).
+
+    collisions: allow the two UAVs in one cell (off the landing cells), as the env does at a penalty:
+    the value is then the best of every flight pair the env allows (an upper bound of the collision-free
+    optimum). stays: allow staying in place where the env does (`optimal.stay_mask`)."""
     if scenario.n_uavs != 2:
         raise ValueError(f"joint_optimum_2 needs a scenario with 2 UAVs, got {scenario.n_uavs}")
     W, H, T = scenario.width, scenario.height, scenario.flight_time
@@ -137,25 +145,34 @@ def joint_optimum_2(scenario, association: str = "max_snr") -> JointPlan:
     home = landing_mask(scenario)
     same = np.zeros((W, H, W, H), dtype=bool)
     idx = np.arange(W)[:, None], np.arange(H)[None, :]
-    same[idx[0], idx[1], idx[0], idx[1]] = ~home
+    if not collisions:
+        same[idx[0], idx[1], idx[0], idx[1]] = ~home
     allowed_cell = free[:, :, None, None] & free[None, None, :, :] & ~same
+    stay = stay_mask(free) if stays else np.zeros((W, H), dtype=bool)
     V = np.where((dist[0][:, :, None, None] == 0) & (dist[1][None, None, :, :] == 0), 0.0, NEG)
     choices = np.zeros((T, W, H, W, H), dtype=np.int8)
+    moves = [(int(DX[a]), int(DY[a])) for a in range(N_ACTIONS)] + [(0, 0)]  # index N_ACTIONS: stay
     for t in range(T - 1, -1, -1):
         rem = T - t - 1
         if scenario.moving:  # the users where they are at the end of step t
             pair = pair_rate_map(scenario, association, t)
         ok = allowed_cell & (dist[0][:, :, None, None] <= rem) & (dist[1][None, None, :, :] <= rem)
         nxt = np.where(ok, pair + V, NEG)  # value of arriving in (c0, c1) at t + 1
+        # where each UAV may stay at this step: a blocked neighbour, or held on its landing cell at the end
+        can_stay = [stay | ((dist[n] == 0) & (rem == 0)) for n in range(2)]
         best = np.full((W, H, W, H), NEG)
         arg = np.zeros((W, H, W, H), dtype=np.int8)
-        for a0 in range(N_ACTIONS):
-            s0 = _shift(nxt, DX[a0], DY[a0], axes=(0, 1))
-            for a1 in range(N_ACTIONS):
-                cand = _shift(s0, DX[a1], DY[a1], axes=(2, 3))
+        for a0, (dx0, dy0) in enumerate(moves):
+            s0 = _shift(nxt, dx0, dy0, axes=(0, 1))
+            if a0 == N_ACTIONS:
+                s0 = np.where(can_stay[0][:, :, None, None], s0, NEG)
+            for a1, (dx1, dy1) in enumerate(moves):
+                cand = _shift(s0, dx1, dy1, axes=(2, 3))
+                if a1 == N_ACTIONS:
+                    cand = np.where(can_stay[1][None, None, :, :], cand, NEG)
                 better = cand > best
                 best = np.where(better, cand, best)
-                arg = np.where(better, N_ACTIONS * a0 + a1, arg)
+                arg = np.where(better, len(moves) * a0 + a1, arg)
         V = best
         choices[t] = arg
     (x0, y0), (x1, y1) = scenario.landing.tolist()
@@ -163,9 +180,8 @@ def joint_optimum_2(scenario, association: str = "max_snr") -> JointPlan:
         raise ValueError("no pair of collision-free flights returns both UAVs in time")
     cells = [[(x0, y0), (x1, y1)]]
     for t in range(T):
-        a = int(choices[t, x0, y0, x1, y1])
-        a0, a1 = divmod(a, N_ACTIONS)
-        x0, y0, x1, y1 = x0 + DX[a0], y0 + DY[a0], x1 + DX[a1], y1 + DY[a1]
+        a0, a1 = divmod(int(choices[t, x0, y0, x1, y1]), len(moves))
+        x0, y0, x1, y1 = x0 + moves[a0][0], y0 + moves[a0][1], x1 + moves[a1][0], y1 + moves[a1][1]
         cells.append([(int(x0), int(y0)), (int(x1), int(y1))])
     cells = np.array(cells)
     return JointPlan(float(V[tuple(scenario.landing.ravel())]) / T, cells, "joint dynamic programming")
@@ -184,12 +200,18 @@ def _shift(arr: np.ndarray, dx: int, dy: int, axes: tuple[int, int]) -> np.ndarr
     return out
 
 
-def best_response(scenario, association: str = "max_snr", max_rounds: int = 50) -> JointPlan:
-    """Iterated best response from the UAVs' single optima, until no UAV improves the team's value."""
+def best_response(scenario, association: str = "max_snr", max_rounds: int = 50, start: np.ndarray | None = None,
+                  ) -> JointPlan:
+    """Iterated best response, until no UAV improves the team's value: from `start` (flights [T + 1, N, 2],
+    which may collide) or from the UAVs' single optima. Each UAV in turn replans its exact best flight
+    given the others' (`optimal.plan_flight` with a time-dependent cell reward); a lower bound of the
+    joint optimum, its flights collision-free."""
     check_links(scenario, association)
     N = scenario.n_uavs
-    cells = np.stack([optimal_single(scenario, n).cells for n in range(N)], axis=1)  # [T + 1, N, 2]
-    cells = _separate(scenario, cells, association)
+    if start is None:
+        cells = _separate(scenario, np.stack([optimal_single(scenario, n).cells for n in range(N)], axis=1), association)
+    else:  # flights of the Lagrangian bound's iterates: the UAVs that collide replan, the others keep theirs
+        cells = _separate(scenario, np.asarray(start, dtype=np.int64), association, only_colliding=True)
     value = flight_value(scenario, cells, association)
     for _ in range(max_rounds):
         improved = False
@@ -206,15 +228,62 @@ def best_response(scenario, association: str = "max_snr", max_rounds: int = 50) 
     return JointPlan(value, cells, "iterated best response")
 
 
-def _separate(scenario, cells, association):
-    """Single optima may share cells; replan UAVs one after another around the earlier ones."""
+def collides(scenario, cells: np.ndarray) -> bool:
+    """Whether two UAVs of flights [T + 1, N, 2] share a cell that is nobody's landing cell."""
+    home = landing_mask(scenario)
+    N = cells.shape[1]
+    for n in range(N):
+        for m in range(n + 1, N):
+            same = (cells[:, n] == cells[:, m]).all(axis=1)
+            if (same & ~home[cells[:, n, 0], cells[:, n, 1]]).any():
+                return True
+    return False
+
+
+def _separate(scenario, cells, association, only_colliding=False):
+    """Flights that may share cells: replan UAVs one after another around the earlier ones (only those
+    whose flight meets an earlier one's, with only_colliding)."""
     N = scenario.n_uavs
     for n in range(1, N):
+        if only_colliding and not collides(scenario, cells[:, : n + 1]):
+            continue
         reward = _cell_reward_given_others(scenario, cells, n, association, others=range(n))
         plan = plan_flight(scenario.free_mask, scenario.distance_home[n], scenario.landing[n], reward)
         cells = cells.copy()
         cells[:, n] = plan.cells
     return cells
+
+
+@njit(cache=True)
+def _orthogonal_reward(rates, others, home, serve_all, out):
+    """out[t, x, y] = the team's expected sum rate at step t with one UAV in (x, y) and the others in
+    others[t + 1] ([T + 1, M, 2]), orthogonal links (max_snr: each user takes its best rate, which is
+    its best gain's; all: every link counts); -inf on the others' cells off the landing cells."""
+    T, K, W, H = rates.shape
+    M = others.shape[1]
+    for t in range(T):
+        for x in range(W):
+            for y in range(H):
+                out[t, x, y] = 0.0
+        for k in range(K):
+            best_o = 0.0
+            sum_o = 0.0
+            for m in range(M):
+                r = rates[t, k, others[t + 1, m, 0], others[t + 1, m, 1]]
+                sum_o += r
+                if r > best_o:
+                    best_o = r
+            for x in range(W):
+                for y in range(H):
+                    r = rates[t, k, x, y]
+                    if serve_all:
+                        out[t, x, y] += r + sum_o
+                    else:
+                        out[t, x, y] += r if r > best_o else best_o
+        for m in range(M):
+            ox, oy = others[t + 1, m, 0], others[t + 1, m, 1]
+            if not home[ox, oy]:
+                out[t, ox, oy] = -np.inf  # never share a cell in flight
 
 
 def _cell_reward_given_others(scenario, cells, n, association, others=None) -> np.ndarray:
@@ -224,42 +293,20 @@ def _cell_reward_given_others(scenario, cells, n, association, others=None) -> n
     others = [m for m in (range(N) if others is None else others) if m != n]
     home = landing_mask(scenario)
     reward = np.empty((T, W, H))
-    if scenario.links == "shared":
-        # every cell of UAV n with the others where they are, in index order, by the world's rules
-        grid = np.stack(np.meshgrid(np.arange(W), np.arange(H), indexing="ij"), axis=-1).reshape(-1, 2)
-        flying = sorted(others + [n])
+    if scenario.links != "shared":
+        rates = np.ascontiguousarray(step_rates(scenario), dtype=np.float64)
+        oc = np.ascontiguousarray(cells[:, others], dtype=np.int64).reshape(T + 1, len(others), 2)
+        _orthogonal_reward(rates, oc, home, association == "all", reward)
+        return reward
+    # every cell of UAV n with the others where they are, in index order, by the world's rules
+    grid = np.stack(np.meshgrid(np.arange(W), np.arange(H), indexing="ij"), axis=-1).reshape(-1, 2)
+    flying = sorted(others + [n])
     for t in range(T):
-        oc = cells[t + 1, others]  # [N-1, 2]
-        erate, gain = _maps(scenario, t) if scenario.links != "shared" else (None, None)
-        if scenario.links == "shared":
-            rows = np.empty((W * H, len(flying), 2), dtype=np.int64)
-            for i, m in enumerate(flying):
-                rows[:, i] = grid if m == n else cells[t + 1, m]
-            reward[t] = _scored(scenario, rows, association).reshape(W, H)
-        elif association == "all":
-            reward[t] = erate.sum(axis=0) + erate[:, oc[:, 0], oc[:, 1]].sum()
-        else:
-            total = np.zeros((W, H))
-            for k in range(scenario.n_users):
-                g_o = gain[k, oc[:, 0], oc[:, 1]] if len(oc) else np.array([-np.inf])
-                r_o = erate[k, oc[:, 0], oc[:, 1]] if len(oc) else np.array([0.0])
-                j = int(np.argmax(g_o))
-                # Ties go to the lower index: UAV n wins a tie only against higher-indexed UAVs.
-                wins = gain[k] > g_o[j] if (len(oc) and others[j] < n) else gain[k] >= g_o[j]
-                total += np.where(wins, erate[k], r_o[j])
-            reward[t] = total
-        for x, y in oc:
+        rows = np.empty((W * H, len(flying), 2), dtype=np.int64)
+        for i, m in enumerate(flying):
+            rows[:, i] = grid if m == n else cells[t + 1, m]
+        reward[t] = _scored(scenario, rows, association).reshape(W, H)
+        for x, y in cells[t + 1, others]:
             if not home[x, y]:
                 reward[t, x, y] = NEG  # never share a cell in flight
     return reward
-
-
-def reference(scenario, association: str = "max_snr") -> JointPlan:
-    """The reference every result is scored against: exact for N <= 2, best response beyond."""
-    check_links(scenario, association)
-    if scenario.n_uavs == 1:
-        plan = optimal_single(scenario)
-        return JointPlan(plan.value, plan.cells[:, None, :], "single optimum")
-    if scenario.n_uavs == 2:
-        return joint_optimum_2(scenario, association)
-    return best_response(scenario, association)

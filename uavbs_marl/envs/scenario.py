@@ -15,10 +15,10 @@ from typing import Any
 
 import numpy as np
 
-from . import resources
-from .envs.channel import expected_rate, interference_tables, large_scale_gain
-from .envs.shadow import segments_cross_boxes, shadow_map
-from .validation import (
+from .. import resources
+from .channel import expected_rate, interference_tables, large_scale_gain
+from .shadow import segments_cross_boxes, shadow_map
+from ..validation import (
     MAX_COORDINATE,
     ConfigError,
     Rule,

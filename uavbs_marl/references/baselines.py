@@ -25,7 +25,7 @@ import numpy as np
 
 from ..envs.world import DX, DY, N_ACTIONS, World
 from .optimal import optimal_single, plan_flight
-from .rollout import Policy, random_policy
+from ..envs.rollout import Policy, random_policy
 
 __all__ = ["random_policy", "circle_policy", "optimal_policy", "circle_flights", "replay"]
 

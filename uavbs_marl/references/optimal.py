@@ -1,0 +1,153 @@
+"""The exact optimum for one UAV: dynamic programming over (x, y, t) on the expected rates.
+
+The value of a flight is the expected mean sum rate over its T moves, the rate of each step being
+earned in the cell the move arrives in (as in the environment). A flight ends on the landing cell at
+t = T. Among the flights with the best value, ties go to the first action in the order up, right,
+down, left, then staying, so the trajectory is reproducible.
+
+**What a flight may do: every flight the env allows.** The score counts the sum rate, not the
+penalties, so the DP must allow what the env lets a UAV do at a penalty. A move off the grid or into
+an obstacle leaves the UAV in place (a boundary hit): a UAV on a cell with a blocked neighbour can
+stay (`stay_mask`). On its landing cell with one move left a UAV is held there (early landing),
+whatever it chooses. A safety override is a move along a shortest path home, which the DP has
+anyway. So no flight of the env, scored by its sum rate, can beat this optimum. The paper's UAV never
+hovers: on the shipped maps a stay never pays (ties go to moving), and the optimal flights have no
+boundary hit (`tests/test_optimal.py` checks both).
+
+With moving users (deterministic routes) the rates depend on t and the same recursion is exact.
+
+`plan_flight` is the recursion with a per-cell, per-step reward that may depend on time (used by the
+multi-UAV references, where the other UAVs' flights or the multipliers of the Lagrangian bound
+change what a cell is worth at each step).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit
+
+from ..envs.world import DX, DY, N_ACTIONS, flight_actions
+
+NEG = -np.inf
+
+
+@dataclass
+class Plan:
+    value: float  # expected mean sum rate of the flight (bit/s/Hz)
+    actions: np.ndarray  # int [T]: the env's action of each step (a stay is a move into the blocked side)
+    cells: np.ndarray  # int [T + 1, 2], from t = 0 to t = T
+    q_start: np.ndarray  # [4]: optimal expected mean sum rate after each first action (-inf: infeasible)
+
+
+def stay_mask(free: np.ndarray) -> np.ndarray:
+    """bool [W, H]: the free cells where some move is blocked (grid edge or obstacle), so that the env
+    leaves a UAV choosing it in place."""
+    W, H = free.shape
+    blocked = np.zeros((W, H), dtype=np.bool_)
+    for a in range(N_ACTIONS):
+        dx, dy = int(DX[a]), int(DY[a])
+        nxt = np.zeros((W, H), dtype=np.bool_)  # free neighbour in direction a
+        xs, ys = slice(max(0, -dx), min(W, W - dx)), slice(max(0, -dy), min(H, H - dy))
+        xt, yt = slice(max(0, dx), min(W, W + dx)), slice(max(0, dy), min(H, H + dy))
+        nxt[xs, ys] = free[xt, yt]
+        blocked |= ~nxt
+    return blocked & free
+
+
+@njit(cache=True)
+def single_dp(reward, free, dist, stay):
+    """V [T + 1, W, H] (best sum of rewards from step t on, in (x, y) at time t; -inf: cannot get home)
+    and choice int8 [T, W, H] (0..3 a move, 4 stay) for rewards reward [T, W, H] earned on arrival."""
+    T, W, H = reward.shape
+    V = np.full((T + 1, W, H), -np.inf)
+    choice = np.zeros((T, W, H), dtype=np.int8)
+    for x in range(W):
+        for y in range(H):
+            if dist[x, y] == 0:
+                V[T, x, y] = 0.0
+    for t in range(T - 1, -1, -1):
+        rem = T - t - 1  # moves left after this one
+        for x in range(W):
+            for y in range(H):
+                if not free[x, y] or dist[x, y] > rem + 1:
+                    continue
+                best = -np.inf
+                arg = 0
+                for a in range(4):
+                    nx = x + DX[a]
+                    ny = y + DY[a]
+                    if 0 <= nx < W and 0 <= ny < H and free[nx, ny] and dist[nx, ny] <= rem:
+                        c = reward[t, nx, ny] + V[t + 1, nx, ny]
+                        if c > best:
+                            best = c
+                            arg = a
+                # a boundary hit leaves the UAV in place; on the landing cell with no move left it is held
+                if (stay[x, y] or (dist[x, y] == 0 and rem == 0)) and dist[x, y] <= rem:
+                    c = reward[t, x, y] + V[t + 1, x, y]
+                    if c > best:
+                        best = c
+                        arg = 4
+                V[t, x, y] = best
+                choice[t, x, y] = arg
+    return V, choice
+
+
+@njit(cache=True)
+def single_path(choice, start_x, start_y):
+    """The cells [T + 1, 2] of the flight that follows `choice` from (start_x, start_y)."""
+    T = choice.shape[0]
+    cells = np.empty((T + 1, 2), dtype=np.int64)
+    x, y = start_x, start_y
+    cells[0, 0], cells[0, 1] = x, y
+    for t in range(T):
+        a = choice[t, x, y]
+        if a < 4:
+            x += DX[a]
+            y += DY[a]
+        cells[t + 1, 0], cells[t + 1, 1] = x, y
+    return cells
+
+
+def plan_flight(free: np.ndarray, dist_home: np.ndarray, start, cell_reward: np.ndarray,
+                stays: bool = True) -> Plan:
+    """Best flight of T = cell_reward.shape[0] moves from `start` back home.
+
+    free: bool [W, H]; dist_home: int [W, H] moves to the landing cell; cell_reward: [T, W, H] the
+    reward earned at step t (0-based) for arriving in a cell (-inf: never arrive there). stays: allow
+    staying in place where the env allows it (module docstring); False: every step a move (the paper).
+    """
+    T = cell_reward.shape[0]
+    stay = stay_mask(free) if stays else np.zeros(free.shape, dtype=np.bool_)
+    V, choice = single_dp(np.ascontiguousarray(cell_reward, dtype=np.float64), np.ascontiguousarray(free),
+                          np.ascontiguousarray(dist_home, dtype=np.int64), stay)
+    x, y = int(start[0]), int(start[1])
+    if not np.isfinite(V[0, x, y]):
+        raise ValueError(f"no flight of {T} moves leads from {tuple(start)} back to the landing cell")
+    cells = single_path(choice, x, y)
+    q = np.array([_q_start(V, free, dist_home, cell_reward, start, a) for a in range(N_ACTIONS)])
+    return Plan(value=float(V[0, x, y]) / T, actions=flight_actions(free, cells), cells=cells, q_start=q / T)
+
+
+def _q_start(V, free, dist_home, cell_reward, start, a) -> float:
+    T = cell_reward.shape[0]
+    x, y = int(start[0]) + int(DX[a]), int(start[1]) + int(DY[a])
+    W, H = free.shape
+    if not (0 <= x < W and 0 <= y < H and free[x, y] and dist_home[x, y] <= T - 1):
+        return NEG
+    return float(cell_reward[0, x, y] + V[1, x, y])
+
+
+def step_rates(scenario) -> np.ndarray:
+    """float [T, K, W, H]: each user's expected rate from each cell at each step (users where they are)."""
+    if scenario.moving:
+        return scenario.step_expected_rate_map()
+    rates = scenario.expected_rate_map()
+    return np.broadcast_to(rates, (scenario.flight_time,) + rates.shape)
+
+
+def optimal_single(scenario, uav: int = 0, stays: bool = True) -> Plan:
+    """The exact optimum of UAV `uav` flying alone: the best expected mean sum rate and its flight."""
+    reward = np.ascontiguousarray(step_rates(scenario).sum(axis=1))  # [T, W, H], all users served by the one UAV
+    return plan_flight(scenario.free_mask, scenario.distance_home[uav], scenario.landing[uav], reward, stays)
