@@ -31,6 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..envs.rollout import flight_policy, rollout
 from ..envs.world import check_links
 from ..validation import dump_toml
 from .bound import lagrangian_bound
@@ -39,8 +40,9 @@ from .optimal import optimal_single, step_rates
 
 # Bumped whenever a solver's result can change: older cache entries are then never read.
 SOLVER_VERSION = 1
-TIME_LIMIT = 60.0  # seconds the Lagrangian bound may spend (fleet_n8 needs about ... s for 0.5 %)
-TARGET_GAP = 0.001  # the bound stops once the certified gap is this small
+TARGET_GAP = 0.001  # the bound stops once the certified gap is this small (fleet_n8: 85 iterations, 6 s here)
+MAX_ITERATIONS = 3000  # or after this many iterations: the stop is a count, so the bound is the same on every machine
+TIME_LIMIT = 600.0  # a last guard against a scenario far larger than the shipped ones (then named in the method)
 
 
 @dataclass
@@ -75,24 +77,25 @@ class Bracket:
                    float(d["seconds"]), int(d.get("iterations", 0)))
 
 
-def certify(scenario, association: str = "max_snr", time_limit: float = TIME_LIMIT, target_gap: float = TARGET_GAP,
-            cache: bool = True) -> Bracket:
+def certify(scenario, association: str = "max_snr", target_gap: float = TARGET_GAP,
+            max_iterations: int = MAX_ITERATIONS, cache: bool = True) -> Bracket:
     """The bracket of `scenario`'s joint optimum (module docstring), from the cache where it is there."""
     check_links(scenario, association)
     sc = scenario.replace(fading=False) if scenario.fading else scenario  # expected rates: fading is irrelevant
-    key = cache_key(sc, association, time_limit, target_gap)
+    key = cache_key(sc, association, target_gap, max_iterations)
     path = cache_dir() / f"{key}.json"
     if cache:
         hit = _read(path)
         if hit is not None:
             return hit
-    bracket = _solve(sc, association, time_limit, target_gap)
+    bracket = _solve(sc, association, target_gap, max_iterations)
+    verify(sc, association, bracket)
     if cache:
         _write(path, bracket)
     return bracket
 
 
-def _solve(sc, association, time_limit, target_gap) -> Bracket:
+def _solve(sc, association, target_gap, max_iterations) -> Bracket:
     t0 = time.perf_counter()
     N = sc.n_uavs
     if N == 1:
@@ -116,10 +119,10 @@ def _solve(sc, association, time_limit, target_gap) -> Bracket:
         plan = joint_optimum_2(sc, association)
         return Bracket(plan.value, free_for_all.value, "joint dynamic programming (collision-free)",
                        "joint dynamic programming (collisions allowed)", plan.cells, time.perf_counter() - t0)
-    return _lagrangian_bracket(sc, association, time_limit, target_gap, t0)
+    return _lagrangian_bracket(sc, association, target_gap, max_iterations, t0)
 
 
-def _lagrangian_bracket(sc, association, time_limit, target_gap, t0) -> Bracket:
+def _lagrangian_bracket(sc, association, target_gap, max_iterations, t0) -> Bracket:
     br = best_response(sc, association)
     best = {"value": br.value, "cells": br.cells, "method": "iterated best response"}
     seen: set[bytes] = set()
@@ -135,10 +138,13 @@ def _lagrangian_bracket(sc, association, time_limit, target_gap, t0) -> Bracket:
             best.update(value=plan.value, cells=plan.cells, method="Lagrangian iterate polished by best response")
 
     # multipliers from the best flights: each user priced at the rate it gets there (a good start)
-    bound = lagrangian_bound(sc, br.value, lam0=_served_rates(sc, br.cells), time_limit=time_limit,
-                             target_gap=target_gap, on_flights=polish, lower_fn=lambda: best["value"])
+    bound = lagrangian_bound(sc, br.value, lam0=_served_rates(sc, br.cells), time_limit=TIME_LIMIT,
+                             max_iterations=max_iterations, target_gap=target_gap, on_flights=polish,
+                             lower_fn=lambda: best["value"])
     upper = bound.value
     method = "Lagrangian relaxation of the association"
+    if bound.seconds >= TIME_LIMIT:
+        method += f" (stopped by the time limit of {TIME_LIMIT:.0f} s)"
     if sc.links == "shared":
         method += " (orthogonal links: interference only lowers a rate)"
     return Bracket(best["value"], upper, best["method"], method, best["cells"], time.perf_counter() - t0,
@@ -161,9 +167,28 @@ def cache_dir() -> Path:
     return Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "uavbs_marl" / "references"
 
 
-def cache_key(sc, association: str, time_limit: float, target_gap: float) -> str:
+def verify(sc, association: str, bracket: Bracket) -> None:
+    """The lower flights, flown by the world (expected rates): where they say, every UAV home at T, no
+    collision, no safety override, and worth their value; and lower <= upper. A failure is a solver's bug."""
+    r = rollout(sc, flight_policy(bracket.cells), 1, 0, association, "team", expected=True)
+    problems = []
+    if not np.array_equal(r.cells[0], bracket.cells):
+        problems.append("the world flies other cells")
+    if r.collisions.sum() or r.safety.sum() or not r.landed.all():
+        problems.append(f"{int(r.collisions.sum())} collisions, {int(r.safety.sum())} safety overrides, "
+                        f"landed {bool(r.landed.all())}")
+    if abs(float(r.mean_sum_rate[0]) - bracket.lower) > 1e-9 * max(1.0, abs(bracket.lower)):
+        problems.append(f"worth {float(r.mean_sum_rate[0])!r}, not {bracket.lower!r}")
+    if bracket.lower > bracket.upper + 1e-9 * max(1.0, abs(bracket.upper)):
+        problems.append(f"lower {bracket.lower!r} above upper {bracket.upper!r}")
+    if problems:
+        raise AssertionError(f"reference of {sc.name} ({bracket.lower_method}): " + "; ".join(problems))
+
+
+def cache_key(sc, association: str, target_gap: float, max_iterations: int) -> str:
     text = dump_toml({"scenario": sc.to_dict()}) + json.dumps(
-        {"association": association, "time_limit": time_limit, "target_gap": target_gap, "solver": SOLVER_VERSION})
+        {"association": association, "target_gap": target_gap, "max_iterations": max_iterations,
+         "solver": SOLVER_VERSION})
     return hashlib.sha256(text.encode()).hexdigest()[:24]
 
 
