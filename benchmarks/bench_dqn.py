@@ -32,8 +32,8 @@ import torch
 
 from uavbs_marl import Scenario
 from uavbs_marl.agents.dqn import DQNConfig, DQNLearner
-from uavbs_marl.references.optimal import optimal_single
 from uavbs_marl.envs.rollout import rollout
+from uavbs_marl.references.optimal import optimal_single
 
 from .bench_tabular import behaviours
 

@@ -25,9 +25,9 @@ from pathlib import Path
 import numpy as np
 
 from uavbs_marl import Scenario
-from uavbs_marl.references.optimal import optimal_single
-from uavbs_marl.envs.rollout import rollout
 from uavbs_marl.agents.tabular import TabularConfig, TabularLearner
+from uavbs_marl.envs.rollout import rollout
+from uavbs_marl.references.optimal import optimal_single
 
 # Fig. 3's Q-table curve (episode: sum rate), read off the figure (/work/shared/paper/figures.md).
 FIG3_TABLE = {20_000: 0.92, 40_000: 1.05, 60_000: 1.14, 80_000: 1.19, 100_000: 1.22, 120_000: 1.25, 140_000: 1.27}

@@ -16,8 +16,8 @@ from pathlib import Path
 
 import numpy as np
 
-from uavbs_marl.references.joint import reference
 from uavbs_marl.config import load_config
+from uavbs_marl.references.joint import reference
 
 CONFIGS = Path(__file__).resolve().parent.parent / "configs"
 VARIANTS = (("orthogonal", dict(links="orthogonal")), ("shared", dict(links="shared")),

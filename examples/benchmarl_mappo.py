@@ -14,8 +14,8 @@ from benchmarl.experiment import Experiment, ExperimentConfig
 from benchmarl.models.mlp import MlpConfig
 
 from uavbs_marl import Scenario
-from uavbs_marl.envs.rollout import random_policy, rollout
 from uavbs_marl.config import config_from_dict
+from uavbs_marl.envs.rollout import random_policy, rollout
 from uavbs_marl.integrations.benchmarl import UavbsTask, batch_plan, task_config, world_policy
 
 p = argparse.ArgumentParser()

@@ -4,9 +4,9 @@ import numpy as np
 import pytest
 
 from uavbs_marl import Scenario
+from uavbs_marl.envs.rollout import rollout
 from uavbs_marl.references.baselines import circle_flights, circle_policy, optimal_policy, random_policy
 from uavbs_marl.references.optimal import optimal_single
-from uavbs_marl.envs.rollout import rollout
 
 
 def small(**kw):

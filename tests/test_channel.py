@@ -187,8 +187,8 @@ def test_rayleigh_is_the_inverse_cdf():
 def test_paper_calibration():
     """P/N = 23.52 dB puts the exact optimum just above Fig. 3's Q-net plateau (1.35-1.37) and a
     random flight near Fig. 3's early level (about 0.75-1.1 in the first episodes)."""
-    from uavbs_marl.references.optimal import optimal_single
     from uavbs_marl.envs.rollout import random_policy, rollout
+    from uavbs_marl.references.optimal import optimal_single
 
     sc = Scenario.paper()
     assert sc.snr_db == 23.52

@@ -9,11 +9,11 @@ import pytest
 import torch
 
 from uavbs_marl.agents.dqn import DQNConfig, DQNLearner
-from uavbs_marl.references.optimal import optimal_single
-from uavbs_marl.envs.rollout import random_policy, rollout
 from uavbs_marl.agents.schedules import epsilon, step_size
-from uavbs_marl.envs.world import World
+from uavbs_marl.envs.rollout import random_policy, rollout
 from uavbs_marl.envs.scenario import Scenario
+from uavbs_marl.envs.world import World
+from uavbs_marl.references.optimal import optimal_single
 from uavbs_marl.validation import ConfigError
 
 

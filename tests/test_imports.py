@@ -130,3 +130,41 @@ def test_function_level_imports_are_only_of_optional_heavy_libraries():
             if target == PACKAGE or target.startswith(PACKAGE + ".") or target.split(".")[0] not in FUNCTION_LEVEL:
                 bad.append(f"{path.relative_to(ROOT.parent)}:{line}: {target}")
     assert not bad, "imports inside functions (move them to the module's top): " + ", ".join(bad)
+
+
+# The layers of docs/layout.md, lowest first: a module imports only from its own layer or lower ones.
+LAYERS = (
+    ("validation", "resources", "checkpoint", "rundir", "_version", "_numba_cache", "machine", "orphan"),
+    ("envs",),
+    ("agents", "references"),
+    ("config",),
+    ("train", "evaluate", "reference", "sweep", "distributed", "tune", "report", "plots", "docs", "integrations"),
+)
+
+
+def layer(module: str) -> int | None:
+    """The layer of a package module (None: the package itself, which exports from every layer)."""
+    parts = module.split(".")[1:]
+    if not parts:
+        return None
+    for i, names in enumerate(LAYERS):
+        if parts[0] in names:
+            return i
+    raise AssertionError(f"{module} is in no layer of LAYERS (docs/layout.md): place it")
+
+
+def test_no_lower_layer_imports_a_higher_one():
+    bad = []
+    for name, targets in graph().items():
+        for target in targets:
+            low, high = layer(name), layer(target)
+            if low is not None and (high is None or high > low):
+                bad.append(f"{name} (layer {low}) imports {target} (layer {high})")
+    assert not bad, "; ".join(sorted(bad))
+
+
+def test_learners_and_references_stay_apart():
+    """agents/ and references/ share a layer over envs/: neither may import the other."""
+    bad = [f"{n} -> {t}" for n, ts in graph().items() for t in ts
+           if {n.split(".")[1], t.split(".")[1] if "." in t else ""} == {"agents", "references"}]
+    assert not bad, ", ".join(bad)

@@ -7,11 +7,11 @@ import numpy as np
 import pytest
 
 from uavbs_marl import Scenario
+from uavbs_marl.envs.channel import _GL_NODES, _GL_WEIGHTS, interference_tables, rayleigh, seed_state, uniform
+from uavbs_marl.envs.rollout import flight_policy, random_policy, rollout
+from uavbs_marl.envs.world import DX, DY, World
 from uavbs_marl.references.bracket import certify
 from uavbs_marl.references.joint import best_response, flight_value, joint_optimum_2, pair_rate_map
-from uavbs_marl.envs.rollout import flight_policy, random_policy, rollout
-from uavbs_marl.envs.channel import _GL_NODES, _GL_WEIGHTS, interference_tables, rayleigh, seed_state, uniform
-from uavbs_marl.envs.world import DX, DY, World
 from uavbs_marl.validation import ConfigError
 
 

@@ -6,11 +6,11 @@ import numpy as np
 import pytest
 
 from uavbs_marl import Scenario
+from uavbs_marl.envs.rollout import flight_policy, rollout
+from uavbs_marl.envs.world import DX, DY
 from uavbs_marl.references.bracket import certify
 from uavbs_marl.references.joint import best_response, flight_value, joint_optimum_2, team_rate
 from uavbs_marl.references.optimal import optimal_single
-from uavbs_marl.envs.rollout import flight_policy, rollout
-from uavbs_marl.envs.world import DX, DY
 
 
 def tiny(T=4, landing=((0, 0), (1, 0))):

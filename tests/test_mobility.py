@@ -6,11 +6,11 @@ import numpy as np
 import pytest
 
 from uavbs_marl import Scenario
+from uavbs_marl.envs.rollout import flight_policy, rollout
+from uavbs_marl.envs.scenario import walk
+from uavbs_marl.envs.world import DX, DY, make_static
 from uavbs_marl.references.joint import joint_optimum_2
 from uavbs_marl.references.optimal import optimal_single
-from uavbs_marl.envs.rollout import flight_policy, rollout
-from uavbs_marl.envs.world import DX, DY, make_static
-from uavbs_marl.envs.scenario import walk
 from uavbs_marl.validation import ConfigError
 
 

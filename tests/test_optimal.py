@@ -7,10 +7,10 @@ import numpy as np
 import pytest
 
 from uavbs_marl import Scenario
-from uavbs_marl.references.baselines import optimal_policy
-from uavbs_marl.references.optimal import optimal_single, plan_flight
 from uavbs_marl.envs.rollout import rollout
 from uavbs_marl.envs.world import DX, DY
+from uavbs_marl.references.baselines import optimal_policy
+from uavbs_marl.references.optimal import optimal_single, plan_flight
 
 
 def brute_force(free, home, start, cell_reward, stays=False):

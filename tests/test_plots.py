@@ -66,7 +66,7 @@ def test_trajectory_figure_shows_routes_and_marked_steps(tmp_path, monkeypatch):
     monkeypatch.setattr(plots, "_save", lambda fig, path: drawn.append(fig) or path)
     flight = [[0, 0], [0, 1]] * 25 + [[0, 0]]  # T = 50 moves up and back
     summary = {"learners": {"tabular": {"trajectory": {"uav_0": flight}, "episodes": 10, "mean_sum_rate": 1.0}},
-               "reference": {"optimal_trajectory": {"uav_0": flight}, "optimal_mean_sum_rate": 1.2}}
+               "reference": {"trajectory": {"uav_0": flight}, "lower": 1.2, "upper": 1.2, "gap": 0.0}}
     moving = Scenario.paper().replace(routes=[[[2.0, 12.0]], []], user_speed=1.0)
     for sc in (moving, Scenario.paper()):
         plots.fig2_trajectory(tmp_path, sc, summary)

@@ -17,8 +17,8 @@ from test_train_cli import run_train, small_config
 from uavbs_marl import checkpoint, report
 from uavbs_marl.agents import registry
 from uavbs_marl.agents.learner import METRICS
-from uavbs_marl.envs.rollout import rollout
 from uavbs_marl.config import load_config
+from uavbs_marl.envs.rollout import rollout
 from uavbs_marl.evaluate import main as evaluate_main
 from uavbs_marl.plots import read_metrics
 from uavbs_marl.train import MetricsFile

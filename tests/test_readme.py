@@ -90,6 +90,12 @@ QUICK = {
     "python -m uavbs_marl.docs --models runs/models runs/goal": None,  # rewrites the README: checked by --check
     "python -m uavbs_marl.docs --bench benchmarks/results.json": None,
     "python configs/generate.py": "python configs/generate.py --check",
+    "python -m uavbs_marl.reference CONFIG": "python -m uavbs_marl.reference configs/paper_n3.toml --json",
+    "python -m uavbs_marl.reference CONFIG [--n-uavs N] [--association A] [--json]":
+        "python -m uavbs_marl.reference configs/paper_n1.toml --n-uavs 3 --association all --json",
+    "python -m uavbs_marl.docs --references": None,  # rewrites the README (a minute of solvers): its table is tested
+    "python -m benchmarks.bench_reference": "python -m benchmarks.bench_reference --quick --out {tmp}/reference.json",
+    "python -m uavbs_marl.docs --bench-reference benchmarks/results_reference.json": None,
     "python -m benchmarks.interference": "python -m benchmarks.interference --quick",
     "python -m benchmarks.los": "python -m benchmarks.los",
 }
@@ -122,7 +128,7 @@ def test_generated_sections_are_current():
     assert main(["--check"]) == 0, "README.md is stale: run python -m uavbs_marl.docs"
 
 
-@pytest.mark.parametrize("name", ["reproduction", "goal-headline", "ecosystem", "models", "multi-uav", "goal", "benchmarks",
+@pytest.mark.parametrize("name", ["reproduction", "references", "reference-speed", "goal-headline", "ecosystem", "models", "multi-uav", "goal", "benchmarks",
                                   "tune", "tune-detail", "scale", "config-reference", "cli-reference"])
 def test_readme_has_generated_section(name):
     from uavbs_marl.docs import PAGES as SECTION_PAGES
@@ -136,3 +142,15 @@ def test_the_readme_links_every_page_and_stays_short():
     for page in PAGES[1:]:
         assert f"(docs/{page.name})" in readme, page.name
     assert len(readme.splitlines()) < 300
+
+
+def test_the_readme_reads_in_the_order_a_newcomer_reads():
+    """What the project is, the two commands, the environment in ten lines of code, the headline results,
+    then links: the first code to paste comes before the results, and few words come before the first page."""
+    readme = (ROOT / "README.md").read_text()
+    order = [readme.index(h) for h in ("## Two commands", "```python", "## Results", "<!-- generated:references -->",
+                                       "<!-- generated:goal-headline -->")]
+    assert order == sorted(order)
+    code = readme[readme.index("```python") + 9:readme.index("```", readme.index("```python") + 9)]
+    assert len(code.strip().splitlines()) <= 10
+    assert len(readme[:readme.index("](docs/")].split()) <= 1200

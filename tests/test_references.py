@@ -12,13 +12,13 @@ from uavbs_marl.agents.registry import make_learner
 from uavbs_marl.config import config_from_dict, load_config
 from uavbs_marl.envs.rollout import random_policy, rollout
 from uavbs_marl.envs.world import DX, DY, landing_mask
+from uavbs_marl.reference import main as reference_main
 from uavbs_marl.references import bracket as bracket_module
 from uavbs_marl.references.baselines import circle_flights
 from uavbs_marl.references.bound import lagrangian_bound
 from uavbs_marl.references.bracket import certify
 from uavbs_marl.references.joint import best_response, flight_value, joint_optimum_2
 from uavbs_marl.references.optimal import stay_mask, step_rates
-from uavbs_marl.reference import main as reference_main
 
 ROOT = Path(__file__).resolve().parents[1]
 NEG = -np.inf

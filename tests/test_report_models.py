@@ -14,8 +14,8 @@ def test_mean_distance_counts_the_flight_after_the_start():
 def _row(config, learner, seed, score, links="orthogonal", moving=False):
     traj = {"uav_0": [[0, 0], [0, 0]], "uav_1": [[1, 0], [0, 2]]}
     return {"config": config, "n": 2, "learner": learner, "variant": GOAL, "seed": seed, "links": links,
-            "moving": moving, "summary": {"normalised_score": score, "trajectory": traj},
-            "reference": {"optimal_mean_sum_rate": 1.5, "optimal_trajectory": traj}}
+            "moving": moving, "summary": {"normalised_score": score, "certified_score": score - 0.01, "trajectory": traj},
+            "reference": {"lower": 1.5, "upper": 1.5, "gap": 0.0, "trajectory": traj}}
 
 
 def test_models_table_pairs_shared_configs_with_their_orthogonal_ones_and_adds_moving_users():
@@ -25,9 +25,9 @@ def test_models_table_pairs_shared_configs_with_their_orthogonal_ones_and_adds_m
     rows += [_row("clusters_n2", "tabular", 0, 0.5)]  # no shared twin, standing users: not a model extension
     lines = report.models_table(rows).splitlines()
     assert [line.split(" | ")[0].strip("| ") for line in lines[2:]] == ["paper_n2", "paper_n2_shared", "street_n2"]
-    assert "tabular: score (min), distance" in lines[0] and "qmix: score (min), distance" in lines[0]
+    assert "tabular: score (min) / certified (min), distance" in lines[0] and "qmix: score (min)" in lines[0]
     paper, shared, street = lines[2:]
-    assert "| orthogonal | standing | 1.5000 | 2.00 | 0.910 (0.900), 2.0 | - |" in paper
-    assert "| shared | standing |" in shared and "0.800 (0.800)" in shared
-    assert "| moving |" in street and street.endswith("| - | 0.700 (0.700), 2.0 |")
+    assert "| orthogonal | standing | 1.5000 | exact | 2.00 | 0.910 (0.900) / 0.900 (0.890), 2.0 | - |" in paper
+    assert "| shared | standing |" in shared and "0.800 (0.800) / 0.790 (0.790)" in shared
+    assert "| moving |" in street and street.endswith("| - | 0.700 (0.700) / 0.690 (0.690), 2.0 |")
     assert report.models_table([_row("clusters_n2", "tabular", 0, 0.5)]) == ""

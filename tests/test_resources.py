@@ -190,8 +190,8 @@ def test_learner_estimates():
 
 
 def test_rollout_and_reference_estimates():
-    from uavbs_marl.references.bracket import certify
     from uavbs_marl.envs.rollout import random_policy, rollout
+    from uavbs_marl.references.bracket import certify
 
     for n_uavs, T in ((1, 200), (2, 24), (3, 60)):
         sc = Scenario.random(14, 12, n_users=4, n_obstacles=2, n_uavs=n_uavs, flight_time=T)

@@ -243,7 +243,7 @@ def test_reference_equal_to_random_gives_an_undefined_score(tmp_path):
     assert run_train("--config", tmp_path / "flat.toml", "--episodes", 16, "--out", out) == 0
     summary = json.loads((out / "summary.json").read_text())
     ref = summary["reference"]
-    assert ref["optimal_mean_sum_rate"] == pytest.approx(ref["random_mean_sum_rate"], rel=1e-12)
+    assert ref["lower"] == pytest.approx(ref["random_mean_sum_rate"], rel=1e-12)
     for s in summary["learners"].values():
-        assert s["normalised_score"] is None
+        assert s["normalised_score"] is None and s["certified_score"] is None
         assert s["fraction_of_reference"] == pytest.approx(1.0)

@@ -8,10 +8,10 @@ import pytest
 
 from uavbs_marl import Scenario
 from uavbs_marl.agents import schedules
-from uavbs_marl.references.optimal import optimal_single
-from uavbs_marl.envs.rollout import random_policy, rollout
 from uavbs_marl.agents.tabular import METRICS, TabularConfig, TabularLearner, default_q_init
 from uavbs_marl.config import from_table
+from uavbs_marl.envs.rollout import random_policy, rollout
+from uavbs_marl.references.optimal import optimal_single
 from uavbs_marl.validation import ConfigError
 
 

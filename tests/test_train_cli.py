@@ -51,8 +51,10 @@ def test_run_directory_contents(tmp_path):
     for kind in ("tabular", "dqn"):
         s = summary["learners"][kind]
         assert s["episodes"] == 256
-        assert 0 < s["mean_sum_rate"] <= s["optimal_mean_sum_rate"] + 1e-9
-        assert s["fraction_of_reference"] == pytest.approx(s["mean_sum_rate"] / s["optimal_mean_sum_rate"])
+        assert 0 < s["mean_sum_rate"] <= s["reference_upper"] + 1e-9
+        assert s["reference_lower"] == s["reference_upper"] == summary["reference"]["lower"]  # N = 1: exact
+        assert s["fraction_of_reference"] == pytest.approx(s["mean_sum_rate"] / s["reference_lower"])
+        assert s["certified_score"] == pytest.approx(s["normalised_score"])
         traj = s["trajectory"]["uav_0"]
         assert len(traj) == 12 + 1 and traj[0] == [0, 0] and traj[-1] == [0, 0]
     metrics = read_metrics(out)

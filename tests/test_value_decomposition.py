@@ -11,13 +11,13 @@ import pytest
 import torch
 
 from uavbs_marl.agents.dqn import DQNConfig, DQNLearner
-from uavbs_marl.references.bracket import certify
-from uavbs_marl.envs.rollout import random_policy, rollout
 from uavbs_marl.agents.value_decomposition import QMIXConfig, QMixer, SumMixer, ValueDecompositionLearner, VDNConfig
 from uavbs_marl.config import from_table
 from uavbs_marl.envs import uavbs_v0
-from uavbs_marl.envs.world import World
+from uavbs_marl.envs.rollout import random_policy, rollout
 from uavbs_marl.envs.scenario import Scenario
+from uavbs_marl.envs.world import World
+from uavbs_marl.references.bracket import certify
 from uavbs_marl.validation import ConfigError
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -19,8 +19,8 @@ from pathlib import Path
 from typing import Any
 
 from .agents import registry
-from .envs.world import check_links
 from .envs.scenario import Scenario
+from .envs.world import check_links
 from .validation import (  # noqa: F401  (from_table, to_table and dump_toml: imported from here by older code)
     ConfigError,
     boolean,

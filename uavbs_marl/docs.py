@@ -6,6 +6,8 @@ from run directories.
     python -m uavbs_marl.docs --ecosystem runs/ecosystem   # the study of BenchMARL's and our learners
     python -m uavbs_marl.docs --goal runs/goal      # the goal table (README headline, docs/sweep.md in full)
     python -m uavbs_marl.docs --models runs/models runs/goal   # interference and moving users vs their references
+    python -m uavbs_marl.docs --references          # the shipped configs' reference brackets (README)
+    python -m uavbs_marl.docs --bench-reference benchmarks/results_reference.json   # their speed
     python -m uavbs_marl.docs --check               # fail if the code-derived sections are stale
 
 A section lies between ``<!-- generated:NAME -->`` and ``<!-- /generated:NAME -->`` in its page
@@ -29,18 +31,20 @@ from pathlib import Path
 
 from . import evaluate, plots, report, sweep, train, tune
 from .agents import registry
-from .references.bracket import certify
 from .config import EnvConfig, TrainConfig, load_config
 from .envs import uavbs_v0
 from .envs.render import draw_map
-from .plots import _pyplot
+from .envs.rollout import random_policy, rollout
 from .envs.scenario import Scenario
+from .plots import _pyplot
+from .references.bracket import certify
+from .references.joint import best_response
 
 ROOT = Path(__file__).resolve().parent.parent
 README = ROOT / "README.md"
 DOCS = ROOT / "docs"
 # Where each generated section lives: the README keeps what a newcomer reads, the long tables have pages.
-PAGES = {"reproduction": README, "goal-headline": README, "ecosystem": README, "models": README, "tune": README,
+PAGES = {"reproduction": README, "references": README, "reference-speed": DOCS / "references.md", "goal-headline": README, "ecosystem": README, "models": README, "tune": README,
          "tune-detail": DOCS / "cluster.md", "scale": DOCS / "cluster.md", "multi-uav": DOCS / "sweep.md",
          "goal": DOCS / "sweep.md", "benchmarks": DOCS / "benchmarks.md", "config-reference": DOCS / "config.md",
          "cli-reference": DOCS / "cli.md"}
@@ -327,6 +331,53 @@ def sweep_timing(sweep_dir: Path) -> str:
     return "\n".join(lines) + "\n\nAn invocation with skipped runs resumed an earlier one: its time is that of the runs it ran.\n\n"
 
 
+def references_table() -> str:
+    """Every shipped multi-UAV config's reference bracket (`certify`, from the cache where it is there) beside
+    the old reference (iterated best response), the random moves (seed 0, 2,000 episodes), and what a
+    normalised score of 1 against the old reference is as a certified score."""
+    lines = ["From the code: `python -m uavbs_marl.docs --references` (each bracket also by "
+             "`python -m uavbs_marl.reference CONFIG`). lower: the value of the best flights found, flown by the "
+             "world's rules; upper: a proven upper bound on every flight set the env allows; gap: (upper - lower) "
+             "/ upper. Old: iterated best response, the reference of N >= 3 until 2026-12-16; a score of 1 "
+             "against it is, certified, (old - random) / (upper - random).\n",
+             "| config | N | old reference | lower | upper | gap | lower from | upper from | certified in [s] | "
+             "old score 1 is, certified |", "|---|---|---|---|---|---|---|---|---|---|"]
+    for path in sorted((ROOT / "configs").glob("*.toml")):
+        if path.stem == "sweep":
+            continue
+        cfg = load_config(path)
+        sc, assoc = cfg.scenario, cfg.env.association
+        if sc.n_uavs < 2:
+            continue
+        b = certify(sc, assoc)
+        old = best_response(sc, assoc).value
+        rand = float(rollout(sc, random_policy(0), 2000, 0, assoc, "team", expected=True).mean_sum_rate.mean())
+        lines.append(f"| {path.stem} | {sc.n_uavs} | {old:.4f} | {b.lower:.4f} | {b.upper:.4f} | {report.gap_cell(b.to_dict())} "
+                     f"| {b.lower_method} | {b.upper_method} | {b.seconds:.1f} | {(old - rand) / (b.upper - rand):.3f} |")
+    return "\n".join(lines) + "\n"
+
+
+def reference_speed(results: Path) -> str:
+    """docs/references.md's table from benchmarks/results_reference.json: per config the old reference, the
+    bracket certified from scratch and its time, and the gap against the bound's iterations."""
+    res = json.loads(results.read_text())
+    m = res["machine"]
+    lines = [f"From `{results.relative_to(ROOT) if results.is_absolute() and ROOT in results.parents else results}` "
+             f"(`python -m benchmarks.bench_reference`), measured on {m['cpu']} ({m['cores']} cores), {m['date']}, "
+             "one process. certify: the bracket from scratch (no cache), best response included. Gap after i "
+             "iterations: (upper - lower) / upper of the Lagrangian bound run to 400 iterations, with the seconds "
+             "it had taken; for N = 2 (exact joint DP) the bound's distance above the known optimum instead.\n",
+             "| config | N | old reference (IBR) [s] | lower | upper | gap | certify [s] | iterations | gap after i iterations [s] |",
+             "|---|---|---|---|---|---|---|---|---|"]
+    for r in res["configs"]:
+        exact = r["curve"] and r["curve"][0]["above_optimum"] is not None
+        key = "above_optimum" if exact else "gap"
+        curve = ", ".join(f"{c['iteration']}: {100 * c[key]:.3f} % ({c['seconds']:.1f})" for c in r["curve"])
+        lines.append(f"| {r['config']} | {r['n_uavs']} | {r['ibr']:.4f} ({r['ibr_s']:.1f}) | {r['lower']:.4f} | "
+                     f"{r['upper']:.4f} | {100 * r['gap']:.4f} % | {r['certify_s']:.1f} | {r['iterations']} | {curve} |")
+    return "\n".join(lines) + "\n"
+
+
 def benchmarks(results: Path) -> str:
     from benchmarks.run import table  # noqa: PLC0415 (the benchmarks package lives beside the package)
 
@@ -358,6 +409,10 @@ def main(argv=None) -> int:
     p.add_argument("--costs", type=Path, nargs="+", metavar="DIR", default=[Path("runs/goal")],
                    help="with --scale: folders of finished runs that cost the default sweep's, the first that has a "
                         "run's config, learner and episodes costing it (default runs/goal)")
+    p.add_argument("--bench-reference", type=Path, metavar="JSON",
+                   help="benchmarks/results_reference.json: the references' speed (docs/references.md)")
+    p.add_argument("--references", action="store_true",
+                   help="the reference brackets of the shipped multi-UAV configs (README), from the code")
     p.add_argument("--check", action="store_true", help="only check that the code-derived sections are current")
     args = p.parse_args(argv)
     bodies = {"config-reference": config_reference, "cli-reference": cli_reference}
@@ -366,6 +421,10 @@ def main(argv=None) -> int:
         street_map()
         if args.paper:
             bodies["reproduction"] = lambda: reproduction(args.paper)
+        if args.references:
+            bodies["references"] = references_table
+        if args.bench_reference:
+            bodies["reference-speed"] = lambda: reference_speed(args.bench_reference)
         if args.sweep:
             bodies["multi-uav"] = lambda: multi_uav(args.sweep)
         if args.ecosystem:

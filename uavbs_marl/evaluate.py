@@ -19,10 +19,10 @@ from pathlib import Path
 import numpy as np
 
 from . import checkpoint, rundir
-from .references.bracket import certify
 from .agents.registry import check_device, make_learner
-from .envs.rollout import flight_policy, random_policy, rollout
 from .config import load_config
+from .envs.rollout import flight_policy, random_policy, rollout
+from .references.bracket import certify
 from .resources import check_evaluation
 from .validation import ConfigError, check_int
 

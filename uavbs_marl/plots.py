@@ -20,8 +20,8 @@ import numpy as np
 
 from .agents import registry
 from .envs.render import default_marks, draw_map
-from .rundir import atomic_open
 from .envs.scenario import Scenario
+from .rundir import atomic_open
 
 OPTIMUM_LABEL, OPTIMUM_COLOR = "exact optimum", "tab:green"
 

@@ -3,9 +3,12 @@
     python -m uavbs_marl.report runs/sweep [--out reports/multi_uav.md] [--figures reports/]
 
 Groups the runs by (config, learner, variant) and reports, over seeds, the mean and spread of the
-greedy policies' expected mean sum rate, the fraction of the reference (exact joint optimum for
-N <= 2, iterated best response beyond), the normalised score (learned - random) / (reference - random),
-wall time, safety activations, collisions and landing success. Also: for each config, how much the
+greedy policies' expected mean sum rate, the fraction of the reference, the normalised score
+(learned - random) / (lower - random) and the certified score (learned - random) / (upper - random), where
+[lower, upper] is the reference bracket of the run's scenario (`references.bracket.certify`: the best flights
+found and a proven upper bound; exact for N <= 2), wall time, safety activations, collisions and landing
+success. Every run is scored against the current bracket of its scenario (cached), not the one it was
+trained beside, so better references rescore old runs without training them again. Also: for each config, how much the
 reference gains over the best single UAV, and one picture with all UAVs' greedy trajectories.
 For the goal runs (`python -m uavbs_marl.sweep --goal`, variant "goal": each learner's one multi-UAV
 setting), the goal table: per config and learner, whether its seeds reach GOAL_MEAN and GOAL_MIN.
@@ -24,11 +27,13 @@ import numpy as np
 
 from . import tune
 from .agents import registry
-from .references.optimal import optimal_single
 from .config import load_config
 from .envs.render import draw_map
 from .plots import _pyplot, flight_marks, label
+from .references.bracket import certify
+from .references.optimal import optimal_single
 from .sweep import GOAL
+from .train import normalised
 
 # The goal of the multi-UAV configs (issue 11): one setting per learner reaches a normalised score of
 # GOAL_MEAN on average over GOAL_SEEDS seeds and GOAL_MIN at its worst seed, on every multi-UAV config.
@@ -57,7 +62,22 @@ def collect(root: Path) -> list[dict]:
                 "seed": cfg.train.seed, "summary": s, "reference": summary["reference"],
                 "env_steps": s.get("env_steps", s["episodes"] * cfg.scenario.flight_time),  # older runs: episodes x T
             })
-    return rows
+    return [rescored(r) for r in rows]
+
+
+def rescored(row: dict) -> dict:
+    """The row scored against the current bracket of its scenario (`certify`, cached): a run's learned flights
+    do not change when a solver finds better flights or a tighter bound, only their yardstick, so no run is
+    trained again for it. The random moves' value is the run's own."""
+    cfg = load_config(row["run_dir"] / "config.toml")
+    bracket = certify(cfg.scenario, cfg.env.association)
+    ref = {**row["reference"], **bracket.to_dict()}
+    s = dict(row["summary"])
+    rand, value = ref.get("random_mean_sum_rate"), s["mean_sum_rate"]
+    s.update(reference_lower=bracket.lower, reference_upper=bracket.upper,
+             fraction_of_reference=value / bracket.lower if bracket.lower else None,
+             normalised_score=normalised(value, bracket.lower, rand), certified_score=normalised(value, bracket.upper, rand))
+    return {**row, "summary": s, "reference": ref}
 
 
 def _ms(values, fmt="{:.3f}") -> str:
@@ -72,7 +92,7 @@ def table(rows: list[dict]) -> str:
     for r in rows:
         groups[(r["config"], r["n"], r["learner"], r["variant"], r["modes"])].append(r)
     head = ("| config | N | learner | variant | modes | seeds | episodes | wall time [s] | mean sum rate | "
-            "fraction of reference | normalised score | safety act. | collisions | landed |")
+            "fraction of reference | normalised score | certified score | safety act. | collisions | landed |")
     lines = [head, "|" + "---|" * (head.count("|") - 1)]
     for key in sorted(groups):
         g = groups[key]
@@ -83,6 +103,7 @@ def table(rows: list[dict]) -> str:
             _ms([x["mean_sum_rate"] for x in s]),
             _ms([x["fraction_of_reference"] for x in s]),
             _ms([x["normalised_score"] for x in s], "{:.2f}"),
+            _ms([x["certified_score"] for x in s], "{:.2f}"),
             _ms([x["safety_activations"] for x in s], "{:.1f}"),
             _ms([x["collisions"] for x in s], "{:.1f}"),
             f"{sum(x['landed'] for x in s)}/{len(s)}",
@@ -140,16 +161,17 @@ def ecosystem(rows: list[dict]) -> str:
     groups = defaultdict(list)
     for r in rows:
         groups[(r["config"], r["learner"])].append(r)
-    lines = ["| config | learner | seeds | env steps | wall time [s] | env steps per minute | normalised score: mean | min |",
-             "|---|---|---|---|---|---|---|---|"]
+    lines = ["| config | learner | seeds | env steps | wall time [s] | env steps per minute | normalised score: mean | min "
+             "| certified score: mean | min |", "|---|---|---|---|---|---|---|---|---|---|"]
     for (config, learner), g in sorted(groups.items()):
         steps = [r["env_steps"] for r in g]
         walls = [r["summary"]["wall_time_s"] for r in g]
         scores = np.asarray([r["summary"]["normalised_score"] for r in g], dtype=float)
+        certified = np.asarray([r["summary"]["certified_score"] for r in g], dtype=float)
         budget = f"{steps[0]:,}" if len(set(steps)) == 1 else _ms(steps, "{:,.0f}")
         lines.append(f"| {config} | {learner} | {len(g)} | {budget} | {_ms(walls, '{:.3g}')} | "
                      f"{_ms([60 * n / max(w, 1e-9) for n, w in zip(steps, walls)], '{:,.0f}')} | "
-                     f"{scores.mean():.3f} | {scores.min():.3f} |")
+                     f"{scores.mean():.3f} | {scores.min():.3f} | {certified.mean():.3f} | {certified.min():.3f} |")
     return "\n".join(lines)
 
 
@@ -207,8 +229,8 @@ def _reached_text(scores) -> str:
     return text + (f" ({len(scores)} of {GOAL_SEEDS} seeds)" if len(scores) < GOAL_SEEDS else "")
 
 
-def _scores(runs: list[dict]) -> list[float]:
-    return [r["summary"]["normalised_score"] for r in runs]
+def _scores(runs: list[dict], key: str = "normalised_score") -> list[float]:
+    return [r["summary"][key] for r in runs]
 
 
 def goal_table(rows: list[dict]) -> str:
@@ -218,23 +240,27 @@ def goal_table(rows: list[dict]) -> str:
     if not groups:
         return ""
     lines = ["| config | N | learner | setting | seeds | episodes | normalised score: mean | min | "
-             f"goal (mean >= {GOAL_MEAN}, min >= {GOAL_MIN}) | wall time per run [s] |",
-             "|---|---|---|---|---|---|---|---|---|---|"]
+             f"certified score: mean | min | goal (mean >= {GOAL_MEAN}, min >= {GOAL_MIN}) | wall time per run [s] |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for (config, n), by_learner in sorted(groups.items()):
         for learner in _learner_order(by_learner):
             runs = by_learner[learner]
             scores = np.asarray(_scores(runs))
+            certified = np.asarray(_scores(runs, "certified_score"))
             modes = sorted({r["modes"] for r in runs})
             episodes = sorted({r["summary"]["episodes"] for r in runs})
             lines.append(f"| {config} | {n} | {learner} | {', '.join(modes)} | {len(runs)} | "
                          f"{', '.join(f'{e:,}' for e in episodes)} | {scores.mean():.3f} | {scores.min():.3f} | "
+                         f"{certified.mean():.3f} | {certified.min():.3f} | "
                          f"{_reached_text(scores)} | {_ms([r['summary']['wall_time_s'] for r in runs], '{:.1f}')} |")
     return "\n".join(lines)
 
 
 def _score_cell(runs: list[dict] | None) -> str:
-    """A learner's normalised score over its seeds as "mean (min)", "-" without runs."""
-    return _mean_min(_scores(runs) if runs else [])
+    """A learner's normalised and certified scores over its seeds as "mean (min) / mean (min)", "-" without runs."""
+    if not runs:
+        return "-"
+    return f"{_mean_min(_scores(runs))} / {_mean_min(_scores(runs, 'certified_score'))}"
 
 
 def _mean_min(scores) -> str:
@@ -252,15 +278,17 @@ def goal_rows(rows: list[dict]) -> str:
     if not groups:
         return ""
     learners = _learner_order({k for by_learner in groups.values() for k in by_learner})
-    lines = ["| config | N | " + " | ".join(learners) + " | goal reached by |", "|---|---|" + "---|" * len(learners) + "---|"]
+    lines = ["| config | N | reference gap | " + " | ".join(learners) + " | goal reached by |",
+             "|---|---|---|" + "---|" * len(learners) + "---|"]
     for (config, n), by_learner in sorted(groups.items()):
         cells, reached = [], []
+        ref = next(iter(by_learner.values()))[0]["reference"]
         for learner in learners:
             runs = by_learner.get(learner)
             cells.append(_score_cell(runs))
             if runs and reaches_goal(_scores(runs)):
                 reached.append(learner + (f" ({len(runs)} of {GOAL_SEEDS} seeds)" if len(runs) < GOAL_SEEDS else ""))
-        lines.append(f"| {config} | {n} | " + " | ".join(cells) + f" | {', '.join(reached) or 'none'} |")
+        lines.append(f"| {config} | {n} | {gap_cell(ref)} | " + " | ".join(cells) + f" | {', '.join(reached) or 'none'} |")
     return "\n".join(lines)
 
 
@@ -286,9 +314,9 @@ def models_table(rows: list[dict]) -> str:
     if not picked:
         return ""
     learners = _learner_order({k for c in picked for k in by_config[c]})
-    lines = ["| config | links | users | reference | its UAVs' mean distance | "
-             + " | ".join(f"{k}: score (min), distance" for k in learners) + " |",
-             "|---|---|---|---|---|" + "---|" * len(learners)]
+    lines = ["| config | links | users | reference | gap | its UAVs' mean distance | "
+             + " | ".join(f"{k}: score (min) / certified (min), distance" for k in learners) + " |",
+             "|---|---|---|---|---|---|" + "---|" * len(learners)]
     for config in picked:
         run, ref = first[config], first[config]["reference"]
         cells = []
@@ -296,7 +324,7 @@ def models_table(rows: list[dict]) -> str:
             runs = by_config[config].get(learner)
             cells.append(_score_cell(runs) + (f", {mean_distance(runs[0]['summary']['trajectory']):.1f}" if runs else ""))
         lines.append(f"| {config} | {run['links']} | {'moving' if run['moving'] else 'standing'} | "
-                     f"{ref['lower']:.4f} | {mean_distance(ref['trajectory']):.2f} | "
+                     f"{ref['lower']:.4f} | {gap_cell(ref)} | {mean_distance(ref['trajectory']):.2f} | "
                      + " | ".join(cells) + " |")
     return "\n".join(lines)
 

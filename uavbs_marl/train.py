@@ -34,12 +34,12 @@ from tqdm import tqdm
 
 from . import checkpoint, rundir
 from .agents import registry
-from .references.bracket import certify
 from .agents.learner import METRICS, TrainingInterrupted
 from .agents.registry import check_device, make_learner
-from .envs.rollout import random_policy, rollout
 from .config import ExperimentConfig, config_from_dict, load_config
+from .envs.rollout import random_policy, rollout
 from .plots import make_figures
+from .references.bracket import certify
 from .resources import check_experiment
 from .validation import ConfigError, dump_toml
 

@@ -16,8 +16,6 @@ from typing import Any
 import numpy as np
 
 from .. import resources
-from .channel import expected_rate, interference_tables, large_scale_gain
-from .shadow import segments_cross_boxes, shadow_map
 from ..validation import (
     MAX_COORDINATE,
     ConfigError,
@@ -36,6 +34,8 @@ from ..validation import (
     read_toml,
     text,
 )
+from .channel import expected_rate, interference_tables, large_scale_gain
+from .shadow import segments_cross_boxes, shadow_map
 
 UNREACHABLE = 1 << 30
 LINKS = ("orthogonal", "shared")

@@ -23,9 +23,9 @@ from gymnasium.spaces import Box, Dict, Discrete
 from pettingzoo import ParallelEnv
 from pettingzoo.utils import parallel_to_aec, wrappers
 
-from .scenario import Scenario
 from ..validation import ConfigError, check_bool, check_choice, check_int
 from .render import FlightRenderer
+from .scenario import Scenario
 from .world import ASSOCIATIONS, REWARD_SHARING, World, observation_size
 
 RENDER_MODES = ("human", "rgb_array")

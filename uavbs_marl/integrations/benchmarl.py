@@ -40,8 +40,8 @@ import numpy as np
 from .. import rundir, sweep, train
 from ..config import ExperimentConfig, load_config
 from ..envs import uavbs_v0
-from ..machine import machine
 from ..envs.scenario import Scenario
+from ..machine import machine
 from ..validation import ConfigError, check_int, dump_toml
 
 try:  # BenchMARL lives in its own venv (.venv-benchmarl): without it the module still loads, to say so

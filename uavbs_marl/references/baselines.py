@@ -23,9 +23,9 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..envs.rollout import Policy, random_policy
 from ..envs.world import DX, DY, N_ACTIONS, World
 from .optimal import optimal_single, plan_flight
-from ..envs.rollout import Policy, random_policy
 
 __all__ = ["random_policy", "circle_policy", "optimal_policy", "circle_flights", "replay"]
 

@@ -109,7 +109,7 @@ def lagrangian_bound(scenario, lower: float, lam0: np.ndarray | None = None, tim
     """Minimise L over lam >= 0 from lam0 (default: 0, the sum of the single optima).
 
     lower: the value (mean per step) of the best flight set known, the Polyak target; lower_fn(): the best
-    value now (it may rise as `on_flights(cells, iteration)` polishes iterates' flights). Stops at
+    value now (it may rise as `on_flights(cells, iteration, best bound)` polishes iterates' flights). Stops at
     `max_iterations`, after `time_limit` seconds, or once (bound - lower) / bound <= target_gap.
     """
     relax = Relaxation(scenario)
@@ -129,7 +129,7 @@ def lagrangian_bound(scenario, lower: float, lam0: np.ndarray | None = None, tim
             if stall >= 20:  # the bound stalls: shorter steps
                 theta, stall = theta / 2, 0
         if on_flights is not None:
-            on_flights(cells, it)
+            on_flights(cells, it, best / T)
         low = T * (lower_fn() if lower_fn is not None else lower)
         elapsed = time.perf_counter() - t0
         if it == 1 or it % 25 == 0:

@@ -40,9 +40,11 @@ from .optimal import optimal_single, step_rates
 
 # Bumped whenever a solver's result can change: older cache entries are then never read.
 SOLVER_VERSION = 1
-TARGET_GAP = 0.001  # the bound stops once the certified gap is this small (fleet_n8: 85 iterations, 6 s here)
-MAX_ITERATIONS = 3000  # or after this many iterations: the stop is a count, so the bound is the same on every machine
-TIME_LIMIT = 600.0  # a last guard against a scenario far larger than the shipped ones (then named in the method)
+# The bound runs until the bracket closes: on every shipped config its iterates' flights, polished, reach it (the
+# lower flights are then proven optimal; fleet_n8 takes 186 iterations, benchmarks/bench_reference.py), or until
+TARGET_GAP = 1e-6  # the certified gap is this small,
+MAX_ITERATIONS = 1000  # or after this many iterations: a stop by count, so the bound is the same on every machine,
+TIME_LIMIT = 120.0  # or, a guard for scenarios far larger than the shipped ones, this many seconds (named in the method)
 
 
 @dataclass
@@ -119,10 +121,15 @@ def _solve(sc, association, target_gap, max_iterations) -> Bracket:
         plan = joint_optimum_2(sc, association)
         return Bracket(plan.value, free_for_all.value, "joint dynamic programming (collision-free)",
                        "joint dynamic programming (collisions allowed)", plan.cells, time.perf_counter() - t0)
-    return _lagrangian_bracket(sc, association, target_gap, max_iterations, t0)
+    return lagrangian_bracket(sc, association, target_gap, max_iterations)
 
 
-def _lagrangian_bracket(sc, association, target_gap, max_iterations, t0) -> Bracket:
+def lagrangian_bracket(sc, association: str = "max_snr", target_gap: float = TARGET_GAP,
+                       max_iterations: int = MAX_ITERATIONS, trace: list | None = None) -> Bracket:
+    """N >= 3 (any N >= 2 works): best response, then the Lagrangian bound whose iterates' flights are
+    polished for a better lower end. trace: gets (iteration, seconds, lower, upper) after every iteration (the
+    seconds include best response's, before the first)."""
+    t0 = time.perf_counter()
     br = best_response(sc, association)
     best = {"value": br.value, "cells": br.cells, "method": "iterated best response"}
     seen: set[bytes] = set()
@@ -137,9 +144,14 @@ def _lagrangian_bracket(sc, association, target_gap, max_iterations, t0) -> Brac
         if plan.value > best["value"] + 1e-12:
             best.update(value=plan.value, cells=plan.cells, method="Lagrangian iterate polished by best response")
 
+    def step(cells, iteration, upper):
+        polish(cells, iteration)
+        if trace is not None:
+            trace.append((iteration, time.perf_counter() - t0, best["value"], upper))
+
     # multipliers from the best flights: each user priced at the rate it gets there (a good start)
     bound = lagrangian_bound(sc, br.value, lam0=_served_rates(sc, br.cells), time_limit=TIME_LIMIT,
-                             max_iterations=max_iterations, target_gap=target_gap, on_flights=polish,
+                             max_iterations=max_iterations, target_gap=target_gap, on_flights=step,
                              lower_fn=lambda: best["value"])
     upper = bound.value
     method = "Lagrangian relaxation of the association"
