@@ -338,8 +338,8 @@ def references_table() -> str:
     lines = ["From the code: `python -m uavbs_marl.docs --references` (each bracket also by "
              "`python -m uavbs_marl.reference CONFIG`). lower: the value of the best flights found, flown by the "
              "world's rules; upper: a proven upper bound on every flight set the env allows; gap: (upper - lower) "
-             "/ upper. Old: iterated best response, the reference of N >= 3 until 2026-12-16; a score of 1 "
-             "against it is, certified, (old - random) / (upper - random).\n",
+             "/ upper. Old: the reference until 2026-12-16, the joint DP for N = 2 (exact, as now) and iterated best "
+             "response for N >= 3; a score of 1 against it is, certified, (old - random) / (upper - random).\n",
              "| config | N | old reference | lower | upper | gap | lower from | upper from | certified in [s] | "
              "old score 1 is, certified |", "|---|---|---|---|---|---|---|---|---|---|"]
     for path in sorted((ROOT / "configs").glob("*.toml")):
@@ -350,7 +350,7 @@ def references_table() -> str:
         if sc.n_uavs < 2:
             continue
         b = certify(sc, assoc)
-        old = best_response(sc, assoc).value
+        old = b.lower if sc.n_uavs == 2 else best_response(sc, assoc).value  # N = 2 was exact already
         rand = float(rollout(sc, random_policy(0), 2000, 0, assoc, "team", expected=True).mean_sum_rate.mean())
         lines.append(f"| {path.stem} | {sc.n_uavs} | {old:.4f} | {b.lower:.4f} | {b.upper:.4f} | {report.gap_cell(b.to_dict())} "
                      f"| {b.lower_method} | {b.upper_method} | {b.seconds:.1f} | {(old - rand) / (b.upper - rand):.3f} |")

@@ -195,7 +195,9 @@ def references(rows: list[dict]) -> str:
 
 def gap_cell(ref: dict) -> str:
     """The certified gap (upper - lower) / upper: 'exact' where the bracket is closed."""
-    return "exact" if ref["upper"] - ref["lower"] <= 1e-12 * max(1.0, abs(ref["upper"])) else f"{100 * ref['gap']:.2f} %"
+    if ref["upper"] - ref["lower"] <= 1e-12 * max(1.0, abs(ref["upper"])):
+        return "exact"
+    return f"{100 * ref['gap']:.2f} %" if ref["gap"] >= 5e-5 else f"{100 * ref['gap']:.1e} %"
 
 
 def methods_cell(ref: dict) -> str:

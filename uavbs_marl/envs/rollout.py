@@ -42,7 +42,7 @@ def rollout(
     expected: bool = True,
 ) -> Rollout:
     """Fly `n_envs` episodes of `policy` in lockstep and collect what happened."""
-    sc = scenario.replace(fading=False) if expected and scenario.fading else scenario
+    sc = scenario.expected if expected else scenario
     world = World(sc, n_envs, association, reward_sharing)
     world.reset(seed=seed)
     B, N, T = n_envs, sc.n_uavs, sc.flight_time

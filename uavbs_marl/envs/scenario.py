@@ -223,6 +223,12 @@ class Scenario:
     def replace(self, **changes) -> Scenario:
         return replace(self, **changes)
 
+    @cached_property
+    def expected(self) -> Scenario:
+        """This scenario without fading (expected rates), built once: its derived maps, the interference
+        tables above all, are then computed once however often the solvers ask for them."""
+        return self.replace(fading=False) if self.fading else self
+
     def with_n_uavs(self, n_uavs: int) -> Scenario:
         """The same scenario flown by `n_uavs` UAVs.
 

@@ -83,7 +83,7 @@ def certify(scenario, association: str = "max_snr", target_gap: float = TARGET_G
             max_iterations: int = MAX_ITERATIONS, cache: bool = True) -> Bracket:
     """The bracket of `scenario`'s joint optimum (module docstring), from the cache where it is there."""
     check_links(scenario, association)
-    sc = scenario.replace(fading=False) if scenario.fading else scenario  # expected rates: fading is irrelevant
+    sc = scenario.expected  # expected rates: fading is irrelevant
     key = cache_key(sc, association, target_gap, max_iterations)
     path = cache_dir() / f"{key}.json"
     if cache:

@@ -58,7 +58,7 @@ class JointPlan:
 
 def _expected_world(scenario, association: str, n_uavs: int | None = None):
     """Static (expected rates) and a one-environment scratch State and Out for `n_uavs` UAVs."""
-    sc = scenario.replace(fading=False) if scenario.fading else scenario
+    sc = scenario.expected
     static = make_static(sc, association, "team")
     n = sc.n_uavs if n_uavs is None else n_uavs
     state = State(pos=np.zeros((1, n, 2), dtype=np.int64), t=np.zeros(1, dtype=np.int64),
