@@ -19,7 +19,7 @@ from pathlib import Path
 from typing import Any
 
 from .agents import registry
-from .envs.world import check_links
+from .envs.world import ASSOCIATIONS, REWARD_SHARING, check_links
 from .scenario import Scenario
 from .validation import (  # noqa: F401  (from_table, to_table and dump_toml: imported from here by older code)
     ConfigError,
@@ -39,9 +39,9 @@ from .validation import (  # noqa: F401  (from_table, to_table and dump_toml: im
 @dataclass
 class EnvConfig:
     n_uavs: int | None = param(None, int_in(1, 64), "UAVs; replaces the scenario's count (landing cells by the rule of Scenario.with_n_uavs)")
-    association: str = param("max_snr", one_of("max_snr", "all"), "max_snr: each user served by the UAV with the best large-scale gain; all: by every UAV")
+    association: str = param("max_snr", one_of(*ASSOCIATIONS), "max_snr: each user served by the UAV with the best large-scale gain; all: by every UAV")
     reward_sharing: str = param(
-        "team", one_of("team", "own", "difference"),
+        "team", one_of(*REWARD_SHARING),
         "team: every UAV gets the total sum rate; own: the rate of the users it serves; difference: the "
         "sum rate minus the sum rate without that UAV (the rate it adds over the UAV that would serve "
         "its users instead)")

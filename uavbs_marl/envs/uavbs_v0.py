@@ -26,7 +26,7 @@ from pettingzoo.utils import parallel_to_aec, wrappers
 from ..scenario import Scenario
 from ..validation import ConfigError, check_bool, check_choice, check_int
 from .render import FlightRenderer
-from .world import ASSOCIATIONS, REWARD_SHARING, World, observation_size
+from .world import ASSOCIATIONS, N_ACTIONS, REWARD_SHARING, World, observation_size
 
 RENDER_MODES = ("human", "rgb_array")
 SEED_MAX = 2**63 - 1  # the config's train.seed has the same range
@@ -47,7 +47,7 @@ def info_spec(n_users: int) -> dict[str, tuple[tuple[int, ...], np.dtype]]:
     spec = {"rates": (k, np.float64), "served_users": (k, np.bool_)}
     spec.update(dict.fromkeys(("safety_activations", "boundary_hits", "collisions", "t"), ((), np.int64)))
     spec.update(dict.fromkeys(("safety", "boundary_hit", "collision", "early_landing", "landed"), ((), np.bool_)))
-    spec["action_mask"] = ((4,), np.int8)
+    spec["action_mask"] = ((N_ACTIONS,), np.int8)
     return {key: (shape, np.dtype(dtype)) for key, (shape, dtype) in spec.items()}
 
 
@@ -58,7 +58,7 @@ def observation_space(dim: int, action_mask_in_obs: bool):
     box = Box(0.0, 1.0, (dim,), np.float32)
     if not action_mask_in_obs:
         return box
-    return Dict({"observation": box, "action_mask": Box(0, 1, (4,), np.int8)})
+    return Dict({"observation": box, "action_mask": Box(0, 1, (N_ACTIONS,), np.int8)})
 
 
 def resolve_scenario(scenario, n_uavs) -> Scenario:
@@ -309,7 +309,7 @@ class raw_env(ParallelEnv):
         dim = observation_size(n, self.observe_others)
         # one space object per agent, returned as is on every call (so seeding it sticks)
         self.observation_spaces = {a: observation_space(dim, self.action_mask_in_obs) for a in self.possible_agents}
-        self.action_spaces = {a: Discrete(4) for a in self.possible_agents}
+        self.action_spaces = {a: Discrete(N_ACTIONS) for a in self.possible_agents}
         self.state_space = Box(0.0, 1.0, (2 * n + 1,), np.float32)
         self._index = {a: i for i, a in enumerate(self.possible_agents)}
         self._actions = np.zeros((1, n), dtype=np.int64)
