@@ -1,8 +1,7 @@
 """uavbs-marl: trajectory learning for flying base stations (Bayerlein et al., SPAWC 2018), N UAVs."""
 
-__version__ = "0.1.0"  # first: modules that the imports below load read it (rundir's marker)
-
-from ._numba_cache import configure as _configure_numba_cache  # noqa: E402
+from ._numba_cache import configure as _configure_numba_cache
+from ._version import __version__
 
 _configure_numba_cache()  # before any compiled function is defined: see _numba_cache
 

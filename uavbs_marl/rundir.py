@@ -30,7 +30,7 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import IO
 
-from . import __version__
+from ._version import __version__
 from .validation import ConfigError
 
 MARKER = ".uavbs-run"
