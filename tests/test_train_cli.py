@@ -158,3 +158,38 @@ def test_evaluate_prints_table_and_writes_json(tmp_path, capsys):
         assert r["landing_success"] == 1.0, name
         assert r["p5"] <= r["mean_sum_rate"] <= r["p95"]
     assert evaluate_main([str(tmp_path / "nothing")]) == 2
+
+
+def test_a_table_chunk_grows_to_about_chunk_seconds_of_episodes(tmp_path, monkeypatch):
+    """The compiled table loop cannot be stopped inside a chunk, so the trainer sizes each chunk to take about
+    CHUNK_SECONDS at the speed just measured. A fake clock makes the speed exact: 10 us an episode, so after the
+    small first chunk every chunk is the learner's largest (CHUNK_SECONDS is 100,000 episodes at that speed)."""
+    import types
+
+    from uavbs_marl import train
+    from uavbs_marl.agents import registry
+
+    clock = types.SimpleNamespace(now=0.0)
+    sizes = []
+
+    def learner_on_the_fake_clock(kind, cfg):
+        learner = registry.make_learner(kind, cfg)
+        real_train = learner.train
+
+        def timed_train(n, **kwargs):
+            sizes.append(n)
+            clock.now += n * 1e-5
+            return real_train(n, **kwargs)
+
+        learner.train = timed_train
+        return learner
+
+    monkeypatch.setattr(train, "make_learner", learner_on_the_fake_clock)
+    monkeypatch.setattr(train, "time", types.SimpleNamespace(perf_counter=lambda: clock.now, monotonic=lambda: 0.0))
+    cfg = load_config(small_config(tmp_path, "[train]\nagent = \"tabular\"\n[tabular]\nepisodes = 61000\n"))
+    run_dir = tmp_path / "run"
+    run_dir.mkdir()
+    train.train_learner("tabular", cfg, run_dir, train.MetricsFile(run_dir / "metrics.csv"), train.StopRequest(),
+                        None, quiet=True)
+    chunk = registry.get("tabular").chunk
+    assert sizes == [train.FIRST_CHUNK, chunk, chunk, 61000 - train.FIRST_CHUNK - 2 * chunk], sizes

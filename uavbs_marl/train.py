@@ -336,7 +336,8 @@ def train_learner(kind: str, cfg: ExperimentConfig, run_dir: Path, metrics: Metr
         bar.update(learner.episode - first)
         bar.set_postfix(rate=f"{np.mean(m['mean_sum_rate']):.3f}", eps=f"{m['epsilon'][-1]:.3f}")
         if not stoppable:
-            chunk = int(min(spec.chunk, max(step, len(m) * CHUNK_SECONDS / max(dt, 1e-6))))
+            # sized by the episodes just trained (not len(m): that is the number of metrics)
+            chunk = int(min(spec.chunk, max(step, (learner.episode - first) * CHUNK_SECONDS / max(dt, 1e-6))))
         if learner.episode - last_saved >= every or time.monotonic() - last_saved_at >= CHECKPOINT_SECONDS:
             save()
             last_saved, last_saved_at = learner.episode, time.monotonic()
