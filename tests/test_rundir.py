@@ -166,6 +166,72 @@ def test_a_stale_lock_file_does_not_block(tmp_path):
     assert (run / rundir.LOCK).read_text().strip() == str(os.getpid())
 
 
+def test_status_is_running_while_the_lock_is_held_and_finished_wins(tmp_path):
+    run = tmp_path / "run"
+    assert rundir.status(run) == rundir.NEW
+    run.mkdir()
+    (run / rundir.CONFIG).write_text("")
+    assert rundir.status(run) == rundir.INTERRUPTED
+    lock = rundir.RunLock(run, "test")
+    try:
+        assert rundir.status(run) == rundir.RUNNING and rundir.holder_pid(run) == os.getpid()
+        os.ftruncate(lock.fd, 0)  # a holder that has not written its PID yet: held all the same
+        assert rundir.status(run) == rundir.RUNNING and rundir.holder_pid(run) == rundir.NO_PID
+        # a trainer draws a finished run's figures under its lock: the run is finished, not running
+        (run / rundir.SUMMARY).write_text(json.dumps({"learners": {"dqn": {"finished": True}}}))
+        assert rundir.status(run) == rundir.FINISHED
+    finally:
+        lock.release()
+    (run / rundir.SUMMARY).write_text(json.dumps({"learners": {"dqn": {"finished": False}}}))
+    assert rundir.status(run) == rundir.INTERRUPTED
+
+
+# ------------------------------------------------------------------------- the files, from the registry
+
+
+@pytest.fixture
+def plugin_learner():
+    """A learner registered from outside the package (as an entry point's would be), unregistered after."""
+    from uavbs_marl import checkpoint
+    from uavbs_marl.agents import registry
+
+    spec = registry.register(registry.LearnerSpec("toyfile", registry.get("tabular").config, lambda *a: None, 8,
+                                                  "torch", "toy"))
+    yield spec
+    del registry.LEARNERS[spec.name], checkpoint.FORMATS[spec.name]
+
+
+def test_every_registered_learners_checkpoint_is_a_run_file_and_travels(tmp_path, plugin_learner):
+    from uavbs_marl import distributed
+
+    ours = ("tabular.npz", "dqn.pt", "vdn.pt", "qmix.pt", "toyfile.pt")
+    assert set(ours) <= set(rundir.checkpoint_files())
+    assert set(ours) <= set(rundir.run_files()) and set(ours) <= set(rundir.resume_files())
+    snap = distributed.snapshot_files()
+    assert snap[0] == rundir.CONFIG and snap[-1] == rundir.SUMMARY and set(ours) <= set(snap)
+
+    # a killed writer's leftovers of every learner's checkpoint go when the directory is opened
+    run = tmp_path / "run"
+    rundir.create(str(run), force=False).close()
+    (run / rundir.CONFIG).write_text("")
+    for name in ours:
+        (run / f"{name}.tmp").write_bytes(b"torn")
+    rundir.open_existing(str(run), "--resume").close()
+    assert not list(run.glob("*.tmp"))
+
+    # the Ray backend streams a new checkpoint of any learner, and a resume elsewhere gets it
+    for name in ours:
+        (run / name).write_bytes(name.encode())
+    watcher = distributed._Watcher(run)
+    (run / "vdn.pt").write_bytes(b"newer")
+    assert watcher.checkpoint_written() and set(watcher.snapshot()["files"]) == {"vdn.pt"}
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    distributed._unpack(distributed.pack(run), elsewhere)
+    assert {p.name: p.read_bytes() for p in elsewhere.iterdir()} == {
+        p.name: p.read_bytes() for p in run.iterdir() if p.name in (rundir.CONFIG, *ours)}
+
+
 # ------------------------------------------------------------------------------------ atomic writes
 
 

@@ -5,7 +5,7 @@ from pathlib import Path
 
 import pytest
 
-from uavbs_marl import sweep
+from uavbs_marl import rundir, sweep
 from uavbs_marl.config import load_config
 from uavbs_marl.validation import ConfigError
 
@@ -56,12 +56,12 @@ def test_paper30_chain_and_wall_time_budget(tmp_path):
 
 def test_status_of_run_directories(tmp_path):
     d = tmp_path / "r"
-    assert sweep.status(d) == "new"
+    assert rundir.status(d) == "new"
     d.mkdir()
     (d / "config.toml").write_text("")
-    assert sweep.status(d) == "partial"
+    assert rundir.status(d) == "interrupted"
     (d / "summary.json").write_text(json.dumps({"learners": {"dqn": {"finished": True}}}))
-    assert sweep.status(d) == "done"
+    assert rundir.status(d) == "finished"
 
 
 # The plan as sweep.py's constants held it before it became configs/sweep.toml (values copied, not imported).

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import pytest
 
-from uavbs_marl import sweep
+from uavbs_marl import rundir, sweep
 
 ROOT = Path(__file__).parent.parent
 TINY = """
@@ -134,7 +134,7 @@ def midway(out: Path) -> list[str]:
     """Runs stopped between their start and their end, with a checkpoint to resume from."""
     found = []
     for name in RUNS:
-        summary, _ = sweep.read_summary(out / name)
+        summary, _ = rundir.read_summary(out / name)
         s = (summary or {"learners": {}})["learners"].get("tabular", {})
         if 0 < s.get("episodes", 0) < EPISODES and (out / name / "tabular.npz").exists():
             found.append(name)
@@ -219,35 +219,35 @@ def test_a_locked_run_is_left_alone_and_a_corrupt_summary_is_resumed_from(config
     assert "1 locked by another trainer" in proc.stdout
     assert {p.name: p.read_bytes() for p in locked.iterdir()} == before  # not raced: untouched
     assert "summary.json is unreadable" in proc.stdout and "resumed from the checkpoint" in proc.stdout
-    assert all(sweep.status(out / name) == "done" for name in RUNS[1:])
+    assert all(rundir.status(out / name) == "finished" for name in RUNS[1:])
     for name in RUNS[1:]:
         assert (out / name / "metrics.csv").read_bytes() == (uninterrupted / name / "metrics.csv").read_bytes()
     assert sweep.timings(out)[-1]["locked"] == 1
 
 
-def test_lock_holder_names_the_live_holder(tmp_path):
-    assert sweep.lock_holder(tmp_path / "none") is None
+def test_holder_pid_names_the_live_holder(tmp_path):
+    assert rundir.holder_pid(tmp_path / "none") is None
     (tmp_path / ".lock").write_text("4242\n")
-    assert sweep.lock_holder(tmp_path) is None  # a stale lock file: its trainer is gone
+    assert rundir.holder_pid(tmp_path) is None  # a stale lock file: its trainer is gone
     fd = os.open(tmp_path / ".lock", os.O_RDWR)
     try:
         fcntl.flock(fd, fcntl.LOCK_EX)
-        assert sweep.lock_holder(tmp_path) == 4242
-        assert sweep.lock_holder(tmp_path) == 4242  # asking took nothing
+        assert rundir.holder_pid(tmp_path) == 4242
+        assert rundir.holder_pid(tmp_path) == 4242  # asking took nothing
     finally:
         os.close(fd)
-    assert sweep.lock_holder(tmp_path) is None
+    assert rundir.holder_pid(tmp_path) is None
 
 
 @pytest.mark.parametrize("text", ['{"learners": {"tab', "[]", '{"learners": {"tabular": 3}}', "\xff\xfe"])
-def test_status_of_a_corrupt_summary_is_partial_with_a_message(tmp_path, text):
+def test_status_of_a_corrupt_summary_is_interrupted_with_a_message(tmp_path, text):
     d = tmp_path / "r"
     d.mkdir()
     (d / "summary.json").write_bytes(text.encode("latin-1"))
-    assert sweep.status(d) == "new"
+    assert rundir.status(d) == "new"
     (d / "config.toml").write_text("")
-    assert sweep.status(d) == "partial"
-    summary, problem = sweep.read_summary(d)
+    assert rundir.status(d) == "interrupted"
+    summary, problem = rundir.read_summary(d)
     assert summary is None and "summary.json" in problem
 
 

@@ -11,7 +11,8 @@ What a task does: in a scratch folder of its node it runs the same `python -m ua
 runs (one core: OMP/MKL threads 1, num_cpus=1), fresh from the run's config or resumed from the run directory the
 driver sends it. It streams back a *snapshot* each time the trainer writes a checkpoint, and one at the end:
 
-- the files that changed since the last snapshot (config.toml, the checkpoints, then summary.json and figures);
+- the files that changed since the last snapshot (config.toml, the checkpoints, then the figures and summary.json:
+  `rundir.run_files`, whose checkpoints are every registered learner's, a plugin's too);
 - of metrics.csv only the bytes appended since the last snapshot, zlib-compressed (the whole file, compressed, only
   where the trainer rewrote it: after a resume's cut-back). metrics.csv is the one file that grows without bound (a
   row per episode: 10^6 rows for a tabular run), so every byte of it crosses the network once, at a checkpoint,
@@ -58,10 +59,6 @@ from .orphan import guarded
 
 PACKAGE_DIR = Path(__file__).resolve().parent
 
-SNAPSHOT_FILES = ("config.toml", "tabular.npz", "dqn.pt", "evaluation.json", "fig2_trajectory.png",
-                  "fig3_learning_curves.png", "summary.json")  # the order they are applied in: summary.json last
-CHECKPOINTS = ("tabular.npz", "dqn.pt")
-RESUME_FILES = ("config.toml", "metrics.csv", "summary.json", "tabular.npz", "dqn.pt")  # what a resume needs
 ATTEMPTS = 4  # per run: the first and up to 3 retries after faults
 WATCH_S = 0.25  # how often a task looks for a new checkpoint
 CONTROL_S = 1.0  # how often a task asks whether the sweep is stopping
@@ -90,6 +87,12 @@ def source_digest() -> str:
 # on the node: the task
 
 
+def snapshot_files() -> tuple[str, ...]:
+    """The files a snapshot carries whole, in the order they are applied (config.toml first, summary.json last);
+    metrics.csv travels as the bytes appended to it, the marker is the driver's own."""
+    return tuple(name for name in rundir.run_files() if name not in (rundir.METRICS, rundir.MARKER))
+
+
 def _signature(path: Path):
     try:
         st = path.stat()
@@ -103,17 +106,18 @@ class _Watcher:
 
     def __init__(self, run_dir: Path):
         self.dir = run_dir
-        self.sent = {name: _signature(run_dir / name) for name in SNAPSHOT_FILES}  # what the driver holds already
-        metrics = run_dir / "metrics.csv"
+        self.files, self.checkpoints = snapshot_files(), rundir.checkpoint_files()
+        self.sent = {name: _signature(run_dir / name) for name in self.files}  # what the driver holds already
+        metrics = run_dir / rundir.METRICS
         self.metrics_ino = _signature(metrics)[0] if metrics.exists() else None
         self.metrics_sent = metrics.stat().st_size if metrics.exists() else 0
 
     def checkpoint_written(self) -> bool:
-        return any(_signature(self.dir / n) != self.sent[n] for n in CHECKPOINTS)
+        return any(_signature(self.dir / n) != self.sent[n] for n in self.checkpoints)
 
     def snapshot(self) -> dict:
         files = {}
-        for name in SNAPSHOT_FILES:  # first the files, then metrics.csv: its rows are flushed before each checkpoint
+        for name in self.files:  # first the files, then metrics.csv: its rows are flushed before each checkpoint
             sig = _signature(self.dir / name)
             if sig is not None and sig != self.sent[name]:
                 try:
@@ -124,7 +128,7 @@ class _Watcher:
                     continue
                 self.sent[name] = (st.st_ino, st.st_mtime_ns, st.st_size)
         snap = {"files": files, "metrics": None}
-        path = self.dir / "metrics.csv"
+        path = self.dir / rundir.METRICS
         if path.exists():
             with open(path, "rb") as fh:
                 ino = os.fstat(fh.fileno()).st_ino
@@ -141,9 +145,10 @@ class _Watcher:
 
 
 def _unpack(archive: bytes, run_dir: Path) -> None:
+    allowed = rundir.resume_files()
     with tarfile.open(fileobj=io.BytesIO(archive), mode="r:gz") as tar:
         for member in tar.getmembers():
-            if not member.isfile() or member.name not in RESUME_FILES:  # only plain files of ours, by name
+            if not member.isfile() or member.name not in allowed:  # only plain files of ours, by name
                 raise ValueError(f"unexpected entry {member.name!r} in a run directory's archive")
             (run_dir / member.name).write_bytes(tar.extractfile(member).read())
 
@@ -163,7 +168,7 @@ def run_task(name: str, config_text: str | None, archive: bytes | None, digest: 
         if archive is not None:
             (run_dir).mkdir()
             _unpack(archive, run_dir)
-            rundir._write_marker(run_dir)
+            rundir.write_marker(run_dir)
             cmd += ["--resume", str(run_dir)]
         else:
             (scratch / "config.toml").write_text(config_text)
@@ -224,12 +229,12 @@ def apply_snapshot(run_dir: Path, snap: dict) -> None:
     """Write a snapshot into the driver's run directory (its lock held): the trainer's own order, so that a kill
     at any point leaves a directory that resumes (metrics rows at least up to the checkpoint, which is atomic)."""
     files = snap["files"]
-    if "config.toml" in files:
-        rundir.atomic_write(run_dir / "config.toml", files["config.toml"])
+    if rundir.CONFIG in files:
+        rundir.atomic_write(run_dir / rundir.CONFIG, files[rundir.CONFIG])
     m = snap.get("metrics")
     if m is not None:
         data = zlib.decompress(m["data"])
-        path = run_dir / "metrics.csv"
+        path = run_dir / rundir.METRICS
         if m["offset"] is None:
             rundir.atomic_write(path, data)
         else:
@@ -240,8 +245,8 @@ def apply_snapshot(run_dir: Path, snap: dict) -> None:
                 fh.write(data)
                 fh.flush()
                 os.fsync(fh.fileno())
-    for name in SNAPSHOT_FILES[1:]:
-        if name in files:
+    for name in snapshot_files():
+        if name in files and name != rundir.CONFIG:
             rundir.atomic_write(run_dir / name, files[name])
 
 
@@ -249,7 +254,7 @@ def pack(run_dir: Path) -> bytes:
     """The files a resume needs, as a gzipped tar (each as a plain file, by its name)."""
     buf = io.BytesIO()
     with tarfile.open(fileobj=buf, mode="w:gz", compresslevel=1) as tar:
-        for name in RESUME_FILES:
+        for name in rundir.resume_files():
             if (run_dir / name).is_file():
                 tar.add(run_dir / name, arcname=name, recursive=False)
     return buf.getvalue()
@@ -273,7 +278,7 @@ class RayTrainer:
         ray = self.backend.ray
         self.attempts += 1
         run_dir = self.rd.path
-        resume = (run_dir / "config.toml").exists()  # a snapshot reached us: resume from it
+        resume = (run_dir / rundir.CONFIG).exists()  # a snapshot reached us: resume from it
         self.stream = self.backend.task.remote(self.name, None if resume else self.config_text,
                                                pack(run_dir) if resume else None, self.backend.digest,
                                                self.backend.control)
@@ -339,7 +344,7 @@ def _checkpoint_episode(run_dir: Path) -> int:
     """The episode of the run directory's verified checkpoint, for the retry's message (0: none, or unreadable,
     in which case the trainer's resume says why)."""
     try:
-        config = load_config(run_dir / "config.toml").to_dict()
+        config = load_config(run_dir / rundir.CONFIG).to_dict()
         for kind in checkpoint.FORMATS:
             if checkpoint.checkpoint_path(run_dir, kind).exists():
                 return int(checkpoint.load(run_dir, kind, config)[1].get("episode", 0))

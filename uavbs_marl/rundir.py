@@ -14,6 +14,10 @@ around it safe:
    holder dies, however it dies, so a leftover `.lock` of a killed process never blocks a resume.
 3. **No torn files.** Every file is written to `<name>.tmp` beside it, flushed to disk (fsync) and
    renamed into place (`atomic_write`, `atomic_open`); the directory is fsynced after the rename.
+
+It is also the one place that knows what a run directory holds (`run_files`, `resume_files`: the learners'
+checkpoint files come from the registry, never from a list here) and what state it is in (`status`, from
+`read_summary` and `holder_pid`).
 """
 
 from __future__ import annotations
@@ -36,9 +40,13 @@ from .validation import ConfigError
 MARKER = ".uavbs-run"
 LOCK = ".lock"
 MARKER_FORMAT = "uavbs-marl-run/1"
-# Files the project writes into a run directory (their `.tmp` leftovers of a SIGKILL are removed).
-RUN_FILES = ("config.toml", "metrics.csv", "summary.json", "evaluation.json", "tabular.npz", "dqn.pt",
-             "fig2_trajectory.png", "fig3_learning_curves.png", MARKER)
+CONFIG = "config.toml"
+METRICS = "metrics.csv"
+SUMMARY = "summary.json"
+EVALUATION = "evaluation.json"
+FIGURES = ("fig2_trajectory.png", "fig3_learning_curves.png")
+# A run directory's status (`status`)
+NEW, RUNNING, INTERRUPTED, FINISHED = "new", "running", "interrupted", "finished"
 
 
 class RunDirError(ConfigError):
@@ -153,25 +161,87 @@ class RunLock:
 
 
 def _read_pid(fd: int) -> int | None:
-    with contextlib.suppress(OSError, ValueError):
-        return int(os.pread(fd, 32, 0).decode().split()[0])
+    """The PID in a lock file, or None: empty (its holder has just locked it and not written yet) or unreadable."""
+    with contextlib.suppress(OSError):
+        pid = re.match(rb"\s*(\d+)", os.pread(fd, 32, 0))
+        return int(pid.group(1)) if pid else None
     return None
 
 
+NO_PID = 0  # holder_pid of a holder that has not written its PID yet (0 is never a process of ours)
+
+
 def holder_pid(run_dir: str | Path) -> int | None:
-    """The PID of the process holding `run_dir`'s lock, or None if nobody holds it."""
+    """The PID of the process holding `run_dir`'s lock (NO_PID if it has not written it yet), or None if
+    nobody holds it. Only asks: the probe's own shared lock goes when its descriptor is closed."""
     path = Path(run_dir) / LOCK
     try:
         fd = os.open(path, os.O_RDONLY | os.O_NOFOLLOW)
-    except OSError:
+    except OSError:  # no lock file, no directory, or a link: no trainer of ours
         return None
     try:
         fcntl.flock(fd, fcntl.LOCK_SH | fcntl.LOCK_NB)
     except BlockingIOError:
-        return _read_pid(fd) or -1
+        pid = _read_pid(fd)
+        return NO_PID if pid is None else pid
     finally:
         os.close(fd)
     return None
+
+
+# --------------------------------------------------------------------------------------------------
+# what a run directory holds, and its state
+
+
+def checkpoint_files() -> tuple[str, ...]:
+    """The checkpoint file of every registered learner, in registration order (a plugin's too)."""
+    # Imported here, not at the top: the learners register their formats when the registry is imported, and
+    # both sit above this module (checkpoint writes through atomic_write).
+    from . import checkpoint
+    from .agents import registry  # noqa: F401  (importing it registers every learner's format)
+
+    return tuple(fmt.filename for fmt in checkpoint.FORMATS.values())
+
+
+def run_files() -> tuple[str, ...]:
+    """Every file the project writes into a run directory, in the order a copy of it is applied: config
+    first, then the rows, the checkpoints, the evaluation and the figures; summary.json last (a finished
+    summary marks the run done)."""
+    return (CONFIG, METRICS, *checkpoint_files(), EVALUATION, *FIGURES, SUMMARY, MARKER)
+
+
+def resume_files() -> tuple[str, ...]:
+    """The files a resume needs: what travels with a run resumed on another machine."""
+    return (CONFIG, METRICS, SUMMARY, *checkpoint_files())
+
+
+def read_summary(run_dir: str | Path) -> tuple[dict | None, str | None]:
+    """(summary.json's content, None), or (None, what is wrong with it); (None, None) when there is none."""
+    try:
+        data = json.loads((Path(run_dir) / SUMMARY).read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        return None, None
+    except (OSError, ValueError, RecursionError) as err:  # a torn write, a directory, not UTF-8 or not JSON
+        return None, f"{SUMMARY} is unreadable ({type(err).__name__}: {err})"
+    learners = data.get("learners") if isinstance(data, dict) else None
+    if not isinstance(learners, dict) or not all(isinstance(v, dict) for v in learners.values()):
+        return None, f"{SUMMARY} has no per-learner results"
+    return data, None
+
+
+def status(run_dir: str | Path) -> str:
+    """FINISHED (summary.json has every learner finished), RUNNING (a process holds the lock), INTERRUPTED
+    (config.toml: a run to resume) or NEW.
+
+    Finished wins over running: a trainer still holds the lock while it draws the figures of a finished run.
+    A corrupt summary.json makes the run interrupted: the resume rewrites it from the checkpoint."""
+    summary, _ = read_summary(run_dir)
+    learners = summary["learners"] if summary else {}
+    if learners and all(v.get("finished") is True for v in learners.values()):
+        return FINISHED
+    if holder_pid(run_dir) is not None:
+        return RUNNING
+    return INTERRUPTED if (Path(run_dir) / CONFIG).exists() else NEW
 
 
 # --------------------------------------------------------------------------------------------------
@@ -194,7 +264,8 @@ def is_legacy_run(path: Path) -> bool:
     return (path / "config.toml").is_file() and (path / "metrics.csv").is_file()
 
 
-def _write_marker(path: Path) -> None:
+def write_marker(path: Path) -> None:
+    """Mark `path` as a run directory of this project (the trainer does it first, in a directory it creates)."""
     atomic_write(path / MARKER, json.dumps({"format": MARKER_FORMAT, "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
                                             "version": __version__}) + "\n")
 
@@ -231,7 +302,7 @@ class RunDir:
         self.path = path
         self.lock = lock
         # leftovers of an atomic write cut short by SIGKILL (metrics.tmp: the name older versions used)
-        for tmp in [path / f"{name}.tmp" for name in RUN_FILES] + [path / "metrics.tmp"]:
+        for tmp in [path / f"{name}.tmp" for name in run_files()] + [path / "metrics.tmp"]:
             if tmp.is_file() and not tmp.is_symlink():
                 tmp.unlink()
 
@@ -272,7 +343,7 @@ def create(raw: str, force: bool, flag: str = "--out") -> RunDir:
             for p in entries:
                 if p.name != MARKER:
                     _remove(p)
-        _write_marker(path)
+        write_marker(path)
     except OSError as err:
         lock.release()
         raise RunDirError(flag, str(raw), f"cannot be written ({disk_error_text(err)})") from None
@@ -304,7 +375,7 @@ def open_existing(raw: str, flag: str, writer: str = "train") -> RunDir:
     lock = RunLock(path, flag)
     try:
         if writer == "train" and not is_marked(path):
-            _write_marker(path)
+            write_marker(path)
         return RunDir(path, lock)
     except OSError as err:
         lock.release()

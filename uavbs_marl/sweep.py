@@ -26,10 +26,8 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import fcntl
 import json
 import os
-import re
 import shlex
 import signal
 import subprocess
@@ -39,6 +37,7 @@ from collections import deque
 from dataclasses import dataclass
 from pathlib import Path
 
+from . import rundir
 from .agents import registry
 from .config import config_from_dict, load_config, sections
 from .distributed import RayBackend
@@ -277,49 +276,6 @@ def write_config(run: Run, config_dir: Path, run_dir: Path, sp: SweepPlan | None
     return path
 
 
-def read_summary(run_dir: Path) -> tuple[dict | None, str | None]:
-    """(summary.json's content, None), or (None, what is wrong with it); (None, None) when there is none."""
-    try:
-        data = json.loads((run_dir / "summary.json").read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        return None, None
-    except (OSError, ValueError, RecursionError) as err:  # a torn write, a directory, not UTF-8 or not JSON
-        return None, f"summary.json is unreadable ({type(err).__name__}: {err})"
-    learners = data.get("learners") if isinstance(data, dict) else None
-    if not isinstance(learners, dict) or not all(isinstance(v, dict) for v in learners.values()):
-        return None, "summary.json has no per-learner results"
-    return data, None
-
-
-def status(run_dir: Path) -> str:
-    """done (every learner finished), partial (a run directory to resume) or new. A corrupt summary.json
-    makes the run partial: the resume rewrites it from the checkpoint."""
-    summary, _ = read_summary(run_dir)
-    learners = summary["learners"] if summary else {}
-    if learners and all(v.get("finished") is True for v in learners.values()):
-        return "done"
-    return "partial" if (run_dir / "config.toml").exists() else "new"
-
-
-def lock_holder(run_dir: Path) -> int | None:
-    """The PID written in run_dir/.lock while a trainer holds its lock on it (0: the holder wrote none), or
-    None when no one does. Only asks: the probe's own lock is let go at once."""
-    try:
-        fd = os.open(run_dir / ".lock", os.O_RDONLY)
-    except OSError:  # no lock file, or no directory: no trainer
-        return None
-    try:
-        try:
-            fcntl.flock(fd, fcntl.LOCK_SH | fcntl.LOCK_NB)
-        except BlockingIOError:
-            pid = re.search(rb"\d+", os.read(fd, 256))
-            return int(pid.group()) if pid else 0
-        fcntl.flock(fd, fcntl.LOCK_UN)
-        return None
-    finally:
-        os.close(fd)
-
-
 def _episodes_in_wall_time(run: Run, out: Path) -> int:
     """Episodes of the rival (the table) that fit in the learner's (the DQN's) wall time, at the rival's
     measured time per episode. The runs' learners are the second part of their names."""
@@ -346,20 +302,18 @@ def start(run: Run, out: Path, config_dir: Path, sp: SweepPlan | None = None, ba
     stops the trainers itself), or as a task of `backend` (distributed.RayBackend); or say why not: finished
     already, or locked by another trainer."""
     run_dir = out / run.name
-    state = status(run_dir)
-    if state == "done":
+    state = rundir.status(run_dir)
+    if state == rundir.FINISHED:
         return "skipped (done)"
-    holder = lock_holder(run_dir)
-    if holder is not None:  # another sweep's or a lone trainer: reported, not raced
-        return (f"LOCKED by a running trainer (PID {holder or 'unknown'}): not started; "
-                "rerun the sweep when it has ended")
+    if state == rundir.RUNNING:  # another sweep's or a lone trainer: reported, not raced
+        return f"LOCKED by a running trainer ({holder_text(run_dir)}): not started; rerun the sweep when it has ended"
     if run.episodes == 0:
         run.episodes = _episodes_in_wall_time(run, out)
     cmd = [sys.executable, "-m", "uavbs_marl.train", "--quiet"]
     note, cfg = "", None
-    if state == "partial":
+    if state == rundir.INTERRUPTED:
         cmd += ["--resume", str(run_dir)]
-        problem = read_summary(run_dir)[1]
+        problem = rundir.read_summary(run_dir)[1]
         note = f" ({problem}: resumed from the checkpoint)" if problem else ""
     else:
         cfg = write_config(run, config_dir, run_dir, sp)
@@ -367,6 +321,13 @@ def start(run: Run, out: Path, config_dir: Path, sp: SweepPlan | None = None, ba
     if backend is not None:  # the same trainer command, run by a Ray task on some node (cfg None: resume)
         return backend.launch(Job(run, None, log_path(run, out), time.perf_counter(), note), run_dir, cfg)
     return spawn(run, cmd, out, note)
+
+
+def holder_text(run_dir: Path) -> str:
+    """Who holds run_dir's lock, for the LOCKED line ("PID 4242"; unknown where it has not written its PID or has
+    just let go)."""
+    pid = rundir.holder_pid(run_dir)
+    return f"PID {pid if pid not in (None, rundir.NO_PID) else 'unknown'}"
 
 
 def log_path(run: Run, out: Path) -> Path:
@@ -389,9 +350,9 @@ def finish(job: Job, out: Path, stopping: bool) -> tuple[str, str]:
     """What became of a trainer that has exited: ("ok" | "stopped" | "failed", the message of its line)."""
     run, rc = job.run, job.proc.returncode
     run_dir = out / run.name
-    summary, problem = read_summary(run_dir)
+    summary, problem = rundir.read_summary(run_dir)
     mine = (summary or {}).get("learners", {}).get(run.learner, {})
-    if status(run_dir) == "done":  # exit 0; or 130 where the stop came during the last chunk
+    if rundir.status(run_dir) == rundir.FINISHED:  # exit 0; or 130 where the stop came during the last chunk
         try:
             frac = mine.get("fraction_of_optimum")
             return "ok", (f"{mine['mean_sum_rate']:.4f} bit/s/Hz" + (f" = {100 * frac:.1f} % of reference" if frac else "")

@@ -303,18 +303,17 @@ def start_study_run(run: sweep.Run, out: Path, config_dir: Path, sp=None, backen
     if not run.learner.startswith("benchmarl-"):
         return sweep.start(run, out, config_dir)
     run_dir = out / run.name
-    state = sweep.status(run_dir)
-    if state == "done":
+    state = rundir.status(run_dir)
+    if state == rundir.FINISHED:
         return "skipped (done)"
-    holder = sweep.lock_holder(run_dir)
-    if holder is not None:
-        return f"LOCKED by a running trainer (PID {holder or 'unknown'}): not started; rerun the study when it has ended"
+    if state == rundir.RUNNING:
+        return f"LOCKED by a running trainer ({sweep.holder_text(run_dir)}): not started; rerun the study when it has ended"
     config = config_dir / f"{run.config}.toml"
     frames = run.episodes * load_config(config).scenario.flight_time
     cmd = [sys.executable, "-m", "uavbs_marl.integrations.benchmarl", "--algorithm", run.learner.split("-", 1)[1],
            "--config", str(config), "--frames", str(frames), "--seed", str(run.seed), "--out", str(run_dir),
            "--force"]
-    return sweep.spawn(run, cmd, out, " (started over: a BenchMARL run does not resume)" if state == "partial" else "")
+    return sweep.spawn(run, cmd, out, " (started over: a BenchMARL run does not resume)" if state == rundir.INTERRUPTED else "")
 
 
 def study_main(argv) -> int:
