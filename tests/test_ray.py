@@ -13,6 +13,7 @@ import time
 from pathlib import Path
 
 import pytest
+from conftest import scaled
 
 ray = pytest.importorskip("ray", reason="Ray is not installed: pip install -e '.[ray]' (CI installs it)")
 
@@ -33,7 +34,7 @@ cell_size = 3.0
 EPISODES = 200_000  # 10 checkpoints per run: a fault lands between two of them
 TINY_ARGS = ["--configs", "tiny", "--learners", "tabular", "--quick", "--episodes", str(EPISODES), "--workers", "2"]
 RUNS = [f"tiny__tabular__{v}__s0" for v in ("base", "assoc_all", "reward_own", "shared")]
-TIMEOUT = 240
+TIMEOUT = scaled(900)  # a generous limit of any one command (the tune test's took 240 s at a load of 4 to 6)
 
 
 def sweep_cmd(*args) -> list[str]:
@@ -65,7 +66,7 @@ def state_of(path: Path) -> dict:
     from uavbs_marl import checkpoint
     from uavbs_marl.config import load_config
 
-    kind = "dqn" if path.name == "dqn.pt" else "tabular"
+    kind = next(k for k, f in checkpoint.FORMATS.items() if f.filename == path.name)
     state, header = checkpoint.load(path.parent, kind, load_config(path.parent / "config.toml").to_dict())
     return {"episode": header["episode"], **state}
 
@@ -153,32 +154,34 @@ def _ppid(pid) -> int:
     return int(text[text.rindex(")") + 2:].split()[1])
 
 
-def ray_trainers() -> dict[str, int]:
+def ray_trainers(runs=RUNS) -> dict[str, int]:
     """{run name: PID} of the trainers that Ray tasks run (in their scratch folders)."""
     found = {}
     for p in Path("/proc").iterdir():
         cmd = _cmdline(p.name) if p.name.isdigit() else b""
         if b"uavbs_marl.train" in cmd and b"uavbs-ray-" in cmd:
-            for name in RUNS:
+            for name in runs:
                 if f"/{name}".encode() in cmd:
                     found[name] = int(p.name)
     return found
 
 
-def wait_for_shipped_checkpoint(out: Path, proc: subprocess.Popen, pick=lambda name, pid: True) -> tuple[str, int]:
-    """A run still training whose checkpoint has reached the driver's --out, and its trainer's PID."""
-    deadline = time.monotonic() + 90
+def wait_for_shipped_checkpoint(out: Path, proc: subprocess.Popen, pick=lambda name, pid: True, runs=RUNS,
+                                checkpoint="tabular.npz") -> tuple[str, int]:
+    """A run still training whose checkpoint has reached the driver's --out, and its trainer's PID. Waits as long
+    as the sweep runs (the limit only stops a hung sweep)."""
+    deadline = time.monotonic() + scaled(600)
     while time.monotonic() < deadline:
         assert proc.poll() is None, "the sweep ended before the fault: " + proc.stdout.read() + proc.stderr.read()
-        for name, pid in ray_trainers().items():
-            if (out / name / "tabular.npz").exists() and not (out / name / "summary.json").exists() and pick(name, pid):
+        for name, pid in ray_trainers(runs).items():
+            if (out / name / checkpoint).exists() and not (out / name / "summary.json").exists() and pick(name, pid):
                 return name, pid
         time.sleep(0.05)
-    raise AssertionError("no checkpoint reached the driver")
+    raise AssertionError(f"no checkpoint reached the driver in {scaled(600):.0f} s while the sweep ran")
 
 
 def no_trainer_left() -> bool:
-    deadline = time.monotonic() + 15
+    deadline = time.monotonic() + scaled(60)
     while ray_trainers() and time.monotonic() < deadline:
         time.sleep(0.1)
     return not ray_trainers()
@@ -273,6 +276,48 @@ def test_the_sweep_on_a_two_node_cluster_survives_a_killed_raylet(cluster, confi
     line = next(line for line in run_lines(stdout) if victim in line)
     assert "retried from its checkpoint at episode" in line, stdout
     assert_tiny_correct(out, reference)
+
+
+VDN_EPISODES = 2048  # a checkpoint every 512 episodes: the fault lands after the first reached the driver
+VDN_RUNS = [f"tiny__vdn__{v}__s0" for v in ("base", "assoc_all", "observe_others", "shared")]
+
+
+def test_a_vdn_run_killed_on_the_cluster_resumes_from_its_shipped_checkpoint(cluster, config_dir, tmp_path):
+    """Every registered learner's checkpoint travels (the run directory's files come from the registry): VDN's
+    vdn.pt reaches the driver, a run whose worker is killed resumes from it on a worker of the cluster, and its
+    metrics.csv is byte for byte an uninterrupted run's."""
+    c, _ = cluster
+    out = tmp_path / "sweep"
+    cmd = sweep_cmd("--configs", "tiny", "--learners", "vdn", "--quick", "--episodes", VDN_EPISODES, "--seeds", 1,
+                    "--workers", 2, "--config-dir", config_dir, "--out", out, "--backend", "ray", "--address", c.address)
+    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            start_new_session=True)
+    try:
+        victim, trainer = wait_for_shipped_checkpoint(out, proc, runs=VDN_RUNS, checkpoint="vdn.pt")
+        shipped = state_of(out / victim / "vdn.pt")["episode"]
+        os.kill(_ppid(trainer), signal.SIGKILL)  # the Ray worker process running the task
+        stdout, stderr = proc.communicate(timeout=TIMEOUT)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+    assert proc.returncode == 0, stdout + stderr
+    assert 0 < shipped < VDN_EPISODES
+    line = next(line for line in run_lines(stdout) if victim in line)
+    assert "retried from its checkpoint at episode" in line and "% of reference" in line, stdout
+    for name in VDN_RUNS:
+        run_dir = out / name
+        assert (run_dir / "vdn.pt").is_file() and not list(run_dir.glob("*.tmp")), sorted(os.listdir(run_dir))
+        finished = json.loads((run_dir / "summary.json").read_text())["learners"]["vdn"]
+        assert finished["finished"] is True and state_of(run_dir / "vdn.pt")["episode"] == finished["episodes"], name
+    # the uninterrupted run: the victim's own config, trained in one go by the trainer itself
+    ref = tmp_path / "uninterrupted"
+    done = run([sys.executable, "-m", "uavbs_marl.train", "--config", out / "_configs" / f"{victim}.toml",
+                "--out", ref, "--quiet"])
+    assert done.returncode == 0, done.stdout + done.stderr
+    for f in ("config.toml", "metrics.csv"):
+        assert (out / victim / f).read_bytes() == (ref / f).read_bytes(), f
+    assert same(state_of(out / victim / "vdn.pt"), state_of(ref / "vdn.pt"))
 
 
 # --------------------------------------------------------------------------------------------------
