@@ -198,14 +198,15 @@ def plugin_learner():
     spec = registry.register(registry.LearnerSpec("toyfile", registry.get("tabular").config, lambda *a: None, 8,
                                                   "torch", "toy"))
     yield spec
-    del registry.LEARNERS[spec.name], checkpoint.FORMATS[spec.name]
+    del registry.LEARNERS[spec.name], checkpoint.FORMATS[spec.name], rundir.CHECKPOINT_FILES[spec.name]
 
 
 def test_every_registered_learners_checkpoint_is_a_run_file_and_travels(tmp_path, plugin_learner):
-    from uavbs_marl import distributed
+    from uavbs_marl import checkpoint, distributed
 
     ours = ("tabular.npz", "dqn.pt", "vdn.pt", "qmix.pt", "toyfile.pt")
     assert set(ours) <= set(rundir.checkpoint_files())
+    assert {k: f.filename for k, f in checkpoint.FORMATS.items()} == rundir.CHECKPOINT_FILES  # one registration
     assert set(ours) <= set(rundir.run_files()) and set(ours) <= set(rundir.resume_files())
     snap = distributed.snapshot_files()
     assert snap[0] == rundir.CONFIG and snap[-1] == rundir.SUMMARY and set(ours) <= set(snap)

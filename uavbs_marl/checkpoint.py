@@ -29,7 +29,7 @@ from typing import Any
 
 import numpy as np
 
-from .rundir import atomic_write
+from .rundir import atomic_write, register_checkpoint_file
 
 FORMAT = "uavbs-marl-checkpoint/1"  # the header inside the payload (kind, config, episode, ...)
 MAGIC = b"UAVBS-CHECKPOINT/2"
@@ -54,7 +54,8 @@ FORMATS: dict[str, Format] = {}
 
 def register(kind: str, filename: str, encode: Callable[[dict, dict], bytes],
              decode: Callable[[bytes], tuple[dict, dict]]) -> None:
-    """Add (or replace) learner `kind`'s checkpoint format."""
+    """Add (or replace) learner `kind`'s checkpoint format; its file becomes one of the run directory's."""
+    register_checkpoint_file(kind, filename)
     FORMATS[kind] = Format(filename, encode, decode)
 
 

@@ -193,14 +193,21 @@ def holder_pid(run_dir: str | Path) -> int | None:
 # what a run directory holds, and its state
 
 
+# learner kind -> its checkpoint file: filled by checkpoint.register, which every learner's registration calls
+# (agents.registry, a plugin's entry point too), so no file of a learner is ever named here
+CHECKPOINT_FILES: dict[str, str] = {}
+
+
+def register_checkpoint_file(kind: str, filename: str) -> None:
+    """Learner `kind` writes its checkpoint to `filename` in a run directory (a safe name of its own)."""
+    if safe_name(filename) != filename or filename in (CONFIG, METRICS, SUMMARY, EVALUATION, *FIGURES, MARKER, LOCK):
+        raise ValueError(f"checkpoint file {filename!r} of {kind!r}: must be a plain file name of its own")
+    CHECKPOINT_FILES[kind] = filename
+
+
 def checkpoint_files() -> tuple[str, ...]:
     """The checkpoint file of every registered learner, in registration order (a plugin's too)."""
-    # Imported here, not at the top: the learners register their formats when the registry is imported, and
-    # both sit above this module (checkpoint writes through atomic_write).
-    from . import checkpoint
-    from .agents import registry  # noqa: F401  (importing it registers every learner's format)
-
-    return tuple(fmt.filename for fmt in checkpoint.FORMATS.values())
+    return tuple(CHECKPOINT_FILES.values())
 
 
 def run_files() -> tuple[str, ...]:
