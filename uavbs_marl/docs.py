@@ -34,7 +34,9 @@ from .config import EnvConfig, TrainConfig, load_config
 from .envs import uavbs_v0
 from .envs.render import draw_map
 from .plots import _pyplot
+from .rundir import atomic_write
 from .scenario import Scenario
+from .validation import ConfigError
 
 ROOT = Path(__file__).resolve().parent.parent
 README = ROOT / "README.md"
@@ -120,7 +122,13 @@ def street_map() -> Path:
 
 
 def reproduction(paper_run: Path) -> str:
-    summary = json.loads((paper_run / "summary.json").read_text())
+    try:
+        summary = json.loads((paper_run / "summary.json").read_text())
+        if not summary.get("learners"):
+            raise ValueError("it has no finished learner")
+    except (OSError, ValueError, AttributeError) as err:
+        raise SystemExit(f"--paper {paper_run}: no readable summary.json of a finished run "
+                         f"({getattr(err, 'strerror', None) or err})") from None
     ref = summary["reference"]
     lines = [f"Run directory `{paper_run}`; exact optimum {ref['optimal_mean_sum_rate']:.4f} bit/s/Hz, "
              f"random moves {ref['random_mean_sum_rate']:.4f}.\n",
@@ -148,6 +156,8 @@ def reproduction(paper_run: Path) -> str:
 
 def multi_uav(sweep_dir: Path) -> str:
     rows = report.collect(sweep_dir)
+    if not rows:  # never replace the section's results by empty tables
+        raise SystemExit(f"--sweep {sweep_dir}: no finished runs (made by python -m uavbs_marl.sweep)")
     report.pictures(rows, ROOT / "docs" / "multi_uav")
     pics = sorted((ROOT / "docs" / "multi_uav").glob("*_trajectories.png"))
     paper30 = report.paper30(rows)
@@ -166,6 +176,9 @@ def multi_uav(sweep_dir: Path) -> str:
 def ecosystem(study_dir: Path) -> str:
     """The README's table of every library's learners at one budget of environment steps."""
     rows = report.collect(study_dir)
+    if not rows:
+        raise SystemExit(f"--ecosystem {study_dir}: no finished runs (made by python -m uavbs_marl.integrations.benchmarl "
+                         "study)")
     took = [t for t in sweep.timings(study_dir) if t["ran"] > 0]
     timing = "".join(f" The study ran {t['ran']} runs in {t['wall_s'] / 60:.1f} min on {t['workers']} workers "
                      f"({_machine(t)})." for t in took[-1:])
@@ -189,9 +202,14 @@ def models(roots: list[Path]) -> str:
 
 def _tune_studies(dirs: list[Path]) -> list[dict]:
     try:
-        return [report.tune_study(d) for d in dirs]
-    except (OSError, ValueError) as err:
-        raise SystemExit(f"--tune: {err} (a folder of python -m uavbs_marl.tune, its check run)") from None
+        studies = [report.tune_study(d) for d in dirs]
+    except (OSError, ValueError, KeyError, TypeError) as err:
+        raise SystemExit(f"--tune: {_error_text(err)} (a folder of python -m uavbs_marl.tune, its check run)") from None
+    for st in studies:
+        if st.get("search") in ("running", "interrupted", "failed") or not st["rows"]:
+            raise SystemExit(f"--tune {st['dir']}: its search did not finish ({st.get('search') or 'no trials'}): "
+                             "rerun its command to restart it")
+    return studies
 
 
 def _tune_intro(studies: list[dict]) -> str:
@@ -333,6 +351,14 @@ def benchmarks(results: Path) -> str:
     return table(json.loads(results.read_text()))
 
 
+def _error_text(err: BaseException) -> str:
+    if isinstance(err, OSError):
+        return f"{err.strerror or err}: {err.filename}" if err.filename else str(err.strerror or err)
+    if isinstance(err, KeyError):
+        return f"no {err} in it"
+    return f"{type(err).__name__}: {str(err).splitlines()[0] if str(err) else ''}"
+
+
 def replace_section(text: str, name: str, body: str, page: str = "README") -> str:
     start, end = f"<!-- generated:{name} -->", f"<!-- /generated:{name} -->"
     pattern = re.compile(re.escape(start) + r".*?" + re.escape(end), re.S)
@@ -362,8 +388,6 @@ def main(argv=None) -> int:
     args = p.parse_args(argv)
     bodies = {"config-reference": config_reference, "cli-reference": cli_reference}
     if not args.check:
-        paper_map()
-        street_map()
         if args.paper:
             bodies["reproduction"] = lambda: reproduction(args.paper)
         if args.sweep:
@@ -382,16 +406,34 @@ def main(argv=None) -> int:
             bodies["scale"] = lambda: scale(args.scale, args.costs)
         if args.bench:
             bodies["benchmarks"] = lambda: benchmarks(args.bench)
+    try:
+        made = {name: make() for name, make in bodies.items()}  # every section made before any page is written
+    except SystemExit as exc:
+        if isinstance(exc.code, str):
+            print(f"error: {exc.code.removeprefix('error: ')}", file=sys.stderr)
+            return 2
+        raise
+    except (OSError, ValueError, KeyError, TypeError, ConfigError) as err:  # a torn or foreign file in a source
+        print(f"error: a source of the pages cannot be read ({_error_text(err)}); nothing was written", file=sys.stderr)
+        return 2
+    if not args.check:  # the pictures from the code, once every source has been read
+        paper_map()
+        street_map()
     stale = []
-    for name, make in bodies.items():
+    pages: dict[Path, str] = {}
+    for name, body in made.items():
         path = PAGES[name]
-        text = path.read_text()
-        new = replace_section(text, name, make(), str(path.relative_to(ROOT)))
+        text = pages.get(path, path.read_text())
+        new = replace_section(text, name, body, str(path.relative_to(ROOT)))
         if new != text:
             stale.append(path)
-            if not args.check:
-                path.write_text(new)
-                print(f"written: {path.relative_to(ROOT)} ({name})")
+            pages[path] = new
+    if not args.check:
+        for path, text in pages.items():
+            atomic_write(path, text)
+        for name in made:
+            if PAGES[name] in pages:
+                print(f"written: {PAGES[name].relative_to(ROOT)} ({name})")
     if args.check and stale:
         print("stale: " + ", ".join(str(p.relative_to(ROOT)) for p in stale) + ": run python -m uavbs_marl.docs",
               file=sys.stderr)

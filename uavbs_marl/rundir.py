@@ -128,6 +128,9 @@ class RunLock:
 
     def __init__(self, run_dir: Path, flag: str):
         lock_path = run_dir / LOCK
+        if lock_path.exists() and not lock_path.is_symlink() and not _ours_lock(lock_path):
+            raise RunDirError(flag, str(run_dir), f"holds a {LOCK} that this project did not write (not a PID): "
+                                                  "it is left alone; choose another directory")
         try:
             fd = os.open(lock_path, os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW | os.O_CLOEXEC, 0o644)
         except OSError as err:
@@ -219,9 +222,23 @@ def _refuse_dangerous(raw: str, flag: str) -> Path:
     return path
 
 
+def _ours_lock(path: Path) -> bool:
+    """Is `path` a lock file this project could have left: a regular file, empty or holding one PID?"""
+    if path.is_symlink() or not path.is_file():
+        return False
+    try:
+        with path.open("rb") as fh:
+            text = fh.read(64)
+    except OSError:
+        return False
+    return re.fullmatch(rb"(\d{1,12}\n?)?", text) is not None
+
+
 def _entries(path: Path) -> list[Path]:
-    """What a directory holds besides what opening it leaves: the lock file and a marker cut short by a kill."""
-    return [p for p in path.iterdir() if p.name not in (LOCK, MARKER + ".tmp")]
+    """What a directory holds besides what opening it leaves: our lock file (empty or a PID: a user's .lock of
+    other content counts) and a marker cut short by a kill."""
+    return [p for p in path.iterdir()
+            if not ((p.name == LOCK and _ours_lock(p)) or (p.name == MARKER + ".tmp" and not p.is_symlink()))]
 
 
 class RunDir:

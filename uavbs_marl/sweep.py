@@ -88,14 +88,31 @@ class SweepPlan:
         return {**self.variants, **self.gap_variants}.get(variant, {})
 
 
+NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_-]*(\.[A-Za-z0-9_-]+)*")
+
+
+def name_problem(name: str) -> str | None:
+    """Why `name` is no config (or learner) name, or None: a name is one harmless path component (letters, digits,
+    '-', '_', single inner dots), never a path: the runs and _configs/ of a name go directly under --out."""
+    if not NAME.fullmatch(name):
+        return "must be a name (letters, digits, '-', '_'), not a path"
+    return None
+
+
 def _names(where: str, value, allowed=None) -> tuple[str, ...]:
     if not isinstance(value, list) or not value:
         raise ConfigError(where, value, "must be a non-empty list of names")
     for i, v in enumerate(value):
         check_str(f"{where}[{i}]", v, 100)
+        if name_problem(v):
+            raise ConfigError(f"{where}[{i}]", v, name_problem(v))
         if allowed is not None and v not in allowed:
             raise ConfigError(f"{where}[{i}]", v, "must be one of " + ", ".join(allowed))
     return tuple(value)
+
+
+def _name(where: str, value) -> str:
+    return _names(where, [value])[0] if isinstance(value, str) else check_str(where, value, 100)
 
 
 def _learner_names(where: str, value) -> tuple[str, ...]:
@@ -152,14 +169,14 @@ def load_plan(path: Path = PLAN_FILE) -> SweepPlan:
     ablations = {}
     for name, a in _table("ablations", data.get("ablations", {})).items():
         a = _table(f"ablations.{name}", a, ("config", "learner", "changes"))
-        ablations[name] = Ablation(check_str(f"ablations.{name}.config", a.get("config"), 100),
+        ablations[name] = Ablation(_name(f"ablations.{name}.config", a.get("config")),
                                    _learner_names(f"ablations.{name}.learner", [a.get("learner")])[0],
                                    _variants("ablations", {name: a.get("changes", {})})[name])
     # the gap runs the learners that have episodes here; the ablations' learners must have them
     gap_episodes = _episodes("gap.episodes", gap.get("episodes", {"default": {}, "quick": {}}),
                              sorted({a.learner for a in ablations.values()}))
     p30 = _table("paper30", data.get("paper30"), ("config", "learner", "rival", "episodes"))
-    paper30 = {"config": check_str("paper30.config", p30.get("config"), 100),
+    paper30 = {"config": _name("paper30.config", p30.get("config")),
                "learner": _learner_names("paper30.learner", [p30.get("learner")])[0],
                "rival": _learner_names("paper30.rival", [p30.get("rival")])[0],
                "episodes": {m: check_int(f"paper30.episodes.{m}", _table("paper30.episodes", p30.get("episodes"),
@@ -566,6 +583,9 @@ def main(argv=None) -> int:
     configs = args.configs or (sp.quick_configs if args.quick else sp.goal_configs if args.goal else sp.configs)
     learners = tuple(args.learners or sp.learners)
     for c in configs:
+        if name_problem(c):
+            print(f"error: --configs {c!r}: {name_problem(c)} (the name of a .toml file in --config-dir)", file=sys.stderr)
+            return 2
         if not (args.config_dir / f"{c}.toml").is_file():
             print(f"error: --configs: no {c}.toml in {args.config_dir}", file=sys.stderr)
             return 2
