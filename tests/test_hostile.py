@@ -2,9 +2,13 @@
 them. Each case ends in a clear one-line message (no traceback), touches nothing it does not own, and loses no
 data; a damaged run directory among good ones is skipped and named, the others are reported."""
 
+import contextlib
 import json
 import shutil
+import socket
 import sys
+import threading
+import time
 from pathlib import Path
 
 import pytest
@@ -100,6 +104,158 @@ def test_a_plan_naming_a_config_by_a_path_is_refused(tmp_path):
         plan.write_text(text[:start] + '"../escape", ' + text[start:])
         with pytest.raises(sweep.ConfigError, match=rf"sweep\.{key}\[0\].*not a path"):
             sweep.load_plan(plan)
+
+
+# ------------------------------------------------------------------ 2. tune says it finished when it did not
+
+
+def tune_main(tmp_path, *args):
+    from uavbs_marl import tune
+
+    return tune.main(["--config", str(ROOT / "configs" / "paper_n2.toml"), *map(str, args)])
+
+
+@pytest.mark.parametrize("text, field, why", [
+    ("[dqn.hidden]\nuniform = [8.0, 64.0]\n", "space.dqn.hidden.uniform", "integer"),
+    ("[dqn.batch_size]\nloguniform = [16, 256]\n", "space.dqn.batch_size.loguniform", "integer"),
+    ("[train.seed]\nchoice = [0, 1]\n", "space.train.seed", "--seeds"),
+    ("[train.agent]\nchoice = [\"dqn\", \"tabular\"]\n", "space.train.agent", "--agent"),
+    ("[tabular.alpha]\nuniform = [0.1, 0.5]\n", "space.tabular", "[dqn]"),
+])
+def test_a_search_space_that_cannot_work_or_lies_is_refused_at_load(tmp_path, capsys, text, field, why):
+    space = tmp_path / "space.toml"
+    space.write_text(text)
+    assert tune_main(tmp_path, "--agent", "dqn", "--space", space, "--out", tmp_path / "out") == 2
+    err = capsys.readouterr().err
+    one_line_error(err)
+    assert field in err and why in err
+    assert not (tmp_path / "out").exists()
+
+
+def test_a_float_search_over_a_float_setting_and_a_choice_over_an_integer_one_load(tmp_path):
+    from uavbs_marl import tune
+    from uavbs_marl.config import load_config
+
+    space = tmp_path / "space.toml"
+    space.write_text("[dqn.lr_start]\nloguniform = [1e-4, 1e-3]\n[dqn.hidden]\nchoice = [8, 16]\n")
+    base = load_config(ROOT / "configs" / "paper_n2.toml").to_dict()
+    assert tune.load_space(space, base, "dqn") == {"dqn.lr_start": ("loguniform", [1e-4, 1e-3]),
+                                                   "dqn.hidden": ("choice", [8, 16])}
+
+
+def finished_looking_search(out: Path, study: dict | None) -> None:
+    """A tune folder with best.toml and trials.csv, as an interrupted search of an older version left them."""
+    out.mkdir()
+    shutil.copy(ROOT / "configs" / "paper_n2.toml", out / "best.toml")
+    (out / "trials.csv").write_text("trial,dqn.lr_start,episodes,score,score_min,early_stopped,run_dirs\n"
+                                    "t1,0.001,300,0.5,0.4,True,x\n")
+    if study is not None:
+        (out / "study.json").write_text(json.dumps(study))
+
+
+@pytest.mark.parametrize("study, words", [
+    ({"search": "interrupted", "interrupted": "SIGINT", "trials_reported": 1}, "interrupted (SIGINT)"),
+    ({"search": "running"}, "did not finish"),
+    ({"search": "failed"}, "failed"),
+    (None, None),  # torn: written below
+])
+def test_check_only_refuses_a_search_that_did_not_finish(tmp_path, capsys, study, words):
+    space = tmp_path / "space.toml"
+    space.write_text("[dqn.lr_start]\nloguniform = [1e-4, 1e-3]\n")
+    out = tmp_path / "out"
+    finished_looking_search(out, study)
+    if study is None:
+        (out / "study.json").write_text('{"search": "fini')
+        words = "cannot be read"
+    before = {p.name: p.read_bytes() for p in out.iterdir()}
+    assert tune_main(tmp_path, "--space", space, "--out", out, "--check-only") == 2
+    err = capsys.readouterr().err
+    one_line_error(err)
+    assert words in err and "--check-only" not in err.split("with: ", 1)[1] and "python -m uavbs_marl.tune" in err
+    assert "Restart" in err or "restart" in err
+    assert {p.name: p.read_bytes() for p in out.iterdir()} == before  # nothing written, no check run
+
+
+@pytest.mark.parametrize("make, words", [
+    (lambda p: p.write_text("a file"), "is a file"),
+    (lambda p: None, None),
+])
+def test_tune_out_that_cannot_be_a_folder_is_one_line(tmp_path, capsys, make, words):
+    space = tmp_path / "space.toml"
+    space.write_text("[dqn.lr_start]\nloguniform = [1e-4, 1e-3]\n")
+    out = tmp_path / "out"
+    make(out)
+    if words is None:  # a folder under a file
+        out.write_text("x")
+        out = out / "sub"
+        words = "cannot be made a folder"
+    assert tune_main(tmp_path, "--space", space, "--out", out, "--fresh-seeds", "0") == 2
+    err = capsys.readouterr().err
+    one_line_error(err)
+    assert words in err and str(out.name) in err
+
+
+# ------------------------------------------------------------------ 4. tracebacks instead of one-line errors
+
+
+@pytest.fixture
+def closed_port():
+    sock = socket.socket()
+    sock.bind(("127.0.0.1", 0))
+    port = sock.getsockname()[1]
+    sock.close()
+    return f"127.0.0.1:{port}"
+
+
+@pytest.fixture
+def mute_port():
+    """A port where something listens and accepts, but never answers (not a Ray head)."""
+    srv = socket.socket()
+    srv.bind(("127.0.0.1", 0))
+    srv.listen(8)
+    held = []
+    stop = threading.Event()
+
+    def accept():
+        srv.settimeout(0.2)
+        while not stop.is_set():
+            with contextlib.suppress(OSError):
+                held.append(srv.accept()[0])
+
+    t = threading.Thread(target=accept, daemon=True)
+    t.start()
+    yield f"127.0.0.1:{srv.getsockname()[1]}"
+    stop.set()
+    t.join()
+    for c in held:
+        c.close()
+    srv.close()
+
+
+ADDRESSES = ["garbage", "", ":", "host:", "host:0", "host:99999", "a b:6379", "http://h:80/x", "nohost.invalid:6379"]
+
+
+@pytest.mark.parametrize("which", ADDRESSES + ["closed", "mute"])
+@pytest.mark.parametrize("cli", ["sweep", "tune"])
+def test_a_bad_ray_address_is_one_line_quickly(tmp_path, capsys, closed_port, mute_port, which, cli):
+    from uavbs_marl import distributed
+
+    address = {"closed": closed_port, "mute": mute_port}.get(which, which)
+    out = tmp_path / "out"
+    t0 = time.monotonic()
+    if cli == "sweep":
+        code = sweep.main(["--quick", "--backend", "ray", "--address", address, "--out", str(out)])
+    else:
+        space = tmp_path / "space.toml"
+        space.write_text("[dqn.lr_start]\nloguniform = [1e-4, 1e-3]\n")
+        code = tune_main(tmp_path, "--space", space, "--address", address, "--out", out)
+    took = time.monotonic() - t0
+    assert code == 2
+    err = capsys.readouterr().err
+    one_line_error(err)
+    assert "--address" in err and repr(address) in err
+    assert took < distributed.CONNECT_S + 10  # one bounded connect attempt, nothing like Ray's minutes
+    assert not out.exists()
 
 
 if __name__ == "__main__":

@@ -44,6 +44,7 @@ import io
 import os
 import shutil
 import signal
+import socket
 import subprocess
 import sys
 import tarfile
@@ -55,6 +56,7 @@ from pathlib import Path
 from . import checkpoint, rundir
 from .config import load_config
 from .orphan import guarded
+from .validation import ConfigError
 
 PACKAGE_DIR = Path(__file__).resolve().parent
 
@@ -348,6 +350,61 @@ def _checkpoint_episode(run_dir: Path) -> int:
     return 0
 
 
+CONNECT_S = 5.0  # the bounded attempt to reach a cluster's head before Ray is asked to connect
+
+
+class AddressError(ConfigError):
+    """--address names no cluster that can be reached."""
+
+
+def check_address(address: str, flag: str = "--address") -> None:
+    """Refuse, within CONNECT_S seconds, an --address that is not HOST:PORT (or ray://HOST:PORT), names no host, or
+    where nothing answers: Ray itself would hang for minutes or fail with a traceback."""
+    rest = address.strip()
+    if rest.startswith("ray://"):
+        rest = rest[len("ray://"):]
+    host, sep, port = rest.rpartition(":")
+    host = host.strip("[]")
+    if not sep or not host or not port.isdigit() or not 0 < int(port) < 65536 or any(c.isspace() for c in rest) \
+            or "/" in rest:
+        raise AddressError(flag, address, "must be HOST:PORT, the Ray cluster's head (e.g. 10.0.0.5:6379)")
+    try:
+        with socket.create_connection((host, int(port)), timeout=CONNECT_S) as sock:
+            grpc = _speaks_grpc(sock)
+    except socket.gaierror:
+        raise AddressError(flag, address, f"names no host that can be found ({host})") from None
+    except ConnectionRefusedError:
+        raise AddressError(flag, address, "is closed: nothing listens there (is the cluster started? ray start "
+                                          "--head)") from None
+    except TimeoutError:
+        raise AddressError(flag, address, f"did not answer within {CONNECT_S:g} s (unreachable)") from None
+    except OSError as err:
+        raise AddressError(flag, address, f"cannot be reached ({err.strerror or err})") from None
+    if not grpc:
+        raise AddressError(flag, address, f"answers, but not as a Ray head does (no gRPC within {CONNECT_S:g} s): is "
+                                          "it the port of `ray start --head` (default 6379)?")
+
+
+HTTP2_PREFACE = b"PRI * HTTP/2.0\r\n\r\nSM\r\n\r\n" + b"\x00\x00\x00\x04\x00\x00\x00\x00\x00"  # and an empty SETTINGS
+
+
+def _speaks_grpc(sock: socket.socket) -> bool:
+    """Does the server at the other end answer an HTTP/2 client preface with its SETTINGS frame (as every gRPC
+    server, Ray's GCS and Ray Client's among them, does) within the socket's timeout? A port of anything else
+    (no answer, or another protocol's) would leave ray.init waiting for minutes."""
+    try:
+        sock.sendall(HTTP2_PREFACE)
+        head = b""
+        while len(head) < 9:
+            chunk = sock.recv(9 - len(head))
+            if not chunk:
+                return False
+            head += chunk
+    except OSError:
+        return False
+    return head[3] == 0x04  # the frame type: SETTINGS
+
+
 class RayBackend:
     """Ray for one sweep: connected (or started) on entering, shut down on leaving; `start` launches a run."""
 
@@ -363,13 +420,20 @@ class RayBackend:
         self.ray = ray = require_ray()
         kwargs = dict(include_dashboard=False, log_to_driver=False, logging_level="WARNING")
         if self.address:
-            ray.init(address=self.address, **kwargs)
+            check_address(self.address)
+            try:
+                ray.init(address=self.address, **kwargs)
+            except (ConnectionError, RuntimeError, ValueError, TimeoutError) as err:  # reachable, but no Ray head
+                text = str(err).strip().splitlines()
+                raise AddressError("--address", self.address, "is no Ray cluster that accepts this driver ("
+                                   + (text[0][:200] if text else type(err).__name__) + ")") from None
         else:
             # Ray's own processes started here ignore Ctrl-C, which a terminal sends to the sweep's whole process
             # group: the sweep handles it (its trainers stop with a checkpoint that still has to reach it)
             old = signal.signal(signal.SIGINT, signal.SIG_IGN)
             try:
-                ray.init(num_cpus=self.workers, **kwargs)
+                # "local": a new instance, never one found running on this host (another user's, another sweep's)
+                ray.init(address="local", num_cpus=self.workers, **kwargs)
             finally:
                 signal.signal(signal.SIGINT, old)
         from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy

@@ -41,7 +41,7 @@ from pathlib import Path
 
 from .agents import registry
 from .config import config_from_dict, load_config, sections
-from .distributed import RayBackend
+from .distributed import RayBackend, check_address
 from .machine import machine
 from .orphan import guarded
 from .validation import ConfigError, check_int, check_keys, check_str, read_toml
@@ -567,9 +567,15 @@ def main(argv=None) -> int:
     except ConfigError as err:
         print(f"error: {args.plan}: {err}", file=sys.stderr)
         return 2
-    if args.address and args.backend != "ray":
+    if args.address is not None and args.backend != "ray":
         print("error: --address is for --backend ray", file=sys.stderr)
         return 2
+    if args.address is not None:
+        try:
+            check_address(args.address)  # before anything is planned or written
+        except ConfigError as err:
+            print(f"error: {err}", file=sys.stderr)
+            return 2
     if (args.workers is not None and args.workers < 1) or args.seeds < 1 or (args.episodes is not None and args.episodes < 1):
         print("error: --workers, --seeds and --episodes must be >= 1", file=sys.stderr)
         return 2
@@ -621,7 +627,11 @@ def main(argv=None) -> int:
     with contextlib.ExitStack() as stack:
         backend = None
         if args.backend == "ray":
-            backend = stack.enter_context(RayBackend(args.address, args.workers))
+            try:
+                backend = stack.enter_context(RayBackend(args.address, args.workers))
+            except ConfigError as err:
+                print(f"error: {err}", file=sys.stderr)
+                return 2
             print(backend.describe(), flush=True)
         args.workers = args.workers or (backend.cpus() if backend else 2)
         return _sweep(args, argv, chains, mode, sp, backend)
@@ -665,8 +675,21 @@ def record_timing(out: Path, entry: dict) -> None:
 
 
 def timings(out: Path) -> list[dict]:
+    """The invocations recorded in out/_sweeps.jsonl; a torn line (a sweep killed while appending it) or one that
+    is not an invocation's record is skipped."""
     path = Path(out) / "_sweeps.jsonl"
-    return [json.loads(line) for line in path.read_text().splitlines() if line.strip()] if path.exists() else []
+    if not path.is_file():
+        return []
+    need = ("argv", "runs", "ran", "skipped", "failed", "workers", "wall_s")
+    entries = []
+    for line in path.read_bytes().decode(errors="replace").splitlines():
+        try:
+            entry = json.loads(line)
+        except ValueError:
+            continue
+        if isinstance(entry, dict) and all(k in entry for k in need):
+            entries.append(entry)
+    return entries
 
 
 if __name__ == "__main__":

@@ -35,7 +35,9 @@ import csv
 import dataclasses
 import io
 import json
+import logging
 import math
+import os
 import shlex
 import signal
 import sys
@@ -46,7 +48,7 @@ from pathlib import Path
 from . import checkpoint, rundir, sweep, train
 from .agents import registry
 from .config import config_from_dict, dump_toml, load_config
-from .distributed import RayBackend
+from .distributed import RayBackend, check_address
 from .machine import machine
 from .validation import ConfigError, read_toml
 
@@ -54,19 +56,30 @@ DISTRIBUTIONS = ("uniform", "loguniform", "choice")
 ARMS = ("default", "tuned")  # the fresh-seed check: the config as it is, and with the search's best setting
 
 
-def load_space(path: Path, base: dict) -> dict[str, tuple[str, list]]:
-    """{"section.key": (distribution, values)} from the space file; every key must be a config key, and every
-    bound and choice a valid value of it (checked by the config's own rules)."""
+SET_BY_THE_SEARCH = {"train.seed": "every trial trains seeds 0 .. S-1 (--seeds)",
+                     "train.agent": "the learner tuned is --agent"}
+
+
+def load_space(path: Path, base: dict, agent: str | None = None) -> dict[str, tuple[str, list]]:
+    """{"section.key": (distribution, values)} from the space file; every key must be a config key the trials
+    train with (not one the search sets itself, nor another learner's), every bound and choice a valid value of
+    it (checked by the config's own rules), and an integer setting searched over integers (choice)."""
     data = read_toml(path, "search space")
     space = {}
+    defaults = config_from_dict({})
     for section, table in data.items():
         if section not in base or not isinstance(table, dict):
             raise ConfigError(f"space.{section}", section, f"a config section: one of {', '.join(base)}")
+        if agent is not None and section in registry.names() and section != agent:
+            raise ConfigError(f"space.{section}", section, f"the tuned learner's section, [{agent}] (--agent): "
+                                                          f"the trials train {agent} alone")
         for key, spec in table.items():
             name = f"{section}.{key}"
             if section == "scenario" or key not in _fields(section):
                 raise ConfigError(f"space.{name}", key, f"a key of [{section}] (not the scenario): "
                                                           f"{', '.join(_fields(section))}")
+            if name in SET_BY_THE_SEARCH:
+                raise ConfigError(f"space.{name}", key, f"a key the search does not set itself ({SET_BY_THE_SEARCH[name]})")
             if not isinstance(spec, dict) or len(spec) != 1 or next(iter(spec)) not in DISTRIBUTIONS:
                 raise ConfigError(f"space.{name}", spec, "a table with one of uniform = [low, high], "
                                                          "loguniform = [low, high], choice = [v1, v2, ...]")
@@ -74,6 +87,9 @@ def load_space(path: Path, base: dict) -> dict[str, tuple[str, list]]:
             if not isinstance(values, list) or not values or (dist != "choice" and len(values) != 2):
                 raise ConfigError(f"space.{name}.{dist}", values,
                                   "[low, high]" if dist != "choice" else "a non-empty list of values")
+            if dist != "choice" and _is_integer(defaults, section, key):
+                raise ConfigError(f"space.{name}.{dist}", values, "an integer setting: search it over integers, "
+                                                                   f"choice = [...] (a {dist} draws fractions)")
             if dist != "choice":
                 if not all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in values) \
                         or not values[0] < values[1] or (dist == "loguniform" and values[0] <= 0):
@@ -90,6 +106,15 @@ def load_space(path: Path, base: dict) -> dict[str, tuple[str, list]]:
     if not space:
         raise ConfigError("space", str(path), "at least one key to search over")
     return space
+
+
+def _is_integer(cfg, section: str, key: str) -> bool:
+    """Is [section] key an integer setting (its declared type int, or int | None)?"""
+    field = next(f for f in dataclasses.fields(getattr(cfg, section)) if f.name == key)
+    kinds = {t.strip() for t in str(field.type).split("|")}
+    default = getattr(getattr(cfg, section), key)
+    return "int" in kinds and "float" not in kinds or (isinstance(default, int) and not isinstance(default, bool)
+                                                        and "float" not in kinds)
 
 
 def _fields(section: str) -> list[str]:
@@ -223,13 +248,75 @@ def check(args, out: Path, space: dict, episodes: int, backend) -> int:
     return 1 if counts["failed"] or counts["locked"] else 0
 
 
-def record(out: Path, entries: dict, keep: tuple[str, ...] = ()) -> None:
-    """study.json: what the study ran and how long it took, updated by each step (search, check); the keys in
-    `keep` stay as they are where study.json has them."""
+def read_study(out: Path) -> dict | None:
+    """study.json as a dict ({} where there is none), None where it cannot be read (torn, not JSON, not a table)."""
     path = out / "study.json"
-    data = json.loads(path.read_text()) if path.exists() else {}
+    if not path.exists():
+        return {}
+    try:
+        data = json.loads(path.read_bytes())
+    except (OSError, ValueError):
+        return None
+    return data if isinstance(data, dict) else None
+
+
+def record(out: Path, entries: dict, keep: tuple[str, ...] = (), drop: tuple[str, ...] = ()) -> None:
+    """study.json: what the study ran and how long it took, updated by each step (search, check); the keys in
+    `keep` stay as they are where study.json has them, those in `drop` go (a new search's stale figures)."""
+    path = out / "study.json"
+    data = read_study(out) or {}  # a torn study.json (ours) is written anew
+    for k in drop:
+        data.pop(k, None)
     data.update({k: v for k, v in entries.items() if k not in keep or k not in data})
     rundir.atomic_write(path, json.dumps(data, indent=1))
+
+
+class Stopped(KeyboardInterrupt):
+    """Ctrl-C or SIGTERM outside the search's own loop: the driver stops where it is."""
+
+    def __init__(self, signum: int):
+        super().__init__(signum)
+        self.signum = signum
+
+
+class Stop:
+    """Ctrl-C and SIGTERM for the tune driver. During the search (`in_search`) the first one asks Tune to end its
+    trials (Tune's own stop, its SIGUSR1 handler) and is recorded; elsewhere it raises Stopped. A second signal
+    raises Stopped at once."""
+
+    def __init__(self):
+        self.signum: int | None = None
+        self.in_search = False
+        self._old: dict = {}
+
+    def __enter__(self) -> Stop:
+        self.install()
+        return self
+
+    def install(self) -> None:
+        """(Again, after ray.init, which sets a SIGTERM handler of its own.)"""
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            old = signal.signal(sig, self._handle)
+            self._old.setdefault(sig, old)
+
+    def _handle(self, signum, frame):
+        first = self.signum is None
+        if first:
+            self.signum = signum
+        tune_stop = signal.getsignal(signal.SIGUSR1) if hasattr(signal, "SIGUSR1") else None
+        if first and self.in_search and callable(tune_stop):
+            tune_stop(signum, frame)
+            return
+        raise Stopped(signum)
+
+    def __exit__(self, *exc):
+        for sig, old in self._old.items():
+            signal.signal(sig, old)
+        return False
+
+
+def _restart_command(argv: list[str]) -> str:
+    return shlex.join(["python", "-m", "uavbs_marl.tune", *(a for a in argv if a != "--check-only")])
 
 
 def main(argv=None) -> int:
@@ -262,9 +349,22 @@ def main(argv=None) -> int:
     if args.config.suffix != ".toml":
         print(f"error: --config {args.config}: an experiment file ending in .toml", file=sys.stderr)
         return 2
-    if args.check_only and not (args.out / "best.toml").is_file():
-        print(f"error: --check-only: no finished search in {args.out} (no best.toml)", file=sys.stderr)
+    if args.check_only and not ((args.out / "best.toml").is_file() and (args.out / "trials.csv").is_file()):
+        print(f"error: --check-only: no finished search in {args.out} (no best.toml and trials.csv)", file=sys.stderr)
         return 2
+    if args.check_only:
+        study = read_study(args.out)
+        if study is None:
+            print(f"error: --check-only: {args.out / 'study.json'} cannot be read (torn or not JSON): restart the "
+                  f"search with: {_restart_command(argv)}", file=sys.stderr)
+            return 2
+        if study.get("search") in ("running", "interrupted", "failed"):
+            why = {"interrupted": f"was interrupted ({study.get('interrupted', 'a stop signal')})",
+                   "failed": "failed (no trial reported a score)"}.get(study["search"],
+                                                                       "did not finish (its driver ended while it ran)")
+            print(f"error: --check-only: the search in {args.out} {why}: its best setting is no result. Restart it "
+                  f"(it starts over; the trials so far stay in trials/) with: {_restart_command(argv)}", file=sys.stderr)
+            return 2
     if args.check_only and not args.fresh_seeds:
         print("error: --check-only with --fresh-seeds 0 checks nothing", file=sys.stderr)
         return 2
@@ -273,7 +373,7 @@ def main(argv=None) -> int:
         if args.episodes:
             base[args.agent]["episodes"] = args.episodes
             config_from_dict(base)
-        space = load_space(args.space, base)
+        space = load_space(args.space, base, args.agent)
     except ConfigError as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
@@ -285,11 +385,46 @@ def main(argv=None) -> int:
         return 2
     episodes = getattr(config_from_dict(base), args.agent).episodes
     chunk = args.chunk or max(1, episodes // 10)
+    if args.address is not None:
+        try:
+            check_address(args.address)
+        except ConfigError as err:
+            print(f"error: {err}", file=sys.stderr)
+            return 2
     out = args.out.resolve()
-    out.mkdir(parents=True, exist_ok=True)
+    if out.exists() and not out.is_dir():
+        print(f"error: --out {args.out}: is a file, not a folder", file=sys.stderr)
+        return 2
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        if not os.access(out, os.W_OK | os.X_OK):
+            raise PermissionError(13, "not writable", str(out))
+    except OSError as err:
+        print(f"error: --out {args.out}: cannot be made a folder to write in ({err.strerror or err})", file=sys.stderr)
+        return 2
+    try:
+        with Stop() as stop:
+            return _study(args, argv, base, space, episodes, chunk, out, stop)
+    except Stopped as stopped:
+        print(f"{signal.Signals(stopped.signum).name}: the tune driver stopped"
+              + (" (the search was recorded as interrupted)" if (read_study(out) or {}).get("search") == "interrupted"
+                 else "") + f"; restart with: {_restart_command(argv)}", file=sys.stderr, flush=True)
+        return 128 + stopped.signum
+    except ConfigError as err:  # the cluster at --address refused the driver
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    except OSError as err:
+        print(f"error: --out {args.out}: {rundir.disk_error_text(err)}", file=sys.stderr)
+        return 1
+
+
+def _study(args, argv, base, space, episodes, chunk, out: Path, stop: Stop) -> int:
     with RayBackend(args.address, args.workers) as backend:
+        stop.install()  # over ray.init's own SIGTERM handler
+        if stop.signum is not None:
+            raise Stopped(stop.signum)
         print(backend.describe(), flush=True)
-        record(out, {"command": shlex.join(["python", "-m", "uavbs_marl.tune", *(a for a in argv if a != "--check-only")]),
+        record(out, {"command": _restart_command(argv),
                      "config": str(args.config), "agent": args.agent, "space": {k: list(v) for k, v in space.items()},
                      "samples": args.samples, "seeds": args.seeds, "episodes": episodes, "chunk": chunk,
                      "workers": args.workers or backend.cpus(), "machine": machine()},
@@ -301,14 +436,17 @@ def main(argv=None) -> int:
                 record(out, {"trials": sum(1 for _ in csv.DictReader(fh)), "search_wall_s": search_wall_s(out)},
                        keep=("trials", "search_wall_s"))
         else:
-            code = search(args, base, space, episodes, chunk, out, backend)
+            code = search(args, base, space, episodes, chunk, out, backend, stop, argv)
             if code:
                 return code
         return check(args, out, space, episodes, backend) if args.fresh_seeds else 0
 
 
-def search(args, base: dict, space: dict, episodes: int, chunk: int, out: Path, backend) -> int:
-    """The search on Ray Tune: trials.csv and best.toml in out."""
+def search(args, base: dict, space: dict, episodes: int, chunk: int, out: Path, backend, stop: Stop | None = None,
+           argv: list[str] | None = None) -> int:
+    """The search on Ray Tune: trials.csv and best.toml in out. study.json says "search": "running" while it runs,
+    "finished" once trials.csv and best.toml are written, "interrupted" (and by what) where a stop signal ended it:
+    then nothing of it is written and nothing feeds the check."""
     from ray import tune
     from ray.tune.schedulers import ASHAScheduler
     from ray.tune.search.optuna import OptunaSearch
@@ -324,7 +462,24 @@ def search(args, base: dict, space: dict, episodes: int, chunk: int, out: Path, 
             search_alg=OptunaSearch(seed=0), max_concurrent_trials=args.workers or backend.cpus(),
             scheduler=ASHAScheduler(max_t=math.ceil(episodes / chunk), grace_period=1, reduction_factor=3)),
         run_config=tune.RunConfig(storage_path=str(out / "ray"), name="study", verbose=0))
-    results = tuner.fit()
+    record(out, {"search": "running"}, drop=("trials", "search_wall_s", "interrupted", "trials_reported"))
+    os.environ["TUNE_DISABLE_SIGINT_HANDLER"] = "1"  # Ctrl-C is Stop's: it asks Tune to stop, and records it
+    logging.getLogger("ray.tune.tune").setLevel(logging.ERROR)  # Tune's own stop and resume advice: ours is below
+    if stop is not None:
+        stop.in_search = True
+    try:
+        results = tuner.fit()
+    finally:
+        if stop is not None:
+            stop.in_search = False
+    if stop is not None and stop.signum is not None:
+        reported = sum(1 for r in results if r.metrics and "score" in r.metrics)
+        name = signal.Signals(stop.signum).name
+        record(out, {"search": "interrupted", "interrupted": name, "trials_reported": reported})
+        print(f"{name}: the search stopped before it finished ({reported} of {args.samples} trials reported a score); "
+              f"recorded as interrupted in {out / 'study.json'}, no best setting written and no check run. Restart it "
+              f"(it starts over) with: {_restart_command(argv or [])}", file=sys.stderr, flush=True)
+        return 128 + stop.signum
     rows = []
     for r in results:
         if r.metrics is None or "score" not in r.metrics:
@@ -335,6 +490,7 @@ def search(args, base: dict, space: dict, episodes: int, chunk: int, out: Path, 
                      "run_dirs": " ".join(str(out / "trials" / r.metrics["trial_id"] / f"s{s}")
                                           for s in range(args.seeds))})
     if not rows:
+        record(out, {"search": "failed"})
         print("error: no trial reported a score (see the log above)", file=sys.stderr)
         return 1
     rows.sort(key=lambda row: (not row["early_stopped"], row["score"]), reverse=True)
@@ -350,7 +506,7 @@ def search(args, base: dict, space: dict, episodes: int, chunk: int, out: Path, 
     print(f"{len(rows)} trials; best {best['trial']}: score {best['score']:.3f} (min over seeds {best['score_min']:.3f}) "
           f"with " + ", ".join(f"{k} = {best[k]!r}" for k in space) + f"\nwrote {out / 'trials.csv'} and "
           f"{out / 'best.toml'} (run it: python -m uavbs_marl.train --config {out / 'best.toml'})", flush=True)
-    record(out, {"trials": len(rows), "search_wall_s": search_wall_s(out)})
+    record(out, {"search": "finished", "trials": len(rows), "search_wall_s": search_wall_s(out)})
     return 0
 
 
