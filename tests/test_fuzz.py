@@ -140,3 +140,144 @@ def test_random_evaluate_flags(tmp_path_factory, f1, v1, f2, v2):
     err = err.getvalue()
     assert err.startswith("error: "), err
     loads_or_config_error(lambda: resources.check_evaluation(load(run / "config.toml"), 10))
+
+
+# ---------------------------------------------------------------- the report, docs and plots over damaged runs
+# Two finished run directories (tests/test_hostile.py's fake_run) and random damage to their files: torn, missing,
+# empty, junk, JSON of another shape, a folder in a file's place. Whatever the damage, each CLI answers with
+# its output or one-line messages, never a traceback; a run left intact is always reported or drawn, a damaged
+# one that is not is named.
+
+RUN_DAMAGE = settings(max_examples=12, deadline=None, database=None,
+                      suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
+damages = st.lists(st.tuples(st.integers(0, 1), st.sampled_from(["config.toml", "summary.json", "metrics.csv",
+                                                                 ".uavbs-run"]),
+                             st.sampled_from(["torn", "missing", "empty", "junk", "json junk", "a folder"])),
+                   max_size=3)
+
+
+def damaged_runs(root, hurt, seed):
+    import random
+
+    from test_hostile import damage, fake_run
+
+    runs = [fake_run(root / f"small__tabular__base__s{i}", seed=i) for i in range(2)]
+    rnd = random.Random(seed)
+    for i, name, kind in hurt:
+        damage(runs[i] / name, kind, rnd)
+    intact = [r for i, r in enumerate(runs) if not any(j == i for j, _, _ in hurt)]
+    return runs, intact
+
+
+def no_traceback(fn):
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        code = fn()
+    assert "Traceback" not in err.getvalue(), err.getvalue()
+    return code, out.getvalue(), err.getvalue()
+
+
+@RUN_DAMAGE
+@given(damages, st.integers(0, 2**16))
+def test_the_report_over_damaged_runs(tmp_path_factory, hurt, seed):
+    from uavbs_marl import report
+
+    root = tmp_path_factory.mktemp("runs")
+    runs, intact = damaged_runs(root, hurt, seed)
+    code, out, err = no_traceback(lambda: report.main([str(root)]))
+    rows, _, err_collect = no_traceback(lambda: report.collect(root))
+    reported = {r["run_dir"] for r in rows}
+    assert set(intact) <= reported
+    for r in runs:
+        assert r in reported or f"skipped {r}" in err_collect or not (r / "summary.json").exists()
+    assert code == (0 if rows else 2), err
+    if not rows:
+        assert err.strip().splitlines()[-1].startswith("error: ")
+
+
+@RUN_DAMAGE
+@given(damages, st.integers(0, 2**16))
+def test_plots_over_damaged_runs(tmp_path_factory, hurt, seed):
+    from uavbs_marl import plots
+
+    runs, intact = damaged_runs(tmp_path_factory.mktemp("runs"), hurt, seed)
+    code, out, err = no_traceback(lambda: plots.main([str(r) for r in runs]))
+    for r in runs:
+        drawn = str(r / "fig2_trajectory.png") in out
+        assert drawn or f"error: {r}:" in err
+        assert drawn or r not in intact
+    assert code == (0 if all(str(r / "fig2_trajectory.png") in out for r in runs) else 2)
+
+
+@settings(max_examples=5, deadline=None, database=None,
+          suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
+@given(damages, st.integers(0, 2**16))
+def test_docs_over_damaged_runs(tmp_path_factory, hurt, seed):
+    import shutil
+    from pathlib import Path
+
+    import pytest
+
+    from uavbs_marl import docs
+
+    tmp = tmp_path_factory.mktemp("docs")
+    runs, intact = damaged_runs(tmp / "runs", hurt, seed)
+    root, repo = Path(docs.__file__).parent.parent, tmp / "repo"
+    (repo / "docs").mkdir(parents=True)
+    pages = {}
+    for name, page in docs.PAGES.items():  # copies of the pages: the repository's are never written here
+        pages[name] = repo / page.relative_to(root)
+        if not pages[name].exists():
+            shutil.copy(page, pages[name])
+    before = {p: p.read_text() for p in pages.values()}
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(docs, "ROOT", repo)
+        mp.setattr(docs, "PAGES", pages)
+        mp.setattr(docs, "paper_map", lambda: None)
+        mp.setattr(docs, "street_map", lambda: None)
+        code, out, err = no_traceback(lambda: docs.main(["--sweep", str(tmp / "runs")]))
+    page, marker = pages["multi-uav"], "<!-- generated:multi-uav -->"
+    if code == 2:
+        assert {p: p.read_text() for p in pages.values()} == before and err.startswith("error: ")
+        assert not intact
+    else:
+        assert code == 0
+        after = page.read_text()
+        assert before[page].split(marker)[0] == after.split(marker)[0] and f"From `{tmp / 'runs'}`" in after
+
+
+# ---------------------------------------------------------------- tune's search space files
+
+space_specs = st.dictionaries(st.sampled_from(["uniform", "loguniform", "choice", "normal"]),
+                              st.one_of(st.lists(numbers, max_size=3), st.lists(scalars, max_size=3), scalars),
+                              min_size=0, max_size=2)
+space_docs = st.dictionaries(
+    st.one_of(st.sampled_from(["dqn", "tabular", "train", "env", "scenario"]), st.text(max_size=5)),
+    st.one_of(st.dictionaries(st.one_of(keys, st.sampled_from(["seed", "agent", "hidden", "lr_start", "batch_size",
+                                                                "epsilon_decay", "alpha"])),
+                              st.one_of(space_specs, scalars), max_size=3), scalars),
+    max_size=3)
+
+
+@FUZZ
+@given(space_docs)
+def test_random_search_spaces(tmp_path_factory, doc):
+    from uavbs_marl import tune
+
+    if not tomlable(doc):
+        return
+    path = tmp_path_factory.mktemp("space") / "space.toml"
+    path.write_text(tomli_w.dumps(doc), encoding="utf-8")
+    base = config_from_dict({}).to_dict()
+    try:
+        space = tune.load_space(path, base, "dqn")
+    except ConfigError as err:
+        assert str(err).startswith(f"{err.field} = ") and (err.field.startswith("space") or err.field == str(path)
+                                                            or "space" in str(err)), str(err)
+        return
+    for name, (dist, values) in space.items():  # what loads is a search the trials can run as written
+        section, key = name.split(".", 1)
+        assert section == "dqn" or section in ("env", "train") and name not in tune.SET_BY_THE_SEARCH
+        assert dist in tune.DISTRIBUTIONS and values
+        for v in values:
+            config_from_dict(tune.apply(base, {name: v}))

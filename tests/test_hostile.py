@@ -4,8 +4,10 @@ data; a damaged run directory among good ones is skipped and named, the others a
 
 import contextlib
 import json
+import os
 import shutil
 import socket
+import subprocess
 import sys
 import threading
 import time
@@ -256,6 +258,112 @@ def test_a_bad_ray_address_is_one_line_quickly(tmp_path, capsys, closed_port, mu
     assert "--address" in err and repr(address) in err
     assert took < distributed.CONNECT_S + 10  # one bounded connect attempt, nothing like Ray's minutes
     assert not out.exists()
+
+
+TRAJECTORY = [[0, 0], [0, 1], [0, 2], [0, 3], [0, 4], [1, 4], [2, 4], [1, 4], [0, 4], [0, 3], [0, 2], [0, 1], [0, 0]]
+
+
+def fake_run(run_dir: Path, seed: int = 0) -> Path:
+    """A finished run directory of the small config as the trainer writes it (its numbers made up, its files'
+    formats the trainer's), in milliseconds instead of a training's minute."""
+    run_dir.mkdir(parents=True)
+    text = small_config(run_dir).read_text() + f"[train]\nseed = {seed}\nagent = \"tabular\"\n"
+    (run_dir / "small.toml").unlink()
+    (run_dir / "config.toml").write_text(text)
+    learner = {"episodes": 64, "env_steps": 768, "finished": True, "wall_time_s": 1.5, "mean_sum_rate": 0.79 + seed / 100,
+               "optimal_mean_sum_rate": 0.81, "fraction_of_optimum": 0.97, "random_mean_sum_rate": 0.61,
+               "normalised_score": 0.9, "safety_activations": 3, "boundary_hits": 0, "collisions": 0, "landed": True,
+               "trajectory": {"uav_0": TRAJECTORY}}
+    summary = {"reference": {"optimal_mean_sum_rate": 0.81, "reference_method": "single optimum",
+                             "optimal_trajectory": {"uav_0": TRAJECTORY}, "random_mean_sum_rate": 0.61},
+               "learners": {"tabular": learner}}
+    (run_dir / "summary.json").write_text(json.dumps(summary, indent=1))
+    rows = "".join(f"tabular,{e},0.7,1.8,2,4,0,0.9,0.3,29.1\n" for e in range(64))
+    (run_dir / "metrics.csv").write_text("learner,episode,mean_sum_rate,return,safety,bumps,collisions,epsilon,"
+                                         "step_size,loss\n" + rows)
+    (run_dir / rundir.MARKER).write_text(json.dumps({"format": rundir.MARKER_FORMAT}))
+    return run_dir
+
+
+DAMAGE = {
+    "torn": lambda p, rnd: p.write_bytes(p.read_bytes()[: rnd.randrange(max(1, p.stat().st_size))]),
+    "missing": lambda p, rnd: p.unlink(),
+    "empty": lambda p, rnd: p.write_bytes(b""),
+    "junk": lambda p, rnd: p.write_bytes(rnd.randbytes(rnd.randrange(1, 200))),
+    "json junk": lambda p, rnd: p.write_text(rnd.choice(["[]", "{}", "null", '{"learners": 3}', '"x"', "1e999",
+                                                         '{"reference": {}, "learners": {}}'])),
+    "a folder": lambda p, rnd: (p.unlink(), p.mkdir()),
+}
+
+
+def damage(path: Path, kind: str, rnd) -> None:
+    if path.exists():
+        DAMAGE[kind](path, rnd)
+
+
+def test_the_report_skips_a_torn_or_foreign_summary_names_it_and_goes_on(tmp_path, capsys):
+    from uavbs_marl import report
+
+    good = fake_run(tmp_path / "runs" / "good")
+    for name, text in (("torn", '{"reference": {"optimal_mean'), ("notjson", "not json at all"), ("list", "[1, 2]")):
+        d = fake_run(tmp_path / "runs" / name, seed=1)
+        (d / "summary.json").write_text(text)
+    assert report.main([str(tmp_path / "runs")]) == 0
+    captured = capsys.readouterr()
+    assert "Traceback" not in captured.err
+    for name in ("torn", "notjson", "list"):
+        assert f"skipped {tmp_path / 'runs' / name}: summary.json" in captured.err
+    assert "| small | 1 | tabular | - |" in captured.out and str(good) not in captured.err
+
+
+@pytest.mark.parametrize("var, value", [("UAVBS_MEMORY_LIMIT_GB", "abc"), ("UAVBS_SETUP_LIMIT_S", "-1"),
+                                        ("UAVBS_MEMORY_LIMIT_GB", "nan")])
+def test_the_reports_environment_variables_are_checked_with_one_line(tmp_path, capsys, monkeypatch, var, value):
+    from uavbs_marl import report
+
+    fake_run(tmp_path / "runs" / "good")
+    monkeypatch.setenv(var, value)
+    assert report.main([str(tmp_path / "runs")]) == 2
+    err = capsys.readouterr().err
+    one_line_error(err)
+    assert var in err and len(err.strip().splitlines()) == 1
+
+
+def test_report_and_plots_name_a_missing_folder_and_an_unwritable_out(tmp_path, capsys):
+    from uavbs_marl import plots, report
+
+    assert report.main([str(tmp_path / "nowhere")]) == 2
+    one_line_error(capsys.readouterr().err)
+    fake_run(tmp_path / "runs" / "good")
+    (tmp_path / "file").write_text("x")
+    assert report.main([str(tmp_path / "runs"), "--out", str(tmp_path / "file" / "r.md")]) == 1
+    one_line_error(capsys.readouterr().err)
+    assert plots.main([str(tmp_path / "nowhere")]) == 2
+    err = capsys.readouterr().err
+    one_line_error(err)
+    assert str(tmp_path / "nowhere") in err
+
+
+def test_plots_draws_the_good_runs_and_names_the_damaged_one(tmp_path, capsys):
+    from uavbs_marl import plots
+
+    good = fake_run(tmp_path / "good")
+    bad = fake_run(tmp_path / "bad")
+    (bad / "metrics.csv").write_text("learner,episode,mean_sum_rate\ntabular,0,0.5\ntabular,1")
+    assert plots.main([str(bad), str(good)]) == 2
+    captured = capsys.readouterr()
+    one_line_error(captured.err)
+    assert f"error: {bad}:" in captured.err and str(good / "fig2_trajectory.png") in captured.out
+    assert not (bad / "fig2_trajectory.png").exists()
+
+
+def test_a_bad_mplbackend_does_not_stop_the_figures(tmp_path):
+    d = fake_run(tmp_path / "good")
+    env = dict(os.environ, MPLBACKEND="junk", PYTHONPATH=str(ROOT))
+    proc = subprocess.run([sys.executable, "-m", "uavbs_marl.plots", str(d)], capture_output=True, text=True,
+                          env=env, timeout=600)
+    assert proc.returncode == 0, proc.stderr
+    assert (d / "fig2_trajectory.png").stat().st_size > 0
 
 
 if __name__ == "__main__":

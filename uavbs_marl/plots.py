@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from pathlib import Path
 
@@ -36,10 +37,18 @@ def color(kind: str) -> str | None:
     return registry.LEARNERS[kind].color if kind in registry.LEARNERS else None
 
 
+FILE_BACKENDS = ("agg", "pdf", "svg", "cairo")
+
+
 def _pyplot():
+    if "matplotlib" not in sys.modules and os.environ.get("MPLBACKEND", "").strip().lower() not in FILE_BACKENDS:
+        # figures are files: whatever MPLBACKEND names (a window, or nothing matplotlib knows, on which importing it
+        # fails), they are drawn by Agg
+        os.environ["MPLBACKEND"] = "Agg"
     import matplotlib  # imported when a figure is drawn, not by every module that imports this one
 
-    if matplotlib.get_backend().lower() not in ("agg", "pdf", "svg", "cairo"):
+    backend = matplotlib.get_backend().lower()
+    if backend not in FILE_BACKENDS:
         matplotlib.use("Agg")  # figures are files; never open a window from a training run
     import matplotlib.pyplot as plt
 
@@ -225,10 +234,31 @@ def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m uavbs_marl.plots", description="Redraw a run's figures.")
     p.add_argument("run_dirs", nargs="+", type=Path)
     args = p.parse_args(argv)
-    for d in args.run_dirs:
-        for path in make_figures(d):
+    failed = 0
+    for d in args.run_dirs:  # a run directory that cannot be drawn is named, the others are drawn
+        try:
+            paths = make_figures(d)
+        except (OSError, ValueError, KeyError, TypeError, IndexError, AttributeError) as err:
+            print(f"error: {d}: cannot draw its figures ({_error_text(err)})", file=sys.stderr)
+            failed += 1
+            continue
+        for path in paths:
             print(path)
-    return 0
+    return 2 if failed else 0
+
+
+def _error_text(err: BaseException) -> str:
+    """One line of what is wrong: the file and the reason, for a torn, foreign or missing run file."""
+    if isinstance(err, OSError):
+        return f"{err.filename}: {err.strerror or err}" if err.filename else str(err.strerror or err)
+    if isinstance(err, json.JSONDecodeError):
+        return f"summary.json is not JSON ({err})"
+    if isinstance(err, UnicodeDecodeError):
+        return "a file is not text"
+    if isinstance(err, KeyError):
+        return f"summary.json has no {err}"
+    text = str(err).strip().splitlines()
+    return f"{type(err).__name__}: {text[0][:200] if text else ''}"
 
 
 if __name__ == "__main__":
