@@ -201,3 +201,67 @@ def test_rollout_and_reference_estimates():
         close(est, peak)
         peak = traced_peak(lambda: rollout(sc, random_policy(0), 2000, 0, expected=False))
         close(resources.rollout_bytes(2000, n_uavs, sc.n_users, T), peak)
+
+
+# ---------------------------------------------------------------------- issue 22: what costs the most
+def moving_config(width, height, n_users, T, speed, **extra):
+    rng = np.random.default_rng(n_users)
+    users = rng.uniform(1, [width - 1, height - 1], (n_users, 2)).round(2).tolist()
+    routes = [[rng.uniform(1, [width - 1, height - 1]).round(2).tolist()] for _ in range(n_users)]
+    return config_from_dict({"scenario": {"width": width, "height": height, "flight_time": T, "users": users,
+                                          "routes": routes, "user_speed": speed, "route_end": "bounce",
+                                          "obstacles": [], "landing": [[0, 0]]}, **extra})
+
+
+def test_moving_users_per_step_maps_are_estimated_and_refused():
+    """The issue's case: 30 x 30, 20 users, T = 20,000, a slow speed: 5.36 GiB of per-step maps and about an
+    hour of per-position line of sight, estimated at 0.60 GiB and 2.7 s before."""
+    cfg = moving_config(30, 30, 20, 20_000, 0.01)
+    t0 = time.perf_counter()
+    est = resources.experiment_estimate(cfg)
+    assert time.perf_counter() - t0 < 5.0
+    assert est.kept[resources.MOVING_MAPS] == 16 * 20_000 * 20 * 900  # 5.36 GiB
+    assert sum(est.seconds.values()) > 600
+    err = refused_fast(lambda: resources.check_experiment(cfg), "scenario.user_speed", "moving users")
+    assert "[T, K, W, H]" in str(err)
+    cfg = moving_config(30, 30, 8, 20_000, 0.01)  # 2.1 GiB: the memory fits, 160,000 positions' time does not
+    with pytest.raises(ResourceError, match="moving users' line of sight") as info:
+        resources.check_experiment(cfg)
+    assert info.value.field == "scenario.user_speed" and "UAVBS_SETUP_LIMIT_S" in str(info.value)
+
+
+def test_moving_users_estimate_is_honest():
+    moving_config(8, 8, 1, 6, 0.3).scenario._step_maps  # the first maps' imports and caches are not the maps'
+    cfg = moving_config(12, 10, 3, 40, 0.3)
+    sc = cfg.scenario
+    est = resources.moving_estimate(sc)
+    assert est.kept and resources.distinct_positions(sc) == 3 * 40
+    actual = traced_peak(lambda: sc._step_maps)
+    close(sum(est.kept.values()) + sum(max(est.phases.values(), key=lambda p: sum(p.values())).values()), actual)
+    static = config_from_dict({}).scenario
+    assert resources.moving_estimate(static).peak == 0 and resources.distinct_positions(static) == 0
+
+
+def test_qmix_mixer_is_estimated_and_refused(monkeypatch):
+    import torch
+
+    from uavbs_marl.agents.value_decomposition import QMIXConfig, QMixer
+
+    for n, e, h in ((3, 32, 64), (8, 16, 0)):
+        mixer = QMixer(n, 2 * n + 1, e, h, torch.Generator().manual_seed(0))
+        params = sum(p.numel() for p in mixer.parameters())
+        part = resources.qmix_mixer_bytes(n, QMIXConfig(mixing_embed=e, hypernet_hidden=h))
+        assert part["QMIX mixer and hypernetworks, target, gradients and Adam moments"] == 20 * params
+    from pathlib import Path
+
+    from uavbs_marl.config import load_config
+
+    cfg = load_config(Path(__file__).parents[1] / "configs" / "fleet_n8.toml").to_dict()
+    cfg["train"]["agent"] = "qmix"
+    cfg["qmix"] = {**cfg.get("qmix", {}), "mixing_embed": 4096, "hypernet_hidden": 4096}
+    est = resources.experiment_estimate(config_from_dict(cfg))  # the issue measured 3.58 GB of RSS (0.3 of it torch)
+    assert 2.5 * 2**30 < est.peak < 7 * 2**30, est.peak / 2**30
+    monkeypatch.setenv(resources.MEMORY_ENV, "2")
+    with pytest.raises(ResourceError, match="QMIX mixer and hypernetworks") as info:
+        resources.check_experiment(config_from_dict(cfg))
+    assert info.value.field == "qmix.hypernet_hidden"

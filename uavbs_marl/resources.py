@@ -10,8 +10,8 @@ the CLIs print it as a message) what would exceed the memory limit, before any o
 
 * the limit is ``UAVBS_MEMORY_LIMIT_GB`` (environment variable, GiB; default 4, which leaves room
   for several runs on a 2-core, 24 GiB machine);
-* the uninterruptible precomputations (the reference optimum, the scenario's maps; training itself
-  stops on request between chunks) are also refused when their estimated time exceeds
+* the long precomputations (the reference optimum, the scenario's maps, the moving users' per-step maps;
+  training itself stops on request between chunks) are also refused when their estimated time exceeds
   ``UAVBS_SETUP_LIMIT_S`` (seconds; default 600), at rates measured on that machine.
 
 The estimates count the arrays (numpy, torch), not the interpreter and libraries (about 300 MB for a
@@ -49,6 +49,7 @@ SECONDS_PER_INTERFERENCE_TERM = 3e-9
 INTERFERENCE_NODES = 256
 BEST_RESPONSE_ROUNDS = 3  # rounds it usually takes to converge (at most 50)
 SHADOW_BYTES_PER_TEST = 128  # peak of `shadow.segments_cross_boxes` per (user, cell, obstacle): measured 122-126
+SECONDS_PER_USER_POSITION = 8e-3  # moving users: one distinct position's scenario and maps (issue 22: 400,000 in an hour)
 REFERENCE_RANDOM_EPISODES = 2000  # train.reference_values flies the random policy in 2,000 episodes
 
 
@@ -172,6 +173,55 @@ def check_scenario(scenario) -> Estimate:
                                len(scenario.landing))
 
 
+def distinct_positions(scenario) -> int:
+    """How many distinct (user, position) pairs the moving users' step maps are computed for (Scenario._step_maps
+    computes the maps once per distinct position of a user): O(T K) to count, nothing of the maps allocated."""
+    import numpy as np
+
+    if not getattr(scenario, "moving", False):
+        return 0
+    pos = scenario.user_positions()[1:]  # [T, K, 2]: the users where the UAVs find them at t + 1
+    return int(sum(len(np.unique(pos[:, k], axis=0)) for k in range(pos.shape[1])))
+
+
+MOVING_MAPS = "moving users' per-step gain and expected-rate maps [T, K, W, H]"
+
+
+def moving_estimate(scenario) -> Estimate:
+    """Moving users (`Scenario.step_gain_map`, `step_expected_rate_map`): two float64 maps per step and user,
+    kept for the whole run; meanwhile the maps of each distinct position and the expected rates' temporaries; and the line of sight (the segment-box test) and the maps of every distinct position,
+    in a pure Python loop (interruptible between positions)."""
+    if not getattr(scenario, "moving", False):
+        return Estimate()
+    C, T, K, M = scenario.width * scenario.height, scenario.flight_time, scenario.n_users, len(scenario.obstacles)
+    P = distinct_positions(scenario)
+    kept = {MOVING_MAPS: 16 * T * K * C, "moving users' positions [T + 1, K, 2]": 16 * (T + 1) * K}
+    phases = {"moving users' maps": {"moving users' maps (expected-rate temporaries)": 2 * T * K * C,
+                                     "moving users' maps of each position": 8 * P * C,
+                                     "line-of-sight test of one position [W, H, M, 3]":
+                                         SHADOW_BYTES_PER_TEST * C * M + 48 * C}}
+    seconds = {f"moving users' line of sight and maps ({P:,} positions)":
+               P * (SECONDS_PER_SHADOW_TEST * C * M + SECONDS_PER_USER_POSITION)}
+    return Estimate(kept, phases, seconds)
+
+
+def qmix_mixer_bytes(n_uavs: int, cfg, label: str = "QMIX") -> dict[str, int]:
+    """QMIX's mixer (`agents.value_decomposition.QMixer`): the hypernetworks W1 [S -> N E], w2 [S -> E] (two
+    layers of hypernet_hidden H, or one), b1 and V, over the state of S = 2 N + 1 floats. Parameters with the
+    target mixer, gradients and Adam's moments (20 bytes each), and a gradient step's activations over batch_size
+    rows (online and target, saved for the backward pass)."""
+    N, E, H = n_uavs, cfg.mixing_embed, cfg.hypernet_hidden
+    S = 2 * N + 1
+
+    def hypernet(n_out: int) -> int:
+        return S * H + H + H * n_out + n_out if H > 0 else S * n_out + n_out
+
+    params = hypernet(N * E) + hypernet(E) + (S * E + E) + (S * E + E + E + 1)
+    step = cfg.batch_size * 4 * 3 * 2 * (2 * H + 3 * N * E + 6 * E + 4)
+    return {f"{label} mixer and hypernetworks, target, gradients and Adam moments": 20 * params,
+            f"{label} mixer activations of a gradient step": step}
+
+
 # ---------------------------------------------------------------------------------------------- worlds
 def world_bytes(n_envs: int, n_uavs: int, n_users: int) -> int:
     """`envs.world.World` of B = n_envs: state, step output and action masks."""
@@ -280,7 +330,7 @@ def experiment_estimate(cfg) -> Estimate:
     the learners (trained one after the other, the first kept while the second trains)."""
     sc = cfg.resolved_scenario()
     est = scenario_estimate(sc.width, sc.height, sc.n_users, len(sc.obstacles), sc.n_uavs)
-    est = est.add(reference_estimate(sc, cfg.env.association))
+    est = est.add(moving_estimate(sc)).add(reference_estimate(sc, cfg.env.association))
     est.phases["random reference flights"] = {
         "random reference flights [2000, T + 1, N, 2]":
             rollout_bytes(REFERENCE_RANDOM_EPISODES, sc.n_uavs, sc.n_users, sc.flight_time)}
@@ -299,6 +349,9 @@ def _describe(cfg):
                 found = spec.describe(part, hyper, sc) if spec.describe is not None else None
                 if found is not None:
                     return found
+        if part.startswith("moving users"):
+            return ("scenario.user_speed", sc.user_speed, "use a shorter flight, fewer moving users, a smaller map, or "
+                    "a speed whose positions repeat (the maps are [T, K, W, H], computed once per distinct position)")
         if part.startswith(("random reference", "optimum", "best response")):
             return "scenario.flight_time", sc.flight_time, "use a shorter flight or a smaller map"
         text = _scenario_text(sc.width, sc.height, sc.n_users, len(sc.obstacles), sc.n_uavs)
@@ -335,7 +388,7 @@ def evaluation_estimate(cfg, episodes: int) -> Estimate:
     rollout of `episodes` episodes."""
     sc = cfg.resolved_scenario()
     est = scenario_estimate(sc.width, sc.height, sc.n_users, len(sc.obstacles), sc.n_uavs)
-    est = est.add(reference_estimate(sc, cfg.env.association))
+    est = est.add(moving_estimate(sc)).add(reference_estimate(sc, cfg.env.association))
     est.kept.update(learners_estimate(cfg))
     est.phases[EVALUATION] = {EVALUATION: _evaluation_rollout_bytes(cfg, episodes)}
     return est

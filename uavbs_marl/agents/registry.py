@@ -195,6 +195,10 @@ def _q_net_describe(section: str):
     def describe(part, hyper, scenario):
         if "replay memory" in part:
             return f"{section}.replay_size", hyper.replay_size, "use a smaller replay memory"
+        if "mixer" in part:
+            return (f"{section}.hypernet_hidden", hyper.hypernet_hidden,
+                    "use a smaller mixer (hypernet_hidden, mixing_embed: W1 alone has about hypernet_hidden x "
+                    "n_uavs x mixing_embed weights)")
         return f"{section}.n_envs", hyper.n_envs, "use fewer environments (n_envs) or a smaller network (hidden)"
 
     return describe
@@ -208,7 +212,10 @@ def _q_net_memory(label: str, chunk: int, team: bool = False, states: bool = Fal
         if team:
             N, D = scenario.n_uavs, resources.observation_dim(scenario.n_uavs, env.observe_others)
             row = 8 * N * D + 8 * N + 8 + (8 * (2 * N + 1) if states else 0)
-        return resources.dqn_bytes(scenario, hyper, env.observe_others, chunk, label, row)
+        parts = resources.dqn_bytes(scenario, hyper, env.observe_others, chunk, label, row)
+        if states:  # QMIX: its mixer's hypernetworks grow as hypernet_hidden x n_uavs x mixing_embed
+            parts.update(resources.qmix_mixer_bytes(scenario.n_uavs, hyper, label))
+        return parts
 
     return memory
 
