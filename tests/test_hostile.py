@@ -6,6 +6,7 @@ import contextlib
 import json
 import os
 import shutil
+import signal
 import socket
 import subprocess
 import sys
@@ -364,6 +365,39 @@ def test_a_bad_mplbackend_does_not_stop_the_figures(tmp_path):
                           env=env, timeout=600)
     assert proc.returncode == 0, proc.stderr
     assert (d / "fig2_trajectory.png").stat().st_size > 0
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_a_stop_during_the_trainers_setup_is_one_line_within_seconds(tmp_path, sig):
+    """Moving users on 30 x 30 with a slow walk: minutes of per-position maps before the first episode. A stop
+    once the run directory is written (the trainer says so) ends it with one line and a run that --resume takes."""
+    rng = __import__("random").Random(0)
+    users = [[round(rng.uniform(1, 29), 2), round(rng.uniform(1, 29), 2)] for _ in range(4)]
+    routes = [[[round(rng.uniform(1, 29), 2), round(rng.uniform(1, 29), 2)]] for _ in range(4)]
+    cfg = tmp_path / "slow.toml"
+    cfg.write_text(f"[scenario]\nname = \"slow\"\nwidth = 30\nheight = 30\nflight_time = 2000\nusers = {users}\n"
+                   f"routes = {routes}\nuser_speed = 0.01\nroute_end = \"bounce\"\nobstacles = []\n"
+                   "landing = [[0, 0]]\n")
+    out = tmp_path / "run"
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    proc = subprocess.Popen([sys.executable, "-m", "uavbs_marl.train", "--config", str(cfg), "--out", str(out),
+                             "--episodes", "10"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    try:
+        for line in proc.stdout:  # progress, not the clock: the run directory is written, the setup under way
+            if line.startswith("run directory:"):
+                break
+        assert proc.poll() is None, proc.communicate()
+        proc.send_signal(sig)
+        stdout, stderr = proc.communicate(timeout=120)  # generous: the point is seconds, not the setup's minutes
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+    assert proc.returncode == 130, stderr
+    assert "Traceback" not in stderr and stderr.strip().splitlines()[-1].startswith(
+        f"{signal.Signals(sig).name}: stopped during the setup"), stderr
+    assert f"--resume {out}" in stderr
+    assert rundir.is_marked(out) and (out / "config.toml").is_file() and not (out / "summary.json").exists()
 
 
 if __name__ == "__main__":

@@ -151,6 +151,29 @@ class StopRequest:
         return False
 
 
+class SetupStopped(KeyboardInterrupt):
+    """Ctrl-C or SIGTERM while the run is being set up (config, maps, reference): nothing to checkpoint yet."""
+
+    def __init__(self, signum: int):
+        super().__init__(signum)
+        self.signum = signum
+
+
+@contextlib.contextmanager
+def setup_stop():
+    """Ctrl-C and SIGTERM raise SetupStopped while the setup runs (the maps and the reference are loops and numpy
+    calls of seconds at most between two chances to stop: a stop takes effect within seconds)."""
+    def handle(signum, frame):
+        raise SetupStopped(signum)
+
+    old = {sig: signal.signal(sig, handle) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield
+    finally:
+        for sig, handler in old.items():
+            signal.signal(sig, handler)
+
+
 class MetricsError(ValueError):
     """metrics.csv is missing, corrupt, or does not match the checkpoints: resuming would lose data."""
 
@@ -462,7 +485,12 @@ def _prepare_resume(args: argparse.Namespace) -> Run:
 def main(argv=None) -> int:
     args = parse_args(argv)
     try:
-        run = prepare_run(args)
+        with setup_stop():
+            run = prepare_run(args)
+    except SetupStopped as stop:
+        print(f"{signal.Signals(stop.signum).name}: stopped while checking the inputs; nothing was trained",
+              file=sys.stderr)
+        return 130
     except (ConfigError, checkpoint.CheckpointError, MetricsError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
@@ -472,6 +500,11 @@ def main(argv=None) -> int:
     with run.dir:  # the lock is held until the run is written
         try:
             return _train_run(args, run)
+        except SetupStopped as stop:
+            print(f"{signal.Signals(stop.signum).name}: stopped during the setup (maps and reference), before any "
+                  f"training: nothing lost. Continue with: python -m uavbs_marl.train --resume {run.dir.path}",
+                  file=sys.stderr)
+            return 130
         except checkpoint.CheckpointError as err:
             print(f"error: {err}", file=sys.stderr)
             return 2
@@ -482,11 +515,12 @@ def main(argv=None) -> int:
 
 def _train_run(args: argparse.Namespace, run: Run) -> int:
     cfg, run_dir = run.cfg, run.dir.path
-    print(f"run directory: {run_dir}\n{cfg.scenario!r}", flush=True)
-    metrics = MetricsFile(run_dir / "metrics.csv")
-    reference = reference_values(cfg)
-    print(f"reference ({reference['reference_method']}): {reference['optimal_mean_sum_rate']:.4f} bit/s/Hz; "
-          f"random moves: {reference['random_mean_sum_rate']:.4f}", flush=True)
+    with setup_stop():
+        print(f"run directory: {run_dir}\n{cfg.scenario!r}", flush=True)
+        metrics = MetricsFile(run_dir / "metrics.csv")
+        reference = reference_values(cfg)
+        print(f"reference ({reference['reference_method']}): {reference['optimal_mean_sum_rate']:.4f} bit/s/Hz; "
+              f"random moves: {reference['random_mean_sum_rate']:.4f}", flush=True)
     summary: dict[str, Any] = {"reference": reference, "learners": {}}
     with StopRequest() as stop:
         for kind in learners_of(cfg):
