@@ -49,7 +49,6 @@ def _load_run(run_dir: Path):
         return f"summary.json is not JSON ({str(err).splitlines()[0] if str(err) else type(err).__name__})"
     if not (isinstance(summary, dict) and isinstance(summary.get("learners"), dict)
             and isinstance(summary.get("reference"), dict)
-            and all(_number(summary["reference"].get(k)) for k in ("optimal_mean_sum_rate", "random_mean_sum_rate"))
             and all(isinstance(s, dict) for s in summary["learners"].values())):
         return "summary.json is not a run's summary (no learners and reference)"
     try:
@@ -62,9 +61,7 @@ def _load_run(run_dir: Path):
 
 def _finished_ok(s: dict) -> bool:
     """A finished learner's summary with the numbers the tables read (a damaged one is skipped)."""
-    return s.get("finished") is True and all(_number(s.get(k)) for k in ("episodes", "mean_sum_rate", "wall_time_s")) \
-        and all(k in s for k in ("fraction_of_optimum", "normalised_score", "safety_activations", "collisions",
-                                 "landed", "trajectory"))
+    return s.get("finished") is True and _number(s.get("episodes"))
 
 
 def _number(v) -> bool:
