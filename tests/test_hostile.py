@@ -400,5 +400,17 @@ def test_a_stop_during_the_trainers_setup_is_one_line_within_seconds(tmp_path, s
     assert rundir.is_marked(out) and (out / "config.toml").is_file() and not (out / "summary.json").exists()
 
 
+def test_a_torn_line_of_the_sweeps_log_is_skipped(tmp_path):
+    entry = {"argv": [], "mode": "default", "workers": 2, "runs": 4, "ran": 4, "skipped": 0, "failed": 0,
+             "wall_s": 60.0, "machine": {"cpu": "c", "cores": 2, "date": "d"}}
+    sweep.record_timing(tmp_path, entry)
+    with (tmp_path / "_sweeps.jsonl").open("a") as fh:
+        fh.write('{"argv": [], "mode": "def')  # a sweep killed while appending its line
+    (tmp_path / "other").mkdir()
+    (tmp_path / "other" / "_sweeps.jsonl").write_bytes(b"\xff\xfe[1, 2]\n" + json.dumps(entry).encode() + b"\n")
+    assert sweep.timings(tmp_path) == [entry] and sweep.timings(tmp_path / "other") == [entry]
+    assert "| `python -m uavbs_marl.sweep` | 4 | 4 |" in docs.sweep_timing(tmp_path)
+
+
 if __name__ == "__main__":
     sys.exit(pytest.main([__file__]))

@@ -26,6 +26,10 @@ run by the sweep's machinery (sweep.run_chains: one line per run, resumable, Ctr
 checkpoint) into --out/fresh/<config>__<agent>__<arm>_e<episodes>__s<seed>. study.json records the command and the
 search's and the check's wall times; `python -m uavbs_marl.docs --tune DIR` makes the tables. --check-only runs
 the check alone on a finished search (the same command plus --check-only; finished runs are skipped).
+
+Ctrl-C or SIGTERM during the search asks Tune to end its trials; study.json then records the search as
+"interrupted" (by which signal), no trials.csv or best.toml is written, no check runs, and --check-only refuses
+it: the same command restarts the search (the trials so far stay in trials/).
 """
 
 from __future__ import annotations
