@@ -473,6 +473,9 @@ def search(args, base: dict, space: dict, episodes: int, chunk: int, out: Path, 
         stop.in_search = True
     try:
         results = tuner.fit()
+    except Stopped as stopped:  # before Tune's own stop was installed, or a second signal: recorded all the same
+        record(out, {"search": "interrupted", "interrupted": signal.Signals(stopped.signum).name})
+        raise
     finally:
         if stop is not None:
             stop.in_search = False
