@@ -40,7 +40,7 @@ from pathlib import Path
 from . import rundir
 from .agents import registry
 from .config import config_from_dict, load_config, sections
-from .distributed import RayBackend
+from .distributed import RayBackend, check_address
 from .machine import machine
 from .orphan import guarded
 from .validation import ConfigError, check_int, check_keys, check_str, read_toml
@@ -87,14 +87,31 @@ class SweepPlan:
         return {**self.variants, **self.gap_variants}.get(variant, {})
 
 
+NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_-]*(\.[A-Za-z0-9_-]+)*")
+
+
+def name_problem(name: str) -> str | None:
+    """Why `name` is no config (or learner) name, or None: a name is one harmless path component (letters, digits,
+    '-', '_', single inner dots), never a path: the runs and _configs/ of a name go directly under --out."""
+    if not NAME.fullmatch(name):
+        return "must be a name (letters, digits, '-', '_'), not a path"
+    return None
+
+
 def _names(where: str, value, allowed=None) -> tuple[str, ...]:
     if not isinstance(value, list) or not value:
         raise ConfigError(where, value, "must be a non-empty list of names")
     for i, v in enumerate(value):
         check_str(f"{where}[{i}]", v, 100)
+        if name_problem(v):
+            raise ConfigError(f"{where}[{i}]", v, name_problem(v))
         if allowed is not None and v not in allowed:
             raise ConfigError(f"{where}[{i}]", v, "must be one of " + ", ".join(allowed))
     return tuple(value)
+
+
+def _name(where: str, value) -> str:
+    return _names(where, [value])[0] if isinstance(value, str) else check_str(where, value, 100)
 
 
 def _learner_names(where: str, value) -> tuple[str, ...]:
@@ -151,14 +168,14 @@ def load_plan(path: Path = PLAN_FILE) -> SweepPlan:
     ablations = {}
     for name, a in _table("ablations", data.get("ablations", {})).items():
         a = _table(f"ablations.{name}", a, ("config", "learner", "changes"))
-        ablations[name] = Ablation(check_str(f"ablations.{name}.config", a.get("config"), 100),
+        ablations[name] = Ablation(_name(f"ablations.{name}.config", a.get("config")),
                                    _learner_names(f"ablations.{name}.learner", [a.get("learner")])[0],
                                    _variants("ablations", {name: a.get("changes", {})})[name])
     # the gap runs the learners that have episodes here; the ablations' learners must have them
     gap_episodes = _episodes("gap.episodes", gap.get("episodes", {"default": {}, "quick": {}}),
                              sorted({a.learner for a in ablations.values()}))
     p30 = _table("paper30", data.get("paper30"), ("config", "learner", "rival", "episodes"))
-    paper30 = {"config": check_str("paper30.config", p30.get("config"), 100),
+    paper30 = {"config": _name("paper30.config", p30.get("config")),
                "learner": _learner_names("paper30.learner", [p30.get("learner")])[0],
                "rival": _learner_names("paper30.rival", [p30.get("rival")])[0],
                "episodes": {m: check_int(f"paper30.episodes.{m}", _table("paper30.episodes", p30.get("episodes"),
@@ -511,9 +528,15 @@ def main(argv=None) -> int:
     except ConfigError as err:
         print(f"error: {args.plan}: {err}", file=sys.stderr)
         return 2
-    if args.address and args.backend != "ray":
+    if args.address is not None and args.backend != "ray":
         print("error: --address is for --backend ray", file=sys.stderr)
         return 2
+    if args.address is not None:
+        try:
+            check_address(args.address)  # before anything is planned or written
+        except ConfigError as err:
+            print(f"error: {err}", file=sys.stderr)
+            return 2
     if (args.workers is not None and args.workers < 1) or args.seeds < 1 or (args.episodes is not None and args.episodes < 1):
         print("error: --workers, --seeds and --episodes must be >= 1", file=sys.stderr)
         return 2
@@ -527,6 +550,9 @@ def main(argv=None) -> int:
     configs = args.configs or (sp.quick_configs if args.quick else sp.goal_configs if args.goal else sp.configs)
     learners = tuple(args.learners or sp.learners)
     for c in configs:
+        if name_problem(c):
+            print(f"error: --configs {c!r}: {name_problem(c)} (the name of a .toml file in --config-dir)", file=sys.stderr)
+            return 2
         if not (args.config_dir / f"{c}.toml").is_file():
             print(f"error: --configs: no {c}.toml in {args.config_dir}", file=sys.stderr)
             return 2
@@ -562,7 +588,11 @@ def main(argv=None) -> int:
     with contextlib.ExitStack() as stack:
         backend = None
         if args.backend == "ray":
-            backend = stack.enter_context(RayBackend(args.address, args.workers))
+            try:
+                backend = stack.enter_context(RayBackend(args.address, args.workers))
+            except ConfigError as err:
+                print(f"error: {err}", file=sys.stderr)
+                return 2
             print(backend.describe(), flush=True)
         args.workers = args.workers or (backend.cpus() if backend else 2)
         return _sweep(args, argv, chains, mode, sp, backend)
@@ -606,8 +636,21 @@ def record_timing(out: Path, entry: dict) -> None:
 
 
 def timings(out: Path) -> list[dict]:
+    """The invocations recorded in out/_sweeps.jsonl; a torn line (a sweep killed while appending it) or one that
+    is not an invocation's record is skipped."""
     path = Path(out) / "_sweeps.jsonl"
-    return [json.loads(line) for line in path.read_text().splitlines() if line.strip()] if path.exists() else []
+    if not path.is_file():
+        return []
+    need = ("argv", "runs", "ran", "skipped", "failed", "workers", "wall_s")
+    entries = []
+    for line in path.read_bytes().decode(errors="replace").splitlines():
+        try:
+            entry = json.loads(line)
+        except ValueError:
+            continue
+        if isinstance(entry, dict) and all(k in entry for k in need):
+            entries.append(entry)
+    return entries
 
 
 if __name__ == "__main__":
