@@ -272,11 +272,12 @@ def fake_run(run_dir: Path, seed: int = 0) -> Path:
     (run_dir / "small.toml").unlink()
     (run_dir / "config.toml").write_text(text)
     learner = {"episodes": 64, "env_steps": 768, "finished": True, "wall_time_s": 1.5, "mean_sum_rate": 0.79 + seed / 100,
-               "optimal_mean_sum_rate": 0.81, "fraction_of_optimum": 0.97, "random_mean_sum_rate": 0.61,
-               "normalised_score": 0.9, "safety_activations": 3, "boundary_hits": 0, "collisions": 0, "landed": True,
+               "reference_lower": 0.81, "reference_upper": 0.81, "fraction_of_reference": 0.97,
+               "random_mean_sum_rate": 0.61, "normalised_score": 0.9, "certified_score": 0.9, "safety_activations": 3, "boundary_hits": 0, "collisions": 0, "landed": True,
                "trajectory": {"uav_0": TRAJECTORY}}
-    summary = {"reference": {"optimal_mean_sum_rate": 0.81, "reference_method": "single optimum",
-                             "optimal_trajectory": {"uav_0": TRAJECTORY}, "random_mean_sum_rate": 0.61},
+    summary = {"reference": {"lower": 0.81, "upper": 0.81, "gap": 0.0, "lower_method": "single optimum",
+                             "upper_method": "single optimum", "seconds": 0.1, "iterations": 0,
+                             "trajectory": {"uav_0": TRAJECTORY}, "random_mean_sum_rate": 0.61},
                "learners": {"tabular": learner}}
     (run_dir / "summary.json").write_text(json.dumps(summary, indent=1))
     rows = "".join(f"tabular,{e},0.7,1.8,2,4,0,0.9,0.3,29.1\n" for e in range(64))

@@ -523,8 +523,7 @@ def main(argv=None) -> int:
 def _train_run(args: argparse.Namespace, run: Run) -> int:
     cfg, run_dir = run.cfg, run.dir.path
     with setup_stop():
-        print(f"run directory: {run_dir}
-{cfg.scenario!r}", flush=True)
+        print(f"run directory: {run_dir}\n{cfg.scenario!r}", flush=True)
         metrics = MetricsFile(run_dir / "metrics.csv")
         reference = reference_values(cfg)
         print(reference_line(reference), flush=True)
