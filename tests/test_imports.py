@@ -165,6 +165,8 @@ def test_no_lower_layer_imports_a_higher_one():
 
 def test_learners_and_references_stay_apart():
     """agents/ and references/ share a layer over envs/: neither may import the other."""
-    bad = [f"{n} -> {t}" for n, ts in graph().items() for t in ts
-           if {n.split(".")[1], t.split(".")[1] if "." in t else ""} == {"agents", "references"}]
+    def top(module: str) -> str:
+        return (module.split(".") + [""])[1]
+
+    bad = [f"{n} -> {t}" for n, ts in graph().items() for t in ts if {top(n), top(t)} == {"agents", "references"}]
     assert not bad, ", ".join(bad)

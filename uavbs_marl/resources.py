@@ -28,6 +28,8 @@ import math
 import os
 from dataclasses import dataclass, field
 
+import numpy as np
+
 from .validation import ConfigError
 
 GiB = 2**30
@@ -178,8 +180,6 @@ def check_scenario(scenario) -> Estimate:
 def distinct_positions(scenario) -> int:
     """How many distinct (user, position) pairs the moving users' step maps are computed for (Scenario._step_maps
     computes the maps once per distinct position of a user): O(T K) to count, nothing of the maps allocated."""
-    import numpy as np
-
     if not getattr(scenario, "moving", False):
         return 0
     pos = scenario.user_positions()[1:]  # [T, K, 2]: the users where the UAVs find them at t + 1
