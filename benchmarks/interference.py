@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from uavbs_marl.config import load_config
-from uavbs_marl.references.joint import reference
+from uavbs_marl.references.bracket import certify
 
 CONFIGS = Path(__file__).resolve().parent.parent / "configs"
 VARIANTS = (("orthogonal", dict(links="orthogonal")), ("shared", dict(links="shared")),
@@ -28,9 +28,9 @@ def study(name: str) -> list[str]:
     sc = load_config(CONFIGS / f"{name}.toml").resolved_scenario()
     rows = []
     for label, changes in VARIANTS:
-        plan = reference(sc.replace(**changes))
-        gap = np.linalg.norm((plan.cells[1:, 0] - plan.cells[1:, 1]).astype(float), axis=1)
-        rows.append(f"| {name} | {label} | {plan.value:.4f} | {gap.mean():.2f} | {gap.min():.2f} |")
+        ref = certify(sc.replace(**changes))  # N = 2: exact
+        gap = np.linalg.norm((ref.cells[1:, 0] - ref.cells[1:, 1]).astype(float), axis=1)
+        rows.append(f"| {name} | {label} | {ref.lower:.4f} | {gap.mean():.2f} | {gap.min():.2f} |")
     return rows
 
 

@@ -108,11 +108,14 @@ def rescored(row: dict) -> dict:
     """The row scored against the current bracket of its scenario (`certify`, cached): a run's learned flights
     do not change when a solver finds better flights or a tighter bound, only their yardstick, so no run is
     trained again for it. The random moves' value is the run's own."""
+    s = dict(row["summary"])
+    value = s.get("mean_sum_rate")
+    if value is None:  # a summary without the learned value (written by hand): there is nothing to rescore
+        return row
     cfg = load_config(row["run_dir"] / "config.toml")
     bracket = certify(cfg.scenario, cfg.env.association)
     ref = {**row["reference"], **bracket.to_dict()}
-    s = dict(row["summary"])
-    rand, value = ref.get("random_mean_sum_rate"), s["mean_sum_rate"]
+    rand = ref.get("random_mean_sum_rate")
     s.update(reference_lower=bracket.lower, reference_upper=bracket.upper,
              fraction_of_reference=value / bracket.lower if bracket.lower else None,
              normalised_score=normalised(value, bracket.lower, rand), certified_score=normalised(value, bracket.upper, rand))
