@@ -122,9 +122,9 @@ FLEET_NOTE = """
 A fleet: 16 users in eight clusters of two on a ring around the depot at the centre of a 40 x 40
 map (cells of 10 m, P/N 30 dB), four 60 m towers between the clusters casting long shadows. With
 T = 60 a UAV can fly out to about one cluster and back, so each UAV added serves a cluster better
-until there is one per cluster. The reference (iterated best response from the single optima) is
-8.70 bit/s/Hz for four UAVs and 11.76 for eight, 1.35 times as much; random moves earn 1.70 with
-eight (measured with uavbs_marl.references.joint.reference, expected rates).
+until there is one per cluster. The joint optimum (certified to within 1e-6 by
+python -m uavbs_marl.reference) is 8.99 bit/s/Hz for four UAVs and 12.22 for eight, 1.36 times as
+much; random moves earn 1.70 with eight (expected rates).
 """
 write("fleet_n4", fleet.with_n_uavs(4).replace(landing=np.array(FLEET_DEPOT[:4])), FLEET_NOTE
       + "\nFour UAVs from the depot's lower row, cells (18, 19) to (21, 19).\n")
@@ -150,7 +150,7 @@ route's end: one up the street x = 10.5, one along y = 19.5, two around a block.
 tested exactly at every position. Two UAVs from the lower left corner, cells (0, 0) and (1, 0),
 T = 60. The users' positions are functions of t, so (x, y, t) stays the state and the joint optimum
 is exact: 2.00 bit/s/Hz (the best single UAV 1.52; random moves 0.07, measured with
-uavbs_marl.references.joint.reference, expected rates).
+python -m uavbs_marl.reference, expected rates).
 """)
 
 if CHECK:

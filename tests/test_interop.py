@@ -412,7 +412,7 @@ def test_rllib_env_checker_and_ppo():
     np.testing.assert_array_equal(got, replay_parallel(kw, 4, actions)[0])
 
     register_env("uavbs_v0_test", lambda cfg: ParallelPettingZooEnv(uavbs_v0.parallel_env(**kw)))
-    ray.init(num_cpus=1, include_dashboard=False, log_to_driver=False, ignore_reinit_error=True)
+    ray.init(address="local", num_cpus=1, include_dashboard=False, log_to_driver=False, ignore_reinit_error=True)
     try:
         config = (PPOConfig().environment("uavbs_v0_test")
                   .env_runners(num_env_runners=0, rollout_fragment_length=4 * T)

@@ -217,8 +217,9 @@ def test_city_dqn_memory_spans_the_episodes_of_the_paper_defaults(name):
 
 def _row(config, n, learner, variant, seed, score, episodes=100, wall=2.0, frac=0.9):
     return {"config": config, "n": n, "learner": learner, "variant": variant, "seed": seed,
-            "summary": {"normalised_score": score, "episodes": episodes, "wall_time_s": wall,
-                        "fraction_of_reference": frac}}
+            "reference": {"lower": 1.0, "upper": 1.01, "gap": 0.01 / 1.01},
+            "summary": {"normalised_score": score, "certified_score": round(score - 0.01, 3), "episodes": episodes,
+                        "wall_time_s": wall, "fraction_of_reference": frac}}
 
 
 def test_findings_mark_the_variants_that_reach_the_goal():
@@ -374,8 +375,8 @@ def test_goal_quick_sweep_end_to_end_with_its_table_and_pictures(tmp_path, capsy
     assert "**The goal row of each config**" in page and "![tiny2_trajectories](multi_uav/goal/tiny2_trajectories.png)" in page
     assert (tmp_path / "pictures" / "tiny2_trajectories.png").is_file()
     headline = docs.goal_headline(out).splitlines()
-    assert headline[2] == "| config | N | tabular | vdn | goal reached by |"
-    assert headline[4].startswith("| tiny1 | 1 | ") and headline[4].endswith(" | - | none |")  # no VDN with one UAV
+    assert headline[2] == "| config | N | reference gap | tabular | vdn | goal reached by |"
+    assert headline[4].startswith("| tiny1 | 1 | exact | ") and headline[4].endswith(" | - | none |")  # no VDN, one UAV
     assert headline[5].startswith("| tiny2 | 2 | ")
     with pytest.raises(SystemExit, match="no finished goal runs"):
         docs.goal(tmp_path / "configs")
@@ -395,12 +396,14 @@ def test_goal_table_marks_the_learners_that_reach_the_goal():
     rows += [_goal_row("c4", 4, "tabular", s, 0.5) for s in range(3)]
     rows += [_row("c2", 2, "tabular", "base", s, 0.1) for s in range(3)]  # other variants are not goal runs
     head, rule, c2, c4 = report.goal_rows(rows).splitlines()
-    assert head == "| config | N | tabular | dqn | vdn | qmix | goal reached by |"
-    assert c2 == "| c2 | 2 | 0.960 (0.950) | 0.957 (0.890) | 0.940 (0.930) | 0.980 (0.970) | tabular, qmix (2 of 3 seeds) |"
-    assert c4 == "| c4 | 4 | 0.500 (0.500) | - | - | - | none |"
+    assert head == "| config | N | reference gap | tabular | dqn | vdn | qmix | goal reached by |"
+    assert c2 == ("| c2 | 2 | 0.99 % | 0.960 (0.950) / 0.950 (0.940) | 0.957 (0.890) / 0.947 (0.880) | 0.940 (0.930) / "
+                  "0.930 (0.920) | 0.980 (0.970) / 0.970 (0.960) | tabular, qmix (2 of 3 seeds) |")
+    assert c4 == "| c4 | 4 | 0.99 % | 0.500 (0.500) / 0.490 (0.490) | - | - | - | none |"
     lines = report.goal_table(rows).splitlines()
-    assert lines[2] == "| c2 | 2 | tabular | max_snr/difference | 3 | 100 | 0.960 | 0.950 | yes | 10.0 ± 0.0 |"
-    assert lines[3].startswith("| c2 | 2 | dqn | max_snr/difference | 3 | 100 | 0.957 | 0.890 | no |")
-    assert lines[4].startswith("| c2 | 2 | vdn | max_snr/team | 3 | 100 | 0.940 | 0.930 | no |")
-    assert lines[5] == "| c2 | 2 | qmix | max_snr/difference | 2 | 100 | 0.980 | 0.970 | yes (2 of 3 seeds) | 21.0 ± 1.4 |"
+    assert lines[2] == "| c2 | 2 | tabular | max_snr/difference | 3 | 100 | 0.960 | 0.950 | 0.950 | 0.940 | yes | 10.0 ± 0.0 |"
+    assert lines[3].startswith("| c2 | 2 | dqn | max_snr/difference | 3 | 100 | 0.957 | 0.890 | 0.947 | 0.880 | no |")
+    assert lines[4].startswith("| c2 | 2 | vdn | max_snr/team | 3 | 100 | 0.940 | 0.930 | 0.930 | 0.920 | no |")
+    assert lines[5] == ("| c2 | 2 | qmix | max_snr/difference | 2 | 100 | 0.980 | 0.970 | 0.970 | 0.960 | yes (2 of 3 seeds) "
+                        "| 21.0 ± 1.4 |")
     assert report.goal_table(rows[-3:]) == report.goal_rows(rows[-3:]) == ""

@@ -19,7 +19,8 @@ from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
 # Every module with @njit(cache=True), and so every source the cached machine code depends on.
-SOURCES = ("envs/world.py", "envs/channel.py", "agents/tabular.py", "agents/schedules.py")
+SOURCES = ("envs/world.py", "envs/channel.py", "agents/tabular.py", "agents/schedules.py", "references/optimal.py",
+           "references/joint.py", "references/bound.py")
 
 
 def source_key(root: Path = HERE, sources=SOURCES) -> str:

@@ -41,7 +41,8 @@ from .optimal import optimal_single, step_rates
 # Bumped whenever a solver's result can change: older cache entries are then never read.
 SOLVER_VERSION = 1
 # The bound runs until the bracket closes: on every shipped config its iterates' flights, polished, reach it (the
-# lower flights are then proven optimal; fleet_n8 takes 186 iterations, benchmarks/bench_reference.py), or until
+# lower flights are then proven within 1e-6 of the optimum; fleet_n8 takes about 180 iterations,
+# benchmarks/bench_reference.py), or until
 TARGET_GAP = 1e-6  # the certified gap is this small,
 MAX_ITERATIONS = 1000  # or after this many iterations: a stop by count, so the bound is the same on every machine,
 TIME_LIMIT = 120.0  # or, a guard for scenarios far larger than the shipped ones, this many seconds (named in the method)
