@@ -7,7 +7,7 @@ time), `certify`'s bracket computed from scratch (no cache; lower, upper, gap, m
 the Lagrangian bound the gap after 1, 5, 10, 25, 50, 100, 200 and 400 iterations with the seconds it took
 (target gap 0: the bound runs its 400 iterations). On the N = 2 configs the bound runs beside the exact
 joint DP, to show how tight it is against a known optimum. One process, one core (the solvers are
-single-threaded). Quick mode: paper_n3 and paper_n2, 50 iterations.
+single-threaded), after a warm-up that compiles the solvers. Quick mode: paper_n3 and paper_n2, 50 iterations.
 """
 
 from __future__ import annotations
@@ -17,6 +17,7 @@ import json
 import time
 from pathlib import Path
 
+from uavbs_marl import Scenario
 from uavbs_marl.config import load_config
 from uavbs_marl.machine import machine
 from uavbs_marl.references.bracket import certify, lagrangian_bracket
@@ -55,6 +56,9 @@ def main(argv=None) -> int:
     p.add_argument("--out", type=Path, default=Path(__file__).resolve().parent / "results_reference.json")
     args = p.parse_args(argv)
     names, iterations = (QUICK, 50) if args.quick else (FULL, max(CHECKPOINTS))
+    # the compiled solvers' first call compiles them (or loads them from numba's cache): not timed
+    certify(Scenario.paper().with_n_uavs(3), cache=False)
+    certify(Scenario.paper().with_n_uavs(2), cache=False)
     rows = []
     for name in names:
         rows.append(measure(name, iterations))
