@@ -238,7 +238,8 @@ def test_docs_over_damaged_runs(tmp_path_factory, hurt, seed):
         code, out, err = no_traceback(lambda: docs.main(["--sweep", str(tmp / "runs")]))
     page, marker = pages["multi-uav"], "<!-- generated:multi-uav -->"
     if code == 2:
-        assert {p: p.read_text() for p in pages.values()} == before and err.startswith("error: ")
+        # the runs skipped are named first, one line each; the refusal is the last line
+        assert {p: p.read_text() for p in pages.values()} == before and err.strip().splitlines()[-1].startswith("error: ")
         assert not intact
     else:
         assert code == 0

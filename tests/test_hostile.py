@@ -299,7 +299,8 @@ DAMAGE = {
 
 
 def damage(path: Path, kind: str, rnd) -> None:
-    if path.exists():
+    """A file's damage; a path made a folder by an earlier damage stays one (it has no bytes to tear)."""
+    if path.is_file():
         DAMAGE[kind](path, rnd)
 
 
