@@ -22,6 +22,7 @@ import numpy as np
 from .agents import registry
 from .envs.render import default_marks, draw_map
 from .envs.scenario import Scenario
+from .references.bracket import closed
 from .rundir import atomic_open
 
 OPTIMUM_LABEL, OPTIMUM_COLOR = "exact optimum", "tab:green"
@@ -166,7 +167,7 @@ def fig2_trajectory(run_dir: Path, scenario: Scenario, summary: dict) -> Path:
 
 def reference_label(ref: dict) -> str:
     """'exact optimum' where the bracket is closed, else the best flights found with the certified gap."""
-    if ref["upper"] - ref["lower"] <= 1e-12 * max(1.0, abs(ref["upper"])):
+    if closed(ref["lower"], ref["upper"]):
         return OPTIMUM_LABEL
     return f"best flights found (within {100 * ref['gap']:.2f} % of the optimum)"
 

@@ -30,7 +30,7 @@ from .agents import registry
 from .config import load_config
 from .envs.render import draw_map
 from .plots import _pyplot, flight_marks, label
-from .references.bracket import certify
+from .references.bracket import certify, closed
 from .references.optimal import optimal_single
 from .rundir import atomic_write
 from .sweep import GOAL
@@ -237,7 +237,7 @@ def references(rows: list[dict]) -> str:
 
 def gap_cell(ref: dict) -> str:
     """The certified gap (upper - lower) / upper: 'exact' where the bracket is closed."""
-    if ref["upper"] - ref["lower"] <= 1e-12 * max(1.0, abs(ref["upper"])):
+    if closed(ref["lower"], ref["upper"]):
         return "exact"
     return f"{100 * ref['gap']:.2f} %" if ref["gap"] >= 5e-5 else f"{100 * ref['gap']:.1e} %"
 

@@ -39,7 +39,7 @@ from .agents.registry import check_device, make_learner
 from .config import ExperimentConfig, config_from_dict, load_config
 from .envs.rollout import random_policy, rollout
 from .plots import make_figures
-from .references.bracket import certify
+from .references.bracket import certify, closed
 from .resources import check_experiment
 from .validation import ConfigError, dump_toml
 
@@ -553,7 +553,7 @@ def _train_run(args: argparse.Namespace, run: Run) -> int:
 
 def reference_line(ref: dict) -> str:
     """One line: the bracket and the random moves."""
-    if ref["upper"] - ref["lower"] <= 1e-12 * max(1.0, abs(ref["upper"])):
+    if closed(ref["lower"], ref["upper"]):
         head = f"reference ({ref['lower_method']}, exact): {ref['lower']:.4f} bit/s/Hz"
     else:
         head = (f"reference: {ref['lower']:.4f} ({ref['lower_method']}) .. {ref['upper']:.4f} bit/s/Hz "

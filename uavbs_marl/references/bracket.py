@@ -48,6 +48,11 @@ MAX_ITERATIONS = 1000  # or after this many iterations: a stop by count, so the 
 TIME_LIMIT = 120.0  # or, a guard for scenarios far larger than the shipped ones, this many seconds (named in the method)
 
 
+def closed(lower: float, upper: float) -> bool:
+    """Whether a bracket is closed (exact): upper - lower within floating-point noise of upper."""
+    return upper - lower <= 1e-12 * max(1.0, abs(upper))
+
+
 @dataclass
 class Bracket:
     lower: float  # value of the best flight set found (expected mean sum rate, bit/s/Hz)
@@ -65,7 +70,7 @@ class Bracket:
 
     @property
     def exact(self) -> bool:
-        return self.upper - self.lower <= 1e-12 * max(1.0, abs(self.upper))
+        return closed(self.lower, self.upper)
 
     def to_dict(self) -> dict:
         return {"lower": self.lower, "upper": self.upper, "gap": self.gap, "lower_method": self.lower_method,
