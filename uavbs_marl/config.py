@@ -21,8 +21,7 @@ from typing import Any
 from .agents import registry
 from .envs.scenario import Scenario
 from .envs.world import ASSOCIATIONS, REWARD_SHARING, check_links
-from .validation import (  # noqa: F401  (from_table, to_table and dump_toml: imported from here by older code)
-    ConfigError,
+from .validation import (
     boolean,
     check_keys,
     dump_toml,
@@ -32,6 +31,7 @@ from .validation import (  # noqa: F401  (from_table, to_table and dump_toml: im
     one_of_now,
     param,
     read_toml,
+    text,
     to_table,
 )
 
@@ -56,6 +56,8 @@ class TrainConfig:
     seed: int = param(0, int_in(0, 2**63 - 1), "seed of the environment and the learners")
     device: str = param("cpu", one_of("cpu", "cuda", "auto"), "torch device of the learners that use torch")
     checkpoint_every: int = param(0, int_in(0, 10**9), "episodes between checkpoints (0: a checkpoint every 2% of training)")
+    variant: str = param("-", text(80), "the sweep variant this run belongs to (a label: it changes no number; "
+                                        "summary.json records it, and the report groups runs by it)")
 
 
 @dataclass

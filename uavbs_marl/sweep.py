@@ -283,7 +283,7 @@ def write_config(run: Run, config_dir: Path, run_dir: Path, sp: SweepPlan | None
     data = cfg.to_dict()
     for section, values in (sp or load_plan()).changes(run.variant, run.learner).items():
         data[section].update(values)
-    data["train"].update({"agent": run.learner, "seed": run.seed})
+    data["train"].update({"agent": run.learner, "seed": run.seed, "variant": run.variant})
     data[run.learner]["episodes"] = run.episodes
     # Beside the run directory, not in it: train --force would replace the run directory's contents.
     path = run_dir.parent / "_configs" / f"{run_dir.name}.toml"

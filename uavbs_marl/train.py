@@ -33,6 +33,7 @@ import numpy as np
 from tqdm import tqdm
 
 from . import checkpoint, rundir
+from ._version import __version__
 from .agents import registry
 from .agents.learner import METRICS, TrainingInterrupted
 from .agents.registry import check_device, make_learner
@@ -527,7 +528,7 @@ def _train_run(args: argparse.Namespace, run: Run) -> int:
         metrics = MetricsFile(run_dir / "metrics.csv")
         reference = reference_values(cfg)
         print(reference_line(reference), flush=True)
-    summary: dict[str, Any] = {"reference": reference, "learners": {}}
+    summary: dict[str, Any] = {"run": run_record(cfg), "reference": reference, "learners": {}}
     with StopRequest() as stop:
         for kind in learners_of(cfg):
             learner, meta = train_learner(kind, cfg, run_dir, metrics, stop, run.restored.pop(kind, None), args.quiet)
@@ -549,6 +550,13 @@ def _train_run(args: argparse.Namespace, run: Run) -> int:
     for path in figures:
         print(f"figure: {path}")
     return 0
+
+
+def run_record(cfg: ExperimentConfig) -> dict[str, Any]:
+    """summary.json's "run": what the run is (its scenario, learners, variant and seed, and the code's version),
+    so that a reader never parses it out of the directory's name."""
+    return {"scenario": cfg.scenario.name, "n_uavs": cfg.scenario.n_uavs, "learners": learners_of(cfg),
+            "variant": cfg.train.variant, "seed": cfg.train.seed, "version": __version__}
 
 
 def reference_line(ref: dict) -> str:

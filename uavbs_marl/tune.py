@@ -51,10 +51,10 @@ from pathlib import Path
 
 from . import checkpoint, rundir, sweep, train
 from .agents import registry
-from .config import config_from_dict, dump_toml, load_config
+from .config import config_from_dict, load_config
 from .distributed import RayBackend, check_address
 from .machine import machine
-from .validation import ConfigError, read_toml
+from .validation import ConfigError, dump_toml, read_toml
 
 DISTRIBUTIONS = ("uniform", "loguniform", "choice")
 ARMS = ("default", "tuned")  # the fresh-seed check: the config as it is, and with the search's best setting
