@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 from test_train_cli import small_config
 
-from uavbs_marl import checkpoint, rundir, train
+from uavbs_marl import checkpoint, experiment, rundir, train
 from uavbs_marl.agents import registry
 from uavbs_marl.evaluate import main as evaluate_main
 
@@ -79,6 +79,7 @@ def assert_same_run(a: Path, b: Path) -> None:
 KILLABLE = """
 import os, signal, sys
 import uavbs_marl.rundir as R
+import uavbs_marl.experiment as E
 import uavbs_marl.train as T
 
 import dataclasses, uavbs_marl.agents.registry as REG
@@ -91,7 +92,7 @@ def tick():  # SIGKILL at the KILL_AT-th moment
     if left[0] == 0:
         os.kill(os.getpid(), signal.SIGKILL)
 
-append = T.MetricsFile.append
+append = E.MetricsFile.append
 def cut_append(self, kind, first, m):
     tick()  # before the rows
     if left[0] == 1:  # in the middle of the rows: half of them and a torn line reach the file
@@ -100,7 +101,7 @@ def cut_append(self, kind, first, m):
             fh.write(kind + ',%d,0.4' % (first + len(m['epsilon']) // 2))
         tick()
     append(self, kind, first, m)
-T.MetricsFile.append = cut_append
+E.MetricsFile.append = cut_append
 
 replace = os.replace
 def cut_replace(src, dst):  # an atomic write whose temporary file is complete, not yet renamed
@@ -165,19 +166,19 @@ def small_chunks(monkeypatch, n: int):
 def interrupt_at(monkeypatch, kind: str, first: int):
     """SIGINT to this process after metrics of `kind` from episode `first` are appended (chunks of 64)."""
     small_chunks(monkeypatch, 64)
-    orig = train.MetricsFile.append
+    orig = experiment.MetricsFile.append
 
     def append(self, k, f, m):
         orig(self, k, f, m)
         if (k, f) == (kind, first):
             os.kill(os.getpid(), signal.SIGINT)
 
-    monkeypatch.setattr(train.MetricsFile, "append", append)
+    monkeypatch.setattr(experiment.MetricsFile, "append", append)
 
 
 def test_full_disk_while_appending_metrics(tmp_path, monkeypatch, capsys, reference_run):
     run = tmp_path / "run"
-    orig = train.MetricsFile.append
+    orig = experiment.MetricsFile.append
     calls = {"dqn": 0}
 
     def append(self, kind, first, m):
@@ -189,7 +190,7 @@ def test_full_disk_while_appending_metrics(tmp_path, monkeypatch, capsys, refere
                 raise OSError(errno.ENOSPC, "No space left on device", str(self.path))
         orig(self, kind, first, m)
 
-    monkeypatch.setattr(train.MetricsFile, "append", append)
+    monkeypatch.setattr(experiment.MetricsFile, "append", append)
     small_chunks(monkeypatch, 64)
     assert run_train("--config", config(tmp_path), "--episodes", EPISODES, "--out", run) == 1
     err = capsys.readouterr().err

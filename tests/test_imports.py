@@ -138,7 +138,8 @@ LAYERS = (
     ("envs",),
     ("agents", "references"),
     ("config",),
-    ("train", "evaluate", "reference", "sweep", "distributed", "tune", "report", "plots", "docs", "integrations"),
+    ("experiment", "plots"),  # the library layer: the one way a run happens, and its figures
+    ("train", "evaluate", "reference", "sweep", "distributed", "tune", "report", "docs", "integrations"),
 )
 
 
@@ -170,3 +171,44 @@ def test_learners_and_references_stay_apart():
 
     bad = [f"{n} -> {t}" for n, ts in graph().items() for t in ts if {top(n), top(t)} == {"agents", "references"}]
     assert not bad, ", ".join(bad)
+
+
+def private_uses(name: str, path: Path, known: dict[str, Path]):
+    """(line, text) for every use of another package module's private name (`_x`): `from m import _x`, or
+    `m._x` where m is a package module imported by name (dunder names are not private)."""
+    tree = ast.parse(path.read_text(), str(path))
+    is_package = path.name == "__init__.py"
+    aliases: dict[str, str] = {}  # a local name bound to a package module
+    for node in ast.walk(tree):
+        if isinstance(node, ast.ImportFrom):
+            target = _resolve(name, is_package, node)
+            for a in node.names:
+                if f"{target}.{a.name}" in known:
+                    aliases[a.asname or a.name] = f"{target}.{a.name}"
+                elif target in known and target != name and a.name.startswith("_") and not a.name.startswith("__"):
+                    yield node.lineno, f"from {target} import {a.name}"
+        elif isinstance(node, ast.Import):
+            for a in node.names:
+                if a.name in known and a.asname:
+                    aliases[a.asname] = a.name
+    for node in ast.walk(tree):
+        if (isinstance(node, ast.Attribute) and isinstance(node.value, ast.Name) and node.value.id in aliases
+                and node.attr.startswith("_") and not node.attr.startswith("__") and aliases[node.value.id] != name):
+            yield node.lineno, f"{aliases[node.value.id]}.{node.attr}"
+
+
+def test_no_module_uses_a_private_name_of_another():
+    known = modules()
+    bad = [f"{path.relative_to(ROOT.parent)}:{line}: {text}"
+           for name, path in known.items() for line, text in private_uses(name, path, known)]
+    assert not bad, "private names used across modules (make them public, or move the code): " + ", ".join(bad)
+
+
+def test_the_private_name_finder_sees_both_forms(tmp_path):
+    pkg = tmp_path / PACKAGE
+    pkg.mkdir()
+    (pkg / "a.py").write_text("_hidden = 1\n")
+    (pkg / "b.py").write_text("from .a import _hidden\nfrom . import a\nx = a._hidden + a.__name__.__len__()\n")
+    known = {"uavbs_marl.a": pkg / "a.py", "uavbs_marl.b": pkg / "b.py"}
+    assert sorted(t for _, t in private_uses("uavbs_marl.b", pkg / "b.py", known)) == [
+        "from uavbs_marl.a import _hidden", "uavbs_marl.a._hidden"]

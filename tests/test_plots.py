@@ -4,8 +4,8 @@ trajectory figure with moving users."""
 import numpy as np
 
 from uavbs_marl import Scenario, plots
+from uavbs_marl.experiment import MetricsFile
 from uavbs_marl.plots import _Bins, read_metrics, smooth
-from uavbs_marl.train import MetricsFile
 
 
 def write_run(tmp_path, n_tab=5000, n_dqn=300):

@@ -20,8 +20,8 @@ from uavbs_marl.agents.learner import METRICS
 from uavbs_marl.config import load_config
 from uavbs_marl.envs.rollout import rollout
 from uavbs_marl.evaluate import main as evaluate_main
+from uavbs_marl.experiment import MetricsFile
 from uavbs_marl.plots import read_metrics
-from uavbs_marl.train import MetricsFile
 from uavbs_marl.validation import int_in, param
 
 

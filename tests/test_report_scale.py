@@ -5,7 +5,7 @@ import json
 
 import pytest
 
-from uavbs_marl import docs, report, sweep
+from uavbs_marl import docs, experiment, report, sweep
 from uavbs_marl.config import config_from_dict
 from uavbs_marl.sweep import Run
 
@@ -35,8 +35,9 @@ def _finished_run(root, name, config, learner, episodes, wall):
     d.mkdir(parents=True)
     cfg = config_from_dict({"scenario": {"name": config}, "train": {"agent": learner}})
     cfg.save(d / "config.toml")
-    (d / "summary.json").write_text(json.dumps({"reference": {}, "learners": {learner: {
-        "finished": True, "episodes": episodes, "wall_time_s": wall, "normalised_score": 0.5}}}))
+    (d / "summary.json").write_text(json.dumps({"run": experiment.run_record(cfg), "reference": {}, "learners": {learner: {
+        "finished": True, "episodes": episodes, "env_steps": episodes * cfg.scenario.flight_time, "wall_time_s": wall,
+        "normalised_score": 0.5}}}))
 
 
 def test_the_scale_section_gives_each_backends_overhead_per_run_and_the_projection(tmp_path):

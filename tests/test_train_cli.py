@@ -99,13 +99,14 @@ def test_resume_ends_where_an_uninterrupted_run_ends(tmp_path):
     code = (
         "import os, signal, sys\n"
         "import uavbs_marl.train as T\n"
+        "import uavbs_marl.experiment as E\n"
         "import dataclasses, uavbs_marl.agents.registry as R\n"
         "for k in ('tabular', 'dqn'): R.LEARNERS[k] = dataclasses.replace(R.LEARNERS[k], chunk=64)\n"
-        "orig = T.MetricsFile.append\n"
+        "orig = E.MetricsFile.append\n"
         "def append(self, kind, first, m):\n"
         "    orig(self, kind, first, m)\n"
         "    if kind == 'dqn' and first == 128: os.kill(os.getpid(), signal.SIGINT)\n"
-        "T.MetricsFile.append = append\n"
+        "E.MetricsFile.append = append\n"
         f"sys.exit(T.main(['--config', {str(cfg)!r}, '--episodes', '512', '--out', {str(part)!r}, '--quiet']))\n"
     )
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT)
@@ -168,7 +169,7 @@ def test_a_table_chunk_grows_to_about_chunk_seconds_of_episodes(tmp_path, monkey
     small first chunk every chunk is the learner's largest (CHUNK_SECONDS is 100,000 episodes at that speed)."""
     import types
 
-    from uavbs_marl import train
+    from uavbs_marl import experiment
     from uavbs_marl.agents import registry
 
     clock = types.SimpleNamespace(now=0.0)
@@ -186,12 +187,12 @@ def test_a_table_chunk_grows_to_about_chunk_seconds_of_episodes(tmp_path, monkey
         learner.train = timed_train
         return learner
 
-    monkeypatch.setattr(train, "make_learner", learner_on_the_fake_clock)
-    monkeypatch.setattr(train, "time", types.SimpleNamespace(perf_counter=lambda: clock.now, monotonic=lambda: 0.0))
+    monkeypatch.setattr(experiment, "make_learner", learner_on_the_fake_clock)
+    monkeypatch.setattr(experiment, "time", types.SimpleNamespace(perf_counter=lambda: clock.now, monotonic=lambda: 0.0))
     cfg = load_config(small_config(tmp_path, "[train]\nagent = \"tabular\"\n[tabular]\nepisodes = 61000\n"))
     run_dir = tmp_path / "run"
     run_dir.mkdir()
-    train.train_learner("tabular", cfg, run_dir, train.MetricsFile(run_dir / "metrics.csv"), train.StopRequest(),
-                        None, quiet=True)
+    experiment.train_learner("tabular", cfg, run_dir, experiment.MetricsFile(run_dir / "metrics.csv"),
+                             experiment.StopRequest(), None, quiet=True)
     chunk = registry.get("tabular").chunk
-    assert sizes == [train.FIRST_CHUNK, chunk, chunk, 61000 - train.FIRST_CHUNK - 2 * chunk], sizes
+    assert sizes == [experiment.FIRST_CHUNK, chunk, chunk, 61000 - experiment.FIRST_CHUNK - 2 * chunk], sizes

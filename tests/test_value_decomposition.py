@@ -355,7 +355,7 @@ def test_train_resume_evaluate_sweep_and_report_through_the_clis(tmp_path, kind,
     import os
     import signal
 
-    from uavbs_marl import checkpoint, report, sweep, train
+    from uavbs_marl import checkpoint, experiment, report, sweep, train
     from uavbs_marl.config import load_config
     from uavbs_marl.evaluate import main as evaluate_main
 
@@ -365,14 +365,14 @@ def test_train_resume_evaluate_sweep_and_report_through_the_clis(tmp_path, kind,
     args = ["--config", str(cfg_path), "--agent", kind, "--episodes", "48", "--quiet"]
     assert train.main(args + ["--out", str(full)]) == 0
     assert (full / f"{kind}.pt").exists()
-    append = train.MetricsFile.append
+    append = experiment.MetricsFile.append
 
     def stop_after(self, k, first, m):
         append(self, k, first, m)
         if first == 16:
             os.kill(os.getpid(), signal.SIGINT)
 
-    monkeypatch.setattr(train.MetricsFile, "append", stop_after)
+    monkeypatch.setattr(experiment.MetricsFile, "append", stop_after)
     monkeypatch.setitem(train.registry.LEARNERS, kind, __import__("dataclasses").replace(
         train.registry.LEARNERS[kind], chunk=16))
     assert train.main(args + ["--out", str(part)]) == 130

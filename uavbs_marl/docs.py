@@ -36,7 +36,7 @@ from .envs import uavbs_v0
 from .envs.render import draw_map
 from .envs.rollout import random_policy, rollout
 from .envs.scenario import Scenario
-from .plots import _pyplot
+from .plots import pyplot
 from .references.bracket import certify
 from .references.joint import best_response
 from .rundir import atomic_write
@@ -99,7 +99,7 @@ def cli_reference() -> str:
 
 def paper_map() -> Path:
     """docs/paper_map.png: the paper scenario as env.render() draws it."""
-    plt = _pyplot()
+    plt = pyplot()
     env = uavbs_v0.parallel_env(render_mode="rgb_array")
     env.reset(seed=0)
     frame = env.render()
@@ -117,12 +117,12 @@ def street_map() -> Path:
     sc = cfg.scenario
     ref = certify(sc, cfg.env.association)
     marks = plots.flight_marks(sc)
-    fig = _pyplot().figure(figsize=(8.4, 5.6))
+    fig = pyplot().figure(figsize=(8.4, 5.6))
     ax = fig.add_axes((0.07, 0.09, 0.6, 0.82))
     draw_map(ax, sc, ref.cells, marks=marks, title=f"{sc.name}: the users' routes and the optimal flights "
              f"({ref.lower_method}, {ref.lower:.2f} bit/s/Hz)")
     ax.title.set_fontsize(9)
-    return plots._save(fig, DOCS / "street_n2_map.png")
+    return plots.save_figure(fig, DOCS / "street_n2_map.png")
 
 
 def reproduction(paper_run: Path) -> str:

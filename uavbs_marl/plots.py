@@ -41,7 +41,9 @@ def color(kind: str) -> str | None:
 FILE_BACKENDS = ("agg", "pdf", "svg", "cairo")
 
 
-def _pyplot():
+def pyplot():
+    """matplotlib.pyplot, on a file backend (Agg unless MPLBACKEND names another file backend): imported when
+    a figure is drawn, not when a module is."""
     if "matplotlib" not in sys.modules and os.environ.get("MPLBACKEND", "").strip().lower() not in FILE_BACKENDS:
         # figures are files: whatever MPLBACKEND names (a window, or nothing matplotlib knows, on which importing it
         # fails), they are drawn by Agg
@@ -141,7 +143,7 @@ def smooth(values: np.ndarray, window: int) -> np.ndarray:
 
 
 def fig2_trajectory(run_dir: Path, scenario: Scenario, summary: dict) -> Path:
-    plt = _pyplot()
+    plt = pyplot()
     panels = [(k, s["trajectory"]) for k, s in summary["learners"].items()]
     ref = summary["reference"]
     if ref.get("trajectory"):
@@ -162,7 +164,7 @@ def fig2_trajectory(run_dir: Path, scenario: Scenario, summary: dict) -> Path:
         ax.set_title(title, fontsize=10)
     fig.suptitle(f"{scenario.name}: greedy trajectories (expected mean sum rate, bit/s/Hz)")
     fig.tight_layout()
-    return _save(fig, Path(run_dir) / "fig2_trajectory.png")
+    return save_figure(fig, Path(run_dir) / "fig2_trajectory.png")
 
 
 def reference_label(ref: dict) -> str:
@@ -189,7 +191,7 @@ def _annotate_q(ax, scenario: Scenario, q) -> None:
 
 
 def fig3_learning_curves(run_dir: Path, metrics: dict, summary: dict) -> Path:
-    plt = _pyplot()
+    plt = pyplot()
     opt = summary["reference"].get("lower")
     fig, axes = plt.subplots(1, 2, figsize=(12, 4.4))
     for ax, paper_axes in zip(axes, (True, False)):
@@ -216,16 +218,16 @@ def fig3_learning_curves(run_dir: Path, metrics: dict, summary: dict) -> Path:
             ax.set_title("whole run")
     axes[0].legend(loc="lower right", fontsize=8)
     fig.tight_layout()
-    return _save(fig, Path(run_dir) / "fig3_learning_curves.png")
+    return save_figure(fig, Path(run_dir) / "fig3_learning_curves.png")
 
 
-def _save(fig, path: Path) -> Path:
+def save_figure(fig, path: Path) -> Path:
     """Write the figure atomically (a reader never sees half a PNG) and close it."""
     try:
         with atomic_open(path, "wb") as fh:
             fig.savefig(fh, format="png", dpi=110)
     finally:
-        _pyplot().close(fig)
+        pyplot().close(fig)
     return path
 
 

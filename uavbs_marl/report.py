@@ -29,12 +29,12 @@ from . import resources, tune
 from .agents import registry
 from .config import load_config
 from .envs.render import draw_map
-from .plots import _pyplot, flight_marks, label
+from .experiment import normalised
+from .plots import flight_marks, label, pyplot
 from .references.bracket import certify, closed
 from .references.optimal import optimal_single
 from .rundir import atomic_write
 from .sweep import GOAL
-from .train import normalised
 from .validation import ConfigError
 
 # The goal of the multi-UAV configs (issue 11): one setting per learner reaches a normalised score of
@@ -53,9 +53,10 @@ def _load_run(run_dir: Path):
     except ValueError as err:  # torn, not JSON, not text
         return f"summary.json is not JSON ({str(err).splitlines()[0] if str(err) else type(err).__name__})"
     if not (isinstance(summary, dict) and isinstance(summary.get("learners"), dict)
-            and isinstance(summary.get("reference"), dict)
+            and isinstance(summary.get("reference"), dict) and isinstance(summary.get("run"), dict)
+            and isinstance(summary["run"].get("variant"), str)
             and all(isinstance(s, dict) for s in summary["learners"].values())):
-        return "summary.json is not a run's summary (no learners and reference)"
+        return "summary.json is not a run's summary (no run, learners and reference)"
     try:
         return summary, load_config(run_dir / "config.toml")
     except ConfigError as err:  # a torn or foreign config.toml (read_toml names it), or a bad environment variable
@@ -66,7 +67,7 @@ def _load_run(run_dir: Path):
 
 def _finished_ok(s: dict) -> bool:
     """A finished learner's summary with the numbers the tables read (a damaged one is skipped)."""
-    return s.get("finished") is True and _number(s.get("episodes"))
+    return s.get("finished") is True and _number(s.get("episodes")) and _number(s.get("env_steps"))
 
 
 def _number(v) -> bool:
@@ -84,8 +85,7 @@ def collect(root: Path) -> list[dict]:
             print(f"skipped {run_dir}: {loaded}", file=sys.stderr)
             continue
         summary, cfg = loaded
-        parts = run_dir.name.split("__")
-        variant = parts[2] if len(parts) == 4 else "-"
+        variant = summary["run"]["variant"]  # what the run is: summary.json says, not its directory's name
         for learner, s in summary["learners"].items():
             if not s.get("finished"):
                 continue
@@ -99,7 +99,7 @@ def collect(root: Path) -> list[dict]:
                 + ("/shared" if getattr(getattr(cfg, learner, None), "share_parameters", False) else ""),
                 "association": cfg.env.association, "links": cfg.scenario.links, "moving": cfg.scenario.moving,
                 "seed": cfg.train.seed, "summary": s, "reference": summary["reference"],
-                "env_steps": s.get("env_steps", s["episodes"] * cfg.scenario.flight_time),  # older runs: episodes x T
+                "env_steps": s["env_steps"],
             })
     return [rescored(r) for r in rows]
 
@@ -377,7 +377,7 @@ def pictures(rows: list[dict], out_dir: Path, variant: str = "base") -> list[Pat
     """One picture per config: the reference and each learner's greedy flight of `variant`: base (a
     single run's rows count as base) at its lowest seed; the goal runs at each learner's worst seed, the
     one that decides whether it reaches the goal."""
-    plt = _pyplot()
+    plt = pyplot()
     out_dir.mkdir(parents=True, exist_ok=True)
     by_config = defaultdict(dict)
     if variant == GOAL:

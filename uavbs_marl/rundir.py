@@ -269,11 +269,6 @@ def is_marked(path: Path) -> bool:
         return False
 
 
-def is_legacy_run(path: Path) -> bool:
-    """A run directory written before markers existed: config.toml and metrics.csv, no marker."""
-    return (path / "config.toml").is_file() and (path / "metrics.csv").is_file()
-
-
 def write_marker(path: Path) -> None:
     """Mark `path` as a run directory of this project (the trainer does it first, in a directory it creates)."""
     atomic_write(path / MARKER, json.dumps({"format": MARKER_FORMAT, "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
@@ -386,20 +381,18 @@ def _remove(p: Path) -> None:
 
 
 def open_existing(raw: str, flag: str, writer: str = "train") -> RunDir:
-    """Lock an existing run directory (for --resume or evaluate). It must hold config.toml; a run
-    directory of an older version (no marker) is marked when a trainer resumes it."""
+    """Lock an existing run directory (for --resume or evaluate). It must hold config.toml, and for a trainer
+    (which writes into it) the marker of a directory this project made."""
     if raw is None or str(raw).strip() == "":
         raise RunDirError(flag, str(raw), "is empty: give the run directory's path")
     path = Path(raw)
     if not path.is_dir() or not (path / "config.toml").is_file():
         raise RunDirError(flag, str(raw), "must be a run directory holding config.toml")
-    if writer == "train" and not (is_marked(path) or is_legacy_run(path)):
+    if writer == "train" and not is_marked(path):
         raise RunDirError(flag, str(raw), f"holds config.toml but is not a uavbs-marl run directory (no {MARKER} "
-                                          "marker and no metrics.csv)")
+                                          "marker)")
     lock = RunLock(path, flag)
     try:
-        if writer == "train" and not is_marked(path):
-            write_marker(path)
         return RunDir(path, lock)
     except OSError as err:
         lock.release()

@@ -1,13 +1,14 @@
-"""Train the learners on an experiment and write a run directory.
+"""Train the learners on an experiment and write a run directory (the command line of `experiment`).
 
     python -m uavbs_marl.train --n-uavs 1                 # the paper: tabular and DQN, figures included
     python -m uavbs_marl.train --config configs/paper_n2.toml --agent dqn --seed 3
     python -m uavbs_marl.train --resume runs/paper_n1      # continue an interrupted run exactly
 
 The run directory holds config.toml (the resolved configuration: rerun it with --config),
-metrics.csv (one row per episode and learner), the checkpoints (tabular.npz, dqn.pt), summary.json
-(per learner: the greedy policy's expected mean sum rate, the exact optimum, the fraction reached,
-safety activations and the trajectory) and the figures fig2_trajectory.png and fig3_learning_curves.png.
+metrics.csv (one row per episode and learner), the checkpoints (each learner's registered file:
+tabular.npz, dqn.pt, ...), summary.json (what the run is; per learner: the greedy policy's expected
+mean sum rate, the reference bracket, the scores against it, safety activations and the trajectory)
+and the figures fig2_trajectory.png and fig3_learning_curves.png.
 
 Ctrl-C or SIGTERM stops within seconds: at the end of the current chunk of episodes (chunks are kept
 short), or, for a learner whose single rollout is slow, inside it (the run then goes back to its last
@@ -20,44 +21,17 @@ this project wrote.
 from __future__ import annotations
 
 import argparse
-import contextlib
-import json
-import os
 import signal
 import sys
-import time
 from pathlib import Path
-from typing import Any
 
-import numpy as np
-from tqdm import tqdm
-
-from . import checkpoint, rundir
-from ._version import __version__
+from . import checkpoint, experiment, rundir
 from .agents import registry
-from .agents.learner import METRICS, TrainingInterrupted
-from .agents.registry import check_device, make_learner
-from .config import ExperimentConfig, config_from_dict, load_config
-from .envs.rollout import random_policy, rollout
-from .plots import make_figures
-from .references.bracket import certify, closed
-from .resources import check_experiment
-from .validation import ConfigError, dump_toml
+from .config import ExperimentConfig
+from .experiment import Experiment, MetricsError, SetupStopped, setup_stop
+from .validation import ConfigError
 
-# A learner whose train() cannot be asked to stop inside a chunk (the compiled table loop) runs chunks
-# of about this many seconds, so a stop request waits no longer; the first chunk is small until the
-# speed is known.
-CHUNK_SECONDS = 1.0
-FIRST_CHUNK = 1_000
-CHECKPOINT_SECONDS = 60.0  # a checkpoint at least this often, besides every checkpoint_every episodes
-
-
-def flag_of_field(field: str) -> str | None:
-    """The command-line flag that sets a config field, so that an error names what the user typed."""
-    fixed = {"env.n_uavs": "n_uavs", "train.agent": "agent", "train.seed": "seed", "train.device": "device"}
-    if field in fixed:
-        return fixed[field]
-    return "episodes" if field in {f"{name}.episodes" for name in registry.names()} else None
+FLAGS = {name: f"--{name.replace('_', '-')}" for name in experiment.OVERRIDES}
 
 
 def parse_args(argv=None) -> argparse.Namespace:
@@ -81,420 +55,28 @@ def parse_args(argv=None) -> argparse.Namespace:
 
 
 def resolve_config(args: argparse.Namespace) -> ExperimentConfig:
-    """The experiment's config with the command line applied; every value validated, and an invalid
-    value given on the command line named by its flag."""
-    cfg = load_config(args.config)
-    try:
-        return _apply_flags(cfg, args)
-    except ConfigError as err:
-        flag = flag_of_field(err.field)
-        if flag is not None and getattr(args, flag) is not None:
-            raise ConfigError(f"--{flag.replace('_', '-')}", err.value, err.allowed) from None
-        raise
+    """The experiment's config with the command line applied (`experiment.resolve`): a bad value given on the
+    command line is named by its flag."""
+    return experiment.resolve(args.config, names=FLAGS, **{n: getattr(args, n) for n in experiment.OVERRIDES})
 
 
-def _apply_flags(cfg: ExperimentConfig, args: argparse.Namespace) -> ExperimentConfig:
-    data = cfg.to_dict()
-    if args.n_uavs is not None:
-        data["env"]["n_uavs"] = args.n_uavs
-    for name in ("agent", "episodes", "seed", "device"):
-        value = getattr(args, name)
-        if value is not None:
-            data["train"][name] = value
-    episodes = data["train"].pop("episodes", None)
-    if episodes is not None:  # the resolved file names each learner's own count
-        for name in registry.names():
-            data[name]["episodes"] = episodes
-    cfg = config_from_dict(data)
-    # Apply n_uavs to the scenario itself, so config.toml's [scenario] is the world that was flown.
-    resolved = cfg.to_dict()
-    resolved["scenario"] = cfg.resolved_scenario().to_dict()
-    resolved["env"].pop("n_uavs", None)
-    cfg = config_from_dict(resolved)
-    check_experiment(cfg)  # memory and setup time, before anything is written or computed
-    return cfg
-
-
-def default_run_dir(cfg: ExperimentConfig) -> Path:
-    """runs/<scenario>_n<N>_s<seed>; the name is sanitised, so a scenario name cannot lead elsewhere."""
-    return rundir.default_path(cfg.scenario.name, cfg.scenario.n_uavs, cfg.train.seed)
-
-
-def learners_of(cfg: ExperimentConfig) -> list[str]:
-    return cfg.learner_names()
-
-
-class StopRequest:
-    """Turns Ctrl-C and SIGTERM into a flag checked between chunks of episodes."""
-
-    def __init__(self):
-        self.requested = False
-        self._old = {}
-
-    def __enter__(self):
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            self._old[sig] = signal.signal(sig, self._handle)
-        return self
-
-    def _handle(self, signum, frame):
-        if self.requested:
-            if signum == signal.SIGINT:  # a second Ctrl-C: the user insists
-                raise KeyboardInterrupt
-            # A repeated SIGTERM asks for what is already under way (a supervisor, or the kernel's
-            # parent-death signal, may send it more than once): the checkpoint still gets written.
-            return
-        self.requested = True
-        print(f"\n{signal.Signals(signum).name}: stopping and writing a checkpoint ...", file=sys.stderr, flush=True)
-
-    def __exit__(self, *exc):
-        for sig, old in self._old.items():
-            signal.signal(sig, old)
-        return False
-
-
-class SetupStopped(KeyboardInterrupt):
-    """Ctrl-C or SIGTERM while the run is being set up (config, maps, reference): nothing to checkpoint yet."""
-
-    def __init__(self, signum: int):
-        super().__init__(signum)
-        self.signum = signum
-
-
-@contextlib.contextmanager
-def setup_stop():
-    """Ctrl-C and SIGTERM raise SetupStopped while the setup runs (the maps and the reference are loops and numpy
-    calls of seconds at most between two chances to stop: a stop takes effect within seconds)."""
-    def handle(signum, frame):
-        raise SetupStopped(signum)
-
-    old = {sig: signal.signal(sig, handle) for sig in (signal.SIGINT, signal.SIGTERM)}
-    try:
-        yield
-    finally:
-        for sig, handler in old.items():
-            signal.signal(sig, handler)
-
-
-class MetricsError(ValueError):
-    """metrics.csv is missing, corrupt, or does not match the checkpoints: resuming would lose data."""
-
-
-class MetricsFile:
-    """metrics.csv: appended chunk by chunk; on resume, checked against the checkpoints and cut back to them."""
-
-    HEADER = ("learner", "episode") + METRICS
-
-    def __init__(self, path: Path):
-        self.path = path
-        if not path.exists():
-            rundir.atomic_write(path, ",".join(self.HEADER) + "\n")
-
-    def truncate(self, kind: str, episodes: int) -> None:
-        """Drop `kind`'s rows from episode `episodes` on (written after its last checkpoint). Streams
-        the file, so it works for runs of millions of episodes."""
-        self.reconcile({kind: episodes}, check=False)
-
-    def reconcile(self, checkpoints: dict[str, int], check: bool = True) -> list[str]:
-        """Make the file match the checkpoints: learner k keeps exactly its rows 0 .. checkpoints[k] - 1.
-
-        Dropped (and returned as notes): a torn last line (no newline, or the wrong number of fields:
-        a write cut by a kill or a full disk) and rows past a checkpoint. Refused with `MetricsError`
-        (with `check`): another header, an unparseable row elsewhere, a learner not in `checkpoints`,
-        rows out of order, or fewer rows than a checkpoint's episodes. The file is rewritten atomically,
-        and only if something was dropped."""
-        seen = {k: 0 for k in checkpoints}
-        dropped = {k: 0 for k in checkpoints}
-        notes: list[str] = []
-
-        def bad(lineno: int, what: str):
-            return MetricsError(f"{self.path} line {lineno}: {what}. The file does not match the run's checkpoints; "
-                                f"restore it from a copy, or start the run over with --out {self.path.parent} --force")
-
-        try:
-            with self.path.open(newline="") as src, rundir.atomic_open(self.path, "w") as dst:
-                if not self._filter(src, dst, checkpoints, check, seen, dropped, notes, bad):
-                    raise _Unchanged  # abandons the temporary file: the file stays as it is
-        except _Unchanged:
-            pass
-        except UnicodeDecodeError as err:
-            raise bad(0, f"not text ({err})") from None
-        if check:
-            for kind, episodes in checkpoints.items():
-                if seen[kind] < episodes:
-                    raise MetricsError(
-                        f"{self.path} holds {seen[kind]:,} {kind} rows but its checkpoint is at episode "
-                        f"{episodes:,}: rows are missing. Restore the file from a copy, or start the run "
-                        f"over with --out {self.path.parent} --force")
-        notes += [f"dropped {n:,} {k} rows past its checkpoint (episode {checkpoints[k]:,})"
-                  for k, n in dropped.items() if n]
-        return notes
-
-    def _filter(self, src, dst, checkpoints, check, seen, dropped, notes, bad) -> bool:
-        """Copy the rows to keep from src to dst (see `reconcile`); True if any was left out."""
-        header = ",".join(self.HEADER) + "\n"
-        width = len(self.HEADER)
-        changed = False
-        first = src.readline()
-        if first != header:
-            if check:
-                raise bad(1, f"header {first.strip()[:80]!r} is not {header.strip()!r}")
-            first = header
-        dst.write(first)
-        line = src.readline()
-        lineno = 1
-        while line:
-            lineno += 1
-            nxt = src.readline()
-            last = not nxt
-            fields = line.rstrip("\n").split(",")
-            if last and (not line.endswith("\n") or len(fields) != width):
-                notes.append(f"dropped a torn last line ({line[:60]!r})")
-                changed = True
-                break
-            kind = fields[0]
-            if kind not in checkpoints:
-                if check:
-                    raise bad(lineno, f"learner {kind[:40]!r} is not one of this run's ({', '.join(checkpoints)})")
-                dst.write(line)  # another learner's row, kept as it is (truncate cuts one learner)
-                line = nxt
-                continue
-            try:
-                if len(fields) != width:
-                    raise ValueError(f"{len(fields)} fields where {width} belong")
-                episode = int(fields[1])
-                if check:
-                    list(map(float, fields[2:]))
-            except ValueError as err:
-                raise bad(lineno, f"unreadable row ({err})") from None
-            if episode >= checkpoints[kind]:
-                dropped[kind] += 1
-                changed = True
-            elif check and episode != seen[kind]:
-                raise bad(lineno, f"{kind} episode {episode} where episode {seen[kind]} comes next")
-            else:
-                seen[kind] += 1
-                dst.write(line)
-            line = nxt
-        return changed
-
-    def append(self, kind: str, first_episode: int, metrics: dict[str, np.ndarray]) -> None:
-        n = len(metrics["mean_sum_rate"])
-        # one %-format per row: 7 times faster than numpy's char.mod + join (a tabular run writes 10^6 rows)
-        row = kind.replace("%", "%%") + ",%d" + ",%.6g" * len(METRICS)
-        cols = [range(first_episode, first_episode + n)]
-        cols += [np.asarray(metrics[c], dtype=np.float64).tolist() for c in METRICS]
-        with self.path.open("a") as fh:
-            fh.write("\n".join([row % r for r in zip(*cols)]) + "\n")
-
-    def sync(self) -> None:
-        """Flush the rows to disk: called before each checkpoint, so no checkpoint is ahead of its rows."""
-        with contextlib.suppress(OSError):
-            fd = os.open(self.path, os.O_RDONLY)
-            try:
-                os.fsync(fd)
-            finally:
-                os.close(fd)
-
-
-class _Unchanged(Exception):
-    """Nothing to rewrite: abandons MetricsFile.reconcile's temporary file, leaving the file as it is."""
-
-
-def restore(kind: str, cfg: ExperimentConfig, run_dir: Path) -> tuple[Any, float]:
-    """Learner `kind` as its checkpoint in run_dir left it (a fresh one if there is none), and its wall time."""
-    learner = make_learner(kind, cfg)
-    if not checkpoint.checkpoint_path(run_dir, kind).exists():
-        return learner, 0.0
-    state, header = checkpoint.load(run_dir, kind, cfg.to_dict())
-    try:
-        learner.load_state_dict(state)
-    except (ValueError, RuntimeError, KeyError, TypeError) as err:  # intact file, state this learner cannot take
-        raise checkpoint.CheckpointError(f"{checkpoint.checkpoint_path(run_dir, kind)} does not fit this run's "
-                                         f"learner ({type(err).__name__}: {err})") from None
-    return learner, float(header.get("wall_time_s", 0.0))
-
-
-def train_learner(kind: str, cfg: ExperimentConfig, run_dir: Path, metrics: MetricsFile, stop: StopRequest,
-                  start: tuple[Any, float] | None, quiet: bool) -> tuple[Any, dict[str, Any]]:
-    """Train (or continue) one learner; returns it with its meta (episode, wall_time_s, finished).
-
-    `start`: the learner and wall time restored from its checkpoint (None: a fresh learner)."""
-    spec = registry.get(kind)
-    config = cfg.to_dict()
-    learner, wall = start if start is not None else (make_learner(kind, cfg), 0.0)
-    total = learner.cfg.episodes
-    every = cfg.train.checkpoint_every or max(spec.chunk, total // 50)
-    last_saved, last_saved_at = learner.episode, time.monotonic()
-    # A learner that can be asked to stop inside train() runs full chunks; another, chunks of about
-    # CHUNK_SECONDS. Neither changes a number: training in chunks is bit-identical to training at once.
-    stoppable = spec.stops_inside
-    step = getattr(learner.cfg, "n_envs", 1)  # train(n) rounds n up to a multiple of this
-    chunk = spec.chunk if stoppable else min(spec.chunk, FIRST_CHUNK)
-    kwargs = {"should_stop": lambda: stop.requested} if stoppable else {}
-
-    def save():
-        metrics.sync()
-        checkpoint.save(run_dir, kind, learner.state_dict(), config,
-                        {"episode": learner.episode, "wall_time_s": wall})
-
-    bar = tqdm(total=total, initial=learner.episode, desc=f"{kind:7s}", unit="ep", disable=quiet,
-               dynamic_ncols=True, smoothing=0.1)
-    interrupted = False
-    while learner.episode < total and not stop.requested:
-        first = learner.episode
-        n = min(chunk, total - first)
-        t0 = time.perf_counter()
-        try:
-            m = learner.train(n, **kwargs)
-        except TrainingInterrupted:
-            interrupted = True
-        if interrupted:
-            # mid-rollout: this state cannot be saved; go back to the last checkpoint and its rows
-            learner = None  # (outside the except block: its memory goes before the restored learner's comes)
-            learner, wall = restore(kind, cfg, run_dir)
-            metrics.truncate(kind, learner.episode)
-            break
-        dt = time.perf_counter() - t0
-        wall += dt
-        metrics.append(kind, first, m)
-        bar.update(learner.episode - first)
-        bar.set_postfix(rate=f"{np.mean(m['mean_sum_rate']):.3f}", eps=f"{m['epsilon'][-1]:.3f}")
-        if not stoppable:
-            # sized by the episodes just trained (not len(m): that is the number of metrics)
-            chunk = int(min(spec.chunk, max(step, (learner.episode - first) * CHUNK_SECONDS / max(dt, 1e-6))))
-        if learner.episode - last_saved >= every or time.monotonic() - last_saved_at >= CHECKPOINT_SECONDS:
-            save()
-            last_saved, last_saved_at = learner.episode, time.monotonic()
-    bar.close()
-    if not interrupted:
-        save()
-    return learner, {"episode": learner.episode, "wall_time_s": wall, "finished": learner.episode >= total}
-
-
-def summarize(kind: str, learner, cfg: ExperimentConfig, meta: dict[str, Any], reference: dict[str, Any]) -> dict:
-    """The greedy policy's expected performance, against the reference, with its trajectory."""
-    out = summarize_policy(learner.policy, cfg, meta, reference)
-    summary = registry.get(kind).summary
-    if summary is not None:
-        out.update(summary(learner, cfg))
-    return out
-
-
-def summarize_policy(policy, cfg: ExperimentConfig, meta: dict[str, Any], reference: dict[str, Any]) -> dict:
-    """summary.json's entry of one deterministic `policy(world)` (any learner's, ours or another library's):
-    its expected mean sum rate against the reference, its events and its trajectory. `meta`: episode,
-    finished, wall_time_s, and env_steps where they are not episodes x T."""
-    env = cfg.env
-    r = rollout(cfg.scenario, policy, 1, cfg.train.seed, env.association, env.reward_sharing, expected=True)
-    value = float(r.mean_sum_rate[0])
-    lower, upper = reference.get("lower"), reference.get("upper")
-    rand = reference.get("random_mean_sum_rate")
-    out = {
-        "episodes": int(meta["episode"]),
-        # environment steps, one per t with all UAVs together: the budget that compares learners of any library
-        "env_steps": int(meta.get("env_steps", int(meta["episode"]) * cfg.scenario.flight_time)),
-        "finished": bool(meta["finished"]),
-        "wall_time_s": round(float(meta["wall_time_s"]), 3),
-        "mean_sum_rate": value,
-        "reference_lower": lower,
-        "reference_upper": upper,
-        "fraction_of_reference": value / lower if lower else None,
-        "random_mean_sum_rate": rand,
-        # against the best flights found (lower), and against the proven upper bound (certified: a score that
-        # no later solver can lower)
-        "normalised_score": normalised(value, lower, rand),
-        "certified_score": normalised(value, upper, rand),
-        "safety_activations": int(r.safety.sum()),
-        "boundary_hits": int(r.bumps.sum()),
-        "collisions": int(r.collisions.sum()),
-        "landed": bool(r.landed[0]),
-        "trajectory": {f"uav_{n}": r.cells[0, :, n].tolist() for n in range(cfg.scenario.n_uavs)},
-    }
-    return out
-
-
-def normalised(value: float, reference: float | None, random: float | None) -> float | None:
-    """(value - random) / (reference - random): 0 for random moves, 1 for the reference. Undefined (None)
-    where the reference is no better than random moves (e.g. radio settings that give every position the
-    same rate): there is nothing to normalise by."""
-    if reference is None or random is None or reference - random <= 1e-12 * max(1.0, abs(reference)):
-        return None
-    return (value - random) / (reference - random)
-
-
-def reference_values(cfg: ExperimentConfig) -> dict[str, Any]:
-    """The reference bracket (`references.bracket.certify`: the best flights found and a proven upper
-    bound, cached per scenario) and the random policy's expected mean sum rate."""
-    env = cfg.env
-    out = certify(cfg.scenario, env.association).to_dict()
-    rand = rollout(cfg.scenario, random_policy(cfg.train.seed), 2000, cfg.train.seed, env.association,
-                   env.reward_sharing, expected=True)
-    out["random_mean_sum_rate"] = float(rand.mean_sum_rate.mean())
-    return out
-
-
-class Run:
-    """What main() trains: the config, the locked run directory, and the learners restored from it."""
-
-    def __init__(self, cfg: ExperimentConfig, rd: rundir.RunDir, restored: dict[str, tuple[Any, float]]):
-        self.cfg, self.dir, self.restored = cfg, rd, restored
-
-
-def prepare_run(args: argparse.Namespace) -> Run:
+def prepare(args: argparse.Namespace) -> Experiment:
     """Check every input, then lock the run directory, and only then touch anything in it."""
     if args.resume is not None:
-        return _prepare_resume(args)
-    cfg = resolve_config(args)
-    check_device(cfg, "--device" if args.device is not None else "train.device")
-    rd = rundir.create(args.out if args.out is not None else str(default_run_dir(cfg)), args.force)
-    try:
-        rundir.atomic_write(rd.path / "config.toml", dump_toml(cfg.to_dict()))
-        MetricsFile(rd.path / "metrics.csv")
-    except OSError as err:
-        rd.close()
-        raise rundir.RunDirError("--out", str(rd.path), f"cannot be written ({rundir.disk_error_text(err)})") from None
-    return Run(cfg, rd, {})
-
-
-def _prepare_resume(args: argparse.Namespace) -> Run:
-    given = [f"--{n.replace('_', '-')}" for n in ("n_uavs", "config", "agent", "episodes", "seed", "out")
-             if getattr(args, n) is not None]
-    if given or args.force:
-        raise ConfigError("--resume", str(args.resume),
-                          f"takes its configuration from the run directory; drop {', '.join(given or ['--force'])}")
-    rd = rundir.open_existing(str(args.resume), "--resume")
-    try:
-        run_dir = rd.path
-        cfg = load_config(run_dir / "config.toml")
-        if args.device is not None:
-            cfg.train.device = args.device
-        check_device(cfg, "--device" if args.device is not None else "train.device")
-        # Every checkpoint verified, and loaded into its learner, before anything is written: a corrupt
-        # one must not lead to another learner training on, nor to summary.json being rewritten.
-        restored = {kind: restore(kind, cfg, run_dir) for kind in learners_of(cfg)
-                    if checkpoint.checkpoint_path(run_dir, kind).exists()}
-        episodes = {kind: (restored[kind][0].episode if kind in restored else 0) for kind in learners_of(cfg)}
-        path = run_dir / "metrics.csv"
-        if not path.exists():
-            if restored:
-                raise MetricsError(f"{path} is missing but the run has checkpoints ("
-                                   + ", ".join(f"{k} at episode {e:,}" for k, e in episodes.items() if k in restored)
-                                   + f"): restore metrics.csv from a copy, or start the run over with "
-                                     f"--out {run_dir} --force")
-            MetricsFile(path)
-        for note in MetricsFile(path).reconcile(episodes):
-            print(f"metrics.csv: {note}", file=sys.stderr)
-        return Run(cfg, rd, restored)
-    except BaseException:
-        rd.close()
-        raise
+        given = [FLAGS.get(n, f"--{n}") for n in ("n_uavs", "config", "agent", "episodes", "seed", "out")
+                 if getattr(args, n) is not None]
+        if given or args.force:
+            raise ConfigError("--resume", str(args.resume),
+                              f"takes its configuration from the run directory; drop {', '.join(given or ['--force'])}")
+        return Experiment.resume(args.resume, args.device)
+    return Experiment.create(resolve_config(args), args.out, args.force)
 
 
 def main(argv=None) -> int:
     args = parse_args(argv)
     try:
         with setup_stop():
-            run = prepare_run(args)
+            exp = prepare(args)
     except SetupStopped as stop:
         print(f"{signal.Signals(stop.signum).name}: stopped while checking the inputs; nothing was trained",
               file=sys.stderr)
@@ -505,76 +87,27 @@ def main(argv=None) -> int:
     except OSError as err:
         print(f"error: {rundir.disk_error_text(err)}", file=sys.stderr)
         return 1
-    with run.dir:  # the lock is held until the run is written
+    with exp:  # the lock is held until the run is written
         try:
-            return _train_run(args, run)
+            finished = exp.run(args.quiet)
         except SetupStopped as stop:
             print(f"{signal.Signals(stop.signum).name}: stopped during the setup (maps and reference), before any "
-                  f"training: nothing lost. Continue with: python -m uavbs_marl.train --resume {run.dir.path}",
+                  f"training: nothing lost. Continue with: python -m uavbs_marl.train --resume {exp.path}",
                   file=sys.stderr)
             return 130
         except checkpoint.CheckpointError as err:
             print(f"error: {err}", file=sys.stderr)
             return 2
         except OSError as err:  # a full disk, a vanished directory: nothing written before is damaged
-            print(f"error: writing {run.dir.path}: {rundir.disk_error_text(err)}", file=sys.stderr)
+            print(f"error: writing {exp.path}: {rundir.disk_error_text(err)}", file=sys.stderr)
             return 1
-
-
-def _train_run(args: argparse.Namespace, run: Run) -> int:
-    cfg, run_dir = run.cfg, run.dir.path
-    with setup_stop():
-        print(f"run directory: {run_dir}\n{cfg.scenario!r}", flush=True)
-        metrics = MetricsFile(run_dir / "metrics.csv")
-        reference = reference_values(cfg)
-        print(reference_line(reference), flush=True)
-    summary: dict[str, Any] = {"run": run_record(cfg), "reference": reference, "learners": {}}
-    with StopRequest() as stop:
-        for kind in learners_of(cfg):
-            learner, meta = train_learner(kind, cfg, run_dir, metrics, stop, run.restored.pop(kind, None), args.quiet)
-            summary["learners"][kind] = summarize(kind, learner, cfg, meta, reference)
-            del learner  # the next learner's memory, not both at once
-            if stop.requested:
-                break
-        # still under the handlers: a late SIGTERM (a supervisor repeating itself) waits for the summary
-        rundir.atomic_write(run_dir / "summary.json", json.dumps(summary, indent=1))
-        finished = not stop.requested
-        # a finished summary.json marks the run done (a sweep skips it): its figures are drawn under the handlers
-        # too, so that a stop arriving now waits for them instead of leaving a done run without its figures
-        figures = make_figures(run_dir) if finished else []
-    print_summary(summary)
     if not finished:
-        print(f"interrupted; the checkpoints are written. Continue with: python -m uavbs_marl.train --resume {run_dir}",
+        print(f"interrupted; the checkpoints are written. Continue with: python -m uavbs_marl.train --resume {exp.path}",
               file=sys.stderr)
         return 130
-    for path in figures:
+    for path in exp.figures:
         print(f"figure: {path}")
     return 0
-
-
-def run_record(cfg: ExperimentConfig) -> dict[str, Any]:
-    """summary.json's "run": what the run is (its scenario, learners, variant and seed, and the code's version),
-    so that a reader never parses it out of the directory's name."""
-    return {"scenario": cfg.scenario.name, "n_uavs": cfg.scenario.n_uavs, "learners": learners_of(cfg),
-            "variant": cfg.train.variant, "seed": cfg.train.seed, "version": __version__}
-
-
-def reference_line(ref: dict) -> str:
-    """One line: the bracket and the random moves."""
-    if closed(ref["lower"], ref["upper"]):
-        head = f"reference ({ref['lower_method']}, exact): {ref['lower']:.4f} bit/s/Hz"
-    else:
-        head = (f"reference: {ref['lower']:.4f} ({ref['lower_method']}) .. {ref['upper']:.4f} bit/s/Hz "
-                f"({ref['upper_method']}), gap {100 * ref['gap']:.2f} %")
-    return f"{head}; random moves: {ref['random_mean_sum_rate']:.4f}"
-
-
-def print_summary(summary: dict) -> None:
-    for kind, s in summary["learners"].items():
-        frac = s["fraction_of_reference"]
-        print(f"{kind:8s} episodes {s['episodes']:>9,d}  wall {s['wall_time_s']:8.1f} s  "
-              f"mean sum rate {s['mean_sum_rate']:.4f}" + (f"  = {100 * frac:.1f} % of the reference" if frac else "")
-              + f"  safety activations {s['safety_activations']}  landed {s['landed']}")
 
 
 if __name__ == "__main__":

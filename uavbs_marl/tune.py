@@ -49,7 +49,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from . import checkpoint, rundir, sweep, train
+from . import experiment, rundir, sweep
 from .agents import registry
 from .config import config_from_dict, load_config
 from .distributed import RayBackend, check_address
@@ -136,44 +136,32 @@ def apply(base: dict, setting: dict) -> dict:
 
 def trial(setting: dict, base: dict, agent: str, seeds: int, chunk: int, out: str) -> None:
     """One trial (a Tune function trainable): every seed trained side by side, chunk by chunk, each in its run
-    directory; the normalised score over the seeds reported after every chunk."""
+    directory (the library's run directory and learner loop, `experiment`); the normalised score over the seeds
+    reported after every chunk."""
     from ray import tune
 
     data = apply(base, setting)
-    data["train"]["agent"] = agent
     name = tune.get_context().get_trial_id()
     runs = []
     for seed in range(seeds):
-        args = argparse.Namespace(n_uavs=None, agent=agent, episodes=None, seed=seed, device=None)
-        cfg = train._apply_flags(config_from_dict(data), args)  # the trainer's resolution: config.toml as it writes
-        rd = rundir.create(str(Path(out) / "trials" / name / f"s{seed}"), force=True)
-        rundir.atomic_write(rd.path / "config.toml", dump_toml(cfg.to_dict()))
-        runs.append({"cfg": cfg, "dir": rd, "metrics": train.MetricsFile(rd.path / "metrics.csv"),
-                     "learner": train.make_learner(agent, cfg), "reference": train.reference_values(cfg), "wall": 0.0})
-    total = getattr(runs[0]["cfg"], agent).episodes
-
+        cfg = experiment.resolve(data, agent=agent, seed=seed)  # the trainer's resolution: config.toml as it writes
+        rd = experiment.start_run_dir(cfg, Path(out) / "trials" / name / f"s{seed}", force=True)
+        lr = experiment.LearnerRun(agent, cfg, rd.path, experiment.MetricsFile(rd.path / "metrics.csv"))
+        runs.append((rd, lr, experiment.reference_values(cfg)))
     try:
-        while runs[0]["learner"].episode < total:
+        while not runs[0][1].finished:
             scores = []
-            for r in runs:
-                learner, first = r["learner"], r["learner"].episode
-                t0 = time.perf_counter()
-                m = learner.train(min(chunk, total - first))
-                r["wall"] += time.perf_counter() - t0
-                r["metrics"].append(agent, first, m)
-                meta = {"episode": learner.episode, "wall_time_s": r["wall"], "finished": learner.episode >= total}
-                summary = {"reference": r["reference"],
-                           "learners": {agent: train.summarize(agent, learner, r["cfg"], meta, r["reference"])}}
-                r["metrics"].sync()
-                checkpoint.save(r["dir"].path, agent, learner.state_dict(), r["cfg"].to_dict(),
-                                {"episode": learner.episode, "wall_time_s": r["wall"]})
-                rundir.atomic_write(r["dir"].path / "summary.json", json.dumps(summary, indent=1))
-                scores.append(summary["learners"][agent]["normalised_score"] or 0.0)
+            for rd, lr, reference in runs:
+                lr.train(chunk)
+                lr.save()
+                entry = lr.summary(reference)
+                experiment.write_summary(rd.path, lr.cfg, reference, {agent: entry})
+                scores.append(entry["normalised_score"] or 0.0)
             tune.report({"score": sum(scores) / len(scores), "score_min": min(scores),
-                         "episodes": runs[0]["learner"].episode})
+                         "episodes": runs[0][1].learner.episode})
     finally:
-        for r in runs:
-            r["dir"].close()
+        for rd, _, _ in runs:
+            rd.close()
 
 
 @dataclass(frozen=True)

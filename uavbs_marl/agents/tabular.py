@@ -49,8 +49,8 @@ import numpy as np
 from numba import njit
 
 from ..envs.channel import seed_state, uniform
-from ..envs.world import ASSOCIATIONS, N_ACTIONS, REWARD_SHARING, World, reset_env, step_env
-from ..validation import boolean, check_choice, check_int, float_in, int_in, param
+from ..envs.world import N_ACTIONS, World, reset_env, step_env
+from ..validation import boolean, check_int, float_in, int_in, param
 from .learner import METRICS
 from .schedules import epsilon_nb
 
@@ -176,13 +176,11 @@ class TabularLearner:
     def __init__(self, scenario, cfg: TabularConfig | None = None, association: str = "max_snr",
                  reward_sharing: str = "team", seed: int = 0):
         self.cfg = cfg = TabularConfig() if cfg is None else cfg
-        check_choice("association", association, ASSOCIATIONS)
-        check_choice("reward_sharing", reward_sharing, REWARD_SHARING)
         self.seed = check_int("seed", seed, 0, 2**63 - 1)
         self.scenario = scenario
         self.association = association
         self.reward_sharing = reward_sharing
-        self.world = World(scenario, 1, association, reward_sharing)
+        self.world = World(scenario, 1, association, reward_sharing)  # (which checks the modes, once)
         self.world.reset(seed=seed)
         N, W, H, T = scenario.n_uavs, scenario.width, scenario.height, scenario.flight_time
         n_tables = 1 if cfg.share_parameters else N

@@ -23,10 +23,10 @@ from gymnasium.spaces import Box, Dict, Discrete
 from pettingzoo import ParallelEnv
 from pettingzoo.utils import parallel_to_aec, wrappers
 
-from ..validation import ConfigError, check_bool, check_choice, check_int
+from ..validation import ConfigError, check_bool, check_int
 from .render import FlightRenderer
 from .scenario import Scenario
-from .world import ASSOCIATIONS, N_ACTIONS, REWARD_SHARING, World, observation_size
+from .world import N_ACTIONS, World, observation_size
 
 RENDER_MODES = ("human", "rgb_array")
 SEED_MAX = 2**63 - 1  # the config's train.seed has the same range
@@ -296,8 +296,7 @@ class raw_env(ParallelEnv):
     def __init__(self, n_uavs=None, scenario=None, association="max_snr", reward_sharing="team",
                  observe_others=False, action_mask_in_obs=False, render_mode=None):
         self.scenario = resolve_scenario(scenario, n_uavs)
-        self.association = check_choice("association", association, ASSOCIATIONS)
-        self.reward_sharing = check_choice("reward_sharing", reward_sharing, REWARD_SHARING)
+        self.association, self.reward_sharing = association, reward_sharing  # checked by the world, once (below)
         self.observe_others = check_bool("observe_others", observe_others)
         self.action_mask_in_obs = check_bool("action_mask_in_obs", action_mask_in_obs)
         self.render_mode = check_render_mode(render_mode)

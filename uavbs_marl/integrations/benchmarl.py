@@ -37,10 +37,11 @@ from pathlib import Path
 
 import numpy as np
 
-from .. import rundir, sweep, train
+from .. import rundir, sweep
 from ..config import ExperimentConfig, load_config
 from ..envs import uavbs_v0
 from ..envs.scenario import Scenario
+from ..experiment import default_run_dir, print_summary, reference_values, resolve, summarize_policy, write_summary
 from ..machine import machine
 from ..validation import ConfigError, check_int, dump_toml
 
@@ -237,10 +238,9 @@ def run_main(argv) -> int:
         return 2
     frames = args.frames if args.frames is not None else QUICK_FRAMES if args.quick else DEFAULT_FRAMES
     try:
-        cfg = train.resolve_config(argparse.Namespace(config=args.config, n_uavs=None, agent=None, episodes=None,
-                                                      seed=args.seed, device=None))
+        cfg = resolve(args.config, seed=args.seed, names={"seed": "--seed"})
         check_int("--frames", frames, 10, 10**10)
-        default = f"{train.default_run_dir(cfg).name}__benchmarl-{args.algorithm}"
+        default = f"{default_run_dir(cfg).name}__benchmarl-{args.algorithm}"
         out = args.out if args.out is not None else str(Path("runs") / rundir.safe_name(default))
         rd = rundir.create(out, args.force)
     except ConfigError as err:
@@ -266,7 +266,7 @@ def _train(algorithm: str, cfg: ExperimentConfig, frames: int, run_dir: Path, qu
     name = f"benchmarl-{algorithm}"
     print(f"run directory: {run_dir}\n{cfg.scenario!r}", flush=True)
     rundir.atomic_write(run_dir / "config.toml", dump_toml(cfg.to_dict()))
-    reference = train.reference_values(cfg)
+    reference = reference_values(cfg)
     (run_dir / "benchmarl").mkdir()
     experiment, hyper = make_experiment(algorithm, cfg, frames, run_dir / "benchmarl", quick)
     rundir.atomic_write(run_dir / "hyperparameters.json", json.dumps(hyper, indent=1))
@@ -276,12 +276,10 @@ def _train(algorithm: str, cfg: ExperimentConfig, frames: int, run_dir: Path, qu
     steps = int(experiment.total_frames)
     meta = {"episode": steps // cfg.scenario.flight_time, "env_steps": steps, "wall_time_s": wall,
             "finished": steps >= frames}
-    entry = train.summarize_policy(world_policy(experiment, cfg.env.observe_others), cfg, meta, reference)
+    entry = summarize_policy(world_policy(experiment, cfg.env.observe_others), cfg, meta, reference)
     entry.update(library=f"benchmarl {hyper['benchmarl']}", algorithm=algorithm,
                  benchmarl_output=str(Path(experiment.folder_name).relative_to(run_dir)))
-    summary = {"reference": reference, "learners": {name: entry}}
-    rundir.atomic_write(run_dir / "summary.json", json.dumps(summary, indent=1))
-    train.print_summary(summary)  # the trainer's one-line result
+    print_summary(write_summary(run_dir, cfg, reference, {name: entry}))  # the trainer's one-line result
     return 0
 
 
