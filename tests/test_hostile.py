@@ -275,7 +275,7 @@ def fake_run(run_dir: Path, seed: int = 0) -> Path:
                "reference_lower": 0.81, "reference_upper": 0.81, "fraction_of_reference": 0.97,
                "random_mean_sum_rate": 0.61, "normalised_score": 0.9, "certified_score": 0.9, "safety_activations": 3, "boundary_hits": 0, "collisions": 0, "landed": True,
                "trajectory": {"uav_0": TRAJECTORY}}
-    summary = {"run": {"scenario": "small", "n_uavs": 1, "learners": ["tabular"], "variant": "base", "seed": seed,
+    summary = {"run": {"scenario": "small", "n_uavs": 1, "learners": ["tabular"], "variant": "-", "seed": seed,
                        "version": "0.1.0"},
                "reference": {"lower": 0.81, "upper": 0.81, "gap": 0.0, "lower_method": "single optimum",
                              "upper_method": "single optimum", "seconds": 0.1, "iterations": 0,

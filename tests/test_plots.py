@@ -63,7 +63,7 @@ def test_trajectory_figure_shows_routes_and_marked_steps(tmp_path, monkeypatch):
     """fig2_trajectory of moving users: every panel has the routes and the users' and UAVs' positions at
     T/4, T/2, 3T/4; with standing users none of that."""
     drawn = []
-    monkeypatch.setattr(plots, "_save", lambda fig, path: drawn.append(fig) or path)
+    monkeypatch.setattr(plots, "save_figure", lambda fig, path: drawn.append(fig) or path)
     flight = [[0, 0], [0, 1]] * 25 + [[0, 0]]  # T = 50 moves up and back
     summary = {"learners": {"tabular": {"trajectory": {"uav_0": flight}, "episodes": 10, "mean_sum_rate": 1.0}},
                "reference": {"trajectory": {"uav_0": flight}, "lower": 1.2, "upper": 1.2, "gap": 0.0}}
