@@ -48,9 +48,9 @@ def assert_logs_equal(a, b):
 
 
 def assert_same_weights(l1, l2):
-    for p, q in zip(l1.q.parameters(), l2.q.parameters()):
+    for p, q in zip(l1.core.q.parameters(), l2.core.q.parameters()):
         assert torch.equal(p, q)
-    for p, q in zip(l1.q_target.parameters(), l2.q_target.parameters()):
+    for p, q in zip(l1.core.q_target.parameters(), l2.core.q_target.parameters()):
         assert torch.equal(p, q)
 
 
@@ -60,11 +60,11 @@ def assert_same_weights(l1, l2):
 
 def test_network_shapes_and_paper_architecture():
     learner = DQNLearner(Scenario.paper(), DQNConfig())
-    assert [tuple(p.shape) for p in learner.q.weights] == [(1, 3, 100), (1, 100, 100), (1, 100, 4)]
+    assert [tuple(p.shape) for p in learner.core.q.weights] == [(1, 3, 100), (1, 100, 100), (1, 100, 4)]
     assert learner.q_values(np.zeros(3)).shape == (4,)
     assert learner.q_values(np.zeros((2, 5, 3))).shape == (2, 5, 4)
     obs = np.random.default_rng(0).random((7, 3)).astype(np.float32)
-    np.testing.assert_allclose(learner.q_values(obs), numpy_q(learner.q, obs.astype(np.float64)), rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(learner.q_values(obs), numpy_q(learner.core.q, obs.astype(np.float64)), rtol=1e-5, atol=1e-5)
     world = World(Scenario.paper(), n_envs=3)
     world.reset(seed=0)
     a = learner.policy(world)
@@ -77,13 +77,13 @@ def test_network_shapes_and_paper_architecture():
 def test_independent_and_shared_networks_for_several_uavs():
     sc = tiny().with_n_uavs(2)
     indep = DQNLearner(sc, small_cfg(), observe_others=True)
-    assert indep.obs_dim == 5 and indep.q.weights[0].shape == (2, 5, 100)
+    assert indep.core.obs_dim == 5 and indep.core.q.weights[0].shape == (2, 5, 100)
     x = np.random.default_rng(1).random((4, 5)).astype(np.float32)
     for g in (0, 1):
-        np.testing.assert_allclose(indep.q_values(x, uav=g), numpy_q(indep.q, x.astype(np.float64), g), rtol=1e-5, atol=1e-5)
+        np.testing.assert_allclose(indep.q_values(x, uav=g), numpy_q(indep.core.q, x.astype(np.float64), g), rtol=1e-5, atol=1e-5)
     assert not np.allclose(indep.q_values(x, 0), indep.q_values(x, 1))  # separately initialised
     shared = DQNLearner(sc, small_cfg(share_parameters=True))
-    assert shared.q.weights[0].shape == (1, 3, 100)
+    assert shared.core.q.weights[0].shape == (1, 3, 100)
     np.testing.assert_array_equal(shared.q_values(x[:, :3], 0), shared.q_values(x[:, :3], 1))
     world = World(sc, n_envs=4)
     world.reset(seed=0)
@@ -100,7 +100,7 @@ def test_bad_arguments_are_refused():
     if not torch.cuda.is_available():
         with pytest.raises(ValueError, match="CUDA"):
             DQNLearner(tiny(), small_cfg(), device="cuda")
-    assert DQNLearner(tiny(), small_cfg(), device="auto").device.type == ("cuda" if torch.cuda.is_available() else "cpu")
+    assert DQNLearner(tiny(), small_cfg(), device="auto").core.device.type == ("cuda" if torch.cuda.is_available() else "cpu")
 
 
 # -------------------------------------------------------------------------------------------------
@@ -122,14 +122,14 @@ def test_td_target_is_reward_plus_discounted_max_and_zero_bootstrap_at_terminal(
     learner = DQNLearner(tiny(), small_cfg(double_dqn=double, gamma=0.9))
     # a target network different from the online one, so DQN and Double DQN targets differ
     with torch.no_grad():
-        for p in learner.q_target.parameters():
+        for p in learner.core.q_target.parameters():
             p.add_(torch.randn(p.shape, generator=torch.Generator().manual_seed(5)) * 0.3)
     obs, act, rew, nxt, done = _batch()
     y = learner.td_target(rew, nxt, done).numpy()[0]
     x = nxt[:, 0].double().numpy()
-    q_next_target = numpy_q(learner.q_target, x)
+    q_next_target = numpy_q(learner.core.q_target, x)
     if double:
-        v = q_next_target[np.arange(4), numpy_q(learner.q, x).argmax(-1)]
+        v = q_next_target[np.arange(4), numpy_q(learner.core.q, x).argmax(-1)]
     else:
         v = q_next_target.max(-1)
     expect = rew[:, 0].numpy() + 0.9 * np.array([1, 0, 1, 1]) * v
@@ -143,36 +143,36 @@ def test_one_gradient_step_matches_the_hand_computed_loss_gradient_and_adam_step
     obs, act, rew, nxt, done = _batch()
     x = obs[:, 0].double().numpy()
     a = act[:, 0].numpy()
-    y = rew[:, 0].double().numpy() + cfg.gamma * (1 - done.double().numpy()) * numpy_q(learner.q_target, nxt[:, 0].double().numpy()).max(-1)
-    q_a = numpy_q(learner.q, x)[np.arange(4), a]
-    b_out_before = learner.q.biases[2].detach().clone()
-    target_before = [p.clone() for p in learner.q_target.parameters()]
+    y = rew[:, 0].double().numpy() + cfg.gamma * (1 - done.double().numpy()) * numpy_q(learner.core.q_target, nxt[:, 0].double().numpy()).max(-1)
+    q_a = numpy_q(learner.core.q, x)[np.arange(4), a]
+    b_out_before = learner.core.q.biases[2].detach().clone()
+    target_before = [p.clone() for p in learner.core.q_target.parameters()]
 
     loss = learner.gradient_step(obs, act, rew, nxt, done)
 
     assert loss == pytest.approx(np.mean((q_a - y) ** 2), rel=1e-5)
     # d loss / d output bias of action k = 2/M * sum over the rows that took k of (Q - y)
     grad_b = np.array([2 / 4 * np.sum((q_a - y)[a == k]) for k in range(4)])
-    np.testing.assert_allclose(learner.q.biases[2].grad.numpy()[0, 0], grad_b, rtol=1e-4, atol=1e-7)
+    np.testing.assert_allclose(learner.core.q.biases[2].grad.numpy()[0, 0], grad_b, rtol=1e-4, atol=1e-7)
     # Adam's first step moves each parameter by the step size against the sign of its gradient
-    step = (learner.q.biases[2].detach() - b_out_before).numpy()[0, 0]
+    step = (learner.core.q.biases[2].detach() - b_out_before).numpy()[0, 0]
     np.testing.assert_allclose(step, -1e-3 * np.sign(grad_b), rtol=1e-3, atol=1e-9)
     assert step[1] == 0 and grad_b[1] == 0  # no row took action 1
     # the target network only changes at the copy
-    assert all(torch.equal(p, q) for p, q in zip(learner.q_target.parameters(), target_before))
+    assert all(torch.equal(p, q) for p, q in zip(learner.core.q_target.parameters(), target_before))
 
 
 def test_independent_learners_each_learn_from_their_own_reward():
     learner = DQNLearner(tiny().with_n_uavs(2), small_cfg())
     obs, act, rew, nxt, done = _batch(n_uavs=2)
     learner.gradient_step(obs, act, rew, nxt, done)
-    grads = [p.grad[0].clone() for p in learner.q.parameters()]
+    grads = [p.grad[0].clone() for p in learner.core.q.parameters()]
     other = DQNLearner(tiny().with_n_uavs(2), small_cfg())
     rew2 = rew.clone()
     rew2[:, 1] += 5.0  # only UAV 1's reward changes
     other.gradient_step(obs, act, rew2, nxt, done)
-    assert all(torch.equal(g, p.grad[0]) for g, p in zip(grads, other.q.parameters()))
-    assert not torch.equal(learner.q.biases[2].grad[1], other.q.biases[2].grad[1])
+    assert all(torch.equal(g, p.grad[0]) for g, p in zip(grads, other.core.q.parameters()))
+    assert not torch.equal(learner.core.q.biases[2].grad[1], other.core.q.biases[2].grad[1])
 
 
 def test_target_network_is_copied_every_target_every_steps():
@@ -180,7 +180,7 @@ def test_target_network_is_copied_every_target_every_steps():
     batch = _batch()
     for i in range(1, 7):
         learner.gradient_step(*batch)
-        same = all(torch.equal(p, q) for p, q in zip(learner.q.parameters(), learner.q_target.parameters()))
+        same = all(torch.equal(p, q) for p, q in zip(learner.core.q.parameters(), learner.core.q_target.parameters()))
         assert same == (i % 3 == 0)
 
 
@@ -197,12 +197,12 @@ def test_train_logs_one_value_per_episode_and_follows_the_schedules():
     assert all(v.shape == (40,) for v in logs.values())
     np.testing.assert_allclose(logs["epsilon"], epsilon(np.arange(40), 100, 14.0))
     np.testing.assert_allclose(logs["step_size"], np.repeat([step_size(0, 100, 0.005, 5e-5, 5), step_size(20, 100, 0.005, 5e-5, 5)], 20))
-    assert learner.optimizer.param_groups[0]["lr"] == logs["step_size"][-1]
+    assert learner.core.optimizer.param_groups[0]["lr"] == logs["step_size"][-1]
     # 20 envs x 16 steps = 320 transitions in the first rollout: learning starts after 64 of them
     assert np.isfinite(logs["loss"]).all() and learner.grad_steps == 2 * 16 - 3
     assert (logs["mean_sum_rate"] > 0).all() and (logs["safety"] >= 0).all()
     # every UAV is home at the end: the safety controller is part of the environment
-    assert np.array_equal(learner.world.state.pos[:, 0], np.zeros((20, 2), dtype=np.int64))
+    assert np.array_equal(learner.core.world.state.pos[:, 0], np.zeros((20, 2), dtype=np.int64))
 
 
 def test_same_seed_same_run_and_another_seed_another_run():

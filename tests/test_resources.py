@@ -181,11 +181,11 @@ def test_learner_estimates():
     dqn = DQNLearner(sc, cfg, observe_others=True)
     dqn.train(40)  # Adam's moments exist after the first step
     parts = resources.dqn_bytes(sc, cfg, observe_others=True)
-    replay = sum(t.nbytes for t in dqn.memory.data.values())
+    replay = sum(t.nbytes for t in dqn.core.memory.data.values())
     close(parts["DQN replay memory"], replay, 1.05)
-    params = sum(p.nbytes for p in dqn.q.parameters())
-    adam = sum(v.nbytes for st in dqn.optimizer.state.values() for v in st.values() if hasattr(v, "nbytes"))
-    nets = 2 * params + adam + sum(p.nbytes for p in dqn.q_target.parameters())  # online, its gradient, target
+    params = sum(p.nbytes for p in dqn.core.q.parameters())
+    adam = sum(v.nbytes for st in dqn.core.optimizer.state.values() for v in st.values() if hasattr(v, "nbytes"))
+    nets = 2 * params + adam + sum(p.nbytes for p in dqn.core.q_target.parameters())  # online, its gradient, target
     close(parts["DQN networks, target, gradients and Adam moments"], nets, 1.1)
 
 

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 import torch
 
+from uavbs_marl.agents import value_decomposition
 from uavbs_marl.agents.dqn import DQNConfig, DQNLearner
 from uavbs_marl.agents.value_decomposition import QMIXConfig, QMixer, SumMixer, ValueDecompositionLearner, VDNConfig
 from uavbs_marl.config import from_table
@@ -74,8 +75,8 @@ def assert_logs_equal(a, b):
 
 
 def all_params(learner):
-    return [*learner.q.parameters(), *learner.q_target.parameters(),
-            *learner.mixer.parameters(), *learner.mixer_target.parameters()]
+    return [*learner.core.q.parameters(), *learner.core.q_target.parameters(),
+            *learner.core.mixer.parameters(), *learner.core.mixer_target.parameters()]
 
 
 # -------------------------------------------------------------------------------------------------
@@ -137,15 +138,15 @@ def test_vdn_mixing_is_the_sum():
 @pytest.mark.parametrize("double", [False, True])
 def test_vdn_td_target_is_team_reward_plus_discounted_sum_of_each_uavs_max(share, double):
     learner = ValueDecompositionLearner(tiny(), vdn(share_parameters=share, double_dqn=double, gamma=0.9))
-    perturb(learner.q_target, 5)
+    perturb(learner.core.q_target, 5)
     b = batch()
     y = learner.td_target(b["rew"], b["next_obs"], b["done"]).numpy()
     nxt = b["next_obs"].double().numpy()
     v = np.zeros(4)
     for n in range(2):
         g = 0 if share else n
-        q_target = numpy_q(learner.q_target, nxt[:, n], g)
-        a_star = numpy_q(learner.q, nxt[:, n], g).argmax(-1) if double else q_target.argmax(-1)
+        q_target = numpy_q(learner.core.q_target, nxt[:, n], g)
+        a_star = numpy_q(learner.core.q, nxt[:, n], g).argmax(-1) if double else q_target.argmax(-1)
         v += q_target[np.arange(4), a_star]
     expect = b["rew"].double().numpy() + 0.9 * np.array([1, 0, 1, 1]) * v
     np.testing.assert_allclose(y, expect, rtol=1e-5)
@@ -154,15 +155,15 @@ def test_vdn_td_target_is_team_reward_plus_discounted_sum_of_each_uavs_max(share
 
 def test_qmix_td_target_mixes_the_target_values_in_the_next_state_with_the_target_mixer():
     learner = ValueDecompositionLearner(tiny(), qmix(gamma=0.95))
-    perturb(learner.q_target, 6)
-    perturb(learner.mixer_target, 7)
+    perturb(learner.core.q_target, 6)
+    perturb(learner.core.mixer_target, 7)
     b = batch()
     y = learner.td_target(b["rew"], b["next_obs"], b["done"], b["next_state"])
     nxt = b["next_obs"].double().numpy()
-    v = np.stack([numpy_q(learner.q_target, nxt[:, n], n).max(-1) for n in range(2)], axis=1)
+    v = np.stack([numpy_q(learner.core.q_target, nxt[:, n], n).max(-1) for n in range(2)], axis=1)
     with torch.no_grad():
-        mixed = learner.mixer_target(torch.tensor(v, dtype=torch.float32), b["next_state"]).numpy()
-        online = learner.mixer(torch.tensor(v, dtype=torch.float32), b["next_state"]).numpy()
+        mixed = learner.core.mixer_target(torch.tensor(v, dtype=torch.float32), b["next_state"]).numpy()
+        online = learner.core.mixer(torch.tensor(v, dtype=torch.float32), b["next_state"]).numpy()
     assert not np.allclose(mixed, online)
     expect = b["rew"].numpy() + 0.95 * np.array([1, 0, 1, 1]) * mixed
     np.testing.assert_allclose(y.numpy(), expect, rtol=1e-5, atol=1e-5)
@@ -172,15 +173,15 @@ def test_one_vdn_step_minimises_the_squared_error_of_the_summed_q_of_the_taken_a
     learner = ValueDecompositionLearner(tiny(), vdn(loss="mse", target_every=1000))
     b = batch()
     obs, nxt, act = b["obs"].double().numpy(), b["next_obs"].double().numpy(), b["act"].numpy()
-    q_tot = sum(numpy_q(learner.q, obs[:, n], n)[np.arange(4), act[:, n]] for n in range(2))
+    q_tot = sum(numpy_q(learner.core.q, obs[:, n], n)[np.arange(4), act[:, n]] for n in range(2))
     y = b["rew"].double().numpy() + learner.cfg.gamma * (1 - b["done"].double().numpy()) * sum(
-        numpy_q(learner.q_target, nxt[:, n], n).max(-1) for n in range(2))
+        numpy_q(learner.core.q_target, nxt[:, n], n).max(-1) for n in range(2))
     loss = learner.gradient_step(b["obs"], b["act"], b["rew"], b["next_obs"], b["done"])
     assert loss == pytest.approx(np.mean((q_tot - y) ** 2), rel=1e-5)
     # both UAVs' output biases get the team's error: d loss / d b_n[k] = 2/M sum over rows where n took k
     for n in range(2):
         grad = [2 / 4 * np.sum((q_tot - y)[act[:, n] == k]) for k in range(4)]
-        np.testing.assert_allclose(learner.q.biases[2].grad.numpy()[n, 0], grad, rtol=1e-4, atol=1e-6)
+        np.testing.assert_allclose(learner.core.q.biases[2].grad.numpy()[n, 0], grad, rtol=1e-4, atol=1e-6)
 
 
 def test_target_networks_and_target_mixer_are_copied_every_target_every_steps():
@@ -188,8 +189,8 @@ def test_target_networks_and_target_mixer_are_copied_every_target_every_steps():
     b = batch()
     for i in range(1, 5):
         learner.gradient_step(**b)
-        online = [*learner.q.parameters(), *learner.mixer.parameters()]
-        target = [*learner.q_target.parameters(), *learner.mixer_target.parameters()]
+        online = [*learner.core.q.parameters(), *learner.core.mixer.parameters()]
+        target = [*learner.core.q_target.parameters(), *learner.core.mixer_target.parameters()]
         same = all(torch.equal(p, q) for p, q in zip(online, target))
         assert same == (i % 2 == 0)
 
@@ -203,7 +204,7 @@ def test_one_uav_vdn_is_the_dqn_exactly():
     dqn = DQNLearner(tiny(1), DQNConfig(**kw), seed=3)
     vd = ValueDecompositionLearner(tiny(1), VDNConfig(**kw), seed=3)
     assert_logs_equal(dqn.train(60), vd.train(60))
-    assert all(torch.equal(p, q) for p, q in zip(dqn.q.parameters(), vd.q.parameters()))
+    assert all(torch.equal(p, q) for p, q in zip(dqn.core.q.parameters(), vd.core.q.parameters()))
 
 
 @pytest.mark.parametrize("make_cfg", [vdn, qmix])
@@ -222,7 +223,7 @@ def test_training_learns_from_the_team_reward_the_sum_rate_less_every_uavs_penal
 def test_qmix_memory_holds_the_global_state_before_and_after_each_step():
     learner = ValueDecompositionLearner(tiny(2), qmix(), seed=2)
     learner.train(20)
-    m = {k: v[: len(learner.memory)] for k, v in learner.memory.data.items()}
+    m = {k: v[: len(learner.core.memory)] for k, v in learner.core.memory.data.items()}
     for obs, state in ((m["obs"], m["state"]), (m["next_obs"], m["next_state"])):
         np.testing.assert_array_equal(state[:, :4].numpy(), obs[:, :, :2].reshape(-1, 4).numpy())
         np.testing.assert_allclose(state[:, 4].numpy(), obs[:, 0, 2].numpy(), rtol=1e-6)
@@ -232,6 +233,41 @@ def test_qmix_memory_holds_the_global_state_before_and_after_each_step():
     env.step({a: 1 for a in env.agents})
     pos = env.unwrapped.world.state.pos[0] / 5.0
     np.testing.assert_allclose(env.state(), np.r_[pos.ravel(), 1 / 16], rtol=1e-6)
+
+
+@pytest.mark.parametrize("make_cfg, mixer", [(vdn, SumMixer), (qmix, QMixer)])
+def test_the_mixer_says_whether_the_replay_memory_holds_the_global_states(make_cfg, mixer):
+    learner = ValueDecompositionLearner(tiny(2), make_cfg(), seed=2)
+    assert type(learner.core.mixer) is mixer and mixer.needs_state == (mixer is QMixer)
+    assert learner.core.with_state == mixer.needs_state
+    fields = {"obs", "act", "rew", "next_obs", "done"} | ({"state", "next_state"} if mixer.needs_state else set())
+    assert set(learner.core.memory.data) == fields
+    learner.train(20)
+    assert len(learner.core.memory) == 20 * 16 and set(learner.core.memory.state_dict()) == fields | {"ptr", "size"}
+
+
+def test_needs_state_alone_decides_that_the_states_are_stored_and_given_to_the_mix(monkeypatch):
+    """VDN's sum declared to need the state: s and s' are stored and reach the mixer, online and target,
+    and, the sum ignoring them, the run is the plain VDN's number for number."""
+    given = []
+
+    class StatefulSum(SumMixer):
+        needs_state = True
+
+        def forward(self, q, state=None):
+            given.append(state is not None and tuple(state.shape) == (q.shape[0], 5))
+            return super().forward(q, state)
+
+    plain = ValueDecompositionLearner(tiny(2), vdn(), seed=2)
+    monkeypatch.setitem(value_decomposition.MIXERS, VDNConfig, ("vdn", StatefulSum))
+    stateful = ValueDecompositionLearner(tiny(2), vdn(), seed=2)
+    assert not {"state", "next_state"} & set(plain.core.memory.data)
+    assert {"state", "next_state"} <= set(stateful.core.memory.data)
+    assert_logs_equal(plain.train(40), stateful.train(40))
+    assert len(given) == 2 * stateful.grad_steps > 0 and all(given)  # q_tot's and td_target's mix, each step
+    assert all(torch.equal(p, q) for p, q in zip(all_params(plain), all_params(stateful)))
+    m = stateful.core.memory.data
+    np.testing.assert_array_equal(m["next_state"][:320, :4].numpy(), m["next_obs"][:320, :, :2].reshape(-1, 4).numpy())
 
 
 @pytest.mark.parametrize("share", [False, True])

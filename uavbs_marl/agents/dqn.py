@@ -6,10 +6,12 @@ One learner, read top to bottom:
 2. `QNets`: G multilayer perceptrons (x, y, t [, others' x, y]) -> 100 -> 100 -> 4 Q-values, stored as
    stacked weight tensors and evaluated with batched matrix products, so the N independent learners
    of N UAVs cost one forward pass (G = N; G = 1 with `share_parameters`).
-3. What every Q-learner on the batched world shares (the value-decomposition learners of
-   `value_decomposition.py` call them too): `greedy_actions`, `uav_q_values`, `run_rollouts` (the
-   epsilon-greedy collection loop with the schedules and the per-episode metrics) and
-   `checkpoint_state` / `restore_checkpoint_state` (counters, networks, memory and every RNG).
+3. `QCore`: what every Q-learner on the batched world shares, held by each (DQN here, VDN and QMIX in
+   `value_decomposition.py`) as `self.core`: the world, the networks and their target copies, the
+   optimizer, the replay memory, the counters and the three generators, with the epsilon-greedy
+   collection loop (`rollouts`: the schedules and the per-episode metrics), the optimizer step with
+   the target copies, and the checkpoint contents. A learner is what is left: its TD target, its
+   loss and what it stores of a step.
 4. `DQNLearner`: collects experience from `n_envs` environments of the batched `World` in lockstep
    with epsilon-greedy actions, stores it in a `ReplayMemory`, and takes gradient steps on the TD
    error against a target network (Mnih et al., 2015), Adam with the paper's decaying step size.
@@ -143,40 +145,6 @@ class QNets(torch.nn.Module):
         return y.transpose(0, 1)
 
 
-def greedy_actions(q: QNets, obs_np: np.ndarray, device: torch.device) -> np.ndarray:
-    """obs [B, N, D] -> each UAV's argmax of its own Q-values [B, N] (decentralised greedy acting)."""
-    with torch.no_grad():
-        obs = torch.from_numpy(obs_np).to(device)
-        a = q(q.inputs(obs)).argmax(-1)  # [G, B*N or B]
-        a = q.per_uav(a, obs_np.shape[1])
-    return a.cpu().numpy()
-
-
-def greedy_policy(learner, world: World) -> np.ndarray:
-    """A Q-learner's greedy actions [B, N] in `world`: each UAV's argmax on its own observation."""
-    if world.n_uavs != learner.n_uavs:
-        raise ValueError(f"the world has {world.n_uavs} UAVs, the learner {learner.n_uavs}")
-    return greedy_actions(learner.q, world.observations(learner.observe_others), learner.device)
-
-
-def uav_q_values(q: QNets, obs, uav: int, n_uavs: int, device: torch.device) -> np.ndarray:
-    """Q-values [..., 4] of UAV `uav`'s network for observations [..., D] (normalised as World.observations)."""
-    obs_dim = q.weights[0].shape[1]
-    obs = np.asarray(obs, dtype=np.float32)
-    if obs.shape[-1:] != (obs_dim,):
-        raise ValueError(f"observations must end in dimension {obs_dim}, got shape {obs.shape}")
-    if not 0 <= uav < n_uavs:
-        raise ValueError(f"uav = {uav}: must be in 0..{n_uavs - 1}")
-    g = 0 if q.n_nets == 1 else uav
-    with torch.no_grad():
-        x = torch.from_numpy(obs.reshape(1, -1, obs_dim)).to(device)
-        w, b = q.weights, q.biases
-        h = torch.baddbmm(b[0][g:g + 1], x, w[0][g:g + 1]).relu()
-        h = torch.baddbmm(b[1][g:g + 1], h, w[1][g:g + 1]).relu()
-        out = torch.baddbmm(b[2][g:g + 1], h, w[2][g:g + 1])
-    return out.cpu().numpy().reshape(obs.shape[:-1] + (4,))
-
-
 def resolve_device(device: str) -> torch.device:
     if device == "auto":
         return torch.device("cuda" if torch.cuda.is_available() else "cpu")
@@ -191,176 +159,268 @@ def resolve_device(device: str) -> torch.device:
 # What every Q-learner on the batched world shares
 # --------------------------------------------------------------------------------------------------
 
-def init_q_learner(learner, scenario, cfg_class, cfg, section: str, association: str, reward_sharing: str,
-                   world_reward_sharing: str, observe_others: bool, seed: int, device: str) -> None:
-    """Give a Q-learner what all of them have: its cfg (a `cfg_class`, its default if None; every field
-    validated, errors naming `section`, its TOML table), modes, seed, device, the batched world
-    (stepped with `world_reward_sharing`), the counters, the three seeded generators (torch for the
-    weights and the replay sampling, numpy for exploration) and the per-UAV networks with their
-    target copy. The optimizer and the memory are the learner's own."""
-    cfg = cfg_class() if cfg is None else cfg
-    learner.cfg = c = from_table(cfg_class, to_table(cfg), section)  # validates every field
-    learner.scenario = scenario
-    learner.association = association
-    learner.reward_sharing = reward_sharing
-    learner.observe_others = check_bool("observe_others", observe_others)
-    learner.seed = check_int("seed", seed, 0, 2**63 - 1)
-    learner.device = resolve_device(device)
-    if c.torch_threads:
-        torch.set_num_threads(c.torch_threads)
-    learner.world = World(scenario, c.n_envs, association, world_reward_sharing)
-    learner.n_uavs = scenario.n_uavs
-    learner.obs_dim = observation_size(scenario.n_uavs, learner.observe_others)
-    learner.n_nets = 1 if c.share_parameters else scenario.n_uavs
-    learner.episode = 0
-    learner.grad_steps = 0
-    learner.env_steps = 0  # batched env steps taken (drives train_every)
-    learner._world_seeded = False
-    learner.torch_gen = torch.Generator(device="cpu").manual_seed(learner.seed)
-    learner.sample_gen = torch.Generator(device=learner.device).manual_seed(learner.seed + 1)
-    learner.np_rng = np.random.default_rng([learner.seed, 0xD0])
-    learner.q = QNets(learner.n_nets, learner.obs_dim, c.hidden, learner.torch_gen).to(learner.device)
-    learner.q_target = copy.deepcopy(learner.q)
-    learner.q_target.requires_grad_(False)
 
+class QCore:
+    """The state and the loops DQN, VDN and QMIX share; each learner holds one as `self.core`.
 
-def run_rollouts(learner, n_episodes: int, store, learn, with_state: bool = False,
-                 should_stop=None) -> dict[str, np.ndarray]:
-    """Train `learner` for its next `n_episodes` (rounded up to a multiple of n_envs); one value per episode.
+    It owns the validated `cfg` (the learner's dataclass), the modes, the seed and the device, the
+    batched world (stepped with `world_reward_sharing`), the counters (episode, grad_steps, env_steps),
+    the three seeded generators (torch for the weights, torch for the replay sampling, numpy for the
+    exploration), the per-UAV networks `q` with their frozen target copy, an optional `mixer` with its
+    target copy, the Adam optimizer over both and the replay memory. What stays the learner's is what
+    makes it that learner: its TD target, its loss, and what it stores of a step (`store` and `learn`,
+    handed to `rollouts`).
 
-    The loop of every Q-learner here: B = n_envs episodes in lockstep, each UAV epsilon-greedy on its
-    own Q-values (environment b with its own episode's epsilon), the step size set once per rollout,
-    `learn()` called `gradient_steps` times every `train_every` batched steps once the memory holds
-    `learning_starts` transitions. What a transition is and how a step learns is the learner's:
-    `store(obs, act, out, next_obs, done, state, next_state)` puts one batched step into its memory
-    and returns the rewards it learns from, [B, k] (the N UAVs' own, or k = 1 team reward); the
-    global states before and after the step (`World.global_state`) are given `with_state`, else
-    None; `learn()` takes one gradient step and returns its loss.
-
-    Reads the learner's cfg, world, q, device, np_rng, optimizer, memory, seed and observe_others;
-    advances its episode and env_steps counters. Metrics: mean_sum_rate (mean over the T steps of the
-    sampled sum rate of the served links), return (mean over the k columns of the undiscounted
-    return of the stored rewards), safety, bumps, collisions (summed over UAVs), epsilon, step_size
-    (the Adam step size of that rollout) and loss (mean loss of the gradient steps taken during that
-    rollout; NaN before learning starts).
-
-    `should_stop` (a callable, optional) is asked before every batched step, so a stop request is seen
-    within one step however large n_envs is; if it returns true, `TrainingInterrupted` is raised and
-    the learner must not be saved (reload the last checkpoint). Asking changes nothing in the numbers.
+    `mixer`: None (the independent DQN: each UAV learns from its own reward) or a mixer class (VDN's
+    `SumMixer`, QMIX's `QMixer`) with `build(cfg, n_uavs, state_dim, generator)` and `needs_state`.
+    With a mixer, a replay row holds one team reward, and the global states before and after the
+    step when the mixer says it needs them; its weights are drawn from the torch generator right
+    after the Q-nets', and its parameters follow theirs in the optimizer.
     """
-    c = learner.cfg
-    n_episodes = check_int("n_episodes", n_episodes, 0, 10**9)
-    B, N, T = c.n_envs, learner.n_uavs, learner.scenario.flight_time
-    n_rollouts = -(-n_episodes // B)
-    logs = {k: np.zeros(n_rollouts * B) for k in METRICS}
-    world = learner.world
-    for r in range(n_rollouts):
-        e0 = learner.episode
-        eps = epsilon_schedule(np.arange(e0, e0 + B), c.episodes, c.epsilon_decay)  # [B]
-        lr = step_size_schedule(e0, c.episodes, c.lr_start, c.lr_end, c.lr_decay)
-        for group in learner.optimizer.param_groups:
-            group["lr"] = lr
-        if learner._world_seeded:
-            world.reset()  # the fading streams continue
-        else:
-            world.reset(seed=learner.seed)
-            learner._world_seeded = True
-        sum_rate = np.zeros(B)
-        ret = 0.0
-        safety = np.zeros(B)
-        bumps = np.zeros(B)
-        coll = np.zeros(B)
-        losses = []
-        obs = world.observations(learner.observe_others)
-        state = world.global_state() if with_state else None
-        for t in range(T):
-            if should_stop is not None and should_stop():
-                raise TrainingInterrupted(f"stopped inside the rollout of episodes {e0}..{e0 + B - 1}")
-            # epsilon-greedy: environment b explores with its own episode's epsilon
-            act = greedy_actions(learner.q, obs, learner.device)
-            explore = learner.np_rng.random((B, N)) < eps[:, None]
-            act = np.where(explore, learner.np_rng.integers(0, 4, size=(B, N)), act)
-            out = world.step(act)
-            next_obs = world.observations(learner.observe_others)
-            next_state = world.global_state() if with_state else None
-            ret = ret + store(obs, act, out, next_obs, t == T - 1, state, next_state)
-            obs, state = next_obs, next_state
-            sum_rate += out.link_rate.sum(axis=(1, 2))
-            safety += out.safety.sum(axis=1)
-            bumps += out.bump.sum(axis=1)
-            coll += out.collide.sum(axis=1)
-            learner.env_steps += 1
-            if len(learner.memory) >= max(c.learning_starts, 1) and learner.env_steps % c.train_every == 0:
-                for _ in range(c.gradient_steps):
-                    losses.append(learn())
-        s = slice(r * B, (r + 1) * B)
-        logs["mean_sum_rate"][s] = sum_rate / T
-        logs["return"][s] = ret.mean(axis=1)
-        logs["safety"][s] = safety
-        logs["bumps"][s] = bumps
-        logs["collisions"][s] = coll
-        logs["epsilon"][s] = eps
-        logs["step_size"][s] = lr
-        logs["loss"][s] = np.mean(losses) if losses else np.nan
-        learner.episode += B
-    return logs
+
+    def __init__(self, scenario, cfg, association: str, reward_sharing: str, world_reward_sharing: str,
+                 observe_others: bool, seed: int, device: str, mixer=None):
+        self.cfg = c = cfg
+        self.scenario = scenario
+        self.association = association
+        self.reward_sharing = reward_sharing  # the learner's mode, for the signature
+        self.observe_others = check_bool("observe_others", observe_others)
+        self.seed = check_int("seed", seed, 0, 2**63 - 1)
+        self.device = resolve_device(device)
+        if c.torch_threads:
+            torch.set_num_threads(c.torch_threads)
+        self.world = World(scenario, c.n_envs, association, world_reward_sharing)
+        self.n_uavs = N = scenario.n_uavs
+        self.obs_dim = D = observation_size(N, self.observe_others)
+        self.state_dim = S = self.world.global_state().shape[1]  # 2 N + 1
+        self.n_nets = 1 if c.share_parameters else N
+        self.episode = 0
+        self.grad_steps = 0
+        self.env_steps = 0  # batched env steps taken (drives train_every)
+        self.world_seeded = False  # the first rollout seeds the fading streams, the later ones continue them
+        self.torch_gen = torch.Generator(device="cpu").manual_seed(self.seed)
+        self.sample_gen = torch.Generator(device=self.device).manual_seed(self.seed + 1)
+        self.np_rng = np.random.default_rng([self.seed, 0xD0])
+        self.q = QNets(self.n_nets, D, c.hidden, self.torch_gen).to(self.device)
+        self.q_target = _frozen_copy(self.q)
+        params = list(self.q.parameters())
+        self.mixer = self.mixer_target = None
+        if mixer is not None:
+            self.mixer = mixer.build(c, N, S, self.torch_gen).to(self.device)
+            self.mixer_target = _frozen_copy(self.mixer)
+            params += self.mixer.parameters()
+        # the rollouts compute the global states only for a mixer that reads them
+        self.with_state = self.mixer is not None and self.mixer.needs_state
+        # fused Adam: one kernel for all parameters (3x faster than the foreach version at this size)
+        self.optimizer = torch.optim.Adam(params, lr=c.lr_start, fused=True)
+        # one row per (environment, time step), all UAVs together: each UAV's own reward, or with a
+        # mixer the one team reward its Q_tot is trained on (and the states it reads)
+        f32 = torch.float32
+        fields = {"obs": ((N, D), f32), "act": ((N,), torch.int64), "rew": ((N,) if mixer is None else (), f32),
+                  "next_obs": ((N, D), f32), "done": ((), f32)}
+        if self.with_state:
+            fields.update(state=((S,), f32), next_state=((S,), f32))
+        self.memory = ReplayMemory(c.replay_size, fields, self.device)
+
+    # ---------------------------------------------------------------------------------------------
+    # acting (decentralised: each UAV's argmax of its own Q-values on its own observation)
+
+    def greedy(self, obs_np: np.ndarray) -> np.ndarray:
+        """obs [B, N, D] -> each UAV's greedy action [B, N]."""
+        q = self.q
+        with torch.no_grad():
+            obs = torch.from_numpy(obs_np).to(self.device)
+            a = q(q.inputs(obs)).argmax(-1)  # [G, B*N or B]
+            a = q.per_uav(a, obs_np.shape[1])
+        return a.cpu().numpy()
+
+    def policy(self, world: World) -> np.ndarray:
+        """Greedy actions [B, N] in `world` (a `rollout` policy)."""
+        if world.n_uavs != self.n_uavs:
+            raise ValueError(f"the world has {world.n_uavs} UAVs, the learner {self.n_uavs}")
+        return self.greedy(world.observations(self.observe_others))
+
+    def q_values(self, obs, uav: int) -> np.ndarray:
+        """Q-values [..., 4] of UAV `uav`'s network for observations [..., D] (normalised as World.observations)."""
+        q = self.q
+        obs_dim = q.weights[0].shape[1]
+        obs = np.asarray(obs, dtype=np.float32)
+        if obs.shape[-1:] != (obs_dim,):
+            raise ValueError(f"observations must end in dimension {obs_dim}, got shape {obs.shape}")
+        if not 0 <= uav < self.n_uavs:
+            raise ValueError(f"uav = {uav}: must be in 0..{self.n_uavs - 1}")
+        g = 0 if q.n_nets == 1 else uav
+        with torch.no_grad():
+            x = torch.from_numpy(obs.reshape(1, -1, obs_dim)).to(self.device)
+            w, b = q.weights, q.biases
+            h = torch.baddbmm(b[0][g:g + 1], x, w[0][g:g + 1]).relu()
+            h = torch.baddbmm(b[1][g:g + 1], h, w[1][g:g + 1]).relu()
+            out = torch.baddbmm(b[2][g:g + 1], h, w[2][g:g + 1])
+        return out.cpu().numpy().reshape(obs.shape[:-1] + (4,))
+
+    # ---------------------------------------------------------------------------------------------
+    # learning
+
+    def step(self, loss: torch.Tensor) -> None:
+        """One Adam step down `loss`, then every `target_every` steps the hard copy into the target
+        networks (Mnih et al., 2015; the mixer's with the Q-nets', so both targets are the same step's)."""
+        self.optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        self.optimizer.step()
+        self.grad_steps += 1
+        if self.grad_steps % self.cfg.target_every == 0:
+            self.q_target.load_state_dict(self.q.state_dict())
+            if self.mixer is not None:
+                self.mixer_target.load_state_dict(self.mixer.state_dict())
+
+    def rollouts(self, n_episodes: int, store, learn, should_stop=None) -> dict[str, np.ndarray]:
+        """Train for the next `n_episodes` (rounded up to a multiple of n_envs); one value per episode.
+
+        The loop of every Q-learner here: B = n_envs episodes in lockstep, each UAV epsilon-greedy on its
+        own Q-values (environment b with its own episode's epsilon), the step size set once per rollout,
+        `learn()` called `gradient_steps` times every `train_every` batched steps once the memory holds
+        `learning_starts` transitions. What a transition is and how a step learns is the learner's:
+        `store(obs, act, out, next_obs, done, state, next_state)` puts one batched step into the memory
+        and returns the rewards it learns from, [B, k] (the N UAVs' own, or k = 1 team reward); the
+        global states before and after the step (`World.global_state`) are given when the mixer needs
+        them (`with_state`), else None; `learn()` takes one gradient step and returns its loss.
+
+        Advances the episode and env_steps counters. Metrics: mean_sum_rate (mean over the T steps of the
+        sampled sum rate of the served links), return (mean over the k columns of the undiscounted
+        return of the stored rewards), safety, bumps, collisions (summed over UAVs), epsilon, step_size
+        (the Adam step size of that rollout) and loss (mean loss of the gradient steps taken during that
+        rollout; NaN before learning starts).
+
+        `should_stop` (a callable, optional) is asked before every batched step, so a stop request is seen
+        within one step however large n_envs is; if it returns true, `TrainingInterrupted` is raised and
+        the learner must not be saved (reload the last checkpoint). Asking changes nothing in the numbers.
+        """
+        c = self.cfg
+        n_episodes = check_int("n_episodes", n_episodes, 0, 10**9)
+        B, N, T = c.n_envs, self.n_uavs, self.scenario.flight_time
+        n_rollouts = -(-n_episodes // B)
+        logs = {k: np.zeros(n_rollouts * B) for k in METRICS}
+        world, with_state = self.world, self.with_state
+        for r in range(n_rollouts):
+            e0 = self.episode
+            eps = epsilon_schedule(np.arange(e0, e0 + B), c.episodes, c.epsilon_decay)  # [B]
+            lr = step_size_schedule(e0, c.episodes, c.lr_start, c.lr_end, c.lr_decay)
+            for group in self.optimizer.param_groups:
+                group["lr"] = lr
+            if self.world_seeded:
+                world.reset()  # the fading streams continue
+            else:
+                world.reset(seed=self.seed)
+                self.world_seeded = True
+            sum_rate = np.zeros(B)
+            ret = 0.0
+            safety = np.zeros(B)
+            bumps = np.zeros(B)
+            coll = np.zeros(B)
+            losses = []
+            obs = world.observations(self.observe_others)
+            state = world.global_state() if with_state else None
+            for t in range(T):
+                if should_stop is not None and should_stop():
+                    raise TrainingInterrupted(f"stopped inside the rollout of episodes {e0}..{e0 + B - 1}")
+                # epsilon-greedy: environment b explores with its own episode's epsilon
+                act = self.greedy(obs)
+                explore = self.np_rng.random((B, N)) < eps[:, None]
+                act = np.where(explore, self.np_rng.integers(0, 4, size=(B, N)), act)
+                out = world.step(act)
+                next_obs = world.observations(self.observe_others)
+                next_state = world.global_state() if with_state else None
+                ret = ret + store(obs, act, out, next_obs, t == T - 1, state, next_state)
+                obs, state = next_obs, next_state
+                sum_rate += out.link_rate.sum(axis=(1, 2))
+                safety += out.safety.sum(axis=1)
+                bumps += out.bump.sum(axis=1)
+                coll += out.collide.sum(axis=1)
+                self.env_steps += 1
+                if len(self.memory) >= max(c.learning_starts, 1) and self.env_steps % c.train_every == 0:
+                    for _ in range(c.gradient_steps):
+                        losses.append(learn())
+            s = slice(r * B, (r + 1) * B)
+            logs["mean_sum_rate"][s] = sum_rate / T
+            logs["return"][s] = ret.mean(axis=1)
+            logs["safety"][s] = safety
+            logs["bumps"][s] = bumps
+            logs["collisions"][s] = coll
+            logs["epsilon"][s] = eps
+            logs["step_size"][s] = lr
+            logs["loss"][s] = np.mean(losses) if losses else np.nan
+            self.episode += B
+        return logs
+
+    # ---------------------------------------------------------------------------------------------
+    # checkpoints
+
+    def signature(self) -> dict:
+        """What a checkpoint must match to be loaded: the world, the hyperparameters, the modes and the
+        networks' shapes (a learner adds what else tells it apart)."""
+        return {
+            "scenario": self.scenario.to_dict(),
+            "cfg": asdict(self.cfg),
+            "association": self.association,
+            "reward_sharing": self.reward_sharing,
+            "observe_others": self.observe_others,
+            "n_nets": self.n_nets,
+            "obs_dim": self.obs_dim,
+        }
+
+    def state_dict(self) -> dict:
+        """The counters, networks, optimizer, replay memory and every RNG: what a resumed run needs to
+        continue exactly like an uninterrupted one (the learner puts its signature in front)."""
+        st = self.world.state
+        d = {
+            "episode": self.episode,
+            "grad_steps": self.grad_steps,
+            "env_steps": self.env_steps,
+            "q": self.q.state_dict(),
+            "q_target": self.q_target.state_dict(),
+            "optimizer": self.optimizer.state_dict(),
+            "memory": self.memory.state_dict(),
+            "torch_gen": self.torch_gen.get_state(),
+            "sample_gen": self.sample_gen.get_state(),
+            "np_rng": self.np_rng.bit_generator.state,
+            "world": {"rng": torch.from_numpy(st.rng.view(np.int64).copy()), "seeded": self.world_seeded},
+        }
+        if self.mixer is not None:
+            d.update(mixer=self.mixer.state_dict(), mixer_target=self.mixer_target.state_dict())
+        return d
+
+    def load_state_dict(self, d: dict, signature: dict, what: str) -> None:
+        """Check `d`'s signature against `signature` (the learner's), then restore `state_dict`."""
+        if not isinstance(d, dict) or "signature" not in d:
+            raise ValueError(f"not a {what} checkpoint (no 'signature' entry)")
+        theirs = d["signature"]
+        diff = sorted(k for k in set(signature) | set(theirs) if signature.get(k) != theirs.get(k))
+        if diff:
+            raise ValueError(f"checkpoint does not match this learner: {', '.join(diff)} differ "
+                             f"(build the learner with the checkpoint's scenario and settings)")
+        self.episode = int(d["episode"])
+        self.grad_steps = int(d["grad_steps"])
+        self.env_steps = int(d["env_steps"])
+        self.q.load_state_dict(d["q"])
+        self.q_target.load_state_dict(d["q_target"])
+        self.optimizer.load_state_dict(d["optimizer"])
+        self.memory.load_state_dict(d["memory"])
+        self.torch_gen.set_state(d["torch_gen"])
+        self.sample_gen.set_state(d["sample_gen"])
+        self.np_rng.bit_generator.state = d["np_rng"]
+        # the fading streams continue where the checkpoint left them
+        self.world.set_rng_state(d["world"]["rng"].numpy().view(np.uint64))
+        self.world_seeded = bool(d["world"]["seeded"])
+        if self.mixer is not None:
+            self.mixer.load_state_dict(d["mixer"])
+            self.mixer_target.load_state_dict(d["mixer_target"])
 
 
-def q_learner_signature(learner) -> dict:
-    """What a Q-learner's checkpoint must match to be loaded: the world, the hyperparameters, the modes and
-    the networks' shapes."""
-    return {
-        "scenario": learner.scenario.to_dict(),
-        "cfg": asdict(learner.cfg),
-        "association": learner.association,
-        "reward_sharing": learner.reward_sharing,
-        "observe_others": learner.observe_others,
-        "n_nets": learner.n_nets,
-        "obs_dim": learner.obs_dim,
-    }
-
-
-def checkpoint_state(learner) -> dict:
-    """The counters, networks, optimizer, replay memory and every RNG of a Q-learner (its state_dict
-    less what is its own): what a resumed run needs to continue exactly like an uninterrupted one."""
-    st = learner.world.state
-    return {
-        "episode": learner.episode,
-        "grad_steps": learner.grad_steps,
-        "env_steps": learner.env_steps,
-        "q": learner.q.state_dict(),
-        "q_target": learner.q_target.state_dict(),
-        "optimizer": learner.optimizer.state_dict(),
-        "memory": learner.memory.state_dict(),
-        "torch_gen": learner.torch_gen.get_state(),
-        "sample_gen": learner.sample_gen.get_state(),
-        "np_rng": learner.np_rng.bit_generator.state,
-        "world": {"rng": torch.from_numpy(st.rng.view(np.int64).copy()), "seeded": learner._world_seeded},
-    }
-
-
-def restore_checkpoint_state(learner, d: dict, what: str) -> None:
-    """Check `d`'s signature against the learner's `_signature()`, then restore `checkpoint_state`."""
-    if not isinstance(d, dict) or "signature" not in d:
-        raise ValueError(f"not a {what} checkpoint (no 'signature' entry)")
-    mine, theirs = learner._signature(), d["signature"]
-    diff = sorted(k for k in set(mine) | set(theirs) if mine.get(k) != theirs.get(k))
-    if diff:
-        raise ValueError(f"checkpoint does not match this learner: {', '.join(diff)} differ "
-                         f"(build the learner with the checkpoint's scenario and settings)")
-    learner.episode = int(d["episode"])
-    learner.grad_steps = int(d["grad_steps"])
-    learner.env_steps = int(d["env_steps"])
-    learner.q.load_state_dict(d["q"])
-    learner.q_target.load_state_dict(d["q_target"])
-    learner.optimizer.load_state_dict(d["optimizer"])
-    learner.memory.load_state_dict(d["memory"])
-    learner.torch_gen.set_state(d["torch_gen"])
-    learner.sample_gen.set_state(d["sample_gen"])
-    learner.np_rng.bit_generator.state = d["np_rng"]
-    # the fading streams continue where the checkpoint left them
-    learner.world.set_rng_state(d["world"]["rng"].numpy().view(np.uint64))
-    learner._world_seeded = bool(d["world"]["seeded"])
+def _frozen_copy(module: torch.nn.Module) -> torch.nn.Module:
+    """A target network: a copy that no gradient reaches (it changes only at the hard copies)."""
+    target = copy.deepcopy(module)
+    target.requires_grad_(False)
+    return target
 
 
 # --------------------------------------------------------------------------------------------------
@@ -379,35 +439,34 @@ class DQNLearner:
         observe_others: append the other UAVs' (x, y) to each UAV's observation.
         seed: seeds the weights, the exploration, the replay sampling and the fading streams.
         device: "cpu", "cuda" or "auto" (cuda if available).
+
+    The networks, memory, generators and counters are in `self.core` (a `QCore`); this class is the
+    independent learners' TD target and update, and what they store of a step.
     """
 
     def __init__(self, scenario, cfg: DQNConfig | None = None, association: str = "max_snr",
                  reward_sharing: str = "team", observe_others: bool = False, seed: int = 0,
                  device: str = "cpu"):
-        init_q_learner(self, scenario, DQNConfig, cfg, "dqn", association, reward_sharing, reward_sharing,
-                       observe_others, seed, device)
-        # fused Adam: one kernel for all parameters (3x faster than the foreach version at this size)
-        self.optimizer = torch.optim.Adam(self.q.parameters(), lr=self.cfg.lr_start, fused=True)
-        # one row per (environment, time step), all UAVs together, each with its own reward
-        N, D, f32 = self.n_uavs, self.obs_dim, torch.float32
-        self.memory = ReplayMemory(self.cfg.replay_size, {
-            "obs": ((N, D), f32), "act": ((N,), torch.int64), "rew": ((N,), f32),
-            "next_obs": ((N, D), f32), "done": ((), f32)}, self.device)
+        cfg = DQNConfig() if cfg is None else cfg
+        self.cfg = from_table(DQNConfig, to_table(cfg), "dqn")  # validates every field, errors name [dqn]
+        # each UAV learns from the reward the world gives it (own or team): no mixer
+        self.core = QCore(scenario, self.cfg, association, reward_sharing, reward_sharing, observe_others, seed, device)
+
+    # the trainer, the evaluator and the benchmarks read these of any Q-learner
+    episode = property(lambda self: self.core.episode, doc="episodes trained so far")
+    grad_steps = property(lambda self: self.core.grad_steps, doc="gradient steps taken so far")
+    sample_gen = property(lambda self: self.core.sample_gen, doc="the replay-sampling generator (on the device)")
 
     # ---------------------------------------------------------------------------------------------
     # acting
 
-    def _net_input(self, x: torch.Tensor) -> torch.Tensor:
-        """[M, N, ...] rows of all UAVs -> [G, M', ...] input of the stacked networks."""
-        return self.q.inputs(x)
-
     def policy(self, world: World) -> np.ndarray:
         """Greedy actions [B, N] for the current state of `world` (a `rollout` policy)."""
-        return greedy_policy(self, world)
+        return self.core.policy(world)
 
     def q_values(self, obs: np.ndarray, uav: int = 0) -> np.ndarray:
         """Q-values [..., 4] of UAV `uav` for observations [..., D] (normalised as World.observations)."""
-        return uav_q_values(self.q, obs, uav, self.n_uavs, self.device)
+        return self.core.q_values(obs, uav)
 
     # ---------------------------------------------------------------------------------------------
     # learning
@@ -417,25 +476,25 @@ class DQNLearner:
 
         a* = argmax of the target network (DQN), or of the online network (Double DQN).
         """
+        q, q_target, inputs = self.core.q, self.core.q_target, self.core.q.inputs
         with torch.no_grad():
-            x = self._net_input(next_obs)
-            q_next = self.q_target(x)
+            x = inputs(next_obs)
+            q_next = q_target(x)
             if self.cfg.double_dqn:
-                a_star = self.q(x).argmax(-1, keepdim=True)
+                a_star = q(x).argmax(-1, keepdim=True)
                 v_next = q_next.gather(-1, a_star).squeeze(-1)
             else:
                 v_next = q_next.max(-1).values
-            r = self._net_input(rew.unsqueeze(-1)).squeeze(-1)
-            not_done = (1.0 - done).unsqueeze(-1).expand(-1, self.n_uavs)
-            not_done = self._net_input(not_done.unsqueeze(-1)).squeeze(-1)
+            r = inputs(rew.unsqueeze(-1)).squeeze(-1)
+            not_done = (1.0 - done).unsqueeze(-1).expand(-1, self.core.n_uavs)
+            not_done = inputs(not_done.unsqueeze(-1)).squeeze(-1)
             return r + self.cfg.gamma * not_done * v_next
 
     def gradient_step(self, obs, act, rew, next_obs, done) -> float:
         """One Adam step on a minibatch: obs/next_obs [M, N, D], act/rew [M, N], done [M]."""
+        q = self.core.q
         y = self.td_target(rew, next_obs, done)
-        q = self.q(self._net_input(obs))
-        a = self._net_input(act.unsqueeze(-1))
-        q_a = q.gather(-1, a).squeeze(-1)  # [G, M]
+        q_a = q(q.inputs(obs)).gather(-1, q.inputs(act.unsqueeze(-1))).squeeze(-1)  # [G, M]
         if self.cfg.loss == "huber":
             per = torch.nn.functional.smooth_l1_loss(q_a, y, reduction="none")
         else:
@@ -443,38 +502,30 @@ class DQNLearner:
         # mean over the minibatch, summed over the networks: each network gets the gradient of its
         # own mean loss (independent learners), whatever the number of networks
         loss_per_net = per.mean(-1)
-        self.optimizer.zero_grad(set_to_none=True)
-        loss_per_net.sum().backward()
-        self.optimizer.step()
-        self.grad_steps += 1
-        if self.grad_steps % self.cfg.target_every == 0:
-            self.q_target.load_state_dict(self.q.state_dict())
+        self.core.step(loss_per_net.sum())
         return float(loss_per_net.detach().mean())
 
     def _store(self, obs, act, out, next_obs, done: bool, state=None, next_state=None) -> np.ndarray:
-        self.memory.add(obs=obs, act=act, rew=out.reward, next_obs=next_obs, done=done)
+        self.core.memory.add(obs=obs, act=act, rew=out.reward, next_obs=next_obs, done=done)
         return out.reward
 
     def _learn(self) -> float:
-        m = self.memory.sample(self.cfg.batch_size, self.sample_gen)
+        m = self.core.memory.sample(self.cfg.batch_size, self.core.sample_gen)
         return self.gradient_step(m["obs"], m["act"], m["rew"], m["next_obs"], m["done"])
 
     def train(self, n_episodes: int, should_stop=None) -> dict[str, np.ndarray]:
         """Train the next `n_episodes` (rounded up to a multiple of n_envs). One value per episode of
-        each of `METRICS` (see `run_rollouts`); return is the mean over UAVs of their own returns.
-        `should_stop`: see `run_rollouts`."""
-        return run_rollouts(self, n_episodes, self._store, self._learn, should_stop=should_stop)
+        each of `METRICS` (see `QCore.rollouts`); return is the mean over UAVs of their own returns.
+        `should_stop`: see `QCore.rollouts`."""
+        return self.core.rollouts(n_episodes, self._store, self._learn, should_stop=should_stop)
 
     # ---------------------------------------------------------------------------------------------
     # checkpoints
 
-    def _signature(self) -> dict:
-        return q_learner_signature(self)
-
     def state_dict(self) -> dict:
         """Everything a resumed run needs to continue exactly like an uninterrupted one."""
-        return {"signature": self._signature(), **checkpoint_state(self)}
+        return {"signature": self.core.signature(), **self.core.state_dict()}
 
     def load_state_dict(self, d: dict) -> None:
         """Restore a `state_dict`; refuses one of another scenario, configuration or shape."""
-        restore_checkpoint_state(self, d, "DQNLearner")
+        self.core.load_state_dict(d, self.core.signature(), "DQNLearner")

@@ -24,14 +24,18 @@ It is the sum of the UAVs' `own` rewards (their served rates add up to the sum r
 stepped with reward_sharing "own" and r_team is the sum over UAVs. Not the sum over UAVs of the
 world's `team` reward: that counts the sum rate N times and makes the penalties N times cheaper.
 
-The rest is the DQN's (`agents/dqn.py`): the networks, the epsilon and step-size schedules, the replay
-memory (one row per environment and step: the N observations and actions, r_team, and for QMIX s and
-s'), the batched collection loop and the checkpoint contents, so a resumed run is bit-identical.
+The mixers say what they need: `needs_state` (VDN's sum: False, QMIX's hypernetworks: True) decides
+whether the global states are computed in the rollouts, stored in the replay memory and given to the
+mix; `build(cfg, n_uavs, state_dim, generator)` makes one from the learner's config.
+
+The rest is the DQN's (`agents/dqn.py`'s `QCore`, held as `self.core`): the networks, the epsilon and
+step-size schedules, the replay memory (one row per environment and step: the N observations and
+actions, r_team, and s and s' when the mixer needs them), the batched collection loop and the
+checkpoint contents, so a resumed run is bit-identical.
 """
 
 from __future__ import annotations
 
-import copy
 import math
 from dataclasses import dataclass
 
@@ -39,18 +43,8 @@ import numpy as np
 import torch
 
 from ..envs.world import World
-from ..validation import ConfigError, boolean, int_in, param
-from .dqn import (
-    DQNConfig,
-    checkpoint_state,
-    greedy_policy,
-    init_q_learner,
-    q_learner_signature,
-    restore_checkpoint_state,
-    run_rollouts,
-    uav_q_values,
-)
-from .replay import ReplayMemory
+from ..validation import ConfigError, boolean, from_table, int_in, param, to_table
+from .dqn import DQNConfig, QCore
 
 
 @dataclass
@@ -77,11 +71,21 @@ class QMIXConfig(VDNConfig):
 
 # --------------------------------------------------------------------------------------------------
 # The mixers: [M, N] per-UAV values and [M, S] states -> [M] team values
+#
+# Each says whether it reads the state (`needs_state`: the learner stores and passes states only then)
+# and builds itself from the learner's config (`build`, called by `QCore` with its torch generator,
+# right after the Q-nets are drawn from it).
 # --------------------------------------------------------------------------------------------------
 
 
 class SumMixer(torch.nn.Module):
     """VDN: Q_tot = sum_n Q_n (no parameters; the state is not used)."""
+
+    needs_state = False
+
+    @classmethod
+    def build(cls, cfg, n_uavs: int, state_dim: int, generator: torch.Generator) -> SumMixer:
+        return cls()
 
     def forward(self, q: torch.Tensor, state: torch.Tensor | None = None) -> torch.Tensor:
         return q.sum(-1)
@@ -111,6 +115,12 @@ class QMixer(torch.nn.Module):
     state s, so the mix may weigh the UAVs differently in different states, but Q_tot never falls
     when one UAV's Q rises."""
 
+    needs_state = True
+
+    @classmethod
+    def build(cls, cfg, n_uavs: int, state_dim: int, generator: torch.Generator) -> QMixer:
+        return cls(n_uavs, state_dim, cfg.mixing_embed, cfg.hypernet_hidden, generator)
+
     def __init__(self, n_uavs: int, state_dim: int, embed: int, hyper_hidden: int, generator: torch.Generator):
         super().__init__()
         self.n_uavs, self.embed = n_uavs, embed
@@ -133,7 +143,8 @@ class QMixer(torch.nn.Module):
 # The learner
 # --------------------------------------------------------------------------------------------------
 
-MIXERS = {VDNConfig: "vdn", QMIXConfig: "qmix"}  # the mixer is chosen by the type of the config
+# the type of the config chooses the learner: its name (the TOML table, the signature's "learner") and its mixer
+MIXERS = {VDNConfig: ("vdn", SumMixer), QMIXConfig: ("qmix", QMixer)}
 
 
 class ValueDecompositionLearner:
@@ -152,6 +163,9 @@ class ValueDecompositionLearner:
         observe_others: append the other UAVs' (x, y) to each UAV's observation.
         seed: seeds the weights, the exploration, the replay sampling and the fading streams.
         device: "cpu", "cuda" or "auto" (cuda if available).
+
+    The networks, the mixer, memory, generators and counters are in `self.core` (a `QCore`); this
+    class is the team's TD target and update, and what it stores of a step.
     """
 
     def __init__(self, scenario, cfg: VDNConfig | QMIXConfig | None = None, association: str = "max_snr",
@@ -163,36 +177,26 @@ class ValueDecompositionLearner:
             raise ConfigError("reward_sharing", reward_sharing,
                               "'team': VDN and QMIX learn from the team reward "
                               "(the sum rate less every UAV's penalties)")
-        self.mixer_kind = MIXERS[type(cfg)]
+        self.name, mixer = MIXERS[type(cfg)]
+        self.cfg = from_table(type(cfg), to_table(cfg), self.name)  # validates every field, errors name [vdn] / [qmix]
         # stepped with "own" rewards: their sum over the UAVs is r_team (see the module docstring)
-        init_q_learner(self, scenario, type(cfg), cfg, self.mixer_kind, association, "team", "own",
-                       observe_others, seed, device)
-        c, N, D = self.cfg, self.n_uavs, self.obs_dim
-        self.state_dim = self.world.global_state().shape[1]  # 2 N + 1
-        if self.mixer_kind == "qmix":
-            self.mixer = QMixer(N, self.state_dim, c.mixing_embed, c.hypernet_hidden, self.torch_gen).to(self.device)
-        else:
-            self.mixer = SumMixer()
-        self.mixer_target = copy.deepcopy(self.mixer)
-        self.mixer_target.requires_grad_(False)
-        self.optimizer = torch.optim.Adam([*self.q.parameters(), *self.mixer.parameters()], lr=c.lr_start, fused=True)
-        f32 = torch.float32
-        fields = {"obs": ((N, D), f32), "act": ((N,), torch.int64), "rew": ((), f32),
-                  "next_obs": ((N, D), f32), "done": ((), f32)}
-        if self.mixer_kind == "qmix":
-            fields.update(state=((self.state_dim,), f32), next_state=((self.state_dim,), f32))
-        self.memory = ReplayMemory(c.replay_size, fields, self.device)
+        self.core = QCore(scenario, self.cfg, association, "team", "own", observe_others, seed, device, mixer=mixer)
+
+    # the trainer, the evaluator and the benchmarks read these of any Q-learner
+    episode = property(lambda self: self.core.episode, doc="episodes trained so far")
+    grad_steps = property(lambda self: self.core.grad_steps, doc="gradient steps taken so far")
+    sample_gen = property(lambda self: self.core.sample_gen, doc="the replay-sampling generator (on the device)")
 
     # ---------------------------------------------------------------------------------------------
     # acting (decentralised: each UAV on its own observation)
 
     def policy(self, world: World) -> np.ndarray:
         """Greedy actions [B, N] for the current state of `world` (a `rollout` policy)."""
-        return greedy_policy(self, world)
+        return self.core.policy(world)
 
     def q_values(self, obs: np.ndarray, uav: int = 0) -> np.ndarray:
         """Q-values [..., 4] of UAV `uav` for observations [..., D] (normalised as World.observations)."""
-        return uav_q_values(self.q, obs, uav, self.n_uavs, self.device)
+        return self.core.q_values(obs, uav)
 
     # ---------------------------------------------------------------------------------------------
     # learning (centralised: one TD error on Q_tot)
@@ -200,21 +204,25 @@ class ValueDecompositionLearner:
     def td_target(self, rew, next_obs, done, next_state=None) -> torch.Tensor:
         """r_team + gamma * (1 - done) * mix^target(max_a Q_n^target(o'_n, a); s'): [M].
 
-        Each UAV's next action is the argmax of its target net (or of its online net: Double DQN)."""
+        Each UAV's next action is the argmax of its target net (or of its online net: Double DQN).
+        `next_state`: for a mixer that `needs_state` (VDN's sum ignores it)."""
+        core = self.core
+        q = core.q
         with torch.no_grad():
-            x = self.q.inputs(next_obs)
-            q_next = self.q_target(x)
+            x = q.inputs(next_obs)
+            q_next = core.q_target(x)
             if self.cfg.double_dqn:
-                v_next = q_next.gather(-1, self.q(x).argmax(-1, keepdim=True)).squeeze(-1)
+                v_next = q_next.gather(-1, q(x).argmax(-1, keepdim=True)).squeeze(-1)
             else:
                 v_next = q_next.max(-1).values
-            v_tot = self.mixer_target(self.q.per_uav(v_next, self.n_uavs), next_state)
+            v_tot = core.mixer_target(q.per_uav(v_next, core.n_uavs), next_state)
             return rew + self.cfg.gamma * (1.0 - done) * v_tot
 
     def q_tot(self, obs, act, state=None) -> torch.Tensor:
         """The online mix of the taken actions' values, [M] (with the graph, for the loss)."""
-        q = self.q.per_uav(self.q(self.q.inputs(obs)), self.n_uavs)  # [M, N, 4]
-        return self.mixer(q.gather(-1, act.unsqueeze(-1)).squeeze(-1), state)
+        core = self.core
+        q = core.q.per_uav(core.q(core.q.inputs(obs)), core.n_uavs)  # [M, N, 4]
+        return core.mixer(q.gather(-1, act.unsqueeze(-1)).squeeze(-1), state)
 
     def gradient_step(self, obs, act, rew, next_obs, done, state=None, next_state=None) -> float:
         """One Adam step on a minibatch: obs/next_obs [M, N, D], act [M, N], rew/done [M], states [M, S]."""
@@ -224,45 +232,36 @@ class ValueDecompositionLearner:
             loss = torch.nn.functional.smooth_l1_loss(q_tot, y)
         else:
             loss = torch.nn.functional.mse_loss(q_tot, y)
-        self.optimizer.zero_grad(set_to_none=True)
-        loss.backward()
-        self.optimizer.step()
-        self.grad_steps += 1
-        if self.grad_steps % self.cfg.target_every == 0:
-            self.q_target.load_state_dict(self.q.state_dict())
-            self.mixer_target.load_state_dict(self.mixer.state_dict())
+        self.core.step(loss)  # Adam, then the Q-nets' and the mixer's target copies every target_every steps
         return float(loss.detach())
 
     def _store(self, obs, act, out, next_obs, done: bool, state, next_state) -> np.ndarray:
         team = out.reward.sum(axis=1)  # the "own" rewards add up to r_team
         rows = dict(obs=obs, act=act, rew=team, next_obs=next_obs, done=done)
-        if self.mixer_kind == "qmix":
+        if self.core.mixer.needs_state:  # the rollouts computed them for it (else both are None)
             rows.update(state=state, next_state=next_state)
-        self.memory.add(**rows)
+        self.core.memory.add(**rows)
         return team[:, None]
 
     def _learn(self) -> float:
-        return self.gradient_step(**self.memory.sample(self.cfg.batch_size, self.sample_gen))
+        return self.gradient_step(**self.core.memory.sample(self.cfg.batch_size, self.core.sample_gen))
 
     def train(self, n_episodes: int, should_stop=None) -> dict[str, np.ndarray]:
         """Train the next `n_episodes` (rounded up to a multiple of n_envs). One value per episode of
-        each of `dqn.METRICS` (see `dqn.run_rollouts`); return is the team return of r_team."""
-        return run_rollouts(self, n_episodes, self._store, self._learn, with_state=self.mixer_kind == "qmix",
-                            should_stop=should_stop)
+        each of `METRICS` (see `dqn.QCore.rollouts`); return is the team return of r_team."""
+        return self.core.rollouts(n_episodes, self._store, self._learn, should_stop=should_stop)
 
     # ---------------------------------------------------------------------------------------------
     # checkpoints
 
     def _signature(self) -> dict:
-        return {"learner": self.mixer_kind, **q_learner_signature(self)}
+        return {"learner": self.name, **self.core.signature()}
 
     def state_dict(self) -> dict:
-        """Everything a resumed run needs to continue exactly like an uninterrupted one."""
-        return {"signature": self._signature(), **checkpoint_state(self),
-                "mixer": self.mixer.state_dict(), "mixer_target": self.mixer_target.state_dict()}
+        """Everything a resumed run needs to continue exactly like an uninterrupted one (the mixer and
+        its target copy included)."""
+        return {"signature": self._signature(), **self.core.state_dict()}
 
     def load_state_dict(self, d: dict) -> None:
         """Restore a `state_dict`; refuses one of another learner, scenario, configuration or shape."""
-        restore_checkpoint_state(self, d, self.mixer_kind.upper())
-        self.mixer.load_state_dict(d["mixer"])
-        self.mixer_target.load_state_dict(d["mixer_target"])
+        self.core.load_state_dict(d, self._signature(), self.name.upper())
