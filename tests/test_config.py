@@ -133,14 +133,14 @@ INVALID = [
     ("unknown tabular key", "[tabular]\nlearning_rate = 0.3", "tabular.learning_rate", "0.3",
      "unknown key; allowed keys: episodes, alpha"),
     ("unknown dqn key", "[dqn]\nlayers = 2", "dqn.layers", "2", "unknown key; allowed keys: episodes, hidden"),
-    ("unknown section", "[ppo]\nclip = 0.2", "ppo", "{'clip': 0.2}", "unknown key; allowed keys: scenario, env"),
+    ("unknown section", "[sac]\nclip = 0.2", "sac", "{'clip': 0.2}", "unknown key; allowed keys: scenario, env"),
     ("scenario not a table", 'scenario = "paper"', "scenario", "'paper'", "must be a table"),
     # unknown modes
     ("association nearest", '[env]\nassociation = "nearest"', "env.association", "'nearest'",
      "one of 'max_snr', 'all'"),
     ("reward_sharing mine", '[env]\nreward_sharing = "mine"', "env.reward_sharing", "'mine'",
      "one of 'team', 'own'"),
-    ("agent ppo", '[train]\nagent = "ppo"', "train.agent", "'ppo'", "one of 'tabular', 'dqn', 'vdn', 'qmix', 'both'"),
+    ("agent sac", '[train]\nagent = "sac"', "train.agent", "'sac'", "one of 'tabular', 'dqn', 'vdn', 'qmix', 'ippo', 'mappo', 'both'"),
     ("device tpu", '[train]\ndevice = "tpu"', "train.device", "'tpu'", "one of 'cpu', 'cuda', 'auto'"),
     ("observe_others string", '[env]\nobserve_others = "no"', "env.observe_others", "'no'", "true or false"),
     # learner hyperparameters

@@ -28,6 +28,7 @@ from ..envs.world import REWARD_SHARING
 from ..validation import ConfigError
 from .dqn import DQNConfig, DQNLearner
 from .learner import Learner
+from .ppo import IPPOConfig, MAPPOConfig, PPOLearner
 from .tabular import TabularConfig, TabularLearner
 from .value_decomposition import QMIXConfig, ValueDecompositionLearner, VDNConfig
 
@@ -229,6 +230,37 @@ def _vd_build(scenario, hyper, env, seed, device):
                                      seed=seed, device=device)
 
 
+def _ppo_build(centralised: bool):
+    def build(scenario, hyper, env, seed, device):
+        return PPOLearner(scenario, hyper, env.association, env.reward_sharing, env.observe_others, seed=seed,
+                          device=device, centralised=centralised)
+
+    return build
+
+
+def _ppo_memory(label: str, centralised: bool):
+    """The rollout buffer (inputs, masks, moves, log-probabilities, values, rewards: [T, B N, ...] float32,
+    held twice while flattened for the minibatches), the networks with Adam's moments, the world."""
+    def memory(scenario, hyper, env):
+        N, K, T, B = scenario.n_uavs, scenario.n_users, scenario.flight_time, hyper.n_envs
+        D = resources.observation_dim(N, env.observe_others)
+        ids = N if hyper.share_parameters else 0
+        actor_in, critic_in = D + ids, (2 * N + 1 if centralised else D) + ids
+        row = 4 * (actor_in + critic_in + 4) + 4 + 8 + 3 * 4
+        h, G = hyper.hidden, 1 if hyper.share_parameters else N
+        params = G * ((actor_in + critic_in) * h + 4 * h * h + 5 * h + 5)
+        step = (B * T * N // max(hyper.minibatches, 1)) * (4 * 8 * h + 64)  # a minibatch's saved activations
+        return {f"{label} rollout buffer": 2 * T * B * N * row,
+                f"{label} networks, gradients and Adam moments": 16 * params,
+                f"{label} world and activations": resources.world_bytes(B, N, K) + step}
+
+    return memory
+
+
+def _ppo_policy(episodes, n_uavs, hyper, observe_others):
+    return resources.q_net_policy_bytes(episodes, n_uavs, hyper, observe_others) + episodes * n_uavs * 32
+
+
 TABULAR_CHUNK = 20_000  # the compiled loop runs this many episodes in about a second on the paper map
 Q_NET_CHUNK = 512  # a few seconds of batched rollouts
 
@@ -249,4 +281,11 @@ register(LearnerSpec(
     "qmix", QMIXConfig, _vd_build, Q_NET_CHUNK, "torch", "QMIX", "tab:purple", reward_sharing=("team",),
     uses_device=True, memory=_q_net_memory("QMIX", Q_NET_CHUNK, team=True, states=True),
     describe=_q_net_describe("qmix"), policy_memory=_q_net_policy))
+# PPO: one rollout of n_envs episodes and its update is the unit of train(); a chunk is two of them
+register(LearnerSpec(
+    "ippo", IPPOConfig, _ppo_build(False), 1024, "torch", "IPPO", "tab:green", uses_device=True,
+    memory=_ppo_memory("IPPO", False), policy_memory=_ppo_policy))
+register(LearnerSpec(
+    "mappo", MAPPOConfig, _ppo_build(True), 1024, "torch", "MAPPO", "tab:brown", uses_device=True,
+    memory=_ppo_memory("MAPPO", True), policy_memory=_ppo_policy))
 load_plugins()

@@ -1,0 +1,142 @@
+"""IPPO and MAPPO (`agents/ppo.py`): the masks, GAE, the clipped losses on hand-made numbers, exact resume,
+learning on paper_n2, and the plumbing (registry, train, evaluate)."""
+
+import dataclasses
+import json
+import math
+import os
+import signal
+
+import numpy as np
+import pytest
+import torch
+
+from uavbs_marl import experiment
+from uavbs_marl.agents import registry
+from uavbs_marl.agents.ppo import (
+    MAPPOConfig,
+    PPOLearner,
+    ReturnNorm,
+    clipped_surrogate,
+    clipped_value_loss,
+    entropy_of,
+    gae,
+    masked_log_probs,
+)
+from uavbs_marl.envs.scenario import Scenario
+from uavbs_marl.evaluate import main as evaluate_main
+
+TINY = {"scenario": {"name": "tiny", "width": 6, "height": 6, "flight_time": 12, "users": [[1.0, 5.0], [5.0, 2.0]],
+                     "obstacles": [[2.0, 1.0, 4.0, 3.0, 20.0]], "landing": [[0, 0], [1, 0]], "cell_size": 3.0},
+        "ippo": {"n_envs": 16}, "mappo": {"n_envs": 16}}
+
+
+def test_a_masked_move_has_log_probability_minus_infinity_and_nothing_is_nan():
+    logits = torch.tensor([[0.3, -1.0, 2.0, 0.5], [1.0, 1.0, 1.0, 1.0], [5.0, 0.0, 0.0, 0.0]], requires_grad=True)
+    mask = torch.tensor([[True, False, True, False], [False, False, False, False], [False, True, True, True]])
+    logp = masked_log_probs(logits, mask)
+    assert torch.isneginf(logp[0, 1]) and torch.isneginf(logp[0, 3]) and torch.isneginf(logp[2, 0])
+    assert torch.allclose(logp[0, [0, 2]].exp().sum(), torch.tensor(1.0))
+    # p(2) / p(0) = e^(2.0 - 0.3): the allowed moves keep their relative odds
+    assert math.isclose(float((logp[0, 2] - logp[0, 0]).detach()), 1.7, rel_tol=1e-6)
+    assert torch.allclose(logp[1].exp(), torch.full((4,), 0.25))  # no move allowed: left unmasked
+    h = entropy_of(logp)
+    assert math.isclose(float(h[1].detach()), math.log(4), rel_tol=1e-6) and not torch.isnan(h).any()
+    (h.sum() + logp[:, 2].sum()).backward()
+    assert not torch.isnan(logits.grad).any()  # 0 * log 0 must not poison the gradient
+    assert float(logits.grad[0, 1]) == 0.0  # a masked move's logit gets no gradient
+
+
+def test_a_masked_move_is_never_sampled_in_a_rollout():
+    cfg = experiment.resolve(TINY, agent="mappo", episodes=64)
+    learner = registry.make_learner("mappo", cfg)
+    buf, logs = learner._collect(None)
+    chosen = buf["mask"].gather(-1, buf["act"].unsqueeze(-1)).squeeze(-1)
+    allowed_any = buf["mask"].any(-1)
+    assert bool((chosen | ~allowed_any).all())  # every sampled move was allowed (or nothing was)
+    assert torch.isfinite(buf["logp"]).all()
+    assert logs["bumps"].sum() == 0  # a boundary hit is a masked move
+
+
+def test_gae_on_a_three_step_episode_by_hand():
+    r = torch.tensor([1.0, 2.0, 3.0])
+    v = torch.tensor([0.5, 1.0, 1.5])
+    # gamma 0.9, lambda 0.8; the episode ends after step 2 (no bootstrap):
+    # delta_2 = 3 - 1.5 = 1.5                 A_2 = 1.5
+    # delta_1 = 2 + 0.9 * 1.5 - 1.0 = 2.35    A_1 = 2.35 + 0.72 * 1.5 = 3.43
+    # delta_0 = 1 + 0.9 * 1.0 - 0.5 = 1.4     A_0 = 1.4 + 0.72 * 3.43 = 3.8696
+    assert torch.allclose(gae(r, v, 0.9, 0.8), torch.tensor([3.8696, 3.43, 1.5]))
+    # lambda 1: the advantage is the discounted return minus the value
+    assert torch.allclose(gae(r, v, 0.9, 1.0), torch.tensor([1 + 0.9 * 2 + 0.81 * 3 - 0.5, 2 + 0.9 * 3 - 1.0, 1.5]))
+
+
+def test_the_clipped_surrogate_and_value_loss_by_hand():
+    logp = torch.log(torch.tensor([0.6, 0.2]))
+    old = torch.log(torch.tensor([0.4, 0.4]))  # ratios 1.5 and 0.5
+    adv = torch.tensor([2.0, -2.0])
+    # min(1.5 * 2, 1.2 * 2) = 2.4 and min(0.5 * -2, 0.8 * -2) = -1.6: loss -(2.4 - 1.6) / 2
+    assert math.isclose(float(clipped_surrogate(logp, old, adv, 0.2)), -0.4, rel_tol=1e-6)
+    # inside the clip range the surrogate is the plain ratio times the advantage
+    assert math.isclose(float(clipped_surrogate(logp, old, adv, 10.0)), -(3.0 - 1.0) / 2, rel_tol=1e-6)
+    v, v_old, y = torch.tensor([2.0]), torch.tensor([1.0]), torch.tensor([3.0])
+    # clipped prediction 1.2: max((2 - 3)^2, (1.2 - 3)^2) = 3.24, halved
+    assert math.isclose(float(clipped_value_loss(v, v_old, y, 0.2)), 1.62, rel_tol=1e-6)
+    assert math.isclose(float(clipped_value_loss(v, v_old, y, 0.0)), 0.5, rel_tol=1e-6)
+
+
+def test_the_return_statistics_are_exact_over_batches():
+    norm, x = ReturnNorm(), torch.arange(10.0)
+    norm.update(x[:3])
+    norm.update(x[3:])
+    assert math.isclose(norm.mean, 4.5) and math.isclose(norm.std, math.sqrt(8.25), rel_tol=1e-12)
+
+
+@pytest.mark.parametrize("kind", ["ippo", "mappo"])
+def test_the_critic_reads_the_global_state_only_for_mappo(kind):
+    cfg = experiment.resolve(TINY, agent=kind, episodes=16)
+    learner = registry.make_learner(kind, cfg)
+    n = cfg.scenario.n_uavs
+    assert learner.critic_in == (2 * n + 1 if kind == "mappo" else 3) + n  # + the one-hot id
+    separate = PPOLearner(Scenario.paper().with_n_uavs(2), dataclasses.replace(MAPPOConfig(), n_envs=4,
+                          share_parameters=False), centralised=True)
+    assert (separate.n_nets, separate.actor_in, separate.critic_in) == (2, 3, 5)
+
+
+def test_a_stopped_mappo_run_resumes_to_the_same_metrics(tmp_path, monkeypatch):
+    monkeypatch.setitem(registry.LEARNERS, "mappo", dataclasses.replace(registry.LEARNERS["mappo"], chunk=32))
+    cfg = experiment.resolve(TINY, agent="mappo", episodes=96)
+    assert experiment.run(cfg, tmp_path / "whole") is True
+    real = experiment.LearnerRun.train
+
+    def train_then_stop(self, n, **kw):  # Ctrl-C after the first chunk
+        out = real(self, n, **kw)
+        if self.learner.episode == 32:
+            os.kill(os.getpid(), signal.SIGINT)
+        return out
+
+    monkeypatch.setattr(experiment.LearnerRun, "train", train_then_stop)
+    assert experiment.run(cfg, tmp_path / "part") is False
+    monkeypatch.setattr(experiment.LearnerRun, "train", real)
+    assert experiment.resume(tmp_path / "part") is True
+    assert (tmp_path / "part" / "metrics.csv").read_bytes() == (tmp_path / "whole" / "metrics.csv").read_bytes()
+    assert evaluate_main([str(tmp_path / "part"), "--episodes", "20"]) == 0
+
+
+def test_ippo_and_mappo_beat_random_moves_clearly_on_paper_n2(tmp_path):
+    """2,048 episodes (4 updates of 512 episodes): both reach half of the way from random moves to the
+    joint optimum, where random moves score 0 and the optimum 1 (measured: 0.79 for both, seed 0)."""
+    for kind in ("ippo", "mappo"):
+        cfg = experiment.resolve("configs/paper_n2.toml", agent=kind, episodes=2048)
+        assert experiment.run(cfg, tmp_path / kind, quiet=True) is True
+        s = json.loads((tmp_path / kind / "summary.json").read_text())["learners"][kind]
+        assert s["normalised_score"] >= 0.5, (kind, s["normalised_score"])
+        assert s["landed"] and s["collisions"] == 0
+
+
+def test_the_registry_knows_both_with_their_checkpoint_files():
+    assert {"ippo", "mappo"} <= set(registry.names())
+    assert registry.get("mappo").checkpoint == "torch"
+    from uavbs_marl import rundir
+    assert {"ippo.pt", "mappo.pt"} <= set(rundir.checkpoint_files())
+    assert np.isfinite(sum(registry.get("mappo").memory(Scenario.paper().with_n_uavs(2), MAPPOConfig(),
+                                                          experiment.resolve(TINY).env).values()))

@@ -1,0 +1,455 @@
+"""PPO for the N UAVs on the batched world: IPPO (each UAV's critic sees its own observation) and MAPPO
+(the critic sees the global state, Yu et al. 2022, "The Surprising Effectiveness of PPO in Cooperative
+Multi-Agent Games").
+
+One learner class, read top to bottom:
+
+1. **Rollouts.** B = n_envs whole episodes in lockstep on the compiled `World`; each UAV samples its
+   move from its actor on its own observation (decentralised execution), the world's action masks applied
+   to the logits, so a move that would hit the boundary or be overridden by the safety controller has
+   probability 0 (Gumbel-max sampling with the masked logits at -inf: a masked move is never drawn).
+2. **Advantages.** GAE(lambda) over each episode (Schulman et al. 2016). An episode ends at T, so no value
+   is bootstrapped past it.
+3. **Update.** `epochs` passes over the rollout in `minibatches` shuffled minibatches: the clipped
+   surrogate (Schulman et al. 2017), the clipped value loss on normalised values (value normalisation
+   by the running mean and variance of the returns, as MAPPO's ValueNorm), an entropy bonus whose
+   coefficient falls linearly over training, gradient-norm clipping, Adam with a linearly annealed step.
+
+Actors and critics: one network each shared by all UAVs, with a one-hot UAV id appended to its input
+(the default: MAPPO's parameter sharing), or one network per UAV (`share_parameters = false`). IPPO's
+critic reads what the actor reads; MAPPO's reads `World.global_state` (every UAV's position and t), plus
+the id. Rewards are the env's (`env.reward_sharing`: team, own or difference); MAPPO's natural one is the
+team reward.
+
+Metrics per episode (`METRICS`): mean_sum_rate, return (mean over UAVs of their undiscounted returns),
+safety, bumps, collisions, epsilon (here the policy's exploration: the mean over steps and UAVs of one
+minus the probability of its most likely move), step_size (Adam's, that rollout) and loss (the mean total
+loss of the update after that rollout).
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import numpy as np
+import torch
+
+from ..envs.world import N_ACTIONS, World, observation_size
+from ..validation import boolean, check_bool, check_int, float_in, from_table, int_in, param, to_table
+from .dqn import resolve_device
+from .learner import METRICS, TrainingInterrupted
+
+
+@dataclass
+class PPOConfig:
+    episodes: int = param(
+        100_000, int_in(1, 10**9),
+        "training episodes (all UAVs together); the length the step size and entropy schedules fall over. "
+        "100,000 episodes of T = 50 are 5 million env steps: about 2 minutes here at n_envs = 512")
+    n_envs: int = param(
+        512, int_in(1, 65536),
+        "episodes per rollout on the batched world (train(n) rounds n up to a multiple of this). Large: one "
+        "rollout is one update's data, and the world and the networks are fastest per step on wide batches")
+    hidden: int = param(64, int_in(1, 4096), "units of each of the two tanh hidden layers of the actor and of the critic")
+    gamma: float = param(0.99, float_in(0.0, 1.0), "discount factor (the DQN's, so both value the same flights)")
+    gae_lambda: float = param(
+        0.95, float_in(0.0, 1.0),
+        "GAE's lambda: 0.95 trades the critic's bias against the returns' variance as in Schulman et al. 2016")
+    clip: float = param(0.2, float_in(0.0, 10.0, lo_open=True), "clip range of the probability ratio (Schulman et al. 2017: 0.2)")
+    value_clip: float = param(
+        0.2, float_in(0.0, 1000.0),
+        "clip range of the value update, in normalised units (MAPPO's 0.2; 0: no value clipping)")
+    normalise_values: bool = param(
+        True, boolean(),
+        "the critic predicts returns standardised by their running mean and variance (MAPPO's ValueNorm): "
+        "returns here are tens of bit/s/Hz, which a tanh network fits poorly unscaled")
+    epochs: int = param(4, int_in(1, 1000), "passes over each rollout (MAPPO's 5 to 15 for few agents; 4 keeps the policy close at this batch)")
+    minibatches: int = param(4, int_in(1, 65536), "minibatches per pass: n_envs x T x N / minibatches samples each")
+    lr_start: float = param(0.001, float_in(0.0, 1.0, lo_open=True), "Adam step size at the first episode")
+    lr_end: float = param(0.0001, float_in(0.0, 1.0, lo_open=True), "Adam step size at the last episode (linear in between)")
+    entropy_start: float = param(
+        0.01, float_in(0.0, 10.0),
+        "entropy bonus coefficient at the first episode: enough to keep all four moves tried early")
+    entropy_end: float = param(0.0, float_in(0.0, 10.0), "entropy coefficient at the last episode (linear in between): the policy may settle")
+    value_coef: float = param(0.5, float_in(0.0, 100.0), "weight of the value loss in the total loss (one optimiser for actor and critic)")
+    max_grad_norm: float = param(0.5, float_in(0.0, 1e6), "clip the gradient's global norm to this (0: no clipping)")
+    share_parameters: bool = param(
+        True, boolean(),
+        "one actor and one critic for all UAVs, with a one-hot UAV id in their input; false: one of each per UAV")
+    torch_threads: int = param(
+        1, int_in(0, 1024),
+        "torch.set_num_threads at construction (process-wide; 0: leave as is). 1: the small matrix products "
+        "gain little from a second thread, which a second trainer on the machine needs")
+
+
+@dataclass
+class IPPOConfig(PPOConfig):
+    """IPPO: each UAV's critic sees its own observation."""
+
+
+@dataclass
+class MAPPOConfig(PPOConfig):
+    """MAPPO: the critic sees the global state."""
+
+
+# --------------------------------------------------------------------------------------------------
+# networks: G independent two-layer tanh MLPs evaluated as one batched matrix product
+
+
+class GroupMLP(torch.nn.Module):
+    """G MLPs in -> hidden -> hidden -> out with tanh, on inputs [G, M, in] (one per UAV, or G = 1 shared).
+    Orthogonal initialisation (gain sqrt 2, the output `out_gain`: 0.01 for the actor, so the first policy
+    is near uniform; 1 for the critic), drawn from `generator`."""
+
+    def __init__(self, n_groups: int, n_in: int, hidden: int, n_out: int, out_gain: float, generator):
+        super().__init__()
+        dims = [(n_in, hidden), (hidden, hidden), (hidden, n_out)]
+        gains = [2 ** 0.5, 2 ** 0.5, out_gain]
+        self.weights = torch.nn.ParameterList()
+        self.biases = torch.nn.ParameterList()
+        for (a, b), gain in zip(dims, gains):
+            w = torch.empty(n_groups, a, b)
+            for g in range(n_groups):
+                torch.nn.init.orthogonal_(w[g], gain=gain, generator=generator)
+            self.weights.append(torch.nn.Parameter(w))
+            self.biases.append(torch.nn.Parameter(torch.zeros(n_groups, 1, b)))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        w, b = self.weights, self.biases
+        h = torch.tanh(torch.baddbmm(b[0], x, w[0]))
+        h = torch.tanh(torch.baddbmm(b[1], h, w[1]))
+        return torch.baddbmm(b[2], h, w[2])
+
+
+def masked_log_probs(logits: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    """log pi(a) with the masked moves at -inf (never NaN); a row with no allowed move is left unmasked
+    (the world's safety controller decides that step's move anyway)."""
+    mask = mask | ~mask.any(-1, keepdim=True)
+    return torch.log_softmax(logits.masked_fill(~mask, float("-inf")), dim=-1)
+
+
+def entropy_of(logp: torch.Tensor) -> torch.Tensor:
+    """The entropy of each row of log-probabilities, 0 * log 0 taken as 0 for the masked moves."""
+    p = logp.exp()
+    # -inf replaced before the product: 0 * -inf would make the gradient NaN even where it is not selected
+    return -(p * torch.where(p > 0, logp, torch.zeros_like(logp))).sum(-1)
+
+
+def gae(rewards: torch.Tensor, values: torch.Tensor, gamma: float, lam: float) -> torch.Tensor:
+    """GAE(lambda) advantages [T, ...] of one batch of episodes that all end after step T - 1 (no value
+    bootstrapped past the end): A_t = delta_t + gamma lambda A_{t+1}, delta_t = r_t + gamma V_{t+1} - V_t."""
+    T = rewards.shape[0]
+    adv = torch.zeros_like(rewards)
+    last = torch.zeros_like(rewards[0])
+    for t in range(T - 1, -1, -1):
+        next_value = values[t + 1] if t + 1 < T else torch.zeros_like(values[t])
+        delta = rewards[t] + gamma * next_value - values[t]
+        last = delta + gamma * lam * last
+        adv[t] = last
+    return adv
+
+
+def clipped_surrogate(logp: torch.Tensor, old_logp: torch.Tensor, adv: torch.Tensor, clip: float) -> torch.Tensor:
+    """PPO's policy loss: -mean(min(ratio A, clip(ratio, 1 - clip, 1 + clip) A))."""
+    ratio = torch.exp(logp - old_logp)
+    return -torch.min(ratio * adv, ratio.clamp(1.0 - clip, 1.0 + clip) * adv).mean()
+
+
+def clipped_value_loss(value: torch.Tensor, old_value: torch.Tensor, target: torch.Tensor, clip: float) -> torch.Tensor:
+    """0.5 mean(max((v - y)^2, (v_old + clip(v - v_old, -clip, clip) - y)^2)); clip 0: the plain squared error."""
+    if clip <= 0:
+        return 0.5 * ((value - target) ** 2).mean()
+    clipped = old_value + (value - old_value).clamp(-clip, clip)
+    return 0.5 * torch.max((value - target) ** 2, (clipped - target) ** 2).mean()
+
+
+class ReturnNorm:
+    """The running mean and variance of the returns (Chan et al.'s parallel update: exact over every return
+    seen), by which the critic's targets are standardised."""
+
+    def __init__(self):
+        self.count, self.mean, self.m2 = 0.0, 0.0, 0.0
+
+    @property
+    def std(self) -> float:
+        return max((self.m2 / self.count) ** 0.5, 1e-6) if self.count else 1.0
+
+    def update(self, x: torch.Tensor) -> None:
+        n, mean = float(x.numel()), float(x.mean())
+        m2 = float(((x - mean) ** 2).sum())
+        total = self.count + n
+        delta = mean - self.mean
+        self.mean += delta * n / total
+        self.m2 += m2 + delta ** 2 * self.count * n / total
+        self.count = total
+
+    def state_dict(self) -> dict:
+        return {"count": self.count, "mean": self.mean, "m2": self.m2}
+
+    def load_state_dict(self, d: dict) -> None:
+        self.count, self.mean, self.m2 = float(d["count"]), float(d["mean"]), float(d["m2"])
+
+
+# --------------------------------------------------------------------------------------------------
+# the learner
+
+
+class PPOLearner:
+    """IPPO or MAPPO (`centralised`) for the N UAVs of `scenario`.
+
+    Args:
+        scenario: the `Scenario` to learn on.
+        cfg: `IPPOConfig` or `MAPPOConfig` (or `PPOConfig`).
+        association, reward_sharing: the world's modes (`World`); each UAV learns from the reward the world
+            gives it.
+        observe_others: append the other UAVs' (x, y) to each UAV's observation.
+        seed: seeds the weights, the sampling of moves, the minibatches and the fading streams.
+        device: "cpu", "cuda" or "auto".
+        centralised: the critic reads the global state (MAPPO) instead of the UAV's observation (IPPO).
+    """
+
+    def __init__(self, scenario, cfg: PPOConfig | None = None, association: str = "max_snr",
+                 reward_sharing: str = "team", observe_others: bool = False, seed: int = 0, device: str = "cpu",
+                 centralised: bool = False):
+        cls = type(cfg) if cfg is not None else (MAPPOConfig if centralised else IPPOConfig)
+        section = "mappo" if centralised else "ippo"
+        self.cfg = c = from_table(cls, to_table(cfg if cfg is not None else cls()), section)
+        self.centralised = check_bool("centralised", centralised)
+        self.scenario = scenario
+        self.association, self.reward_sharing = association, reward_sharing
+        self.observe_others = check_bool("observe_others", observe_others)
+        self.seed = check_int("seed", seed, 0, 2**63 - 1)
+        self.device = resolve_device(device)
+        if c.torch_threads:
+            torch.set_num_threads(c.torch_threads)
+        self.world = World(scenario, c.n_envs, association, reward_sharing)  # (which checks the modes)
+        self.n_uavs = N = scenario.n_uavs
+        self.obs_dim = observation_size(N, self.observe_others)
+        self.state_dim = self.world.global_state().shape[1]
+        self.n_nets = 1 if c.share_parameters else N
+        ids = N if c.share_parameters else 0  # a shared network tells the UAVs apart by a one-hot id
+        self.actor_in = self.obs_dim + ids
+        self.critic_in = (self.state_dim if self.centralised else self.obs_dim) + ids
+        self.episode = 0
+        self.updates = 0
+        self.world_seeded = False
+        self.torch_gen = torch.Generator(device="cpu").manual_seed(self.seed)
+        self.sample_gen = torch.Generator(device=self.device).manual_seed(self.seed + 1)
+        self.actor = GroupMLP(self.n_nets, self.actor_in, c.hidden, N_ACTIONS, 0.01, self.torch_gen).to(self.device)
+        self.critic = GroupMLP(self.n_nets, self.critic_in, c.hidden, 1, 1.0, self.torch_gen).to(self.device)
+        self.optimizer = torch.optim.Adam([*self.actor.parameters(), *self.critic.parameters()], lr=c.lr_start,
+                                          eps=1e-5)
+        self.value_norm = ReturnNorm()
+        self._eye = torch.eye(N, device=self.device)
+
+    # ---------------------------------------------------------------------------------------------
+    # inputs: [B, N, F] per UAV -> [G, M, F'] for the networks (G = 1 shared with the id, M = B N; or
+    # G = N, M = B) and back
+
+    def _inputs(self, per_uav: torch.Tensor, ids: bool = True) -> torch.Tensor:
+        """`ids`: append the one-hot UAV id (a shared network's input; not for masks or rewards)."""
+        B, N = per_uav.shape[:2]
+        if self.n_nets == 1:
+            if ids:
+                per_uav = torch.cat([per_uav, self._eye.expand(B, N, N)], dim=-1)
+            return per_uav.reshape(1, B * N, *per_uav.shape[2:])
+        return per_uav.transpose(0, 1)
+
+    def _per_uav(self, x: torch.Tensor, B: int) -> torch.Tensor:
+        """[G, M, ...] -> [B, N, ...]."""
+        if self.n_nets == 1:
+            return x.reshape(B, self.n_uavs, *x.shape[2:])
+        return x.transpose(0, 1)
+
+    def _observe(self, world: World) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """The actor's and critic's inputs [G, M, F] and the masks [G, M, 4] of `world`'s current state."""
+        obs = torch.from_numpy(world.observations(self.observe_others)).to(self.device)
+        masks = torch.from_numpy(world.action_masks().astype(bool)).to(self.device)
+        actor_x = self._inputs(obs)
+        if self.centralised:
+            state = torch.from_numpy(world.global_state()).to(self.device)
+            critic_x = self._inputs(state[:, None, :].expand(-1, self.n_uavs, -1))
+        else:
+            critic_x = actor_x
+        return actor_x, critic_x, self._inputs(masks, ids=False)
+
+    # ---------------------------------------------------------------------------------------------
+    # acting
+
+    def policy(self, world: World) -> np.ndarray:
+        """The most likely allowed move of each UAV [B, N] in `world` (a `rollout` policy: deterministic)."""
+        if world.n_uavs != self.n_uavs:
+            raise ValueError(f"the world has {world.n_uavs} UAVs, the learner {self.n_uavs}")
+        with torch.no_grad():
+            actor_x, _, masks = self._observe(world)
+            a = masked_log_probs(self.actor(actor_x), masks).argmax(-1)
+        return self._per_uav(a, world.n_envs).cpu().numpy()
+
+    def action_probs(self, world: World) -> np.ndarray:
+        """pi(a | o) [B, N, 4] of each UAV in `world`'s current state (masked moves: 0)."""
+        with torch.no_grad():
+            actor_x, _, masks = self._observe(world)
+            p = masked_log_probs(self.actor(actor_x), masks).exp()
+        return self._per_uav(p, world.n_envs).cpu().numpy()
+
+    # ---------------------------------------------------------------------------------------------
+    # training
+
+    def _progress(self) -> float:
+        return min(self.episode / self.cfg.episodes, 1.0)
+
+    def train(self, n_episodes: int, should_stop=None) -> dict[str, np.ndarray]:
+        """Train the next `n_episodes` (rounded up to a multiple of n_envs): one rollout of n_envs episodes,
+        then one update, as many times as needed. One value per episode of each of `METRICS`.
+
+        `should_stop` is asked before every batched step and every minibatch; if it returns true,
+        `TrainingInterrupted` is raised and the learner must not be saved (reload the last checkpoint)."""
+        c = self.cfg
+        n_episodes = check_int("n_episodes", n_episodes, 0, 10**9)
+        B = c.n_envs
+        n_rollouts = -(-n_episodes // B)
+        logs = {k: np.zeros(n_rollouts * B) for k in METRICS}
+        for r in range(n_rollouts):
+            frac = self._progress()
+            lr = c.lr_start + (c.lr_end - c.lr_start) * frac
+            for group in self.optimizer.param_groups:
+                group["lr"] = lr
+            batch, episode_logs = self._collect(should_stop)
+            loss = self._update(batch, c.entropy_start + (c.entropy_end - c.entropy_start) * frac, should_stop)
+            s = slice(r * B, (r + 1) * B)
+            for k, v in episode_logs.items():
+                logs[k][s] = v
+            logs["step_size"][s] = lr
+            logs["loss"][s] = loss
+            self.episode += B
+        return logs
+
+    def _collect(self, should_stop) -> tuple[dict[str, torch.Tensor], dict[str, np.ndarray]]:
+        """One rollout of B whole episodes: the inputs, masks, moves, log-probabilities, values and rewards,
+        [T, G, M, ...], and each episode's metrics."""
+        c, world, T, B = self.cfg, self.world, self.scenario.flight_time, self.cfg.n_envs
+        if self.world_seeded:
+            world.reset()  # the fading streams continue
+        else:
+            world.reset(seed=self.seed)
+            self.world_seeded = True
+        G, M = self.n_nets, B * self.n_uavs // self.n_nets
+        dev = self.device
+        buf = {"actor_x": torch.empty(T, G, M, self.actor_in, device=dev),
+               "critic_x": torch.empty(T, G, M, self.critic_in, device=dev),
+               "mask": torch.empty(T, G, M, N_ACTIONS, dtype=torch.bool, device=dev),
+               "act": torch.empty(T, G, M, dtype=torch.int64, device=dev),
+               "logp": torch.empty(T, G, M, device=dev),
+               "value": torch.empty(T, G, M, device=dev),
+               "reward": torch.empty(T, G, M, device=dev)}
+        sum_rate, safety, bumps, coll = (np.zeros(B) for _ in range(4))
+        ret = np.zeros((B, self.n_uavs))
+        greedy_p = torch.zeros((), device=dev)
+        with torch.no_grad():
+            for t in range(T):
+                if should_stop is not None and should_stop():
+                    raise TrainingInterrupted(f"stopped inside the rollout of episodes {self.episode}.."
+                                              f"{self.episode + B - 1}")
+                actor_x, critic_x, mask = self._observe(world)
+                logp_all = masked_log_probs(self.actor(actor_x), mask)
+                # Gumbel-max: argmax(log pi + Gumbel noise) is a sample of pi; a masked move (-inf) never wins
+                u = torch.rand(logp_all.shape, generator=self.sample_gen, device=dev).clamp_(1e-12, 1.0)
+                act = (logp_all - torch.log(-torch.log(u))).argmax(-1)
+                value = self.critic(critic_x).squeeze(-1)
+                if c.normalise_values:
+                    value = value * self.value_norm.std + self.value_norm.mean
+                out = world.step(self._per_uav(act, B).cpu().numpy())
+                reward = torch.from_numpy(out.reward).to(dev, torch.float32)
+                buf["actor_x"][t], buf["critic_x"][t], buf["mask"][t], buf["act"][t] = actor_x, critic_x, mask, act
+                buf["logp"][t] = logp_all.gather(-1, act.unsqueeze(-1)).squeeze(-1)
+                buf["value"][t] = value
+                buf["reward"][t] = self._inputs(reward, ids=False)
+                greedy_p += logp_all.max(-1).values.exp().mean()
+                ret += out.reward
+                sum_rate += out.link_rate.sum(axis=(1, 2))
+                safety += out.safety.sum(axis=1)
+                bumps += out.bump.sum(axis=1)
+                coll += out.collide.sum(axis=1)
+        logs = {"mean_sum_rate": sum_rate / T, "return": ret.mean(axis=1), "safety": safety, "bumps": bumps,
+                "collisions": coll, "epsilon": np.full(B, 1.0 - float(greedy_p) / T)}
+        return buf, logs
+
+    def _update(self, buf: dict[str, torch.Tensor], entropy_coef: float, should_stop) -> float:
+        """`epochs` passes of `minibatches` minibatches over the rollout; the mean total loss."""
+        c = self.cfg
+        adv = gae(buf["reward"], buf["value"], c.gamma, c.gae_lambda)
+        returns = adv + buf["value"]
+        if c.normalise_values:
+            # the statistics take in this rollout's returns first; the old values (stored denormalised) are
+            # expressed in the new normalisation, so that the clip window is around the old prediction
+            self.value_norm.update(returns)
+            target = (returns - self.value_norm.mean) / self.value_norm.std
+            old_value = (buf["value"] - self.value_norm.mean) / self.value_norm.std
+        else:
+            target, old_value = returns, buf["value"]
+        adv = (adv - adv.mean()) / (adv.std() + 1e-8)
+        G = self.n_nets
+        # flatten time into the sample axis of each network: [G, T M, ...]
+        flat = {k: v.transpose(0, 1).reshape(G, -1, *v.shape[3:]) for k, v in buf.items()}
+        adv, target, old_value = (x.transpose(0, 1).reshape(G, -1) for x in (adv, target, old_value))
+        n = flat["act"].shape[1]
+        size = max(1, n // c.minibatches)
+        losses = []
+        for _ in range(c.epochs):
+            order = torch.randperm(n, generator=self.torch_gen).to(self.device)
+            for start in range(0, n - size + 1, size):
+                if should_stop is not None and should_stop():
+                    raise TrainingInterrupted("stopped inside an update")
+                idx = order[start:start + size]
+                logp_all = masked_log_probs(self.actor(flat["actor_x"][:, idx]), flat["mask"][:, idx])
+                logp = logp_all.gather(-1, flat["act"][:, idx].unsqueeze(-1)).squeeze(-1)
+                value = self.critic(flat["critic_x"][:, idx]).squeeze(-1)
+                policy_loss = clipped_surrogate(logp, flat["logp"][:, idx], adv[:, idx], c.clip)
+                value_loss = clipped_value_loss(value, old_value[:, idx], target[:, idx], c.value_clip)
+                entropy = entropy_of(logp_all).mean()
+                loss = policy_loss + c.value_coef * value_loss - entropy_coef * entropy
+                self.optimizer.zero_grad(set_to_none=True)
+                loss.backward()
+                if c.max_grad_norm > 0:
+                    torch.nn.utils.clip_grad_norm_([*self.actor.parameters(), *self.critic.parameters()],
+                                                   c.max_grad_norm)
+                self.optimizer.step()
+                losses.append(float(loss.detach()))
+        self.updates += 1
+        return float(np.mean(losses))
+
+    # ---------------------------------------------------------------------------------------------
+    # checkpoints
+
+    def signature(self) -> dict:
+        return {"learner": "mappo" if self.centralised else "ippo", "scenario": self.scenario.to_dict(),
+                "cfg": asdict(self.cfg), "association": self.association, "reward_sharing": self.reward_sharing,
+                "observe_others": self.observe_others, "n_nets": self.n_nets, "actor_in": self.actor_in,
+                "critic_in": self.critic_in}
+
+    def state_dict(self) -> dict:
+        """Everything a resumed run needs to continue exactly like an uninterrupted one."""
+        return {"signature": self.signature(), "episode": self.episode, "updates": self.updates,
+                "actor": self.actor.state_dict(), "critic": self.critic.state_dict(),
+                "optimizer": self.optimizer.state_dict(), "value_norm": self.value_norm.state_dict(),
+                "torch_gen": self.torch_gen.get_state(), "sample_gen": self.sample_gen.get_state(),
+                "world": {"rng": torch.from_numpy(self.world.state.rng.view(np.int64).copy()),
+                          "seeded": self.world_seeded}}
+
+    def load_state_dict(self, d: dict) -> None:
+        """Restore a `state_dict`; refuses one of another scenario, configuration or shape."""
+        if not isinstance(d, dict) or "signature" not in d:
+            raise ValueError("not a PPO checkpoint (no 'signature' entry)")
+        mine, theirs = self.signature(), d["signature"]
+        diff = sorted(k for k in set(mine) | set(theirs) if mine.get(k) != theirs.get(k))
+        if diff:
+            raise ValueError(f"checkpoint does not match this learner: {', '.join(diff)} differ")
+        self.episode, self.updates = int(d["episode"]), int(d["updates"])
+        self.actor.load_state_dict(d["actor"])
+        self.critic.load_state_dict(d["critic"])
+        self.optimizer.load_state_dict(d["optimizer"])
+        self.value_norm.load_state_dict(d["value_norm"])
+        self.torch_gen.set_state(d["torch_gen"])
+        self.sample_gen.set_state(d["sample_gen"])
+        self.world.set_rng_state(d["world"]["rng"].numpy().view(np.uint64))
+        self.world_seeded = bool(d["world"]["seeded"])
