@@ -17,7 +17,8 @@ from pathlib import Path
 import pytest
 from test_train_cli import small_config
 
-from uavbs_marl import docs, rundir, sweep, train
+from uavbs_marl import docs, executor, rundir, sweep, sweep_plan, train
+from uavbs_marl.validation import ConfigError
 
 ROOT = Path(__file__).parent.parent
 EPISODES = 64
@@ -105,8 +106,8 @@ def test_a_plan_naming_a_config_by_a_path_is_refused(tmp_path):
     for key in ("configs", "quick_configs"):
         start = text.index(f"\n{key} = [") + len(f"\n{key} = [")
         plan.write_text(text[:start] + '"../escape", ' + text[start:])
-        with pytest.raises(sweep.ConfigError, match=rf"sweep\.{key}\[0\].*not a path"):
-            sweep.load_plan(plan)
+        with pytest.raises(ConfigError, match=rf"sweep\.{key}\[0\].*not a path"):
+            sweep_plan.load_plan(plan)
 
 
 # ------------------------------------------------------------------ 2. tune says it finished when it did not
@@ -405,12 +406,12 @@ def test_a_stop_during_the_trainers_setup_is_one_line_within_seconds(tmp_path, s
 def test_a_torn_line_of_the_sweeps_log_is_skipped(tmp_path):
     entry = {"argv": [], "mode": "default", "workers": 2, "runs": 4, "ran": 4, "skipped": 0, "failed": 0,
              "wall_s": 60.0, "machine": {"cpu": "c", "cores": 2, "date": "d"}}
-    sweep.record_timing(tmp_path, entry)
+    executor.record_timing(tmp_path, entry)
     with (tmp_path / "_sweeps.jsonl").open("a") as fh:
         fh.write('{"argv": [], "mode": "def')  # a sweep killed while appending its line
     (tmp_path / "other").mkdir()
     (tmp_path / "other" / "_sweeps.jsonl").write_bytes(b"\xff\xfe[1, 2]\n" + json.dumps(entry).encode() + b"\n")
-    assert sweep.timings(tmp_path) == [entry] and sweep.timings(tmp_path / "other") == [entry]
+    assert executor.timings(tmp_path) == [entry] and executor.timings(tmp_path / "other") == [entry]
     assert "| `python -m uavbs_marl.sweep` | 4 | 4 |" in docs.sweep_timing(tmp_path)
 
 

@@ -138,7 +138,9 @@ LAYERS = (
     ("envs",),
     ("agents", "references"),
     ("config",),
-    ("train", "evaluate", "reference", "sweep", "distributed", "tune", "report", "plots", "docs", "integrations"),
+    ("sweep_plan",),
+    ("executor", "distributed"),
+    ("train", "evaluate", "reference", "sweep", "tune", "report", "plots", "docs", "integrations"),
 )
 
 

@@ -5,9 +5,9 @@ import json
 
 import pytest
 
-from uavbs_marl import docs, report, sweep
+from uavbs_marl import docs, executor, report, sweep_plan
 from uavbs_marl.config import config_from_dict
-from uavbs_marl.sweep import Run
+from uavbs_marl.sweep_plan import Run
 
 
 def row(config, learner, episodes, wall):
@@ -45,7 +45,7 @@ def test_the_scale_section_gives_each_backends_overhead_per_run_and_the_projecti
         d = tmp_path / backend
         for s in range(4):  # 4 runs of 25 s: 100 s of training on 2 workers
             _finished_run(d, f"paper_n2__dqn__base__s{s}", "paper_n2", "dqn", 6000, 25.0)
-        sweep.record_timing(d, {"argv": ["--configs", "paper_n2"] + (["--backend", "ray"] if backend == "ray" else []),
+        executor.record_timing(d, {"argv": ["--configs", "paper_n2"] + (["--backend", "ray"] if backend == "ray" else []),
                                 "mode": "default", "backend": backend, "workers": 2, "runs": 4, "ran": 4, "skipped": 0,
                                 "failed": 0, "wall_s": wall, "machine": machine})
     text = docs.scale([tmp_path / "local", tmp_path / "ray"], [tmp_path / "local"])
@@ -53,12 +53,12 @@ def test_the_scale_section_gives_each_backends_overhead_per_run_and_the_projecti
     assert "| local | 4 | 2 | 1.0 min | 1.7 min | 5.0 s |" in text
     assert "| ray | 4 | 2 | 1.2 min | 1.7 min | 10.0 s |" in text
     assert "A Ray task costs 5.0 s more than a local process here." in text
-    sp = sweep.load_plan()
-    chains = sweep.plan_paper30(3, "default", sp) + [[r] for r in sweep.plan(sp.configs, 3, "default", None, sp)]
+    sp = sweep_plan.load_plan()
+    chains = sweep_plan.plan_paper30(3, "default", sp) + [[r] for r in sweep_plan.plan(sp.configs, 3, "default", None, sp)]
     runs = sum(map(len, chains))
     assert f"(`python -m uavbs_marl.sweep`: {runs} runs)" in text
     # only paper_n2's DQN runs at the plan's episodes are costed (25 s each); every other planned run is missing
-    n_dqn = len(sweep.plan(["paper_n2"], 3, "default", ["dqn"], sp))
+    n_dqn = len(sweep_plan.plan(["paper_n2"], 3, "default", ["dqn"], sp))
     assert sp.episodes["default"]["dqn"] == 6000 and f"{n_dqn * 25 / 3600:.1f} core-hours" in text
     assert f"{runs - n_dqn} planned runs have no finished run" in text
     # 2 cores: (n_dqn x 25 s + runs x 10 s of Ray's overhead) / 2

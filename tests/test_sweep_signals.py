@@ -16,7 +16,7 @@ from pathlib import Path
 
 import pytest
 
-from uavbs_marl import rundir, sweep
+from uavbs_marl import executor, rundir, sweep, sweep_plan
 
 ROOT = Path(__file__).parent.parent
 TINY = """
@@ -153,7 +153,7 @@ def test_a_stop_signal_checkpoints_every_trainer_and_the_rerun_matches(sig, conf
     assert "Resume with: " + shlex.join(["python", "-m", "uavbs_marl.sweep", *sweep_args(config_dir, out)]) in stderr
     assert "stopped at episode" in stdout
     assert_none_left(trainers, out)
-    entry = sweep.timings(out)[-1]
+    entry = executor.timings(out)[-1]
     assert entry["interrupted"] == sig.name and entry["done"] + entry["left"] == len(RUNS) and entry["left"] > 0
     assert set(midway(out)) <= set(entry["stopped"]) and midway(out)  # the rerun resumes these, not restarts them
     # nothing was started after the signal: the runs that were not running have no directory
@@ -222,7 +222,7 @@ def test_a_locked_run_is_left_alone_and_a_corrupt_summary_is_resumed_from(config
     assert all(rundir.status(out / name) == "finished" for name in RUNS[1:])
     for name in RUNS[1:]:
         assert (out / name / "metrics.csv").read_bytes() == (uninterrupted / name / "metrics.csv").read_bytes()
-    assert sweep.timings(out)[-1]["locked"] == 1
+    assert executor.timings(out)[-1]["locked"] == 1
 
 
 def test_holder_pid_names_the_live_holder(tmp_path):
@@ -264,22 +264,27 @@ def test_bad_flags_and_inputs_get_messages(tmp_path, capsys):
 
 def test_a_trainer_that_ignores_the_stop_is_killed_after_the_grace_and_nothing_new_starts(monkeypatch, tmp_path,
                                                                                            capsys):
-    """The loop itself, with stand-ins for trainers that ignore SIGTERM: the stop comes once two have started."""
-    interrupt, started = sweep.Interrupt(), []
+    """The loop itself on the local backend, with stand-ins for trainers that ignore SIGTERM: the stop comes once two
+    have started."""
+    interrupt, started = executor.Interrupt(), []
 
-    def start(run, out, config_dir, plan=None):
-        code = "import signal, time; signal.signal(signal.SIGTERM, signal.SIG_IGN); print(flush=True); time.sleep(60)"
-        proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, start_new_session=True)
-        proc.stdout.readline()  # SIGTERM is ignored from here on
-        started.append(proc)
-        if len(started) == 2:
-            interrupt.signum = signal.SIGTERM
-        return sweep.Job(run, proc, tmp_path / "log", time.perf_counter())
+    class Stubborn(executor.LocalBackend):
+        def launch(self, launch):
+            code = "import signal, time; signal.signal(signal.SIGTERM, signal.SIG_IGN); print(flush=True); time.sleep(60)"
+            proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, start_new_session=True)
+            proc.stdout.readline()  # SIGTERM is ignored from here on
+            started.append(proc)
+            if len(started) == 2:
+                interrupt.signum = signal.SIGTERM
+            return executor.Job.of(launch, proc)
 
-    monkeypatch.setattr(sweep, "start", start)
-    monkeypatch.setattr(sweep, "STOP_GRACE_S", 0.5)
-    chains = [[sweep.Run("tiny", "tabular", v, 0, 10)] for v in ("base", "assoc_all", "reward_own")]
-    counts = sweep.run_chains(chains, tmp_path, tmp_path, workers=2, interrupt=interrupt)
+    def prepare(run, out, config_dir, plan=None):
+        return executor.Launch(run, ["unused"], out / run.name, None, out / "log")
+
+    monkeypatch.setattr(executor, "STOP_GRACE_S", 0.5)
+    chains = [[sweep_plan.Run("tiny", "tabular", v, 0, 10)] for v in ("base", "assoc_all", "reward_own")]
+    counts = executor.run_chains(chains, tmp_path, tmp_path, workers=2, interrupt=interrupt, backend=Stubborn(),
+                                 prepare=prepare)
     assert len(started) == 2 and [p.returncode for p in started] == [-signal.SIGKILL] * 2
     assert counts["stopped"] == [c[0].name for c in chains[:2]] and counts["done"] == 0
     err = capsys.readouterr()

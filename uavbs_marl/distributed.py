@@ -3,9 +3,10 @@
     python -m uavbs_marl.sweep --quick --backend ray                      # Ray started here, on this machine
     python -m uavbs_marl.sweep --backend ray --address HEAD_IP:6379       # an existing cluster (`ray start`, `ray up`)
 
-The plan, the run directories, the progress lines, the resume and the report are the local backend's (sweep.py):
-this module only replaces the trainer process of a run by a Ray task, behind the same interface (`poll`,
-`returncode`, `signal_group`), so the sweep's scheduling and stop logic are the same code for both.
+The plan, the run directories, the progress lines, the resume and the report are the local backend's (sweep_plan.py,
+executor.py): this module only replaces the trainer process of a run by a Ray task, behind the executor's `Backend`
+interface (`launch`, `poll`, `signal`, `collect`), so the sweep's scheduling and stop logic are the same code for
+both.
 
 What a task does: in a scratch folder of its node it runs the same `python -m uavbs_marl.train` the local backend
 runs (one core: OMP/MKL threads 1, num_cpus=1), fresh from the run's config or resumed from the run directory the
@@ -29,7 +30,7 @@ with the run directory as the driver has it: from its last checkpoint that reach
 start. Exact resume (train.py) makes the result the same as an uninterrupted run's. A dead attempt's late
 snapshots cannot mix in: each attempt is a stream of its own, dropped once it failed.
 
-Stop (Ctrl-C, SIGTERM): sweep.py's logic, unchanged: `signal_group(SIGTERM)` reaches the task through a small
+Stop (Ctrl-C, SIGTERM): the executor's logic, unchanged: `signal(job, SIGTERM)` reaches the task through a small
 actor on the driver's node, the task forwards it to its trainer, which writes its checkpoint; the last snapshot
 carries it. SIGKILL (a second Ctrl-C, or the grace ran out) cancels the task: the run resumes from its last
 snapshot.
@@ -56,6 +57,7 @@ from pathlib import Path
 
 from . import checkpoint, rundir
 from .config import load_config
+from .executor import Backend, Job, Launch
 from .orphan import guarded
 from .validation import ConfigError
 
@@ -268,7 +270,7 @@ class RayTrainer:
     Holds the run directory's lock from start to end; applies the task's snapshots as they come; resubmits the run
     (from what reached the driver) when its task fails, up to ATTEMPTS times."""
 
-    def __init__(self, backend: RayBackend, job, rd: rundir.RunDir, config_text: str | None):
+    def __init__(self, backend: RayBackend, job: Job, rd: rundir.RunDir, config_text: str | None):
         self.backend, self.job, self.rd, self.config_text = backend, job, rd, config_text
         self.name, self.log = job.run.name, job.log
         self.returncode: int | None = None
@@ -410,8 +412,10 @@ def _speaks_grpc(sock: socket.socket) -> bool:
     return head[3] == 0x04  # the frame type: SETTINGS
 
 
-class RayBackend:
-    """Ray for one sweep: connected (or started) on entering, shut down on leaving; `start` launches a run."""
+class RayBackend(Backend):
+    """Ray for one sweep: connected (or started) on entering, shut down on leaving; `launch` starts a run's trainer as a
+    Ray task (a `RayTrainer`, the job's handle), `poll` and `signal` go to it, `collect` reads the run directory the
+    driver holds (the task's snapshots applied: the executor's own)."""
 
     def __init__(self, address: str | None, workers: int | None):
         self.address, self.workers = address, workers
@@ -463,15 +467,24 @@ class RayBackend:
         self.ray.shutdown()
         return False
 
-    def launch(self, job, run_dir: Path, config_path: Path | None):
-        """sweep.start's seam: `job` (a sweep.Job) gets a Ray task as its trainer; config_path None resumes run_dir."""
+    def launch(self, launch: Launch) -> Job:
+        """The trainer of launch.run_dir as a Ray task: the same trainer command as launch.cmd, on some node, fresh
+        from launch.config (its text travels) or, where that is None, resumed from the run directory (it travels)."""
+        run_dir, config_path = launch.run_dir, launch.config
         if config_path is None:
             rd = rundir.open_existing(str(run_dir), "--out")
         else:
             rd = rundir.create(str(run_dir), force=True)
         try:
-            job.proc = RayTrainer(self, job, rd, config_path.read_text() if config_path is not None else None)
+            job = Job.of(launch)
+            job.handle = RayTrainer(self, job, rd, config_path.read_text() if config_path is not None else None)
             return job
         except BaseException:
             rd.close()
             raise
+
+    def poll(self, job: Job) -> int | None:
+        return job.handle.poll()
+
+    def signal(self, job: Job, sig: int) -> None:
+        job.handle.signal_group(sig)

@@ -29,7 +29,7 @@ import shutil
 import sys
 from pathlib import Path
 
-from . import evaluate, plots, report, sweep, train, tune
+from . import evaluate, executor, plots, report, sweep, sweep_plan, train, tune
 from .agents import registry
 from .config import EnvConfig, TrainConfig, load_config
 from .envs import uavbs_v0
@@ -183,7 +183,7 @@ def ecosystem(study_dir: Path) -> str:
     if not rows:
         raise SystemExit(f"--ecosystem {study_dir}: no finished runs (made by python -m uavbs_marl.integrations.benchmarl "
                          "study)")
-    took = [t for t in sweep.timings(study_dir) if t["ran"] > 0]
+    took = [t for t in executor.timings(study_dir) if t["ran"] > 0]
     timing = "".join(f" The study ran {t['ran']} runs in {t['wall_s'] / 60:.1f} min on {t['workers']} workers "
                      f"({_machine(t)})." for t in took[-1:])
     return (f"From `{study_dir}` (`python -m uavbs_marl.report {study_dir}`); normalised score (learned - random) / "
@@ -247,7 +247,7 @@ def tune_detail(dirs: list[Path]) -> str:
 def _backend_runs(sweep_dir: Path) -> dict:
     """A sweep folder's last invocation that ran something, and its runs' training time: the per-run overhead is
     what the workers spent beyond training, (workers x wall time - training time) / runs."""
-    ran = [t for t in sweep.timings(sweep_dir) if t["ran"] > 0 and not t.get("interrupted")]
+    ran = [t for t in executor.timings(sweep_dir) if t["ran"] > 0 and not t.get("interrupted")]
     if not ran:
         raise SystemExit(f"--scale {sweep_dir}: no finished sweep invocation in its _sweeps.jsonl")
     t = ran[-1]
@@ -268,9 +268,9 @@ def scale(measured: list[Path], cost_dirs: list[Path]) -> str:
     by = {t["backend"]: t for t in runs}
     both = (f"A Ray task costs {by['ray']['overhead_s'] - by['local']['overhead_s']:.1f} s more than a local process "
             "here.\n\n" if {"ray", "local"} <= by.keys() else "")
-    sp = sweep.load_plan()
+    sp = sweep_plan.load_plan()
     n_uavs = {c: load_config(ROOT / "configs" / f"{c}.toml").scenario.n_uavs for c in sp.configs}
-    chains = sweep.plan_paper30(3, "default", sp) + [[r] for r in sweep.plan(sp.configs, 3, "default", None, sp, n_uavs)]
+    chains = sweep_plan.plan_paper30(3, "default", sp) + [[r] for r in sweep_plan.plan(sp.configs, 3, "default", None, sp, n_uavs)]
     cost = report.plan_cost(chains, [report.collect(d) for d in cost_dirs])
     per_run = max(t["overhead_s"] for t in runs)  # the larger backend's: the projection's per-task overhead
     proj = ["| cores | wall time of the default sweep |", "|---|---|"]
@@ -297,7 +297,7 @@ GOAL_PICTURES = DOCS / "multi_uav" / "goal"
 
 
 def _goal_rows(goal_dir: Path) -> list[dict]:
-    rows = [r for r in report.collect(goal_dir) if r["variant"] == sweep.GOAL]
+    rows = [r for r in report.collect(goal_dir) if r["variant"] == sweep_plan.GOAL]
     if not rows:
         raise SystemExit(f"--goal {goal_dir}: no finished goal runs (made by python -m uavbs_marl.sweep --goal)")
     return rows
@@ -320,7 +320,7 @@ def goal(goal_dir: Path) -> str:
     GOAL_PICTURES.mkdir(parents=True, exist_ok=True)
     for old in GOAL_PICTURES.glob("*_trajectories.png"):  # this folder's pictures are all written here
         old.unlink()
-    pics = report.pictures(rows, GOAL_PICTURES, sweep.GOAL)
+    pics = report.pictures(rows, GOAL_PICTURES, sweep_plan.GOAL)
     return (f"From `{goal_dir}` (`python -m uavbs_marl.report {goal_dir}`).\n\n" + sweep_timing(goal_dir)
             + f"**The goal row of each config** ({_goal_caption()})\n\n" + report.goal_rows(rows) + "\n\n"
             + "**Each learner's goal runs** (wall time: mean ± standard deviation over seeds)\n\n"
@@ -337,7 +337,7 @@ def _machine(timing: dict) -> str:
 
 def sweep_timing(sweep_dir: Path) -> str:
     """How long the sweep's invocations took, from its own log: every invocation that ran a run."""
-    ran = [t for t in sweep.timings(sweep_dir) if t["ran"] > 0]
+    ran = [t for t in executor.timings(sweep_dir) if t["ran"] > 0]
     if not ran:
         return ""
     lines = ["**Sweep wall time** (from `_sweeps.jsonl`, written by the sweep)\n",

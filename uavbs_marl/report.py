@@ -33,7 +33,7 @@ from .plots import _pyplot, flight_marks, label
 from .references.bracket import certify, closed
 from .references.optimal import optimal_single
 from .rundir import atomic_write
-from .sweep import GOAL
+from .sweep_plan import GOAL
 from .train import normalised
 from .validation import ConfigError
 

@@ -22,7 +22,7 @@ runs it as it is). With --address the trials run on a Ray cluster; --out must th
 
 Then the check on fresh seeds, which the search never saw (S .. S + --fresh-seeds - 1): the config searched
 around (base.toml, written by the search: "default") and with the best setting ("tuned"), each at every --fresh-episodes budget (default: the search's),
-run by the sweep's machinery (sweep.run_chains: one line per run, resumable, Ctrl-C / SIGTERM stop with a
+run by the sweep's machinery (executor.run_chains: one line per run, resumable, Ctrl-C / SIGTERM stop with a
 checkpoint) into --out/fresh/<config>__<agent>__<arm>_e<episodes>__s<seed>. study.json records the command and the
 search's and the check's wall times; `python -m uavbs_marl.docs --tune DIR` makes the tables. --check-only runs
 the check alone on a finished search (the same command plus --check-only; finished runs are skipped).
@@ -49,11 +49,12 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from . import checkpoint, rundir, sweep, train
+from . import checkpoint, executor, rundir, train
 from .agents import registry
 from .config import config_from_dict, dump_toml, load_config
 from .distributed import RayBackend, check_address
 from .machine import machine
+from .sweep_plan import Run
 from .validation import ConfigError, read_toml
 
 DISTRIBUTIONS = ("uniform", "loguniform", "choice")
@@ -178,7 +179,7 @@ def trial(setting: dict, base: dict, agent: str, seeds: int, chunk: int, out: st
 
 @dataclass(frozen=True)
 class FreshPlan:
-    """The fresh-seed check as a sweep plan (`changes` is all that sweep.write_config asks of one): the searched
+    """The fresh-seed check as a sweep plan (`changes` is all that sweep_plan.write_config asks of one): the searched
     keys as base.toml has them (the config searched around, as it was: a config that later adopts the best
     setting still gets checked against its old one) or as best.toml has them."""
 
@@ -200,9 +201,9 @@ def fresh_arm(variant: str) -> tuple[str, int]:
     return arm, int(episodes)
 
 
-def fresh_runs(config: str, agent: str, seeds, budgets) -> list[sweep.Run]:
+def fresh_runs(config: str, agent: str, seeds, budgets) -> list[Run]:
     """Both arms on every fresh seed at every budget; arms side by side so that a stopped check leaves pairs."""
-    return [sweep.Run(config, agent, fresh_variant(arm, n), s, n) for n in budgets for s in seeds for arm in ARMS]
+    return [Run(config, agent, fresh_variant(arm, n), s, n) for n in budgets for s in seeds for arm in ARMS]
 
 
 def setting_of(path: Path, space: dict) -> dict:
@@ -237,9 +238,9 @@ def check(args, out: Path, space: dict, episodes: int, backend) -> int:
     print(f"fresh-seed check: {len(runs)} runs ({', '.join(ARMS)} x seeds {seeds.start}..{seeds.stop - 1} x "
           f"{'/'.join(map(str, budgets))} episodes), {workers} at a time, into {out / 'fresh'}", flush=True)
     t0 = time.perf_counter()
-    with sweep.Interrupt() as interrupt:
-        counts = sweep.run_chains([[r] for r in runs], out / "fresh", args.config.parent, workers, interrupt, plan,
-                                  backend)
+    with executor.Interrupt() as interrupt:
+        counts = executor.run_chains([[r] for r in runs], out / "fresh", args.config.parent, workers, interrupt, plan,
+                                     backend)
     wall = time.perf_counter() - t0
     if interrupt.signum is not None:
         print(f"{signal.Signals(interrupt.signum).name}: the check stopped; resume it with the same command plus "

@@ -15,7 +15,7 @@ against the same reference and random moves. `python -m uavbs_marl.report` reads
 
 `study` runs BenchMARL's MAPPO, QMIX and IQL and our tabular and DQN learners on paper_n2 and
 clusters_n2, 3 seeds, every run the same budget of environment steps (one per t, all UAVs together;
-ours: episodes x T), as child processes of the sweep's loop (uavbs_marl/sweep.py: resumable, Ctrl-C
+ours: episodes x T), as child processes of the sweep's loop (uavbs_marl/executor.py: resumable, Ctrl-C
 and SIGTERM stop every run). A BenchMARL run stopped midway starts over when the study is rerun.
 
 BenchMARL 1.5.2 needs torchrl 0.11, so it lives in its own virtual environment: `make setup-benchmarl`
@@ -37,11 +37,12 @@ from pathlib import Path
 
 import numpy as np
 
-from .. import rundir, sweep, train
+from .. import executor, rundir, train
 from ..config import ExperimentConfig, load_config
 from ..envs import uavbs_v0
 from ..envs.scenario import Scenario
 from ..machine import machine
+from ..sweep_plan import ROOT, Run
 from ..validation import ConfigError, check_int, dump_toml
 
 try:  # BenchMARL lives in its own venv (.venv-benchmarl): without it the module still loads, to say so
@@ -289,31 +290,33 @@ def _train(algorithm: str, cfg: ExperimentConfig, frames: int, run_dir: Path, qu
 # the study
 
 
-def study_runs(configs, learners, seeds: int, steps: int, config_dir: Path) -> list[sweep.Run]:
+def study_runs(configs, learners, seeds: int, steps: int, config_dir: Path) -> list[Run]:
     """Every learner on every config and seed, each for `steps` environment steps (whole episodes:
     `steps` // T of them, so `steps` should be a multiple of every config's T)."""
     flight = {c: load_config(config_dir / f"{c}.toml").scenario.flight_time for c in configs}
-    return [sweep.Run(c, learner, STUDY_VARIANT, s, max(1, steps // flight[c]))
+    return [Run(c, learner, STUDY_VARIANT, s, max(1, steps // flight[c]))
             for c in configs for learner in learners for s in range(seeds)]
 
 
-def start_study_run(run: sweep.Run, out: Path, config_dir: Path, sp=None, backend=None):
-    """Our learners' runs as the sweep starts them (train, --resume where partial); BenchMARL's runs as this
-    module's command, in the same process discipline (its own process group, behind the orphan guard)."""
+def start_study_run(run: Run, out: Path, config_dir: Path, sp=None) -> executor.Launch | str:
+    """Our learners' runs as the sweep launches them (train, --resume where partial); BenchMARL's runs as this
+    module's command, launched in the same process discipline (the local backend's: its own process group, behind
+    the orphan guard)."""
     if not run.learner.startswith("benchmarl-"):
-        return sweep.start(run, out, config_dir)
+        return executor.prepare_trainer(run, out, config_dir)
     run_dir = out / run.name
     state = rundir.status(run_dir)
     if state == rundir.FINISHED:
         return "skipped (done)"
     if state == rundir.RUNNING:
-        return f"LOCKED by a running trainer ({sweep.holder_text(run_dir)}): not started; rerun the study when it has ended"
+        return f"LOCKED by a running trainer ({executor.holder_text(run_dir)}): not started; rerun the study when it has ended"
     config = config_dir / f"{run.config}.toml"
     frames = run.episodes * load_config(config).scenario.flight_time
     cmd = [sys.executable, "-m", "uavbs_marl.integrations.benchmarl", "--algorithm", run.learner.split("-", 1)[1],
            "--config", str(config), "--frames", str(frames), "--seed", str(run.seed), "--out", str(run_dir),
            "--force"]
-    return sweep.spawn(run, cmd, out, " (started over: a BenchMARL run does not resume)" if state == rundir.INTERRUPTED else "")
+    note = " (started over: a BenchMARL run does not resume)" if state == rundir.INTERRUPTED else ""
+    return executor.Launch(run, cmd, run_dir, config, executor.log_path(run, out), note)
 
 
 def study_main(argv) -> int:
@@ -335,7 +338,7 @@ def study_main(argv) -> int:
         return 2
     steps = args.steps if args.steps is not None else QUICK_STEPS if args.quick else STUDY_STEPS
     seeds = 1 if args.quick and args.seeds == 3 else args.seeds
-    config_dir = sweep.ROOT / "configs"
+    config_dir = ROOT / "configs"
     try:
         check_int("--workers", args.workers, 1, 1024)
         check_int("--seeds", seeds, 1, 1000)
@@ -350,9 +353,9 @@ def study_main(argv) -> int:
         return 2
     print(f"{len(runs)} runs of {steps:,} environment steps, {args.workers} at a time, into {args.out}", flush=True)
     t0 = time.perf_counter()
-    with sweep.Interrupt() as interrupt:
-        counts = sweep.run_chains([[r] for r in runs], args.out, config_dir, args.workers, interrupt,
-                                  starter=start_study_run)
+    with executor.Interrupt() as interrupt:
+        counts = executor.run_chains([[r] for r in runs], args.out, config_dir, args.workers, interrupt,
+                                     prepare=start_study_run)
         wall = time.perf_counter() - t0
         entry = {"argv": argv, "command": "python -m uavbs_marl.integrations.benchmarl study " + " ".join(argv),
                  "mode": "ecosystem", "backend": "local", "workers": args.workers, "runs": len(runs),
@@ -360,7 +363,7 @@ def study_main(argv) -> int:
                  "failed": counts["failed"], "wall_s": round(wall, 1), "steps": steps, "machine": machine()}
         if interrupt.signum is not None:
             entry.update(interrupted=signal.Signals(interrupt.signum).name, stopped=counts["stopped"])
-        sweep.record_timing(args.out, entry)
+        executor.record_timing(args.out, entry)
     if interrupt.signum is not None:
         print(f"{signal.Signals(interrupt.signum).name}: study stopped after {wall:.0f} s; resume with the same command",
               file=sys.stderr)
