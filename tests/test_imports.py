@@ -139,7 +139,9 @@ LAYERS = (
     ("agents", "references"),
     ("config",),
     ("experiment", "plots"),  # the library layer: the one way a run happens, and its figures
-    ("train", "evaluate", "reference", "sweep", "distributed", "tune", "report", "docs", "integrations"),
+    ("sweep_plan",),  # what a sweep runs, as data
+    ("executor", "distributed"),  # running the runs, on a backend
+    ("train", "evaluate", "reference", "sweep", "tune", "report", "docs", "integrations"),
 )
 
 

@@ -34,7 +34,7 @@ from .plots import flight_marks, label, pyplot
 from .references.bracket import certify, closed
 from .references.optimal import optimal_single
 from .rundir import atomic_write
-from .sweep import GOAL
+from .sweep_plan import GOAL
 from .validation import ConfigError
 
 # The goal of the multi-UAV configs (issue 11): one setting per learner reaches a normalised score of
