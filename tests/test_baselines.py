@@ -2,18 +2,12 @@
 
 import numpy as np
 import pytest
+from helpers import small_scenario as small
 
 from uavbs_marl import Scenario
 from uavbs_marl.envs.rollout import rollout
 from uavbs_marl.references.baselines import circle_flights, circle_policy, optimal_policy, random_policy
 from uavbs_marl.references.optimal import optimal_single
-
-
-def small(**kw):
-    base = dict(width=8, height=8, flight_time=20, users=[[2.0, 7.0], [7.0, 4.0]], obstacles=[[4, 1, 5, 3, 20.0]],
-                altitude=5.0, name="small")
-    base.update(kw)
-    return Scenario(**base)
 
 
 @pytest.mark.parametrize("sc", [Scenario.paper(), small(), small(flight_time=6)], ids=["paper", "small", "short"])

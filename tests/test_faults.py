@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from test_train_cli import small_config
+from helpers import run_train, small_config
 
 from uavbs_marl import checkpoint, experiment, rundir, train
 from uavbs_marl.agents import registry
@@ -22,10 +22,6 @@ from uavbs_marl.evaluate import main as evaluate_main
 
 ROOT = Path(__file__).parent.parent
 EPISODES = 512
-
-
-def run_train(*args) -> int:
-    return train.main([str(a) for a in args] + ["--quiet"])
 
 
 def config(tmp_path: Path) -> Path:

@@ -159,7 +159,7 @@ damages = st.lists(st.tuples(st.integers(0, 1), st.sampled_from(["config.toml", 
 def damaged_runs(root, hurt, seed):
     import random
 
-    from test_hostile import damage, fake_run
+    from helpers import damage, fake_run
 
     runs = [fake_run(root / f"small__tabular__base__s{i}", seed=i) for i in range(2)]
     rnd = random.Random(seed)

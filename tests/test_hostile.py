@@ -15,7 +15,7 @@ import time
 from pathlib import Path
 
 import pytest
-from test_train_cli import small_config
+from helpers import fake_run, small_config
 
 from uavbs_marl import docs, rundir, sweep, train
 
@@ -259,51 +259,6 @@ def test_a_bad_ray_address_is_one_line_quickly(tmp_path, capsys, closed_port, mu
     assert "--address" in err and repr(address) in err
     assert took < distributed.CONNECT_S + 10  # one bounded connect attempt, nothing like Ray's minutes
     assert not out.exists()
-
-
-TRAJECTORY = [[0, 0], [0, 1], [0, 2], [0, 3], [0, 4], [1, 4], [2, 4], [1, 4], [0, 4], [0, 3], [0, 2], [0, 1], [0, 0]]
-
-
-def fake_run(run_dir: Path, seed: int = 0) -> Path:
-    """A finished run directory of the small config as the trainer writes it (its numbers made up, its files'
-    formats the trainer's), in milliseconds instead of a training's minute."""
-    run_dir.mkdir(parents=True)
-    text = small_config(run_dir).read_text() + f"[train]\nseed = {seed}\nagent = \"tabular\"\n"
-    (run_dir / "small.toml").unlink()
-    (run_dir / "config.toml").write_text(text)
-    learner = {"episodes": 64, "env_steps": 768, "finished": True, "wall_time_s": 1.5, "mean_sum_rate": 0.79 + seed / 100,
-               "reference_lower": 0.81, "reference_upper": 0.81, "fraction_of_reference": 0.97,
-               "random_mean_sum_rate": 0.61, "normalised_score": 0.9, "certified_score": 0.9, "safety_activations": 3, "boundary_hits": 0, "collisions": 0, "landed": True,
-               "trajectory": {"uav_0": TRAJECTORY}}
-    summary = {"run": {"scenario": "small", "n_uavs": 1, "learners": ["tabular"], "variant": "-", "seed": seed,
-                       "version": "0.1.0"},
-               "reference": {"lower": 0.81, "upper": 0.81, "gap": 0.0, "lower_method": "single optimum",
-                             "upper_method": "single optimum", "seconds": 0.1, "iterations": 0,
-                             "trajectory": {"uav_0": TRAJECTORY}, "random_mean_sum_rate": 0.61},
-               "learners": {"tabular": learner}}
-    (run_dir / "summary.json").write_text(json.dumps(summary, indent=1))
-    rows = "".join(f"tabular,{e},0.7,1.8,2,4,0,0.9,0.3,29.1\n" for e in range(64))
-    (run_dir / "metrics.csv").write_text("learner,episode,mean_sum_rate,return,safety,bumps,collisions,epsilon,"
-                                         "step_size,loss\n" + rows)
-    (run_dir / rundir.MARKER).write_text(json.dumps({"format": rundir.MARKER_FORMAT}))
-    return run_dir
-
-
-DAMAGE = {
-    "torn": lambda p, rnd: p.write_bytes(p.read_bytes()[: rnd.randrange(max(1, p.stat().st_size))]),
-    "missing": lambda p, rnd: p.unlink(),
-    "empty": lambda p, rnd: p.write_bytes(b""),
-    "junk": lambda p, rnd: p.write_bytes(rnd.randbytes(rnd.randrange(1, 200))),
-    "json junk": lambda p, rnd: p.write_text(rnd.choice(["[]", "{}", "null", '{"learners": 3}', '"x"', "1e999",
-                                                         '{"reference": {}, "learners": {}}'])),
-    "a folder": lambda p, rnd: (p.unlink(), p.mkdir()),
-}
-
-
-def damage(path: Path, kind: str, rnd) -> None:
-    """A file's damage; a path made a folder by an earlier damage stays one (it has no bytes to tear)."""
-    if path.is_file():
-        DAMAGE[kind](path, rnd)
 
 
 def test_the_report_skips_a_torn_or_foreign_summary_names_it_and_goes_on(tmp_path, capsys):

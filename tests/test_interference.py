@@ -5,6 +5,7 @@ import itertools
 
 import numpy as np
 import pytest
+from helpers import tiny_3x3
 
 from uavbs_marl import Scenario
 from uavbs_marl.envs.channel import _GL_NODES, _GL_WEIGHTS, interference_tables, rayleigh, seed_state, uniform
@@ -16,9 +17,7 @@ from uavbs_marl.validation import ConfigError
 
 
 def tiny(T=4, landing=((0, 0), (1, 0)), **kw):
-    return Scenario(width=3, height=3, flight_time=T, users=np.array([[0.2, 2.8], [2.9, 0.4]]),
-                    obstacles=np.zeros((0, 5)), landing=np.array(landing), cell_size=10.0, snr_db=40.0,
-                    name="tiny", links="shared", **kw)
+    return tiny_3x3(T, landing, links="shared", **kw)
 
 
 def fading_draws(seed, n_uavs, n_users, sigma, steps=1):

@@ -4,6 +4,7 @@ import itertools
 
 import numpy as np
 import pytest
+from helpers import tiny_3x3 as tiny
 
 from uavbs_marl import Scenario
 from uavbs_marl.envs.rollout import flight_policy, rollout
@@ -11,12 +12,6 @@ from uavbs_marl.envs.world import DX, DY
 from uavbs_marl.references.bracket import certify
 from uavbs_marl.references.joint import best_response, flight_value, joint_optimum_2, team_rate
 from uavbs_marl.references.optimal import optimal_single
-
-
-def tiny(T=4, landing=((0, 0), (1, 0))):
-    return Scenario(width=3, height=3, flight_time=T, users=np.array([[0.2, 2.8], [2.9, 0.4]]),
-                    obstacles=np.zeros((0, 5)), landing=np.array(landing), cell_size=10.0, snr_db=40.0,
-                    name="tiny")
 
 
 def env_flights(sc, n):

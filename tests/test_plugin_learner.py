@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import pytest
-from test_train_cli import run_train, small_config
+from helpers import run_train, small_config
 
 from uavbs_marl import checkpoint, report
 from uavbs_marl.agents import registry

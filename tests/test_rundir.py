@@ -8,17 +8,12 @@ import sys
 from pathlib import Path
 
 import pytest
-from test_train_cli import SMALL, small_config
+from helpers import SMALL, run_train, small_config
 
 from uavbs_marl import rundir
 from uavbs_marl.evaluate import main as evaluate_main
-from uavbs_marl.train import main as train_main
 
 ROOT = Path(__file__).parent.parent
-
-
-def run_train(*args) -> int:
-    return train_main([str(a) for a in args] + ["--quiet"])
 
 
 def snapshot(folder: Path) -> dict:

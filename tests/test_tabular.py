@@ -5,6 +5,7 @@ import math
 
 import numpy as np
 import pytest
+from helpers import small_scenario as small
 
 from uavbs_marl import Scenario
 from uavbs_marl.agents import schedules
@@ -19,14 +20,6 @@ def tiny(**kw):
     """3 x 3 cells, T = 4, no obstacle, landing at (0, 0); fading off so rewards are exact."""
     base = dict(width=3, height=3, flight_time=4, users=[[2.5, 2.5], [0.2, 2.8]], obstacles=np.zeros((0, 5)),
                 altitude=2.0, snr_db=10.0, fading=False, name="tiny")
-    base.update(kw)
-    return Scenario(**base)
-
-
-def small(**kw):
-    """8 x 8 cells, two users, one obstacle, T = 20 (optimum 5.61, random flight 3.29)."""
-    base = dict(width=8, height=8, flight_time=20, users=[[2.0, 7.0], [7.0, 4.0]], obstacles=[[4, 1, 5, 3, 20.0]],
-                altitude=5.0, name="small")
     base.update(kw)
     return Scenario(**base)
 

@@ -7,39 +7,14 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import run_train, small_config
 
 from uavbs_marl import Scenario
 from uavbs_marl.config import load_config
 from uavbs_marl.evaluate import main as evaluate_main
 from uavbs_marl.plots import read_metrics
-from uavbs_marl.train import main as train_main
 
 ROOT = Path(__file__).parent.parent
-
-SMALL = """
-[scenario]
-name = "small"
-width = 6
-height = 6
-flight_time = 12
-users = [[1.0, 5.0], [5.0, 2.0]]
-obstacles = [[2.0, 1.0, 4.0, 3.0, 20.0]]
-landing = [[0, 0]]
-cell_size = 3.0
-[dqn]
-n_envs = 8
-"""
-
-
-def small_config(tmp_path: Path, extra: str = "") -> Path:
-    path = tmp_path / "small.toml"
-    path.write_text(SMALL + extra)
-    return path
-
-
-def run_train(*args) -> int:
-    return train_main([str(a) for a in args] + ["--quiet"])
-
 
 def test_run_directory_contents(tmp_path):
     out = tmp_path / "run"
