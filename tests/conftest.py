@@ -1,28 +1,44 @@
 """What pytest collects: tests/test_benchmarl.py only where BenchMARL imports (its own venv,
-.venv-benchmarl; `make test` runs it there after the main suite). And the one knob of every test deadline."""
+.venv-benchmarl; `make test` runs it there after the main suite). Before pytest-xdist starts its workers, numba's
+cache is compiled once (tests/warm_caches.py). The helpers that test files share, the test deadlines' knob
+(UAVBS_TEST_TIMEOUT_SCALE) among them, are in tests/helpers.py."""
 
 import importlib.util
-import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
 
 collect_ignore = [] if importlib.util.find_spec("benchmarl") else ["test_benchmarl.py"]
-
-# Tests wait on events (a file appearing, a process ending), never on the clock; where a wait still needs a
-# limit, so that a hung test fails instead of hanging, the limit is generous and multiplied by this variable:
-# UAVBS_TEST_TIMEOUT_SCALE=4 on a machine four times slower (or busier) than usual.
-TIMEOUT_SCALE_VAR = "UAVBS_TEST_TIMEOUT_SCALE"
+WARM_NOTE = pytest.StashKey[str]()
 
 
-def timeout_scale() -> float:
-    text = os.environ.get(TIMEOUT_SCALE_VAR, "1")
+def pytest_configure(config):
+    """On the xdist controller (`pytest -n N`), before the workers start: compile the cached numba code once, so
+    that the workers and the trainers they start read it instead of each compiling it. Only a speed-up: a failure
+    is said and the suite goes on."""
+    if hasattr(config, "workerinput") or not getattr(config.option, "numprocesses", None):
+        return
+    if getattr(config.option, "collectonly", False):
+        return
+    from helpers import numba_warm_marker, scaled
+
+    if numba_warm_marker().exists():
+        return
+    t0 = time.monotonic()
+    script = Path(__file__).parent / "warm_caches.py"
     try:
-        scale = float(text)
-    except ValueError:
-        scale = 0.0
-    if not scale > 0:
-        raise SystemExit(f"error: {TIMEOUT_SCALE_VAR}={text!r}: must be a number above 0 (1: the usual limits)")
-    return scale
+        proc = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=scaled(1800))
+        failed = "" if proc.returncode == 0 else f"exit {proc.returncode}:\n{proc.stderr[-2000:]}"
+    except subprocess.TimeoutExpired:
+        failed = f"still compiling after {scaled(1800):.0f} s"
+    config.stash[WARM_NOTE] = (f"numba cache warmed in {time.monotonic() - t0:.0f} s" if not failed else
+                               f"warning: warming numba's cache failed, the tests compile it themselves ({failed})")
 
 
-def scaled(seconds: float) -> float:
-    """A test deadline of `seconds` on a usual machine, times UAVBS_TEST_TIMEOUT_SCALE."""
-    return seconds * timeout_scale()
+
+
+def pytest_report_header(config):
+    return config.stash.get(WARM_NOTE, None)

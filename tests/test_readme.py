@@ -55,7 +55,7 @@ QUICK = {
     "--out runs/goal": "python -m uavbs_marl.sweep --quick --goal --learners tabular --out {tmp}/goal",
     "python -m uavbs_marl.report runs/sweep": "python -m uavbs_marl.report {tmp}/sweep",
     "python -m uavbs_marl.report runs/goal": "python -m uavbs_marl.report {tmp}/goal",
-    # Ray: tests/test_ray.py runs each of these (the --quick sweep on Ray, a cluster by --address, the search)
+    # Ray: tests/test_ray*.py run each of these (the --quick sweep on Ray, a cluster by --address, the search)
     "python -m uavbs_marl.sweep --backend ray": None,
     "python -m uavbs_marl.sweep --backend ray [--address HOST:PORT]": None,
     "python -m uavbs_marl.sweep --quick --backend ray": None,
@@ -63,7 +63,7 @@ QUICK = {
     "python -m uavbs_marl.tune": None,
     "python -m uavbs_marl.tune --config configs/city30_n1.toml --agent dqn --space configs/spaces/dqn.toml "
     "--samples 20 --seeds 3": None,
-    # the study's commands, as study.json records them (tests/test_ray.py runs the search and its check)
+    # the study's commands, as study.json records them (tests/test_ray_tune.py runs the search and its check)
     **{f"python -m uavbs_marl.tune --config configs/{c}.toml --agent dqn --space configs/spaces/dqn.toml --samples 20 "
        f"--seeds 3 --episodes 13500 --workers 2 --out runs/tune/{c} --fresh-episodes 13500 27000": None
        for c in ("city30_n1", "city30_n3")},

@@ -128,14 +128,15 @@ FAST = [n for n in SHIPPED if not n.endswith("_shared") and not n.startswith("st
 
 @pytest.fixture(scope="module")
 def shipped_brackets(tmp_path_factory):
-    import os
-
-    os.environ["UAVBS_REFERENCE_CACHE"] = str(tmp_path_factory.mktemp("shipped_references"))
-    out = {}
-    for name in FAST:
-        cfg = load_config(ROOT / "configs" / f"{name}.toml")
-        out[name] = (cfg, certify(cfg.scenario, cfg.env.association))
-    return out
+    """Certified afresh, in a cache of this module's own (set for its tests, restored after them: the worker's
+    later tests read the session's cache again)."""
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv("UAVBS_REFERENCE_CACHE", str(tmp_path_factory.mktemp("shipped_references")))
+        out = {}
+        for name in FAST:
+            cfg = load_config(ROOT / "configs" / f"{name}.toml")
+            out[name] = (cfg, certify(cfg.scenario, cfg.env.association))
+        yield out
 
 
 @pytest.mark.parametrize("name", FAST)

@@ -15,24 +15,14 @@ import time
 from pathlib import Path
 
 import pytest
+from helpers import TINY_ARGS, TINY_EPISODES, TINY_RUNS, tiny_configs, tiny_sweep
 
 from uavbs_marl import rundir, sweep
 
 ROOT = Path(__file__).parent.parent
-TINY = """
-[scenario]
-name = "tiny"
-width = 4
-height = 4
-flight_time = 6
-users = [[1.0, 3.0], [3.0, 1.0]]
-obstacles = []
-landing = [[0, 0], [1, 0]]
-cell_size = 3.0
-"""
-EPISODES = 200_000  # 10 chunks of the trainer's: a signal lands mid-run, between two checkpoints
-ARGS = ["--configs", "tiny", "--learners", "tabular", "--quick", "--episodes", str(EPISODES), "--workers", "2"]
-RUNS = [f"tiny__tabular__{v}__s0" for v in ("base", "assoc_all", "reward_own", "shared")]
+EPISODES = TINY_EPISODES  # 10 chunks of the trainer's: a signal lands mid-run, between two checkpoints
+ARGS = TINY_ARGS
+RUNS = TINY_RUNS
 TIMEOUT = 120
 
 
@@ -47,16 +37,13 @@ def run_sweep(config_dir: Path, out: Path) -> subprocess.CompletedProcess:
 
 @pytest.fixture(scope="module")
 def config_dir(tmp_path_factory) -> Path:
-    d = tmp_path_factory.mktemp("configs")
-    (d / "tiny.toml").write_text(TINY)
-    return d
+    return tiny_configs(tmp_path_factory)
 
 
 @pytest.fixture(scope="module")
-def uninterrupted(config_dir, tmp_path_factory) -> Path:
-    out = tmp_path_factory.mktemp("uninterrupted") / "sweep"
-    proc = run_sweep(config_dir, out)
-    assert proc.returncode == 0, proc.stdout + proc.stderr
+def uninterrupted(tmp_path_factory) -> Path:
+    """The tiny sweep uninterrupted: made once a session, and shared with tests/test_ray_faults.py."""
+    out = tiny_sweep(tmp_path_factory)[1]
     assert_rows_once(out)
     return out
 

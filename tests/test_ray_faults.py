@@ -1,0 +1,239 @@
+"""The sweep on Ray when something dies: a killed worker process is retried from the checkpoint that reached the
+driver, a driver stopped by Ctrl-C is resumed by the same command, and a sweep on a real two-node cluster on
+127.0.0.1 (ray.cluster_utils.Cluster: a head and a second node, each its own raylet, started and torn down in the
+test) survives a killed raylet; a VDN run's checkpoint travels too. Tiny tabular runs of seconds each, compared
+with the tiny sweep on the local backend (made once a session: tests/test_sweep_signals.py compares with it too)."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from helpers import (
+    COMMAND_TIMEOUT,
+    ROOT,
+    TINY_ARGS,
+    TINY_EPISODES,
+    TINY_RUNS,
+    assert_same_runs,
+    run_command,
+    run_lines,
+    same,
+    scaled,
+    state_of,
+    sweep_cmd,
+    tiny_configs,
+    tiny_sweep,
+)
+
+ray = pytest.importorskip("ray", reason="Ray is not installed: pip install -e '.[ray]' (CI installs it)")
+
+from uavbs_marl import distributed  # noqa: E402  (after the skip: without Ray this module has nothing to test)
+
+EPISODES = TINY_EPISODES  # 10 checkpoints per run: a fault lands between two of them
+RUNS = TINY_RUNS
+TIMEOUT = COMMAND_TIMEOUT
+run = run_command
+
+
+@pytest.fixture(scope="module")
+def config_dir(tmp_path_factory) -> Path:
+    return tiny_configs(tmp_path_factory)
+
+
+@pytest.fixture(scope="module")
+def reference(tmp_path_factory) -> Path:
+    """The tiny sweep on the local backend, uninterrupted (once a session, shared with test_sweep_signals.py)."""
+    return tiny_sweep(tmp_path_factory)[1]
+
+
+def assert_tiny_correct(out: Path, reference: Path) -> None:
+    assert_same_runs(out, reference, RUNS)
+    for name in RUNS:
+        lines = (out / name / "metrics.csv").read_text().splitlines()
+        assert [tuple(line.split(",")[:2]) for line in lines[1:]] == [("tabular", str(e)) for e in range(EPISODES)]
+
+
+def _cmdline(pid) -> bytes:
+    try:
+        return Path(f"/proc/{pid}/cmdline").read_bytes()
+    except OSError:
+        return b""
+
+
+def _ppid(pid) -> int:
+    try:
+        text = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:  # ended meanwhile
+        return -1
+    return int(text[text.rindex(")") + 2:].split()[1])
+
+
+def ray_trainers(runs=RUNS) -> dict[str, int]:
+    """{run name: PID} of the trainers that Ray tasks run (in their scratch folders)."""
+    found = {}
+    for p in Path("/proc").iterdir():
+        cmd = _cmdline(p.name) if p.name.isdigit() else b""
+        if b"uavbs_marl.train" in cmd and b"uavbs-ray-" in cmd:
+            for name in runs:
+                if f"/{name}".encode() in cmd:
+                    found[name] = int(p.name)
+    return found
+
+
+def wait_for_shipped_checkpoint(out: Path, proc: subprocess.Popen, pick=lambda name, pid: True, runs=RUNS,
+                                checkpoint="tabular.npz") -> tuple[str, int]:
+    """A run still training whose checkpoint has reached the driver's --out, and its trainer's PID. Waits as long
+    as the sweep runs (the limit only stops a hung sweep)."""
+    deadline = time.monotonic() + scaled(600)
+    while time.monotonic() < deadline:
+        assert proc.poll() is None, "the sweep ended before the fault: " + proc.stdout.read() + proc.stderr.read()
+        for name, pid in ray_trainers(runs).items():
+            if (out / name / checkpoint).exists() and not (out / name / "summary.json").exists() and pick(name, pid):
+                return name, pid
+        time.sleep(0.05)
+    raise AssertionError(f"no checkpoint reached the driver in {scaled(600):.0f} s while the sweep ran")
+
+
+def no_trainer_left() -> bool:
+    deadline = time.monotonic() + scaled(60)
+    while ray_trainers() and time.monotonic() < deadline:
+        time.sleep(0.1)
+    return not ray_trainers()
+
+
+def test_a_killed_worker_is_retried_from_its_checkpoint_and_ctrl_c_then_rerun_resumes(config_dir, reference,
+                                                                                      tmp_path):
+    out = tmp_path / "sweep"
+    cmd = sweep_cmd(*TINY_ARGS, "--config-dir", config_dir, "--out", out, "--backend", "ray")
+    # Ctrl-C as a terminal sends it: to the driver's whole process group
+    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            start_new_session=True)
+    try:
+        victim, trainer = wait_for_shipped_checkpoint(out, proc)
+        os.kill(_ppid(trainer), signal.SIGKILL)  # the Ray worker process running the task
+        # the run goes on from that checkpoint, to its end; then the driver is stopped while other runs are in flight
+        deadline = time.monotonic() + TIMEOUT
+        while not (out / victim / "summary.json").exists():
+            assert proc.poll() is None and time.monotonic() < deadline, "the retried run did not end"
+            time.sleep(0.05)
+        flying, in_flight = wait_for_shipped_checkpoint(out, proc, lambda name, pid: name != victim)
+        # Frozen, that run cannot end before the stop reaches its trainer (relayed by the task, which asks every
+        # CONTROL_S), however loaded the machine; the SIGTERM waits for it and is taken when it goes on.
+        os.kill(in_flight, signal.SIGSTOP)
+        os.killpg(proc.pid, signal.SIGINT)
+        time.sleep(3 * distributed.CONTROL_S + 2)
+        os.kill(in_flight, signal.SIGCONT)
+        stdout, stderr = proc.communicate(timeout=TIMEOUT)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+    assert proc.returncode == 130, stdout + stderr
+    assert "Resume with:" in stderr
+    line = next(line for line in run_lines(stdout) if victim in line)
+    assert "retried from its checkpoint at episode" in line and "% of reference" in line, stdout
+    flying_line = next((line for line in run_lines(stdout) if flying in line), "")
+    # the runs in flight at the stop: their trainers wrote a checkpoint, and it came. (Rarely the frozen run's
+    # trainer still ends first: the relayed SIGTERM can reach it after its last chunk; then it is done, not torn.)
+    assert "checkpoint written" in stdout or "% of reference" in flying_line, stdout
+    assert no_trainer_left(), "a trainer outlived its sweep"
+    partial = [n for n in RUNS if not (out / n / "summary.json").exists()
+               or not json.loads((out / n / "summary.json").read_text())["learners"]["tabular"]["finished"]]
+    assert partial, "the stop came after every run had ended"
+    log = (out / "_logs" / f"{victim}.log").read_text()
+    assert "retrying from its checkpoint at episode" in log, log
+
+    proc = run(cmd)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert_tiny_correct(out, reference)
+
+
+@pytest.fixture
+def cluster():
+    """A head node (1 CPU) and a second node (1 CPU), each with its own raylet, on 127.0.0.1; torn down whatever
+    happens. Node deaths are noticed within seconds."""
+    from ray.cluster_utils import Cluster
+
+    c = Cluster(initialize_head=True, head_node_args={
+        "num_cpus": 1, "node_ip_address": "127.0.0.1", "include_dashboard": False,
+        "_system_config": {"health_check_initial_delay_ms": 0, "health_check_period_ms": 500,
+                           "health_check_failure_threshold": 3}})
+    try:
+        node = c.add_node(num_cpus=1, node_ip_address="127.0.0.1")
+        c.wait_for_nodes()
+        yield c, node
+    finally:
+        c.shutdown()
+
+
+def test_the_sweep_on_a_two_node_cluster_survives_a_killed_raylet(cluster, config_dir, reference, tmp_path):
+    c, node = cluster
+    out = tmp_path / "sweep"
+    cmd = sweep_cmd(*TINY_ARGS, "--config-dir", config_dir, "--out", out, "--backend", "ray", "--address", c.address)
+    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            start_new_session=True)
+    raylet = node.all_processes["raylet"][0].process
+
+    def on_second_node(name, pid):
+        return _ppid(_ppid(pid)) == raylet.pid  # the trainer's Ray worker process is a child of that node's raylet
+
+    try:
+        victim, _ = wait_for_shipped_checkpoint(out, proc, on_second_node)
+        raylet.kill()  # SIGKILL: the node dies with its running task
+        stdout, stderr = proc.communicate(timeout=TIMEOUT)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+    assert proc.returncode == 0, stdout + stderr
+    assert "2 node(s), 2 CPUs" in stdout
+    line = next(line for line in run_lines(stdout) if victim in line)
+    assert "retried from its checkpoint at episode" in line, stdout
+    assert_tiny_correct(out, reference)
+
+
+VDN_EPISODES = 2048  # a checkpoint every 512 episodes: the fault lands after the first reached the driver
+VDN_RUNS = [f"tiny__vdn__{v}__s0" for v in ("base", "assoc_all", "observe_others", "shared")]
+
+
+def test_a_vdn_run_killed_on_the_cluster_resumes_from_its_shipped_checkpoint(cluster, config_dir, tmp_path):
+    """Every registered learner's checkpoint travels (the run directory's files come from the registry): VDN's
+    vdn.pt reaches the driver, a run whose worker is killed resumes from it on a worker of the cluster, and its
+    metrics.csv is byte for byte an uninterrupted run's."""
+    c, _ = cluster
+    out = tmp_path / "sweep"
+    cmd = sweep_cmd("--configs", "tiny", "--learners", "vdn", "--quick", "--episodes", VDN_EPISODES, "--seeds", 1,
+                    "--workers", 2, "--config-dir", config_dir, "--out", out, "--backend", "ray", "--address", c.address)
+    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            start_new_session=True)
+    try:
+        victim, trainer = wait_for_shipped_checkpoint(out, proc, runs=VDN_RUNS, checkpoint="vdn.pt")
+        shipped = state_of(out / victim / "vdn.pt")["episode"]
+        os.kill(_ppid(trainer), signal.SIGKILL)  # the Ray worker process running the task
+        stdout, stderr = proc.communicate(timeout=TIMEOUT)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+    assert proc.returncode == 0, stdout + stderr
+    assert 0 < shipped < VDN_EPISODES
+    line = next(line for line in run_lines(stdout) if victim in line)
+    assert "retried from its checkpoint at episode" in line and "% of reference" in line, stdout
+    for name in VDN_RUNS:
+        run_dir = out / name
+        assert (run_dir / "vdn.pt").is_file() and not list(run_dir.glob("*.tmp")), sorted(os.listdir(run_dir))
+        finished = json.loads((run_dir / "summary.json").read_text())["learners"]["vdn"]
+        assert finished["finished"] is True and state_of(run_dir / "vdn.pt")["episode"] == finished["episodes"], name
+    # the uninterrupted run: the victim's own config, trained in one go by the trainer itself
+    ref = tmp_path / "uninterrupted"
+    done = run([sys.executable, "-m", "uavbs_marl.train", "--config", out / "_configs" / f"{victim}.toml",
+                "--out", ref, "--quiet"])
+    assert done.returncode == 0, done.stdout + done.stderr
+    for f in ("config.toml", "metrics.csv"):
+        assert (out / victim / f).read_bytes() == (ref / f).read_bytes(), f
+    assert same(state_of(out / victim / "vdn.pt"), state_of(ref / "vdn.pt"))

@@ -1,0 +1,190 @@
+"""Hyperparameter search on Ray Tune (`python -m uavbs_marl.tune`): every trial a run directory, the best setting
+a config that train runs, its check on fresh seeds, a search stopped by SIGTERM recorded as interrupted, and the
+refusals of a bad search space or an unfinished search."""
+
+import json
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from helpers import COMMAND_TIMEOUT, ROOT, TINY, run_command
+
+ray = pytest.importorskip("ray", reason="Ray is not installed: pip install -e '.[ray]' (CI installs it)")
+
+TIMEOUT = COMMAND_TIMEOUT
+run = run_command
+
+
+@pytest.fixture(scope="module")
+def config_dir(tmp_path_factory) -> Path:
+    d = tmp_path_factory.mktemp("configs")
+    (d / "tiny.toml").write_text(TINY)
+    return d
+
+
+SPACE = """
+[dqn.lr_start]
+loguniform = [1e-4, 3e-3]
+[dqn.epsilon_decay]
+uniform = [7.0, 28.0]
+[dqn.hidden]
+choice = [8, 16]
+"""
+
+
+def test_tune_writes_every_trial_a_best_config_that_train_runs_and_checks_it_on_fresh_seeds(config_dir, tmp_path):
+    from uavbs_marl import docs, report
+    from uavbs_marl.config import load_config
+
+    cfg = config_dir / "tiny_dqn.toml"
+    cfg.write_text(TINY + "[dqn]\nepisodes = 64\n")
+    space = tmp_path / "space.toml"
+    space.write_text(SPACE)
+    out = tmp_path / "tune"
+    cmd = [sys.executable, "-m", "uavbs_marl.tune", "--config", cfg, "--agent", "dqn", "--space", space,
+           "--samples", 3, "--seeds", 2, "--chunk", 32, "--workers", 2, "--out", out, "--fresh-seeds", 1,
+           "--fresh-episodes", 64, 40]
+    proc = run(cmd)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    import csv
+
+    rows = list(csv.DictReader((out / "trials.csv").open()))
+    assert len(rows) == 3
+    for row in rows:
+        assert 1e-4 <= float(row["dqn.lr_start"]) <= 3e-3 and 7.0 <= float(row["dqn.epsilon_decay"]) <= 28.0
+        assert row["dqn.hidden"] in ("8", "16")
+        scores = []
+        for d in map(Path, row["run_dirs"].split()):  # each seed a run directory, its summary the trial's score
+            s = json.loads((d / "summary.json").read_text())["learners"]["dqn"]
+            assert s["episodes"] == int(row["episodes"]) and (d / "dqn.pt").is_file() and (d / "metrics.csv").is_file()
+            scores.append(s["normalised_score"])
+        assert float(row["score"]) == pytest.approx(sum(scores) / 2) and float(row["score_min"]) == min(scores)
+    best = load_config(out / "best.toml")
+    assert (best.dqn.lr_start, best.dqn.epsilon_decay, best.dqn.hidden) == (
+        float(rows[0]["dqn.lr_start"]), float(rows[0]["dqn.epsilon_decay"]), int(rows[0]["dqn.hidden"]))
+    assert best.train.agent == "dqn" and best.dqn.episodes == 64
+    proc = run([sys.executable, "-m", "uavbs_marl.train", "--config", out / "best.toml", "--out", tmp_path / "best",
+                "--quiet"])
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+
+    # The check: seed 2, which the search (seeds 0, 1) never saw; the config as it is and with the best setting,
+    # at both budgets, each a finished run directory whose config says so.
+    base = load_config(cfg)
+    fresh = sorted(p.name for p in (out / "fresh").iterdir() if not p.name.startswith("_"))
+    assert fresh == sorted(f"tiny_dqn__dqn__{arm}_e{n}__s2" for arm in ("default", "tuned") for n in (40, 64)), fresh
+    for name in fresh:
+        c = load_config(out / "fresh" / name / "config.toml")
+        want = best if "__tuned_" in name else base
+        assert (c.dqn.lr_start, c.dqn.epsilon_decay, c.dqn.hidden) == (
+            want.dqn.lr_start, want.dqn.epsilon_decay, want.dqn.hidden), name
+        assert c.train.seed == 2 and c.dqn.episodes == int(name.split("_e")[1].split("__")[0])
+    study = json.loads((out / "study.json").read_text())
+    assert study["trials"] == 3 and study["fresh_seeds"] == [2] and study["fresh_episodes"] == [64, 40]
+    assert study["search_wall_s"] > 0 and study["check_ran"] == 4 and "--check-only" not in study["command"]
+
+    st = report.tune_study(out)
+    scores = {k: json.loads((out / "fresh" / f"tiny_dqn__dqn__{k[0]}_e{k[1]}__s2" / "summary.json").read_text())
+              ["learners"]["dqn"]["normalised_score"] for k in st["fresh"]}
+    assert {k: v[0] for k, v in st["fresh"].items()} == scores
+    text = docs.tune_detail([out])
+    assert "| tiny_dqn | 64 | 2 |" in text and "| tiny_dqn | 3 (" in text and study["command"] in text
+
+    # The config adopts the best setting; --check-only then skips every finished run and keeps the check's time,
+    # and a default run made again is the config as it was searched (base.toml), not the adopted one.
+    cfg.write_text(TINY + f"[dqn]\nepisodes = 64\nlr_start = {best.dqn.lr_start}\n")
+    redo = out / "fresh" / "tiny_dqn__dqn__default_e40__s2"
+    shutil.rmtree(redo)
+    before = {p: p.stat().st_mtime_ns for p in (out / "fresh").rglob("metrics.csv")}
+    proc = run([*cmd, "--check-only"])
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert proc.stdout.count("skipped (done)") == 3
+    assert {p: p.stat().st_mtime_ns for p in (out / "fresh").rglob("metrics.csv") if redo not in p.parents} == before
+    assert load_config(redo / "config.toml").dqn.lr_start == base.dqn.lr_start != best.dqn.lr_start
+    again = json.loads((out / "study.json").read_text())
+    assert again["check_ran"] == 1 and again["search_wall_s"] == study["search_wall_s"]
+
+
+def test_the_check_adopts_a_setting_only_if_it_wins_on_average_and_at_its_worst_seed():
+    from uavbs_marl.report import tuned_wins
+
+    assert tuned_wins([0.90, 0.92, 0.94], [0.93, 0.95, 0.94])
+    assert not tuned_wins([0.90, 0.92, 0.94], [0.80, 0.99, 0.99])  # better on average, worse at its worst seed
+    assert not tuned_wins([0.5, 0.75, 1.0], [0.75, 0.75, 0.75])  # the same mean is no win
+    assert not tuned_wins([0.90, 0.92], [])
+
+
+def test_a_tune_search_stopped_by_sigterm_is_recorded_as_interrupted_and_feeds_nothing(config_dir, tmp_path):
+    """The fault: SIGTERM to the tune driver once a trial has written its first chunk (waited on by its file, not
+    by the clock). The driver asks Tune to stop, exits with one line, records the search as interrupted, writes no
+    best setting and runs no check; --check-only then refuses it and says how to restart."""
+    cfg = config_dir / "tiny_long.toml"
+    cfg.write_text(TINY + "[dqn]\nepisodes = 1000000\n")  # never finishes by itself
+    space = tmp_path / "space.toml"
+    space.write_text("[dqn.lr_start]\nloguniform = [1e-4, 3e-3]\n")
+    out = tmp_path / "tune"
+    cmd = [sys.executable, "-m", "uavbs_marl.tune", "--config", cfg, "--agent", "dqn", "--space", space,
+           "--samples", 3, "--seeds", 1, "--chunk", 64, "--workers", 1, "--out", out, "--fresh-seeds", 1]
+    proc = subprocess.Popen(list(map(str, cmd)), cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + TIMEOUT  # a generous bound on the wait, not a timing being tested
+        while not list(out.glob("trials/*/s0/summary.json")):
+            assert proc.poll() is None and time.monotonic() < deadline, proc.communicate()
+            time.sleep(0.5)
+        proc.send_signal(signal.SIGTERM)
+        stdout, stderr = proc.communicate(timeout=TIMEOUT)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+    assert proc.returncode == 128 + signal.SIGTERM, stdout + stderr
+    assert "Traceback" not in stderr and "Aborted" not in stderr, stderr
+    last = stderr.strip().splitlines()[-1]
+    assert last.startswith("SIGTERM: the search stopped") and "interrupted" in last and "Restart" in last, stderr
+    study = json.loads((out / "study.json").read_text())
+    assert study["search"] == "interrupted" and study["interrupted"] == "SIGTERM" and "trials" not in study
+    assert study["trials_reported"] >= 1
+    assert not (out / "best.toml").exists() and not (out / "trials.csv").exists() and not (out / "fresh").exists()
+    again = run([*cmd, "--check-only"])
+    assert again.returncode == 2 and "no finished search" in again.stderr and "Traceback" not in again.stderr
+    # as an older version left it: best.toml and trials.csv beside the study's record of the interruption
+    shutil.copy(cfg, out / "best.toml")
+    (out / "trials.csv").write_text("trial,dqn.lr_start,episodes,score,score_min,early_stopped,run_dirs\n")
+    again = run([*cmd, "--check-only"])
+    assert again.returncode == 2 and "interrupted (SIGTERM)" in again.stderr and "Restart it" in again.stderr
+    assert not (out / "fresh").exists()
+
+
+def test_check_only_needs_a_finished_search(tmp_path, capsys):
+    from uavbs_marl import tune
+
+    space = tmp_path / "space.toml"
+    space.write_text(SPACE)
+    args = ["--config", str(ROOT / "configs" / "paper_n2.toml"), "--space", str(space), "--out", str(tmp_path / "out")]
+    assert tune.main([*args, "--check-only"]) == 2
+    assert "no finished search" in capsys.readouterr().err
+    assert tune.main([*args, "--fresh-episodes", "0"]) == 2
+    assert "--fresh-episodes" in capsys.readouterr().err
+    assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize("text, field", [
+    ("[dqn.no_such_key]\nuniform = [0, 1]\n", "space.dqn.no_such_key"),
+    ("[dqn.lr_start]\nloguniform = [0.0, 1e-3]\n", "space.dqn.lr_start.loguniform"),
+    ("[dqn.lr_start]\nnormal = [0.0, 1.0]\n", "space.dqn.lr_start"),
+    ("[dqn.hidden]\nchoice = [16, -1]\n", "space.dqn.hidden"),
+    ("[scenario.width]\nchoice = [4, 5]\n", "space.scenario.width"),
+])
+def test_a_bad_search_space_is_refused_with_the_key_named(tmp_path, capsys, text, field):
+    from uavbs_marl import tune
+
+    space = tmp_path / "space.toml"
+    space.write_text(text)
+    assert tune.main(["--config", str(ROOT / "configs" / "paper_n2.toml"), "--space", str(space),
+                      "--out", str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: ") and field in err and "Traceback" not in err
+    assert not (tmp_path / "out").exists()
