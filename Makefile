@@ -16,7 +16,7 @@ $(VENV)/.installed: pyproject.toml
 	$(PY) -m pip install -q -e ".[dev]"
 	touch $@
 
-# the MARL libraries of tests/test_interop.py and examples/, and Ray for tests/test_ray.py (torch is
+# the MARL libraries of tests/test_interop.py and examples/, and Ray for tests/test_ray*.py (torch is
 # already pinned by setup; the core runs without either: `make run` needs only setup)
 setup-interop: $(VENV)/.interop
 
@@ -50,6 +50,11 @@ test: setup-interop
 	if ! wait $$setup; then cat $(BM_VENV).log; echo "make setup-benchmarl failed (log above)"; exit 1; fi; \
 	[ $$status -eq 0 ] || exit $$status; \
 	$(BM_PY) -m pytest -p no:cacheprovider --durations=5 tests/test_benchmarl.py
+
+# The suite without the tests marked slow (over about 30 s each: the Ray clusters, the README's commands in quick
+# mode, the end-to-end sweeps and long training runs; pyproject.toml registers the marker), nor BenchMARL's venv.
+test-fast: setup-interop
+	$(PY) -m pytest -n 2 --dist loadfile -m "not slow" --durations=15
 
 run: setup
 	$(PY) -m uavbs_marl.train --n-uavs 1

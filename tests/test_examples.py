@@ -31,6 +31,7 @@ KEY_LINES = {
 }
 LIBRARY = {"benchmarl_mappo": "benchmarl", "sb3_ppo": "sb3_contrib", "rllib_ppo": "ray.rllib", "torchrl_reinforce": "torchrl", "tianshou_dqn": "tianshou"}
 
+SLOW = {"tianshou_dqn"}  # about 50 s on a loaded machine: pytest -m "not slow" (make test-fast) leaves it out
 RATES = ("external_learner", "benchmarl_mappo")  # examples scored by mean sum rate on our world, not by returns
 
 
@@ -44,7 +45,8 @@ def test_every_example_is_tested():
     assert sorted(p.stem for p in EXAMPLES.glob("*.py")) == sorted(KEY_LINES)
 
 
-@pytest.mark.parametrize("name", sorted(KEY_LINES))
+@pytest.mark.parametrize("name", [pytest.param(n, marks=pytest.mark.slow) if n in SLOW else n
+                                  for n in sorted(KEY_LINES)])
 def test_example_runs(name):
     if name in LIBRARY:
         pytest.importorskip(LIBRARY[name], reason=f"{LIBRARY[name]} is not installed: pip install -e '.[interop]'")

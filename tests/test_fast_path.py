@@ -107,6 +107,7 @@ def test_world_step_equals_step_batch():
         np.testing.assert_array_equal(w.state.pos, ref["pos"][t])
 
 
+@pytest.mark.slow
 def test_compiled_loop_calling_step_env():
     """A learner's own compiled loop over `step_env` (the other fast path) flies the same episodes."""
     from numba import njit

@@ -114,6 +114,7 @@ def start_trainer(*args, kill_at: int = 0) -> subprocess.Popen:
                             env=dict(os.environ, KILL_AT=str(kill_at)))
 
 
+@pytest.mark.slow
 def test_sigkill_at_random_moments_then_resume_is_identical(tmp_path, reference_run):
     rng = random.Random(9)
     run = tmp_path / "run"

@@ -6,6 +6,7 @@ import dataclasses
 import io
 import string
 
+import pytest
 import tomli_w
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
@@ -195,6 +196,7 @@ def test_the_report_over_damaged_runs(tmp_path_factory, hurt, seed):
         assert err.strip().splitlines()[-1].startswith("error: ")
 
 
+@pytest.mark.slow
 @RUN_DAMAGE
 @given(damages, st.integers(0, 2**16))
 def test_plots_over_damaged_runs(tmp_path_factory, hurt, seed):

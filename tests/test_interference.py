@@ -157,6 +157,7 @@ def test_joint_optimum_under_interference_equals_brute_force():
     assert plan.value < joint_optimum_2(sc.replace(links="orthogonal")).value  # interference costs
 
 
+@pytest.mark.slow
 def test_shared_references_score_exactly_in_the_world():
     """A flight's value is what the world with expected rates earns along it (N = 2 joint DP, N = 3
     best response), and interference lowers the paper map's optimum."""

@@ -73,6 +73,7 @@ def toy(monkeypatch):
         chunk=16, checkpoint="npz", label="random search (toy)", color="tab:gray"))
 
 
+@pytest.mark.slow
 def test_a_registered_learner_trains_resumes_evaluates_and_reports_through_the_clis(toy, tmp_path, monkeypatch,
                                                                                      capsys):
     cfg = small_config(tmp_path)

@@ -32,6 +32,7 @@ QUICK = {
     "make run": "python -m uavbs_marl.train --n-uavs 1 --episodes 200 --out {run}",
     "python -m uavbs_marl.train --n-uavs 1": "python -m uavbs_marl.train --n-uavs 1 --episodes 200 --out {run} --force",
     "make test": None,  # this is the command running now
+    "make test-fast": None,  # the same suite less the tests marked slow
     "make bench": "python -m benchmarks.run --quick --only env tabular --out-dir {tmp}/bench",
     "python -m benchmarks.run": "python -m benchmarks.run --quick --only env tabular --out-dir {tmp}/bench",
     "python -m benchmarks.run [--quick]": "python -m benchmarks.run --quick --only env tabular --out-dir {tmp}/bench",
@@ -106,6 +107,7 @@ def test_every_readme_command_has_a_quick_form():
     assert not missing, f"README commands without a quick form in tests/test_readme.py: {missing}"
 
 
+@pytest.mark.slow
 def test_readme_commands_run_in_quick_mode(tmp_path):
     run = tmp_path / "paper"
     def stage(q):  # producers before consumers: train, then sweep, then the rest, report last

@@ -350,6 +350,7 @@ replay_size = 500
 """
 
 
+@pytest.mark.slow
 def test_goal_quick_sweep_end_to_end_with_its_table_and_pictures(tmp_path, capsys, monkeypatch):
     from uavbs_marl import docs, report
 

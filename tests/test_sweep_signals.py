@@ -129,6 +129,7 @@ def midway(out: Path) -> list[str]:
 
 
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT], ids=["SIGTERM", "SIGINT"])
+@pytest.mark.slow
 def test_a_stop_signal_checkpoints_every_trainer_and_the_rerun_matches(sig, config_dir, uninterrupted, tmp_path):
     out = tmp_path / "sweep"
     proc, trainers = start_until_training(config_dir, out)
@@ -152,6 +153,7 @@ def test_a_stop_signal_checkpoints_every_trainer_and_the_rerun_matches(sig, conf
     assert_same_as(out, uninterrupted)
 
 
+@pytest.mark.slow
 def test_a_second_ctrl_c_kills_the_trainers_and_the_rerun_matches(config_dir, uninterrupted, tmp_path):
     out = tmp_path / "sweep"
     proc, trainers = start_until_training(config_dir, out)
@@ -186,6 +188,7 @@ def test_trainers_of_a_killed_sweep_checkpoint_and_stop(config_dir, tmp_path):
                for name in midway(out))
 
 
+@pytest.mark.slow
 def test_a_locked_run_is_left_alone_and_a_corrupt_summary_is_resumed_from(config_dir, uninterrupted, tmp_path):
     out = tmp_path / "sweep"
     locked, corrupt = out / RUNS[0], out / RUNS[1]
