@@ -16,8 +16,9 @@ import numpy as np
 import pytest
 from helpers import run_train, small_config
 
-from uavbs_marl import checkpoint, experiment, rundir, train
+from uavbs_marl import checkpoint, experiment, rundir
 from uavbs_marl.agents import registry
+from uavbs_marl.config import load_config
 from uavbs_marl.evaluate import main as evaluate_main
 
 ROOT = Path(__file__).parent.parent
@@ -62,7 +63,7 @@ def assert_same_run(a: Path, b: Path) -> None:
 
     sa, sb = (no_wall(json.loads((d / "summary.json").read_text())) for d in (a, b))
     assert sa == sb
-    cfg = train.load_config(a / "config.toml").to_dict()
+    cfg = load_config(a / "config.toml").to_dict()
     for kind in ("tabular", "dqn"):
         (state_a, head_a), (state_b, head_b) = (checkpoint.load(d, kind, cfg) for d in (a, b))
         head_a.pop("wall_time_s"), head_b.pop("wall_time_s")
@@ -218,7 +219,7 @@ def test_full_disk_while_writing_a_checkpoint(tmp_path, monkeypatch, capsys, ref
     assert "disk is full" in err and "Traceback" not in err
     assert not list(run.glob("*.tmp"))
     monkeypatch.undo()
-    checkpoint.load(run, "dqn", train.load_config(run / "config.toml").to_dict())  # the older one is intact
+    checkpoint.load(run, "dqn", load_config(run / "config.toml").to_dict())  # the older one is intact
     assert run_train("--resume", run) == 0
     assert_same_run(reference_run, run)
 
