@@ -14,18 +14,15 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from test_train_cli import small_config
+from helpers import run_train, small_config
 
-from uavbs_marl import checkpoint, experiment, rundir, train
+from uavbs_marl import checkpoint, experiment, rundir
 from uavbs_marl.agents import registry
+from uavbs_marl.config import load_config
 from uavbs_marl.evaluate import main as evaluate_main
 
 ROOT = Path(__file__).parent.parent
 EPISODES = 512
-
-
-def run_train(*args) -> int:
-    return train.main([str(a) for a in args] + ["--quiet"])
 
 
 def config(tmp_path: Path) -> Path:
@@ -66,7 +63,7 @@ def assert_same_run(a: Path, b: Path) -> None:
 
     sa, sb = (no_wall(json.loads((d / "summary.json").read_text())) for d in (a, b))
     assert sa == sb
-    cfg = train.load_config(a / "config.toml").to_dict()
+    cfg = load_config(a / "config.toml").to_dict()
     for kind in ("tabular", "dqn"):
         (state_a, head_a), (state_b, head_b) = (checkpoint.load(d, kind, cfg) for d in (a, b))
         head_a.pop("wall_time_s"), head_b.pop("wall_time_s")
@@ -118,6 +115,7 @@ def start_trainer(*args, kill_at: int = 0) -> subprocess.Popen:
                             env=dict(os.environ, KILL_AT=str(kill_at)))
 
 
+@pytest.mark.slow
 def test_sigkill_at_random_moments_then_resume_is_identical(tmp_path, reference_run):
     rng = random.Random(9)
     run = tmp_path / "run"
@@ -221,7 +219,7 @@ def test_full_disk_while_writing_a_checkpoint(tmp_path, monkeypatch, capsys, ref
     assert "disk is full" in err and "Traceback" not in err
     assert not list(run.glob("*.tmp"))
     monkeypatch.undo()
-    checkpoint.load(run, "dqn", train.load_config(run / "config.toml").to_dict())  # the older one is intact
+    checkpoint.load(run, "dqn", load_config(run / "config.toml").to_dict())  # the older one is intact
     assert run_train("--resume", run) == 0
     assert_same_run(reference_run, run)
 

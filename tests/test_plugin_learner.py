@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import pytest
-from test_train_cli import run_train, small_config
+from helpers import run_train, small_config
 
 from uavbs_marl import checkpoint, report
 from uavbs_marl.agents import registry
@@ -73,6 +73,7 @@ def toy(monkeypatch):
         chunk=16, checkpoint="npz", label="random search (toy)", color="tab:gray"))
 
 
+@pytest.mark.slow
 def test_a_registered_learner_trains_resumes_evaluates_and_reports_through_the_clis(toy, tmp_path, monkeypatch,
                                                                                      capsys):
     cfg = small_config(tmp_path)

@@ -15,24 +15,14 @@ import time
 from pathlib import Path
 
 import pytest
+from helpers import TINY_ARGS, TINY_EPISODES, TINY_RUNS, tiny_configs, tiny_sweep
 
 from uavbs_marl import executor, rundir, sweep, sweep_plan
 
 ROOT = Path(__file__).parent.parent
-TINY = """
-[scenario]
-name = "tiny"
-width = 4
-height = 4
-flight_time = 6
-users = [[1.0, 3.0], [3.0, 1.0]]
-obstacles = []
-landing = [[0, 0], [1, 0]]
-cell_size = 3.0
-"""
-EPISODES = 200_000  # 10 chunks of the trainer's: a signal lands mid-run, between two checkpoints
-ARGS = ["--configs", "tiny", "--learners", "tabular", "--quick", "--episodes", str(EPISODES), "--workers", "2"]
-RUNS = [f"tiny__tabular__{v}__s0" for v in ("base", "assoc_all", "reward_own", "shared")]
+EPISODES = TINY_EPISODES  # 10 chunks of the trainer's: a signal lands mid-run, between two checkpoints
+ARGS = TINY_ARGS
+RUNS = TINY_RUNS
 TIMEOUT = 120
 
 
@@ -47,16 +37,13 @@ def run_sweep(config_dir: Path, out: Path) -> subprocess.CompletedProcess:
 
 @pytest.fixture(scope="module")
 def config_dir(tmp_path_factory) -> Path:
-    d = tmp_path_factory.mktemp("configs")
-    (d / "tiny.toml").write_text(TINY)
-    return d
+    return tiny_configs(tmp_path_factory)
 
 
 @pytest.fixture(scope="module")
-def uninterrupted(config_dir, tmp_path_factory) -> Path:
-    out = tmp_path_factory.mktemp("uninterrupted") / "sweep"
-    proc = run_sweep(config_dir, out)
-    assert proc.returncode == 0, proc.stdout + proc.stderr
+def uninterrupted(tmp_path_factory) -> Path:
+    """The tiny sweep uninterrupted: made once a session, and shared with tests/test_ray_faults.py."""
+    out = tiny_sweep(tmp_path_factory)[1]
     assert_rows_once(out)
     return out
 
@@ -142,6 +129,7 @@ def midway(out: Path) -> list[str]:
 
 
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT], ids=["SIGTERM", "SIGINT"])
+@pytest.mark.slow
 def test_a_stop_signal_checkpoints_every_trainer_and_the_rerun_matches(sig, config_dir, uninterrupted, tmp_path):
     out = tmp_path / "sweep"
     proc, trainers = start_until_training(config_dir, out)
@@ -165,6 +153,7 @@ def test_a_stop_signal_checkpoints_every_trainer_and_the_rerun_matches(sig, conf
     assert_same_as(out, uninterrupted)
 
 
+@pytest.mark.slow
 def test_a_second_ctrl_c_kills_the_trainers_and_the_rerun_matches(config_dir, uninterrupted, tmp_path):
     out = tmp_path / "sweep"
     proc, trainers = start_until_training(config_dir, out)
@@ -199,6 +188,7 @@ def test_trainers_of_a_killed_sweep_checkpoint_and_stop(config_dir, tmp_path):
                for name in midway(out))
 
 
+@pytest.mark.slow
 def test_a_locked_run_is_left_alone_and_a_corrupt_summary_is_resumed_from(config_dir, uninterrupted, tmp_path):
     out = tmp_path / "sweep"
     locked, corrupt = out / RUNS[0], out / RUNS[1]
