@@ -122,6 +122,7 @@ def test_a_stopped_mappo_run_resumes_to_the_same_metrics(tmp_path, monkeypatch):
     assert evaluate_main([str(tmp_path / "part"), "--episodes", "20"]) == 0
 
 
+@pytest.mark.slow
 def test_ippo_and_mappo_beat_random_moves_clearly_on_paper_n2(tmp_path):
     """2,048 episodes (4 updates of 512 episodes): both reach half of the way from random moves to the
     joint optimum, where random moves score 0 and the optimum 1 (measured: 0.79 for both, seed 0)."""

@@ -15,7 +15,7 @@ import time
 from pathlib import Path
 
 import pytest
-from helpers import TINY_ARGS, TINY_EPISODES, TINY_RUNS, tiny_configs, tiny_sweep
+from helpers import TINY_ARGS, TINY_EPISODES, TINY_RUNS, scaled, tiny_configs, tiny_sweep
 
 from uavbs_marl import executor, rundir, sweep, sweep_plan
 
@@ -23,7 +23,7 @@ ROOT = Path(__file__).parent.parent
 EPISODES = TINY_EPISODES  # 10 chunks of the trainer's: a signal lands mid-run, between two checkpoints
 ARGS = TINY_ARGS
 RUNS = TINY_RUNS
-TIMEOUT = 120
+TIMEOUT = scaled(120)  # UAVBS_TEST_TIMEOUT_SCALE multiplies it on a slow machine
 
 
 def sweep_args(config_dir: Path, out: Path) -> list[str]:

@@ -428,7 +428,7 @@ def plan_cost(chains, sources: list[list[dict]]) -> dict:
     for chain in chains:
         cost: dict[str, float] = {}
         for run in chain:
-            if run.episodes == 0:  # sweep.plan_paper30's third run: as long as the chain's first
+            if run.episodes == 0:  # sweep_plan.plan_paper30's third run: as long as the chain's first
                 t = cost.get(run.after[0]) if run.after else None
             else:
                 seen = times.get((run.config, run.learner, run.episodes))
