@@ -123,6 +123,31 @@ def run_train(*args) -> int:
 
 # ------------------------------------------------------------------ a made-up run directory and its damages
 
+def stopped_and_resumed(cfg, tmp_path: Path, monkeypatch, stop_at: int) -> Path:
+    """Train `cfg` whole (into tmp_path/whole), and again (tmp_path/part) with a Ctrl-C once a chunk ends at
+    `stop_at` episodes, then resume that run: returns the resumed run directory, after checking that its
+    metrics.csv is byte-identical to the whole run's."""
+    import signal
+
+    from uavbs_marl import experiment
+
+    assert experiment.run(cfg, tmp_path / "whole") is True
+    real = experiment.LearnerRun.train
+
+    def train_then_stop(self, n, **kw):  # the stop request Ctrl-C makes, after the chunk that ends at stop_at
+        out = real(self, n, **kw)
+        if self.learner.episode == stop_at:
+            os.kill(os.getpid(), signal.SIGINT)
+        return out
+
+    monkeypatch.setattr(experiment.LearnerRun, "train", train_then_stop)
+    assert experiment.run(cfg, tmp_path / "part") is False
+    monkeypatch.setattr(experiment.LearnerRun, "train", real)
+    assert experiment.resume(tmp_path / "part") is True
+    assert (tmp_path / "part" / "metrics.csv").read_bytes() == (tmp_path / "whole" / "metrics.csv").read_bytes()
+    return tmp_path / "part"
+
+
 TRAJECTORY = [[0, 0], [0, 1], [0, 2], [0, 3], [0, 4], [1, 4], [2, 4], [1, 4], [0, 4], [0, 3], [0, 2], [0, 1], [0, 0]]
 
 

@@ -5,12 +5,11 @@ directory the CLI writes; the chunk loop of a Tune trial (`LearnerRun`) trains t
 loop; summary.json says what the run is."""
 
 import json
-import os
-import signal
 
 import numpy as np
 import pytest
 import torch
+from helpers import stopped_and_resumed
 
 from uavbs_marl import experiment, train
 from uavbs_marl.validation import ConfigError
@@ -101,19 +100,4 @@ def assert_same_state(a, b, where="state"):
 
 def test_resume_of_an_interrupted_run_ends_where_the_whole_run_ends(tmp_path, monkeypatch):
     cfg = experiment.resolve(TINY, agent="tabular", episodes=3000)
-    assert experiment.run(cfg, tmp_path / "whole") is True
-    stop_after = {"chunks": 1}
-    real = experiment.LearnerRun.train
-
-    def train_then_stop(self, n, **kw):  # a stop request after the first chunk, as Ctrl-C would make it
-        out = real(self, n, **kw)
-        stop_after["chunks"] -= 1
-        if stop_after["chunks"] == 0:
-            os.kill(os.getpid(), signal.SIGINT)
-        return out
-
-    monkeypatch.setattr(experiment.LearnerRun, "train", train_then_stop)
-    assert experiment.run(cfg, tmp_path / "part") is False
-    monkeypatch.setattr(experiment.LearnerRun, "train", real)
-    assert experiment.resume(tmp_path / "part") is True
-    assert (tmp_path / "part" / "metrics.csv").read_bytes() == (tmp_path / "whole" / "metrics.csv").read_bytes()
+    stopped_and_resumed(cfg, tmp_path, monkeypatch, stop_at=experiment.FIRST_CHUNK)  # after the first chunk

@@ -4,12 +4,11 @@ learning on paper_n2, and the plumbing (registry, train, evaluate)."""
 import dataclasses
 import json
 import math
-import os
-import signal
 
 import numpy as np
 import pytest
 import torch
+from helpers import stopped_and_resumed
 
 from uavbs_marl import experiment
 from uavbs_marl.agents import registry
@@ -105,21 +104,8 @@ def test_the_critic_reads_the_global_state_only_for_mappo(kind):
 def test_a_stopped_mappo_run_resumes_to_the_same_metrics(tmp_path, monkeypatch):
     monkeypatch.setitem(registry.LEARNERS, "mappo", dataclasses.replace(registry.LEARNERS["mappo"], chunk=32))
     cfg = experiment.resolve(TINY, agent="mappo", episodes=96)
-    assert experiment.run(cfg, tmp_path / "whole") is True
-    real = experiment.LearnerRun.train
-
-    def train_then_stop(self, n, **kw):  # Ctrl-C after the first chunk
-        out = real(self, n, **kw)
-        if self.learner.episode == 32:
-            os.kill(os.getpid(), signal.SIGINT)
-        return out
-
-    monkeypatch.setattr(experiment.LearnerRun, "train", train_then_stop)
-    assert experiment.run(cfg, tmp_path / "part") is False
-    monkeypatch.setattr(experiment.LearnerRun, "train", real)
-    assert experiment.resume(tmp_path / "part") is True
-    assert (tmp_path / "part" / "metrics.csv").read_bytes() == (tmp_path / "whole" / "metrics.csv").read_bytes()
-    assert evaluate_main([str(tmp_path / "part"), "--episodes", "20"]) == 0
+    part = stopped_and_resumed(cfg, tmp_path, monkeypatch, stop_at=32)
+    assert evaluate_main([str(part), "--episodes", "20"]) == 0
 
 
 @pytest.mark.slow
