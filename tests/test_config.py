@@ -361,3 +361,17 @@ def test_scenario_load_reads_whole_experiment_file(tmp_path):
     sc = Scenario.load(path)
     assert (sc.width, sc.height, sc.n_users, len(sc.obstacles), sc.n_uavs) == (9, 9, 1, 0, 1)
     assert load_config(path).resolved_scenario().n_uavs == 2
+
+
+def test_every_shipped_search_space_loads_for_its_learner():
+    """configs/spaces/<learner>.toml: every key a setting of that learner that the search may set, every bound a
+    valid value of it (tune.load_space's rules), on a multi-UAV config."""
+    from uavbs_marl import tune
+
+    root = Path(__file__).resolve().parents[1]
+    base = load_config(root / "configs" / "paper_n2.toml").to_dict()
+    spaces = sorted((root / "configs" / "spaces").glob("*.toml"))
+    assert {p.stem for p in spaces} >= {"dqn", "ippo", "mappo"}
+    for path in spaces:
+        space = tune.load_space(path, base, path.stem)
+        assert space and all(name.startswith(f"{path.stem}.") for name in space), path.name
