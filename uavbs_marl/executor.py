@@ -26,6 +26,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from . import rundir
+from .experiment import StopSignals
 from .orphan import guarded
 from .sweep_plan import Run, SweepPlan, episodes_in_wall_time, write_config
 
@@ -169,30 +170,19 @@ def read_result(job: Job, returncode: int, stopping: bool) -> tuple[str, str]:
     return "failed", f"FAILED ({why}, see {job.log})"
 
 
-class Interrupt:
+class Interrupt(StopSignals):
     """Ctrl-C and SIGTERM: a flag the sweep's loop acts on, so that no exception cuts it short (the trainer's
     StopRequest raises KeyboardInterrupt on a second signal; here the second one kills the trainers)."""
 
     def __init__(self):
         self.signum: int | None = None
         self.insist = False
-        self._old = {}
-
-    def __enter__(self):
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            self._old[sig] = signal.signal(sig, self._handle)
-        return self
 
     def _handle(self, signum, frame):
         if self.signum is None:
             self.signum = signum
         else:
             self.insist = True
-
-    def __exit__(self, *exc):
-        for sig, old in self._old.items():
-            signal.signal(sig, old)
-        return False
 
 
 STOP_GRACE_S = 60  # after a stop signal: the time each trainer has to write its checkpoint before it is killed

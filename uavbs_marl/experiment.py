@@ -120,17 +120,28 @@ def default_run_dir(cfg: ExperimentConfig) -> Path:
     return rundir.default_path(cfg.scenario.name, cfg.scenario.n_uavs, cfg.train.seed)
 
 
-class StopRequest:
+class StopSignals:
+    """While entered, Ctrl-C and SIGTERM go to `self._handle(signum, frame)`; the handlers before are restored
+    on exit. The trainer's `StopRequest` and the sweep's `executor.Interrupt` say what a signal means."""
+
+    def __enter__(self):
+        self._old = {sig: signal.signal(sig, self._handle) for sig in (signal.SIGINT, signal.SIGTERM)}
+        return self
+
+    def _handle(self, signum, frame):
+        raise NotImplementedError
+
+    def __exit__(self, *exc):
+        for sig, old in self._old.items():
+            signal.signal(sig, old)
+        return False
+
+
+class StopRequest(StopSignals):
     """Turns Ctrl-C and SIGTERM into a flag checked between chunks of episodes."""
 
     def __init__(self):
         self.requested = False
-        self._old = {}
-
-    def __enter__(self):
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            self._old[sig] = signal.signal(sig, self._handle)
-        return self
 
     def _handle(self, signum, frame):
         if self.requested:
@@ -141,11 +152,6 @@ class StopRequest:
             return
         self.requested = True
         print(f"\n{signal.Signals(signum).name}: stopping and writing a checkpoint ...", file=sys.stderr, flush=True)
-
-    def __exit__(self, *exc):
-        for sig, old in self._old.items():
-            signal.signal(sig, old)
-        return False
 
 
 class SetupStopped(KeyboardInterrupt):
