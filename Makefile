@@ -9,20 +9,24 @@ TORCH ?= torch==2.13.0
 
 setup: $(VENV)/.installed
 
+# One pip call per venv (each call resolves the whole set again), no byte-compiling of every installed file
+# (torch and Ray are tens of thousands of them: Python compiles what it imports, once), no version check:
+# a fresh clone's setup takes about a minute here instead of two.
+PIP = -m pip install -q --no-compile --disable-pip-version-check
+
 $(VENV)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
-	$(PY) -m pip install -q --upgrade pip
-	$(PY) -m pip install -q "$(TORCH)"
-	$(PY) -m pip install -q -e ".[dev]"
+	$(PY) $(PIP) "$(TORCH)" -e ".[dev]"
 	touch $@
 
 # the MARL libraries of tests/test_interop.py and examples/, and Ray for tests/test_ray*.py (torch is
-# already pinned by setup; the core runs without either: `make run` needs only setup)
+# pinned as in setup; the core runs without either: `make run` needs only setup). It is setup and more.
 setup-interop: $(VENV)/.interop
 
-$(VENV)/.interop: $(VENV)/.installed
-	$(PY) -m pip install -q "$(TORCH)" -e ".[dev,interop,ray]"
-	touch $@
+$(VENV)/.interop: pyproject.toml
+	[ -x $(PY) ] || $(PYTHON) -m venv $(VENV)
+	$(PY) $(PIP) "$(TORCH)" -e ".[dev,interop,ray]"
+	touch $(VENV)/.installed $@
 
 # BenchMARL 1.5.2 needs torchrl 0.11 (the interop extra has 0.15) and lists torchvision, which does not import
 # beside torch 2.13.0 CPU and which BenchMARL's experiments do not use: its own venv, BenchMARL and the project
@@ -36,11 +40,8 @@ setup-benchmarl: $(BM_VENV)/.installed
 
 $(BM_VENV)/.installed: pyproject.toml Makefile
 	$(PYTHON) -m venv $(BM_VENV)
-	$(BM_PY) -m pip install -q --upgrade pip
-	$(BM_PY) -m pip install -q "$(TORCH)"
-	$(BM_PY) -m pip install -q "$(TORCH)" $(BM_PINS)
-	$(BM_PY) -m pip install -q --no-deps benchmarl==1.5.2
-	$(BM_PY) -m pip install -q --no-deps -e .
+	$(BM_PY) $(PIP) "$(TORCH)" $(BM_PINS)
+	$(BM_PY) $(PIP) --no-deps benchmarl==1.5.2 -e .
 	touch $@
 
 # BenchMARL's venv is built while the main suite runs (pip mostly waits on the disk), then its tests run there.

@@ -6,6 +6,9 @@ optional or heavy third-party libraries listed in FUNCTION_LEVEL are allowed, ea
 """
 
 import ast
+import os
+import subprocess
+import sys
 from pathlib import Path
 
 PACKAGE = "uavbs_marl"
@@ -14,7 +17,7 @@ ROOT = Path(__file__).resolve().parents[1] / PACKAGE
 # Function-level imports that stay, and why (none of them is of a package module).
 FUNCTION_LEVEL = {
     "matplotlib": "drawing only: the compiled core and the CLIs load without it until a figure is made",
-    "torch": "checkpoint.py: a table's checkpoint is read and written without importing torch",
+    "torch": "checkpoint.py and registry.cuda_available: a table's run and its checkpoint go without importing torch",
     "gymnasium": "envs/__init__: the Gymnasium registration, without loading gymnasium for the core",
     "numba": "_numba_cache configures numba's cache directory when called, before any compiled function",
     "benchmarks": "docs.py: the benchmarks package lives beside the package, not in it (not installed)",
@@ -214,3 +217,27 @@ def test_the_private_name_finder_sees_both_forms(tmp_path):
     known = {"uavbs_marl.a": pkg / "a.py", "uavbs_marl.b": pkg / "b.py"}
     assert sorted(t for _, t in private_uses("uavbs_marl.b", pkg / "b.py", known)) == [
         "from uavbs_marl.a import _hidden", "uavbs_marl.a._hidden"]
+
+
+TORCH_FREE = """
+import sys
+from pathlib import Path
+import uavbs_marl.docs, uavbs_marl.evaluate, uavbs_marl.plots, uavbs_marl.reference, uavbs_marl.report
+import uavbs_marl.sweep, uavbs_marl.tune
+from uavbs_marl.evaluate import main as evaluate
+from uavbs_marl.train import main as train
+out = Path(sys.argv[1])
+assert train(["--config", "configs/paper_n1.toml", "--agent", "tabular", "--episodes", "16", "--out", str(out),
+              "--quiet"]) == 0
+assert evaluate([str(out), "--episodes", "4"]) == 0
+print("torch" in sys.modules)
+"""
+
+
+def test_a_tables_run_and_the_tools_start_without_torch(tmp_path):
+    """torch takes 1.7 s to import here: the CLIs, a table's training and its evaluation never load it (the
+    registry imports a torch learner's module when one is built; the hyperparameters are in agents/configs.py)."""
+    proc = subprocess.run([sys.executable, "-c", TORCH_FREE, str(tmp_path / "run")], cwd=ROOT.parent,
+                          capture_output=True, text=True, env={**os.environ, "MPLBACKEND": "Agg"})
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert proc.stdout.strip().splitlines()[-1] == "False"

@@ -5,7 +5,10 @@ another file, and once kept running the old step after world.py changed (a new r
 silently the old one in the table's runs). The cache folder now carries a hash of every such file.
 """
 
+import os
 import shutil
+import subprocess
+import sys
 from pathlib import Path
 
 import numba
@@ -31,6 +34,29 @@ def test_cache_folder_is_named_by_the_sources(tmp_path):
     world = tmp_path / "envs" / "world.py"
     world.write_text(world.read_text() + "\n# an edit of the physics only\n")
     assert _numba_cache.source_key(tmp_path) != _numba_cache.source_key()
+
+
+# a cached function compiled in a fresh process: how many of its signatures came from the cache, how many were compiled
+HITS = """
+import numpy as np
+from uavbs_marl.references.optimal import single_path
+single_path(np.zeros((2, 3, 3), dtype=np.int8), 1, 1)
+print(sum(single_path.stats.cache_hits.values()), sum(single_path.stats.cache_misses.values()))
+"""
+
+
+def test_a_second_clone_of_the_same_sources_reads_the_first_ones_compiled_code(tmp_path):
+    """CI clones main afresh: numba's own locator names a module's cache by its absolute path, so every clone
+    compiled everything again. Two copies of the package at different paths share one cache folder."""
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path / "cache")}
+    counts = []
+    for clone in ("a", "b"):
+        shutil.copytree(PACKAGE, tmp_path / clone / "uavbs_marl", ignore=shutil.ignore_patterns("__pycache__"))
+        out = subprocess.run([sys.executable, "-c", HITS], cwd=tmp_path / clone, env={**env, "PYTHONPATH": "."},
+                             capture_output=True, text=True, check=True).stdout
+        counts.append(tuple(int(v) for v in out.split()))
+    assert counts == [(0, 1), (1, 0)]
+    assert [p.name for p in (tmp_path / "cache").iterdir()] == [f"numba-{_numba_cache.source_key()}"]
 
 
 def test_a_user_cache_dir_is_kept_as_the_base(monkeypatch, tmp_path):

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import importlib.metadata
 import os
 import platform
 import time
@@ -9,7 +10,14 @@ from pathlib import Path
 
 import numba
 import numpy
-import torch
+
+
+def torch_version() -> str:
+    """torch's installed version, read from its metadata: importing torch takes 1.7 s here."""
+    try:
+        return importlib.metadata.version("torch")
+    except importlib.metadata.PackageNotFoundError:
+        return "not installed"
 
 
 def machine() -> dict:
@@ -22,5 +30,5 @@ def machine() -> dict:
     except OSError:
         pass
     return {"cpu": cpu, "cores": os.cpu_count(), "platform": platform.platform(), "python": platform.python_version(),
-            "numpy": numpy.__version__, "numba": numba.__version__, "torch": torch.__version__,
+            "numpy": numpy.__version__, "numba": numba.__version__, "torch": torch_version(),
             "date": time.strftime("%Y-%m-%d %H:%M")}

@@ -2,7 +2,8 @@
 
 One learner, read top to bottom:
 
-1. `DQNConfig`: every hyperparameter, with its check and the reason for its value.
+1. `DQNConfig` (in configs.py, which loads without torch): every hyperparameter, with its check and
+   the reason for its value.
 2. `QNets`: G multilayer perceptrons (x, y, t [, others' x, y]) -> 100 -> 100 -> 4 Q-values, stored as
    stacked weight tensors and evaluated with batched matrix products, so the N independent learners
    of N UAVs cost one forward pass (G = N; G = 1 with `share_parameters`).
@@ -35,68 +36,18 @@ from __future__ import annotations
 
 import copy
 import math
-from dataclasses import asdict, dataclass
+from dataclasses import asdict
 
 import numpy as np
 import torch
 
 from ..envs.world import World, observation_size
-from ..validation import boolean, check_bool, check_int, float_in, from_table, int_in, one_of, param, to_table
+from ..validation import check_bool, check_int, from_table, to_table
+from .configs import DQNConfig
 from .learner import METRICS, TrainingInterrupted
 from .replay import ReplayMemory
 from .schedules import epsilon as epsilon_schedule
 from .schedules import step_size as step_size_schedule
-
-
-@dataclass
-class DQNConfig:
-    episodes: int = param(27_000, int_in(1, 10**9), "training episodes (paper: 27,000); the length the schedules decay over")
-    hidden: int = param(100, int_in(1, 4096), "neurons in each of the two hidden layers (paper: 100)")
-    gamma: float = param(0.99, float_in(0.0, 1.0), "discount factor (paper: 0.99)")
-    epsilon_decay: float = param(14.0, float_in(0.0, 1000.0), "lambda of epsilon = exp(-lambda * episode / episodes) (paper: 14)")
-    lr_start: float = param(0.005, float_in(0.0, 1.0, lo_open=True), "Adam step size at the first episode (paper: 0.005)")
-    lr_end: float = param(0.00005, float_in(0.0, 1.0, lo_open=True), "Adam step size at the last episode (paper: 0.00005)")
-    lr_decay: float = param(5.0, float_in(0.0, 1000.0), "lambda of the exponential step-size decay (paper: 5)")
-    n_envs: int = param(
-        20, int_in(1, 65536),
-        "episodes collected in parallel on the batched world; train(n) runs n rounded up to a multiple of "
-        "this. 20 divides 27,000 and gives one gradient step per 20 new transitions: more environments "
-        "per step are faster per episode but update less often (measured: benchmarks/README.md)")
-    replay_size: int = param(
-        50_000, int_in(1, 10**8),
-        "replay memory in transitions (one per environment and step); 50,000 = the last 1,000 episodes "
-        "of T = 50: old enough to decorrelate the minibatches, recent enough to follow the improving "
-        "policy. Scale it with T (the city30 configs: 116,000 for T = 116; measured: benchmarks/README.md)")
-    batch_size: int = param(
-        128, int_in(1, 65536),
-        "transitions per gradient step (per network); the cost of a step is nearly proportional to it "
-        "at this size (the 100 x 100 matrix products dominate)")
-    learning_starts: int = param(
-        1_000, int_in(0, 10**8),
-        "transitions in memory before the first gradient step (50 batched steps of 20 envs: the first "
-        "rollout fills it with random flights so the first minibatches are not all from t = 0)")
-    train_every: int = param(1, int_in(1, 10**6), "batched env steps between gradient updates (1: one update per batched step)")
-    gradient_steps: int = param(1, int_in(1, 10**6), "gradient steps at each update (with n_envs = 20: one step per 20 new transitions)")
-    target_every: int = param(
-        500, int_in(1, 10**8),
-        "gradient steps between copies into the target network (Mnih et al. 2015's hard update); 500 "
-        "steps = 200 episodes of T = 50 at n_envs = 20, 135 copies in 27,000 episodes. Scale it with T, "
-        "as replay_size (the city30 configs: 1,160)")
-    double_dqn: bool = param(
-        False, boolean(),
-        "Double DQN target (van Hasselt et al., 2016): the online network picks the next action, the "
-        "target network values it. Off: plain DQN already reaches > 99 % of the optimum here")
-    loss: str = param(
-        "huber", one_of("huber", "mse"),
-        "TD loss: huber (smooth L1 with delta 1, Mnih et al.'s error clipping: a large TD error early in "
-        "training, when Q-values of ~55 are far off, cannot blow up a step) or mse")
-    share_parameters: bool = param(False, boolean(), "one network for all UAVs (else one per UAV, each learning from its own reward)")
-    torch_threads: int = param(
-        1, int_in(0, 1024),
-        "torch.set_num_threads at construction (process-wide; 0: leave as is). 1: the networks' small "
-        "matrix products gain little from a second thread, and every op waits for it while another "
-        "process holds that core (measured: benchmarks/README.md). Keep it fixed for bit-identical runs")
-
 
 # --------------------------------------------------------------------------------------------------
 # The networks

@@ -29,68 +29,16 @@ loss of the update after that rollout).
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import asdict
 
 import numpy as np
 import torch
 
 from ..envs.world import N_ACTIONS, World, observation_size
-from ..validation import boolean, check_bool, check_int, float_in, from_table, int_in, param, to_table
+from ..validation import check_bool, check_int, from_table, to_table
+from .configs import IPPOConfig, MAPPOConfig, PPOConfig
 from .dqn import resolve_device
 from .learner import METRICS, TrainingInterrupted
-
-
-@dataclass
-class PPOConfig:
-    episodes: int = param(
-        100_000, int_in(1, 10**9),
-        "training episodes (all UAVs together); the length the step size and entropy schedules fall over. "
-        "100,000 episodes of T = 50 are 5 million env steps: about 2 minutes here at n_envs = 512")
-    n_envs: int = param(
-        512, int_in(1, 65536),
-        "episodes per rollout on the batched world (train(n) rounds n up to a multiple of this). Large: one "
-        "rollout is one update's data, and the world and the networks are fastest per step on wide batches")
-    hidden: int = param(64, int_in(1, 4096), "units of each of the two tanh hidden layers of the actor and of the critic")
-    gamma: float = param(0.99, float_in(0.0, 1.0), "discount factor (the DQN's, so both value the same flights)")
-    gae_lambda: float = param(
-        0.95, float_in(0.0, 1.0),
-        "GAE's lambda: 0.95 trades the critic's bias against the returns' variance as in Schulman et al. 2016")
-    clip: float = param(0.2, float_in(0.0, 10.0, lo_open=True), "clip range of the probability ratio (Schulman et al. 2017: 0.2)")
-    value_clip: float = param(
-        0.2, float_in(0.0, 1000.0),
-        "clip range of the value update, in normalised units (MAPPO's 0.2; 0: no value clipping)")
-    normalise_values: bool = param(
-        True, boolean(),
-        "the critic predicts returns standardised by their running mean and variance (MAPPO's ValueNorm): "
-        "returns here are tens of bit/s/Hz, which a tanh network fits poorly unscaled")
-    epochs: int = param(4, int_in(1, 1000), "passes over each rollout (MAPPO's 5 to 15 for few agents; 4 keeps the policy close at this batch)")
-    minibatches: int = param(4, int_in(1, 65536), "minibatches per pass: n_envs x T x N / minibatches samples each")
-    lr_start: float = param(0.001, float_in(0.0, 1.0, lo_open=True), "Adam step size at the first episode")
-    lr_end: float = param(0.0001, float_in(0.0, 1.0, lo_open=True), "Adam step size at the last episode (linear in between)")
-    entropy_start: float = param(
-        0.01, float_in(0.0, 10.0),
-        "entropy bonus coefficient at the first episode: enough to keep all four moves tried early")
-    entropy_end: float = param(0.0, float_in(0.0, 10.0), "entropy coefficient at the last episode (linear in between): the policy may settle")
-    value_coef: float = param(0.5, float_in(0.0, 100.0), "weight of the value loss in the total loss (one optimiser for actor and critic)")
-    max_grad_norm: float = param(0.5, float_in(0.0, 1e6), "clip the gradient's global norm to this (0: no clipping)")
-    share_parameters: bool = param(
-        True, boolean(),
-        "one actor and one critic for all UAVs, with a one-hot UAV id in their input; false: one of each per UAV")
-    torch_threads: int = param(
-        1, int_in(0, 1024),
-        "torch.set_num_threads at construction (process-wide; 0: leave as is). 1: the small matrix products "
-        "gain little from a second thread, which a second trainer on the machine needs")
-
-
-@dataclass
-class IPPOConfig(PPOConfig):
-    """IPPO: each UAV's critic sees its own observation."""
-
-
-@dataclass
-class MAPPOConfig(PPOConfig):
-    """MAPPO: the critic sees the global state."""
-
 
 # --------------------------------------------------------------------------------------------------
 # networks: G independent two-layer tanh MLPs evaluated as one batched matrix product

@@ -15,22 +15,19 @@ adds one through the entry-point group ``uavbs_marl.learners``, whose entries lo
 
 from __future__ import annotations
 
+import importlib
 import importlib.metadata
 import warnings
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
-import torch
-
 from .. import checkpoint, resources
 from ..envs.world import REWARD_SHARING
 from ..validation import ConfigError
-from .dqn import DQNConfig, DQNLearner
+from .configs import DQNConfig, IPPOConfig, MAPPOConfig, QMIXConfig, VDNConfig
 from .learner import Learner
-from .ppo import IPPOConfig, MAPPOConfig, PPOLearner
 from .tabular import TabularConfig, TabularLearner
-from .value_decomposition import QMIXConfig, ValueDecompositionLearner, VDNConfig
 
 ENTRY_POINT_GROUP = "uavbs_marl.learners"
 DEFAULT_PAIR = "both"  # --agent both: the learners of the paper (spec.default)
@@ -145,9 +142,22 @@ def check_modes(name: str, env) -> None:
 def check_device(cfg, flag: str) -> None:
     """Refuse `cuda` on a machine without a GPU before anything is trained or written."""
     if cfg.train.device == "cuda" and any(LEARNERS[k].uses_device for k in learners_of(cfg.train.agent)) \
-            and not torch.cuda.is_available():
+            and not cuda_available():
         raise ConfigError(flag, "cuda", "no CUDA device is available on this machine (torch.cuda.is_available() "
                                         "is False): use cpu or auto")
+
+
+def cuda_available() -> bool:
+    import torch  # only where a torch learner asks for cuda: see torch_learner
+
+    return torch.cuda.is_available()
+
+
+def torch_learner(module: str, name: str) -> type:
+    """The learner class `name` of agents/<module>.py, imported when a learner is built: the torch learners'
+    modules load torch, 1.7 s of start-up here that a table's run, a sweep's driver, the report and the docs
+    would pay for nothing (their hyperparameters are in configs.py, which does not import torch)."""
+    return getattr(importlib.import_module(f"{__package__}.{module}"), name)
 
 
 def load_plugins() -> list[str]:
@@ -185,9 +195,9 @@ def _tabular_describe(part, hyper, scenario):
     return None
 
 
-def _q_net(cls):
+def _q_net(module: str, name: str):
     def build(scenario, hyper, env, seed, device):
-        return cls(scenario, hyper, env.association, env.reward_sharing, env.observe_others, seed=seed, device=device)
+        return torch_learner(module, name)(scenario, hyper, env.association, env.reward_sharing, env.observe_others, seed=seed, device=device)
 
     return build
 
@@ -226,13 +236,13 @@ def _q_net_policy(episodes, n_uavs, hyper, observe_others):
 
 
 def _vd_build(scenario, hyper, env, seed, device):
-    return ValueDecompositionLearner(scenario, hyper, env.association, env.reward_sharing, env.observe_others,
+    return torch_learner("value_decomposition", "ValueDecompositionLearner")(scenario, hyper, env.association, env.reward_sharing, env.observe_others,
                                      seed=seed, device=device)
 
 
 def _ppo_build(centralised: bool):
     def build(scenario, hyper, env, seed, device):
-        return PPOLearner(scenario, hyper, env.association, env.reward_sharing, env.observe_others, seed=seed,
+        return torch_learner("ppo", "PPOLearner")(scenario, hyper, env.association, env.reward_sharing, env.observe_others, seed=seed,
                           device=device, centralised=centralised)
 
     return build
@@ -270,7 +280,7 @@ register(LearnerSpec(
     memory=lambda sc, hyper, env: resources.tabular_bytes(sc, hyper, TABULAR_CHUNK),
     describe=_tabular_describe, summary=_tabular_summary))
 register(LearnerSpec(
-    "dqn", DQNConfig, _q_net(DQNLearner), Q_NET_CHUNK, "torch", "Q-net (DQN)", "tab:red", default=True,
+    "dqn", DQNConfig, _q_net("dqn", "DQNLearner"), Q_NET_CHUNK, "torch", "Q-net (DQN)", "tab:red", default=True,
     uses_device=True, memory=_q_net_memory("DQN", Q_NET_CHUNK), describe=_q_net_describe("dqn"),
     policy_memory=_q_net_policy))
 register(LearnerSpec(

@@ -37,37 +37,14 @@ checkpoint contents, so a resumed run is bit-identical.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 
 import numpy as np
 import torch
 
 from ..envs.world import World
-from ..validation import ConfigError, boolean, from_table, int_in, param, to_table
-from .dqn import DQNConfig, QCore
-
-
-@dataclass
-class VDNConfig(DQNConfig):
-    """The DQN's hyperparameters (the paper's Q-net, schedules and replay), trained on Q_tot = sum_n Q_n."""
-
-    share_parameters: bool = param(
-        False, boolean(),
-        "one network for all UAVs (else one per UAV); either way trained through Q_tot on the team reward")
-
-
-@dataclass
-class QMIXConfig(VDNConfig):
-    """VDN's hyperparameters plus the size of the monotonic mixer (defaults as in pymarl's QMIX)."""
-
-    mixing_embed: int = param(
-        32, int_in(1, 4096),
-        "units of the mixer's hidden layer (Rashid et al.'s and pymarl's 32): Q_tot = w2 . elu(W1 q + b1) + V(s)")
-    hypernet_hidden: int = param(
-        64, int_in(0, 4096),
-        "hidden units of the hypernetworks that make W1 and w2 from the state (pymarl's 64, two layers); "
-        "0: one linear layer each")
-
+from ..validation import ConfigError, from_table, to_table
+from .configs import QMIXConfig, VDNConfig
+from .dqn import QCore
 
 # --------------------------------------------------------------------------------------------------
 # The mixers: [M, N] per-UAV values and [M, S] states -> [M] team values
