@@ -7,6 +7,7 @@ import importlib.util
 import subprocess
 import sys
 import time
+from collections import Counter
 from pathlib import Path
 
 import pytest
@@ -38,6 +39,12 @@ def pytest_configure(config):
                                f"warning: warming numba's cache failed, the tests compile it themselves ({failed})")
 
 
+def pytest_collection_modifyitems(session, config, items):
+    """The files with the most tests marked slow first (the order within a file kept): pytest-xdist's --dist loadfile
+    hands files out in this order, so the long ones start at once and the short ones fill the end. In collection
+    order a Ray file came last and ran alone for minutes while the other worker waited."""
+    slow = Counter(item.path for item in items if item.get_closest_marker("slow"))
+    items.sort(key=lambda item: -slow[item.path])
 
 
 def pytest_report_header(config):

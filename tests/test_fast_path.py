@@ -9,10 +9,11 @@ reset(seed=s) with member 0.
 
 import numpy as np
 import pytest
+from numba import njit
 
 from uavbs_marl import Scenario
 from uavbs_marl.envs import uavbs_v0
-from uavbs_marl.envs.world import World, step_batch
+from uavbs_marl.envs.world import World, step_batch, step_env
 
 CASES = [
     # (scenario, association, reward_sharing)
@@ -107,23 +108,21 @@ def test_world_step_equals_step_batch():
         np.testing.assert_array_equal(w.state.pos, ref["pos"][t])
 
 
-@pytest.mark.slow
+@njit(cache=True, _nrt=False)  # as the world's kernels: no allocation, no slicing (views need the runtime)
+def fly(actions, buf, state, static, out, rewards):
+    """A learner's own compiled loop: every step of every environment through `step_env`. (At module level and
+    cached: compiled inside the test, it took a minute of each run.)"""
+    for t in range(actions.shape[0]):
+        for b in range(actions.shape[1]):
+            for n in range(actions.shape[2]):
+                buf[b, n] = actions[t, b, n]
+            step_env(b, buf, state, static, out)
+            for n in range(actions.shape[2]):
+                rewards[t, b, n] = out.reward[b, n]
+
+
 def test_compiled_loop_calling_step_env():
     """A learner's own compiled loop over `step_env` (the other fast path) flies the same episodes."""
-    from numba import njit
-
-    from uavbs_marl.envs.world import step_env
-
-    @njit(_nrt=False)  # as the world's kernels: no allocation, no slicing (views need the runtime)
-    def fly(actions, buf, state, static, out, rewards):
-        for t in range(actions.shape[0]):
-            for b in range(actions.shape[1]):
-                for n in range(actions.shape[2]):
-                    buf[b, n] = actions[t, b, n]
-                step_env(b, buf, state, static, out)
-                for n in range(actions.shape[2]):
-                    rewards[t, b, n] = out.reward[b, n]
-
     sc, assoc, share = CASES[2]
     actions = np.random.default_rng(5).integers(0, 4, (sc.flight_time, B, sc.n_uavs)).astype(np.int64)
     ref = batched_run(sc, assoc, share, actions)

@@ -1,13 +1,17 @@
 """The README and the pages under docs/ as a new user reads them: every command they show runs (in
 quick mode), and the sections generated from the code are current."""
 
+import os
 import re
 import shlex
 import subprocess
 import sys
 from pathlib import Path
 
+import numba
 import pytest
+
+import uavbs_marl  # noqa: F401  (its import sets numba's cache folder)
 
 ROOT = Path(__file__).parent.parent
 PAGES = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
@@ -115,12 +119,19 @@ def test_readme_commands_run_in_quick_mode(tmp_path):
 
     # each distinct quick command once: several README commands share one (make bench, benchmarks.run)
     order = sorted(dict.fromkeys(QUICK[c] for c in readme_commands() if QUICK.get(c)), key=stage)
+    # a new user's shell: a home of its own (no caches, no settings), but numba's compiled code where this
+    # session's is (machine code, not the user's state: a home of its own compiled it again in every command),
+    # and the package where this session finds it
+    env = {"MPLBACKEND": "Agg", "PATH": "/usr/bin:/bin", "HOME": str(tmp_path),
+           "NUMBA_CACHE_DIR": str(Path(numba.config.CACHE_DIR).parent)}
+    if "PYTHONPATH" in os.environ:
+        env["PYTHONPATH"] = os.environ["PYTHONPATH"]
     for quick in order:
         line = quick.format(tmp=tmp_path, run=run)
         args = shlex.split(line)
         args = [sys.executable] + args[1:] if args[0] == "python" else args
         proc = subprocess.run(args, cwd=ROOT, capture_output=True, text=True, timeout=600,
-                              env={"MPLBACKEND": "Agg", "PATH": "/usr/bin:/bin", "HOME": str(tmp_path)})
+                              env=env)
         assert proc.returncode == 0, f"{line}\n{proc.stdout[-2000:]}\n{proc.stderr[-2000:]}"
 
 

@@ -9,8 +9,8 @@ cached compiled code and numba's version, and any edit of one of them compiles e
 Inside that folder numba would name each module's subfolder by a hash of its absolute path, so a
 fresh clone of the same sources (CI's, a second worktree) compiled everything again, minutes of CPU
 on a 2-core laptop. `PackageLocator` names it by the module's path inside the package instead: the
-same sources find the same compiled code wherever they are checked out. Numba still checks each
-entry against a hash of its own source file's content.
+same sources find the same compiled code wherever they are checked out (a checkout's tests too).
+Numba still checks each entry against a hash of its own source file's content.
 
 `configure()` runs when `uavbs_marl` is imported, before any compiled function is defined. The
 folder is `NUMBA_CACHE_DIR` (if set), else the user's cache (`$XDG_CACHE_HOME` or `~/.cache`, then
@@ -47,17 +47,17 @@ def user_cache() -> Path:
 
 
 class PackageLocator(UserProvidedCacheLocator):
-    """numba's locator for `NUMBA_CACHE_DIR`, with each module's subfolder named by its path inside this
-    package (`envs`, `agents`, ...) rather than by a hash of its absolute path. Files outside the package
-    keep numba's naming."""
+    """numba's locator for `NUMBA_CACHE_DIR`, with each module's subfolder named by its path from the folder
+    that holds this package (`uavbs_marl_envs`, ..., and a checkout's `tests`) rather than by a hash of its
+    absolute path. Files elsewhere keep numba's naming."""
 
     @classmethod
     def get_suitable_cache_subpath(cls, py_file):
         try:
-            inside = Path(py_file).resolve().parent.relative_to(HERE)
+            inside = Path(py_file).resolve().parent.relative_to(HERE.parent)
         except ValueError:
             return super().get_suitable_cache_subpath(py_file)
-        return "_".join(("package",) + inside.parts)
+        return "_".join(inside.parts)
 
 
 def configure() -> str:
