@@ -195,9 +195,12 @@ def _tabular_describe(part, hyper, scenario):
     return None
 
 
-def _q_net(module: str, name: str):
+def _torch_build(module: str, name: str, **extra):
+    """The build of a torch learner, agents/<module>.py's class `name`: every one takes the world's modes, the
+    observation flag, the seed and the device (and `extra`, PPO's centralised critic)."""
     def build(scenario, hyper, env, seed, device):
-        return torch_learner(module, name)(scenario, hyper, env.association, env.reward_sharing, env.observe_others, seed=seed, device=device)
+        return torch_learner(module, name)(scenario, hyper, env.association, env.reward_sharing, env.observe_others,
+                                           seed=seed, device=device, **extra)
 
     return build
 
@@ -235,19 +238,6 @@ def _q_net_policy(episodes, n_uavs, hyper, observe_others):
     return resources.q_net_policy_bytes(episodes, n_uavs, hyper, observe_others)
 
 
-def _vd_build(scenario, hyper, env, seed, device):
-    return torch_learner("value_decomposition", "ValueDecompositionLearner")(scenario, hyper, env.association, env.reward_sharing, env.observe_others,
-                                     seed=seed, device=device)
-
-
-def _ppo_build(centralised: bool):
-    def build(scenario, hyper, env, seed, device):
-        return torch_learner("ppo", "PPOLearner")(scenario, hyper, env.association, env.reward_sharing, env.observe_others, seed=seed,
-                          device=device, centralised=centralised)
-
-    return build
-
-
 def _ppo_memory(label: str, centralised: bool):
     """The rollout buffer (inputs, masks, moves, log-probabilities, values, rewards: [T, B N, ...] float32,
     held twice while flattened for the minibatches), the networks with Adam's moments, the world."""
@@ -280,22 +270,26 @@ register(LearnerSpec(
     memory=lambda sc, hyper, env: resources.tabular_bytes(sc, hyper, TABULAR_CHUNK),
     describe=_tabular_describe, summary=_tabular_summary))
 register(LearnerSpec(
-    "dqn", DQNConfig, _q_net("dqn", "DQNLearner"), Q_NET_CHUNK, "torch", "Q-net (DQN)", "tab:red", default=True,
+    "dqn", DQNConfig, _torch_build("dqn", "DQNLearner"), Q_NET_CHUNK, "torch", "Q-net (DQN)", "tab:red", default=True,
     uses_device=True, memory=_q_net_memory("DQN", Q_NET_CHUNK), describe=_q_net_describe("dqn"),
     policy_memory=_q_net_policy))
 register(LearnerSpec(
-    "vdn", VDNConfig, _vd_build, Q_NET_CHUNK, "torch", "VDN", "tab:orange", reward_sharing=("team",),
+    "vdn", VDNConfig, _torch_build("value_decomposition", "ValueDecompositionLearner"), Q_NET_CHUNK, "torch", "VDN",
+    "tab:orange", reward_sharing=("team",),
     uses_device=True, memory=_q_net_memory("VDN", Q_NET_CHUNK, team=True), describe=_q_net_describe("vdn"),
     policy_memory=_q_net_policy))
 register(LearnerSpec(
-    "qmix", QMIXConfig, _vd_build, Q_NET_CHUNK, "torch", "QMIX", "tab:purple", reward_sharing=("team",),
+    "qmix", QMIXConfig, _torch_build("value_decomposition", "ValueDecompositionLearner"), Q_NET_CHUNK, "torch", "QMIX",
+    "tab:purple", reward_sharing=("team",),
     uses_device=True, memory=_q_net_memory("QMIX", Q_NET_CHUNK, team=True, states=True),
     describe=_q_net_describe("qmix"), policy_memory=_q_net_policy))
 # PPO: one rollout of n_envs episodes and its update is the unit of train(); a chunk is two of them
 register(LearnerSpec(
-    "ippo", IPPOConfig, _ppo_build(False), 1024, "torch", "IPPO", "tab:green", uses_device=True,
+    "ippo", IPPOConfig, _torch_build("ppo", "PPOLearner", centralised=False), 1024, "torch", "IPPO", "tab:green",
+    uses_device=True,
     memory=_ppo_memory("IPPO", False), policy_memory=_ppo_policy))
 register(LearnerSpec(
-    "mappo", MAPPOConfig, _ppo_build(True), 1024, "torch", "MAPPO", "tab:brown", uses_device=True,
+    "mappo", MAPPOConfig, _torch_build("ppo", "PPOLearner", centralised=True), 1024, "torch", "MAPPO", "tab:brown",
+    uses_device=True,
     memory=_ppo_memory("MAPPO", True), policy_memory=_ppo_policy))
 load_plugins()
