@@ -25,6 +25,7 @@ import os
 from pathlib import Path
 
 import numba
+from numba.core import config
 from numba.core.caching import UserProvidedCacheLocator
 
 HERE = Path(__file__).resolve().parent
@@ -61,8 +62,6 @@ class PackageLocator(UserProvidedCacheLocator):
 
 
 def configure() -> str:
-    from numba.core import config
-
     base = os.environ.get("NUMBA_CACHE_DIR") or str(user_cache())
     config.CACHE_DIR = os.path.join(base, f"numba-{source_key()}")
     config.CACHE_LOCATOR_CLASSES = ",".join((f"{__name__}.PackageLocator",) + FALLBACKS)
