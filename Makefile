@@ -4,6 +4,7 @@ PYTHON ?= python3
 VENV ?= .venv
 PY := $(VENV)/bin/python
 TORCH ?= torch==2.13.0
+TEST_WORKERS ?= 4
 
 .PHONY: setup setup-interop setup-benchmarl test test-fast run bench clean
 
@@ -13,6 +14,12 @@ setup: $(VENV)/.installed
 # (torch and Ray are tens of thousands of them: Python compiles what it imports, once), no version check:
 # a fresh clone's setup takes about a minute here instead of two.
 PIP = -m pip install -q --no-compile --disable-pip-version-check
+
+# ...and then Python compiles each module the first time it is imported, once, into the venv: without bytecode
+# every process compiled torch, Ray and matplotlib from source again (importing torch: 6 to 8 s instead of 3 s),
+# which is what a shell with PYTHONDONTWRITEBYTECODE set and pip's --no-compile give. The source tree stays clean.
+export PYTHONPYCACHEPREFIX := $(abspath $(VENV))/pycache
+export PYTHONDONTWRITEBYTECODE :=
 
 $(VENV)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -47,7 +54,7 @@ $(BM_VENV)/.installed: pyproject.toml Makefile
 # BenchMARL's venv is built while the main suite runs (pip mostly waits on the disk), then its tests run there.
 test: setup-interop
 	@$(MAKE) --no-print-directory setup-benchmarl > $(BM_VENV).log 2>&1 & setup=$$!; \
-	$(PY) -m pytest -n 2 --dist loadfile --durations=15; status=$$?; \
+	$(PY) -m pytest -n $(TEST_WORKERS) --dist loadfile --durations=15; status=$$?; \
 	if ! wait $$setup; then cat $(BM_VENV).log; echo "make setup-benchmarl failed (log above)"; exit 1; fi; \
 	[ $$status -eq 0 ] || exit $$status; \
 	$(BM_PY) -m pytest -p no:cacheprovider --durations=5 tests/test_benchmarl.py
@@ -55,7 +62,7 @@ test: setup-interop
 # The suite without the tests marked slow (over about 30 s each: the Ray clusters, the README's commands in quick
 # mode, the end-to-end sweeps and long training runs; pyproject.toml registers the marker), nor BenchMARL's venv.
 test-fast: setup-interop
-	$(PY) -m pytest -n 2 --dist loadfile -m "not slow" --durations=15
+	$(PY) -m pytest -n $(TEST_WORKERS) --dist loadfile -m "not slow" --durations=15
 
 run: setup
 	$(PY) -m uavbs_marl.train --n-uavs 1

@@ -124,8 +124,7 @@ def test_readme_commands_run_in_quick_mode(tmp_path):
     # and the package where this session finds it
     env = {"MPLBACKEND": "Agg", "PATH": "/usr/bin:/bin", "HOME": str(tmp_path),
            "NUMBA_CACHE_DIR": str(Path(numba.config.CACHE_DIR).parent)}
-    if "PYTHONPATH" in os.environ:
-        env["PYTHONPATH"] = os.environ["PYTHONPATH"]
+    env.update({k: os.environ[k] for k in ("PYTHONPATH", "PYTHONPYCACHEPREFIX") if k in os.environ})
     for quick in order:
         line = quick.format(tmp=tmp_path, run=run)
         args = shlex.split(line)
