@@ -4,7 +4,9 @@ PYTHON ?= python3
 VENV ?= .venv
 PY := $(VENV)/bin/python
 TORCH ?= torch==2.13.0
-TEST_WORKERS ?= 4
+# pytest-xdist's workers: the suite is CPU-bound (trainers, Ray clusters), and 4 workers on the 2 cores here took
+# 15 min 45 s where 2 take about 12
+TEST_WORKERS ?= 2
 
 .PHONY: setup setup-interop setup-benchmarl test test-fast run bench clean
 

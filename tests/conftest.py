@@ -14,6 +14,7 @@ import pytest
 
 collect_ignore = [] if importlib.util.find_spec("benchmarl") else ["test_benchmarl.py"]
 WARM_NOTE = pytest.StashKey[str]()
+SLOW_SECONDS = 30  # what a test marked slow without `seconds` counts for in the order
 
 
 def pytest_configure(config):
@@ -40,11 +41,17 @@ def pytest_configure(config):
 
 
 def pytest_collection_modifyitems(session, config, items):
-    """The files with the most tests marked slow first (the order within a file kept): pytest-xdist's --dist loadfile
-    hands files out in this order, so the long ones start at once and the short ones fill the end. In collection
-    order a Ray file came last and ran alone for minutes while the other worker waited."""
-    slow = Counter(item.path for item in items if item.get_closest_marker("slow"))
-    items.sort(key=lambda item: -slow[item.path])
+    """The longest files first (the order within a file kept): pytest-xdist's --dist loadfile hands files out in
+    this order, so the long ones start at once and the short ones fill the end. A file's length is the sum of its
+    slow tests' `seconds` (@pytest.mark.slow(seconds=190): about what the test took in a suite on this 2-core
+    machine; 30 where unsaid). It orders the work, it is no deadline. In collection order a Ray file came last and ran
+    alone for minutes while the other worker waited."""
+    cost = Counter()
+    for item in items:
+        mark = item.get_closest_marker("slow")
+        if mark is not None:
+            cost[item.path] += mark.kwargs.get("seconds", SLOW_SECONDS)
+    items.sort(key=lambda item: -cost[item.path])
 
 
 def pytest_report_header(config):

@@ -11,7 +11,7 @@ from helpers import assert_same_runs, run_command, run_lines, sweep_cmd
 ray = pytest.importorskip("ray", reason="Ray is not installed: pip install -e '.[ray]' (CI installs it)")
 
 
-@pytest.mark.slow
+@pytest.mark.slow(seconds=190)
 def test_the_quick_sweep_gives_the_same_run_directories_on_both_backends(tmp_path):
     """The --quick plan of the table and the DQN (every variant), runs cut to 256 episodes: bit for bit. (VDN and
     QMIX run through the same trainer command and backend; left out to keep the test's time.)"""

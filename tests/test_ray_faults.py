@@ -106,7 +106,7 @@ def no_trainer_left() -> bool:
     return not ray_trainers()
 
 
-@pytest.mark.slow
+@pytest.mark.slow(seconds=60)
 def test_a_killed_worker_is_retried_from_its_checkpoint_and_ctrl_c_then_rerun_resumes(config_dir, reference,
                                                                                       tmp_path):
     out = tmp_path / "sweep"
@@ -172,7 +172,7 @@ def cluster():
         c.shutdown()
 
 
-@pytest.mark.slow
+@pytest.mark.slow(seconds=95)
 def test_the_sweep_on_a_two_node_cluster_survives_a_killed_raylet(cluster, config_dir, reference, tmp_path):
     c, node = cluster
     out = tmp_path / "sweep"
@@ -203,7 +203,7 @@ VDN_EPISODES = 2048  # a checkpoint every 512 episodes: the fault lands after th
 VDN_RUNS = [f"tiny__vdn__{v}__s0" for v in ("base", "assoc_all", "observe_others", "shared")]
 
 
-@pytest.mark.slow
+@pytest.mark.slow(seconds=90)
 def test_a_vdn_run_killed_on_the_cluster_resumes_from_its_shipped_checkpoint(cluster, config_dir, tmp_path):
     """Every registered learner's checkpoint travels (the run directory's files come from the registry): VDN's
     vdn.pt reaches the driver, a run whose worker is killed resumes from it on a worker of the cluster, and its

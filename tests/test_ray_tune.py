@@ -36,7 +36,7 @@ choice = [8, 16]
 """
 
 
-@pytest.mark.slow
+@pytest.mark.slow(seconds=135)
 def test_tune_writes_every_trial_a_best_config_that_train_runs_and_checks_it_on_fresh_seeds(config_dir, tmp_path):
     from uavbs_marl import docs, report
     from uavbs_marl.config import load_config
@@ -118,7 +118,7 @@ def test_the_check_adopts_a_setting_only_if_it_wins_on_average_and_at_its_worst_
     assert not tuned_wins([0.90, 0.92], [])
 
 
-@pytest.mark.slow
+@pytest.mark.slow(seconds=40)
 def test_a_tune_search_stopped_by_sigterm_is_recorded_as_interrupted_and_feeds_nothing(config_dir, tmp_path):
     """The fault: SIGTERM to the tune driver once a trial has written its first chunk (waited on by its file, not
     by the clock). The driver asks Tune to stop, exits with one line, records the search as interrupted, writes no

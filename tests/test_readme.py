@@ -111,7 +111,7 @@ def test_every_readme_command_has_a_quick_form():
     assert not missing, f"README commands without a quick form in tests/test_readme.py: {missing}"
 
 
-@pytest.mark.slow
+@pytest.mark.slow(seconds=170)
 def test_readme_commands_run_in_quick_mode(tmp_path):
     run = tmp_path / "paper"
     def stage(q):  # producers before consumers: train, then sweep, then the rest, report last

@@ -384,7 +384,7 @@ hypernet_hidden = 16
 
 
 @pytest.mark.parametrize("kind", ["vdn", "qmix"])
-@pytest.mark.slow
+@pytest.mark.slow(seconds=35)
 def test_train_resume_evaluate_sweep_and_report_through_the_clis(tmp_path, kind, monkeypatch, capsys):
     """--agent vdn|qmix: a torch checkpoint, --resume bit-identical to the uninterrupted run, evaluate,
     the sweep's --learners and the report."""
