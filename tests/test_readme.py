@@ -103,6 +103,12 @@ QUICK = {
     "python -m uavbs_marl.docs --bench-reference benchmarks/results_reference.json": None,
     "python -m benchmarks.interference": "python -m benchmarks.interference --quick",
     "python -m benchmarks.los": "python -m benchmarks.los",
+    "python -m uavbs_marl.maps CONFIG --figure PNG":
+        "python -m uavbs_marl.maps configs/family_city_n2.toml --figure {tmp}/maps.png",
+    "python -m uavbs_marl.maps CONFIG --baseline":
+        "python -m uavbs_marl.maps configs/family_uniform_n1.toml --baseline --maps 5",
+    "python -m uavbs_marl.maps CONFIG --write-map SEED FILE":
+        "python -m uavbs_marl.maps configs/family_uniform_n1.toml --write-map h3 {tmp}/h3.toml",
 }
 
 

@@ -58,7 +58,7 @@ def test_random_determinism():
 
 
 def _flood(free, start):
-    """Connected free cells from `start` (independent of scenario._bfs: a set-based flood fill)."""
+    """Connected free cells from `start` (independent of scenario.flight_distances: a set-based flood fill)."""
     seen, todo = {start}, deque([start])
     while todo:
         x, y = todo.pop()

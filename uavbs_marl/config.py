@@ -3,6 +3,7 @@
 An experiment file has these tables; every key is optional and defaults to the paper's setup:
 
     [scenario]  the world (`uavbs_marl.Scenario` fields)
+    [scenario.family]  optional: a family of maps drawn per seed over the rest of [scenario] (`envs.families`)
     [env]       n_uavs, association, reward_sharing, observe_others
     [train]     agent, episodes, seed, device, checkpoint_every
     [<learner>] one per registered learner (`agents.registry`): its hyperparameters, e.g. [tabular]
@@ -19,6 +20,7 @@ from pathlib import Path
 from typing import Any
 
 from .agents import registry
+from .envs.families import DRAWN, Family, check_fits, family_from_table
 from .envs.scenario import Scenario
 from .envs.world import ASSOCIATIONS, REWARD_SHARING, check_links
 from .validation import (
@@ -62,12 +64,17 @@ class TrainConfig:
 
 @dataclass
 class ExperimentConfig:
-    """The resolved experiment; each registered learner's config is `learners[name]`, also `cfg.<name>`."""
+    """The resolved experiment; each registered learner's config is `learners[name]`, also `cfg.<name>`.
+
+    With a family of maps (`family`), `template` is the scenario every map shares and `scenario` the family's
+    first training map (map seed 0): what the code that needs one map (spaces, shapes) reads."""
 
     scenario: Scenario
     env: EnvConfig
     train: TrainConfig
     learners: dict[str, Any]
+    family: Family | None = None
+    template: Scenario | None = None
 
     def __getattr__(self, name: str):
         learners = self.__dict__.get("learners")
@@ -88,8 +95,18 @@ class ExperimentConfig:
     def learner_specs(self) -> list[registry.LearnerSpec]:
         return [registry.get(name) for name in self.learner_names()]
 
+    def scenario_table(self, resolved: bool = False) -> dict[str, Any]:
+        """The [scenario] table as the file gives it: with a family, the template less what the family draws, and
+        the family as its [scenario.family] table. resolved: with the env table's n_uavs applied."""
+        if self.family is None:
+            return (self.resolved_scenario() if resolved else self.scenario).to_dict()
+        template = self.template.with_n_uavs(self.env.n_uavs) if resolved and self.env.n_uavs else self.template
+        table = {k: v for k, v in template.to_dict().items() if k not in DRAWN}
+        table["family"] = self.family.to_dict()
+        return table
+
     def to_dict(self) -> dict[str, Any]:
-        return {"scenario": self.scenario.to_dict(), "env": to_table(self.env), "train": to_table(self.train),
+        return {"scenario": self.scenario_table(), "env": to_table(self.env), "train": to_table(self.train),
                 **{name: to_table(hyper) for name, hyper in self.learners.items()}}
 
     def save(self, path: str | Path) -> None:
@@ -104,9 +121,18 @@ def sections() -> tuple[str, ...]:
 def config_from_dict(data: dict[str, Any]) -> ExperimentConfig:
     check_keys("", data, sections())
     scenario_table = data.get("scenario")
-    scenario = Scenario() if scenario_table is None else Scenario.from_dict(scenario_table)
+    family = template = None
+    if isinstance(scenario_table, dict) and "family" in scenario_table:
+        table = {k: v for k, v in scenario_table.items() if k != "family"}
+        family = family_from_table(scenario_table["family"], table)
+        # placeholders where the family draws: every map brings its own users and obstacles
+        template = Scenario.from_dict({**table, "users": [[0.5, 0.5]], "obstacles": []})
+        check_fits(family, template)
+        scenario = family.draw(template, family.train_seed(0))
+    else:
+        scenario = Scenario() if scenario_table is None else Scenario.from_dict(scenario_table)
     cfg = ExperimentConfig(
-        scenario=scenario,
+        scenario=scenario, family=family, template=template,
         env=from_table(EnvConfig, data.get("env"), "env"),
         train=from_table(TrainConfig, data.get("train"), "train"),
         learners={name: from_table(spec.config, data.get(name), name) for name, spec in registry.LEARNERS.items()},

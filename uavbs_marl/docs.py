@@ -29,10 +29,11 @@ import shutil
 import sys
 from pathlib import Path
 
-from . import evaluate, executor, plots, report, sweep, sweep_plan, train, tune
+from . import evaluate, executor, maps, plots, report, sweep, sweep_plan, train, tune
 from .agents import registry
 from .config import EnvConfig, TrainConfig, load_config
 from .envs import uavbs_v0
+from .envs.families import Family
 from .envs.render import draw_map
 from .envs.rollout import random_policy, rollout
 from .envs.scenario import Scenario
@@ -56,6 +57,8 @@ CODE_SECTIONS = ("config-reference", "cli-reference")  # from the code alone: wh
 def _default_text(v) -> str:
     if v is None:
         return "unset"
+    if isinstance(v, tuple):
+        v = list(v)
     if hasattr(v, "tolist"):
         v = v.tolist()
     if isinstance(v, bool):
@@ -67,11 +70,14 @@ def _default_text(v) -> str:
 
 def config_reference() -> str:
     out = []
-    tables = [("scenario", Scenario), ("env", EnvConfig), ("train", TrainConfig)]
+    tables = [("scenario", Scenario), ("scenario.family", Family), ("env", EnvConfig), ("train", TrainConfig)]
     for section, cls in tables + [(name, spec.config) for name, spec in registry.LEARNERS.items()]:
         out.append(f"**[{section}]**\n")
         out.append("| key | default | allowed | meaning |\n|---|---|---|---|")
         defaults = cls() if cls is not Scenario else Scenario.paper()
+        if cls is Family:
+            out.append("Optional: a family of maps over the rest of [scenario] (`envs.families`; leave `users`, "
+                       "`obstacles` and `routes` out of [scenario], each map draws its own).\n")
         for f in dataclasses.fields(cls):
             rule = f.metadata.get("check")
             allowed = getattr(rule, "allowed", "")
@@ -85,7 +91,7 @@ def cli_reference() -> str:
     os.environ["COLUMNS"] = "100"  # argparse wraps to the terminal: fix the width so the text is stable
     out = []
     for name, mod in (("train", train), ("evaluate", evaluate), ("sweep", sweep), ("tune", tune), ("report", report),
-                      ("plots", plots)):
+                      ("plots", plots), ("maps", maps)):
         buf = io.StringIO()
         with contextlib.redirect_stdout(buf), contextlib.suppress(SystemExit):
             if name == "train":

@@ -240,7 +240,7 @@ class Scenario:
             return self
         cells = [tuple(c) for c in self.landing[:n_uavs].tolist()]
         if n_uavs > len(cells):
-            dist = self._bfs(tuple(self.landing[0]))
+            dist = self.distances_from(tuple(self.landing[0]))
             xs, ys = np.nonzero(dist < UNREACHABLE)
             order = np.lexsort((ys, xs, dist[xs, ys]))  # by distance, then x, then y
             for x, y in zip(xs[order].tolist(), ys[order].tolist()):
@@ -293,17 +293,17 @@ class Scenario:
                 y0 = int(rng.integers(0, height - h + 1))
                 obstacles.append([x0, y0, x0 + w, y0 + h, altitude])
             obs = np.array(obstacles, dtype=np.float64).reshape(-1, 5)
-            free = _free_mask(width, height, obs, altitude)
+            free = free_cells(width, height, obs, altitude)
             landing = [(x, y) for y in range(height) for x in range(width) if free[x, y]][:1]
             if not landing:
                 continue
-            reach = _bfs(free, landing[0])
+            reach = flight_distances(free, landing[0])
             if (reach[free] >= UNREACHABLE).any():
                 continue  # an enclosed pocket of free cells: draw again
             users = []
             while len(users) < n_users:
                 p = rng.uniform([0, 0], [width, height])
-                if not _point_in_obstacle(p, obs):
+                if not in_footprint(p, obs):
                     users.append(p.tolist())
             if flight_time is None:
                 t = 2 * int(reach[free].max())
@@ -328,17 +328,18 @@ class Scenario:
     @cached_property
     def free_mask(self) -> np.ndarray:
         """bool [width, height]: cells a UAV may occupy (not inside an obstacle as tall as the altitude)."""
-        m = _free_mask(self.width, self.height, self.obstacles, self.altitude)
+        m = free_cells(self.width, self.height, self.obstacles, self.altitude)
         m.setflags(write=False)
         return m
 
-    def _bfs(self, cell) -> np.ndarray:
-        return _bfs(self.free_mask, cell)
+    def distances_from(self, cell) -> np.ndarray:
+        """int [W, H]: moves from `cell` to every cell over the free ones."""
+        return flight_distances(self.free_mask, cell)
 
     @cached_property
     def distance_home(self) -> np.ndarray:
         """int [N, width, height]: moves from each cell to UAV n's landing cell over free cells."""
-        d = np.stack([self._bfs(tuple(c)) for c in self.landing]).astype(np.int32)
+        d = np.stack([self.distances_from(tuple(c)) for c in self.landing]).astype(np.int32)
         d.setflags(write=False)
         return d
 
@@ -471,7 +472,8 @@ def walk(polyline: np.ndarray, distance: np.ndarray, end: str) -> np.ndarray:
     return pts[i] + frac[:, None] * (pts[i + 1] - pts[i])
 
 
-def _free_mask(width, height, obstacles, altitude) -> np.ndarray:
+def free_cells(width, height, obstacles, altitude) -> np.ndarray:
+    """bool [W, H]: the cells whose centre no obstacle as tall as the altitude covers."""
     cx = (np.arange(width) + 0.5)[:, None]
     cy = (np.arange(height) + 0.5)[None, :]
     free = np.ones((width, height), dtype=bool)
@@ -481,7 +483,8 @@ def _free_mask(width, height, obstacles, altitude) -> np.ndarray:
     return free
 
 
-def _bfs(free: np.ndarray, cell) -> np.ndarray:
+def flight_distances(free: np.ndarray, cell) -> np.ndarray:
+    """int [W, H]: moves from `cell` to every cell over the free ones (UNREACHABLE where there is no way)."""
     w, h = free.shape
     dist = np.full((w, h), UNREACHABLE, dtype=np.int64)
     x0, y0 = int(cell[0]), int(cell[1])
@@ -499,7 +502,8 @@ def _bfs(free: np.ndarray, cell) -> np.ndarray:
     return dist
 
 
-def _point_in_obstacle(p, obstacles) -> bool:
+def in_footprint(p, obstacles) -> bool:
+    """Whether ground point p lies in (or on the edge of) an obstacle's footprint, whatever its height."""
     return any(x0 <= p[0] <= x1 and y0 <= p[1] <= y1 for x0, y0, x1, y1, _ in obstacles)
 
 

@@ -91,7 +91,7 @@ def circle_flights(scenario) -> tuple[np.ndarray, np.ndarray]:
         d = int(dist[best])
         reward = np.broadcast_to(rates, (T,) + rates.shape)
         # out: the best shortest path home -> best (plan_flight towards `best` as the "landing cell")
-        to_best = scenario._bfs(best).astype(np.int64)
+        to_best = scenario.distances_from(best).astype(np.int64)
         actions: list[int] = []
         cells = [home]
         if d > 0:
