@@ -166,6 +166,8 @@ def test_the_maps_cli_writes_one_map_as_a_plain_config_and_draws_the_family(tmp_
     assert one.family is None and one.scenario == fam.draw(template, HELD_OUT_START + 3)
     assert maps.main([str(path), "--write-map", "h100", str(tmp_path / "x.toml")]) == 2
     assert "h0 .. h99" in capsys.readouterr().err and not (tmp_path / "x.toml").exists()
+    assert maps.main([str(path), "--write-map", "3", str(tmp_path)]) == 2  # a folder: refused, nothing written in it
+    assert "is a directory" in capsys.readouterr().err and not list(tmp_path.glob("*.tmp"))
     assert maps.main([str(ROOT / "configs" / "paper_n1.toml")]) == 2
     assert "no [scenario.family]" in capsys.readouterr().err
 

@@ -117,19 +117,24 @@ def main(argv=None) -> int:
     train = f"{fam.train_maps:,} maps (seeds 0 .. {fam.train_maps - 1})" if fam.train_maps else "unlimited"
     print(f"training split: {train}; held-out split: {fam.held_out} maps, digest "
           f"{fam.digest(t, fam.held_out_seeds())}")
+    target = None
     try:
         if args.figure:
+            target = args.figure
             print(f"figure: {figure(cfg, args.figure)}")
         if args.write_map:
+            target = Path(args.write_map[1])
+            if target.is_dir():
+                raise IsADirectoryError(21, "is a directory: give a file name")
             sc = fam.draw(t, seed)
             table = cfg.to_dict()
             table["scenario"] = sc.to_dict()
-            atomic_write(Path(args.write_map[1]), dump_toml(table))
-            print(f"map {args.write_map[0]} ({sc.name}): {args.write_map[1]}")
+            atomic_write(target, dump_toml(table))
+            print(f"map {args.write_map[0]} ({sc.name}): {target}")
         if args.baseline:
             baseline(cfg, fam.held_out_seeds()[: args.maps])
     except OSError as err:
-        print(f"error: cannot write ({err.strerror or err}: {err.filename or ''})", file=sys.stderr)
+        print(f"error: cannot write {target}: {err.strerror or err}", file=sys.stderr)
         return 2
     return 0
 
