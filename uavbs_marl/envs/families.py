@@ -31,8 +31,11 @@ user outside the obstacles' footprints, and every user's cell reachable by some 
 
 Maps are numbered by a *map seed*. The training split is the seeds below `HELD_OUT_START`; the held-out split is
 the fixed list `HELD_OUT_START + i`, i < ``held_out`` (100 by default). No training draw reaches it: `train_seed`
-refuses. A map seed gives the same map on every machine (numpy's PCG64 stream of that seed, integer and IEEE
-arithmetic only), which tests/test_families.py checks against digests written down once.
+refuses. A map seed gives the same map on every machine: numpy's PCG64 stream of that seed (a stream numpy keeps
+stable across versions), its values rounded (users to 1e-3 cells, building corners to 1e-6, heights to 1 mm) so
+that a last-bit difference of a platform's log or exp can hardly move a map; tests/test_families.py checks the digests
+of the shipped families' maps against values written down once, so a platform that still drew other maps would
+fail loudly, never silently.
 """
 
 from __future__ import annotations
