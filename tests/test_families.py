@@ -208,3 +208,23 @@ def test_the_maps_cli_scores_the_baseline_on_the_held_out_maps(capsys):
     assert line.startswith("circling baseline on 3 held-out maps: normalised mean") and "landed on 3" in line
     assert maps.main([str(ROOT / "configs" / "family_uniform_n1.toml"), "--baseline", "--maps", "101"]) == 2
     assert "--maps" in capsys.readouterr().err
+
+
+def test_a_one_map_run_is_scored_on_the_held_out_maps_and_a_run_of_another_shape_is_refused(tmp_path, capsys):
+    """The paper's (x, y, t) table trained on training map 0 (`--write-map 0`), then flown on held-out maps against
+    each map's own optimum; a run of other maps' size is refused with the flag named."""
+    from helpers import run_train
+
+    from uavbs_marl import maps
+
+    family_cfg = ROOT / "configs" / "family_uniform_n1.toml"
+    assert maps.main([str(family_cfg), "--write-map", "0", str(tmp_path / "m0.toml")]) == 0
+    assert run_train("--config", tmp_path / "m0.toml", "--agent", "tabular", "--episodes", 3000,
+                     "--out", tmp_path / "run") == 0
+    capsys.readouterr()
+    assert maps.main([str(family_cfg), "--score", str(tmp_path / "run"), "--maps", "4"]) == 0
+    line = capsys.readouterr().out.strip().splitlines()[-1]
+    assert line.startswith("tabular (3,000 episodes): ") and "on its own map (family_uniform_n1_m0); on 4 held-out" in line
+    assert maps.main([str(ROOT / "configs" / "family_city_n2.toml"), "--score", str(tmp_path / "run")]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: --score") and "15 x 15" in err and "Traceback" not in err

@@ -107,6 +107,9 @@ QUICK = {
         "python -m uavbs_marl.maps configs/family_city_n2.toml --figure {tmp}/maps.png",
     "python -m uavbs_marl.maps CONFIG --baseline":
         "python -m uavbs_marl.maps configs/family_uniform_n1.toml --baseline --maps 5",
+    # a run of one map, trained by the first command (the paper's map: the uniform family's size, N and T)
+    "python -m uavbs_marl.maps CONFIG --score RUN_DIR":
+        "python -m uavbs_marl.maps configs/family_uniform_n1.toml --score {run} --maps 3",
     "python -m uavbs_marl.maps CONFIG --write-map SEED FILE":
         "python -m uavbs_marl.maps configs/family_uniform_n1.toml --write-map h3 {tmp}/h3.toml",
 }

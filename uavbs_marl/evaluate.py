@@ -29,15 +29,10 @@ from .validation import ConfigError, check_int
 MAX_EPISODES = 1 << 24  # the batched world's limit on environments flown at once (World's n_envs)
 
 
-def evaluate_run(run_dir: Path, episodes: int, seed: int, device: str | None = None) -> dict:
-    """The report of run_dir's policies; `device` (default: the run's) is where the networks are flown."""
-    cfg = load_config(run_dir / "config.toml")
-    check_evaluation(cfg, episodes)  # memory, before loading any checkpoint or flying any episode
-    config = cfg.to_dict()
-    if device is not None:
-        cfg.train.device = device
-    env = cfg.env
-    policies = {}
+def trained_learners(run_dir: Path, cfg, config: dict) -> dict:
+    """{kind: learner} restored from run_dir's verified checkpoints (`config`: the run's config as written, which
+    each checkpoint must match); learners without a checkpoint are left out."""
+    learners = {}
     for kind in cfg.learner_names():
         if not checkpoint.checkpoint_path(run_dir, kind).exists():
             continue
@@ -52,7 +47,20 @@ def evaluate_run(run_dir: Path, episodes: int, seed: int, device: str | None = N
         except (ValueError, RuntimeError, KeyError, TypeError) as err:
             raise checkpoint.CheckpointError(f"{checkpoint.checkpoint_path(run_dir, kind)} does not fit this run's "
                                              f"learner ({type(err).__name__}: {err})") from None
-        policies[f"{kind} ({learner.episode:,} episodes)"] = learner.policy
+        learners[kind] = learner
+    return learners
+
+
+def evaluate_run(run_dir: Path, episodes: int, seed: int, device: str | None = None) -> dict:
+    """The report of run_dir's policies; `device` (default: the run's) is where the networks are flown."""
+    cfg = load_config(run_dir / "config.toml")
+    check_evaluation(cfg, episodes)  # memory, before loading any checkpoint or flying any episode
+    config = cfg.to_dict()
+    if device is not None:
+        cfg.train.device = device
+    env = cfg.env
+    policies = {f"{kind} ({learner.episode:,} episodes)": learner.policy
+                for kind, learner in trained_learners(run_dir, cfg, config).items()}
     if not policies:
         raise checkpoint.CheckpointError(f"{run_dir} holds no learner checkpoint")
     ref = certify(cfg.scenario, env.association)

@@ -4,13 +4,17 @@
     python -m uavbs_marl.maps configs/family_city_n2.toml --figure maps.png        # 8 training and 4 held-out maps
     python -m uavbs_marl.maps configs/family_city_n2.toml --write-map 7 m7.toml    # map 7 as a plain config
     python -m uavbs_marl.maps configs/family_uniform_n1.toml --baseline            # the held-out yardstick
+    python -m uavbs_marl.maps configs/family_uniform_n1.toml --score RUN_DIR       # a run's policies on them
 
 Prints the family's parameters, its splits and a digest of its held-out maps (the same on every machine: two
 machines that print the same digest score policies on the same maps). `--write-map SEED FILE` writes map SEED as an
 experiment file of one map (train runs it as any other config); held-out maps are `--write-map h3` (the fourth).
 `--baseline` scores the circling baseline (`references.baselines.circle_policy`) on every held-out map against that
 map's certified bracket, normalised between random moves (0) and the upper bound (1): the mean, the 5th percentile
-and the worst map, which a learned policy must beat to count (`references.maps`).
+and the worst map, which a learned policy must beat to count (`references.maps`). `--score RUN_DIR` flies a run's
+trained policies (a run of one map of the same size, N and T: `--write-map`) on the held-out maps and scores them the
+same way, beside the map it was trained on: the paper's (x, y, t) policies do not see the map, and this measures what
+that costs.
 """
 
 from __future__ import annotations
@@ -23,9 +27,12 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from .checkpoint import CheckpointError
 from .config import load_config
 from .envs.families import HELD_OUT_START
 from .envs.render import draw_map
+from .envs.rollout import rollout
+from .evaluate import trained_learners
 from .plots import pyplot, save_figure
 from .references.maps import map_reference, summary
 from .rundir import atomic_write
@@ -41,7 +48,9 @@ def parse_args(argv=None) -> argparse.Namespace:
                    help="write one map as an experiment file: a training seed (7) or a held-out map (h3)")
     p.add_argument("--baseline", action="store_true",
                    help="score the circling baseline on the held-out maps against each map's certified bracket")
-    p.add_argument("--maps", type=int, help="with --baseline: only the first MAPS held-out maps")
+    p.add_argument("--score", type=Path, metavar="RUN_DIR",
+                   help="fly this run's trained policies on the held-out maps, scored against each map's bracket")
+    p.add_argument("--maps", type=int, help="with --baseline or --score: only the first MAPS held-out maps")
     return p.parse_args(argv)
 
 
@@ -96,6 +105,37 @@ def baseline(cfg, seeds) -> list:
     return refs
 
 
+def run_policies(run_dir: Path, cfg) -> dict:
+    """{label: (policy, scenario it was trained on)} of a finished run whose maps are the family's shape."""
+    run_cfg = load_config(run_dir / "config.toml")
+    sc, t = run_cfg.scenario, cfg.template
+    shape = lambda s: (s.width, s.height, s.flight_time, s.n_uavs)  # noqa: E731
+    if shape(sc) != shape(t):
+        raise ConfigError("--score", str(run_dir), f"was trained on {sc.width} x {sc.height} cells, T={sc.flight_time}, "
+                          f"N={sc.n_uavs}; the family's maps are {t.width} x {t.height}, T={t.flight_time}, N={t.n_uavs}")
+    learners = trained_learners(run_dir, run_cfg, run_cfg.to_dict())
+    if not learners:
+        raise ConfigError("--score", str(run_dir), "holds no learner checkpoint")
+    return {f"{kind} ({learner.episode:,} episodes)": (learner.policy, sc) for kind, learner in learners.items()}
+
+
+def score_policies(cfg, policies: dict, refs: list) -> dict:
+    """Each policy's normalised score on its own training map and on the held-out maps of `refs`."""
+    fam, template = cfg.family, cfg.template
+    assoc = cfg.env.association
+    out = {}
+    for label, (policy, trained_on) in policies.items():
+        own = map_reference(trained_on, 0, assoc)
+        mine = rollout(trained_on, policy, 1, 0, assoc, "team", expected=True).mean_sum_rate[0]
+        scores = [r.normalised(rollout(fam.draw(template, r.seed), policy, 1, 0, assoc, "team",
+                                       expected=True).mean_sum_rate[0]) for r in refs]
+        held = summary(scores)
+        out[label] = {"own_map": own.normalised(mine), **held}
+        print(f"{label}: {own.normalised(mine):.3f} on its own map ({trained_on.name}); on {held['maps']} held-out "
+              f"maps: mean {held['mean']:.3f}, 5th percentile {held['p5']:.3f}, worst {held['worst']:.3f}")
+    return out
+
+
 def main(argv=None) -> int:
     args = parse_args(argv)
     try:
@@ -106,7 +146,8 @@ def main(argv=None) -> int:
         seed = map_seed(args.write_map[0], fam) if args.write_map else None
         if args.maps is not None:
             check_int("--maps", args.maps, 1, fam.held_out)
-    except ConfigError as err:
+        policies = run_policies(args.score, cfg) if args.score else None
+    except (ConfigError, CheckpointError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
     t = cfg.template
@@ -131,8 +172,10 @@ def main(argv=None) -> int:
             table["scenario"] = sc.to_dict()
             atomic_write(target, dump_toml(table))
             print(f"map {args.write_map[0]} ({sc.name}): {target}")
-        if args.baseline:
-            baseline(cfg, fam.held_out_seeds()[: args.maps])
+        if args.baseline or policies:
+            refs = baseline(cfg, fam.held_out_seeds()[: args.maps])
+        if policies:
+            score_policies(cfg, policies, refs)
     except OSError as err:
         print(f"error: cannot write {target}: {err.strerror or err}", file=sys.stderr)
         return 2
