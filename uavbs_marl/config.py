@@ -95,13 +95,12 @@ class ExperimentConfig:
     def learner_specs(self) -> list[registry.LearnerSpec]:
         return [registry.get(name) for name in self.learner_names()]
 
-    def scenario_table(self, resolved: bool = False) -> dict[str, Any]:
+    def scenario_table(self) -> dict[str, Any]:
         """The [scenario] table as the file gives it: with a family, the template less what the family draws, and
-        the family as its [scenario.family] table. resolved: with the env table's n_uavs applied."""
+        the family as its [scenario.family] table."""
         if self.family is None:
-            return (self.resolved_scenario() if resolved else self.scenario).to_dict()
-        template = self.template.with_n_uavs(self.env.n_uavs) if resolved and self.env.n_uavs else self.template
-        table = {k: v for k, v in template.to_dict().items() if k not in DRAWN}
+            return self.scenario.to_dict()
+        table = {k: v for k, v in self.template.to_dict().items() if k not in DRAWN}
         table["family"] = self.family.to_dict()
         return table
 

@@ -74,6 +74,11 @@ def resolve(config: str | Path | dict | ExperimentConfig | None = None, *, names
         cfg = config_from_dict(config)
     else:
         cfg = load_config(config)
+    if cfg.family is not None:
+        raise ConfigError("scenario.family", cfg.family.kind,
+                          "is drawn and checked (python -m uavbs_marl.maps CONFIG), but training over a family's "
+                          "maps needs the world's map pool, which is not built yet: train on one of its maps, "
+                          "written as a config by python -m uavbs_marl.maps CONFIG --write-map SEED FILE")
     try:
         cfg = _apply(cfg, overrides)
     except ConfigError as err:
@@ -81,11 +86,6 @@ def resolve(config: str | Path | dict | ExperimentConfig | None = None, *, names
         if given is not None and overrides.get(given) is not None:
             raise ConfigError((names or {}).get(given, given), err.value, err.allowed) from None
         raise
-    if cfg.family is not None:
-        raise ConfigError("scenario.family", cfg.family.kind,
-                          "is drawn and checked (python -m uavbs_marl.maps CONFIG), but training over a family's "
-                          "maps needs the world's map pool, which is not built yet: train on one of its maps, "
-                          "written as a config by python -m uavbs_marl.maps CONFIG --write-map SEED FILE")
     given = overrides.get("device") is not None
     check_device(cfg, (names or {}).get("device", "device") if given else "train.device")
     return cfg
@@ -113,7 +113,7 @@ def _apply(cfg: ExperimentConfig, overrides: dict[str, Any]) -> ExperimentConfig
     cfg = config_from_dict(data)
     # Apply n_uavs to the scenario itself, so config.toml's [scenario] is the world that was flown.
     resolved = cfg.to_dict()
-    resolved["scenario"] = cfg.scenario_table(resolved=True)
+    resolved["scenario"] = cfg.resolved_scenario().to_dict()
     resolved["env"].pop("n_uavs", None)
     cfg = config_from_dict(resolved)
     check_experiment(cfg)  # memory and setup time, before anything is written or computed

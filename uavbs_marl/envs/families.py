@@ -69,28 +69,25 @@ MAX_FAMILY_OBSTACLES = 256
 MAX_HELD_OUT = 100_000
 
 
-def _int_range(lo: int, hi: int):
+def _range(element: Rule, what: str) -> Rule:
+    """[lo, hi], each checked by `element`, lo <= hi."""
     def check(name, value):
         if not isinstance(value, (list, tuple)) or len(value) != 2:
-            raise ConfigError(name, value, f"must be [lo, hi], two integers in [{lo}, {hi}]")
-        a, b = (int_in(lo, hi)(f"{name}[{i}]", v) for i, v in enumerate(value))
+            raise ConfigError(name, value, f"must be [lo, hi], two {what}")
+        a, b = (element(f"{name}[{i}]", v) for i, v in enumerate(value))
         if a > b:
             raise ConfigError(name, list(value), "must be [lo, hi] with lo <= hi")
         return (a, b)
 
-    return Rule(check, f"[lo, hi], integers in [{lo}, {hi}], lo <= hi")
+    return Rule(check, f"[lo, hi], {what}, lo <= hi")
 
 
-def _float_range(lo: float, hi: float):
-    def check(name, value):
-        if not isinstance(value, (list, tuple)) or len(value) != 2:
-            raise ConfigError(name, value, f"must be [lo, hi], two numbers in ({lo:g}, {hi:g}]")
-        a, b = (float_in(lo, hi, lo_open=True)(f"{name}[{i}]", v) for i, v in enumerate(value))
-        if a > b:
-            raise ConfigError(name, list(value), "must be [lo, hi] with lo <= hi")
-        return (float(a), float(b))
+def _int_range(lo: int, hi: int) -> Rule:
+    return _range(int_in(lo, hi), f"integers in [{lo}, {hi}]")
 
-    return Rule(check, f"[lo, hi], numbers in ({lo:g}, {hi:g}], lo <= hi")
+
+def _float_range(lo: float, hi: float) -> Rule:
+    return _range(float_in(lo, hi, lo_open=True), f"numbers in ({lo:g}, {hi:g}]")
 
 
 @dataclass(frozen=True)
@@ -156,13 +153,9 @@ class Family:
                           "(landing cells covered, or users out of reach): fewer or smaller obstacles, or a longer "
                           "flight time")
 
-    def _box_count_and_sides(self, template, rng):
+    def _uniform(self, template: Scenario, rng: np.random.Generator) -> np.ndarray:
         m = int(rng.integers(self.obstacles[0], self.obstacles[1] + 1))
         hi_x, hi_y = min(self.obstacle_side[1], template.width - 1), min(self.obstacle_side[1], template.height - 1)
-        return m, hi_x, hi_y
-
-    def _uniform(self, template: Scenario, rng: np.random.Generator) -> np.ndarray:
-        m, hi_x, hi_y = self._box_count_and_sides(template, rng)
         boxes = []
         for _ in range(m):
             w = int(rng.integers(min(self.obstacle_side[0], hi_x), hi_x + 1))
@@ -272,8 +265,8 @@ def family_from_table(data, template_table: dict, section: str = "scenario.famil
 
 def check_fits(fam: Family, template: Scenario, section: str = "scenario.family") -> None:
     """Refuse a family whose maps cannot be drawn: more box area than half the map, boxes wider than the map, a
-    city whose streets are narrower than a cell. Then draw its first training map (a family that cannot draw one
-    is refused now, not in a training run's first reset)."""
+    city whose streets are narrower than a cell. (The config then draws the first training map: a family that cannot
+    draw one is refused there, on load.)"""
     area = template.width * template.height
     if fam.kind in ("uniform", "clusters"):
         if fam.obstacle_side[0] >= min(template.width, template.height):
@@ -293,4 +286,3 @@ def check_fits(fam: Family, template: Scenario, section: str = "scenario.family"
             raise ConfigError(field, fam.preset or alpha, f"leaves streets {street:.2f} cells wide (cells of "
                               f"{template.cell_size:g} m): a UAV could not fly between the buildings; a smaller "
                               "built-up fraction, fewer buildings, or smaller cells")
-    fam.draw(template, fam.train_seed(0))
