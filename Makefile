@@ -16,6 +16,9 @@ setup: $(VENV)/.installed
 # (torch and Ray are tens of thousands of them: Python compiles what it imports, once), no version check:
 # a fresh clone's setup takes about a minute here instead of two.
 PIP = -m pip install -q --no-compile --disable-pip-version-check
+# The two venvs are built at once (make test); their editable installs of this project both write its egg-info
+# into the source tree, so those steps take turns (flock, where the system has it).
+ONE_AT_A_TIME := $(shell command -v flock > /dev/null && echo flock $(CURDIR)/.venv-pip.lock)
 
 # ...and then Python compiles each module the first time it is imported, once, into the venv: without bytecode
 # every process compiled torch, Ray and matplotlib from source again (importing torch: 6 to 8 s instead of 3 s),
@@ -25,7 +28,7 @@ export PYTHONDONTWRITEBYTECODE :=
 
 $(VENV)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
-	$(PY) $(PIP) "$(TORCH)" -e ".[dev]"
+	$(ONE_AT_A_TIME) $(PY) $(PIP) "$(TORCH)" -e ".[dev]"
 	touch $@
 
 # the MARL libraries of tests/test_interop.py and examples/, and Ray for tests/test_ray*.py (torch is
@@ -34,7 +37,7 @@ setup-interop: $(VENV)/.interop
 
 $(VENV)/.interop: pyproject.toml
 	[ -x $(PY) ] || $(PYTHON) -m venv $(VENV)
-	$(PY) $(PIP) "$(TORCH)" -e ".[dev,interop,ray]"
+	$(ONE_AT_A_TIME) $(PY) $(PIP) "$(TORCH)" -e ".[dev,interop,ray]"
 	touch $(VENV)/.installed $@
 
 # BenchMARL 1.5.2 needs torchrl 0.11 (the interop extra has 0.15) and lists torchvision, which does not import
@@ -50,16 +53,20 @@ setup-benchmarl: $(BM_VENV)/.installed
 $(BM_VENV)/.installed: pyproject.toml Makefile
 	$(PYTHON) -m venv $(BM_VENV)
 	$(BM_PY) $(PIP) "$(TORCH)" $(BM_PINS)
-	$(BM_PY) $(PIP) --no-deps benchmarl==1.5.2 -e .
+	$(ONE_AT_A_TIME) $(BM_PY) $(PIP) --no-deps benchmarl==1.5.2 -e .
 	touch $@
 
-# BenchMARL's venv is built while the main suite runs (pip mostly waits on the disk), then its tests run there.
-test: setup-interop
-	@$(MAKE) --no-print-directory setup-benchmarl > $(BM_VENV).log 2>&1 & setup=$$!; \
-	$(PY) -m pytest -n $(TEST_WORKERS) --dist loadfile --durations=15; status=$$?; \
-	if ! wait $$setup; then cat $(BM_VENV).log; echo "make setup-benchmarl failed (log above)"; exit 1; fi; \
-	[ $$status -eq 0 ] || exit $$status; \
-	$(BM_PY) -m pytest -p no:cacheprovider --durations=5 tests/test_benchmarl.py
+# BenchMARL's venv is built while the main venv is (pip spends much of its time on the disk and the network), and
+# its 7 tests run on one core beside the main suite (they wait for nothing of it); their output comes at the end.
+test:
+	@{ $(MAKE) --no-print-directory setup-benchmarl > $(BM_VENV).log 2>&1 || { echo "make setup-benchmarl failed:"; \
+	   cat $(BM_VENV).log; exit 1; }; \
+	   $(BM_PY) -m pytest -p no:cacheprovider --durations=5 tests/test_benchmarl.py; } > $(BM_VENV)-tests.log 2>&1 & \
+	bm=$$!; \
+	$(MAKE) --no-print-directory setup-interop && $(PY) -m pytest -n $(TEST_WORKERS) --dist loadfile --durations=15; \
+	status=$$?; wait $$bm; bm_status=$$?; \
+	echo "== tests/test_benchmarl.py, in $(BM_VENV)"; cat $(BM_VENV)-tests.log; \
+	[ $$status -eq 0 ] && [ $$bm_status -eq 0 ]
 
 # The suite without the tests marked slow (over about 30 s each: the Ray clusters, the README's commands in quick
 # mode, the end-to-end sweeps and long training runs; pyproject.toml registers the marker), nor BenchMARL's venv.
@@ -73,4 +80,4 @@ bench: setup
 	$(PY) -m benchmarks.run
 
 clean:
-	rm -rf $(VENV) $(BM_VENV) .pytest_cache .hypothesis
+	rm -rf $(VENV) $(BM_VENV) .venv-pip.lock $(BM_VENV).log $(BM_VENV)-tests.log .pytest_cache .hypothesis

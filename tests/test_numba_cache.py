@@ -12,9 +12,11 @@ import sys
 from pathlib import Path
 
 import numba
+import numpy as np
 
 import uavbs_marl
-from uavbs_marl import _numba_cache
+from uavbs_marl import Scenario, _numba_cache
+from uavbs_marl.envs.world import World, action_masks, reset_batch, step_batch
 
 PACKAGE = Path(uavbs_marl.__file__).parent
 
@@ -66,3 +68,24 @@ def test_a_user_cache_dir_is_kept_as_the_base(monkeypatch, tmp_path):
         assert _numba_cache.configure() == str(tmp_path / f"numba-{_numba_cache.source_key()}")
     finally:
         numba.config.CACHE_DIR = old
+
+
+def test_the_worlds_kernels_compile_once_whatever_form_their_arrays_come_in():
+    """numba compiles a function again for each new argument type, an array's layout and read-only flag included
+    (the world's step: 15 s each). Actions sliced, transposed, read-only or of another integer type, and scenarios
+    whose tables are read-only or fresh (standing or walking users, shared links), all reach one compiled form."""
+    def fly(world, actions):
+        world.reset(seed=0)
+        world.step(actions)
+        world.action_masks()
+
+    fly(World(Scenario.paper(), 2), np.zeros((2, 1), dtype=np.int64))
+    kernels = (step_batch, reset_batch, action_masks)
+    compiled = [len(k.signatures) for k in kernels]
+    read_only = np.zeros((2, 1), dtype=np.int64)
+    read_only.setflags(write=False)
+    for actions in (np.zeros((1, 2), dtype=np.int32).T, read_only, np.zeros((2, 3), dtype=np.int64)[:, 1:2]):
+        fly(World(Scenario.paper(), 2), actions)
+    for sc in (Scenario.load(PACKAGE.parent / "configs" / "street_n2.toml"), Scenario.paper().with_n_uavs(2).replace(links="shared")):
+        fly(World(sc, 2), np.zeros((2, 2), dtype=np.int64))
+    assert [len(k.signatures) for k in kernels] == compiled

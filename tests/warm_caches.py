@@ -1,55 +1,81 @@
 """Compile the package's cached numba code once, before pytest-xdist starts its workers (tests/conftest.py runs
 this on the controller). A fresh clone has no numba cache: without this, each worker, and each trainer that a
 sweep starts before a first one has written the cache, compiles the same functions, minutes of CPU on a loaded
-2-core machine. Tiny runs through the public commands: the N = 1 references, the table and the DQN (the world's
-batch step) and the evaluation's Monte Carlo with fading, then two UAVs on orthogonal and on shared links (the joint references, the SINR). Only a speed-up:
-tests/conftest.py goes on if this fails. Once warm (a mark in numba's cache folder), it returns at once."""
+2-core machine. Only a speed-up: tests/conftest.py goes on if this fails. Once warm (a mark in numba's cache
+folder), it returns at once.
+
+Two parts, each in its own process at the same time (numba compiles on one core): the learners' code through the
+public commands (the table's compiled training loop and the DQN over the world's batch step, the evaluation's
+Monte Carlo with fading), and the references' (the N = 1 DP, the joint DP's pair rates on shared links with their
+interference tables, the N = 3 bracket's best response and Lagrangian bound) with tests/test_fast_path.py's own
+compiled loop. A function compiled by both parts would be compiled twice: the references' part compiles the world's batch
+step first, and the learners' part, which needs it after the table's training loop, then reads it."""
 
 import contextlib
 import io
+import subprocess
 import sys
 import tempfile
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).parent))
+HERE = Path(__file__).parent
+sys.path.insert(0, str(HERE))
 
 from helpers import numba_warm_marker as marker  # noqa: E402
-from helpers import small_config  # noqa: E402
-
-from uavbs_marl.evaluate import main as evaluate  # noqa: E402
-from uavbs_marl.train import main as train  # noqa: E402
-
-TWO = """
-[scenario]
-name = "warm2"
-width = 3
-height = 3
-flight_time = 4
-users = [[0.2, 2.8], [2.9, 0.4]]
-obstacles = []
-landing = [[0, 0], [1, 0]]
-cell_size = 10.0
-"""
+from helpers import small_config, tiny_3x3  # noqa: E402
 
 
-def main() -> int:
-    if marker().exists():
-        return 0
+def learners() -> int:
+    from uavbs_marl.evaluate import main as evaluate
+    from uavbs_marl.train import main as train
+
     with tempfile.TemporaryDirectory(prefix="uavbs-warm-") as tmp:
         tmp = Path(tmp)
         codes = [train(["--config", str(small_config(tmp)), "--episodes", "16", "--out", str(tmp / "one"), "--quiet"])]
         # the Monte Carlo evaluation with fading (sampled rates): the first test to evaluate compiled it in CI
         with contextlib.redirect_stdout(io.StringIO()):
             codes.append(evaluate([str(tmp / "one"), "--episodes", "10"]))
-        for links in ("orthogonal", "shared"):
-            cfg = tmp / f"{links}.toml"
-            cfg.write_text(TWO + f'links = "{links}"\n[env]\nn_uavs = 2\n')
-            codes.append(train(["--config", str(cfg), "--agent", "tabular", "--episodes", "16",
-                                "--out", str(tmp / links), "--quiet"]))
+    return max(codes)
+
+
+def references() -> int:
+    import numpy as np
+    from test_fast_path import fly
+
+    from uavbs_marl.envs.world import World
+    from uavbs_marl.references.bracket import certify
+    from uavbs_marl.references.joint import joint_optimum_2
+    from uavbs_marl.references.optimal import optimal_single
+
+    # the world's batch step first: the learners' part reaches it after the table's training loop, and reads it
+    world = World(tiny_3x3(), 2)
+    world.reset(seed=0)
+    T, n = world.scenario.flight_time, world.n_uavs
+    world.step(np.zeros((2, n), dtype=np.int64))
+    world.action_masks()
+    optimal_single(tiny_3x3(landing=((0, 0),)))
+    joint_optimum_2(tiny_3x3(links="shared"))
+    certify(tiny_3x3(T=6, landing=((0, 0), (1, 0), (2, 0))), cache=False)
+    world.reset(seed=0)
+    fly(np.zeros((T, 2, n), dtype=np.int64), np.zeros((2, n), dtype=np.int64), world.state, world.static, world.out,
+        np.zeros((T, 2, n)))
+    return 0
+
+
+PARTS = {"learners": learners, "references": references}
+
+
+def main(argv: list[str]) -> int:
+    if argv:
+        return PARTS[argv[0]]()
+    if marker().exists():
+        return 0
+    procs = [subprocess.Popen([sys.executable, __file__, part]) for part in PARTS]
+    codes = [p.wait() for p in procs]
     if max(codes) == 0:
         marker().touch()
     return max(codes)
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(main(sys.argv[1:]))

@@ -25,6 +25,7 @@ import os
 from pathlib import Path
 
 import numba
+import numpy as np
 from numba.core import config
 from numba.core.caching import UserProvidedCacheLocator
 
@@ -66,3 +67,14 @@ def configure() -> str:
     config.CACHE_DIR = os.path.join(base, f"numba-{source_key()}")
     config.CACHE_LOCATOR_CLASSES = ",".join((f"{__name__}.PackageLocator",) + FALLBACKS)
     return config.CACHE_DIR
+
+
+def readonly(a, dtype) -> np.ndarray:
+    """`a` as a C-contiguous, read-only array of `dtype` (a view where no copy is needed): the one form in which
+    the package hands the arrays a compiled function only reads. numba compiles a function once for every distinct
+    type of its arguments, and an array's layout and its read-only flag are part of its type. The world's step
+    alone took 15 s to compile, and with its inputs in whatever form callers had (a scenario's read-only maps, a
+    fresh writable table, a transposed action array), a test suite compiled it nine times."""
+    view = np.ascontiguousarray(a, dtype=dtype).view()
+    view.setflags(write=False)
+    return view

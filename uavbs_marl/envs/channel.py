@@ -17,6 +17,8 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from .._numba_cache import readonly
+
 _GOLDEN = np.uint64(0x9E3779B97F4A7C15)
 _MIX1 = np.uint64(0xBF58476D1CE4E5B9)
 _MIX2 = np.uint64(0x94D049BB133111EB)
@@ -81,9 +83,9 @@ _GL_NODES, _GL_WEIGHTS = np.polynomial.legendre.leggauss(256)
 
 
 @njit(cache=True)
-def _expected_rate(gain, sigma, nodes, weights):
-    out = np.empty(gain.size)
-    g = gain.ravel()
+def _expected_rate(g, sigma, nodes, weights):
+    """The expected rate of each gain of the flat array g."""
+    out = np.empty(g.size)
     # The Rayleigh density x/sigma^2 exp(-x^2 / 2 sigma^2) is below 1e-30 past 12 sigma.
     half = 6.0 * sigma
     for i in range(g.size):
@@ -93,7 +95,7 @@ def _expected_rate(gain, sigma, nodes, weights):
             pdf = x / (sigma * sigma) * np.exp(-x * x / (2.0 * sigma * sigma))
             acc += weights[j] * half * pdf * rate(g[i], x)
         out[i] = acc
-    return out.reshape(gain.shape)
+    return out
 
 
 def expected_rate(gain: np.ndarray, sigma: float) -> np.ndarray:
@@ -101,7 +103,8 @@ def expected_rate(gain: np.ndarray, sigma: float) -> np.ndarray:
     gain = np.asarray(gain, dtype=np.float64)
     if sigma == 0.0:
         return np.log2(1.0 + gain)
-    return _expected_rate(gain, float(sigma), _GL_NODES, _GL_WEIGHTS)
+    # flat and read-only: one compiled form for every shape
+    return _expected_rate(readonly(gain.ravel(), np.float64), float(sigma), _GL_NODES, _GL_WEIGHTS).reshape(gain.shape)
 
 
 # ---------------------------------------------------------------------- co-channel interference
@@ -164,7 +167,7 @@ def interference_tables(gain: np.ndarray, sigma: float, nodes: int | None = None
     w = w * (u_hi - u_lo) / 2.0
     a = np.empty((gain.size, nodes))
     m = np.empty((gain.size, nodes))
-    _mgf_tables(gain.ravel(), float(sigma), u, w, _GL_NODES, _GL_WEIGHTS, a, m)
+    _mgf_tables(readonly(gain.ravel(), np.float64), float(sigma), u, w, _GL_NODES, _GL_WEIGHTS, a, m)
     return a.reshape(gain.shape + (nodes,)), m.reshape(gain.shape + (nodes,))
 
 

@@ -52,6 +52,7 @@ from collections import namedtuple
 import numpy as np
 from numba import njit
 
+from .._numba_cache import readonly
 from ..resources import check_world
 from ..validation import ConfigError, check_choice, check_int
 from .channel import rate, rayleigh, received_power, seed_state, sinr_rate, uniform
@@ -467,11 +468,11 @@ def make_static(scenario, association: str = "max_snr", reward_sharing: str = "t
     table_a, table_m = scenario.interference_tables if shared and not scenario.fading else (_NO_TABLE, _NO_TABLE)
     moving = scenario.moving
     return Static(
-        free_cell=np.ascontiguousarray(scenario.free_mask, dtype=np.bool_),
-        dist_home=np.ascontiguousarray(scenario.distance_home, dtype=np.int32),
-        gain=np.ascontiguousarray(scenario.gain_map, dtype=np.float64),
-        expected_rate=np.ascontiguousarray(scenario._expected_rate, dtype=np.float64),
-        landing_cell=landing_mask(scenario),
+        free_cell=readonly(scenario.free_mask, np.bool_),
+        dist_home=readonly(scenario.distance_home, np.int32),
+        gain=readonly(scenario.gain_map, np.float64),
+        expected_rate=readonly(scenario._expected_rate, np.float64),
+        landing_cell=readonly(landing_mask(scenario), np.bool_),
         flight_time=np.int64(scenario.flight_time),
         association=np.int64(ASSOCIATIONS.index(association)),
         reward_sharing=np.int64(REWARD_SHARING.index(reward_sharing)),
@@ -482,12 +483,11 @@ def make_static(scenario, association: str = "max_snr", reward_sharing: str = "t
         collision_penalty=np.float64(scenario.collision_penalty),
         links=np.int64(LINKS.index(scenario.links)),
         idle_transmit=np.bool_(scenario.idle_transmit),
-        interference_a=np.ascontiguousarray(table_a, dtype=np.float64),
-        interference_m=np.ascontiguousarray(table_m, dtype=np.float64),
+        interference_a=readonly(table_a, np.float64),
+        interference_m=readonly(table_m, np.float64),
         moving=np.bool_(moving),
-        step_gain=np.ascontiguousarray(scenario.step_gain_map() if moving else _NO_TABLE, dtype=np.float64),
-        step_expected_rate=np.ascontiguousarray(scenario.step_expected_rate_map() if moving else _NO_TABLE,
-                                                dtype=np.float64),
+        step_gain=readonly(scenario.step_gain_map() if moving else _NO_TABLE, np.float64),
+        step_expected_rate=readonly(scenario.step_expected_rate_map() if moving else _NO_TABLE, np.float64),
     )
 
 
@@ -551,7 +551,7 @@ class World:
         self.out = make_out(scenario, self.n_envs)
         self._seeded = False
         self._masks = np.zeros((self.n_envs, scenario.n_uavs, N_ACTIONS), dtype=np.uint8)
-        self._landing = np.ascontiguousarray(scenario.landing, dtype=np.int64)
+        self._landing = readonly(scenario.landing, np.int64)
         self._scale = np.array([max(scenario.width - 1, 1), max(scenario.height - 1, 1)], dtype=np.float32)
 
     @property
@@ -603,7 +603,8 @@ class World:
             raise ValueError(f"actions must be in 0..3 (up, right, down, left), got {actions.min()}..{actions.max()}")
         if self.done:
             raise RuntimeError("the episode has ended (t = flight time): call reset() first")
-        step_batch(actions.astype(np.int64, copy=False), self.state, self.static, self.out)
+        # one array type whatever the caller's (a transposed, sliced or read-only array would compile the step again)
+        step_batch(np.require(actions, np.int64, ("C", "W")), self.state, self.static, self.out)
         return self.out
 
     def observations(self, observe_others: bool = False) -> np.ndarray:

@@ -30,6 +30,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numba import njit
 
+from .._numba_cache import readonly
 from .optimal import single_dp, single_path, stay_mask, step_rates
 
 
@@ -77,15 +78,15 @@ class Relaxation:
     def __init__(self, scenario):
         self.rates = np.ascontiguousarray(step_rates(scenario), dtype=np.float64)  # [T, K, W, H]
         self.T, self.K = self.rates.shape[:2]
-        self.free = np.ascontiguousarray(scenario.free_mask)
-        self.stay = stay_mask(self.free)
+        self.free = readonly(scenario.free_mask, np.bool_)
+        self.stay = readonly(stay_mask(self.free), np.bool_)
         self.starts = np.asarray(scenario.landing, dtype=np.int64)
         dist = np.asarray(scenario.distance_home, dtype=np.int64)
         # UAVs that share a landing cell have one DP: solve each distinct landing cell once
         keys = [tuple(c) for c in self.starts.tolist()]
         self.distinct = sorted(set(keys), key=keys.index)
         self.which = [self.distinct.index(k) for k in keys]
-        self.dists = [np.ascontiguousarray(dist[keys.index(k)]) for k in self.distinct]
+        self.dists = [readonly(dist[keys.index(k)], np.int64) for k in self.distinct]
         self._reward = np.empty((self.T,) + self.free.shape)
         self._count = np.empty((self.T, self.K), dtype=np.int64)
 
@@ -95,7 +96,7 @@ class Relaxation:
         total = float(lam.sum())
         paths = []
         for start, dist in zip(self.distinct, self.dists):
-            V, choice = single_dp(self._reward, self.free, dist, self.stay)
+            V, choice = single_dp(readonly(self._reward, np.float64), self.free, dist, self.stay)
             paths.append((float(V[0, start[0], start[1]]), single_path(choice, start[0], start[1])))
         cells = np.stack([paths[i][1] for i in self.which])
         total += sum(paths[i][0] for i in self.which)

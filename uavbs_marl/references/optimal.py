@@ -28,6 +28,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
+from .._numba_cache import readonly
 from ..envs.world import DX, DY, N_ACTIONS, flight_actions
 
 NEG = -np.inf
@@ -120,8 +121,8 @@ def plan_flight(free: np.ndarray, dist_home: np.ndarray, start, cell_reward: np.
     """
     T = cell_reward.shape[0]
     stay = stay_mask(free) if stays else np.zeros(free.shape, dtype=np.bool_)
-    V, choice = single_dp(np.ascontiguousarray(cell_reward, dtype=np.float64), np.ascontiguousarray(free),
-                          np.ascontiguousarray(dist_home, dtype=np.int64), stay)
+    V, choice = single_dp(readonly(cell_reward, np.float64), readonly(free, np.bool_),
+                          readonly(dist_home, np.int64), readonly(stay, np.bool_))
     x, y = int(start[0]), int(start[1])
     if not np.isfinite(V[0, x, y]):
         raise ValueError(f"no flight of {T} moves leads from {tuple(start)} back to the landing cell")
