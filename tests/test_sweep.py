@@ -24,6 +24,16 @@ def test_plan_covers_every_variant_once():
     assert not any(r.learner == "tabular" and r.variant == "observe_others" for r in runs)
 
 
+def test_the_ppo_learners_run_every_variant_but_their_own_base_again():
+    """Their networks are shared between the UAVs by default: `shared` (other learners' tables only) would be
+    their base run twice; a variant of the env's modes applies to every learner that accepts it."""
+    runs = sweep_plan.plan(["paper_n2"], seeds=1, mode="quick", learners=("ippo", "mappo", "dqn"), sp=PLAN)
+    variants = {learner: sorted(r.variant for r in runs if r.learner == learner) for learner in ("ippo", "mappo", "dqn")}
+    assert variants["ippo"] == variants["mappo"] == ["assoc_all", "base", "observe_others", "reward_own"]
+    assert variants["dqn"] == sorted(PLAN.variants)
+    assert {r.episodes for r in runs if r.learner != "dqn"} == {1_024}
+
+
 @pytest.mark.parametrize("variant", list(PLAN.variants) + list(PLAN.gap_variants) + ["same_episodes", "same_wall_time"])
 def test_written_config_applies_the_variant(tmp_path, variant):
     learner = "tabular" if variant.startswith("same") else "dqn"
@@ -257,17 +267,18 @@ def test_city30_n3_scales_vdn_and_qmix_as_its_dqn():
 
 # The goal runs (--goal): each learner's one multi-UAV setting on every goal config.
 N_UAVS = {c: load_config(CONFIGS / f"{c}.toml").scenario.n_uavs for c in (*PLAN.goal_configs, "city30_n1")}
-GOAL_REWARD = {"tabular": "difference", "dqn": "difference", "vdn": "team", "qmix": "team"}
+GOAL_REWARD = {"tabular": "difference", "dqn": "difference", "vdn": "team", "qmix": "team", "ippo": "team",
+               "mappo": "team"}
 
 
 def test_goal_plan_runs_each_learners_one_setting_on_every_multi_uav_config(tmp_path):
     assert PLAN.goal_configs == ("paper_n2", "paper_n3", "clusters_n2", "city30_n3", "fleet_n4", "fleet_n8")
     runs = sweep_plan.plan_goal(PLAN.goal_configs, 3, "default", sp=PLAN, n_uavs=N_UAVS)
     names = [r.name for r in runs]
-    assert len(runs) == 6 * 4 * 3 == len(set(names))
+    assert len(runs) == 6 * 6 * 3 == len(set(names))
     assert "fleet_n8__qmix__goal__s2" in names and {r.variant for r in runs} == {"goal"}
     assert {(r.learner, r.episodes) for r in runs} == {("tabular", 800_000), ("dqn", 6_000), ("vdn", 6_000),
-                                                         ("qmix", 6_000)}
+                                                         ("qmix", 6_000), ("ippo", 100_000), ("mappo", 100_000)}
     # one setting per learner, the same on every config: what its written config flies
     for learner, reward in GOAL_REWARD.items():
         assert PLAN.changes("goal", learner) == ({"env": {"reward_sharing": reward}} if reward != "team" else {})
@@ -280,7 +291,9 @@ def test_goal_plan_runs_each_learners_one_setting_on_every_multi_uav_config(tmp_
     quick = sweep_plan.plan_goal(["city30_n1", "paper_n2"], 1, "quick", sp=PLAN, n_uavs=N_UAVS)
     assert [(r.config, r.learner, r.episodes) for r in quick] == [
         ("city30_n1", "tabular", 20_000), ("city30_n1", "dqn", 512),
-        ("paper_n2", "tabular", 20_000), ("paper_n2", "dqn", 512), ("paper_n2", "vdn", 512), ("paper_n2", "qmix", 512)]
+        ("city30_n1", "ippo", 1_024), ("city30_n1", "mappo", 1_024),
+        ("paper_n2", "tabular", 20_000), ("paper_n2", "dqn", 512), ("paper_n2", "vdn", 512), ("paper_n2", "qmix", 512),
+        ("paper_n2", "ippo", 1_024), ("paper_n2", "mappo", 1_024)]
     assert [r.learner for r in sweep_plan.plan_goal(["paper_n2"], 1, "default", ("vdn",), PLAN)] == ["vdn"]
 
 

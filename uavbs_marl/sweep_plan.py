@@ -181,6 +181,13 @@ class Run:
         return f"{self.config}__{self.learner}__{self.variant}__s{self.seed}"
 
 
+def applies(learner: str, variant: str, changes: dict) -> bool:
+    """Whether a variant changes anything for this learner: one that only sets other learners' tables (`shared`
+    for a learner whose networks are shared by default, the PPO learners) would be its base run again."""
+    learners = registry.names()
+    return variant == "base" or any(section not in learners or section == learner for section in changes)
+
+
 def accepts(learner: str, changes: dict) -> bool:
     """Whether a learner can run a variant: it reads observe_others if the variant sets it, and learns
     from the variant's reward mode."""
@@ -241,7 +248,7 @@ def plan(configs, seeds: int, mode: str, learners=None, sp: SweepPlan | None = N
             if learner in sp.multi_uav_only and n_uavs is not None and n_uavs[c] < 2:
                 continue
             for variant, changes in sp.variants.items():
-                if not accepts(learner, changes):
+                if not accepts(learner, changes) or not applies(learner, variant, changes):
                     continue
                 for s in range(seeds):
                     runs.append(Run(c, learner, variant, s, sp.episodes[mode][learner]))
