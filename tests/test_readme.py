@@ -34,7 +34,8 @@ def readme_commands() -> list[str]:
 # temporary folder. {tmp} is the test's folder, {run} a paper run made by the first command.
 QUICK = {
     "make run": "python -m uavbs_marl.train --n-uavs 1 --episodes 200 --out {run}",
-    "python -m uavbs_marl.train --n-uavs 1": "python -m uavbs_marl.train --n-uavs 1 --episodes 200 --out {run} --force",
+    # the same program as make run: one run serves both (train --force is tests/test_train_cli.py's)
+    "python -m uavbs_marl.train --n-uavs 1": "python -m uavbs_marl.train --n-uavs 1 --episodes 200 --out {run}",
     "make test": None,  # this is the command running now
     "make test-fast": None,  # the same suite less the tests marked slow
     "make bench": "python -m benchmarks.run --quick --only env tabular --out-dir {tmp}/bench",

@@ -7,7 +7,7 @@ folder), it returns at once.
 Two parts, each in its own process at the same time (numba compiles on one core): the learners' code through the
 public commands (the table's compiled training loop and the DQN over the world's batch step, the evaluation's
 Monte Carlo with fading), and the references' (the N = 1 DP, the joint DP's pair rates on shared links with their
-interference tables, the N = 3 bracket's best response and Lagrangian bound) with tests/test_fast_path.py's own
+interference tables and the scoring of given cells, the N = 3 bracket's best response and Lagrangian bound) with tests/test_fast_path.py's own
 compiled loop. A function compiled by both parts would be compiled twice: the references' part compiles the world's batch
 step first, and the learners' part, which needs it after the table's training loop, then reads it."""
 
@@ -44,7 +44,7 @@ def references() -> int:
 
     from uavbs_marl.envs.world import World
     from uavbs_marl.references.bracket import certify
-    from uavbs_marl.references.joint import joint_optimum_2
+    from uavbs_marl.references.joint import joint_optimum_2, team_rate
     from uavbs_marl.references.optimal import optimal_single
 
     # the world's batch step first: the learners' part reaches it after the table's training loop, and reads it
@@ -54,7 +54,9 @@ def references() -> int:
     world.step(np.zeros((2, n), dtype=np.int64))
     world.action_masks()
     optimal_single(tiny_3x3(landing=((0, 0),)))
-    joint_optimum_2(tiny_3x3(links="shared"))
+    shared = tiny_3x3(links="shared")
+    joint_optimum_2(shared)
+    team_rate(shared, np.zeros((1, 2, 2), dtype=np.int64))  # the world's scoring of given cells (shared links)
     certify(tiny_3x3(T=6, landing=((0, 0), (1, 0), (2, 0))), cache=False)
     world.reset(seed=0)
     fly(np.zeros((T, 2, n), dtype=np.int64), np.zeros((2, n), dtype=np.int64), world.state, world.static, world.out,
