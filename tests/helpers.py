@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import json
 import os
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -320,3 +321,24 @@ def assert_same_runs(out: Path, ref: Path, names) -> None:
         assert sorted(p.name for p in a.iterdir()) == sorted(p.name for p in b.iterdir()), name
         for ckpt in [p for p in b.iterdir() if p.suffix in (".npz", ".pt")]:
             assert same(state_of(a / ckpt.name), state_of(ckpt)), f"{name}/{ckpt.name}"
+
+
+# ------------------------------------------------------------------ PettingZoo's own tests
+
+# Warnings PettingZoo's tests raise that are expected here, and why:
+EXPECTED_WARNINGS = (
+    # at t = 0 a UAV landing at (0, 0) observes (0, 0, 0): a real observation, not a bug
+    "Observation numpy array is all zeros",
+    # the API tests pass options={"options": 1} to check that reset takes options; we warn on unknown keys
+    "unknown options ['options'] ignored",
+)
+
+
+def run_checked(fn, *args, **kwargs):
+    """Run a PettingZoo test function and fail on any warning it raises that is not expected:
+    PettingZoo reports most API problems as warnings, not errors."""
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        fn(*args, **kwargs)
+    bad = [str(w.message) for w in caught if not any(e in str(w.message) for e in EXPECTED_WARNINGS)]
+    assert not bad, bad

@@ -2,33 +2,14 @@
 and rewards against the paper's formula worked by hand."""
 
 import math
-import warnings
 
 import numpy as np
 import pytest
+from helpers import run_checked
 from pettingzoo.test import api_test, parallel_api_test, parallel_seed_test, seed_test
 
 from uavbs_marl import ConfigError, Scenario
 from uavbs_marl.envs import uavbs_v0
-
-# Warnings PettingZoo's tests raise that are expected here, and why:
-EXPECTED_WARNINGS = (
-    # at t = 0 a UAV landing at (0, 0) observes (0, 0, 0): a real observation, not a bug
-    "Observation numpy array is all zeros",
-    # the API tests pass options={"options": 1} to check that reset takes options; we warn on unknown keys
-    "unknown options ['options'] ignored",
-)
-
-
-def run_checked(fn, *args, **kwargs):
-    """Run a PettingZoo test function and fail on any warning it raises that is not expected:
-    PettingZoo reports most API problems as warnings, not errors."""
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always")
-        fn(*args, **kwargs)
-    bad = [str(w.message) for w in caught if not any(e in str(w.message) for e in EXPECTED_WARNINGS)]
-    assert not bad, bad
-
 
 CONFIGS = [
     dict(n_uavs=1),

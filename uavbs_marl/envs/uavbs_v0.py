@@ -23,10 +23,10 @@ from gymnasium.spaces import Box, Dict, Discrete
 from pettingzoo import ParallelEnv
 from pettingzoo.utils import parallel_to_aec, wrappers
 
-from ..validation import ConfigError, check_bool, check_int
+from ..validation import ConfigError, check_bool, check_choice, check_int
 from .render import FlightRenderer
 from .scenario import Scenario
-from .world import N_ACTIONS, World, observation_size
+from .world import N_ACTIONS, OBSERVATIONS, World, observation_size
 
 RENDER_MODES = ("human", "rgb_array")
 SEED_MAX = 2**63 - 1  # the config's train.seed has the same range
@@ -51,11 +51,11 @@ def info_spec(n_users: int) -> dict[str, tuple[tuple[int, ...], np.dtype]]:
     return {key: (shape, np.dtype(dtype)) for key, (shape, dtype) in spec.items()}
 
 
-def observation_space(dim: int, action_mask_in_obs: bool):
-    """The Box of (x, y, t[, others]); with the mask, PettingZoo's classic-env Dict
-    {"observation": Box, "action_mask": Box(0, 1, (4,), int8)} that Tianshou, TorchRL and
-    RLlib's masking modules read."""
-    box = Box(0.0, 1.0, (dim,), np.float32)
+def observation_space(dim: int, action_mask_in_obs: bool, high: float = 1.0):
+    """The Box of (x, y, t[, others]) (or of a map view, whose counts of users and of other UAVs in a cell reach
+    `high`); with the mask, PettingZoo's classic-env Dict {"observation": Box, "action_mask": Box(0, 1, (4,),
+    int8)} that Tianshou, TorchRL and RLlib's masking modules read."""
+    box = Box(0.0, float(high), (dim,), np.float32)
     if not action_mask_in_obs:
         return box
     return Dict({"observation": box, "action_mask": Box(0, 1, (N_ACTIONS,), np.int8)})
@@ -200,6 +200,14 @@ class raw_env(ParallelEnv):
     same way and in index order, follow: D = 3 + 2 (N - 1). `state()` (space `state_space`,
     `Box(0, 1, (2 N + 1,), float32)`) is the global state: every UAV's (x, y) normalised, then t / T.
 
+    With `observation="map"` each UAV sees the grid instead (Bayerlein et al. 2021's map-based observation):
+    `Box(0, max(1, K, N - 1), (5 W H + 1,), float32)`, five W x H channels flattened in C order, then the
+    time left (T - t) / T. The channels (`World.map_observations`): 1 inside an obstacle; the number of
+    users in the cell now (walking users where they are at t); 1 on this UAV's cell; the number of the other
+    UAVs in the cell; 1 on this UAV's landing cell. `"map_centred"`: the same on a (2W - 1) x (2H - 1)
+    window whose centre is the UAV's cell (beyond the grid: obstacle), so D = 5 (2W - 1) (2H - 1) + 1.
+    `observe_others` must then be False.
+
     With `action_mask_in_obs=True` each observation is instead the Dict of PettingZoo's classic
     envs, `{"observation": Box as above, "action_mask": Box(0, 1, (4,), int8)}` (the mask as in
     infos). Which library reads the mask where:
@@ -256,7 +264,8 @@ class raw_env(ParallelEnv):
 
     ```python
     uavbs_v0.parallel_env(n_uavs=None, scenario=None, association="max_snr", reward_sharing="team",
-                          observe_others=False, action_mask_in_obs=False, render_mode=None)
+                          observe_others=False, action_mask_in_obs=False, render_mode=None,
+                          observation="position")
     ```
 
     * `n_uavs`: number of UAVs; replaces the scenario's (None: keep it). The first min(n, N) landing
@@ -268,6 +277,7 @@ class raw_env(ParallelEnv):
     * `reward_sharing`: "team", "own" or "difference" (see Rewards).
     * `observe_others`: append the other UAVs' positions to each observation.
     * `action_mask_in_obs`: Dict observations with the action mask (see Observation Space).
+    * `observation`: "position" (the paper's), "map" or "map_centred" (see Observation Space).
     * `render_mode`: None, "rgb_array" (`render()` returns an RGB uint8 array [h, w, 3] of the map as
       in the paper's Fig. 2, with the trajectories so far) or "human" (a matplotlib window, redrawn
       at every step).
@@ -294,10 +304,14 @@ class raw_env(ParallelEnv):
     metadata = {"name": "uavbs_v0", "render_modes": list(RENDER_MODES), "render_fps": 10, "is_parallelizable": True}
 
     def __init__(self, n_uavs=None, scenario=None, association="max_snr", reward_sharing="team",
-                 observe_others=False, action_mask_in_obs=False, render_mode=None):
+                 observe_others=False, action_mask_in_obs=False, render_mode=None, observation="position"):
         self.scenario = resolve_scenario(scenario, n_uavs)
         self.association, self.reward_sharing = association, reward_sharing  # checked by the world, once (below)
         self.observe_others = check_bool("observe_others", observe_others)
+        self.observation = check_choice("observation", observation, OBSERVATIONS)
+        if self.observe_others and self.observation != "position":
+            raise ConfigError("observe_others", True, "must be false with a map observation (the other UAVs are "
+                              "its other_uavs channel)")
         self.action_mask_in_obs = check_bool("action_mask_in_obs", action_mask_in_obs)
         self.render_mode = check_render_mode(render_mode)
         self.world = World(self.scenario, 1, self.association, self.reward_sharing)
@@ -305,9 +319,11 @@ class raw_env(ParallelEnv):
         n = sc.n_uavs
         self.possible_agents = [f"uav_{i}" for i in range(n)]
         self.agents = []
-        dim = observation_size(n, self.observe_others)
+        dim = observation_size(n, self.observe_others, self.observation, sc.width, sc.height)
+        high = 1.0 if self.observation == "position" else max(1, sc.n_users, n - 1)
         # one space object per agent, returned as is on every call (so seeding it sticks)
-        self.observation_spaces = {a: observation_space(dim, self.action_mask_in_obs) for a in self.possible_agents}
+        self.observation_spaces = {a: observation_space(dim, self.action_mask_in_obs, high)
+                                   for a in self.possible_agents}
         self.action_spaces = {a: Discrete(N_ACTIONS) for a in self.possible_agents}
         self.state_space = Box(0.0, 1.0, (2 * n + 1,), np.float32)
         self._index = {a: i for i, a in enumerate(self.possible_agents)}
@@ -355,7 +371,7 @@ class raw_env(ParallelEnv):
                 {a: infos[i] for i, a in enumerate(self.agents)})
 
     def _observe(self, infos):
-        obs = self.world.observations(self.observe_others)[0]
+        obs = self.world.observations(self.observe_others, self.observation)[0]
         if not self.action_mask_in_obs:
             return obs
         return [{"observation": obs[i], "action_mask": info["action_mask"].copy()} for i, info in enumerate(infos)]

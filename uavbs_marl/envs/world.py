@@ -501,9 +501,26 @@ def landing_mask(scenario) -> np.ndarray:
     return mask
 
 
-def observation_size(n_uavs: int, observe_others: bool = False) -> int:
-    """D of `World.observations`: (x, y, t), plus the other UAVs' (x, y) if observed."""
-    return 3 + (2 * (n_uavs - 1) if observe_others else 0)
+# What each UAV observes (`World.observations`): the paper's (x, y, t), or a map of the grid (`map_observations`),
+# whole or centred on the UAV, then the time left.
+OBSERVATIONS = ("position", "map", "map_centred")
+# The channels of `World.map_observations`, in order.
+MAP_CHANNELS = ("obstacles", "users", "uav", "other_uavs", "landing")
+
+
+def observation_size(n_uavs: int, observe_others: bool = False, view: str = "position", width: int = 0,
+                     height: int = 0) -> int:
+    """D of `World.observations`: (x, y, t), plus the other UAVs' (x, y) if observed; for a map view (on a grid of
+    `width` x `height`), its C W' H' cells then the time left."""
+    if view == "position":
+        return 3 + (2 * (n_uavs - 1) if observe_others else 0)
+    return int(np.prod(map_shape(width, height, view == "map_centred"))) + 1
+
+
+def map_shape(width: int, height: int, centred: bool = False) -> tuple[int, int, int]:
+    """(C, W', H') of one UAV's map observation: the grid, or with `centred` a (2W - 1) x (2H - 1) window with the
+    UAV's cell at its centre (every cell of the grid in view wherever the UAV is)."""
+    return (len(MAP_CHANNELS),) + ((2 * width - 1, 2 * height - 1) if centred else (width, height))
 
 
 def make_state(scenario, n_envs: int) -> State:
@@ -607,9 +624,15 @@ class World:
         step_batch(np.require(actions, np.int64, ("C", "W")), self.state, self.static, self.out)
         return self.out
 
-    def observations(self, observe_others: bool = False) -> np.ndarray:
+    def observations(self, observe_others: bool = False, view: str = "position") -> np.ndarray:
         """float32 [B, N, D]: (x / (W-1), y / (H-1), t / T), then, if asked, the other UAVs' (x, y)
-        normalised the same way in index order. All in [0, 1]."""
+        normalised the same way in index order, all in [0, 1]. With view "map" or "map_centred": each UAV's
+        `map_observations` (centred or not) flattened in C order, then `time_left()`."""
+        if view != "position":
+            check_choice("view", view, OBSERVATIONS)
+            maps = self.map_observations(view == "map_centred").reshape(self.n_envs, self.n_uavs, -1)
+            left = np.broadcast_to(self.time_left()[:, None, None], (self.n_envs, self.n_uavs, 1))
+            return np.concatenate([maps, left], axis=-1)
         own = self.state.pos.astype(np.float32) / self._scale  # [B, N, 2]
         t = np.broadcast_to((self.state.t.astype(np.float32) / self.scenario.flight_time)[:, None, None],
                             (self.n_envs, self.n_uavs, 1))
@@ -620,6 +643,45 @@ class World:
             others = own[:, idx, :].reshape(self.n_envs, n, 2 * (n - 1))
             parts.append(others)
         return np.concatenate(parts, axis=-1)
+
+    def map_observations(self, centred: bool = False) -> np.ndarray:
+        """float32 [B, N, C, W, H]: each UAV's view of the grid, one channel each of `MAP_CHANNELS` (Bayerlein et
+        al. 2021's map-based observation): 1 inside an obstacle; the number of users in the cell now (walking
+        users where they are at t); 1 on this UAV's cell; the number of other UAVs in the cell; 1 on this UAV's
+        landing cell. With `centred`, [B, N, C, 2W - 1, 2H - 1] shifted so that the UAV's cell is the centre,
+        the cells beyond the grid marked as obstacles. The time left is `time_left()`."""
+        sc, B, N = self.scenario, self.n_envs, self.n_uavs
+        W, H = sc.width, sc.height
+        grid = np.zeros((len(MAP_CHANNELS), W, H), dtype=np.float32)
+        grid[0] = ~sc.free_mask
+        users = sc.user_positions()[min(self.t, sc.flight_time)]
+        ux = np.clip(np.floor(users[:, 0]).astype(np.int64), 0, W - 1)
+        uy = np.clip(np.floor(users[:, 1]).astype(np.int64), 0, H - 1)
+        np.add.at(grid[1], (ux, uy), 1.0)
+        out = np.repeat(np.repeat(grid[None, None], B, axis=0), N, axis=1)
+        b, n = np.arange(B)[:, None], np.arange(N)[None, :]
+        px, py = self.state.pos[..., 0], self.state.pos[..., 1]  # [B, N]
+        out[b, n, 2, px, py] = 1.0
+        everyone = np.zeros((B, W, H), dtype=np.float32)
+        np.add.at(everyone, (np.repeat(np.arange(B), N), px.ravel(), py.ravel()), 1.0)
+        out[:, :, 3] = everyone[:, None]
+        out[b, n, 3, px, py] -= 1.0
+        landing = np.asarray(sc.landing, dtype=np.int64).reshape(N, 2)
+        out[:, np.arange(N), 4, landing[:, 0], landing[:, 1]] = 1.0
+        if not centred:
+            return out
+        view = np.zeros((B, N) + map_shape(W, H, True), dtype=np.float32)
+        view[:, :, 0] = 1.0  # beyond the grid: nowhere to fly
+        xs = (W - 1 - px)[:, :, None, None] + np.arange(W)[:, None]  # [B, N, W, 1]: where grid column x lands
+        ys = (H - 1 - py)[:, :, None, None] + np.arange(H)[None, :]  # [B, N, 1, H]
+        bb, nn = b[:, :, None, None], n[:, :, None, None]
+        for c in range(len(MAP_CHANNELS)):
+            view[bb, nn, c, xs, ys] = out[:, :, c]
+        return view
+
+    def time_left(self) -> np.ndarray:
+        """float32 [B]: (T - t) / T, the share of the flight still to fly (1 at reset, 0 at the end)."""
+        return ((self.scenario.flight_time - self.state.t) / self.scenario.flight_time).astype(np.float32)
 
     def global_state(self) -> np.ndarray:
         """float32 [B, 2 N + 1]: every UAV's (x / (W-1), y / (H-1)) in index order, then t / T (the
