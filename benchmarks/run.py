@@ -1,12 +1,13 @@
 """All benchmarks in one command; results in benchmarks/results.json, the scaling plot in docs/.
 
-    python -m benchmarks.run            # full mode, for the README (about 15 minutes here)
+    python -m benchmarks.run            # full mode, for the README (15 min when last run whole; bench_ppo adds 4.5)
     python -m benchmarks.run --quick    # seconds to a minute: keeps the benchmarks working (CI)
 
 Runs, in order: the environment (ParallelEnv, AEC, batched core, shadow map), the scaling of the
 world with grid, users, obstacles and UAVs, the tabular learner's 800,000 paper episodes, the
 DQN's 27,000 (wall time, time to 97 % of the optimum, peak memory), and every learner's training time
-on fleet_n8's map flown by 1, 2, 4 and 8 UAVs (`bench_fleet`). Each number is a median of repeats
+on fleet_n8's map flown by 1, 2, 4 and 8 UAVs (`bench_fleet`), and IPPO's and MAPPO's env steps per minute
+beside the world's and the networks' own limits (`bench_ppo`). Each number is a median of repeats
 with its spread, and the file records the machine it was measured on.
 """
 
@@ -26,7 +27,7 @@ HERE = Path(__file__).resolve().parent
 
 
 def run(quick: bool, out_dir: Path, only: list[str] | None = None) -> dict:
-    from . import bench_dqn, bench_env, bench_fleet, bench_scaling, bench_tabular
+    from . import bench_dqn, bench_env, bench_fleet, bench_ppo, bench_scaling, bench_tabular
 
     out_dir.mkdir(parents=True, exist_ok=True)
     flag = ["--quick"] if quick else []
@@ -37,8 +38,14 @@ def run(quick: bool, out_dir: Path, only: list[str] | None = None) -> dict:
         "tabular": (bench_tabular, out_dir / "results_tabular.json", []),
         "dqn": (bench_dqn, out_dir / "results_dqn.json", []),
         "fleet": (bench_fleet, out_dir / "results_fleet.json", []),
+        "ppo": (bench_ppo, out_dir / "results_ppo.json", []),
     }
     result = {"quick": quick, "machine": machine()}
+    earlier = out_dir / "results.json"
+    if only and earlier.exists():
+        # the tables' header says where the benchmarks read from earlier results were measured; the parts run now
+        # record their own machine (bench_ppo's table names it)
+        result.update({k: json.loads(earlier.read_text())[k] for k in ("quick", "machine")})
     for name, (mod, path, extra) in parts.items():
         if only and name not in only:
             if path.exists():
@@ -119,7 +126,29 @@ def table(res: dict) -> str:
             lines += ["", "![scaling](docs/scaling.png)"]
     if res.get("fleet"):
         lines += [""] + fleet_table(res["fleet"])
+    if res.get("ppo"):
+        lines += [""] + ppo_table(res["ppo"])
     return "\n".join(lines) + "\n"
+
+
+def ppo_table(ppo: dict) -> list[str]:
+    """IPPO's and MAPPO's env steps per minute, training included, beside the machine's limits at the same batch:
+    the world alone (random moves) and the update's forward and backward passes alone."""
+    m = ppo["machine"]
+    lines = [f"IPPO and MAPPO (`bench_ppo`, measured on {m['cpu']} ({m['cores']} cores), {m['date']}): env steps per "
+             "minute, training included (rollout and update), one core, median (min - max) of "
+             f"{'1 call of 1 rollout (quick)' if ppo['quick'] else '3 calls of 4 rollouts'}; "
+             "beside it the world's own rate at the same batch and one rollout's split into acting and its update, "
+             "with the update's floor (its minibatches' forward and backward passes alone):", "",
+             "| learner | config | N | n_envs | env steps / min | world alone | rollout [s] | update [s] | update floor [s] |",
+             "|---|---|---|---|---|---|---|---|---|"]
+    for r in ppo["runs"]:
+        lo, hi = r["spread"]
+        lines.append(f"| {r['learner']} | {r['config']} | {r['n_uavs']} | {r['n_envs']} | "
+                     f"{r['env_steps_per_minute'] / 1e6:.2f} M ({lo / 1e6:.2f} - {hi / 1e6:.2f}) | "
+                     f"{r['world_env_steps_per_minute'] / 1e6:.1f} M | {r['rollout_s']:.2f} | {r['update_s']:.2f} | "
+                     f"{r['update_lower_bound_s']:.2f} |")
+    return lines
 
 
 def fleet_table(fleet: dict) -> list[str]:
@@ -148,7 +177,7 @@ def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m benchmarks.run", description=__doc__.split("\n\n")[0])
     p.add_argument("--quick", action="store_true", help="seconds to a minute; results go to --out-dir")
     p.add_argument("--out-dir", type=Path, help="folder of the JSON files (default: benchmarks/, quick: a temp dir)")
-    p.add_argument("--only", nargs="+", choices=("env", "scaling", "tabular", "dqn", "fleet"),
+    p.add_argument("--only", nargs="+", choices=("env", "scaling", "tabular", "dqn", "fleet", "ppo"),
                    help="run only these; the others are read from earlier results")
     args = p.parse_args(argv)
     if args.out_dir is None:

@@ -41,3 +41,15 @@ def test_fleet_table_gives_growth_against_the_smallest_n():
     assert lines[4].startswith("| dqn | 10.00 (10.00 - 10.00), x 1.0 | 20.00 (20.00 - 20.00), x 2.0 |")
     assert lines[4].endswith("| 1.00 |")  # linear in N
     assert lines[5].startswith("| vdn | - | 10.00 ") and lines[5].endswith("| 0.50 |")  # x 2 from N = 2 to 8
+
+
+def test_the_ppo_table_names_its_machine_and_gives_each_runs_rate_beside_the_limits():
+    from benchmarks.run import ppo_table
+
+    run = {"learner": "mappo", "config": "paper_n2", "n_uavs": 2, "n_envs": 512, "env_steps_per_minute": 2.21e6,
+           "spread": [2.2e6, 2.24e6], "world_env_steps_per_minute": 140.5e6, "rollout_s": 0.11, "update_s": 0.56,
+           "update_lower_bound_s": 0.46}
+    lines = ppo_table({"machine": {"cpu": "AMD EPYC", "cores": 2, "date": "2026-12-22 05:35"}, "quick": False,
+                       "runs": [run]})
+    assert "AMD EPYC (2 cores), 2026-12-22 05:35" in lines[0] and "3 calls of 4 rollouts" in lines[0]
+    assert lines[-1] == "| mappo | paper_n2 | 2 | 512 | 2.21 M (2.20 - 2.24) | 140.5 M | 0.11 | 0.56 | 0.46 |"

@@ -118,3 +118,17 @@ def test_a_map_view_refuses_observe_others_and_unknown_views():
     assert err.value.field == "observation" and "map_centred" in str(err.value)
     with pytest.raises(ConfigError):
         World(HAND, 1).observations(view="pixels")
+
+
+def test_the_gymnasium_env_offers_the_map_view_too():
+    import gymnasium
+    from gymnasium.utils.env_checker import check_env
+
+    one = HAND.with_n_uavs(1)
+    env = gymnasium.make("uavbs_marl/UAVBS-v0", scenario=one, observation="map_centred").unwrapped
+    check_env(env, skip_render_check=True)
+    obs, _ = env.reset(seed=0)
+    world = World(one, 1)
+    world.reset(seed=0)
+    np.testing.assert_array_equal(obs, world.observations(view="map_centred")[0, 0])
+    assert env.observation_space.shape == (np.prod(map_shape(5, 4, centred=True)) + 1,)

@@ -13,7 +13,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium.spaces import Discrete
 
-from ..validation import ConfigError, check_bool
+from ..validation import ConfigError, check_bool, check_choice
 from . import GYM_ENV_ID as ENV_ID  # noqa: F401 (re-exported: the id to pass to gymnasium.make)
 from .render import FlightRenderer
 from .uavbs_v0 import (
@@ -25,7 +25,7 @@ from .uavbs_v0 import (
     observation_space,
     resolve_scenario,
 )
-from .world import World
+from .world import OBSERVATIONS, World, observation_size
 
 
 class UAVBSEnv(gym.Env):
@@ -51,7 +51,9 @@ class UAVBSEnv(gym.Env):
 
     ## Observation Space
 
-    `Box(0, 1, (3,), float32)`: (x / (W-1), y / (H-1), t / T). With `action_mask_in_obs=True`:
+    `Box(0, 1, (3,), float32)`: (x / (W-1), y / (H-1), t / T). With `observation="map"` or `"map_centred"`,
+    the map view of `uavbs_v0` (its Observation Space: five channels over the grid or a window centred on the
+    UAV, then the time left). With `action_mask_in_obs=True`:
     `Dict({"observation": that Box, "action_mask": Box(0, 1, (4,), int8)})`.
 
     ## Rewards
@@ -73,12 +75,14 @@ class UAVBSEnv(gym.Env):
     ## Arguments
 
     ```python
-    gymnasium.make("uavbs_marl/UAVBS-v0", scenario=None, action_mask_in_obs=False, render_mode=None)
+    gymnasium.make("uavbs_marl/UAVBS-v0", scenario=None, action_mask_in_obs=False, render_mode=None,
+                   observation="position")
     ```
 
     * `scenario`: a `uavbs_marl.Scenario` with one landing cell, a path to a TOML file with a
       `[scenario]` table, or None for the paper's. For several UAVs use `uavbs_v0`.
     * `action_mask_in_obs`: Dict observations with the action mask (see Observation Space).
+    * `observation`: "position" (the paper's), "map" or "map_centred" (see Observation Space).
     * `render_mode`: None, "rgb_array" (RGB uint8 [h, w, 3] of the map with the trajectory so far)
       or "human" (a matplotlib window).
 
@@ -92,7 +96,7 @@ class UAVBSEnv(gym.Env):
 
     metadata = {"render_modes": list(RENDER_MODES), "render_fps": 10}
 
-    def __init__(self, scenario=None, action_mask_in_obs=False, render_mode=None):
+    def __init__(self, scenario=None, action_mask_in_obs=False, render_mode=None, observation="position"):
         self.scenario = resolve_scenario(scenario, None)
         if self.scenario.n_uavs != 1:
             raise ConfigError("scenario.landing", self.scenario.landing.tolist(),
@@ -101,7 +105,11 @@ class UAVBSEnv(gym.Env):
         self.action_mask_in_obs = check_bool("action_mask_in_obs", action_mask_in_obs)
         self.render_mode = check_render_mode(render_mode)
         self.world = World(self.scenario, 1)
-        self.observation_space = observation_space(3, self.action_mask_in_obs)
+        self.observation = check_choice("observation", observation, OBSERVATIONS)
+        sc = self.scenario
+        self.observation_space = observation_space(
+            observation_size(1, False, self.observation, sc.width, sc.height), self.action_mask_in_obs,
+            1.0 if self.observation == "position" else max(1, sc.n_users))
         self.action_space = Discrete(4)
         self._actions = np.zeros((1, 1), dtype=np.int64)
         self._info = EpisodeInfo(self.world)
@@ -124,7 +132,7 @@ class UAVBSEnv(gym.Env):
         return self._observe(info), info
 
     def _observe(self, info):
-        obs = self.world.observations()[0, 0]
+        obs = self.world.observations(view=self.observation)[0, 0]
         if self.action_mask_in_obs:
             return {"observation": obs, "action_mask": info["action_mask"].copy()}
         return obs
