@@ -25,7 +25,7 @@ from .uavbs_v0 import (
     observation_space,
     resolve_scenario,
 )
-from .world import OBSERVATIONS, World, observation_size
+from .world import OBSERVATIONS, World, observation_high, observation_size
 
 
 class UAVBSEnv(gym.Env):
@@ -109,7 +109,7 @@ class UAVBSEnv(gym.Env):
         sc = self.scenario
         self.observation_space = observation_space(
             observation_size(1, False, self.observation, sc.width, sc.height), self.action_mask_in_obs,
-            1.0 if self.observation == "position" else max(1, sc.n_users))
+            observation_high(self.observation, sc.n_users, 1))
         self.action_space = Discrete(4)
         self._actions = np.zeros((1, 1), dtype=np.int64)
         self._info = EpisodeInfo(self.world)

@@ -26,7 +26,7 @@ from pettingzoo.utils import parallel_to_aec, wrappers
 from ..validation import ConfigError, check_bool, check_choice, check_int
 from .render import FlightRenderer
 from .scenario import Scenario
-from .world import N_ACTIONS, OBSERVATIONS, World, observation_size
+from .world import N_ACTIONS, OBSERVATIONS, World, observation_high, observation_size
 
 RENDER_MODES = ("human", "rgb_array")
 SEED_MAX = 2**63 - 1  # the config's train.seed has the same range
@@ -320,7 +320,7 @@ class raw_env(ParallelEnv):
         self.possible_agents = [f"uav_{i}" for i in range(n)]
         self.agents = []
         dim = observation_size(n, self.observe_others, self.observation, sc.width, sc.height)
-        high = 1.0 if self.observation == "position" else max(1, sc.n_users, n - 1)
+        high = observation_high(self.observation, sc.n_users, n)
         # one space object per agent, returned as is on every call (so seeding it sticks)
         self.observation_spaces = {a: observation_space(dim, self.action_mask_in_obs, high)
                                    for a in self.possible_agents}

@@ -517,6 +517,12 @@ def observation_size(n_uavs: int, observe_others: bool = False, view: str = "pos
     return int(np.prod(map_shape(width, height, view == "map_centred"))) + 1
 
 
+def observation_high(view: str, n_users: int, n_uavs: int) -> float:
+    """The largest value of any entry of `World.observations`: 1 for the position; for a map view, the most users
+    or other UAVs one cell can hold."""
+    return 1.0 if view == "position" else float(max(1, n_users, n_uavs - 1))
+
+
 def map_shape(width: int, height: int, centred: bool = False) -> tuple[int, int, int]:
     """(C, W', H') of one UAV's map observation: the grid, or with `centred` a (2W - 1) x (2H - 1) window with the
     UAV's cell at its centre (every cell of the grid in view wherever the UAV is)."""
@@ -666,8 +672,7 @@ class World:
         np.add.at(everyone, (np.repeat(np.arange(B), N), px.ravel(), py.ravel()), 1.0)
         out[:, :, 3] = everyone[:, None]
         out[b, n, 3, px, py] -= 1.0
-        landing = np.asarray(sc.landing, dtype=np.int64).reshape(N, 2)
-        out[:, np.arange(N), 4, landing[:, 0], landing[:, 1]] = 1.0
+        out[:, np.arange(N), 4, self._landing[:, 0], self._landing[:, 1]] = 1.0
         if not centred:
             return out
         view = np.zeros((B, N) + map_shape(W, H, True), dtype=np.float32)
