@@ -12,6 +12,7 @@ import torch
 from helpers import stopped_and_resumed
 
 from uavbs_marl import experiment, train
+from uavbs_marl.config import load_config
 from uavbs_marl.validation import ConfigError
 
 TINY = {"scenario": {"name": "tiny", "width": 6, "height": 6, "flight_time": 12, "users": [[1.0, 5.0], [5.0, 2.0]],
@@ -62,6 +63,16 @@ def test_a_run_from_python_writes_what_the_cli_writes(tmp_path):
     assert lib == cli
     assert lib["run"] == {"scenario": "tiny", "n_uavs": 1, "learners": ["tabular"], "variant": "-", "seed": 0,
                           "version": "0.1.0"}
+    assert sorted(p.name for p in (tmp_path / "lib").glob("*.png")) == ["fig2_trajectory.png", "fig3_learning_curves.png"]
+
+
+def test_a_run_with_figures_off_writes_everything_but_the_figures(tmp_path):
+    cfg = experiment.resolve(TINY, agent="tabular", episodes=400)
+    cfg.train.figures = False
+    assert experiment.run(cfg, tmp_path / "bare") is True
+    names = sorted(p.name for p in (tmp_path / "bare").iterdir())
+    assert "summary.json" in names and "tabular.npz" in names and not [n for n in names if n.endswith(".png")]
+    assert load_config(tmp_path / "bare" / "config.toml").train.figures is False
 
 
 def test_the_chunk_loop_of_a_trial_trains_the_trainers_numbers(tmp_path):

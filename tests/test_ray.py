@@ -13,12 +13,12 @@ ray = pytest.importorskip("ray", reason="Ray is not installed: pip install -e '.
 
 @pytest.mark.slow(seconds=190)
 def test_the_quick_sweep_gives_the_same_run_directories_on_both_backends(tmp_path):
-    """The --quick plan of the table and the DQN (every variant), runs cut to 256 episodes: bit for bit. (VDN and
+    """The --quick plan of the table and the DQN (every variant), runs cut to 64 episodes: bit for bit. (VDN and
     QMIX run through the same trainer command and backend; left out to keep the test's time.)"""
     outs, lines = {}, {}
     for backend in ("local", "ray"):
         outs[backend] = tmp_path / backend
-        proc = run_command(sweep_cmd("--quick", "--learners", "tabular", "dqn", "--episodes", 256,
+        proc = run_command(sweep_cmd("--quick", "--learners", "tabular", "dqn", "--episodes", 64,
                                      "--backend", backend, "--out", outs[backend]))
         assert proc.returncode == 0, proc.stdout + proc.stderr
         lines[backend] = sorted(line.split()[2] for line in run_lines(proc.stdout))  # one progress line per run

@@ -124,7 +124,8 @@ def test_the_plan_from_sweep_toml_is_the_old_plan_for_tabular_and_dqn(tmp_path, 
         data = load_config(CONFIGS / f"{config}.toml").to_dict()
         for section, values in changes.items():
             data[section].update(values)
-        data["train"].update({"agent": learner, "seed": seed, "variant": variant})  # the label summary.json records
+        # the label summary.json records, and no figures per run (the plan's run_figures)
+        data["train"].update({"agent": learner, "seed": seed, "variant": variant, "figures": False})
         data[learner]["episodes"] = episodes
         run = sweep_plan.Run(config, learner, variant, seed, episodes)
         written = load_config(sweep_plan.write_config(run, CONFIGS, tmp_path / run.name)).to_dict()
@@ -148,6 +149,7 @@ def test_vdn_and_qmix_run_on_multi_uav_configs_with_the_team_reward_only():
     ('[sweep]\nconfigs = ["a"]\nquick_configs = ["a"]\nlearners = ["dqn"]\n[episodes.default]\ntabular = 5',
      "episodes.default"),
     ('[sweep]\nconfigs = ["a"]\nquick_configs = ["a"]\nlearners = ["tabular"]\ncolour = 1', "sweep.colour"),
+    ('[sweep]\nconfigs = ["a"]\nquick_configs = ["a"]\nlearners = ["tabular"]\nrun_figures = "yes"', "sweep.run_figures"),
     ('[sweep]\nconfigs = ["a"]\nquick_configs = ["a"]\nlearners = ["tabular"]\n'
      '[episodes]\ndefault = {tabular = 1}\nquick = {tabular = 1}\n[variants]\nx = {envv = {a = 1}}', "variants.x.envv"),
 ])
@@ -376,6 +378,8 @@ def test_goal_quick_sweep_end_to_end_with_its_table_and_pictures(tmp_path, capsy
     done = sorted(p.name for p in out.iterdir() if p.name.startswith("tiny"))
     assert done == ["tiny1__tabular__goal__s0", "tiny2__tabular__goal__s0", "tiny2__vdn__goal__s0"]
     assert load_config(out / "tiny2__tabular__goal__s0" / "config.toml").env.reward_sharing == "difference"
+    # a sweep's runs draw no figures of their own (the plan's run_figures): the report draws the sweep's
+    assert not list(out.glob("*/*.png")) and not load_config(out / "tiny1__tabular__goal__s0" / "config.toml").train.figures
     assert executor.timings(out)[-1]["mode"] == "goal"
     capsys.readouterr()
     assert report.main([str(out), "--figures", str(tmp_path / "figs")]) == 0
@@ -421,3 +425,14 @@ def test_goal_table_marks_the_learners_that_reach_the_goal():
     assert lines[5] == ("| c2 | 2 | qmix | max_snr/difference | 2 | 100 | 0.980 | 0.970 | 0.970 | 0.960 | yes (2 of 3 seeds) "
                         "| 21.0 ± 1.4 |")
     assert report.goal_table(rows[-3:]) == report.goal_rows(rows[-3:]) == ""
+
+
+def test_sweep_figures_has_each_run_draw_its_own(tmp_path):
+    configs, out = tmp_path / "configs", tmp_path / "goal"
+    configs.mkdir()
+    (configs / "tiny1.toml").write_text(TINY2.replace('"tiny2"', '"tiny1"').replace("[[0, 0], [1, 0]]", "[[0, 0]]"))
+    assert sweep.main(["--goal", "--quick", "--configs", "tiny1", "--learners", "tabular", "--episodes", "16",
+                       "--figures", "--config-dir", str(configs), "--out", str(out)]) == 0
+    run = out / "tiny1__tabular__goal__s0"
+    assert load_config(run / "config.toml").train.figures is True
+    assert sorted(p.name for p in run.glob("*.png")) == ["fig2_trajectory.png", "fig3_learning_curves.png"]

@@ -5,7 +5,7 @@ An experiment file has these tables; every key is optional and defaults to the p
     [scenario]  the world (`uavbs_marl.Scenario` fields)
     [scenario.family]  optional: a family of maps drawn per seed over the rest of [scenario] (`envs.families`)
     [env]       n_uavs, association, reward_sharing, observe_others
-    [train]     agent, episodes, seed, device, checkpoint_every
+    [train]     agent, episodes, seed, device, checkpoint_every, figures
     [<learner>] one per registered learner (`agents.registry`): its hyperparameters, e.g. [tabular]
                 (`agents.tabular.TabularConfig`), [dqn] (`agents.dqn.DQNConfig`), [vdn], [qmix]
 
@@ -58,6 +58,9 @@ class TrainConfig:
     seed: int = param(0, int_in(0, 2**63 - 1), "seed of the environment and the learners")
     device: str = param("cpu", one_of("cpu", "cuda", "auto"), "torch device of the learners that use torch")
     checkpoint_every: int = param(0, int_in(0, 10**9), "episodes between checkpoints (0: a checkpoint every 2% of training)")
+    figures: bool = param(True, boolean(), "draw fig2_trajectory.png and fig3_learning_curves.png when the run "
+                                           "finishes (a sweep's runs do not: its report draws the sweep's figures; "
+                                           "python -m uavbs_marl.plots RUN_DIR draws a run's later)")
     variant: str = param("-", text(80), "the sweep variant this run belongs to (a label: it changes no number; "
                                         "summary.json records it, and the report groups runs by it)")
 

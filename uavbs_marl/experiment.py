@@ -579,7 +579,7 @@ class Experiment:
             finished = not stop.requested
             # a finished summary.json marks the run done (a sweep skips it): its figures are drawn under the
             # handlers too, so that a stop arriving now waits for them instead of leaving a done run without them
-            self.figures = make_figures(run_dir) if finished else []
+            self.figures = make_figures(run_dir) if finished and cfg.train.figures else []
         print_summary(summary)
         return finished
 

@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import dataclasses
 import shlex
 import signal
 import sys
@@ -69,6 +70,9 @@ def main(argv=None) -> int:
                    help="run only each learner's one multi-UAV setting (the plan's [goal]) on its goal configs "
                         "(or --configs), the runs the report's goal table scores")
     p.add_argument("--episodes", type=int, help="episodes of every run, every learner (default: the plan's)")
+    p.add_argument("--figures", action="store_true",
+                   help="each run draws its own figures as train does (default: the plan's run_figures; the report "
+                        "draws the sweep's, and python -m uavbs_marl.plots RUN_DIR a run's)")
     p.add_argument("--plan", type=Path, default=PLAN_FILE, help="the sweep's plan (default: configs/sweep.toml)")
     p.add_argument("--config-dir", type=Path, help="folder of the experiment files (default: the repository's configs/)")
     p.add_argument("--out", type=Path, default=Path("runs/sweep"))
@@ -79,6 +83,8 @@ def main(argv=None) -> int:
     except ConfigError as err:
         print(f"error: {args.plan}: {err}", file=sys.stderr)
         return 2
+    if args.figures:
+        sp = dataclasses.replace(sp, run_figures=True)
     if args.address is not None and args.backend != "ray":
         print("error: --address is for --backend ray", file=sys.stderr)
         return 2

@@ -47,6 +47,7 @@ class SweepPlan:
     goal_configs: tuple[str, ...] = ()
     goal_settings: dict | None = None  # learner -> {table: {key: value}}: its one setting for multi-UAV configs
     goal_episodes: dict | None = None  # mode -> learner -> episodes
+    run_figures: bool = False  # each run draws its own figures (train.figures), as a lone train does
 
     def changes(self, variant: str, learner: str | None = None) -> dict:
         """The tables a variant changes (the paper30 chain's variants change none); the goal variant's
@@ -124,11 +125,15 @@ def load_plan(path: Path = PLAN_FILE) -> SweepPlan:
     """Read and validate the sweep's plan; a ConfigError names the key that is wrong."""
     data = read_toml(path, "sweep plan")
     check_keys("", data, ("sweep", "episodes", "variants", "gap", "ablations", "paper30", "goal"))
-    sw = _table("sweep", data.get("sweep", {}), ("configs", "quick_configs", "learners", "multi_uav_only"))
+    sw = _table("sweep", data.get("sweep", {}), ("configs", "quick_configs", "learners", "multi_uav_only",
+                                                "run_figures"))
     configs = _names("sweep.configs", sw.get("configs"))
     quick_configs = _names("sweep.quick_configs", sw.get("quick_configs"))
     learners = _learner_names("sweep.learners", sw.get("learners"))
     multi_uav_only = _learner_names("sweep.multi_uav_only", sw["multi_uav_only"]) if "multi_uav_only" in sw else ()
+    run_figures = sw.get("run_figures", False)
+    if not isinstance(run_figures, bool):
+        raise ConfigError("sweep.run_figures", run_figures, "must be true or false")
     episodes = _episodes("episodes", data.get("episodes"), learners)
     variants = _variants("variants", data.get("variants", {"base": {}}))
     gap = _table("gap", data.get("gap", {}), ("only", "episodes", "variants"))
@@ -164,7 +169,7 @@ def load_plan(path: Path = PLAN_FILE) -> SweepPlan:
     if clash:
         raise ConfigError("variants", GOAL, "is the name of the goal runs: give the variant another name")
     return SweepPlan(configs, quick_configs, learners, multi_uav_only, episodes, variants, gap_variants, gap_only,
-                     gap_episodes, ablations, paper30, goal_configs, goal_settings, goal_episodes)
+                     gap_episodes, ablations, paper30, goal_configs, goal_settings, goal_episodes, run_figures)
 
 
 @dataclass
@@ -258,9 +263,10 @@ def plan(configs, seeds: int, mode: str, learners=None, sp: SweepPlan | None = N
 def write_config(run: Run, config_dir: Path, run_dir: Path, sp: SweepPlan | None = None) -> Path:
     cfg = load_config(config_dir / f"{run.config}.toml")
     data = cfg.to_dict()
-    for section, values in (sp or load_plan()).changes(run.variant, run.learner).items():
+    sp = sp or load_plan()
+    for section, values in sp.changes(run.variant, run.learner).items():
         data[section].update(values)
-    data["train"].update({"agent": run.learner, "seed": run.seed, "variant": run.variant})
+    data["train"].update({"agent": run.learner, "seed": run.seed, "variant": run.variant, "figures": sp.run_figures})
     data[run.learner]["episodes"] = run.episodes
     # Beside the run directory, not in it: train --force would replace the run directory's contents.
     path = run_dir.parent / "_configs" / f"{run_dir.name}.toml"

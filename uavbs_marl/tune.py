@@ -167,12 +167,13 @@ def trial(setting: dict, base: dict, agent: str, seeds: int, chunk: int, out: st
 
 @dataclass(frozen=True)
 class FreshPlan:
-    """The fresh-seed check as a sweep plan (`changes` is all that sweep_plan.write_config asks of one): the searched
-    keys as base.toml has them (the config searched around, as it was: a config that later adopts the best
-    setting still gets checked against its old one) or as best.toml has them."""
+    """The fresh-seed check as a sweep plan (`changes` and `run_figures` are all that sweep_plan.write_config asks
+    of one): the searched keys as base.toml has them (the config searched around, as it was: a config that later
+    adopts the best setting still gets checked against its old one) or as best.toml has them."""
 
     default: dict  # {section: {key: value}}
     tuned: dict
+    run_figures: bool = False  # as a sweep's runs: the check's figure is the study's
 
     def changes(self, variant: str, learner: str | None = None) -> dict:
         return self.tuned if fresh_arm(variant)[0] == "tuned" else self.default
