@@ -133,7 +133,12 @@ def midway(out: Path) -> list[str]:
 def test_a_stop_signal_checkpoints_every_trainer_and_the_rerun_matches(sig, config_dir, uninterrupted, tmp_path):
     out = tmp_path / "sweep"
     proc, trainers = start_until_training(config_dir, out)
+    # the sweep frozen while the runs it has started are listed and the signal is sent: it can start nothing in
+    # between (its trainers go on: on a loaded machine one may finish meanwhile, and that is no error)
+    os.kill(proc.pid, signal.SIGSTOP)
+    started = {p.name for p in out.iterdir() if p.name in RUNS}
     proc.send_signal(sig)
+    os.kill(proc.pid, signal.SIGCONT)
     stdout, stderr = proc.communicate(timeout=TIMEOUT)
     assert proc.returncode == 128 + sig, stdout + stderr
     assert "Traceback" not in stdout + stderr
@@ -144,8 +149,8 @@ def test_a_stop_signal_checkpoints_every_trainer_and_the_rerun_matches(sig, conf
     entry = executor.timings(out)[-1]
     assert entry["interrupted"] == sig.name and entry["done"] + entry["left"] == len(RUNS) and entry["left"] > 0
     assert set(midway(out)) <= set(entry["stopped"]) and midway(out)  # the rerun resumes these, not restarts them
-    # nothing was started after the signal: the runs that were not running have no directory
-    assert all(not (out / name).exists() for name in RUNS if name not in entry["stopped"])
+    # nothing was started after the signal: the runs that had not started have no directory
+    assert {p.name for p in out.iterdir() if p.name in RUNS} == started and set(entry["stopped"]) <= started
     if sig == signal.SIGINT:
         return  # the same state as after SIGTERM; a rerun after Ctrl-C is the next test's
     rerun = run_sweep(config_dir, out)
