@@ -99,7 +99,7 @@ def test_bad_input_is_refused_with_a_message(config_file, tmp_path, capsys):
 
 def test_the_study_gives_every_learner_the_same_env_steps():
     runs = bm.study_runs(bm.STUDY_CONFIGS, bm.STUDY_LEARNERS, 3, bm.STUDY_STEPS, ROOT / "configs")
-    assert len(runs) == 2 * 5 * 3
+    assert len(runs) == 2 * 7 * 3
     for r in runs:
         assert r.episodes * load_config(ROOT / "configs" / f"{r.config}.toml").scenario.flight_time == bm.STUDY_STEPS
 

@@ -193,7 +193,11 @@ def ecosystem(study_dir: Path) -> str:
     timing = "".join(f" The study ran {t['ran']} runs in {t['wall_s'] / 60:.1f} min on {t['workers']} workers "
                      f"({_machine(t)})." for t in took[-1:])
     return (f"From `{study_dir}` (`python -m uavbs_marl.report {study_dir}`); normalised score (learned - random) / "
-            f"(reference - random), the reference being the exact joint optimum (N = 2).{timing}\n\n"
+            f"(reference - random), the reference being the exact joint optimum (N = 2).{timing} Every learner runs "
+            "the same env steps; our IPPO and MAPPO collect them as BenchMARL's on-policy runs do (the same steps per "
+            "update, the same updates), and run twice more with their default setting: 10 rollouts (study_rate), "
+            "and as many episodes as fit in the wall time of BenchMARL's MAPPO run of the same config and seed "
+            "(study_wall).\n\n"
             + report.ecosystem(rows) + "\n")
 
 

@@ -468,16 +468,19 @@ def reference_values(cfg: ExperimentConfig) -> dict[str, Any]:
     return out
 
 
-def run_record(cfg: ExperimentConfig) -> dict[str, Any]:
+def run_record(cfg: ExperimentConfig, names: list[str] | None = None) -> dict[str, Any]:
     """summary.json's "run": what the run is (its scenario, learners, variant and seed, and the code's version),
-    so that a reader never parses it out of the directory's name."""
-    return {"scenario": cfg.scenario.name, "n_uavs": cfg.scenario.n_uavs, "learners": cfg.learner_names(),
+    so that a reader never parses it out of the directory's name. `names`: the learners of a run that another
+    library trained (not its config's train.agent)."""
+    return {"scenario": cfg.scenario.name, "n_uavs": cfg.scenario.n_uavs,
+            "learners": cfg.learner_names() if names is None else list(names),
             "variant": cfg.train.variant, "seed": cfg.train.seed, "version": __version__}
 
 
-def write_summary(run_dir: Path, cfg: ExperimentConfig, reference: dict[str, Any], learners: dict[str, dict]) -> dict:
+def write_summary(run_dir: Path, cfg: ExperimentConfig, reference: dict[str, Any], learners: dict[str, dict],
+                  names: list[str] | None = None) -> dict:
     """summary.json, atomically: what the run is, the reference bracket, and each learner's entry."""
-    summary = {"run": run_record(cfg), "reference": reference, "learners": learners}
+    summary = {"run": run_record(cfg, names), "reference": reference, "learners": learners}
     rundir.atomic_write(run_dir / "summary.json", json.dumps(summary, indent=1))
     return summary
 

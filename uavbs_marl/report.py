@@ -201,8 +201,9 @@ def ecosystem(rows: list[dict]) -> str:
     config: env steps, wall time, env steps per wall-clock minute and the normalised score, mean and
     minimum over seeds (the study of `python -m uavbs_marl.integrations.benchmarl study`)."""
     groups = defaultdict(list)
-    for r in rows:
-        groups[(r["config"], r["learner"])].append(r)
+    for r in rows:  # a learner run at several budgets (the study's variants): a row per budget
+        budget = r["variant"] if r["variant"] not in ("-", "study") else ""
+        groups[(r["config"], r["learner"] + (f" ({budget})" if budget else ""))].append(r)
     lines = ["| config | learner | seeds | env steps | wall time [s] | env steps per minute | normalised score: mean | min "
              "| certified score: mean | min |", "|---|---|---|---|---|---|---|---|---|---|"]
     for (config, learner), g in sorted(groups.items()):

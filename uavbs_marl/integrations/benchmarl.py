@@ -13,9 +13,9 @@ own output under benchmarl/ (its csv logs and final checkpoint), and summary.jso
 format: the trained policy, deterministic, flown on our world by the trainer's `summarize_policy`,
 against the same reference and random moves. `python -m uavbs_marl.report` reads it next to ours.
 
-`study` runs BenchMARL's MAPPO, QMIX and IQL and our tabular and DQN learners on paper_n2 and
+`study` runs BenchMARL's MAPPO, QMIX and IQL and our tabular, DQN, IPPO and MAPPO learners on paper_n2 and
 clusters_n2, 3 seeds, every run the same budget of environment steps (one per t, all UAVs together;
-ours: episodes x T), as child processes of the sweep's loop (uavbs_marl/executor.py: resumable, Ctrl-C
+ours: episodes x T), and our IPPO and MAPPO also at BenchMARL's MAPPO's wall time, as child processes of the sweep's loop (uavbs_marl/executor.py: resumable, Ctrl-C
 and SIGTERM stop every run). A BenchMARL run stopped midway starts over when the study is rerun.
 
 BenchMARL 1.5.2 needs torchrl 0.11, so it lives in its own virtual environment: `make setup-benchmarl`
@@ -38,6 +38,7 @@ from pathlib import Path
 import numpy as np
 
 from .. import executor, rundir
+from ..agents import registry
 from ..config import ExperimentConfig, load_config
 from ..envs import uavbs_v0
 from ..envs.scenario import Scenario
@@ -76,8 +77,20 @@ MIN_ITERATIONS = 10  # a smaller budget still gets this many collect-and-train i
 OFF_POLICY_UPDATES_PER_FRAME = 1000 / 6000  # off_policy_n_optimizer_steps per collected frame
 
 STUDY_CONFIGS = ("paper_n2", "clusters_n2")
-STUDY_LEARNERS = ("benchmarl-mappo", "benchmarl-qmix", "benchmarl-iql", "tabular", "dqn")
+STUDY_LEARNERS = ("benchmarl-mappo", "benchmarl-qmix", "benchmarl-iql", "tabular", "dqn", "ippo", "mappo")
 STUDY_VARIANT = "study"
+# Our on-policy learners run three budgets (their other learners' and BenchMARL's: the first alone):
+# - "study": the study's env steps, collected as BenchMARL's on-policy runs collect them (batch_plan: the same
+#   frames per update and number of updates), i.e. n_envs = that batch / T episodes per rollout;
+# - "study_rate": RATE_ROLLOUTS rollouts of their default setting, whose measured time per episode sizes...
+# - "study_wall": their default setting for as many episodes as fit in the wall time of BenchMARL's MAPPO run on
+#   the same config and seed (sweep_plan.episodes_in_wall_time, as the paper30 chain's same-wall-time run).
+ON_POLICY_NATIVE = ("ippo", "mappo")
+WALL_RIVAL = "benchmarl-mappo"
+RATE_VARIANT, WALL_VARIANT = "study_rate", "study_wall"
+RATE_ROLLOUTS = 10
+BUDGETS = {STUDY_VARIANT: "equal env steps", RATE_VARIANT: f"{RATE_ROLLOUTS} default rollouts",
+           WALL_VARIANT: f"{WALL_RIVAL}'s wall time"}
 STUDY_STEPS = 30_000  # env steps per run: the 30 runs of the study fit in about half an hour on 2 workers here (docs/interop.md)
 QUICK_STEPS = 2_000
 
@@ -280,7 +293,8 @@ def _train(algorithm: str, cfg: ExperimentConfig, frames: int, run_dir: Path, qu
     entry = summarize_policy(world_policy(experiment, cfg.env.observe_others), cfg, meta, reference)
     entry.update(library=f"benchmarl {hyper['benchmarl']}", algorithm=algorithm,
                  benchmarl_output=str(Path(experiment.folder_name).relative_to(run_dir)))
-    print_summary(write_summary(run_dir, cfg, reference, {name: entry}))  # the trainer's one-line result
+    # the trainer's one-line result; the run record names BenchMARL's learner (a wall-time run reads it)
+    print_summary(write_summary(run_dir, cfg, reference, {name: entry}, names=[name]))
     return 0
 
 
@@ -296,12 +310,58 @@ def study_runs(configs, learners, seeds: int, steps: int, config_dir: Path) -> l
             for c in configs for learner in learners for s in range(seeds)]
 
 
+def study_chains(configs, learners, seeds: int, steps: int, config_dir: Path) -> list[list[Run]]:
+    """The study's runs in the order they run: per config and seed, BenchMARL's MAPPO run first and after it the
+    on-policy learners' default-setting runs, the rate run and then the wall-time run that needs both (one chain,
+    the longest first); every other run a chain of its own."""
+    runs = study_runs(configs, learners, seeds, steps, config_dir)
+    native = [r for r in runs if r.learner in ON_POLICY_NATIVE]
+    chains = []
+    for c in configs:
+        for s in range(seeds):
+            rival = [r for r in runs if (r.config, r.learner, r.seed) == (c, WALL_RIVAL, s)]
+            ours = [r for r in native if (r.config, r.seed) == (c, s)]
+            rates = [Run(c, r.learner, RATE_VARIANT, s, RATE_ROLLOUTS * _default_n_envs(r.learner)) for r in ours]
+            walls = [Run(c, r.learner, WALL_VARIANT, s, 0, after=(rival[0].name, rate.name))
+                     for r, rate in zip(ours, rates)] if rival else []
+            if rates:
+                chains.append(rival + rates + walls)
+    chained = {r.name for chain in chains for r in chain}
+    return chains + [[r] for r in runs if r.name not in chained]
+
+
+def _default_n_envs(learner: str) -> int:
+    return registry.LEARNERS[learner].config().n_envs
+
+
+@dataclasses.dataclass(frozen=True)
+class StudyChanges:
+    """One native run's changes to its config, as a sweep plan (`changes` and `run_figures` are what
+    sweep_plan.write_config asks of one)."""
+
+    tables: dict
+    run_figures: bool = False
+
+    def changes(self, variant: str, learner: str | None = None) -> dict:
+        return self.tables
+
+
+def study_changes(run: Run, config_dir: Path) -> dict:
+    """An on-policy learner's equal-steps run collects as BenchMARL's on-policy runs of the budget do: n_envs
+    episodes of T steps per rollout, n_envs = batch_plan's frames per batch / T. Every other run: its config as it is."""
+    if run.variant != STUDY_VARIANT or run.learner not in ON_POLICY_NATIVE:
+        return {}
+    T = load_config(config_dir / f"{run.config}.toml").scenario.flight_time
+    batch = batch_plan(run.episodes * T, "mappo")["on_policy_collected_frames_per_batch"]
+    return {run.learner: {"n_envs": max(1, batch // T)}}
+
+
 def start_study_run(run: Run, out: Path, config_dir: Path, sp=None) -> executor.Launch | str:
     """Our learners' runs as the sweep launches them (train, --resume where partial); BenchMARL's runs as this
     module's command, launched in the same process discipline (the local backend's: its own process group, behind
     the orphan guard)."""
     if not run.learner.startswith("benchmarl-"):
-        return executor.prepare_trainer(run, out, config_dir)
+        return executor.prepare_trainer(run, out, config_dir, StudyChanges(study_changes(run, config_dir)))
     run_dir = out / run.name
     state = rundir.status(run_dir)
     if state == rundir.FINISHED:
@@ -319,8 +379,9 @@ def start_study_run(run: Run, out: Path, config_dir: Path, sp=None) -> executor.
 
 def study_main(argv) -> int:
     p = argparse.ArgumentParser(prog="python -m uavbs_marl.integrations.benchmarl study",
-                                description="BenchMARL's MAPPO, QMIX and IQL and our tabular and DQN learners, each run "
-                                            "given the same budget of environment steps.")
+                                description="BenchMARL's MAPPO, QMIX and IQL and our tabular, DQN, IPPO and MAPPO learners, "
+                                            "each run given the same budget of environment steps (our IPPO and MAPPO "
+                                            "also BenchMARL's MAPPO's wall time).")
     p.add_argument("--out", type=Path, default=Path("runs/ecosystem"), help="folder of the run directories")
     p.add_argument("--workers", type=int, default=2, help="runs at once (default 2)")
     p.add_argument("--steps", type=int, help=f"environment steps per run (default {STUDY_STEPS:,}; --quick: "
@@ -341,7 +402,8 @@ def study_main(argv) -> int:
         check_int("--workers", args.workers, 1, 1024)
         check_int("--seeds", seeds, 1, 1000)
         check_int("--steps", steps, 1, 10**10)
-        runs = study_runs(args.configs, args.learners, seeds, steps, config_dir)
+        chains = study_chains(args.configs, args.learners, seeds, steps, config_dir)
+        runs = [r for chain in chains for r in chain]
         args.out.mkdir(parents=True, exist_ok=True)
     except ConfigError as err:
         print(f"error: {err}", file=sys.stderr)
@@ -352,8 +414,7 @@ def study_main(argv) -> int:
     print(f"{len(runs)} runs of {steps:,} environment steps, {args.workers} at a time, into {args.out}", flush=True)
     t0 = time.perf_counter()
     with executor.Interrupt() as interrupt:
-        counts = executor.run_chains([[r] for r in runs], args.out, config_dir, args.workers, interrupt,
-                                     prepare=start_study_run)
+        counts = executor.run_chains(chains, args.out, config_dir, args.workers, interrupt, prepare=start_study_run)
         wall = time.perf_counter() - t0
         entry = {"argv": argv, "command": "python -m uavbs_marl.integrations.benchmarl study " + " ".join(argv),
                  "mode": "ecosystem", "backend": "local", "workers": args.workers, "runs": len(runs),
