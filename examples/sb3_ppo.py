@@ -12,6 +12,7 @@ import numpy as np
 from sb3_contrib import MaskablePPO
 from sb3_contrib.common.maskable.evaluation import evaluate_policy
 from stable_baselines3.common.env_checker import check_env
+from stable_baselines3.common.logger import Logger
 from stable_baselines3.common.monitor import Monitor
 
 import uavbs_marl  # noqa: F401  (registers uavbs_marl/UAVBS-v0)
@@ -50,6 +51,7 @@ def main():
     check_env(env.unwrapped)
     print("SB3 check_env: passed")
     model = MaskablePPO("MlpPolicy", env, n_steps=1024, batch_size=256, seed=0, device="cpu", verbose=0)
+    model.set_logger(Logger(None, []))  # no logs: SB3's default logger would make an empty folder in /tmp
     model.learn(steps)
     random_return = mean_return(RandomMoves(env.action_space), episodes, use_masking=False)
     learned = mean_return(model, episodes, use_masking=True)

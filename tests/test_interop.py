@@ -452,6 +452,7 @@ def test_sb3_check_env_ppo_and_maskable_ppo():
     need("stable_baselines3")
     from stable_baselines3 import PPO
     from stable_baselines3.common.env_checker import check_env as sb3_check_env
+    from stable_baselines3.common.logger import Logger
     from stable_baselines3.common.monitor import Monitor
 
     from uavbs_marl.envs.gym_env import UAVBSEnv
@@ -464,6 +465,7 @@ def test_sb3_check_env_ppo_and_maskable_ppo():
         sb3_check_env(UAVBSEnv(scenario=sc, action_mask_in_obs=True))
     model = PPO("MlpPolicy", Monitor(UAVBSEnv(scenario=sc)), n_steps=4 * T, batch_size=2 * T, n_epochs=2, seed=0,
                 device="cpu")
+    model.set_logger(Logger(None, []))  # SB3's default logger makes a folder in /tmp per model: nothing to write
     model.learn(8 * T)
     assert model.num_timesteps == 8 * T and len(model.ep_info_buffer) == 8
     assert all(info["l"] == T for info in model.ep_info_buffer)
@@ -473,6 +475,7 @@ def test_sb3_check_env_ppo_and_maskable_ppo():
 
     env = Monitor(UAVBSEnv(scenario=sc))
     model = MaskablePPO("MlpPolicy", env, n_steps=4 * T, batch_size=2 * T, n_epochs=2, seed=0, device="cpu")
+    model.set_logger(Logger(None, []))
     model.learn(4 * T)
     obs, info = env.reset(seed=6)
     moves, total = [], 0.0
