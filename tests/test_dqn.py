@@ -263,3 +263,52 @@ def test_short_training_clearly_beats_random_flight():
     assert greedy.mean_sum_rate[0] > rand + (2 / 3) * (best - rand)
     # and the curve of the sampled training rate rises
     assert logs["mean_sum_rate"][-100:].mean() > logs["mean_sum_rate"][:100].mean() + 0.1
+
+
+@pytest.mark.parametrize("fused, eps", [(True, 1e-8), (None, 1e-5)], ids=["dqn-fused", "ppo-default"])
+def test_our_adam_is_torchs_adam_bit_for_bit_and_resumes_from_its_state(fused, eps):
+    """agents/adam.py calls torch's update as torch.optim.Adam does (the DQN's fused kernel, the PPO's default):
+    the same parameters after every step, with the step size changed between steps, and a copy loaded from its
+    state_dict midway goes on identically."""
+    import copy
+
+    from uavbs_marl.agents.adam import Adam
+
+    torch.manual_seed(0)
+    first = torch.nn.Sequential(torch.nn.Linear(6, 16), torch.nn.Tanh(), torch.nn.Linear(16, 4))
+    nets = [first, copy.deepcopy(first), copy.deepcopy(first)]
+    theirs = torch.optim.Adam(nets[0].parameters(), lr=5e-3, eps=eps, **({"fused": True} if fused else {}))
+    ours = Adam(nets[1].parameters(), lr=5e-3, eps=eps, fused=fused)
+    resumed = None
+    x = torch.randn(64, 6)
+    for i, lr in enumerate(np.linspace(5e-3, 1e-4, 12)):
+        if i == 6:  # a copy from our state: the checkpoint's round trip
+            nets[2].load_state_dict(nets[1].state_dict())
+            resumed = Adam(nets[2].parameters(), lr=1.0, eps=eps, fused=fused)
+            buffer = io.BytesIO()
+            torch.save(ours.state_dict(), buffer)
+            buffer.seek(0)
+            resumed.load_state_dict(torch.load(buffer))
+        pairs = [(theirs, nets[0]), (ours, nets[1])] + ([(resumed, nets[2])] if resumed else [])
+        for opt, net in pairs:
+            opt.param_groups[0]["lr"] = float(lr)
+            opt.zero_grad(set_to_none=True)
+            net(x).pow(2).mean().backward()
+            opt.step()
+        for _, net in pairs[1:]:
+            assert all(torch.equal(a, b) for a, b in zip(nets[0].parameters(), net.parameters())), i
+    assert ours.state_dict()["state"][0]["step"] == theirs.state_dict()["state"][0]["step"] == 12
+
+
+def test_training_a_network_does_not_import_torchs_compiler():
+    """torch.optim.Adam's first step imports TorchDynamo (1.8 s of CPU a process here); ours does not."""
+    import subprocess
+    import sys
+
+    code = ("import sys\nfrom uavbs_marl import experiment\nfrom uavbs_marl.agents import registry\n"
+            "for agent in ('dqn', 'mappo'):\n"
+            "    registry.make_learner(agent, experiment.resolve(None, agent=agent, episodes=20)).train(20)\n"
+            "print('torch._dynamo' in sys.modules)\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=600)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "False"

@@ -43,6 +43,7 @@ import torch
 
 from ..envs.world import World, observation_size
 from ..validation import check_bool, check_int, from_table, to_table
+from .adam import Adam
 from .configs import DQNConfig
 from .learner import METRICS, TrainingInterrupted
 from .replay import ReplayMemory
@@ -162,8 +163,9 @@ class QCore:
             params += self.mixer.parameters()
         # the rollouts compute the global states only for a mixer that reads them
         self.with_state = self.mixer is not None and self.mixer.needs_state
-        # fused Adam: one kernel for all parameters (3x faster than the foreach version at this size)
-        self.optimizer = torch.optim.Adam(params, lr=c.lr_start, fused=True)
+        # fused Adam: one kernel for all parameters (3x faster than the foreach version at this size); torch's
+        # update without torch.optim.Optimizer, whose first step imports TorchDynamo (agents/adam.py)
+        self.optimizer = Adam(params, lr=c.lr_start, fused=True)
         # one row per (environment, time step), all UAVs together: each UAV's own reward, or with a
         # mixer the one team reward its Q_tot is trained on (and the states it reads)
         f32 = torch.float32

@@ -36,6 +36,7 @@ import torch
 
 from ..envs.world import N_ACTIONS, World, observation_size
 from ..validation import check_bool, check_int, from_table, to_table
+from .adam import Adam
 from .configs import IPPOConfig, MAPPOConfig, PPOConfig
 from .dqn import resolve_device
 from .learner import METRICS, TrainingInterrupted
@@ -185,8 +186,7 @@ class PPOLearner:
         self.sample_gen = torch.Generator(device=self.device).manual_seed(self.seed + 1)
         self.actor = GroupMLP(self.n_nets, self.actor_in, c.hidden, N_ACTIONS, 0.01, self.torch_gen).to(self.device)
         self.critic = GroupMLP(self.n_nets, self.critic_in, c.hidden, 1, 1.0, self.torch_gen).to(self.device)
-        self.optimizer = torch.optim.Adam([*self.actor.parameters(), *self.critic.parameters()], lr=c.lr_start,
-                                          eps=1e-5)
+        self.optimizer = Adam([*self.actor.parameters(), *self.critic.parameters()], lr=c.lr_start, eps=1e-5)
         self.value_norm = ReturnNorm()
         self._eye = torch.eye(N, device=self.device)
 
