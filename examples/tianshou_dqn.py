@@ -16,7 +16,7 @@ from tianshou.algorithm.modelfree.dqn import DiscreteQLearningPolicy
 from tianshou.algorithm.multiagent.marl import MultiAgentOffPolicyAlgorithm
 from tianshou.algorithm.optim import AdamOptimizerFactory
 from tianshou.algorithm.random import MARLRandomDiscreteMaskedOffPolicyAlgorithm
-from tianshou.data import Collector, VectorReplayBuffer
+from tianshou.data import Collector, ReplayBuffer
 from tianshou.env import DummyVectorEnv, PettingZooEnv
 from tianshou.utils.net.common import Net
 from tianshou.utils.torch_utils import policy_within_training_step
@@ -34,7 +34,7 @@ def make_env():
 
 def mean_team_return(algorithm, episodes):
     """Mean over episodes of the UAVs' summed return, greedy (no exploration)."""
-    collector = Collector(algorithm, DummyVectorEnv([make_env]))
+    collector = Collector(algorithm, DummyVectorEnv([make_env]), ReplayBuffer(episodes * 2 * SCENARIO.flight_time))
     collector.reset(gym_reset_kwargs={"seed": EVAL_SEED})
     return float(collector.collect(n_episode=episodes).returns.sum(axis=1).mean())
 
@@ -56,7 +56,7 @@ def main():
         policy = DiscreteQLearningPolicy(model=net, action_space=env.action_space, eps_training=0.1)
         dqns.append(DQN(policy=policy, optim=AdamOptimizerFactory(lr=1e-3), gamma=0.99, target_update_freq=200))
     algorithm = MultiAgentOffPolicyAlgorithm(algorithms=dqns, env=env)
-    buffer = VectorReplayBuffer(20_000, 1)
+    buffer = ReplayBuffer(20_000)  # one env: the plain buffer (the vector one compiles numba code in every run)
     collector = Collector(algorithm, DummyVectorEnv([make_env]), buffer, exploration_noise=True)
     collector.reset(gym_reset_kwargs={"seed": 0})
     with contextlib.ExitStack() as training:  # exploration on, in the shared and the per-UAV policies

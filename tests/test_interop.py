@@ -356,7 +356,7 @@ def test_tianshou_collector():
     need("tianshou")
     from tianshou.algorithm.multiagent.marl import MultiAgentOffPolicyAlgorithm
     from tianshou.algorithm.random import MARLRandomDiscreteMaskedOffPolicyAlgorithm
-    from tianshou.data import Collector, VectorReplayBuffer
+    from tianshou.data import Collector, ReplayBuffer
     from tianshou.env import DummyVectorEnv, PettingZooEnv
 
     n, T, episodes = 2, SMALL.flight_time, 3
@@ -368,7 +368,8 @@ def test_tianshou_collector():
     env = make()
     algorithm = MultiAgentOffPolicyAlgorithm(
         algorithms=[MARLRandomDiscreteMaskedOffPolicyAlgorithm(env.action_space) for _ in env.agents], env=env)
-    buffer = VectorReplayBuffer(n * T * episodes, 1)
+    # one env: Tianshou's plain buffer (its VectorReplayBuffer compiles numba code, uncached, in every process)
+    buffer = ReplayBuffer(n * T * episodes)
     collector = Collector(algorithm, DummyVectorEnv([make]), buffer)
     collector.reset(gym_reset_kwargs={"seed": 8})
     stats = collector.collect(n_episode=episodes)
