@@ -14,7 +14,7 @@ from pathlib import Path
 
 from .agents import registry
 from .config import config_from_dict, load_config, sections
-from .validation import ConfigError, check_int, check_keys, check_str, read_toml
+from .validation import ConfigError, check_bool, check_int, check_keys, check_str, read_toml
 
 ROOT = Path(__file__).resolve().parent.parent
 PLAN_FILE = ROOT / "configs" / "sweep.toml"
@@ -131,9 +131,7 @@ def load_plan(path: Path = PLAN_FILE) -> SweepPlan:
     quick_configs = _names("sweep.quick_configs", sw.get("quick_configs"))
     learners = _learner_names("sweep.learners", sw.get("learners"))
     multi_uav_only = _learner_names("sweep.multi_uav_only", sw["multi_uav_only"]) if "multi_uav_only" in sw else ()
-    run_figures = sw.get("run_figures", False)
-    if not isinstance(run_figures, bool):
-        raise ConfigError("sweep.run_figures", run_figures, "must be true or false")
+    run_figures = check_bool("sweep.run_figures", sw.get("run_figures", False))
     episodes = _episodes("episodes", data.get("episodes"), learners)
     variants = _variants("variants", data.get("variants", {"base": {}}))
     gap = _table("gap", data.get("gap", {}), ("only", "episodes", "variants"))

@@ -15,8 +15,8 @@ against the same reference and random moves. `python -m uavbs_marl.report` reads
 
 `study` runs BenchMARL's MAPPO, QMIX and IQL and our tabular, DQN, IPPO and MAPPO learners on paper_n2 and
 clusters_n2, 3 seeds, every run the same budget of environment steps (one per t, all UAVs together;
-ours: episodes x T), and our IPPO and MAPPO also at BenchMARL's MAPPO's wall time, as child processes of the sweep's loop (uavbs_marl/executor.py: resumable, Ctrl-C
-and SIGTERM stop every run). A BenchMARL run stopped midway starts over when the study is rerun.
+ours: episodes x T), and our IPPO and MAPPO also at BenchMARL's MAPPO's wall time, as child processes of the
+sweep's loop (uavbs_marl/executor.py: resumable, Ctrl-C and SIGTERM stop every run). A BenchMARL run stopped midway starts over when the study is rerun.
 
 BenchMARL 1.5.2 needs torchrl 0.11, so it lives in its own virtual environment: `make setup-benchmarl`
 builds .venv-benchmarl (pins in docs/interop.md).
@@ -79,18 +79,16 @@ OFF_POLICY_UPDATES_PER_FRAME = 1000 / 6000  # off_policy_n_optimizer_steps per c
 STUDY_CONFIGS = ("paper_n2", "clusters_n2")
 STUDY_LEARNERS = ("benchmarl-mappo", "benchmarl-qmix", "benchmarl-iql", "tabular", "dqn", "ippo", "mappo")
 STUDY_VARIANT = "study"
-# Our on-policy learners run three budgets (their other learners' and BenchMARL's: the first alone):
+# Our on-policy learners run three budgets (every other learner the first alone):
 # - "study": the study's env steps, collected as BenchMARL's on-policy runs collect them (batch_plan: the same
 #   frames per update and number of updates), i.e. n_envs = that batch / T episodes per rollout;
-# - "study_rate": RATE_ROLLOUTS rollouts of their default setting, whose measured time per episode sizes...
+# - "study_rate": RATE_ROLLOUTS rollouts of their default setting, whose measured time per episode sizes the next;
 # - "study_wall": their default setting for as many episodes as fit in the wall time of BenchMARL's MAPPO run on
 #   the same config and seed (sweep_plan.episodes_in_wall_time, as the paper30 chain's same-wall-time run).
 ON_POLICY_NATIVE = ("ippo", "mappo")
 WALL_RIVAL = "benchmarl-mappo"
 RATE_VARIANT, WALL_VARIANT = "study_rate", "study_wall"
 RATE_ROLLOUTS = 10
-BUDGETS = {STUDY_VARIANT: "equal env steps", RATE_VARIANT: f"{RATE_ROLLOUTS} default rollouts",
-           WALL_VARIANT: f"{WALL_RIVAL}'s wall time"}
 STUDY_STEPS = 30_000  # env steps per run: the 30 runs of the study fit in about half an hour on 2 workers here (docs/interop.md)
 QUICK_STEPS = 2_000
 
