@@ -146,12 +146,14 @@ def test_a_family_config_round_trips_and_its_first_map_is_the_scenario(tmp_path)
     assert "[scenario.family]" in (tmp_path / "again.toml").read_text()
 
 
-def test_training_a_family_is_refused_until_the_world_flies_many_maps(capsys):
+def test_training_a_family_with_a_learner_that_cannot_read_maps_is_refused(tmp_path, capsys):
     from helpers import run_train
 
-    assert run_train("--config", ROOT / "configs" / "family_uniform_n1.toml", "--out", "/nonexistent/x") == 2
+    out = tmp_path / "x"
+    assert run_train("--config", ROOT / "configs" / "family_uniform_n1.toml", "--agent", "tabular", "--out", out) == 2
     err = capsys.readouterr().err
-    assert err.startswith("error: scenario.family") and "--write-map" in err and "Traceback" not in err
+    assert err.startswith("error: train.agent = 'tabular'") and "ippo" in err and "Traceback" not in err
+    assert not out.exists()  # refused before the run directory is made
 
 
 def test_the_maps_cli_writes_one_map_as_a_plain_config_and_draws_the_family(tmp_path, capsys):

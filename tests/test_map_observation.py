@@ -33,12 +33,17 @@ def test_every_channel_of_a_hand_made_map():
     for n in range(2):
         np.testing.assert_array_equal(m[0, n, 0], cells((2, 1), (2, 2)))
         np.testing.assert_array_equal(m[0, n, 1], cells((1, 3)) + cells((3, 0), value=2.0))
-    np.testing.assert_array_equal(m[0, 0, 2], cells((0, 1)))
-    np.testing.assert_array_equal(m[0, 1, 2], cells((3, 3)))
-    np.testing.assert_array_equal(m[0, 0, 3], cells((3, 3)))
-    np.testing.assert_array_equal(m[0, 1, 3], cells((0, 1)))
-    np.testing.assert_array_equal(m[0, 0, 4], cells((0, 0)))
-    np.testing.assert_array_equal(m[0, 1, 4], cells((4, 3)))
+    # the rates: a lone UAV's expected sum rate in each cell, over the best cell's, the same for every UAV
+    lone = HAND.expected_rate_map().sum(axis=0)
+    np.testing.assert_allclose(m[0, 0, 2], lone / lone.max(), rtol=1e-6)
+    np.testing.assert_array_equal(m[0, 1, 2], m[0, 0, 2])
+    assert m[0, 0, 2].max() == 1.0 and m[0, 0, 2].argmax() == lone.argmax()
+    np.testing.assert_array_equal(m[0, 0, 3], cells((0, 1)))
+    np.testing.assert_array_equal(m[0, 1, 3], cells((3, 3)))
+    np.testing.assert_array_equal(m[0, 0, 4], cells((3, 3)))
+    np.testing.assert_array_equal(m[0, 1, 4], cells((0, 1)))
+    np.testing.assert_array_equal(m[0, 0, 5], cells((0, 0)))
+    np.testing.assert_array_equal(m[0, 1, 5], cells((4, 3)))
     np.testing.assert_allclose(world.time_left(), [7 / 8])
 
 
@@ -49,7 +54,7 @@ def test_the_centred_window_puts_the_uav_in_the_middle_and_walls_beyond_the_grid
     grid, view = world.map_observations()[0], world.map_observations(centred=True)[0]
     assert view.shape == (2,) + map_shape(5, 4, centred=True) == (2, len(MAP_CHANNELS), 9, 7)
     for n, (x, y) in enumerate(world.state.pos[0].tolist()):
-        assert view[n, 2, 4, 3] == 1.0 and view[n, 2].sum() == 1.0  # the centre (W - 1, H - 1) is the UAV
+        assert view[n, 3, 4, 3] == 1.0 and view[n, 3].sum() == 1.0  # the centre (W - 1, H - 1) is the UAV
         window = view[n, :, 4 - x:4 - x + 5, 3 - y:3 - y + 4]  # where the grid lies in the window
         np.testing.assert_array_equal(window, grid[n])
         outside = np.ones((9, 7), dtype=bool)
@@ -67,9 +72,9 @@ def test_a_batch_of_different_positions_and_two_uavs_on_one_cell():
         for n in range(2):
             x, y = world.state.pos[b, n]
             ox, oy = world.state.pos[b, 1 - n]
-            np.testing.assert_array_equal(m[b, n, 2], cells((x, y)))
-            np.testing.assert_array_equal(m[b, n, 3], cells((ox, oy)))
-    assert m[2, 0, 3, 1, 1] == m[2, 0, 2, 1, 1] == 1.0
+            np.testing.assert_array_equal(m[b, n, 3], cells((x, y)))
+            np.testing.assert_array_equal(m[b, n, 4], cells((ox, oy)))
+    assert m[2, 0, 4, 1, 1] == m[2, 0, 3, 1, 1] == 1.0
 
 
 def test_walking_users_are_drawn_where_they_are_now():

@@ -22,7 +22,7 @@ from typing import Any
 from .agents import registry
 from .envs.families import DRAWN, Family, check_fits, family_from_table
 from .envs.scenario import Scenario
-from .envs.world import ASSOCIATIONS, REWARD_SHARING, check_links
+from .envs.world import ASSOCIATIONS, OBSERVATIONS, REWARD_SHARING, check_links
 from .validation import (
     boolean,
     check_keys,
@@ -48,6 +48,15 @@ class EnvConfig:
         "sum rate minus the sum rate without that UAV (the rate it adds over the UAV that would serve "
         "its users instead)")
     observe_others: bool = param(False, boolean(), "append the other UAVs' positions to each observation")
+    observation: str = param(
+        "position", one_of(*OBSERVATIONS),
+        "what each UAV observes: position, the paper's (x, y, t); map, the grid's obstacles, users, rates, UAVs and "
+        "landing cell and the time left; map_centred, that map centred on the UAV (learners that read maps: ippo, "
+        "mappo)")
+    map_pool: int = param(128, int_in(1, 65536), "with [scenario.family]: training maps the world holds at once (a "
+                                                 "family of train_maps <= map_pool: all of them)")
+    map_refresh: int = param(16, int_in(0, 65536), "with [scenario.family]: maps of the pool redrawn before each "
+                                                   "batch of episodes (0: the first map_pool draws throughout)")
 
 
 @dataclass

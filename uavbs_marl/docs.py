@@ -29,7 +29,9 @@ import shutil
 import sys
 from pathlib import Path
 
-from . import evaluate, executor, maps, plots, report, sweep, sweep_plan, train, tune
+import numpy as np
+
+from . import evaluate, executor, generalise, maps, plots, report, sweep, sweep_plan, train, tune
 from .agents import registry
 from .config import EnvConfig, TrainConfig, load_config
 from .envs import uavbs_v0
@@ -47,7 +49,7 @@ ROOT = Path(__file__).resolve().parent.parent
 README = ROOT / "README.md"
 DOCS = ROOT / "docs"
 # Where each generated section lives: the README keeps what a newcomer reads, the long tables have pages.
-PAGES = {"reproduction": README, "references": README, "reference-speed": DOCS / "references.md", "goal-headline": README, "ecosystem": README, "models": README, "tune": README,
+PAGES = {"reproduction": README, "references": README, "reference-speed": DOCS / "references.md", "goal-headline": README, "ecosystem": README, "models": README, "tune": README, "generalisation": README,
          "tune-detail": DOCS / "cluster.md", "scale": DOCS / "cluster.md", "multi-uav": DOCS / "sweep.md",
          "goal": DOCS / "sweep.md", "benchmarks": DOCS / "benchmarks.md", "config-reference": DOCS / "config.md",
          "cli-reference": DOCS / "cli.md"}
@@ -91,7 +93,7 @@ def cli_reference() -> str:
     os.environ["COLUMNS"] = "100"  # argparse wraps to the terminal: fix the width so the text is stable
     out = []
     for name, mod in (("train", train), ("evaluate", evaluate), ("sweep", sweep), ("tune", tune), ("report", report),
-                      ("plots", plots), ("maps", maps)):
+                      ("plots", plots), ("maps", maps), ("generalise", generalise)):
         buf = io.StringIO()
         with contextlib.redirect_stdout(buf), contextlib.suppress(SystemExit):
             if name == "train":
@@ -212,6 +214,96 @@ def models(roots: list[Path]) -> str:
     return (f"From `{'`, `'.join(map(str, roots))}` (`python -m uavbs_marl.report` on them); each learner's goal "
             "setting, normalised score mean (min) over 3 seeds, and the mean distance in cells between the two "
             "UAVs over the flight (its lowest seed):\n\n" + table + "\n")
+
+
+GOALS = {"family_uniform_n1": (0.9, 0.75), "family_city_n2": (0.85, None)}  # issue 21: held-out mean, 5th pct.
+
+
+def _generalisation_runs(dirs: list[Path]) -> list[dict]:
+    """Every run under `dirs` with a generalisation.json (`python -m uavbs_marl.generalise`), with its summary."""
+    runs = []
+    for d in dirs:
+        for path in sorted(Path(d).rglob("generalisation.json")):
+            report_ = json.loads(path.read_text())
+            summary_ = json.loads((path.parent / "summary.json").read_text())
+            cfg = load_config(path.parent / "config.toml")
+            for kind, entry in report_["policies"].items():
+                learned = summary_["learners"][kind]
+                runs.append({"dir": path.parent, "family": report_["family"], "kind": kind,
+                             "train_maps": report_["train_maps"], "seed": cfg.train.seed, "entry": entry,
+                             "baseline": report_["splits"]["held_out"]["baseline"],
+                             "env_steps": learned["env_steps"], "wall_s": learned["wall_time_s"],
+                             "observation": cfg.env.observation})
+    return runs
+
+
+def generalisation(dirs: list[Path]) -> str:
+    """The README's table of policies trained over a family, scored on its held-out maps, and the curve of the
+    held-out score against the number of training maps (docs/generalisation_curve.png)."""
+    runs = _generalisation_runs(dirs)
+    if not runs:
+        raise SystemExit(f"--generalisation {' '.join(map(str, dirs))}: no run with a generalisation.json (python -m "
+                         "uavbs_marl.generalise RUN_DIR)")
+    groups: dict[tuple, list[dict]] = {}
+    for r in runs:
+        groups.setdefault((r["family"], r["kind"], r["observation"], r["train_maps"]), []).append(r)
+    lines = ["| family | learner | training maps | seeds | env steps | wall time | training maps' mean | held-out mean "
+             "| held-out 5th pct. | worst | gap | circling baseline (held-out mean) | goal |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for (family, kind, obs, n), rs in sorted(groups.items(), key=lambda kv: (kv[0][0], kv[0][1], kv[0][3] or 1e18)):
+        held = [r["entry"]["held_out"] for r in rs]
+        mean, p5 = float(np.mean([h["mean"] for h in held])), float(np.mean([h["p5"] for h in held]))
+        goal, goal_p5 = GOALS.get(family, (None, None))
+        beats = all(r["entry"]["beats_baseline"] for r in rs)
+        met = "" if goal is None else ("yes" if mean >= goal and (goal_p5 is None or p5 >= goal_p5) and beats else
+                                       f"no (mean >= {goal}" + (f", p5 >= {goal_p5}" if goal_p5 else "") +
+                                       ", beats the baseline)")
+        lines.append(
+            f"| {family} | {kind} ({obs}) | {n or 'unlimited'} | {len(rs)} | {np.mean([r['env_steps'] for r in rs]):,.0f} "
+            f"| {np.mean([r['wall_s'] for r in rs]) / 60:.1f} min | {np.mean([r['entry']['train']['mean'] for r in rs]):.3f} "
+            f"| {mean:.3f} | {p5:.3f} | {min(h['worst'] for h in held):.3f} "
+            f"| {np.mean([r['entry']['gap'] for r in rs]):+.3f} | {rs[0]['baseline']['mean']:.3f} | {met} |")
+    figure = generalisation_curve(groups)
+    return (f"From `{'`, `'.join(map(str, dirs))}` (`python -m uavbs_marl.generalise RUN_DIR` on each run, then "
+            "`python -m uavbs_marl.docs --generalisation DIR`). Normalised score per map, (policy - random) / (upper "
+            "- random) against that map's own exact optimum, flown greedily with expected rates; means over the "
+            "seeds. Training maps' mean: on the first 100 maps of the training split; held-out: the family's 100 "
+            "held-out maps; gap: the first less the second. Goal (issue 21): the held-out mean (and 5th percentile) "
+            "over 3 seeds, and beating the circling baseline there.\n\n" + "\n".join(lines)
+            + f"\n\n![held-out score against the number of training maps]({figure.relative_to(ROOT)})\n")
+
+
+def generalisation_curve(groups: dict) -> Path:
+    """docs/generalisation_curve.png: each family and learner's held-out mean (and 5th percentile) against the
+    number of distinct training maps, unlimited drawn at the right, with the circling baseline."""
+    plt = pyplot()
+    fig, ax = plt.subplots(figsize=(6.4, 4.0))
+    series: dict[tuple, list] = {}
+    for (family, kind, obs, n), rs in groups.items():
+        series.setdefault((family, kind, obs), []).append((n, rs))
+    finite = sorted({n for (_, _, _, n) in groups if n})
+    unlimited_x = (max(finite) * 10) if finite else 1
+    for (family, kind, _obs), points in sorted(series.items()):
+        points.sort(key=lambda p: p[0] or 1e18)
+        xs = [n or unlimited_x for n, _ in points]
+        mean = [np.mean([r["entry"]["held_out"]["mean"] for r in rs]) for _, rs in points]
+        p5 = [np.mean([r["entry"]["held_out"]["p5"] for r in rs]) for _, rs in points]
+        line = ax.plot(xs, mean, "o-", label=f"{family}, {kind}: held-out mean")[0]
+        ax.plot(xs, p5, "s--", color=line.get_color(), alpha=0.6, label=f"{family}, {kind}: 5th percentile")
+        ax.axhline(points[0][1][0]["baseline"]["mean"], color=line.get_color(), ls=":", lw=1,
+                   label=f"{family}: circling baseline")
+    ax.set_xscale("log")
+    ticks = finite + [unlimited_x]
+    ax.set_xticks(ticks, [f"{t:,}" for t in finite] + ["unlimited"])
+    ax.set_xlabel("distinct training maps")
+    ax.set_ylabel("normalised score on held-out maps")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7, loc="lower right")
+    fig.tight_layout()
+    path = DOCS / "generalisation_curve.png"
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
 
 
 def _tune_studies(dirs: list[Path]) -> list[dict]:
@@ -449,6 +541,9 @@ def main(argv=None) -> int:
                    help="benchmarks/results_reference.json: the references' speed (docs/references.md)")
     p.add_argument("--references", action="store_true",
                    help="the reference brackets of the shipped multi-UAV configs (README), from the code")
+    p.add_argument("--generalisation", type=Path, nargs="+", metavar="DIR",
+                   help="folders of family runs scored by python -m uavbs_marl.generalise (the README's table, and "
+                        "docs/generalisation_curve.png)")
     p.add_argument("--check", action="store_true", help="only check that the code-derived sections are current")
     args = p.parse_args(argv)
     bodies = {"config-reference": config_reference, "cli-reference": cli_reference}
@@ -475,6 +570,8 @@ def main(argv=None) -> int:
             bodies["scale"] = lambda: scale(args.scale, args.costs)
         if args.bench:
             bodies["benchmarks"] = lambda: benchmarks(args.bench)
+        if args.generalisation:
+            bodies["generalisation"] = lambda: generalisation(args.generalisation)
     try:
         made = {name: make() for name, make in bodies.items()}  # every section made before any page is written
     except SystemExit as exc:

@@ -40,6 +40,7 @@ from .agents import registry
 from .agents.learner import METRICS, TrainingInterrupted
 from .agents.registry import check_device, make_learner
 from .config import ExperimentConfig, config_from_dict, load_config
+from .envs.families import DRAWN
 from .envs.rollout import random_policy, rollout
 from .plots import make_figures
 from .references.bracket import certify, closed
@@ -74,11 +75,6 @@ def resolve(config: str | Path | dict | ExperimentConfig | None = None, *, names
         cfg = config_from_dict(config)
     else:
         cfg = load_config(config)
-    if cfg.family is not None:
-        raise ConfigError("scenario.family", cfg.family.kind,
-                          "is drawn and checked (python -m uavbs_marl.maps CONFIG), but training over a family's "
-                          "maps needs the world's map pool, which is not built yet: train on one of its maps, "
-                          "written as a config by python -m uavbs_marl.maps CONFIG --write-map SEED FILE")
     try:
         cfg = _apply(cfg, overrides)
     except ConfigError as err:
@@ -86,9 +82,27 @@ def resolve(config: str | Path | dict | ExperimentConfig | None = None, *, names
         if given is not None and overrides.get(given) is not None:
             raise ConfigError((names or {}).get(given, given), err.value, err.allowed) from None
         raise
+    check_reads_maps(cfg)
     given = overrides.get("device") is not None
     check_device(cfg, (names or {}).get("device", "device") if given else "train.device")
     return cfg
+
+
+def check_reads_maps(cfg: ExperimentConfig) -> None:
+    """A family's maps, or a map observation, need a learner that reads maps (`LearnerSpec.maps`)."""
+    if cfg.family is None and cfg.env.observation == "position":
+        return
+    readers = [s.name for s in registry.LEARNERS.values() if s.maps]
+    for spec in cfg.learner_specs():
+        if not spec.maps:
+            why = ("flies a family of maps ([scenario.family])" if cfg.family is not None else
+                   f"observes env.observation = {cfg.env.observation!r}")
+            raise ConfigError("train.agent", cfg.train.agent,
+                              f"must be a learner that reads maps ({', '.join(readers)}): this experiment {why}, and "
+                              f"{spec.name} learns from the paper's (x, y, t) alone")
+    if cfg.family is not None and cfg.env.observation == "position":
+        raise ConfigError("env.observation", "position", "must be map or map_centred with [scenario.family]: a policy "
+                          "that sees only (x, y, t) cannot tell one map from another")
 
 
 def _override_of_field(field: str) -> str | None:
@@ -113,7 +127,12 @@ def _apply(cfg: ExperimentConfig, overrides: dict[str, Any]) -> ExperimentConfig
     cfg = config_from_dict(data)
     # Apply n_uavs to the scenario itself, so config.toml's [scenario] is the world that was flown.
     resolved = cfg.to_dict()
-    resolved["scenario"] = cfg.resolved_scenario().to_dict()
+    if cfg.family is None:
+        resolved["scenario"] = cfg.resolved_scenario().to_dict()
+    elif cfg.env.n_uavs is not None:  # the family's template takes the UAVs; its maps are drawn over it
+        template = cfg.template.with_n_uavs(cfg.env.n_uavs).to_dict()
+        resolved["scenario"] = {**{k: v for k, v in template.items() if k not in DRAWN},
+                                "family": cfg.family.to_dict()}
     resolved["env"].pop("n_uavs", None)
     cfg = config_from_dict(resolved)
     check_experiment(cfg)  # memory and setup time, before anything is written or computed

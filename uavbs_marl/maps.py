@@ -170,6 +170,10 @@ def main(argv=None) -> int:
             sc = fam.draw(t, seed)
             table = cfg.to_dict()
             table["scenario"] = sc.to_dict()
+            # a plain one-map experiment: the paper's observation and learners (a family's map view and its
+            # map-reading learner are what generalise over maps; `--score` flies this map's policies on the rest)
+            table["env"]["observation"] = "position"
+            table["train"]["agent"] = "both"
             atomic_write(target, dump_toml(table))
             print(f"map {args.write_map[0]} ({sc.name}): {target}")
         if args.baseline or policies:

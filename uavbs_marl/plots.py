@@ -232,8 +232,10 @@ def save_figure(fig, path: Path) -> Path:
 
 
 def make_figures(run_dir: str | Path) -> list[Path]:
+    from .config import load_config  # (config imports the registry, which the figures' callers import first)
+
     run_dir = Path(run_dir)
-    scenario = Scenario.load(run_dir / "config.toml")
+    scenario = load_config(run_dir / "config.toml").scenario  # a family's run: the map its summary flew
     summary = json.loads((run_dir / "summary.json").read_text())
     metrics = read_metrics(run_dir, max_points=20_000)
     return [fig2_trajectory(run_dir, scenario, summary), fig3_learning_curves(run_dir, metrics, summary)]

@@ -34,11 +34,12 @@ from dataclasses import asdict
 import numpy as np
 import torch
 
-from ..envs.world import N_ACTIONS, World, observation_size
+from ..envs.world import GLOBAL_MAP_CHANNELS, N_ACTIONS, World, map_shape, observation_size
 from ..validation import check_bool, check_int, from_table, to_table
 from .adam import Adam
 from .configs import IPPOConfig, MAPPOConfig, PPOConfig
 from .dqn import resolve_device
+from .encoder import MapEncoder, map_network
 from .learner import METRICS, TrainingInterrupted
 
 # --------------------------------------------------------------------------------------------------
@@ -155,11 +156,14 @@ class PPOLearner:
         seed: seeds the weights, the sampling of moves, the minibatches and the fading streams.
         device: "cpu", "cuda" or "auto".
         centralised: the critic reads the global state (MAPPO) instead of the UAV's observation (IPPO).
+        observation: "position" (the paper's (x, y, t)), "map" or "map_centred" (`World.observations`: actor and
+            critic read the map through `encoder.MapEncoder`; MAPPO's critic reads `World.global_state`'s map).
+        pool: an `envs.pool.MapPool`: fly its maps, a map per environment drawn at each rollout (else `scenario`).
     """
 
     def __init__(self, scenario, cfg: PPOConfig | None = None, association: str = "max_snr",
                  reward_sharing: str = "team", observe_others: bool = False, seed: int = 0, device: str = "cpu",
-                 centralised: bool = False):
+                 centralised: bool = False, observation: str = "position", pool=None):
         cls = type(cfg) if cfg is not None else (MAPPOConfig if centralised else IPPOConfig)
         section = "mappo" if centralised else "ippo"
         self.cfg = c = from_table(cls, to_table(cfg if cfg is not None else cls()), section)
@@ -171,10 +175,14 @@ class PPOLearner:
         self.device = resolve_device(device)
         if c.torch_threads:
             torch.set_num_threads(c.torch_threads)
-        self.world = World(scenario, c.n_envs, association, reward_sharing)  # (which checks the modes)
+        self.view, self.pool = observation, pool
+        self.world = World(scenario, c.n_envs, association, reward_sharing,  # (which checks the modes)
+                           maps=None if pool is None else pool.maps(),
+                           n_users=None if pool is None else pool.max_users)
         self.n_uavs = N = scenario.n_uavs
-        self.obs_dim = observation_size(N, self.observe_others)
-        self.state_dim = self.world.global_state().shape[1]
+        W, H = scenario.width, scenario.height
+        self.obs_dim = observation_size(N, self.observe_others, observation, W, H)
+        self.state_dim = self.world.global_state(observation).shape[1]
         self.n_nets = 1 if c.share_parameters else N
         ids = N if c.share_parameters else 0  # a shared network tells the UAVs apart by a one-hot id
         self.actor_in = self.obs_dim + ids
@@ -184,11 +192,20 @@ class PPOLearner:
         self.world_seeded = False
         self.torch_gen = torch.Generator(device="cpu").manual_seed(self.seed)
         self.sample_gen = torch.Generator(device=self.device).manual_seed(self.seed + 1)
-        self.actor = GroupMLP(self.n_nets, self.actor_in, c.hidden, N_ACTIONS, 0.01, self.torch_gen).to(self.device)
-        self.critic = GroupMLP(self.n_nets, self.critic_in, c.hidden, 1, 1.0, self.torch_gen).to(self.device)
+        self.actor = self._network(map_shape(W, H, observation == "map_centred"), self.actor_in, N_ACTIONS, 0.01)
+        critic_map = (len(GLOBAL_MAP_CHANNELS), W, H) if self.centralised else map_shape(W, H, observation == "map_centred")
+        self.critic = self._network(critic_map, self.critic_in, 1, 1.0)
         self.optimizer = Adam([*self.actor.parameters(), *self.critic.parameters()], lr=c.lr_start, eps=1e-5)
         self.value_norm = ReturnNorm()
         self._eye = torch.eye(N, device=self.device)
+
+    def _network(self, shape, n_in: int, n_out: int, out_gain: float) -> torch.nn.Module:
+        """GroupMLP on the inputs; with a map view, on `MapEncoder`'s features of them."""
+        encoder = None if self.view == "position" else MapEncoder(
+            self.n_nets, shape, self.torch_gen, first_stride=2 if shape[1] > self.scenario.width else 1)
+        width = n_in if encoder is None else encoder.out_size(n_in)
+        head = GroupMLP(self.n_nets, width, self.cfg.hidden, n_out, out_gain, self.torch_gen)
+        return map_network(encoder, head).to(self.device)
 
     # ---------------------------------------------------------------------------------------------
     # inputs: [B, N, F] per UAV -> [G, M, F'] for the networks (G = 1 shared with the id, M = B N; or
@@ -211,11 +228,11 @@ class PPOLearner:
 
     def _observe(self, world: World) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """The actor's and critic's inputs [G, M, F] and the masks [G, M, 4] of `world`'s current state."""
-        obs = torch.from_numpy(world.observations(self.observe_others)).to(self.device)
+        obs = torch.from_numpy(world.observations(self.observe_others, self.view)).to(self.device)
         masks = torch.from_numpy(world.action_masks().astype(bool)).to(self.device)
         actor_x = self._inputs(obs)
         if self.centralised:
-            state = torch.from_numpy(world.global_state()).to(self.device)
+            state = torch.from_numpy(world.global_state(self.view)).to(self.device)
             critic_x = self._inputs(state[:, None, :].expand(-1, self.n_uavs, -1))
         else:
             critic_x = actor_x
@@ -276,6 +293,8 @@ class PPOLearner:
         """One rollout of B whole episodes: the inputs, masks, moves, log-probabilities, values and rewards,
         [T, G, M, ...], and each episode's metrics."""
         c, world, T, B = self.cfg, self.world, self.scenario.flight_time, self.cfg.n_envs
+        if self.pool is not None:
+            self.pool.reset(world)  # new draws into the pool, and each environment's map for this rollout
         if self.world_seeded:
             world.reset()  # the fading streams continue
         else:
@@ -284,7 +303,8 @@ class PPOLearner:
         G, M = self.n_nets, B * self.n_uavs // self.n_nets
         dev = self.device
         buf = {"actor_x": torch.empty(T, G, M, self.actor_in, device=dev),
-               "critic_x": torch.empty(T, G, M, self.critic_in, device=dev),
+               # IPPO's critic reads the actor's input: stored once (a map observation is thousands of floats)
+               **({"critic_x": torch.empty(T, G, M, self.critic_in, device=dev)} if self.centralised else {}),
                "mask": torch.empty(T, G, M, N_ACTIONS, dtype=torch.bool, device=dev),
                "act": torch.empty(T, G, M, dtype=torch.int64, device=dev),
                "logp": torch.empty(T, G, M, device=dev),
@@ -308,7 +328,9 @@ class PPOLearner:
                     value = value * self.value_norm.std + self.value_norm.mean
                 out = world.step(self._per_uav(act, B).cpu().numpy())
                 reward = torch.from_numpy(out.reward).to(dev, torch.float32)
-                buf["actor_x"][t], buf["critic_x"][t], buf["mask"][t], buf["act"][t] = actor_x, critic_x, mask, act
+                buf["actor_x"][t], buf["mask"][t], buf["act"][t] = actor_x, mask, act
+                if self.centralised:
+                    buf["critic_x"][t] = critic_x
                 buf["logp"][t] = logp_all.gather(-1, act.unsqueeze(-1)).squeeze(-1)
                 buf["value"][t] = value
                 buf["reward"][t] = self._inputs(reward, ids=False)
@@ -351,7 +373,7 @@ class PPOLearner:
                 idx = order[start:start + size]
                 logp_all = masked_log_probs(self.actor(flat["actor_x"][:, idx]), flat["mask"][:, idx])
                 logp = logp_all.gather(-1, flat["act"][:, idx].unsqueeze(-1)).squeeze(-1)
-                value = self.critic(flat["critic_x"][:, idx]).squeeze(-1)
+                value = self.critic(flat["critic_x" if self.centralised else "actor_x"][:, idx]).squeeze(-1)
                 policy_loss = clipped_surrogate(logp, flat["logp"][:, idx], adv[:, idx], c.clip)
                 value_loss = clipped_value_loss(value, old_value[:, idx], target[:, idx], c.value_clip)
                 entropy = entropy_of(logp_all).mean()
@@ -373,7 +395,15 @@ class PPOLearner:
         return {"learner": "mappo" if self.centralised else "ippo", "scenario": self.scenario.to_dict(),
                 "cfg": asdict(self.cfg), "association": self.association, "reward_sharing": self.reward_sharing,
                 "observe_others": self.observe_others, "n_nets": self.n_nets, "actor_in": self.actor_in,
-                "critic_in": self.critic_in}
+                "critic_in": self.critic_in, **self._map_signature()}
+
+    def _map_signature(self) -> dict:
+        """What a map-reading learner adds to its signature (nothing for the paper's observation on one map, so
+        that checkpoints written before maps existed still load)."""
+        sig = {} if self.view == "position" else {"observation": self.view}
+        if self.pool is not None:
+            sig.update(family=self.pool.family.to_dict(), map_pool=[self.pool.size, self.pool.refresh])
+        return sig
 
     def state_dict(self) -> dict:
         """Everything a resumed run needs to continue exactly like an uninterrupted one."""
@@ -382,7 +412,8 @@ class PPOLearner:
                 "optimizer": self.optimizer.state_dict(), "value_norm": self.value_norm.state_dict(),
                 "torch_gen": self.torch_gen.get_state(), "sample_gen": self.sample_gen.get_state(),
                 "world": {"rng": torch.from_numpy(self.world.state.rng.view(np.int64).copy()),
-                          "seeded": self.world_seeded}}
+                          "seeded": self.world_seeded},
+                "pool": None if self.pool is None else self.pool.state_dict()}
 
     def load_state_dict(self, d: dict) -> None:
         """Restore a `state_dict`; refuses one of another scenario, configuration or shape."""
@@ -401,3 +432,5 @@ class PPOLearner:
         self.sample_gen.set_state(d["sample_gen"])
         self.world.set_rng_state(d["world"]["rng"].numpy().view(np.uint64))
         self.world_seeded = bool(d["world"]["seeded"])
+        if self.pool is not None:
+            self.pool.load_state_dict(d["pool"], self.world)

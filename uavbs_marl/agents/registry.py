@@ -57,6 +57,8 @@ class LearnerSpec:
     observe_others: whether it reads env.observe_others (the sweep's observe_others variant runs only
         for those that do; the others ignore the flag).
     stops_inside: train() asks should_stop within a chunk (else the trainer keeps chunks to ~1 s).
+    maps: reads map observations (env.observation) and flies a family's maps: its build then takes the keyword
+        `pool`, the `envs.pool.MapPool` of a [scenario.family] (None for one map).
     default: one of the paper's learners, trained by `--agent both`.
     uses_device: runs on train.device (torch), so a missing CUDA device is refused before training.
     memory: (scenario, hyper, env) -> bytes by part while it trains (`resources.check_experiment`).
@@ -75,6 +77,7 @@ class LearnerSpec:
     reward_sharing: tuple[str, ...] = REWARD_SHARING
     observe_others: bool = True
     stops_inside: bool = True
+    maps: bool = False
     default: bool = False
     uses_device: bool = False
     memory: Callable[[Any, Any, Any], dict[str, int]] = _no_memory
@@ -127,8 +130,13 @@ def learners_of(agent: str) -> list[str]:
 
 def make_learner(name: str, cfg) -> Learner:
     """Learner `name` of an `ExperimentConfig`, fresh."""
-    env = cfg.env
-    return LEARNERS[name].build(cfg.resolved_scenario(), getattr(cfg, name), env, cfg.train.seed, cfg.train.device)
+    env, spec = cfg.env, LEARNERS[name]
+    extra = {}
+    if spec.maps:
+        from ..envs.pool import MapPool
+        extra["pool"] = None if cfg.family is None else MapPool(cfg.family, cfg.template, env.map_pool,
+                                                                env.map_refresh, cfg.train.seed)
+    return spec.build(cfg.resolved_scenario(), getattr(cfg, name), env, cfg.train.seed, cfg.train.device, **extra)
 
 
 def check_modes(name: str, env) -> None:
@@ -198,9 +206,11 @@ def _tabular_describe(part, hyper, scenario):
 def _torch_build(module: str, name: str, **extra):
     """The build of a torch learner, agents/<module>.py's class `name`: every one takes the world's modes, the
     observation flag, the seed and the device (and `extra`, PPO's centralised critic)."""
-    def build(scenario, hyper, env, seed, device):
+    def build(scenario, hyper, env, seed, device, **maps):
+        if maps:  # a learner that reads maps: the observation and the family's pool
+            maps["observation"] = env.observation
         return torch_learner(module, name)(scenario, hyper, env.association, env.reward_sharing, env.observe_others,
-                                           seed=seed, device=device, **extra)
+                                           seed=seed, device=device, **extra, **maps)
 
     return build
 
@@ -240,16 +250,24 @@ def _q_net_policy(episodes, n_uavs, hyper, observe_others):
 
 def _ppo_memory(label: str, centralised: bool):
     """The rollout buffer (inputs, masks, moves, log-probabilities, values, rewards: [T, B N, ...] float32,
-    held twice while flattened for the minibatches), the networks with Adam's moments, the world."""
+    held twice while flattened for the minibatches; IPPO's critic reads the actor's inputs), the networks with
+    Adam's moments, the world."""
     def memory(scenario, hyper, env):
+        from ..envs.world import GLOBAL_MAP_CHANNELS, observation_size
+
         N, K, T, B = scenario.n_uavs, scenario.n_users, scenario.flight_time, hyper.n_envs
-        D = resources.observation_dim(N, env.observe_others)
+        W, H = scenario.width, scenario.height
+        view = getattr(env, "observation", "position")
+        D = observation_size(N, env.observe_others, view, W, H)
         ids = N if hyper.share_parameters else 0
-        actor_in, critic_in = D + ids, (2 * N + 1 if centralised else D) + ids
+        state = (2 * N + 1) if view == "position" else len(GLOBAL_MAP_CHANNELS) * W * H + 1
+        actor_in, critic_in = D + ids, (state + ids if centralised else 0)
         row = 4 * (actor_in + critic_in + 4) + 4 + 8 + 3 * 4
         h, G = hyper.hidden, 1 if hyper.share_parameters else N
-        params = G * ((actor_in + critic_in) * h + 4 * h * h + 5 * h + 5)
+        params = G * ((actor_in + max(critic_in, actor_in)) * h + 4 * h * h + 5 * h + 5)
         step = (B * T * N // max(hyper.minibatches, 1)) * (4 * 8 * h + 64)  # a minibatch's saved activations
+        if view != "position":  # the conv encoder's activations: 8 + 16 / 4 channels a cell, and their gradients
+            step += (B * T * N // max(hyper.minibatches, 1)) * 4 * 2 * 2 * 12 * W * H * (2 if centralised else 1)
         return {f"{label} rollout buffer": 2 * T * B * N * row,
                 f"{label} networks, gradients and Adam moments": 16 * params,
                 f"{label} world and activations": resources.world_bytes(B, N, K) + step}
@@ -286,10 +304,10 @@ register(LearnerSpec(
 # PPO: one rollout of n_envs episodes and its update is the unit of train(); a chunk is two of them
 register(LearnerSpec(
     "ippo", IPPOConfig, _torch_build("ppo", "PPOLearner", centralised=False), 1024, "torch", "IPPO", "tab:green",
-    uses_device=True,
+    uses_device=True, maps=True,
     memory=_ppo_memory("IPPO", False), policy_memory=_ppo_policy))
 register(LearnerSpec(
     "mappo", MAPPOConfig, _torch_build("ppo", "PPOLearner", centralised=True), 1024, "torch", "MAPPO", "tab:brown",
-    uses_device=True,
+    uses_device=True, maps=True,
     memory=_ppo_memory("MAPPO", True), policy_memory=_ppo_policy))
 load_plugins()

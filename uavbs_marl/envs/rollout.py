@@ -40,11 +40,16 @@ def rollout(
     association: str = "max_snr",
     reward_sharing: str = "team",
     expected: bool = True,
+    maps=None,
 ) -> Rollout:
-    """Fly `n_envs` episodes of `policy` in lockstep and collect what happened."""
+    """Fly `n_envs` episodes of `policy` in lockstep and collect what happened. With `maps` (scenarios over the
+    grid of `scenario`, a family's), episode b flies maps[b % len(maps)]."""
     sc = scenario.expected if expected else scenario
-    world = World(sc, n_envs, association, reward_sharing)
+    pool = None if maps is None else [m.expected if expected else m for m in maps]
+    world = World(sc, n_envs, association, reward_sharing, maps=pool)
     world.reset(seed=seed)
+    if pool is not None:
+        world.assign(np.arange(n_envs) % len(pool))
     B, N, T = n_envs, sc.n_uavs, sc.flight_time
     cells = np.empty((B, T + 1, N, 2), dtype=np.int64)
     cells[:, 0] = world.state.pos

@@ -75,6 +75,24 @@ def resolve_scenario(scenario, n_uavs) -> Scenario:
     return scenario
 
 
+def resolve_family(family, scenario, n_uavs):
+    """(Family, template) of the `family` keyword (an experiment file or `ExperimentConfig`), or (None, None)."""
+    if family is None:
+        return None, None
+    if scenario is not None:
+        raise ConfigError("scenario", scenario, "must be None with family=...: the family draws every map")
+    if isinstance(family, (str, os.PathLike)):
+        from ..config import load_config
+        family = load_config(family)
+    fam, template = getattr(family, "family", None), getattr(family, "template", None)
+    if fam is None:
+        raise ConfigError("family", family if isinstance(family, (str, os.PathLike)) else type(family).__name__,
+                          "must be an experiment file or ExperimentConfig with a [scenario.family] table")
+    if n_uavs is not None:
+        template = template.with_n_uavs(n_uavs)
+    return fam, template
+
+
 def check_render_mode(render_mode, modes=RENDER_MODES):
     if render_mode is not None and render_mode not in modes:
         raise ConfigError("render_mode", render_mode, "must be None or one of " + ", ".join(map(repr, modes)))
@@ -105,7 +123,7 @@ class EpisodeInfo:
 
     def __init__(self, world: World):
         self.world = world
-        n, k = world.n_uavs, world.scenario.n_users
+        n, k = world.n_uavs, world.n_users  # a family's largest K: the same info shapes on every map
         self.n = n
         self.all_mode = world.association == "all"
         self.counts = [[0] * n, [0] * n, [0] * n]  # safety activations, boundary hits, collisions
@@ -115,6 +133,9 @@ class EpisodeInfo:
 
     def reset(self) -> list[dict]:
         self.counts = [[0] * self.n, [0] * self.n, [0] * self.n]
+        # the users this episode's map has (a family's map may have fewer than the info's K)
+        k = len(self._all_users)
+        self._present = np.arange(k) < self.world.static.n_users[self.world.state.map[0]]
         masks = self.world.action_masks()[0].astype(np.int8)
         t = self.world.t
         return [{
@@ -141,12 +162,13 @@ class EpisodeInfo:
         # 'all': every UAV serves every user; max_snr with one UAV: it serves them all too
         serves_all = self.all_mode or self.n == 1
         served = out.served[0]
+        present = self._present
         infos = []
         for n in range(self.n):
             c_s[n] += safety[n]
             c_b[n] += bump[n]
             c_c[n] += collide[n]
-            users = self._all_users.copy() if serves_all else served == n  # bool [K], fixed length
+            users = (present.copy() if serves_all else served == n) & present  # bool [K], fixed length
             infos.append({
                 "rates": rates[n], "served_users": users,
                 "safety_activations": c_s[n], "boundary_hits": c_b[n], "collisions": c_c[n],
@@ -201,11 +223,12 @@ class raw_env(ParallelEnv):
     `Box(0, 1, (2 N + 1,), float32)`) is the global state: every UAV's (x, y) normalised, then t / T.
 
     With `observation="map"` each UAV sees the grid instead (Bayerlein et al. 2021's map-based observation):
-    `Box(0, max(1, K, N - 1), (5 W H + 1,), float32)`, five W x H channels flattened in C order, then the
+    `Box(0, max(1, K, N - 1), (6 W H + 1,), float32)`, six W x H channels flattened in C order, then the
     time left (T - t) / T. The channels (`World.map_observations`): 1 inside an obstacle; the number of
-    users in the cell now (walking users where they are at t); 1 on this UAV's cell; the number of the other
+    users in the cell now (walking users where they are at t); the expected sum rate a lone UAV in the cell
+    would get in this step, over the best cell's (in [0, 1]); 1 on this UAV's cell; the number of the other
     UAVs in the cell; 1 on this UAV's landing cell. `"map_centred"`: the same on a (2W - 1) x (2H - 1)
-    window whose centre is the UAV's cell (beyond the grid: obstacle), so D = 5 (2W - 1) (2H - 1) + 1.
+    window whose centre is the UAV's cell (beyond the grid: obstacle), so D = 6 (2W - 1) (2H - 1) + 1.
     `observe_others` must then be False.
 
     With `action_mask_in_obs=True` each observation is instead the Dict of PettingZoo's classic
@@ -265,7 +288,7 @@ class raw_env(ParallelEnv):
     ```python
     uavbs_v0.parallel_env(n_uavs=None, scenario=None, association="max_snr", reward_sharing="team",
                           observe_others=False, action_mask_in_obs=False, render_mode=None,
-                          observation="position")
+                          observation="position", family=None)
     ```
 
     * `n_uavs`: number of UAVs; replaces the scenario's (None: keep it). The first min(n, N) landing
@@ -278,6 +301,12 @@ class raw_env(ParallelEnv):
     * `observe_others`: append the other UAVs' positions to each observation.
     * `action_mask_in_obs`: Dict observations with the action mask (see Observation Space).
     * `observation`: "position" (the paper's), "map" or "map_centred" (see Observation Space).
+    * `family`: an experiment file (a path) or `ExperimentConfig` with a `[scenario.family]`: every
+      reset flies a new map of its training split, drawn from the reset's seed (the same seed, the same
+      map), or the map of `options={"map": SEED}` (a training seed, or a held-out one,
+      `envs.families.HELD_OUT_START + i`). `scenario` is then not given; a map view is the natural
+      observation. The spaces and the info shapes are the family's (K padded to its largest: a user a
+      map does not have is never served, its rate 0).
     * `render_mode`: None, "rgb_array" (`render()` returns an RGB uint8 array [h, w, 3] of the map as
       in the paper's Fig. 2, with the trajectories so far) or "human" (a matplotlib window, redrawn
       at every step).
@@ -304,8 +333,11 @@ class raw_env(ParallelEnv):
     metadata = {"name": "uavbs_v0", "render_modes": list(RENDER_MODES), "render_fps": 10, "is_parallelizable": True}
 
     def __init__(self, n_uavs=None, scenario=None, association="max_snr", reward_sharing="team",
-                 observe_others=False, action_mask_in_obs=False, render_mode=None, observation="position"):
-        self.scenario = resolve_scenario(scenario, n_uavs)
+                 observe_others=False, action_mask_in_obs=False, render_mode=None, observation="position",
+                 family=None):
+        self.family, self.template = resolve_family(family, scenario, n_uavs)
+        self.scenario = resolve_scenario(scenario, n_uavs) if family is None else \
+            self.family.draw(self.template, self.family.train_seed(0))
         self.association, self.reward_sharing = association, reward_sharing  # checked by the world, once (below)
         self.observe_others = check_bool("observe_others", observe_others)
         self.observation = check_choice("observation", observation, OBSERVATIONS)
@@ -314,13 +346,15 @@ class raw_env(ParallelEnv):
                               "its other_uavs channel)")
         self.action_mask_in_obs = check_bool("action_mask_in_obs", action_mask_in_obs)
         self.render_mode = check_render_mode(render_mode)
-        self.world = World(self.scenario, 1, self.association, self.reward_sharing)
+        n_users = None if self.family is None else self.family.max_users
+        self.world = World(self.scenario, 1, self.association, self.reward_sharing, n_users=n_users)
+        self._map_rng = None  # a family's map draws, seeded at reset
         sc = self.scenario
         n = sc.n_uavs
         self.possible_agents = [f"uav_{i}" for i in range(n)]
         self.agents = []
         dim = observation_size(n, self.observe_others, self.observation, sc.width, sc.height)
-        high = observation_high(self.observation, sc.n_users, n)
+        high = observation_high(self.observation, self.world.n_users, n)
         # one space object per agent, returned as is on every call (so seeding it sticks)
         self.observation_spaces = {a: observation_space(dim, self.action_mask_in_obs, high)
                                    for a in self.possible_agents}
@@ -333,6 +367,7 @@ class raw_env(ParallelEnv):
         self._true = dict.fromkeys(self.possible_agents, True)
         self._cells = np.zeros((sc.flight_time + 1, n, 2), dtype=np.int64)  # trajectory, for render()
         self._renderer = FlightRenderer(self.scenario, render_mode, self.metadata["render_fps"])
+        self._maps = {}  # a family's maps drawn so far, by map seed
         self._started = False
 
     # ------------------------------------------------------------------ spaces
@@ -345,20 +380,25 @@ class raw_env(ParallelEnv):
     # ------------------------------------------------------------------ episode
     def reset(self, seed=None, options=None):
         """Start an episode; returns (observations, infos). `seed` seeds the fading (stream 0, or
-        `options["stream"]`). Unknown option keys are ignored with a warning."""
+        `options["stream"]`) and, with a family, the map's draw (or `options["map"]`). Unknown option keys
+        are ignored with a warning."""
         stream = 0
+        known = ("stream", "map") if self.family is not None else ("stream",)
         if options is not None:
             if not isinstance(options, dict):
                 raise ConfigError("options", options, "must be a dict or None")
-            unknown = [k for k in options if k != "stream"]
+            unknown = [k for k in options if k not in known]
             if unknown:
-                warnings.warn(f"uavbs_v0.reset: unknown options {unknown} ignored (known: 'stream')", stacklevel=2)
+                warnings.warn(f"uavbs_v0.reset: unknown options {unknown} ignored (known: "
+                              f"{', '.join(map(repr, known))})", stacklevel=2)
             if "stream" in options:
                 stream = check_int("options['stream']", options["stream"], 0, (1 << 62))
                 if seed is None:
                     raise ConfigError("options['stream']", stream, "needs a seed: reset(seed=..., options=...)")
         if seed is not None:
             self.world.seed(check_seed(seed), stream)
+        if self.family is not None:
+            self._fly_map(seed, (options or {}).get("map"))
         self.world.reset()
         self.agents = self.possible_agents[:]
         self._started = True
@@ -369,6 +409,31 @@ class raw_env(ParallelEnv):
             self.render()
         return ({a: obs[i] for i, a in enumerate(self.agents)},
                 {a: infos[i] for i, a in enumerate(self.agents)})
+
+    def _fly_map(self, seed, map_seed) -> None:
+        """A family's map for this episode: `map_seed`, or the next draw of the training split (seeded by the
+        reset's seed: `envs.pool.POOL_STREAM`, as a learner's pool draws)."""
+        from .families import HELD_OUT_START, MAX_HELD_OUT
+        from .pool import POOL_STREAM
+
+        if map_seed is None:
+            if seed is not None or self._map_rng is None:
+                base = seed if seed is not None else int(np.random.SeedSequence().entropy % (1 << 63))
+                self._map_rng = np.random.default_rng([base, POOL_STREAM])
+            map_seed = int(self.family.draw_train_seeds(self._map_rng, 1)[0])
+        else:
+            map_seed = check_int("options['map']", map_seed, 0, HELD_OUT_START + MAX_HELD_OUT - 1)
+            if map_seed < HELD_OUT_START and self.family.train_maps and map_seed >= self.family.train_maps:
+                raise ConfigError("options['map']", map_seed, f"must be a training map below train_maps = "
+                                  f"{self.family.train_maps}, or a held-out one (>= {HELD_OUT_START})")
+        if map_seed not in self._maps:
+            if len(self._maps) >= 256:  # a few hundred maps kept: a library that resets often redraws none
+                self._maps.pop(next(iter(self._maps)))
+            self._maps[map_seed] = self.family.draw(self.template, map_seed)
+        self.scenario = self._maps[map_seed]
+        self.world.set_maps([self.scenario])
+        self._renderer.close()  # drawn again for the new map
+        self._renderer.scenario = self.scenario
 
     def _observe(self, infos):
         obs = self.world.observations(self.observe_others, self.observation)[0]

@@ -76,21 +76,23 @@ Static = namedtuple(
     "Static",
     "free_cell dist_home gain expected_rate landing_cell flight_time association reward_sharing fading "
     "rayleigh_scale boundary_penalty safety_penalty collision_penalty links idle_transmit interference_a "
-    "interference_m moving step_gain step_expected_rate",
+    "interference_m moving step_gain step_expected_rate n_users",
 )
-Static.__doc__ = """The scenario's arrays and constants, shared by the B environments of a World.
+Static.__doc__ = """The arrays and constants of a pool of P maps (P = 1: one scenario), shared by the B environments of
+a World; environment b flies map state.map[b].
 
-free_cell [W, H] bool: not inside an obstacle; dist_home [N, W, H] int32: moves from each cell to UAV
-n's landing cell; gain [K, W, H]: each user's large-scale gain from each cell; expected_rate
-[K, W, H]: the link's rate averaged over the fading; landing_cell [W, H] bool: some UAV's landing
-cell (collisions do not count there); flight_time T; association ASSOC_*; reward_sharing SHARE_*;
-fading: draw Rayleigh fading (else expected rates); rayleigh_scale sigma; the three penalties; links
-LINKS_*; idle_transmit (shared links: a UAV serving nobody still transmits); interference_a,
-interference_m [K, W, H, Q]: the tables of the expected rate under shared links (empty with
-orthogonal links); moving: users walk routes, and step_gain, step_expected_rate [T, K, W, H] are the maps
-of each step t (users where they are at t + 1; empty for standing users, who use gain and
-expected_rate)."""
-State = namedtuple("State", "pos t rng")
+Per map m: free_cell [P, W, H] bool: not inside an obstacle; dist_home [P, N, W, H] int32: moves from each cell to
+UAV n's landing cell; gain [P, K, W, H]: each user's large-scale gain from each cell; expected_rate [P, K, W, H]:
+the link's rate averaged over the fading; n_users [P]: the map's K (a pool pads K to its largest map's; users
+k >= n_users[m] do not exist on map m: no link, no rate, served by nobody). Shared by the maps: landing_cell
+[W, H] bool: some UAV's landing cell (collisions do not count there); flight_time T; association ASSOC_*;
+reward_sharing SHARE_*; fading: draw Rayleigh fading (else expected rates); rayleigh_scale sigma; the three
+penalties; links LINKS_*; idle_transmit (shared links: a UAV serving nobody still transmits). interference_a,
+interference_m [P, K, W, H, Q]: the tables of the expected rate under shared links (empty with orthogonal
+links); moving: users walk routes, and step_gain, step_expected_rate [P, T, K, W, H] are the maps of each step t
+(users where they are at t + 1; empty for standing users, who use gain and expected_rate)."""
+# map: the pool's map each environment flies (0 with one map)
+State = namedtuple("State", "pos t rng map")
 # early_landing: the UAV was held on its landing cell because no excursion fits in the time left
 # (rule 2). "landed" alone always means: on its landing cell with no flight left.
 # transmit: with shared links, the UAV transmitted in the step (it served someone, or idle_transmit);
@@ -140,7 +142,7 @@ def _mark_collisions(b, pos, landing_cell, collide):
 
 
 @njit(cache=True, inline="always", _nrt=False)
-def _difference_rewards(b, pos, gain, served, link_rate, reward):
+def _difference_rewards(b, pos, gain, n_users, served, link_rate, reward):
     """reward[b, n] = the sum rate minus the sum rate had UAV n not flown (Wolpert and Tumer's
     difference reward), from every link's rate before the association zeroes the links that do not
     serve. A user served by n would be served by the best of the other UAVs (max_snr: the largest
@@ -149,7 +151,7 @@ def _difference_rewards(b, pos, gain, served, link_rate, reward):
     n_uavs = pos.shape[1]
     for n in range(n_uavs):
         reward[b, n] = 0.0
-    for k in range(gain.shape[0]):
+    for k in range(n_users):
         s = served[b, k]
         if s < 0:
             for n in range(n_uavs):
@@ -185,23 +187,25 @@ def _server_without(b, k, skip, pos, gain, served):
 
 
 @njit(cache=True, inline="always", _nrt=False)
-def _transmits_without(b, j, skip, pos, static, out):
+def _transmits_without(b, j, skip, pos, gain, n_users, out):
     """Whether UAV j transmits had UAV `skip` not flown (skip = -1: in the step as flown)."""
     if out.transmit[b, j]:
         return True  # it keeps its users without `skip`, and idle_transmit is in out.transmit already
     if skip < 0:
         return False
-    for k in range(static.gain.shape[0]):
-        if out.served[b, k] == skip and _server_without(b, k, skip, pos, static.gain, out.served) == j:
+    for k in range(n_users):
+        if out.served[b, k] == skip and _server_without(b, k, skip, pos, gain, out.served) == j:
             return True
     return False
 
 
 @njit(cache=True, inline="always", _nrt=False)
-def _shared_rate(b, k, skip, pos, static, out):
-    """User k's rate on the shared band had UAV `skip` not flown (skip = -1: as flown). With fading,
+def _shared_rate(b, k, skip, m, pos, static, out):
+    """User k's rate on the shared band had UAV `skip` not flown (skip = -1: as flown), on map m. With fading,
     out.link_rate[b, :, k] holds the received powers S_n of the step's draws."""
-    s = _server_without(b, k, skip, pos, static.gain, out.served)
+    gain = static.gain[m]
+    n_users = static.n_users[m]
+    s = _server_without(b, k, skip, pos, gain, out.served)
     if s < 0:
         return 0.0
     sx = pos[b, s, 0]
@@ -210,22 +214,22 @@ def _shared_rate(b, k, skip, pos, static, out):
     if static.fading:
         interference = 0.0
         for j in range(n_uavs):
-            if j != s and j != skip and _transmits_without(b, j, skip, pos, static, out):
+            if j != s and j != skip and _transmits_without(b, j, skip, pos, gain, n_users, out):
                 interference += out.link_rate[b, j, k]
         return sinr_rate(out.link_rate[b, s, k], interference)
     # expected: sum_q A_s[q] prod_j M_j[q] over the transmitting interferers j (channel.py)
     alone = True
     for j in range(n_uavs):
-        if j != s and j != skip and _transmits_without(b, j, skip, pos, static, out):
+        if j != s and j != skip and _transmits_without(b, j, skip, pos, gain, n_users, out):
             alone = False
     if alone:
-        return static.expected_rate[k, sx, sy]
+        return static.expected_rate[m, k, sx, sy]
     acc = 0.0
-    for q in range(static.interference_a.shape[3]):
-        p = static.interference_a[k, sx, sy, q]
+    for q in range(static.interference_a.shape[4]):
+        p = static.interference_a[m, k, sx, sy, q]
         for j in range(n_uavs):
-            if j != s and j != skip and _transmits_without(b, j, skip, pos, static, out):
-                p *= static.interference_m[k, pos[b, j, 0], pos[b, j, 1], q]
+            if j != s and j != skip and _transmits_without(b, j, skip, pos, gain, n_users, out):
+                p *= static.interference_m[m, k, pos[b, j, 0], pos[b, j, 1], q]
         acc += p
     return acc
 
@@ -235,10 +239,11 @@ def _serve_shared(b, state, static, out):
     """Rules 4-5 on the shared band (module docstring); returns the step's sum rate. The reward of
     difference sharing is accumulated in out.reward; the others are set by the caller."""
     pos = state.pos
-    gain = static.gain
+    m = state.map[b]
+    gain = static.gain[m]
     link_rate = out.link_rate
     n_uavs = pos.shape[1]
-    n_users = gain.shape[0]
+    n_users = static.n_users[m]
     for n in range(n_uavs):
         out.transmit[b, n] = static.idle_transmit
         out.reward[b, n] = 0.0
@@ -252,10 +257,10 @@ def _serve_shared(b, state, static, out):
                 link_rate[b, n, k] = received_power(gain[k, x, y], rayleigh(uniform(state.rng, b), static.rayleigh_scale))
     total = 0.0
     for k in range(n_users):  # column k of link_rate is read (powers) before it is overwritten (rates)
-        r = _shared_rate(b, k, -1, pos, static, out)
+        r = _shared_rate(b, k, -1, m, pos, static, out)
         if static.reward_sharing == SHARE_DIFFERENCE:
             for n in range(n_uavs):
-                out.reward[b, n] += r - _shared_rate(b, k, n, pos, static, out)
+                out.reward[b, n] += r - _shared_rate(b, k, n, m, pos, static, out)
         for n in range(n_uavs):
             link_rate[b, n, k] = r if n == out.served[b, k] else 0.0
         total += r
@@ -266,16 +271,21 @@ def _serve_shared(b, state, static, out):
 def _serve(b, state, static, out):
     """Rules 4 and 5 (module docstring) for the UAVs where they are: association, rates, rewards."""
     pos = state.pos
+    m = state.map[b]
     if static.moving:  # the users where they are at the end of step t
-        gain = static.step_gain[state.t[b]]
-        expected = static.step_expected_rate[state.t[b]]
+        gain = static.step_gain[m, state.t[b]]
+        expected = static.step_expected_rate[m, state.t[b]]
     else:
-        gain = static.gain
-        expected = static.expected_rate
+        gain = static.gain[m]
+        expected = static.expected_rate[m]
     link_rate = out.link_rate
     served = out.served
     n_uavs = pos.shape[1]
-    n_users = gain.shape[0]
+    n_users = static.n_users[m]
+    for k in range(n_users, gain.shape[0]):  # users the map does not have (a pool's padding): no link
+        served[b, k] = -1
+        for n in range(n_uavs):
+            link_rate[b, n, k] = 0.0
     # association
     for k in range(n_users):
         best = -1  # ASSOC_ALL: served by every UAV
@@ -302,7 +312,7 @@ def _serve(b, state, static, out):
                 else:
                     link_rate[b, n, k] = expected[k, x, y]
         if static.reward_sharing == SHARE_DIFFERENCE:
-            _difference_rewards(b, pos, gain, served, link_rate, out.reward)
+            _difference_rewards(b, pos, gain, n_users, served, link_rate, out.reward)
         total = 0.0
         for n in range(n_uavs):
             for k in range(n_users):
@@ -332,10 +342,12 @@ def step_env(b, actions, state, static, out):
     """Advance environment b of the batch by one time step (rules in the module docstring)."""
     pos = state.pos
     n_uavs = pos.shape[1]
+    m = state.map[b]
+    free = static.free_cell[m]
+    dist = static.dist_home[m]
     rem = static.flight_time - state.t[b] - 1
     for n in range(n_uavs):
-        nx, ny, bumped, safety, held = resolve_move(
-            n, pos[b, n, 0], pos[b, n, 1], actions[b, n], rem, static.free_cell, static.dist_home)
+        nx, ny, bumped, safety, held = resolve_move(n, pos[b, n, 0], pos[b, n, 1], actions[b, n], rem, free, dist)
         pos[b, n, 0] = nx
         pos[b, n, 1] = ny
         out.bump[b, n] = bumped
@@ -370,8 +382,8 @@ def score_cells(cells, state, static, out, sum_rate):
 @njit(cache=True, _nrt=False)
 def pair_sum_rates(state, static, out, pair):
     """pair[x0, y0, x1, y1] = the expected sum rate with UAV 0 in (x0, y0) and UAV 1 in (x1, y1): the
-    step's rules for every pair of cells (two UAVs; `static` without fading)."""
-    w, h = static.free_cell.shape
+    step's rules for every pair of cells (two UAVs; `static` without fading; the map of environment 0)."""
+    w, h = static.free_cell.shape[1:]
     for x0 in range(w):
         for y0 in range(h):
             for x1 in range(w):
@@ -416,11 +428,12 @@ def action_masks(state, static, masks):
     pos = state.pos
     for b in range(pos.shape[0]):
         rem = static.flight_time - state.t[b] - 1
+        free = static.free_cell[state.map[b]]
+        dist = static.dist_home[state.map[b]]
         for n in range(pos.shape[1]):
             any_ok = False
             for a in range(N_ACTIONS):
-                _, _, bumped, safety, held = resolve_move(
-                    n, pos[b, n, 0], pos[b, n, 1], a, rem, static.free_cell, static.dist_home)
+                _, _, bumped, safety, held = resolve_move(n, pos[b, n, 0], pos[b, n, 1], a, rem, free, dist)
                 ok = not (bumped or safety or held)
                 masks[b, n, a] = ok
                 any_ok = any_ok or ok
@@ -459,39 +472,96 @@ def check_links(scenario, association: str, field: str = "env.association") -> N
 
 
 def make_static(scenario, association: str = "max_snr", reward_sharing: str = "team") -> Static:
-    """The arrays and constants of one scenario in the form the compiled step takes."""
+    """The arrays and constants of one scenario, or of a pool of maps (a sequence of scenarios that differ only in
+    their users and obstacles, `check_pool`), in the form the compiled step takes."""
+    pool = list(scenario) if isinstance(scenario, (list, tuple)) else [scenario]
+    first = pool[0]
     check_choice("association", association, ASSOCIATIONS)
     check_choice("reward_sharing", reward_sharing, REWARD_SHARING)
-    check_links(scenario, association, "association")
-    shared = scenario.links == "shared"
+    check_links(first, association, "association")
+    check_pool(pool)
+    shared = first.links == "shared"
+    moving = first.moving
+    k_max = max(sc.n_users for sc in pool)
+
+    def stack(per_map, dtype, user_axis=None):
+        """One array over the pool, each map's users padded to k_max with zeros (no gain, no rate)."""
+        arrays = []
+        for sc in pool:
+            a = np.asarray(per_map(sc), dtype=dtype)
+            if user_axis is not None and a.shape[user_axis] < k_max:
+                pad = [(0, 0)] * a.ndim
+                pad[user_axis] = (0, k_max - a.shape[user_axis])
+                a = np.pad(a, pad)
+            arrays.append(a)
+        return readonly(np.stack(arrays), dtype)
+
     # The tables are needed for expected rates only (fading draws use the gains).
-    table_a, table_m = scenario.interference_tables if shared and not scenario.fading else (_NO_TABLE, _NO_TABLE)
-    moving = scenario.moving
+    if shared and not first.fading:
+        table_a = stack(lambda sc: sc.interference_tables[0], np.float64, 0)
+        table_m = stack(lambda sc: sc.interference_tables[1], np.float64, 0)
+    else:
+        table_a = table_m = readonly(_NO_TABLE_POOL, np.float64)
     return Static(
-        free_cell=readonly(scenario.free_mask, np.bool_),
-        dist_home=readonly(scenario.distance_home, np.int32),
-        gain=readonly(scenario.gain_map, np.float64),
-        expected_rate=readonly(scenario._expected_rate, np.float64),
-        landing_cell=readonly(landing_mask(scenario), np.bool_),
-        flight_time=np.int64(scenario.flight_time),
+        free_cell=stack(lambda sc: sc.free_mask, np.bool_),
+        dist_home=stack(lambda sc: sc.distance_home, np.int32),
+        gain=stack(lambda sc: sc.gain_map, np.float64, 0),
+        expected_rate=stack(lambda sc: sc._expected_rate, np.float64, 0),
+        landing_cell=readonly(landing_mask(first), np.bool_),
+        flight_time=np.int64(first.flight_time),
         association=np.int64(ASSOCIATIONS.index(association)),
         reward_sharing=np.int64(REWARD_SHARING.index(reward_sharing)),
-        fading=np.bool_(scenario.fading),
-        rayleigh_scale=np.float64(scenario.rayleigh_scale),
-        boundary_penalty=np.float64(scenario.boundary_penalty),
-        safety_penalty=np.float64(scenario.safety_penalty),
-        collision_penalty=np.float64(scenario.collision_penalty),
-        links=np.int64(LINKS.index(scenario.links)),
-        idle_transmit=np.bool_(scenario.idle_transmit),
-        interference_a=readonly(table_a, np.float64),
-        interference_m=readonly(table_m, np.float64),
+        fading=np.bool_(first.fading),
+        rayleigh_scale=np.float64(first.rayleigh_scale),
+        boundary_penalty=np.float64(first.boundary_penalty),
+        safety_penalty=np.float64(first.safety_penalty),
+        collision_penalty=np.float64(first.collision_penalty),
+        links=np.int64(LINKS.index(first.links)),
+        idle_transmit=np.bool_(first.idle_transmit),
+        interference_a=table_a,
+        interference_m=table_m,
         moving=np.bool_(moving),
-        step_gain=readonly(scenario.step_gain_map() if moving else _NO_TABLE, np.float64),
-        step_expected_rate=readonly(scenario.step_expected_rate_map() if moving else _NO_TABLE, np.float64),
+        step_gain=stack(lambda sc: sc.step_gain_map(), np.float64, 1) if moving else readonly(_NO_STEPS, np.float64),
+        step_expected_rate=(stack(lambda sc: sc.step_expected_rate_map(), np.float64, 1) if moving
+                            else readonly(_NO_STEPS, np.float64)),
+        n_users=readonly([sc.n_users for sc in pool], np.int64),
     )
 
 
-_NO_TABLE = np.zeros((0, 0, 0, 0))
+# What the maps of one pool must share: everything the step reads that is not the users or the obstacles.
+POOL_SHARED = ("width", "height", "flight_time", "landing", "fading", "rayleigh_scale", "boundary_penalty",
+               "safety_penalty", "collision_penalty", "links", "idle_transmit", "moving")
+
+
+def check_pool(pool) -> None:
+    """Refuse a pool whose maps differ in more than their users and obstacles (they are one World's maps)."""
+    if not pool:
+        raise ValueError("a pool of maps needs at least one map")
+    first = pool[0]
+    for sc in pool[1:]:
+        for name in POOL_SHARED:
+            a, b = getattr(first, name), getattr(sc, name)
+            if not np.array_equal(np.asarray(a), np.asarray(b)):
+                raise ValueError(f"the maps of a pool must share {name}: {first.name} has {a!r}, {sc.name} {b!r}")
+        if sc.moving and sc.n_users != first.n_users:
+            raise ValueError("a pool of maps with walking users must give every map the same users' count")
+
+
+def _pad_users(static: Static, k: int) -> Static:
+    """`static` with its user axis padded to k users that do not exist (n_users unchanged)."""
+    def pad(a, axis):
+        if a.shape[axis] in (0, k):
+            return a
+        widths = [(0, 0)] * a.ndim
+        widths[axis] = (0, k - a.shape[axis])
+        return readonly(np.pad(a, widths), a.dtype)
+    return static._replace(gain=pad(static.gain, 1), expected_rate=pad(static.expected_rate, 1),
+                           interference_a=pad(static.interference_a, 1), interference_m=pad(static.interference_m, 1),
+                           step_gain=pad(static.step_gain, 2), step_expected_rate=pad(static.step_expected_rate, 2))
+
+
+_NO_TABLE_POOL = np.zeros((1, 0, 0, 0, 0))
+_NO_STEPS = np.zeros((1, 0, 0, 0, 0))
 
 
 def landing_mask(scenario) -> np.ndarray:
@@ -505,7 +575,9 @@ def landing_mask(scenario) -> np.ndarray:
 # whole or centred on the UAV, then the time left.
 OBSERVATIONS = ("position", "map", "map_centred")
 # The channels of `World.map_observations`, in order.
-MAP_CHANNELS = ("obstacles", "users", "uav", "other_uavs", "landing")
+MAP_CHANNELS = ("obstacles", "users", "rates", "uav", "other_uavs", "landing")
+# The channels of `World.global_state` with a map view: no UAV's own.
+GLOBAL_MAP_CHANNELS = ("obstacles", "users", "rates", "uavs", "landing")
 
 
 def observation_size(n_uavs: int, observe_others: bool = False, view: str = "position", width: int = 0,
@@ -534,11 +606,13 @@ def make_state(scenario, n_envs: int) -> State:
         pos=np.zeros((n_envs, scenario.n_uavs, 2), dtype=np.int64),
         t=np.zeros(n_envs, dtype=np.int64),
         rng=np.zeros(n_envs, dtype=np.uint64),
+        map=np.zeros(n_envs, dtype=np.int64),
     )
 
 
-def make_out(scenario, n_envs: int) -> Out:
-    n, k = scenario.n_uavs, scenario.n_users
+def make_out(scenario, n_envs: int, n_users: int | None = None) -> Out:
+    """The per-environment outputs; `n_users`: the user axis (a pool's largest K; default the scenario's)."""
+    n, k = scenario.n_uavs, scenario.n_users if n_users is None else n_users
     return Out(
         reward=np.zeros((n_envs, n)),
         link_rate=np.zeros((n_envs, n, k)),
@@ -552,30 +626,67 @@ def make_out(scenario, n_envs: int) -> Out:
 
 
 class World:
-    """B independent copies of one scenario with N UAVs each, stepped in lockstep.
+    """B independent environments with N UAVs each, stepped in lockstep, each flying one map of a pool.
 
-    All B episodes have the same length (the flight time), so they start and end together.
+    All B episodes have the same length (the flight time), so they start and end together. Without `maps` every
+    environment flies `scenario`; with `maps` (scenarios that differ only in their users and obstacles, a
+    family's draws) environment b flies map `state.map[b]` (`assign`), and `set_maps` replaces the pool's maps
+    between episodes (as a family's training draws are refreshed) at no cost to the step.
 
     Args:
-        scenario: the `Scenario` (its landing cells fix N).
+        scenario: the `Scenario` (its landing cells fix N); with `maps`, the maps' template (its grid, N, T).
         n_envs: B.
         association: "max_snr" or "all".
         reward_sharing: "team", "own" or "difference".
+        maps: the pool of maps (default: `scenario` alone).
+        n_users: the user axis of the outputs (default: the pool's largest K; a pool to be refreshed with maps of
+            more users needs the family's largest).
     """
 
-    def __init__(self, scenario, n_envs: int = 1, association: str = "max_snr", reward_sharing: str = "team"):
+    def __init__(self, scenario, n_envs: int = 1, association: str = "max_snr", reward_sharing: str = "team",
+                 maps=None, n_users: int | None = None):
         self.scenario = scenario
         self.n_envs = check_int("n_envs", n_envs, 1, 1 << 24)
+        self.maps = [scenario] if maps is None else list(maps)
+        self.n_users = max(sc.n_users for sc in self.maps) if n_users is None else int(n_users)
         check_world(scenario, self.n_envs)  # the batch arrays' memory, before allocating them
         self.association = association
         self.reward_sharing = reward_sharing
-        self.static = make_static(scenario, association, reward_sharing)
         self.state = make_state(scenario, self.n_envs)
-        self.out = make_out(scenario, self.n_envs)
+        self.out = make_out(scenario, self.n_envs, self.n_users)
+        self.set_maps(self.maps)
         self._seeded = False
         self._masks = np.zeros((self.n_envs, scenario.n_uavs, N_ACTIONS), dtype=np.uint8)
         self._landing = readonly(scenario.landing, np.int64)
         self._scale = np.array([max(scenario.width - 1, 1), max(scenario.height - 1, 1)], dtype=np.float32)
+
+    def set_maps(self, maps) -> None:
+        """Fly the pool `maps` from now on (every environment keeps its index: `assign` new ones at reset)."""
+        maps = list(maps)
+        check_pool([self.scenario] + maps)
+        if max(sc.n_users for sc in maps) > self.n_users:
+            raise ValueError(f"a map of this pool has {max(sc.n_users for sc in maps)} users; the world's outputs "
+                             f"hold {self.n_users} (World(n_users=...))")
+        static = make_static(maps, self.association, self.reward_sharing)
+        if static.gain.shape[1] < self.n_users:  # pad to the outputs' user axis, so that no shape depends on a draw
+            static = _pad_users(static, self.n_users)
+        self.maps, self.static = maps, static
+        self._layers = None
+        if self.state.map.max(initial=0) >= len(maps):
+            self.state.map[:] = 0
+
+    def assign(self, index) -> None:
+        """Environment b flies map index[b] of the pool (from its next step on; call at reset)."""
+        index = np.asarray(index)
+        if index.shape != (self.n_envs,) or index.dtype.kind not in "iu":
+            raise ValueError(f"map indices must be integers of shape ({self.n_envs},), got {index.dtype} {index.shape}")
+        if index.size and (index.min() < 0 or index.max() >= len(self.maps)):
+            raise ValueError(f"map indices must be in 0..{len(self.maps) - 1}, got {index.min()}..{index.max()}")
+        self.state.map[:] = index
+
+    def map_of(self, b: int):
+        """The `Scenario` environment b flies."""
+        return self.maps[int(self.state.map[b])]
 
     @property
     def n_uavs(self) -> int:
@@ -651,28 +762,30 @@ class World:
         return np.concatenate(parts, axis=-1)
 
     def map_observations(self, centred: bool = False) -> np.ndarray:
-        """float32 [B, N, C, W, H]: each UAV's view of the grid, one channel each of `MAP_CHANNELS` (Bayerlein et
-        al. 2021's map-based observation): 1 inside an obstacle; the number of users in the cell now (walking
-        users where they are at t); 1 on this UAV's cell; the number of other UAVs in the cell; 1 on this UAV's
-        landing cell. With `centred`, [B, N, C, 2W - 1, 2H - 1] shifted so that the UAV's cell is the centre,
-        the cells beyond the grid marked as obstacles. The time left is `time_left()`."""
+        """float32 [B, N, C, W, H]: each UAV's view of its environment's map, one channel each of `MAP_CHANNELS`
+        (Bayerlein et al. 2021's map-based observation): 1 inside an obstacle; the number of users in the cell
+        now (walking users where they are at t); the expected sum rate a lone UAV in the cell would get in this
+        step, over the map's best cell's (so in [0, 1]: where the users are heard, and how well); 1 on this
+        UAV's cell; the number of other UAVs in the cell; 1 on this UAV's landing cell. With `centred`,
+        [B, N, C, 2W - 1, 2H - 1] shifted so that the UAV's cell is the centre, the cells beyond the grid marked
+        as obstacles. The time left is `time_left()`."""
         sc, B, N = self.scenario, self.n_envs, self.n_uavs
         W, H = sc.width, sc.height
-        grid = np.zeros((len(MAP_CHANNELS), W, H), dtype=np.float32)
-        grid[0] = ~sc.free_mask
-        users = sc.user_positions()[min(self.t, sc.flight_time)]
-        ux = np.clip(np.floor(users[:, 0]).astype(np.int64), 0, W - 1)
-        uy = np.clip(np.floor(users[:, 1]).astype(np.int64), 0, H - 1)
-        np.add.at(grid[1], (ux, uy), 1.0)
-        out = np.repeat(np.repeat(grid[None, None], B, axis=0), N, axis=1)
+        obstacles, users, rates = self._map_layers()
+        step = np.minimum(self.state.t, users.shape[1] - 1)  # [B]: the layers' step (one for standing users)
+        m = self.state.map
+        out = np.zeros((B, N, len(MAP_CHANNELS), W, H), dtype=np.float32)
+        out[:, :, 0] = obstacles[m][:, None]
+        out[:, :, 1] = users[m, step][:, None]
+        out[:, :, 2] = rates[m, np.minimum(step, rates.shape[1] - 1)][:, None]
         b, n = np.arange(B)[:, None], np.arange(N)[None, :]
         px, py = self.state.pos[..., 0], self.state.pos[..., 1]  # [B, N]
-        out[b, n, 2, px, py] = 1.0
+        out[b, n, 3, px, py] = 1.0
         everyone = np.zeros((B, W, H), dtype=np.float32)
         np.add.at(everyone, (np.repeat(np.arange(B), N), px.ravel(), py.ravel()), 1.0)
-        out[:, :, 3] = everyone[:, None]
-        out[b, n, 3, px, py] -= 1.0
-        out[:, np.arange(N), 4, self._landing[:, 0], self._landing[:, 1]] = 1.0
+        out[:, :, 4] = everyone[:, None]
+        out[b, n, 4, px, py] -= 1.0
+        out[:, np.arange(N), 5, self._landing[:, 0], self._landing[:, 1]] = 1.0
         if not centred:
             return out
         view = np.zeros((B, N) + map_shape(W, H, True), dtype=np.float32)
@@ -684,13 +797,46 @@ class World:
             view[bb, nn, c, xs, ys] = out[:, :, c]
         return view
 
+    def _map_layers(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The map observation's layers of every map of the pool, computed once per pool: obstacles [P, W, H];
+        users [P, S, W, H], the count per cell at t = 0..T (S = T + 1 for walking users, else 1); rates
+        [P, S', W, H], a lone UAV's expected sum rate of step t over the map's best cell's (S' = T, or 1)."""
+        if self._layers is None:
+            sc = self.scenario
+            W, H, T = sc.width, sc.height, sc.flight_time
+            moving = bool(self.static.moving)
+            obstacles = (~self.static.free_cell).astype(np.float32)
+            users = np.zeros((len(self.maps), T + 1 if moving else 1, W, H), dtype=np.float32)
+            for i, mp in enumerate(self.maps):
+                pos = mp.user_positions()[: users.shape[1]]  # [S, K, 2]
+                ux = np.clip(np.floor(pos[..., 0]).astype(np.int64), 0, W - 1)
+                uy = np.clip(np.floor(pos[..., 1]).astype(np.int64), 0, H - 1)
+                steps = np.repeat(np.arange(users.shape[1]), pos.shape[1])
+                np.add.at(users[i], (steps, ux.ravel(), uy.ravel()), 1.0)
+            per_step = self.static.step_expected_rate if moving else self.static.expected_rate[:, None]
+            rates = per_step.sum(axis=2)  # [P, S', W, H]: users padded with zeros add nothing
+            best = rates.max(axis=(2, 3), keepdims=True)
+            rates = np.divide(rates, best, out=np.zeros_like(rates), where=best > 0).astype(np.float32)
+            self._layers = (obstacles, users, rates)
+        return self._layers
+
     def time_left(self) -> np.ndarray:
         """float32 [B]: (T - t) / T, the share of the flight still to fly (1 at reset, 0 at the end)."""
         return ((self.scenario.flight_time - self.state.t) / self.scenario.flight_time).astype(np.float32)
 
-    def global_state(self) -> np.ndarray:
-        """float32 [B, 2 N + 1]: every UAV's (x / (W-1), y / (H-1)) in index order, then t / T (the
-        PettingZoo env's `state()`, per environment; what a centralised critic or mixer sees)."""
+    def global_state(self, view: str = "position") -> np.ndarray:
+        """float32 [B, 2 N + 1]: every UAV's (x / (W-1), y / (H-1)) in index order, then t / T (the PettingZoo env's
+        `state()`, per environment; what a centralised critic or mixer sees). With a map view: [B, C W H + 1], the
+        map of `map_observations` seen by no UAV in particular (obstacles, users, rates, the UAVs per cell, the
+        landing cells; `GLOBAL_MAP_CHANNELS`), then `time_left()`."""
+        if view != "position":
+            check_choice("view", view, OBSERVATIONS)
+            m = self.map_observations()[:, 0]  # [B, C, W, H] as UAV 0 sees it
+            everyone = m[:, 3] + m[:, 4]
+            landing = np.zeros_like(everyone)
+            landing[:, self._landing[:, 0], self._landing[:, 1]] = 1.0
+            grid = np.stack([m[:, 0], m[:, 1], m[:, 2], everyone, landing], axis=1).reshape(self.n_envs, -1)
+            return np.concatenate([grid, self.time_left()[:, None]], axis=1)
         pos = (self.state.pos.astype(np.float32) / self._scale).reshape(self.n_envs, -1)
         t = (self.state.t / self.scenario.flight_time).astype(np.float32)[:, None]
         return np.concatenate([pos, t], axis=1)

@@ -9,9 +9,14 @@ in time, planned on the map itself.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import hashlib
+import json
+import os
+from dataclasses import asdict, dataclass
+from pathlib import Path
 
 import numpy as np
+from tqdm import tqdm
 
 from ..envs.rollout import random_policy, rollout
 from .baselines import circle_policy
@@ -48,3 +53,37 @@ def summary(values: np.ndarray) -> dict:
     """Mean, 5th percentile and worst of per-map normalised scores."""
     v = np.asarray(values, dtype=np.float64)
     return {"maps": int(len(v)), "mean": float(v.mean()), "p5": float(np.percentile(v, 5)), "worst": float(v.min())}
+
+
+REFERENCE_VERSION = 1  # bump when a reference's computation changes: the cache's entries of older ones are not read
+
+
+def reference_cache_dir() -> Path:
+    """Where `family_references` keeps each map's yardstick: $UAVBS_REFERENCE_CACHE, else the user's cache."""
+    given = os.environ.get("UAVBS_REFERENCE_CACHE")
+    if given:
+        return Path(given)
+    return Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "uavbs_marl" / "references"
+
+
+def family_references(family, template, seeds, association: str = "max_snr", progress: str | None = None,
+                      cache: Path | None = None) -> list[MapReference]:
+    """`map_reference` of each map seed of a family, computed once per machine: kept in one JSON file per family
+    (its parameters, the template, the association), keyed by map seed, written atomically. A map is a pure
+    function of the family, the template and its seed (`envs.families`), so an entry never goes stale; a file
+    that does not parse is set aside, never trusted, and computed again."""
+    key = json.dumps([REFERENCE_VERSION, family.to_dict(), template.to_dict(), association], sort_keys=True)
+    path = (cache or reference_cache_dir()) / f"{hashlib.sha256(key.encode()).hexdigest()[:20]}.json"
+    try:
+        known = {int(k): MapReference(**v) for k, v in json.loads(path.read_text())["maps"].items()}
+    except (OSError, ValueError, KeyError, TypeError):
+        known = {}
+    missing = [int(s) for s in seeds if int(s) not in known]
+    for s in tqdm(missing, desc=progress or "map references", unit="map", disable=progress is None or not missing):
+        known[s] = map_reference(family.draw(template, s), s, association)
+    if missing:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        from ..rundir import atomic_write
+        atomic_write(path, json.dumps({"key": json.loads(key), "maps": {str(k): asdict(v) for k, v in
+                                                                     sorted(known.items())}}))
+    return [known[int(s)] for s in seeds]

@@ -1,0 +1,222 @@
+"""Many maps in one world (issue 21): the pool flies each map exactly as a world of that map alone, the training
+pool never draws a held-out map and resumes exactly, a PPO over a family resumes bit for bit, and
+`python -m uavbs_marl.generalise` scores a family run on its training and held-out maps."""
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from uavbs_marl import ConfigError
+from uavbs_marl.config import config_from_dict
+from uavbs_marl.envs.families import HELD_OUT_START
+from uavbs_marl.envs.pool import MapPool
+from uavbs_marl.envs.world import World
+from uavbs_marl.experiment import resolve
+from uavbs_marl.references import maps as map_refs
+
+# a small family: 7 x 7 cells, T = 14, 1 to 3 users and up to 2 boxes; one UAV
+TINY = {
+    "scenario": {"name": "tiny", "width": 7, "height": 7, "flight_time": 14, "landing": [[0, 0]],
+                 "family": {"kind": "uniform", "users": [1, 3], "obstacles": [0, 2], "obstacle_side": [1, 2],
+                            "held_out": 6}},
+    "env": {"observation": "map", "map_pool": 8, "map_refresh": 2},
+    "train": {"agent": "ippo"},
+    "ippo": {"n_envs": 16, "episodes": 64, "hidden": 16, "epochs": 1, "minibatches": 2},
+}
+
+
+def tiny(**changes):
+    data = json.loads(json.dumps(TINY))
+    for section, values in changes.items():
+        data.setdefault(section, {}).update(values)
+    return config_from_dict(data)
+
+
+def family_maps(cfg, seeds):
+    return [cfg.family.draw(cfg.template, s) for s in seeds]
+
+
+@pytest.mark.parametrize("sharing", ["team", "own", "difference"])
+def test_a_pool_flies_every_map_as_a_world_of_that_map_alone(sharing):
+    cfg = tiny(scenario={"landing": [[0, 0], [6, 0]], "fading": True})  # two UAVs, Rayleigh fading drawn
+    maps = family_maps(cfg, [0, 1, 3])  # 3, 1 and 2 users
+    assert len({m.n_users for m in maps}) > 1  # the pool pads the users of the smaller maps
+    B, steps = 6, cfg.template.flight_time
+    pool = World(maps[0], B, "max_snr", sharing, maps=maps, n_users=cfg.family.max_users)
+    pool.reset(seed=11)
+    pool.assign(np.arange(B) % 3)
+    rng = np.random.default_rng(0)
+    actions = rng.integers(0, 4, size=(steps, B, 2))
+    got = {"reward": [], "rate": [], "served": [], "mask": [], "obs": []}
+    for t in range(steps):
+        got["mask"].append(pool.action_masks().copy())
+        got["obs"].append(pool.observations(view="map"))
+        out = pool.step(actions[t])
+        got["reward"].append(out.reward.copy())
+        got["rate"].append(out.link_rate.copy())
+        got["served"].append(out.served.copy())
+    for b in range(B):
+        m = maps[b % 3]
+        alone = World(m, 1, "max_snr", sharing)
+        alone.seed(11, stream=b)  # member b of a batch seeded 11
+        alone.reset()
+        for t in range(steps):
+            np.testing.assert_array_equal(alone.action_masks()[0], got["mask"][t][b])
+            np.testing.assert_array_equal(alone.observations(view="map")[0], got["obs"][t][b])
+            out = alone.step(actions[t, b:b + 1])
+            np.testing.assert_array_equal(out.reward[0], got["reward"][t][b])
+            K = m.n_users
+            np.testing.assert_array_equal(out.link_rate[0], got["rate"][t][b][:, :K])
+            np.testing.assert_array_equal(out.served[0], got["served"][t][b][:K])
+            assert (got["rate"][t][b][:, K:] == 0).all() and (got["served"][t][b][K:] == -1).all()
+
+
+def test_a_refreshed_pool_flies_its_new_maps_exactly_too():
+    cfg = tiny()
+    first, second = family_maps(cfg, [0, 1]), family_maps(cfg, [7, 8])
+    world = World(first[0], 2, maps=first, n_users=3)
+    world.set_maps(second)
+    world.reset(seed=3)
+    world.assign(np.array([1, 0]))
+    alone = World(second[1], 1)
+    alone.seed(3, stream=0)
+    alone.reset()
+    for t in range(cfg.template.flight_time):
+        a = np.array([[t % 4], [(t + 1) % 4]])
+        np.testing.assert_array_equal(world.step(a).reward[0], alone.step(a[:1]).reward[0])
+
+
+def test_a_pool_refuses_maps_of_another_grid_or_more_users_than_it_holds():
+    cfg = tiny()
+    maps = family_maps(cfg, [0, 1])
+    other = maps[1].replace(flight_time=16)
+    with pytest.raises(ValueError, match="flight_time"):
+        World(maps[0], 1, maps=[maps[0], other])
+    world = World(maps[1], 2, maps=maps[1:], n_users=maps[1].n_users)  # map 1 has one user, map 0 three
+    many = maps[0]
+    with pytest.raises(ValueError, match="n_users"):
+        world.set_maps([many])
+    with pytest.raises(ValueError, match="map indices"):
+        world.assign(np.array([0, 1]))
+
+
+def test_the_training_pool_is_deterministic_never_held_out_and_resumes_exactly():
+    cfg = tiny()
+    world = World(cfg.scenario, 4, maps=[cfg.scenario], n_users=3)
+
+    def draws(pool, resets):
+        seen = []
+        for _ in range(resets):
+            pool.reset(world)
+            seen.append((list(pool.seeds), world.state.map.tolist()))
+        return seen
+
+    a, b = MapPool(cfg.family, cfg.template, 8, 2, seed=5), MapPool(cfg.family, cfg.template, 8, 2, seed=5)
+    assert draws(a, 3) == draws(b, 3)
+    assert all(s < HELD_OUT_START for s in a.seeds)
+    saved = json.loads(json.dumps(a.state_dict()))  # what a checkpoint holds, through a round trip
+    later = draws(a, 3)
+    c = MapPool(cfg.family, cfg.template, 8, 2, seed=99)
+    c.load_state_dict(saved, world)
+    assert draws(c, 3) == later
+    # a split no larger than the pool: all its maps, never refreshed
+    whole = MapPool(tiny(scenario={"family": {**TINY["scenario"]["family"], "train_maps": 5}}).family,
+                    cfg.template, 8, 2, seed=0)
+    assert whole.seeds == [0, 1, 2, 3, 4] and whole.refresh == 0
+
+
+def test_learners_that_do_not_read_maps_are_refused_a_family():
+    with pytest.raises(ConfigError) as err:
+        resolve(tiny(train={"agent": "tabular"}))
+    assert err.value.field == "train.agent" and "ippo" in str(err.value)
+    with pytest.raises(ConfigError) as err:
+        resolve(tiny(env={"observation": "position"}))
+    assert err.value.field == "env.observation"
+
+
+def test_ppo_over_a_family_resumes_bit_for_bit():
+    from uavbs_marl.agents.registry import make_learner
+
+    cfg = resolve(tiny())
+    whole = make_learner("ippo", cfg)
+    straight = [whole.train(16) for _ in range(3)]
+    first = make_learner("ippo", cfg)
+    part = [first.train(16)]
+    state = first.state_dict()
+    again = make_learner("ippo", cfg)  # a fresh learner: its pool starts elsewhere until the checkpoint loads
+    again.load_state_dict(state)
+    part += [again.train(16) for _ in range(2)]
+    for x, y in zip(straight, part):
+        for k in x:
+            np.testing.assert_array_equal(x[k], y[k])
+    assert whole.pool.seeds == again.pool.seeds
+    for p, q in zip(whole.actor.parameters(), again.actor.parameters()):
+        assert torch.equal(p, q)
+
+
+def test_generalise_scores_a_family_run_on_both_splits(tmp_path, monkeypatch):
+    from uavbs_marl import generalise
+    from uavbs_marl.experiment import run as train_run
+
+    monkeypatch.setenv("UAVBS_REFERENCE_CACHE", str(tmp_path / "refs"))
+    run = tmp_path / "run"
+    assert train_run(resolve(tiny(train={"figures": False})), run, quiet=True)
+    assert generalise.main([str(run), "--maps", "4"]) == 0
+    report = json.loads((run / "generalisation.json").read_text())
+    ippo = report["policies"]["ippo"]
+    for split in ("train", "held_out"):
+        assert ippo[split]["maps"] == 4 and ippo[split]["worst"] <= ippo[split]["mean"] <= 1.0 + 1e-9
+        assert ippo[split]["landed"] == 1.0  # the safety controller brings the UAV home on every map
+    assert report["splits"]["held_out"]["seeds"] == [HELD_OUT_START, HELD_OUT_START + 3]
+    assert ippo["gap"] == pytest.approx(ippo["train"]["mean"] - ippo["held_out"]["mean"])
+    # the references are cached: a second scoring computes none
+    monkeypatch.setattr(map_refs, "map_reference", lambda *a, **k: pytest.fail("a cached reference was computed"))
+    assert generalise.main([str(run), "--maps", "4"]) == 0
+
+
+def test_generalise_refuses_a_run_of_one_map(tmp_path, capsys):
+    from uavbs_marl import generalise
+    from uavbs_marl.experiment import run as train_run
+
+    run = tmp_path / "one"
+    one = config_from_dict({"scenario": {"width": 5, "height": 5, "flight_time": 8, "users": [[2.5, 2.5]], "obstacles": [],
+                                         "landing": [[0, 0]]},
+                            "train": {"agent": "ippo", "figures": False}, "ippo": {"n_envs": 8, "episodes": 8}})
+    assert train_run(resolve(one), run, quiet=True)
+    assert generalise.main([str(run)]) == 2
+    assert "one map" in capsys.readouterr().err
+
+
+def test_the_pettingzoo_env_over_a_family_passes_its_tests_and_flies_the_worlds_maps():
+    from helpers import run_checked
+    from pettingzoo.test import parallel_api_test
+
+    from uavbs_marl.envs import uavbs_v0
+
+    cfg = tiny(scenario={"landing": [[0, 0], [6, 0]]})
+    env = uavbs_v0.parallel_env(family=cfg, observation="map")
+    run_checked(parallel_api_test, env, num_cycles=30)
+    # the same seed, the same map; the spaces and the info shapes are the family's, whatever the map's K
+    env.reset(seed=4)
+    first = env.scenario
+    _, infos = env.reset(seed=4)
+    assert env.scenario == first and infos["uav_0"]["rates"].shape == (cfg.family.max_users,)
+    # a chosen map (a held-out one) flies as that map in a World of its own, step by step
+    seed = HELD_OUT_START + 2
+    _, _ = env.reset(seed=9, options={"map": seed})
+    m = cfg.family.draw(cfg.template, seed)
+    assert env.scenario == m
+    alone = World(m, 1)
+    alone.reset(seed=9)
+    for t in range(cfg.template.flight_time):
+        a = {"uav_0": t % 4, "uav_1": (t * 3) % 4}
+        _, rewards, _, _, infos = env.step(a)
+        out = alone.step(np.array([[a["uav_0"], a["uav_1"]]]))
+        assert [rewards["uav_0"], rewards["uav_1"]] == out.reward[0].tolist()
+        served = infos["uav_0"]["served_users"]
+        assert not served[m.n_users:].any()  # users this map does not have are never served
+    with pytest.raises(ConfigError) as err:
+        uavbs_v0.parallel_env(family=cfg, scenario=cfg.scenario)
+    assert err.value.field == "scenario"

@@ -1,0 +1,133 @@
+"""Score a policy trained over a family of maps on maps it has flown and on maps it has never seen.
+
+    python -m uavbs_marl.generalise RUN_DIR [RUN_DIR ...]   # each run's policies, training and held-out maps
+    python -m uavbs_marl.generalise RUN_DIR --maps 20       # the first 20 maps of each split only
+
+A run of a config with `[scenario.family]` (an `ippo` or `mappo` run with a map observation) is flown, greedily and
+with expected rates, on the family's held-out split (100 maps that no training run draws) and on as many maps of
+its training split (seeds 0, 1, ...; a run with `train_maps = n` trained on exactly those n). Each map's score is
+normalised between random moves on that map (0) and that map's certified upper bound (1): its exact optimum for
+N = 1 and 2 (`references.maps`; cached per machine, so a second run of the same family costs nothing). The report
+gives the mean, the 5th percentile and the worst map of each split, their difference (the generalisation gap),
+and the circling baseline on the same maps (`baselines.circle_policy`), which a learned policy must beat to count.
+It is written to RUN_DIR/generalisation.json (atomically, holding the run's lock).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from . import checkpoint, rundir
+from .config import load_config
+from .envs.rollout import rollout
+from .evaluate import trained_learners
+from .references.maps import family_references, summary
+from .validation import ConfigError, check_int
+
+DEFAULT_MAPS = 100
+
+
+def split_seeds(family, split: str, n: int) -> list[int]:
+    """The first n maps of a split: "held_out", or "train" (seeds 0..; at most the family's train_maps)."""
+    if split == "held_out":
+        return family.held_out_seeds()[:n]
+    return [family.train_seed(i) for i in range(min(n, family.train_maps or n))]
+
+
+def score_run(run_dir: Path, n_maps: int = DEFAULT_MAPS, progress: bool = False) -> dict:
+    """The generalisation report of run_dir's trained policies (see the module)."""
+    cfg = load_config(run_dir / "config.toml")
+    fam, template = cfg.family, cfg.template
+    if fam is None:
+        raise ConfigError("RUN_DIR", str(run_dir), "was trained on one map (its config has no [scenario.family]): "
+                                                  "python -m uavbs_marl.maps FAMILY_CONFIG --score RUN_DIR scores a "
+                                                  "one-map run on a family's held-out maps")
+    learners = trained_learners(run_dir, cfg, cfg.to_dict())
+    if not learners:
+        raise checkpoint.CheckpointError(f"{run_dir} holds no learner checkpoint")
+    assoc = cfg.env.association
+    report = {"run_dir": str(run_dir), "family": fam.name or template.name, "train_maps": fam.train_maps,
+              "held_out_digest": fam.digest(template, fam.held_out_seeds()), "splits": {}, "policies": {}}
+    for split in ("train", "held_out"):
+        seeds = split_seeds(fam, split, n_maps)
+        refs = family_references(fam, template, seeds, assoc, progress=f"{split} maps' references" if progress else None)
+        maps = [fam.draw(template, s) for s in seeds]
+        report["splits"][split] = {
+            "seeds": [seeds[0], seeds[-1]], "maps": len(seeds),
+            "baseline": summary([r.normalised(r.baseline) for r in refs]),
+            "largest_gap": max((r.upper - r.lower) / r.upper for r in refs)}
+        for kind, learner in learners.items():
+            flown = rollout(maps[0], learner.policy, len(maps), 0, assoc, "team", expected=True, maps=maps)
+            scores = [r.normalised(v) for r, v in zip(refs, flown.mean_sum_rate)]
+            entry = report["policies"].setdefault(kind, {"episodes": int(learner.episode)})
+            entry[split] = {**summary(scores), "landed": float(flown.landed.mean()),
+                            "worst_seed": int(seeds[int(np.argmin(scores))])}
+    for entry in report["policies"].values():
+        entry["gap"] = entry["train"]["mean"] - entry["held_out"]["mean"]
+        entry["beats_baseline"] = entry["held_out"]["mean"] > report["splits"]["held_out"]["baseline"]["mean"]
+    return report
+
+
+def format_report(report: dict) -> str:
+    lines = [f"{report['run_dir']}: family {report['family']}, "
+             f"{report['train_maps'] or 'unlimited'} training maps; held-out digest {report['held_out_digest']}"]
+    head = f"{'policy':28s} {'split':9s} {'maps':>5s} {'mean':>6s} {'p5':>6s} {'worst':>6s} {'landed':>7s}"
+    lines += [head, "-" * len(head)]
+    for kind, entry in report["policies"].items():
+        for split in ("train", "held_out"):
+            s = entry[split]
+            lines.append(f"{kind + ' (' + format(entry['episodes'], ',') + ' ep.)':28s} {split:9s} {s['maps']:5d} "
+                         f"{s['mean']:6.3f} {s['p5']:6.3f} {s['worst']:6.3f} {100 * s['landed']:6.1f}%")
+    for split in ("train", "held_out"):
+        b = report["splits"][split]["baseline"]
+        lines.append(f"{'circling baseline':28s} {split:9s} {b['maps']:5d} {b['mean']:6.3f} {b['p5']:6.3f} "
+                     f"{b['worst']:6.3f}")
+    for kind, entry in report["policies"].items():
+        lines.append(f"{kind}: generalisation gap {entry['gap']:+.3f} (training maps' mean less the held-out maps'); "
+                     f"{'beats' if entry['beats_baseline'] else 'does not beat'} the circling baseline on held-out maps")
+    return "\n".join(lines)
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(prog="python -m uavbs_marl.generalise", description=__doc__.split("\n\n")[0],
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("run_dirs", nargs="+", type=Path, metavar="RUN_DIR")
+    p.add_argument("--maps", type=int, default=DEFAULT_MAPS,
+                   help=f"maps of each split to score on (default {DEFAULT_MAPS}: the whole held-out split)")
+    args = p.parse_args(argv)
+    status = 0
+    for run_dir in args.run_dirs:
+        try:
+            check_int("--maps", args.maps, 1, 100_000)
+            rd = rundir.open_existing(str(run_dir), "RUN_DIR", writer="generalise")
+        except ConfigError as err:
+            print(f"error: {err}", file=sys.stderr)
+            return 2
+        with rd:  # one writer: a run that is still training is refused
+            t0 = time.monotonic()
+            try:
+                report = score_run(run_dir, args.maps, progress=sys.stderr.isatty())
+            except (ConfigError, checkpoint.CheckpointError) as err:
+                print(f"error: {err}", file=sys.stderr)
+                status = 2
+                continue
+            report["seconds"] = round(time.monotonic() - t0, 1)
+            print(format_report(report))
+            out = run_dir / "generalisation.json"
+            try:
+                rundir.atomic_write(out, json.dumps(report, indent=1))
+            except OSError as err:
+                print(f"error: writing {out}: {rundir.disk_error_text(err)}", file=sys.stderr)
+                return 1
+        print(f"written: {out}")
+    return status
+
+
+if __name__ == "__main__":
+    sys.exit(main())
