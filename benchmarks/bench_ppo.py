@@ -2,8 +2,9 @@
 
     python -m benchmarks.bench_ppo [--quick] [--out benchmarks/results_ppo.json]
 
-For each learner: paper_n2 (N = 2, the issue's 2 million env steps per minute), and fleet_n8's map flown by
-N = 1, 2, 4 and 8 UAVs. One "env step" is one t of one environment with all its UAVs (the budget unit of
+For each learner: paper_n2 (N = 2, the issue's 2 million env steps per minute), fleet_n8's map flown by
+N = 1, 2, 4 and 8 UAVs, and the map-reading setting over a family of maps (family_uniform_n1, family_city_n2:
+the conv encoder on the UAV-centred map, a pool of maps; `--quick` flies the first only, for IPPO, with a pool of 8). One "env step" is one t of one environment with all its UAVs (the budget unit of
 summary.json's env_steps). Each figure is the median of `repeats` training calls of `rollouts` rollouts
 each (one rollout = n_envs whole episodes and their update), after one warm-up call.
 
@@ -101,11 +102,14 @@ def main(argv=None) -> int:
     n_envs = 64 if args.quick else None
     results = {"machine": machine(), "quick": args.quick, "runs": []}
     cases = [("paper_n2", None)] + [("fleet_n8", n) for n in (1, 2, 4, 8)]
+    families = ["family_uniform_n1"] + ([] if args.quick else ["family_city_n2"])
     for kind in LEARNERS:
-        for config, n in cases:
+        for config, n in cases + [(f, None) for f in families if kind == "ippo" or not args.quick]:
             over = {"n_envs": n_envs} if n_envs else {}
-            data = experiment.resolve(ROOT / "configs" / f"{config}.toml").to_dict()
+            data = experiment.resolve(ROOT / "configs" / f"{config}.toml", agent=kind).to_dict()
             data[kind].update(over)
+            if args.quick and "family" in data["scenario"]:
+                data["env"]["map_pool"] = data["env"]["map_refresh"] = 8
             cfg = experiment.resolve(data, agent=kind, n_uavs=n)
             row = {"learner": kind, "config": config, "n_uavs": cfg.scenario.n_uavs,
                    **steps_per_minute(kind, cfg, rollouts, repeats),

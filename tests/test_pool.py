@@ -127,32 +127,37 @@ def test_the_training_pool_is_deterministic_never_held_out_and_resumes_exactly()
     assert whole.seeds == [0, 1, 2, 3, 4] and whole.refresh == 0
 
 
-def test_learners_that_do_not_read_maps_are_refused_a_family():
+@pytest.mark.parametrize("kind", ["tabular", "vdn", "qmix"])
+def test_learners_that_do_not_read_maps_are_refused_a_family(kind):
     with pytest.raises(ConfigError) as err:
-        resolve(tiny(train={"agent": "tabular"}))
-    assert err.value.field == "train.agent" and "ippo" in str(err.value)
+        resolve(tiny(train={"agent": kind}))
+    assert err.value.field == "train.agent" and "dqn, ippo, mappo" in str(err.value)
     with pytest.raises(ConfigError) as err:
         resolve(tiny(env={"observation": "position"}))
     assert err.value.field == "env.observation"
 
 
-def test_ppo_over_a_family_resumes_bit_for_bit():
+@pytest.mark.parametrize("kind", ["ippo", "mappo", "dqn"])
+def test_a_map_reader_over_a_family_resumes_bit_for_bit(kind):
     from uavbs_marl.agents.registry import make_learner
 
-    cfg = resolve(tiny())
-    whole = make_learner("ippo", cfg)
+    small = {"dqn": {"n_envs": 8, "episodes": 64, "replay_size": 2000, "learning_starts": 50, "hidden": 16}}
+    cfg = resolve(tiny(train={"agent": kind}, **small), agent=kind)
+    whole = make_learner(kind, cfg)
     straight = [whole.train(16) for _ in range(3)]
-    first = make_learner("ippo", cfg)
+    first = make_learner(kind, cfg)
     part = [first.train(16)]
     state = first.state_dict()
-    again = make_learner("ippo", cfg)  # a fresh learner: its pool starts elsewhere until the checkpoint loads
+    again = make_learner(kind, cfg)  # a fresh learner: its pool starts elsewhere until the checkpoint loads
     again.load_state_dict(state)
     part += [again.train(16) for _ in range(2)]
     for x, y in zip(straight, part):
         for k in x:
             np.testing.assert_array_equal(x[k], y[k])
-    assert whole.pool.seeds == again.pool.seeds
-    for p, q in zip(whole.actor.parameters(), again.actor.parameters()):
+    pools = [getattr(learner, "pool", None) or learner.core.pool for learner in (whole, again)]
+    assert pools[0].seeds == pools[1].seeds and all(s < HELD_OUT_START for s in pools[0].seeds)
+    nets = [getattr(learner, "actor", None) or learner.core.q for learner in (whole, again)]
+    for p, q in zip(nets[0].parameters(), nets[1].parameters()):
         assert torch.equal(p, q)
 
 
@@ -220,3 +225,13 @@ def test_the_pettingzoo_env_over_a_family_passes_its_tests_and_flies_the_worlds_
     with pytest.raises(ConfigError) as err:
         uavbs_v0.parallel_env(family=cfg, scenario=cfg.scenario)
     assert err.value.field == "scenario"
+
+
+def test_train_maps_override_sets_the_split_and_is_refused_for_one_map(tmp_path, capsys):
+    from helpers import run_train
+
+    assert resolve(tiny(), train_maps=5).family.train_maps == 5
+    out = tmp_path / "x"
+    assert run_train("--train-maps", 10, "--agent", "ippo", "--out", out) == 2  # the paper's single map
+    err = capsys.readouterr().err
+    assert err.startswith("error: --train-maps = 10") and "single map" in err and not out.exists()

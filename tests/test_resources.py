@@ -137,7 +137,10 @@ def test_paper_configs_are_small():
 
     for path in sorted((Path(__file__).parents[1] / "configs").glob("*_n*.toml")):  # sweep.toml: the sweep's plan
         est = resources.check_experiment(load_config(path))
-        assert est.peak < 200 * 2**20, path
+        # a family's map-reading learner keeps its rollout's map observations (a centred 39 x 39 window of six
+        # channels is 9,127 floats per UAV and step): under 2 GiB, a laptop's share; the rest under 200 MiB
+        limit = 2 * 2**30 if path.name.startswith("family_") else 200 * 2**20
+        assert est.peak < limit, path
 
 
 # ---------------------------------------------------------------------- the estimates are honest

@@ -51,8 +51,8 @@ class EnvConfig:
     observation: str = param(
         "position", one_of(*OBSERVATIONS),
         "what each UAV observes: position, the paper's (x, y, t); map, the grid's obstacles, users, rates, UAVs and "
-        "landing cell and the time left; map_centred, that map centred on the UAV (learners that read maps: ippo, "
-        "mappo)")
+        "landing cell and the time left; map_centred, that map centred on the UAV (learners that read maps: dqn, "
+        "ippo, mappo)")
     map_pool: int = param(128, int_in(1, 65536), "with [scenario.family]: training maps the world holds at once (a "
                                                  "family of train_maps <= map_pool: all of them)")
     map_refresh: int = param(16, int_in(0, 65536), "with [scenario.family]: maps of the pool redrawn before each "

@@ -54,7 +54,7 @@ CHUNK_SECONDS = 1.0
 FIRST_CHUNK = 1_000
 CHECKPOINT_SECONDS = 60.0  # a checkpoint at least this often, besides every checkpoint_every episodes
 
-OVERRIDES = ("n_uavs", "agent", "episodes", "seed", "device")
+OVERRIDES = ("n_uavs", "agent", "episodes", "seed", "device", "train_maps")
 
 
 def resolve(config: str | Path | dict | ExperimentConfig | None = None, *, names: dict[str, str] | None = None,
@@ -62,8 +62,8 @@ def resolve(config: str | Path | dict | ExperimentConfig | None = None, *, names
     """The one way a config file (or dict, or config) and overrides become the run's `ExperimentConfig`.
 
     overrides: n_uavs (replaces the scenario's; landing cells by rule), agent, episodes (every learner's
-    count), seed, device; None leaves a value as it is. Every value is validated here, once: a bad override
-    is named as the caller knows it (`names`: e.g. {"seed": "--seed"} for a command line; default the
+    count), seed, device, train_maps (a family's distinct training maps); None leaves a value as it is. Every
+    value is validated here, once: a bad override is named as the caller knows it (`names`: e.g. {"seed": "--seed"} for a command line; default the
     keyword), a bad file value by its field. The scenario in the result is the world that is flown (n_uavs
     applied), so config.toml says what ran. Memory and set-up time are checked before anything is computed."""
     unknown = sorted(set(overrides) - set(OVERRIDES))
@@ -107,7 +107,8 @@ def check_reads_maps(cfg: ExperimentConfig) -> None:
 
 def _override_of_field(field: str) -> str | None:
     """The override that sets a config field, so that an error names what the caller gave."""
-    fixed = {"env.n_uavs": "n_uavs", "train.agent": "agent", "train.seed": "seed", "train.device": "device"}
+    fixed = {"env.n_uavs": "n_uavs", "train.agent": "agent", "train.seed": "seed", "train.device": "device",
+             "scenario.family.train_maps": "train_maps"}
     if field in fixed:
         return fixed[field]
     return "episodes" if field in {f"{name}.episodes" for name in registry.names()} else None
@@ -120,6 +121,11 @@ def _apply(cfg: ExperimentConfig, overrides: dict[str, Any]) -> ExperimentConfig
     for name in ("agent", "episodes", "seed", "device"):
         if overrides.get(name) is not None:
             data["train"][name] = overrides[name]
+    if overrides.get("train_maps") is not None:
+        if cfg.family is None:
+            raise ConfigError("scenario.family.train_maps", overrides["train_maps"],
+                              "needs a config with a [scenario.family] table: this one is a single map")
+        data["scenario"]["family"]["train_maps"] = overrides["train_maps"]
     episodes = data["train"].pop("episodes", None)
     if episodes is not None:  # the resolved file names each learner's own count
         for name in registry.names():

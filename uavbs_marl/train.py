@@ -44,6 +44,9 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--episodes", type=int, help="episodes per learner (default: each learner's own; the paper's "
                                                 "800,000 / 27,000 for tabular / dqn)")
     p.add_argument("--seed", type=int, help="seed of the environment and learners (default 0)")
+    p.add_argument("--train-maps", type=int, metavar="N",
+                   help="with a family of maps: train on its first N maps only (0: unlimited; the family's "
+                        "train_maps), as the curve of docs/generalisation.md does")
     p.add_argument("--out", help="run directory (default: runs/<scenario>_n<N>_s<seed>)")
     p.add_argument("--device", choices=("cpu", "cuda", "auto"),
                    help="torch device of the learners that use torch (default cpu)")

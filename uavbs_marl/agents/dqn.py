@@ -41,10 +41,11 @@ from dataclasses import asdict
 import numpy as np
 import torch
 
-from ..envs.world import World, observation_size
+from ..envs.world import World, map_shape, observation_size
 from ..validation import check_bool, check_int, from_table, to_table
 from .adam import Adam
 from .configs import DQNConfig
+from .encoder import MapEncoder
 from .learner import METRICS, TrainingInterrupted
 from .replay import ReplayMemory
 from .schedules import epsilon as epsilon_schedule
@@ -97,6 +98,19 @@ class QNets(torch.nn.Module):
         return y.transpose(0, 1)
 
 
+class MapQNets(QNets):
+    """QNets on `encoder.MapEncoder`'s features of a map observation (`env.observation` "map" or "map_centred")."""
+
+    def __init__(self, n_nets: int, shape: tuple[int, int, int], n_in: int, hidden: int, generator: torch.Generator,
+                 first_stride: int = 1):
+        encoder = MapEncoder(n_nets, shape, generator, first_stride)
+        super().__init__(n_nets, encoder.out_size(n_in), hidden, generator)
+        self.encoder = encoder
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return super().forward(self.encoder(x))
+
+
 def resolve_device(device: str) -> torch.device:
     if device == "auto":
         return torch.device("cuda" if torch.cuda.is_available() else "cpu")
@@ -131,8 +145,9 @@ class QCore:
     """
 
     def __init__(self, scenario, cfg, association: str, reward_sharing: str, world_reward_sharing: str,
-                 observe_others: bool, seed: int, device: str, mixer=None):
+                 observe_others: bool, seed: int, device: str, mixer=None, observation: str = "position", pool=None):
         self.cfg = c = cfg
+        self.view, self.pool = observation, pool
         self.scenario = scenario
         self.association = association
         self.reward_sharing = reward_sharing  # the learner's mode, for the signature
@@ -141,9 +156,11 @@ class QCore:
         self.device = resolve_device(device)
         if c.torch_threads:
             torch.set_num_threads(c.torch_threads)
-        self.world = World(scenario, c.n_envs, association, world_reward_sharing)
+        self.world = World(scenario, c.n_envs, association, world_reward_sharing,
+                           maps=None if pool is None else pool.maps(), n_users=None if pool is None else pool.max_users)
         self.n_uavs = N = scenario.n_uavs
-        self.obs_dim = D = observation_size(N, self.observe_others)
+        W, H = scenario.width, scenario.height
+        self.obs_dim = D = observation_size(N, self.observe_others, observation, W, H)
         self.state_dim = S = self.world.global_state().shape[1]  # 2 N + 1
         self.n_nets = 1 if c.share_parameters else N
         self.episode = 0
@@ -153,7 +170,12 @@ class QCore:
         self.torch_gen = torch.Generator(device="cpu").manual_seed(self.seed)
         self.sample_gen = torch.Generator(device=self.device).manual_seed(self.seed + 1)
         self.np_rng = np.random.default_rng([self.seed, 0xD0])
-        self.q = QNets(self.n_nets, D, c.hidden, self.torch_gen).to(self.device)
+        if observation == "position":
+            self.q = QNets(self.n_nets, D, c.hidden, self.torch_gen).to(self.device)
+        else:  # the centred window is about twice the grid a side: a first stride of 2 keeps its cost the grid's
+            centred = observation == "map_centred"
+            self.q = MapQNets(self.n_nets, map_shape(W, H, centred), D, c.hidden, self.torch_gen,
+                              first_stride=2 if centred else 1).to(self.device)
         self.q_target = _frozen_copy(self.q)
         params = list(self.q.parameters())
         self.mixer = self.mixer_target = None
@@ -191,11 +213,14 @@ class QCore:
         """Greedy actions [B, N] in `world` (a `rollout` policy)."""
         if world.n_uavs != self.n_uavs:
             raise ValueError(f"the world has {world.n_uavs} UAVs, the learner {self.n_uavs}")
-        return self.greedy(world.observations(self.observe_others))
+        return self.greedy(world.observations(self.observe_others, self.view))
 
     def q_values(self, obs, uav: int) -> np.ndarray:
         """Q-values [..., 4] of UAV `uav`'s network for observations [..., D] (normalised as World.observations)."""
         q = self.q
+        if self.view != "position":
+            raise ValueError("q_values reads the paper's (x, y, t) observations; this learner reads maps: "
+                             "call policy(world) instead")
         obs_dim = q.weights[0].shape[1]
         obs = np.asarray(obs, dtype=np.float32)
         if obs.shape[-1:] != (obs_dim,):
@@ -260,6 +285,8 @@ class QCore:
             lr = step_size_schedule(e0, c.episodes, c.lr_start, c.lr_end, c.lr_decay)
             for group in self.optimizer.param_groups:
                 group["lr"] = lr
+            if self.pool is not None:
+                self.pool.reset(world)  # new draws into the pool, and each environment's map for this rollout
             if self.world_seeded:
                 world.reset()  # the fading streams continue
             else:
@@ -271,7 +298,7 @@ class QCore:
             bumps = np.zeros(B)
             coll = np.zeros(B)
             losses = []
-            obs = world.observations(self.observe_others)
+            obs = world.observations(self.observe_others, self.view)
             state = world.global_state() if with_state else None
             for t in range(T):
                 if should_stop is not None and should_stop():
@@ -281,7 +308,7 @@ class QCore:
                 explore = self.np_rng.random((B, N)) < eps[:, None]
                 act = np.where(explore, self.np_rng.integers(0, 4, size=(B, N)), act)
                 out = world.step(act)
-                next_obs = world.observations(self.observe_others)
+                next_obs = world.observations(self.observe_others, self.view)
                 next_state = world.global_state() if with_state else None
                 ret = ret + store(obs, act, out, next_obs, t == T - 1, state, next_state)
                 obs, state = next_obs, next_state
@@ -319,6 +346,10 @@ class QCore:
             "observe_others": self.observe_others,
             "n_nets": self.n_nets,
             "obs_dim": self.obs_dim,
+            # a map reader's view and family (nothing for the paper's observation: older checkpoints still load)
+            **({} if self.view == "position" else {"observation": self.view}),
+            **({} if self.pool is None else {"family": self.pool.family.to_dict(),
+                                             "map_pool": [self.pool.size, self.pool.refresh]}),
         }
 
     def state_dict(self) -> dict:
@@ -338,6 +369,8 @@ class QCore:
             "np_rng": self.np_rng.bit_generator.state,
             "world": {"rng": torch.from_numpy(st.rng.view(np.int64).copy()), "seeded": self.world_seeded},
         }
+        if self.pool is not None:
+            d["pool"] = self.pool.state_dict()
         if self.mixer is not None:
             d.update(mixer=self.mixer.state_dict(), mixer_target=self.mixer_target.state_dict())
         return d
@@ -364,6 +397,8 @@ class QCore:
         # the fading streams continue where the checkpoint left them
         self.world.set_rng_state(d["world"]["rng"].numpy().view(np.uint64))
         self.world_seeded = bool(d["world"]["seeded"])
+        if self.pool is not None:
+            self.pool.load_state_dict(d["pool"], self.world)
         if self.mixer is not None:
             self.mixer.load_state_dict(d["mixer"])
             self.mixer_target.load_state_dict(d["mixer_target"])
@@ -392,6 +427,9 @@ class DQNLearner:
         observe_others: append the other UAVs' (x, y) to each UAV's observation.
         seed: seeds the weights, the exploration, the replay sampling and the fading streams.
         device: "cpu", "cuda" or "auto" (cuda if available).
+        observation: "position" (the paper's (x, y, t)), "map" or "map_centred" (the Q-nets read the map through
+            `encoder.MapEncoder`).
+        pool: an `envs.pool.MapPool`: fly its maps, a map per environment drawn at each rollout (else `scenario`).
 
     The networks, memory, generators and counters are in `self.core` (a `QCore`); this class is the
     independent learners' TD target and update, and what they store of a step.
@@ -399,11 +437,12 @@ class DQNLearner:
 
     def __init__(self, scenario, cfg: DQNConfig | None = None, association: str = "max_snr",
                  reward_sharing: str = "team", observe_others: bool = False, seed: int = 0,
-                 device: str = "cpu"):
+                 device: str = "cpu", observation: str = "position", pool=None):
         cfg = DQNConfig() if cfg is None else cfg
         self.cfg = from_table(DQNConfig, to_table(cfg), "dqn")  # validates every field, errors name [dqn]
         # each UAV learns from the reward the world gives it (own or team): no mixer
-        self.core = QCore(scenario, self.cfg, association, reward_sharing, reward_sharing, observe_others, seed, device)
+        self.core = QCore(scenario, self.cfg, association, reward_sharing, reward_sharing, observe_others, seed, device,
+                          observation=observation, pool=pool)
 
     # the trainer, the evaluator and the benchmarks read these of any Q-learner
     episode = property(lambda self: self.core.episode, doc="episodes trained so far")

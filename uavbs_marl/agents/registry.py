@@ -236,7 +236,8 @@ def _q_net_memory(label: str, chunk: int, team: bool = False, states: bool = Fal
         if team:
             N, D = scenario.n_uavs, resources.observation_dim(scenario.n_uavs, env.observe_others)
             row = 8 * N * D + 8 * N + 8 + (8 * (2 * N + 1) if states else 0)
-        parts = resources.dqn_bytes(scenario, hyper, env.observe_others, chunk, label, row)
+        parts = resources.dqn_bytes(scenario, hyper, env.observe_others, chunk, label, row,
+                                    getattr(env, "observation", "position"))
         if states:  # QMIX: its mixer's hypernetworks grow as hypernet_hidden x n_uavs x mixing_embed
             parts.update(resources.qmix_mixer_bytes(scenario.n_uavs, hyper, label))
         return parts
@@ -289,7 +290,7 @@ register(LearnerSpec(
     describe=_tabular_describe, summary=_tabular_summary))
 register(LearnerSpec(
     "dqn", DQNConfig, _torch_build("dqn", "DQNLearner"), Q_NET_CHUNK, "torch", "Q-net (DQN)", "tab:red", default=True,
-    uses_device=True, memory=_q_net_memory("DQN", Q_NET_CHUNK), describe=_q_net_describe("dqn"),
+    uses_device=True, maps=True, memory=_q_net_memory("DQN", Q_NET_CHUNK), describe=_q_net_describe("dqn"),
     policy_memory=_q_net_policy))
 register(LearnerSpec(
     "vdn", VDNConfig, _torch_build("value_decomposition", "ValueDecompositionLearner"), Q_NET_CHUNK, "torch", "VDN",
