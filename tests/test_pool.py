@@ -179,6 +179,13 @@ def test_generalise_scores_a_family_run_on_both_splits(tmp_path, monkeypatch):
     # the references are cached: a second scoring computes none
     monkeypatch.setattr(map_refs, "map_reference", lambda *a, **k: pytest.fail("a cached reference was computed"))
     assert generalise.main([str(run), "--maps", "4"]) == 0
+    # the docs' table and curve read it (the figure into the test's folder, not docs/)
+    from uavbs_marl import docs
+
+    table = docs.generalisation([tmp_path], figure_dir=tmp_path)
+    row = next(line for line in table.splitlines() if line.startswith("| tiny |"))
+    assert f"| {ippo['held_out']['mean']:.3f} |" in row and "| unlimited |" in row
+    assert (tmp_path / "generalisation_curve.png").stat().st_size > 1000
 
 
 def test_generalise_refuses_a_run_of_one_map(tmp_path, capsys):

@@ -104,6 +104,11 @@ QUICK = {
     "python -m uavbs_marl.docs --bench-reference benchmarks/results_reference.json": None,
     "python -m benchmarks.interference": "python -m benchmarks.interference --quick",
     "python -m benchmarks.los": "python -m benchmarks.los",
+    "python -m uavbs_marl.train --config configs/family_uniform_n1.toml":
+        "python -m uavbs_marl.train --config configs/family_uniform_n1.toml --episodes 256 --out {tmp}/family",
+    "python -m uavbs_marl.generalise RUN_DIR": "python -m uavbs_marl.generalise {tmp}/family --maps 3",
+    "python -m uavbs_marl.docs --generalisation runs/generalise": None,  # rewrites the README: checked by --check
+    "python -m uavbs_marl.docs --generalisation DIR": None,
     "python -m uavbs_marl.maps CONFIG --figure PNG":
         "python -m uavbs_marl.maps configs/family_city_n2.toml --figure {tmp}/maps.png",
     "python -m uavbs_marl.maps CONFIG --baseline":

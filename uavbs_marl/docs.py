@@ -49,7 +49,8 @@ ROOT = Path(__file__).resolve().parent.parent
 README = ROOT / "README.md"
 DOCS = ROOT / "docs"
 # Where each generated section lives: the README keeps what a newcomer reads, the long tables have pages.
-PAGES = {"reproduction": README, "references": README, "reference-speed": DOCS / "references.md", "goal-headline": README, "ecosystem": README, "models": README, "tune": README, "generalisation": README,
+PAGES = {"reproduction": README, "references": README, "reference-speed": DOCS / "references.md", "goal-headline": README, "ecosystem": README, "models": README, "tune": README, "generalisation-headline": README,
+         "generalisation": DOCS / "generalisation.md",
          "tune-detail": DOCS / "cluster.md", "scale": DOCS / "cluster.md", "multi-uav": DOCS / "sweep.md",
          "goal": DOCS / "sweep.md", "benchmarks": DOCS / "benchmarks.md", "config-reference": DOCS / "config.md",
          "cli-reference": DOCS / "cli.md"}
@@ -219,6 +220,20 @@ def models(roots: list[Path]) -> str:
 GOALS = {"family_uniform_n1": (0.9, 0.75), "family_city_n2": (0.85, None)}  # issue 21: held-out mean, 5th pct.
 
 
+def _goal_verdict(family: str, rs: list[dict]) -> str:
+    """Issue 21's goal for a family's runs: its held-out mean (and 5th percentile) over the seeds, and beating the
+    circling baseline on every seed; "" for a family without a goal."""
+    goal, goal_p5 = GOALS.get(family, (None, None))
+    if goal is None:
+        return ""
+    held = [r["entry"]["held_out"] for r in rs]
+    mean, p5 = float(np.mean([h["mean"] for h in held])), float(np.mean([h["p5"] for h in held]))
+    met = (mean >= goal and (goal_p5 is None or p5 >= goal_p5) and len(rs) >= 3
+           and all(r["entry"]["beats_baseline"] for r in rs))
+    return ("yes" if met else "no") + f" (mean >= {goal}" + (f", p5 >= {goal_p5}" if goal_p5 else "") + \
+        ", 3 seeds, beats the baseline)"
+
+
 def _generalisation_runs(dirs: list[Path]) -> list[dict]:
     """Every run under `dirs` with a generalisation.json (`python -m uavbs_marl.generalise`), with its summary."""
     runs = []
@@ -237,7 +252,7 @@ def _generalisation_runs(dirs: list[Path]) -> list[dict]:
     return runs
 
 
-def generalisation(dirs: list[Path]) -> str:
+def generalisation(dirs: list[Path], figure_dir: Path = DOCS) -> str:
     """The README's table of policies trained over a family, scored on its held-out maps, and the curve of the
     held-out score against the number of training maps (docs/generalisation_curve.png)."""
     runs = _generalisation_runs(dirs)
@@ -253,27 +268,45 @@ def generalisation(dirs: list[Path]) -> str:
     for (family, kind, obs, n), rs in sorted(groups.items(), key=lambda kv: (kv[0][0], kv[0][1], kv[0][3] or 1e18)):
         held = [r["entry"]["held_out"] for r in rs]
         mean, p5 = float(np.mean([h["mean"] for h in held])), float(np.mean([h["p5"] for h in held]))
-        goal, goal_p5 = GOALS.get(family, (None, None))
-        beats = all(r["entry"]["beats_baseline"] for r in rs)
-        met = "" if goal is None else ("yes" if mean >= goal and (goal_p5 is None or p5 >= goal_p5) and beats else
-                                       f"no (mean >= {goal}" + (f", p5 >= {goal_p5}" if goal_p5 else "") +
-                                       ", beats the baseline)")
+        met = _goal_verdict(family, rs) if not n else ""
         lines.append(
             f"| {family} | {kind} ({obs}) | {n or 'unlimited'} | {len(rs)} | {np.mean([r['env_steps'] for r in rs]):,.0f} "
             f"| {np.mean([r['wall_s'] for r in rs]) / 60:.1f} min | {np.mean([r['entry']['train']['mean'] for r in rs]):.3f} "
             f"| {mean:.3f} | {p5:.3f} | {min(h['worst'] for h in held):.3f} "
             f"| {np.mean([r['entry']['gap'] for r in rs]):+.3f} | {rs[0]['baseline']['mean']:.3f} | {met} |")
-    figure = generalisation_curve(groups)
+    figure = generalisation_curve(groups, figure_dir / "generalisation_curve.png")
     return (f"From `{'`, `'.join(map(str, dirs))}` (`python -m uavbs_marl.generalise RUN_DIR` on each run, then "
             "`python -m uavbs_marl.docs --generalisation DIR`). Normalised score per map, (policy - random) / (upper "
             "- random) against that map's own exact optimum, flown greedily with expected rates; means over the "
             "seeds. Training maps' mean: on the first 100 maps of the training split; held-out: the family's 100 "
             "held-out maps; gap: the first less the second. Goal (issue 21): the held-out mean (and 5th percentile) "
             "over 3 seeds, and beating the circling baseline there.\n\n" + "\n".join(lines)
-            + f"\n\n![held-out score against the number of training maps]({figure.relative_to(ROOT)})\n")
+            + f"\n\n![held-out score against the number of training maps]({figure.name})\n")
 
 
-def generalisation_curve(groups: dict) -> Path:
+def generalisation_headline(dirs: list[Path]) -> str:
+    """The README's headline: each family's runs with unlimited training maps, held out, against the goal."""
+    runs = [r for r in _generalisation_runs(dirs) if not r["train_maps"]]
+    if not runs:
+        raise SystemExit(f"--generalisation {' '.join(map(str, dirs))}: no scored run with unlimited training maps")
+    groups: dict[tuple, list[dict]] = {}
+    for r in runs:
+        groups.setdefault((r["family"], r["kind"]), []).append(r)
+    lines = ["| family | learner | seeds | episodes (wall time) | held-out mean | 5th pct. | circling baseline | goal |",
+             "|---|---|---|---|---|---|---|---|"]
+    for (family, kind), rs in sorted(groups.items()):
+        held = [r["entry"]["held_out"] for r in rs]
+        target = _goal_verdict(family, rs)
+        lines.append(f"| {family} | {kind} | {len(rs)} | {np.mean([r['entry']['episodes'] for r in rs]):,.0f} "
+                     f"({np.mean([r['wall_s'] for r in rs]) / 60:.0f} min) | {np.mean([h['mean'] for h in held]):.3f} "
+                     f"| {np.mean([h['p5'] for h in held]):.3f} | {rs[0]['baseline']['mean']:.3f} | {target} |")
+    return (f"From `{'`, `'.join(map(str, dirs))}`; normalised against each held-out map's exact optimum (the "
+            "family's 100 held-out maps, flown greedily); the goal: mean (and 5th percentile), over 3 seeds, "
+            "beating the baseline. The curve and every run: [docs/generalisation.md](docs/generalisation.md).\n\n"
+            + "\n".join(lines) + "\n")
+
+
+def generalisation_curve(groups: dict, path: Path) -> Path:
     """docs/generalisation_curve.png: each family and learner's held-out mean (and 5th percentile) against the
     number of distinct training maps, unlimited drawn at the right, with the circling baseline."""
     plt = pyplot()
@@ -300,8 +333,8 @@ def generalisation_curve(groups: dict) -> Path:
     ax.grid(alpha=0.3)
     ax.legend(fontsize=7, loc="lower right")
     fig.tight_layout()
-    path = DOCS / "generalisation_curve.png"
-    fig.savefig(path, dpi=110)
+    with open(path, "wb") as fh:  # (written whole before the page that shows it)
+        fig.savefig(fh, format="png", dpi=110)
     plt.close(fig)
     return path
 
@@ -572,6 +605,7 @@ def main(argv=None) -> int:
             bodies["benchmarks"] = lambda: benchmarks(args.bench)
         if args.generalisation:
             bodies["generalisation"] = lambda: generalisation(args.generalisation)
+            bodies["generalisation-headline"] = lambda: generalisation_headline(args.generalisation)
     try:
         made = {name: make() for name, make in bodies.items()}  # every section made before any page is written
     except SystemExit as exc:

@@ -12,7 +12,6 @@ the run directory's lock: a run that is still training is refused).
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 
@@ -120,13 +119,8 @@ def main(argv=None) -> int:
             print(f"error: {err}", file=sys.stderr)
             return 2
         print(format_table(report))
-        out = args.run_dir / "evaluation.json"
-        try:
-            rundir.atomic_write(out, json.dumps(report, indent=1))
-        except OSError as err:
-            print(f"error: writing {out}: {rundir.disk_error_text(err)}", file=sys.stderr)
+        if not rundir.write_report(args.run_dir / "evaluation.json", report):
             return 1
-    print(f"written: {out}")
     return 0
 
 

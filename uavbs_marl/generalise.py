@@ -16,7 +16,6 @@ It is written to RUN_DIR/generalisation.json (atomically, holding the run's lock
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time
 from pathlib import Path
@@ -119,13 +118,8 @@ def main(argv=None) -> int:
                 continue
             report["seconds"] = round(time.monotonic() - t0, 1)
             print(format_report(report))
-            out = run_dir / "generalisation.json"
-            try:
-                rundir.atomic_write(out, json.dumps(report, indent=1))
-            except OSError as err:
-                print(f"error: writing {out}: {rundir.disk_error_text(err)}", file=sys.stderr)
+            if not rundir.write_report(run_dir / "generalisation.json", report):
                 return 1
-        print(f"written: {out}")
     return status
 
 

@@ -29,6 +29,7 @@ import json
 import os
 import re
 import shutil
+import sys
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -91,6 +92,17 @@ def atomic_write(path: str | Path, data: str | bytes) -> Path:
     with atomic_open(path, "wb") as fh:
         fh.write(data.encode() if isinstance(data, str) else data)
     return Path(path)
+
+
+def write_report(path: Path, report: dict) -> bool:
+    """A CLI's report as JSON, atomically, then "written: PATH"; a disk error is printed, named, and gives False."""
+    try:
+        atomic_write(path, json.dumps(report, indent=1))
+    except OSError as err:
+        print(f"error: writing {path}: {disk_error_text(err)}", file=sys.stderr)
+        return False
+    print(f"written: {path}")
+    return True
 
 
 def fsync_dir(path: str | Path) -> None:
