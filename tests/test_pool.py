@@ -176,6 +176,7 @@ def test_generalise_scores_a_family_run_on_both_splits(tmp_path, monkeypatch):
         assert ippo[split]["landed"] == 1.0  # the safety controller brings the UAV home on every map
     assert report["splits"]["held_out"]["seeds"] == [HELD_OUT_START, HELD_OUT_START + 3]
     assert ippo["gap"] == pytest.approx(ippo["train"]["mean"] - ippo["held_out"]["mean"])
+    assert (run / "generalisation_worst.png").stat().st_size > 1000  # the worst maps, drawn
     # the references are cached: a second scoring computes none
     monkeypatch.setattr(map_refs, "map_reference", lambda *a, **k: pytest.fail("a cached reference was computed"))
     assert generalise.main([str(run), "--maps", "4"]) == 0

@@ -333,10 +333,7 @@ def generalisation_curve(groups: dict, path: Path) -> Path:
     ax.grid(alpha=0.3)
     ax.legend(fontsize=7, loc="lower right")
     fig.tight_layout()
-    with open(path, "wb") as fh:  # (written whole before the page that shows it)
-        fig.savefig(fh, format="png", dpi=110)
-    plt.close(fig)
-    return path
+    return plots.save_figure(fig, path)
 
 
 def _tune_studies(dirs: list[Path]) -> list[dict]:

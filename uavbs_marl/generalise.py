@@ -10,7 +10,8 @@ normalised between random moves on that map (0) and that map's certified upper b
 N = 1 and 2 (`references.maps`; cached per machine, so a second run of the same family costs nothing). The report
 gives the mean, the 5th percentile and the worst map of each split, their difference (the generalisation gap),
 and the circling baseline on the same maps (`baselines.circle_policy`), which a learned policy must beat to count.
-It is written to RUN_DIR/generalisation.json (atomically, holding the run's lock).
+It is written to RUN_DIR/generalisation.json (atomically, holding the run's lock), and the worst held-out maps
+are drawn, each policy's flight beside the optimum's, into RUN_DIR/generalisation_worst.png.
 """
 
 from __future__ import annotations
@@ -24,12 +25,16 @@ import numpy as np
 
 from . import checkpoint, rundir
 from .config import load_config
+from .envs.render import draw_map
 from .envs.rollout import rollout
 from .evaluate import trained_learners
+from .plots import pyplot, save_figure
+from .references.bracket import certify
 from .references.maps import family_references, summary
 from .validation import ConfigError, check_int
 
 DEFAULT_MAPS = 100
+WORST_DRAWN = 4  # held-out maps drawn per policy, the worst first
 
 
 def split_seeds(family, split: str, n: int) -> list[int]:
@@ -51,6 +56,7 @@ def score_run(run_dir: Path, n_maps: int = DEFAULT_MAPS, progress: bool = False)
     if not learners:
         raise checkpoint.CheckpointError(f"{run_dir} holds no learner checkpoint")
     assoc = cfg.env.association
+    worst = []  # (kind, map, its score, the policy's cells) of the worst held-out maps
     report = {"run_dir": str(run_dir), "family": fam.name or template.name, "train_maps": fam.train_maps,
               "held_out_digest": fam.digest(template, fam.held_out_seeds()), "splits": {}, "policies": {}}
     for split in ("train", "held_out"):
@@ -67,10 +73,28 @@ def score_run(run_dir: Path, n_maps: int = DEFAULT_MAPS, progress: bool = False)
             entry = report["policies"].setdefault(kind, {"episodes": int(learner.episode)})
             entry[split] = {**summary(scores), "landed": float(flown.landed.mean()),
                             "worst_seed": int(seeds[int(np.argmin(scores))])}
+            if split == "held_out":
+                worst += [(kind, maps[i], scores[i], flown.cells[i]) for i in np.argsort(scores)[:WORST_DRAWN]]
     for entry in report["policies"].values():
         entry["gap"] = entry["train"]["mean"] - entry["held_out"]["mean"]
         entry["beats_baseline"] = entry["held_out"]["mean"] > report["splits"]["held_out"]["baseline"]["mean"]
+    report["worst_figure"] = str(draw_worst(run_dir / "generalisation_worst.png", worst, assoc))
     return report
+
+
+def draw_worst(path: Path, worst: list, association: str) -> Path:
+    """Each policy's worst held-out maps: its flight (top) and the optimum's (bottom), with both scores."""
+    plt = pyplot()
+    fig, axes = plt.subplots(2, len(worst), figsize=(3.4 * len(worst), 7.0), squeeze=False)
+    for col, (kind, sc, score, cells) in enumerate(worst):
+        best = certify(sc, association)
+        draw_map(axes[0, col], sc, trajectories=cells, legend=False, label_users=False,
+                 title=f"{kind} on {sc.name}: {score:.3f}")
+        draw_map(axes[1, col], sc, trajectories=best.cells, legend=False, label_users=False,
+                 title=f"optimum ({best.lower:.3f} bit/s/Hz)")
+    fig.suptitle("The worst held-out maps: each policy's flight (top) and the optimum's (bottom), normalised scores")
+    fig.tight_layout()
+    return save_figure(fig, path)
 
 
 def format_report(report: dict) -> str:
