@@ -100,6 +100,14 @@ class ExperimentConfig:
             return self.scenario
         return self.scenario.with_n_uavs(self.env.n_uavs)
 
+    def run_name(self) -> str:
+        """What a run is named by in summaries and reports: its scenario's name, or for a family the family's and
+        its number of training maps (`_maps10`; unlimited: none)."""
+        if self.family is None:
+            return self.scenario.name
+        fam = self.family
+        return (fam.name or self.template.name) + (f"_maps{fam.train_maps}" if fam.train_maps else "")
+
     def learner_names(self) -> list[str]:
         """The learners train.agent selects, in the order they train."""
         return registry.learners_of(self.train.agent)

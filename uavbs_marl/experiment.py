@@ -496,8 +496,9 @@ def reference_values(cfg: ExperimentConfig) -> dict[str, Any]:
 def run_record(cfg: ExperimentConfig, names: list[str] | None = None) -> dict[str, Any]:
     """summary.json's "run": what the run is (its scenario, learners, variant and seed, and the code's version),
     so that a reader never parses it out of the directory's name. `names`: the learners of a run that another
-    library trained (not its config's train.agent)."""
-    return {"scenario": cfg.scenario.name, "n_uavs": cfg.scenario.n_uavs,
+    library trained (not its config's train.agent). A run over a family is named by the family and its number of
+    training maps (its summary's reference and scores are of training map 0; `generalise` scores the rest)."""
+    return {"scenario": cfg.run_name(), "n_uavs": cfg.scenario.n_uavs,
             "learners": cfg.learner_names() if names is None else list(names),
             "variant": cfg.train.variant, "seed": cfg.train.seed, "version": __version__}
 

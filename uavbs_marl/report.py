@@ -93,7 +93,7 @@ def collect(root: Path) -> list[dict]:
                 print(f"skipped {run_dir} ({learner}): summary.json lacks its numbers", file=sys.stderr)
                 continue
             rows.append({
-                "run_dir": run_dir, "config": cfg.scenario.name, "n": cfg.scenario.n_uavs, "learner": learner,
+                "run_dir": run_dir, "config": cfg.run_name(), "n": cfg.scenario.n_uavs, "learner": learner,
                 "variant": variant, "modes": f"{cfg.env.association}/{cfg.env.reward_sharing}"
                 + ("/obs" if cfg.env.observe_others else "")
                 + ("/shared" if getattr(getattr(cfg, learner, None), "share_parameters", False) else ""),
