@@ -243,3 +243,28 @@ def test_train_maps_override_sets_the_split_and_is_refused_for_one_map(tmp_path,
     assert run_train("--train-maps", 10, "--agent", "ippo", "--out", out) == 2  # the paper's single map
     err = capsys.readouterr().err
     assert err.startswith("error: --train-maps = 10") and "single map" in err and not out.exists()
+
+
+def test_a_checkpoint_written_before_the_map_keys_existed_still_loads(tmp_path):
+    """A run's [env] table from before env.observation, map_pool and map_refresh: the keys it lacks were their
+    defaults then, so its checkpoint still matches; a checkpoint of another observation does not."""
+    from uavbs_marl import checkpoint
+    from uavbs_marl.experiment import run as train_run
+
+    run = tmp_path / "old"
+    cfg = config_from_dict({"scenario": {"width": 5, "height": 5, "flight_time": 8, "users": [[2.5, 2.5]],
+                                         "obstacles": [], "landing": [[0, 0]]},
+                            "train": {"agent": "dqn", "figures": False}, "dqn": {"episodes": 20}})
+    assert train_run(resolve(cfg), run, quiet=True)
+    config = load_toml(run / "config.toml")
+    old = {**config, "env": {k: v for k, v in config["env"].items()
+                             if k not in ("observation", "map_pool", "map_refresh")}}
+    checkpoint.load(run, "dqn", old)
+    with pytest.raises(checkpoint.CheckpointError, match=r"\[env\]"):
+        checkpoint.load(run, "dqn", {**config, "env": {**config["env"], "observation": "map"}})
+
+
+def load_toml(path):
+    import tomllib
+
+    return tomllib.loads(path.read_text())

@@ -155,6 +155,8 @@ def test_every_flight_the_project_produces_stays_below_the_upper_bound(name, shi
     assert flight_value(sc, cells, assoc) <= b.upper + tol
     for kind, episodes in (("tabular", 2000), ("dqn", 20)):
         data = cfg.to_dict()
+        if cfg.family is not None:  # its map 0 as a config of one map (the family's learners: tests/test_pool.py)
+            data["scenario"], data["env"]["observation"] = sc.to_dict(), "position"
         data[kind]["episodes"] = episodes
         learner = make_learner(kind, config_from_dict(data))
         learner.train(episodes)

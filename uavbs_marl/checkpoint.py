@@ -59,6 +59,23 @@ def register(kind: str, filename: str, encode: Callable[[dict, dict], bytes],
     FORMATS[kind] = Format(filename, encode, decode)
 
 
+# The defaults of a config table's keys (`register_defaults`): a checkpoint written before a key existed was
+# trained with its default, so a missing key compares as that default (a new option does not orphan old runs).
+SECTION_DEFAULTS: dict[str, dict[str, Any]] = {}
+
+
+def register_defaults(section: str, config_class) -> None:
+    """Record the defaults of `config_class`'s fields (a `validation.param` dataclass) for table `section`."""
+    import dataclasses
+
+    SECTION_DEFAULTS[section] = {f.name: f.default for f in dataclasses.fields(config_class)
+                                 if f.default is not dataclasses.MISSING and f.default is not None}
+
+
+def _with_defaults(section: str, table: Any) -> Any:
+    return {**SECTION_DEFAULTS.get(section, {}), **table} if isinstance(table, dict) else table
+
+
 def checkpoint_path(run_dir: str | Path, kind: str) -> Path:
     return Path(run_dir) / FORMATS[kind].filename
 
@@ -156,7 +173,7 @@ def load(run_dir: str | Path, kind: str, config: dict[str, Any]) -> tuple[dict[s
     if not isinstance(header, dict) or header.get("format") != FORMAT or header.get("kind") != kind:
         raise CheckpointError(f"{path} is not a uavbs-marl {kind} checkpoint (header {header!r:.200})")
     for section in ("scenario", "env", kind):
-        if header["config"].get(section) != config.get(section):
+        if _with_defaults(section, header["config"].get(section)) != _with_defaults(section, config.get(section)):
             raise CheckpointError(
                 f"{path} was trained with another [{section}] configuration than this run's config.toml: "
                 f"{_diff(header['config'].get(section), config.get(section))}")

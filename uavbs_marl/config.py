@@ -19,6 +19,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from . import checkpoint
 from .agents import registry
 from .envs.families import DRAWN, Family, check_fits, family_from_table
 from .envs.scenario import Scenario
@@ -57,6 +58,9 @@ class EnvConfig:
                                                  "family of train_maps <= map_pool: all of them)")
     map_refresh: int = param(16, int_in(0, 65536), "with [scenario.family]: maps of the pool redrawn before each "
                                                    "batch of episodes (0: the first map_pool draws throughout)")
+
+
+checkpoint.register_defaults("env", EnvConfig)
 
 
 @dataclass
