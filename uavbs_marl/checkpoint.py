@@ -18,6 +18,7 @@ Payload formats are registered per learner kind (`register`): a file name, an en
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import io
 import json
@@ -66,8 +67,6 @@ SECTION_DEFAULTS: dict[str, dict[str, Any]] = {}
 
 def register_defaults(section: str, config_class) -> None:
     """Record the defaults of `config_class`'s fields (a `validation.param` dataclass) for table `section`."""
-    import dataclasses
-
     SECTION_DEFAULTS[section] = {f.name: f.default for f in dataclasses.fields(config_class)
                                  if f.default is not dataclasses.MISSING and f.default is not None}
 

@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from .agents import registry
+from .config import load_config
 from .envs.render import default_marks, draw_map
 from .envs.scenario import Scenario
 from .references.bracket import closed
@@ -232,8 +233,6 @@ def save_figure(fig, path: Path) -> Path:
 
 
 def make_figures(run_dir: str | Path) -> list[Path]:
-    from .config import load_config  # (config imports the registry, which the figures' callers import first)
-
     run_dir = Path(run_dir)
     scenario = load_config(run_dir / "config.toml").scenario  # a family's run: the map its summary flew
     summary = json.loads((run_dir / "summary.json").read_text())

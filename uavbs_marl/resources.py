@@ -289,20 +289,18 @@ def tabular_bytes(scenario, cfg, chunk: int = 20_000) -> dict[str, int]:
             "tabular metrics of a chunk": 512 * chunk + world_bytes(1, N, scenario.n_users)}
 
 
-def observation_dim(n_uavs: int, observe_others: bool, view: str = "position", width: int = 0, height: int = 0) -> int:
-    if view != "position":
-        from .envs.world import observation_size  # (the world imports this module)
-        return observation_size(n_uavs, observe_others, view, width, height)
+def observation_dim(n_uavs: int, observe_others: bool) -> int:
     return 3 + (2 * (n_uavs - 1) if observe_others and n_uavs > 1 else 0)
 
 
 def dqn_bytes(scenario, cfg, observe_others: bool = False, chunk: int = 512, label: str = "DQN",
-              replay_row: int | None = None, view: str = "position") -> dict[str, int]:
+              replay_row: int | None = None, obs_dim: int | None = None) -> dict[str, int]:
     """`agents.dqn.DQNLearner` (and the learners built from its parts, named by `label`, whose replay
     rows are `replay_row` bytes): replay memory, networks with target, gradients and Adam moments, its
-    World of n_envs, and the activations of acting (B x N rows) or of a gradient step (batch x N rows)."""
+    World of n_envs, and the activations of acting (B x N rows) or of a gradient step (batch x N rows).
+    `obs_dim`: the observation's width, for a map view (default: the paper's (x, y, t) and the others')."""
     N, K = scenario.n_uavs, scenario.n_users
-    D = observation_dim(N, observe_others, view, scenario.width, scenario.height)
+    D = observation_dim(N, observe_others) if obs_dim is None else obs_dim
     G = 1 if cfg.share_parameters else N
     h, B = cfg.hidden, cfg.n_envs
     params = G * (D * h + h + h * h + h + 4 * h + 4)

@@ -23,7 +23,8 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from .. import checkpoint, resources
-from ..envs.world import REWARD_SHARING
+from ..envs.pool import MapPool
+from ..envs.world import GLOBAL_MAP_CHANNELS, REWARD_SHARING, observation_size
 from ..validation import ConfigError
 from .configs import DQNConfig, IPPOConfig, MAPPOConfig, QMIXConfig, VDNConfig
 from .learner import Learner
@@ -133,7 +134,6 @@ def make_learner(name: str, cfg) -> Learner:
     env, spec = cfg.env, LEARNERS[name]
     extra = {}
     if spec.maps:
-        from ..envs.pool import MapPool
         extra["pool"] = None if cfg.family is None else MapPool(cfg.family, cfg.template, env.map_pool,
                                                                 env.map_refresh, cfg.train.seed)
     return spec.build(cfg.resolved_scenario(), getattr(cfg, name), env, cfg.train.seed, cfg.train.device, **extra)
@@ -236,8 +236,9 @@ def _q_net_memory(label: str, chunk: int, team: bool = False, states: bool = Fal
         if team:
             N, D = scenario.n_uavs, resources.observation_dim(scenario.n_uavs, env.observe_others)
             row = 8 * N * D + 8 * N + 8 + (8 * (2 * N + 1) if states else 0)
-        parts = resources.dqn_bytes(scenario, hyper, env.observe_others, chunk, label, row,
-                                    getattr(env, "observation", "position"))
+        view = getattr(env, "observation", "position")
+        D = observation_size(scenario.n_uavs, env.observe_others, view, scenario.width, scenario.height)
+        parts = resources.dqn_bytes(scenario, hyper, env.observe_others, chunk, label, row, D)
         if states:  # QMIX: its mixer's hypernetworks grow as hypernet_hidden x n_uavs x mixing_embed
             parts.update(resources.qmix_mixer_bytes(scenario.n_uavs, hyper, label))
         return parts
@@ -254,8 +255,6 @@ def _ppo_memory(label: str, centralised: bool):
     held twice while flattened for the minibatches; IPPO's critic reads the actor's inputs), the networks with
     Adam's moments, the world."""
     def memory(scenario, hyper, env):
-        from ..envs.world import GLOBAL_MAP_CHANNELS, observation_size
-
         N, K, T, B = scenario.n_uavs, scenario.n_users, scenario.flight_time, hyper.n_envs
         W, H = scenario.width, scenario.height
         view = getattr(env, "observation", "position")

@@ -24,6 +24,8 @@ from pettingzoo import ParallelEnv
 from pettingzoo.utils import parallel_to_aec, wrappers
 
 from ..validation import ConfigError, check_bool, check_choice, check_int
+from .families import HELD_OUT_START, MAX_HELD_OUT
+from .pool import POOL_STREAM
 from .render import FlightRenderer
 from .scenario import Scenario
 from .world import N_ACTIONS, OBSERVATIONS, World, observation_high, observation_size
@@ -76,18 +78,16 @@ def resolve_scenario(scenario, n_uavs) -> Scenario:
 
 
 def resolve_family(family, scenario, n_uavs):
-    """(Family, template) of the `family` keyword (an experiment file or `ExperimentConfig`), or (None, None)."""
+    """(Family, template) of the `family` keyword (an `ExperimentConfig` with a family, as `load_config` reads
+    one), or (None, None)."""
     if family is None:
         return None, None
     if scenario is not None:
         raise ConfigError("scenario", scenario, "must be None with family=...: the family draws every map")
-    if isinstance(family, (str, os.PathLike)):
-        from ..config import load_config
-        family = load_config(family)
     fam, template = getattr(family, "family", None), getattr(family, "template", None)
     if fam is None:
-        raise ConfigError("family", family if isinstance(family, (str, os.PathLike)) else type(family).__name__,
-                          "must be an experiment file or ExperimentConfig with a [scenario.family] table")
+        raise ConfigError("family", type(family).__name__, "must be an ExperimentConfig with a [scenario.family] "
+                          "table: family=uavbs_marl.config.load_config(\"configs/family_uniform_n1.toml\")")
     if n_uavs is not None:
         template = template.with_n_uavs(n_uavs)
     return fam, template
@@ -301,7 +301,7 @@ class raw_env(ParallelEnv):
     * `observe_others`: append the other UAVs' positions to each observation.
     * `action_mask_in_obs`: Dict observations with the action mask (see Observation Space).
     * `observation`: "position" (the paper's), "map" or "map_centred" (see Observation Space).
-    * `family`: an experiment file (a path) or `ExperimentConfig` with a `[scenario.family]`: every
+    * `family`: an `ExperimentConfig` with a `[scenario.family]` (`uavbs_marl.config.load_config(PATH)`): every
       reset flies a new map of its training split, drawn from the reset's seed (the same seed, the same
       map), or the map of `options={"map": SEED}` (a training seed, or a held-out one,
       `envs.families.HELD_OUT_START + i`). `scenario` is then not given; a map view is the natural
@@ -413,9 +413,6 @@ class raw_env(ParallelEnv):
     def _fly_map(self, seed, map_seed) -> None:
         """A family's map for this episode: `map_seed`, or the next draw of the training split (seeded by the
         reset's seed: `envs.pool.POOL_STREAM`, as a learner's pool draws)."""
-        from .families import HELD_OUT_START, MAX_HELD_OUT
-        from .pool import POOL_STREAM
-
         if map_seed is None:
             if seed is not None or self._map_rng is None:
                 base = seed if seed is not None else int(np.random.SeedSequence().entropy % (1 << 63))

@@ -19,6 +19,7 @@ import numpy as np
 from tqdm import tqdm
 
 from ..envs.rollout import random_policy, rollout
+from ..rundir import atomic_write
 from .baselines import circle_policy
 from .bracket import certify
 
@@ -83,7 +84,6 @@ def family_references(family, template, seeds, association: str = "max_snr", pro
         known[s] = map_reference(family.draw(template, s), s, association)
     if missing:
         path.parent.mkdir(parents=True, exist_ok=True)
-        from ..rundir import atomic_write
         atomic_write(path, json.dumps({"key": json.loads(key), "maps": {str(k): asdict(v) for k, v in
                                                                      sorted(known.items())}}))
     return [known[int(s)] for s in seeds]
