@@ -105,7 +105,7 @@ QUICK = {
     "python -m benchmarks.interference": "python -m benchmarks.interference --quick",
     "python -m benchmarks.los": "python -m benchmarks.los",
     "python -m uavbs_marl.train --config configs/family_uniform_n1.toml":
-        "python -m uavbs_marl.train --config configs/family_uniform_n1.toml --episodes 256 --out {tmp}/family",
+        "python -m uavbs_marl.train --config configs/family_uniform_n1.toml --train-maps 8 --episodes 256 --out {tmp}/family",
     "python -m uavbs_marl.generalise RUN_DIR": "python -m uavbs_marl.generalise {tmp}/family --maps 3",
     "python -m uavbs_marl.docs --generalisation runs/generalise": None,  # rewrites the README: checked by --check
     "python -m uavbs_marl.docs --generalisation DIR": None,
