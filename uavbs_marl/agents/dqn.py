@@ -41,6 +41,7 @@ from dataclasses import asdict
 import numpy as np
 import torch
 
+from ..envs.pool import map_signature, pool_world
 from ..envs.world import World, map_shape, observation_size
 from ..validation import check_bool, check_int, from_table, to_table
 from .adam import Adam
@@ -102,8 +103,8 @@ class MapQNets(QNets):
     """QNets on `encoder.MapEncoder`'s features of a map observation (`env.observation` "map" or "map_centred")."""
 
     def __init__(self, n_nets: int, shape: tuple[int, int, int], n_in: int, hidden: int, generator: torch.Generator,
-                 first_stride: int = 1):
-        encoder = MapEncoder(n_nets, shape, generator, first_stride)
+                 centred: bool = False):
+        encoder = MapEncoder(n_nets, shape, generator, centred)
         super().__init__(n_nets, encoder.out_size(n_in), hidden, generator)
         self.encoder = encoder
 
@@ -156,8 +157,7 @@ class QCore:
         self.device = resolve_device(device)
         if c.torch_threads:
             torch.set_num_threads(c.torch_threads)
-        self.world = World(scenario, c.n_envs, association, world_reward_sharing,
-                           maps=None if pool is None else pool.maps(), n_users=None if pool is None else pool.max_users)
+        self.world = pool_world(scenario, c.n_envs, association, world_reward_sharing, pool)
         self.n_uavs = N = scenario.n_uavs
         W, H = scenario.width, scenario.height
         self.obs_dim = D = observation_size(N, self.observe_others, observation, W, H)
@@ -172,10 +172,10 @@ class QCore:
         self.np_rng = np.random.default_rng([self.seed, 0xD0])
         if observation == "position":
             self.q = QNets(self.n_nets, D, c.hidden, self.torch_gen).to(self.device)
-        else:  # the centred window is about twice the grid a side: a first stride of 2 keeps its cost the grid's
+        else:
             centred = observation == "map_centred"
             self.q = MapQNets(self.n_nets, map_shape(W, H, centred), D, c.hidden, self.torch_gen,
-                              first_stride=2 if centred else 1).to(self.device)
+                              centred).to(self.device)
         self.q_target = _frozen_copy(self.q)
         params = list(self.q.parameters())
         self.mixer = self.mixer_target = None
@@ -346,10 +346,7 @@ class QCore:
             "observe_others": self.observe_others,
             "n_nets": self.n_nets,
             "obs_dim": self.obs_dim,
-            # a map reader's view and family (nothing for the paper's observation: older checkpoints still load)
-            **({} if self.view == "position" else {"observation": self.view}),
-            **({} if self.pool is None else {"family": self.pool.family.to_dict(),
-                                             "map_pool": [self.pool.size, self.pool.refresh]}),
+            **map_signature(self.view, self.pool),
         }
 
     def state_dict(self) -> dict:

@@ -6,8 +6,8 @@ left, and a shared network's one-hot UAV id). `MapEncoder` reads the cells as an
 after them, unchanged, for the MLP that follows. Two layers see 7 x 7 cells around each feature: enough for an
 obstacle's shadow and a user's neighbourhood; the MLP above relates them across the grid.
 
-`first_stride` 2 halves the first layer's output too: for the UAV-centred window ((2W - 1) x (2H - 1) cells), so
-that it costs what the grid costs with stride 1; the UAV's cell and its four neighbours still fall in the one
+On the UAV-centred window ((2W - 1) x (2H - 1) cells, `centred`) the first layer has stride 2 too, so that it
+costs what the grid costs with stride 1; the UAV's cell and its four neighbours still fall in the one
 centre feature of the first layer.
 
 G encoders run side by side (one per UAV, or G = 1 shared), on inputs [G, M, D] like `ppo.GroupMLP`'s. Weights
@@ -24,9 +24,10 @@ CHANNELS = (8, 16)  # the two convolutions' output channels: measured, (16, 32) 
 class MapEncoder(torch.nn.Module):
     """G conv encoders of [G, M, C W H + extra] inputs -> [G, M, n_features + extra]."""
 
-    def __init__(self, n_groups: int, map_shape: tuple[int, int, int], generator, first_stride: int = 1):
+    def __init__(self, n_groups: int, map_shape: tuple[int, int, int], generator, centred: bool = False):
         super().__init__()
         C, W, H = map_shape
+        first_stride = 2 if centred else 1
         self.map_shape, self.map_size = (C, W, H), C * W * H
         self.encoders = torch.nn.ModuleList()
         for _ in range(n_groups):

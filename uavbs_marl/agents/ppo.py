@@ -34,6 +34,7 @@ from dataclasses import asdict
 import numpy as np
 import torch
 
+from ..envs.pool import map_signature, pool_world
 from ..envs.world import GLOBAL_MAP_CHANNELS, N_ACTIONS, World, map_shape, observation_size
 from ..validation import check_bool, check_int, from_table, to_table
 from .adam import Adam
@@ -176,9 +177,7 @@ class PPOLearner:
         if c.torch_threads:
             torch.set_num_threads(c.torch_threads)
         self.view, self.pool = observation, pool
-        self.world = World(scenario, c.n_envs, association, reward_sharing,  # (which checks the modes)
-                           maps=None if pool is None else pool.maps(),
-                           n_users=None if pool is None else pool.max_users)
+        self.world = pool_world(scenario, c.n_envs, association, reward_sharing, pool)  # (which checks the modes)
         self.n_uavs = N = scenario.n_uavs
         W, H = scenario.width, scenario.height
         self.obs_dim = observation_size(N, self.observe_others, observation, W, H)
@@ -202,7 +201,7 @@ class PPOLearner:
     def _network(self, shape, n_in: int, n_out: int, out_gain: float) -> torch.nn.Module:
         """GroupMLP on the inputs; with a map view, on `MapEncoder`'s features of them."""
         encoder = None if self.view == "position" else MapEncoder(
-            self.n_nets, shape, self.torch_gen, first_stride=2 if shape[1] > self.scenario.width else 1)
+            self.n_nets, shape, self.torch_gen, centred=shape[1] > self.scenario.width)
         width = n_in if encoder is None else encoder.out_size(n_in)
         head = GroupMLP(self.n_nets, width, self.cfg.hidden, n_out, out_gain, self.torch_gen)
         return map_network(encoder, head).to(self.device)
@@ -395,15 +394,7 @@ class PPOLearner:
         return {"learner": "mappo" if self.centralised else "ippo", "scenario": self.scenario.to_dict(),
                 "cfg": asdict(self.cfg), "association": self.association, "reward_sharing": self.reward_sharing,
                 "observe_others": self.observe_others, "n_nets": self.n_nets, "actor_in": self.actor_in,
-                "critic_in": self.critic_in, **self._map_signature()}
-
-    def _map_signature(self) -> dict:
-        """What a map-reading learner adds to its signature (nothing for the paper's observation on one map, so
-        that checkpoints written before maps existed still load)."""
-        sig = {} if self.view == "position" else {"observation": self.view}
-        if self.pool is not None:
-            sig.update(family=self.pool.family.to_dict(), map_pool=[self.pool.size, self.pool.refresh])
-        return sig
+                "critic_in": self.critic_in, **map_signature(self.view, self.pool)}
 
     def state_dict(self) -> dict:
         """Everything a resumed run needs to continue exactly like an uninterrupted one."""

@@ -21,6 +21,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..validation import check_int
+from .world import World
 
 POOL_STREAM = 0x6D6170  # "map": the pool's generator is (seed, POOL_STREAM), apart from every other stream of a run
 
@@ -43,14 +44,12 @@ class MapPool:
         self.seed = check_int("seed", seed, 0, 2**63 - 1)
         self.rng = np.random.default_rng([self.seed, POOL_STREAM])
         n = family.train_maps
-        self.whole_split = bool(n) and n <= self.size
-        if self.whole_split:
+        if n and n <= self.size:  # the whole split
             self.seeds = list(range(n))
             self.refresh = 0
         else:
             self.seeds = [int(s) for s in family.draw_train_seeds(self.rng, self.size)]
         self._maps = {}
-        self.drawn = len(set(self.seeds))  # distinct maps seen so far
 
     @property
     def max_users(self) -> int:
@@ -68,12 +67,11 @@ class MapPool:
             new = self.family.draw_train_seeds(self.rng, self.refresh)
             for slot, s in zip(slots.tolist(), new.tolist()):
                 self.seeds[slot] = int(s)
-            self.drawn += self.refresh
             world.set_maps(self.maps())
         world.assign(self.rng.integers(0, len(self.seeds), size=world.n_envs))
 
     def state_dict(self) -> dict:
-        return {"seeds": list(self.seeds), "rng": self.rng.bit_generator.state, "drawn": self.drawn}
+        return {"seeds": list(self.seeds), "rng": self.rng.bit_generator.state}
 
     def load_state_dict(self, d: dict, world) -> None:
         """Continue from a `state_dict`: the same maps in the same slots, the same generator."""
@@ -82,5 +80,21 @@ class MapPool:
             raise ValueError(f"the checkpoint's map pool holds {len(seeds)} maps, this learner's {len(self.seeds)}")
         self.seeds = seeds
         self.rng.bit_generator.state = d["rng"]
-        self.drawn = int(d["drawn"])
         world.set_maps(self.maps())
+
+
+def pool_world(scenario, n_envs: int, association: str, reward_sharing: str, pool: MapPool | None) -> World:
+    """A learner's batched World: of `scenario` alone, or flying `pool`'s maps (outputs sized for the family's
+    largest K, so that no refresh changes a shape)."""
+    if pool is None:
+        return World(scenario, n_envs, association, reward_sharing)
+    return World(scenario, n_envs, association, reward_sharing, maps=pool.maps(), n_users=pool.max_users)
+
+
+def map_signature(view: str, pool: MapPool | None) -> dict:
+    """What a map-reading learner adds to its checkpoint's signature: its view and its family's pool; nothing for
+    the paper's observation on one map, so that checkpoints written before maps existed still load."""
+    sig = {} if view == "position" else {"observation": view}
+    if pool is not None:
+        sig.update(family=pool.family.to_dict(), map_pool=[pool.size, pool.refresh])
+    return sig

@@ -168,7 +168,8 @@ class EpisodeInfo:
             c_s[n] += safety[n]
             c_b[n] += bump[n]
             c_c[n] += collide[n]
-            users = (present.copy() if serves_all else served == n) & present  # bool [K], fixed length
+            # bool [K], fixed length; a user the map does not have is served by nobody (-1)
+            users = present.copy() if serves_all else served == n
             infos.append({
                 "rates": rates[n], "served_users": users,
                 "safety_activations": c_s[n], "boundary_hits": c_b[n], "collisions": c_c[n],

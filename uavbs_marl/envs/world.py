@@ -471,18 +471,25 @@ def check_links(scenario, association: str, field: str = "env.association") -> N
                           "association all every UAV serves every user: on one band there is no such link)")
 
 
-def make_static(scenario, association: str = "max_snr", reward_sharing: str = "team") -> Static:
+def make_static(scenario, association: str = "max_snr", reward_sharing: str = "team",
+                n_users: int | None = None) -> Static:
     """The arrays and constants of one scenario, or of a pool of maps (a sequence of scenarios that differ only in
-    their users and obstacles, `check_pool`), in the form the compiled step takes."""
+    their users and obstacles, `check_pool`), in the form the compiled step takes; the user axis holds `n_users`
+    (default: the pool's largest K), the users a map lacks padded as users that do not exist."""
     pool = list(scenario) if isinstance(scenario, (list, tuple)) else [scenario]
+    check_pool(pool)
     first = pool[0]
     check_choice("association", association, ASSOCIATIONS)
     check_choice("reward_sharing", reward_sharing, REWARD_SHARING)
     check_links(first, association, "association")
-    check_pool(pool)
     shared = first.links == "shared"
     moving = first.moving
     k_max = max(sc.n_users for sc in pool)
+    if n_users is not None:
+        if k_max > n_users:
+            raise ValueError(f"a map of this pool has {k_max} users; the world's outputs hold {n_users} "
+                             f"(World(n_users=...))")
+        k_max = n_users
 
     def stack(per_map, dtype, user_axis=None):
         """One array over the pool, each map's users padded to k_max with zeros (no gain, no rate)."""
@@ -501,7 +508,7 @@ def make_static(scenario, association: str = "max_snr", reward_sharing: str = "t
         table_a = stack(lambda sc: sc.interference_tables[0], np.float64, 0)
         table_m = stack(lambda sc: sc.interference_tables[1], np.float64, 0)
     else:
-        table_a = table_m = readonly(_NO_TABLE_POOL, np.float64)
+        table_a = table_m = readonly(_NO_TABLE, np.float64)
     return Static(
         free_cell=stack(lambda sc: sc.free_mask, np.bool_),
         dist_home=stack(lambda sc: sc.distance_home, np.int32),
@@ -521,9 +528,9 @@ def make_static(scenario, association: str = "max_snr", reward_sharing: str = "t
         interference_a=table_a,
         interference_m=table_m,
         moving=np.bool_(moving),
-        step_gain=stack(lambda sc: sc.step_gain_map(), np.float64, 1) if moving else readonly(_NO_STEPS, np.float64),
+        step_gain=stack(lambda sc: sc.step_gain_map(), np.float64, 1) if moving else readonly(_NO_TABLE, np.float64),
         step_expected_rate=(stack(lambda sc: sc.step_expected_rate_map(), np.float64, 1) if moving
-                            else readonly(_NO_STEPS, np.float64)),
+                            else readonly(_NO_TABLE, np.float64)),
         n_users=readonly([sc.n_users for sc in pool], np.int64),
     )
 
@@ -547,21 +554,7 @@ def check_pool(pool) -> None:
             raise ValueError("a pool of maps with walking users must give every map the same users' count")
 
 
-def _pad_users(static: Static, k: int) -> Static:
-    """`static` with its user axis padded to k users that do not exist (n_users unchanged)."""
-    def pad(a, axis):
-        if a.shape[axis] in (0, k):
-            return a
-        widths = [(0, 0)] * a.ndim
-        widths[axis] = (0, k - a.shape[axis])
-        return readonly(np.pad(a, widths), a.dtype)
-    return static._replace(gain=pad(static.gain, 1), expected_rate=pad(static.expected_rate, 1),
-                           interference_a=pad(static.interference_a, 1), interference_m=pad(static.interference_m, 1),
-                           step_gain=pad(static.step_gain, 2), step_expected_rate=pad(static.step_expected_rate, 2))
-
-
-_NO_TABLE_POOL = np.zeros((1, 0, 0, 0, 0))
-_NO_STEPS = np.zeros((1, 0, 0, 0, 0))
+_NO_TABLE = np.zeros((1, 0, 0, 0, 0))  # a pool of one map without interference tables, or without walking users
 
 
 def landing_mask(scenario) -> np.ndarray:
@@ -663,14 +656,10 @@ class World:
     def set_maps(self, maps) -> None:
         """Fly the pool `maps` from now on (every environment keeps its index: `assign` new ones at reset)."""
         maps = list(maps)
-        check_pool([self.scenario] + maps)
-        if max(sc.n_users for sc in maps) > self.n_users:
-            raise ValueError(f"a map of this pool has {max(sc.n_users for sc in maps)} users; the world's outputs "
-                             f"hold {self.n_users} (World(n_users=...))")
-        static = make_static(maps, self.association, self.reward_sharing)
-        if static.gain.shape[1] < self.n_users:  # pad to the outputs' user axis, so that no shape depends on a draw
-            static = _pad_users(static, self.n_users)
-        self.maps, self.static = maps, static
+        check_pool([self.scenario, *maps[:1]])  # the template against the first map; make_static: the rest
+        # padded to the outputs' user axis, so that no shape depends on a draw
+        self.static = make_static(maps, self.association, self.reward_sharing, self.n_users)
+        self.maps = maps
         self._layers = None
         if self.state.map.max(initial=0) >= len(maps):
             self.state.map[:] = 0
@@ -683,10 +672,6 @@ class World:
         if index.size and (index.min() < 0 or index.max() >= len(self.maps)):
             raise ValueError(f"map indices must be in 0..{len(self.maps) - 1}, got {index.min()}..{index.max()}")
         self.state.map[:] = index
-
-    def map_of(self, b: int):
-        """The `Scenario` environment b flies."""
-        return self.maps[int(self.state.map[b])]
 
     @property
     def n_uavs(self) -> int:
