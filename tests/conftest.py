@@ -4,6 +4,7 @@ cache is compiled once (tests/warm_caches.py). The helpers that test files share
 (UAVBS_TEST_TIMEOUT_SCALE) among them, are in tests/helpers.py."""
 
 import importlib.util
+import os
 import subprocess
 import sys
 import time
@@ -11,6 +12,12 @@ from collections import Counter
 from pathlib import Path
 
 import pytest
+
+# One thread per torch and BLAS: the suite runs 2 pytest-xdist workers (and BenchMARL's tests beside them) on
+# the 2 cores here, and each torch spinning 2 threads made the processes fight for the cores: BenchMARL's quick
+# MAPPO run took 38 s instead of 8. Set before any test module imports torch; the trainers the tests start inherit it.
+for _var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
 
 collect_ignore = [] if importlib.util.find_spec("benchmarl") else ["test_benchmarl.py"]
 WARM_NOTE = pytest.StashKey[str]()

@@ -67,7 +67,7 @@ def test_masked_random_moves_and_rewards_match_the_unwrapped_env():
 @pytest.mark.parametrize("algorithm", ["mappo", "qmix"])
 def test_a_quick_run_writes_a_run_directory_the_report_reads(algorithm, config_file, tmp_path, capsys):
     out = tmp_path / "runs" / algorithm
-    assert bm.main(["--algorithm", algorithm, "--config", str(config_file), "--frames", "400", "--out", str(out)]) == 0
+    assert bm.main(["--algorithm", algorithm, "--config", str(config_file), "--frames", "400", "--quick", "--out", str(out)]) == 0
     assert load_config(out / "config.toml").scenario.to_dict() == SCENARIO.to_dict()
     hyper = json.loads((out / "hyperparameters.json").read_text())
     assert hyper["experiment_config"]["max_n_frames"] == 400 and hyper["algorithm"] == algorithm
