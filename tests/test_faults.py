@@ -26,7 +26,9 @@ EPISODES = 512
 
 
 def config(tmp_path: Path) -> Path:
-    return small_config(tmp_path, "[train]\ncheckpoint_every = 64\n")
+    # no figures: what a fault may tear is the checkpoint, the metrics and the summary (the figures are drawn from
+    # them afterwards, tests/test_plots.py's and test_fuzz.py's); two PNGs cost about a second of each run here
+    return small_config(tmp_path, "[train]\ncheckpoint_every = 64\nfigures = false\n")
 
 
 @pytest.fixture(scope="module")

@@ -1,15 +1,16 @@
 """The README and the pages under docs/ as a new user reads them: every command they show runs (in
 quick mode), and the sections generated from the code are current."""
 
+import json
 import os
 import re
-import shlex
 import subprocess
 import sys
 from pathlib import Path
 
 import numba
 import pytest
+from helpers import scaled
 
 import uavbs_marl  # noqa: F401  (its import sets numba's cache folder)
 
@@ -139,14 +140,18 @@ def test_readme_commands_run_in_quick_mode(tmp_path):
     # and the package where this session finds it
     env = {"MPLBACKEND": "Agg", "PATH": "/usr/bin:/bin", "HOME": str(tmp_path),
            "NUMBA_CACHE_DIR": str(Path(numba.config.CACHE_DIR).parent)}
-    env.update({k: os.environ[k] for k in ("PYTHONPATH", "PYTHONPYCACHEPREFIX") if k in os.environ})
-    for quick in order:
-        line = quick.format(tmp=tmp_path, run=run)
-        args = shlex.split(line)
-        args = [sys.executable] + args[1:] if args[0] == "python" else args
-        proc = subprocess.run(args, cwd=ROOT, capture_output=True, text=True, timeout=600,
-                              env=env)
-        assert proc.returncode == 0, f"{line}\n{proc.stdout[-2000:]}\n{proc.stderr[-2000:]}"
+    env.update({k: os.environ[k] for k in ("PYTHONPATH", "PYTHONPYCACHEPREFIX", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
+                if k in os.environ})  # (and the suite's one thread per torch: conftest.py)
+    # one shell (tests/readme_shell.py) forks a process per command, each from the same pre-imported state
+    lines = [quick.format(tmp=tmp_path, run=run) for quick in order]
+    proc = subprocess.run([sys.executable, str(ROOT / "tests" / "readme_shell.py"), str(tmp_path / "_logs"),
+                           *map(json.dumps, lines)], cwd=ROOT, capture_output=True, text=True, env=env,
+                          timeout=scaled(3600))  # a hang's limit, not a speed test: the commands take 1 to 2 min
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    done = [json.loads(r) for r in proc.stdout.splitlines() if r.startswith("{")]
+    assert [d["cmd"] for d in done] == lines, proc.stdout[-2000:] + proc.stderr[-2000:]
+    for d in done:
+        assert d["rc"] == 0, f"{d['cmd']}\n{Path(d['log']).read_text()[-3000:]}"
 
 
 def test_generated_sections_are_current():

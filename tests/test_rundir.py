@@ -14,6 +14,8 @@ from uavbs_marl import rundir
 from uavbs_marl.evaluate import main as evaluate_main
 
 ROOT = Path(__file__).parent.parent
+# no test here looks at a run's figures (two PNGs: about a second of each run)
+NO_FIGURES = "[train]\nfigures = false\n"
 
 
 def snapshot(folder: Path) -> dict:
@@ -54,7 +56,7 @@ def scratch(tmp_path, monkeypatch):
 def test_force_refuses_what_is_not_a_run_directory(scratch, capsys, out, message):
     before = snapshot(scratch.parent)
     out = os.environ["HOME"] if out == "HOME" else out
-    assert run_train("--config", small_config(scratch.parent), "--agent", "tabular", "--episodes", 8,
+    assert run_train("--config", small_config(scratch.parent, NO_FIGURES), "--agent", "tabular", "--episodes", 8,
                      "--out", out, "--force") == 2
     err = capsys.readouterr().err
     assert message in err and "Traceback" not in err
@@ -65,7 +67,7 @@ def test_force_refuses_what_is_not_a_run_directory(scratch, capsys, out, message
 
 def test_force_refuses_a_symlink_to_a_run_directory(tmp_path, capsys):
     run = tmp_path / "run"
-    cfg = small_config(tmp_path)
+    cfg = small_config(tmp_path, NO_FIGURES)
     assert run_train("--config", cfg, "--agent", "tabular", "--episodes", 8, "--out", run) == 0
     (tmp_path / "link").symlink_to(run)
     before = snapshot(run)
@@ -78,7 +80,7 @@ def test_force_replaces_a_run_directory_without_following_links_out(tmp_path):
     run, outside = tmp_path / "run", tmp_path / "outside"
     outside.mkdir()
     (outside / "keep.txt").write_text("keep")
-    cfg = small_config(tmp_path)
+    cfg = small_config(tmp_path, NO_FIGURES)
     assert run_train("--config", cfg, "--agent", "tabular", "--episodes", 16, "--out", run) == 0
     assert rundir.is_marked(run)
     (run / "link_to_outside").symlink_to(outside)
@@ -98,7 +100,7 @@ def test_marker_is_written_first_and_a_crash_leftover_may_be_replaced(tmp_path):
     marker = json.loads((leftover / rundir.MARKER).read_text())
     assert marker["format"] == rundir.MARKER_FORMAT and "version" in marker and "created" in marker
     (leftover / "metrics.csv").write_text("half")
-    assert run_train("--config", small_config(tmp_path), "--agent", "tabular", "--episodes", 8,
+    assert run_train("--config", small_config(tmp_path, NO_FIGURES), "--agent", "tabular", "--episodes", 8,
                      "--out", leftover, "--force") == 0
 
 
@@ -118,7 +120,7 @@ def test_out_that_is_unwritable_is_a_message(tmp_path, capsys):
     target = Path("/proc/uavbs-marl-test/run")  # even root cannot create a folder in /proc
     if not Path("/proc/self").exists():
         pytest.skip("no /proc")
-    assert run_train("--config", small_config(tmp_path), "--agent", "tabular", "--episodes", 8, "--out", target) == 2
+    assert run_train("--config", small_config(tmp_path, NO_FIGURES), "--agent", "tabular", "--episodes", 8, "--out", target) == 2
     err = capsys.readouterr().err
     assert "--out" in err and "cannot be created" in err and "Traceback" not in err
 
@@ -128,7 +130,7 @@ def test_out_that_is_unwritable_is_a_message(tmp_path, capsys):
 
 def test_a_locked_run_directory_is_refused_naming_the_holder(tmp_path, capsys):
     run = tmp_path / "run"
-    cfg = small_config(tmp_path)
+    cfg = small_config(tmp_path, NO_FIGURES)
     assert run_train("--config", cfg, "--agent", "tabular", "--episodes", 16, "--out", run) == 0
     before = snapshot(run)
     lock = rundir.RunLock(run, "test")  # another open file description: flock conflicts as between processes
@@ -152,7 +154,7 @@ def test_a_locked_run_directory_is_refused_naming_the_holder(tmp_path, capsys):
 
 def test_a_stale_lock_file_does_not_block(tmp_path):
     run = tmp_path / "run"
-    cfg = small_config(tmp_path)
+    cfg = small_config(tmp_path, NO_FIGURES)
     assert run_train("--config", cfg, "--agent", "tabular", "--episodes", 16, "--out", run) == 0
     dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True)
     (run / rundir.LOCK).write_text(dead.stdout)  # the PID of a process that is gone
@@ -250,7 +252,7 @@ def test_atomic_write_leaves_the_old_file_on_failure(tmp_path):
 
 def test_leftover_temporary_files_are_removed_on_resume(tmp_path):
     run = tmp_path / "run"
-    assert run_train("--config", small_config(tmp_path), "--agent", "tabular", "--episodes", 16, "--out", run) == 0
+    assert run_train("--config", small_config(tmp_path, NO_FIGURES), "--agent", "tabular", "--episodes", 16, "--out", run) == 0
     for name in ("metrics.csv.tmp", "tabular.npz.tmp", "metrics.tmp"):  # a SIGKILL during a write
         (run / name).write_text("half")
     (run / "user.tmp").write_text("not ours")
@@ -267,13 +269,13 @@ def test_device_cuda_without_gpu_is_refused_before_training(tmp_path, capsys):
     if torch.cuda.is_available():
         pytest.skip("this machine has a GPU")
     out = tmp_path / "run"
-    assert run_train("--config", small_config(tmp_path), "--agent", "dqn", "--episodes", 8, "--device", "cuda",
+    assert run_train("--config", small_config(tmp_path, NO_FIGURES), "--agent", "dqn", "--episodes", 8, "--device", "cuda",
                      "--out", out) == 2
     err = capsys.readouterr().err
     assert "--device" in err and "cuda" in err and "Traceback" not in err
     assert not out.exists()  # checked before anything was made
     # evaluate: --device, and a run trained elsewhere (here: config says cuda) evaluates on the CPU
-    assert run_train("--config", small_config(tmp_path), "--agent", "dqn", "--episodes", 16, "--out", out) == 0
+    assert run_train("--config", small_config(tmp_path, NO_FIGURES), "--agent", "dqn", "--episodes", 16, "--out", out) == 0
     text = (out / "config.toml").read_text().replace('device = "cpu"', 'device = "cuda"')
     (out / "config.toml").write_text(text)
     assert evaluate_main([str(out), "--episodes", "20", "--device", "cuda"]) == 2
@@ -289,7 +291,7 @@ def test_device_cuda_without_gpu_is_refused_before_training(tmp_path, capsys):
 ])
 def test_evaluate_flags_are_checked_and_named(tmp_path, capsys, args, message):
     out = tmp_path / "run"
-    assert run_train("--config", small_config(tmp_path), "--agent", "tabular", "--episodes", 8, "--out", out) == 0
+    assert run_train("--config", small_config(tmp_path, NO_FIGURES), "--agent", "tabular", "--episodes", 8, "--out", out) == 0
     capsys.readouterr()
     assert evaluate_main([str(out)] + args) == 2
     err = capsys.readouterr().err

@@ -15,6 +15,8 @@ from uavbs_marl.evaluate import main as evaluate_main
 from uavbs_marl.plots import read_metrics
 
 ROOT = Path(__file__).parent.parent
+# the runs whose figures no test here looks at (test_run_directory_contents does): two PNGs cost about a second a run
+NO_FIGURES = "[train]\nfigures = false\n"
 
 def test_run_directory_contents(tmp_path):
     out = tmp_path / "run"
@@ -43,7 +45,7 @@ def test_run_directory_contents(tmp_path):
 
 def test_existing_out_is_refused_unless_force(tmp_path, capsys):
     out = tmp_path / "run"
-    cfg = small_config(tmp_path)
+    cfg = small_config(tmp_path, NO_FIGURES)
     assert run_train("--config", cfg, "--episodes", 64, "--agent", "tabular", "--out", out) == 0
     before = (out / "metrics.csv").read_bytes()
     assert run_train("--config", cfg, "--episodes", 64, "--agent", "tabular", "--out", out) == 2
@@ -66,7 +68,7 @@ def test_bad_command_line_values_are_refused(tmp_path, capsys, args, message):
 
 
 def test_resume_ends_where_an_uninterrupted_run_ends(tmp_path):
-    cfg = small_config(tmp_path)
+    cfg = small_config(tmp_path, NO_FIGURES)
     full = tmp_path / "full"
     assert run_train("--config", cfg, "--episodes", 512, "--out", full) == 0
     # Interrupt a second run by SIGINT from inside the first chunk's progress.
@@ -100,7 +102,7 @@ def test_resume_ends_where_an_uninterrupted_run_ends(tmp_path):
 
 
 def test_corrupted_or_foreign_checkpoint_is_refused(tmp_path, capsys):
-    cfg = small_config(tmp_path)
+    cfg = small_config(tmp_path, NO_FIGURES)
     out = tmp_path / "run"
     assert run_train("--config", cfg, "--episodes", 64, "--agent", "tabular", "--out", out) == 0
     ckpt = out / "tabular.npz"
@@ -119,14 +121,14 @@ def test_corrupted_or_foreign_checkpoint_is_refused(tmp_path, capsys):
 
 def test_resume_refuses_other_options(tmp_path, capsys):
     out = tmp_path / "run"
-    assert run_train("--config", small_config(tmp_path), "--episodes", 32, "--agent", "tabular", "--out", out) == 0
+    assert run_train("--config", small_config(tmp_path, NO_FIGURES), "--episodes", 32, "--agent", "tabular", "--out", out) == 0
     assert run_train("--resume", out, "--seed", 3) == 2
     assert "--seed" in capsys.readouterr().err
 
 
 def test_evaluate_prints_table_and_writes_json(tmp_path, capsys):
     out = tmp_path / "run"
-    assert run_train("--config", small_config(tmp_path), "--episodes", 128, "--out", out) == 0
+    assert run_train("--config", small_config(tmp_path, NO_FIGURES), "--episodes", 128, "--out", out) == 0
     capsys.readouterr()
     assert evaluate_main([str(out), "--episodes", "200"]) == 0
     text = capsys.readouterr().out

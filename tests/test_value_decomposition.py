@@ -366,6 +366,8 @@ flight_time = 16
 users = [[5.5, 4.5], [3.5, 5.5]]
 obstacles = []
 landing = [[0, 0], [1, 0]]
+[train]
+figures = false  # the CLIs' figures are test_train_cli.py's; two PNGs cost about a second a run
 [vdn]
 n_envs = 8
 batch_size = 32

@@ -5,6 +5,7 @@ from run directories.
     python -m uavbs_marl.docs --paper runs/paper_n1 --sweep runs/sweep --bench benchmarks/results.json
     python -m uavbs_marl.docs --ecosystem runs/ecosystem   # the study of BenchMARL's and our learners
     python -m uavbs_marl.docs --goal runs/goal      # the goal table (README headline, docs/sweep.md in full)
+    python -m uavbs_marl.docs --goal-ppo runs/goal_ppo   # the same for the PPO learners' goal study
     python -m uavbs_marl.docs --models runs/models runs/goal   # interference and moving users vs their references
     python -m uavbs_marl.docs --references          # the shipped configs' reference brackets (README)
     python -m uavbs_marl.docs --bench-reference benchmarks/results_reference.json   # their speed
@@ -49,10 +50,10 @@ ROOT = Path(__file__).resolve().parent.parent
 README = ROOT / "README.md"
 DOCS = ROOT / "docs"
 # Where each generated section lives: the README keeps what a newcomer reads, the long tables have pages.
-PAGES = {"reproduction": README, "references": README, "reference-speed": DOCS / "references.md", "goal-headline": README, "ecosystem": README, "models": README, "tune": README, "generalisation-headline": README,
+PAGES = {"reproduction": README, "references": README, "reference-speed": DOCS / "references.md", "goal-headline": README, "goal-ppo-headline": README, "ecosystem": README, "models": README, "tune": README, "generalisation-headline": README,
          "generalisation": DOCS / "generalisation.md",
          "tune-detail": DOCS / "cluster.md", "scale": DOCS / "cluster.md", "multi-uav": DOCS / "sweep.md",
-         "goal": DOCS / "sweep.md", "benchmarks": DOCS / "benchmarks.md", "config-reference": DOCS / "config.md",
+         "goal": DOCS / "sweep.md", "goal-ppo": DOCS / "sweep.md", "benchmarks": DOCS / "benchmarks.md", "config-reference": DOCS / "config.md",
          "cli-reference": DOCS / "cli.md"}
 CODE_SECTIONS = ("config-reference", "cli-reference")  # from the code alone: what --check checks
 
@@ -426,12 +427,15 @@ def scale(measured: list[Path], cost_dirs: list[Path]) -> str:
 
 
 GOAL_PICTURES = DOCS / "multi_uav" / "goal"
+# The PPO learners' goal study (`sweep --goal --learners mappo ... --out runs/goal_ppo`), run after the other four
+# learners' (runs/goal): its own sections and pictures, so that either study's tables are made from its own runs.
+GOAL_PPO_PICTURES = DOCS / "multi_uav" / "goal_ppo"
 
 
 def _goal_rows(goal_dir: Path) -> list[dict]:
     rows = [r for r in report.collect(goal_dir) if r["variant"] == sweep_plan.GOAL]
     if not rows:
-        raise SystemExit(f"--goal {goal_dir}: no finished goal runs (made by python -m uavbs_marl.sweep --goal)")
+        raise SystemExit(f"{goal_dir}: no finished goal runs (made by python -m uavbs_marl.sweep --goal)")
     return rows
 
 
@@ -445,21 +449,23 @@ def goal_headline(goal_dir: Path) -> str:
     return (f"From `{goal_dir}` ({_goal_caption()}):\n\n" + report.goal_rows(_goal_rows(goal_dir)) + "\n")
 
 
-def goal(goal_dir: Path) -> str:
+def goal(goal_dir: Path, pictures: Path | None = None) -> str:
     """docs/sweep.md's goal section: the goal rows, the full table, the references and the pictures of the
-    worst seeds, from a `sweep --goal` folder."""
+    worst seeds (into `pictures`, GOAL_PICTURES by default), from a `sweep --goal` folder."""
     rows = _goal_rows(goal_dir)
-    GOAL_PICTURES.mkdir(parents=True, exist_ok=True)
-    for old in GOAL_PICTURES.glob("*_trajectories.png"):  # this folder's pictures are all written here
+    pictures = GOAL_PICTURES if pictures is None else pictures
+    pictures.mkdir(parents=True, exist_ok=True)
+    for old in pictures.glob("*_trajectories.png"):  # this folder's pictures are all written here
         old.unlink()
-    pics = report.pictures(rows, GOAL_PICTURES, sweep_plan.GOAL)
+    pics = report.pictures(rows, pictures, sweep_plan.GOAL)
+    link = Path(os.path.relpath(pictures, DOCS)).as_posix()
     return (f"From `{goal_dir}` (`python -m uavbs_marl.report {goal_dir}`).\n\n" + sweep_timing(goal_dir)
             + f"**The goal row of each config** ({_goal_caption()})\n\n" + report.goal_rows(rows) + "\n\n"
             + "**Each learner's goal runs** (wall time: mean ± standard deviation over seeds)\n\n"
             + report.goal_table(rows) + "\n\n**References**\n\n" + report.references(rows) + "\n\n"
             + "Each picture: the reference's flight and each learner's at its worst seed, the one that decides "
               "whether it reaches the goal.\n\n"
-            + "\n".join(f"![{p.stem}](multi_uav/goal/{p.name})" for p in sorted(pics)) + "\n")
+            + "\n".join(f"![{p.stem}]({link}/{p.name})" for p in sorted(pics)) + "\n")
 
 
 def _machine(timing: dict) -> str:
@@ -555,6 +561,9 @@ def main(argv=None) -> int:
     p.add_argument("--paper", type=Path, help="run directory of the paper reproduction")
     p.add_argument("--sweep", type=Path, help="folder of the multi-UAV sweep's run directories")
     p.add_argument("--goal", type=Path, help="folder of the goal sweep's run directories (sweep --goal)")
+    p.add_argument("--goal-ppo", type=Path, metavar="DIR",
+                   help="folder of the PPO learners' goal sweep (runs/goal_ppo): the README's and docs/sweep.md's "
+                        "PPO goal sections")
     p.add_argument("--models", type=Path, nargs="+", metavar="DIR",
                    help="folders of goal runs on the model extensions and their orthogonal configs (runs/models runs/goal)")
     p.add_argument("--bench", type=Path, help="benchmarks/results.json")
@@ -591,6 +600,9 @@ def main(argv=None) -> int:
         if args.goal:
             bodies["goal-headline"] = lambda: goal_headline(args.goal)
             bodies["goal"] = lambda: goal(args.goal)
+        if args.goal_ppo:
+            bodies["goal-ppo-headline"] = lambda: goal_headline(args.goal_ppo)
+            bodies["goal-ppo"] = lambda: goal(args.goal_ppo, GOAL_PPO_PICTURES)
         if args.models:
             bodies["models"] = lambda: models(args.models)
         if args.tune:
