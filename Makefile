@@ -4,8 +4,9 @@ PYTHON ?= python3
 VENV ?= .venv
 PY := $(VENV)/bin/python
 TORCH ?= torch==2.13.0
-# pytest-xdist's workers: the suite is CPU-bound (trainers, Ray clusters), and 4 workers on the 2 cores here took
-# 15 min 45 s where 2 take about 12
+# pytest-xdist's workers: the suite is CPU-bound (trainers, Ray clusters): 3 workers on the 2 cores here took
+# 6 min 0 s where 2 took 6 min 2 s (BenchMARL's tests beside them), 4 took 15 min 45 s where 2 took 12 (with torch's
+# threads unset, before tests/conftest.py set one thread per torch)
 TEST_WORKERS ?= 2
 
 .PHONY: setup setup-interop setup-benchmarl test test-fast run bench clean

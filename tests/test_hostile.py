@@ -51,7 +51,7 @@ def pages(tmp_path, monkeypatch):
     return pages
 
 
-@pytest.mark.parametrize("flag", ["--sweep", "--ecosystem", "--paper", "--goal", "--tune", "--scale"])
+@pytest.mark.parametrize("flag", ["--sweep", "--ecosystem", "--paper", "--goal", "--goal-ppo", "--tune", "--scale"])
 def test_docs_refuses_an_empty_source_and_writes_no_page(pages, tmp_path, capsys, flag):
     before = {p: p.read_bytes() for p in set(pages.values())}
     empty = tmp_path / "empty"

@@ -60,6 +60,14 @@ QUICK = {
     # as logged in docs/sweep.md's goal timing table (the longest configs first)
     "python -m uavbs_marl.sweep --goal --workers 2 --configs fleet_n8 fleet_n4 city30_n3 clusters_n2 paper_n3 paper_n2 "
     "--out runs/goal": "python -m uavbs_marl.sweep --quick --goal --learners tabular --out {tmp}/goal",
+    # as logged in docs/sweep.md's PPO goal timing table (the longest configs first)
+    "python -m uavbs_marl.sweep --goal --learners mappo --workers 2 --configs fleet_n8 fleet_n4 city30_n3 street_n2 "
+    "paper_n3 clusters_n2 paper_n2 paper_n2_shared clusters_n2_shared --out runs/goal_ppo":
+        "python -m uavbs_marl.sweep --quick --goal --learners mappo --episodes 256 --out {tmp}/goal_ppo",
+    "python -m uavbs_marl.sweep --goal --learners mappo --configs ... --out runs/goal_ppo":  # the README's short form
+        "python -m uavbs_marl.sweep --quick --goal --learners mappo --episodes 256 --out {tmp}/goal_ppo",
+    "python -m uavbs_marl.docs --goal-ppo runs/goal_ppo": None,
+    "python -m uavbs_marl.report runs/goal_ppo": "python -m uavbs_marl.report {tmp}/goal_ppo",  # rewrites the README: checked by --check
     "python -m uavbs_marl.report runs/sweep": "python -m uavbs_marl.report {tmp}/sweep",
     "python -m uavbs_marl.report runs/goal": "python -m uavbs_marl.report {tmp}/goal",
     # Ray: tests/test_ray*.py run each of these (the --quick sweep on Ray, a cluster by --address, the search)
@@ -85,7 +93,7 @@ QUICK = {
     "make setup-benchmarl": None,
     "python -m uavbs_marl.integrations.benchmarl --algorithm mappo --config configs/clusters_n2.toml": None,
     "python -m uavbs_marl.integrations.benchmarl study --out runs/ecosystem --workers 2": None,
-    "python -m uavbs_marl.docs --ecosystem runs/ecosystem": None,  # rewrites the README: checked by --check
+    "python -m uavbs_marl.docs --ecosystem runs/ecosystem": None,  # rewrites docs/interop.md: checked by --check
     "python -m uavbs_marl.report": "python -m uavbs_marl.report {tmp}/sweep",
     "python -m uavbs_marl.report runs/ecosystem": "python -m uavbs_marl.report {tmp}/sweep",  # the same program
     "python -m uavbs_marl.docs": "python -m uavbs_marl.docs --check",
@@ -160,7 +168,7 @@ def test_generated_sections_are_current():
     assert main(["--check"]) == 0, "README.md is stale: run python -m uavbs_marl.docs"
 
 
-@pytest.mark.parametrize("name", ["reproduction", "references", "reference-speed", "goal-headline", "ecosystem", "models", "multi-uav", "goal", "benchmarks",
+@pytest.mark.parametrize("name", ["reproduction", "references", "reference-speed", "goal-headline", "goal-ppo-headline", "ecosystem", "models", "multi-uav", "goal", "goal-ppo", "benchmarks",
                                   "tune", "tune-detail", "scale", "config-reference", "cli-reference"])
 def test_readme_has_generated_section(name):
     from uavbs_marl.docs import PAGES as SECTION_PAGES

@@ -50,7 +50,7 @@ ROOT = Path(__file__).resolve().parent.parent
 README = ROOT / "README.md"
 DOCS = ROOT / "docs"
 # Where each generated section lives: the README keeps what a newcomer reads, the long tables have pages.
-PAGES = {"reproduction": README, "references": README, "reference-speed": DOCS / "references.md", "goal-headline": README, "goal-ppo-headline": README, "ecosystem": README, "models": README, "tune": README, "generalisation-headline": README,
+PAGES = {"reproduction": README, "references": README, "reference-speed": DOCS / "references.md", "goal-headline": README, "goal-ppo-headline": README, "ecosystem": DOCS / "interop.md", "models": README, "tune": README, "generalisation-headline": README,
          "generalisation": DOCS / "generalisation.md",
          "tune-detail": DOCS / "cluster.md", "scale": DOCS / "cluster.md", "multi-uav": DOCS / "sweep.md",
          "goal": DOCS / "sweep.md", "goal-ppo": DOCS / "sweep.md", "benchmarks": DOCS / "benchmarks.md", "config-reference": DOCS / "config.md",
@@ -432,10 +432,10 @@ GOAL_PICTURES = DOCS / "multi_uav" / "goal"
 GOAL_PPO_PICTURES = DOCS / "multi_uav" / "goal_ppo"
 
 
-def _goal_rows(goal_dir: Path) -> list[dict]:
+def _goal_rows(goal_dir: Path, flag: str) -> list[dict]:
     rows = [r for r in report.collect(goal_dir) if r["variant"] == sweep_plan.GOAL]
     if not rows:
-        raise SystemExit(f"{goal_dir}: no finished goal runs (made by python -m uavbs_marl.sweep --goal)")
+        raise SystemExit(f"{flag} {goal_dir}: no finished goal runs (made by python -m uavbs_marl.sweep --goal)")
     return rows
 
 
@@ -444,21 +444,21 @@ def _goal_caption() -> str:
             f"{report.GOAL_MEAN} mean and {report.GOAL_MIN} min over {report.GOAL_SEEDS} seeds")
 
 
-def goal_headline(goal_dir: Path) -> str:
+def goal_headline(goal_dir: Path, flag: str = "--goal") -> str:
     """The README's goal table: one row per multi-UAV config, each learner's score and who reaches the goal."""
-    return (f"From `{goal_dir}` ({_goal_caption()}):\n\n" + report.goal_rows(_goal_rows(goal_dir)) + "\n")
+    return (f"From `{goal_dir}` ({_goal_caption()}):\n\n" + report.goal_rows(_goal_rows(goal_dir, flag)) + "\n")
 
 
-def goal(goal_dir: Path, pictures: Path | None = None) -> str:
+def goal(goal_dir: Path, pictures: Path | None = None, flag: str = "--goal", link: str = "multi_uav/goal") -> str:
     """docs/sweep.md's goal section: the goal rows, the full table, the references and the pictures of the
-    worst seeds (into `pictures`, GOAL_PICTURES by default), from a `sweep --goal` folder."""
-    rows = _goal_rows(goal_dir)
+    worst seeds (into `pictures`, GOAL_PICTURES by default; `link`: that folder as docs/sweep.md links it), from a
+    `sweep --goal` folder."""
+    rows = _goal_rows(goal_dir, flag)
     pictures = GOAL_PICTURES if pictures is None else pictures
     pictures.mkdir(parents=True, exist_ok=True)
     for old in pictures.glob("*_trajectories.png"):  # this folder's pictures are all written here
         old.unlink()
     pics = report.pictures(rows, pictures, sweep_plan.GOAL)
-    link = Path(os.path.relpath(pictures, DOCS)).as_posix()
     return (f"From `{goal_dir}` (`python -m uavbs_marl.report {goal_dir}`).\n\n" + sweep_timing(goal_dir)
             + f"**The goal row of each config** ({_goal_caption()})\n\n" + report.goal_rows(rows) + "\n\n"
             + "**Each learner's goal runs** (wall time: mean ± standard deviation over seeds)\n\n"
@@ -601,8 +601,8 @@ def main(argv=None) -> int:
             bodies["goal-headline"] = lambda: goal_headline(args.goal)
             bodies["goal"] = lambda: goal(args.goal)
         if args.goal_ppo:
-            bodies["goal-ppo-headline"] = lambda: goal_headline(args.goal_ppo)
-            bodies["goal-ppo"] = lambda: goal(args.goal_ppo, GOAL_PPO_PICTURES)
+            bodies["goal-ppo-headline"] = lambda: goal_headline(args.goal_ppo, "--goal-ppo")
+            bodies["goal-ppo"] = lambda: goal(args.goal_ppo, GOAL_PPO_PICTURES, "--goal-ppo", "multi_uav/goal_ppo")
         if args.models:
             bodies["models"] = lambda: models(args.models)
         if args.tune:
