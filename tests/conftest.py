@@ -28,6 +28,11 @@ def pytest_configure(config):
     """On the xdist controller (`pytest -n N`), before the workers start: compile the cached numba code once, so
     that the workers and the trainers they start read it instead of each compiling it. Only a speed-up: a failure
     is said and the suite goes on."""
+    # pytest-xdist (3.9) reorders --dist loadfile's files by their number of tests unless told not to: the Ray files
+    # (few tests, the longest) then came last, and one worker ran test_ray_faults.py alone for 36 s at the end.
+    # pytest_collection_modifyitems below orders them instead.
+    if hasattr(config.option, "loadscopereorder"):
+        config.option.loadscopereorder = False
     if hasattr(config, "workerinput") or not getattr(config.option, "numprocesses", None):
         return
     if getattr(config.option, "collectonly", False):
