@@ -64,6 +64,9 @@ QUICK = {
     "python -m uavbs_marl.sweep --goal --learners mappo --workers 2 --configs fleet_n8 fleet_n4 city30_n3 street_n2 "
     "paper_n3 clusters_n2 paper_n2 paper_n2_shared clusters_n2_shared --out runs/goal_ppo":
         "python -m uavbs_marl.sweep --quick --goal --learners mappo --episodes 256 --out {tmp}/goal_ppo",
+    "python -m uavbs_marl.sweep --goal --learners ippo --workers 2 --configs street_n2 paper_n3 clusters_n2 paper_n2 "
+    "paper_n2_shared clusters_n2_shared --out runs/goal_ppo":
+        "python -m uavbs_marl.sweep --quick --goal --learners ippo --episodes 256 --out {tmp}/goal_ppo",
     "python -m uavbs_marl.sweep --goal --learners mappo --configs ... --out runs/goal_ppo":  # the README's short form
         "python -m uavbs_marl.sweep --quick --goal --learners mappo --episodes 256 --out {tmp}/goal_ppo",
     "python -m uavbs_marl.docs --goal-ppo runs/goal_ppo": None,
