@@ -79,6 +79,10 @@ cell_size = 3.0
 """
 
 
+# SMALL's extra table for a run whose figures no test looks at: two PNGs cost about a second of each run here
+NO_FIGURES = "[train]\nfigures = false\n"
+
+
 def small_config(tmp_path: Path, extra: str = "") -> Path:
     """SMALL (and `extra`) written to tmp_path/small.toml."""
     path = tmp_path / "small.toml"

@@ -69,8 +69,8 @@ QUICK = {
         "python -m uavbs_marl.sweep --quick --goal --learners ippo --episodes 256 --out {tmp}/goal_ppo",
     "python -m uavbs_marl.sweep --goal --learners mappo --configs ... --out runs/goal_ppo":  # the README's short form
         "python -m uavbs_marl.sweep --quick --goal --learners mappo --episodes 256 --out {tmp}/goal_ppo",
-    "python -m uavbs_marl.docs --goal-ppo runs/goal_ppo": None,
-    "python -m uavbs_marl.report runs/goal_ppo": "python -m uavbs_marl.report {tmp}/goal_ppo",  # rewrites the README: checked by --check
+    "python -m uavbs_marl.docs --goal-ppo runs/goal_ppo": None,  # rewrites the README: checked by --check
+    "python -m uavbs_marl.report runs/goal_ppo": "python -m uavbs_marl.report {tmp}/goal_ppo",
     "python -m uavbs_marl.report runs/sweep": "python -m uavbs_marl.report {tmp}/sweep",
     "python -m uavbs_marl.report runs/goal": "python -m uavbs_marl.report {tmp}/goal",
     # Ray: tests/test_ray*.py run each of these (the --quick sweep on Ray, a cluster by --address, the search)

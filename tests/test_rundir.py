@@ -8,14 +8,12 @@ import sys
 from pathlib import Path
 
 import pytest
-from helpers import SMALL, run_train, small_config
+from helpers import NO_FIGURES, SMALL, run_train, small_config
 
 from uavbs_marl import rundir
 from uavbs_marl.evaluate import main as evaluate_main
 
 ROOT = Path(__file__).parent.parent
-# no test here looks at a run's figures (two PNGs: about a second of each run)
-NO_FIGURES = "[train]\nfigures = false\n"
 
 
 def snapshot(folder: Path) -> dict:

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from helpers import run_train, small_config
+from helpers import NO_FIGURES, run_train, small_config
 
 from uavbs_marl import Scenario
 from uavbs_marl.config import load_config
@@ -15,8 +15,6 @@ from uavbs_marl.evaluate import main as evaluate_main
 from uavbs_marl.plots import read_metrics
 
 ROOT = Path(__file__).parent.parent
-# the runs whose figures no test here looks at (test_run_directory_contents does): two PNGs cost about a second a run
-NO_FIGURES = "[train]\nfigures = false\n"
 
 def test_run_directory_contents(tmp_path):
     out = tmp_path / "run"
