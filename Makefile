@@ -13,13 +13,25 @@ TEST_WORKERS ?= 2
 
 setup: $(VENV)/.installed
 
-# One pip call per venv (each call resolves the whole set again), no byte-compiling of every installed file
-# (torch and Ray are tens of thousands of them: Python compiles what it imports, once), no version check:
-# a fresh clone's setup takes about a minute here instead of two.
+# One install call per venv (each call resolves the whole set again), no byte-compiling of every installed file
+# (torch and Ray are tens of thousands of them: Python compiles what it imports, once), no version check.
 PIP = -m pip install -q --no-compile --disable-pip-version-check
+# uv installs what pip does (the same versions: `pip freeze` of both venvs compared) in 6 s with its cache warm and
+# 10 s cold, where pip took 52 s for the main venv here. pip puts uv into the venv (2 s); uv takes torch's CPU
+# build from the folder where it lies on disk, named with its local version (+cpu: uv would otherwise prefer
+# PyPI's CUDA build of that version). Where uv cannot be had or fails, pip installs the same list.
+WHEELS ?= /opt/wheels
+TORCH_LOCAL ?= +cpu
+UV_FIND := $(if $(wildcard $(WHEELS)),--find-links $(WHEELS))
+# $(call install,VENV,ARGS...): ARGS as pip takes them, torch's pin among them as $(TORCH)
+define install
+{ $(TAKE_TURNS) { $(1)/bin/python $(PIP) uv > /dev/null 2>&1 && \
+  $(1)/bin/uv pip install -q --python $(1)/bin/python $(UV_FIND) $(subst $(TORCH),$(TORCH)$(TORCH_LOCAL),$(2)); } || \
+  { echo "uv did not install it: pip instead"; $(1)/bin/python $(PIP) $(2); }; } 9> $(CURDIR)/.venv-pip.lock
+endef
 # The two venvs are built at once (make test); their editable installs of this project both write its egg-info
-# into the source tree, so those steps take turns (flock, where the system has it).
-ONE_AT_A_TIME := $(shell command -v flock > /dev/null && echo flock $(CURDIR)/.venv-pip.lock)
+# into the source tree, so the installs take turns (flock on fd 9, where the system has it).
+TAKE_TURNS := $(if $(shell command -v flock),flock 9;)
 
 # ...and then Python compiles each module the first time it is imported, once, into the venv: without bytecode
 # every process compiled torch, Ray and matplotlib from source again (importing torch: 6 to 8 s instead of 3 s),
@@ -29,16 +41,17 @@ export PYTHONDONTWRITEBYTECODE :=
 
 $(VENV)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
-	$(ONE_AT_A_TIME) $(PY) $(PIP) "$(TORCH)" -e ".[dev]"
+	$(call install,$(VENV),"$(TORCH)" -e ".[dev]")
 	touch $@
 
 # the MARL libraries of tests/test_interop.py and examples/, and Ray for tests/test_ray*.py (torch is
 # pinned as in setup; the core runs without either: `make run` needs only setup). It is setup and more.
 setup-interop: $(VENV)/.interop
+INTEROP_EXTRAS := dev,interop,ray# a variable: a comma in $(call install,...)'s arguments would split them
 
 $(VENV)/.interop: pyproject.toml
 	[ -x $(PY) ] || $(PYTHON) -m venv $(VENV)
-	$(ONE_AT_A_TIME) $(PY) $(PIP) "$(TORCH)" -e ".[dev,interop,ray]"
+	$(call install,$(VENV),"$(TORCH)" -e ".[$(INTEROP_EXTRAS)]")
 	touch $(VENV)/.installed $@
 
 # BenchMARL 1.5.2 needs torchrl 0.11 (the interop extra has 0.15) and lists torchvision, which does not import
@@ -53,8 +66,8 @@ setup-benchmarl: $(BM_VENV)/.installed
 
 $(BM_VENV)/.installed: pyproject.toml Makefile
 	$(PYTHON) -m venv $(BM_VENV)
-	$(BM_PY) $(PIP) "$(TORCH)" $(BM_PINS)
-	$(ONE_AT_A_TIME) $(BM_PY) $(PIP) --no-deps benchmarl==1.5.2 -e .
+	$(call install,$(BM_VENV),"$(TORCH)" $(BM_PINS))
+	$(call install,$(BM_VENV),--no-deps benchmarl==1.5.2 -e .)
 	touch $@
 
 # BenchMARL's venv is built while the main venv is (pip spends much of its time on the disk and the network), and

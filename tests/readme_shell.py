@@ -13,6 +13,7 @@ import os
 import runpy
 import shlex
 import sys
+import time
 from pathlib import Path
 
 
@@ -75,7 +76,9 @@ def main() -> int:
     warm()
     for i, line in enumerate(json.loads(a) for a in sys.argv[2:]):
         log = logs / f"{i:02d}.log"
-        print(json.dumps({"cmd": line, "rc": run_one(line, log), "log": str(log)}), flush=True)
+        t0 = time.monotonic()
+        rc = run_one(line, log)
+        print(json.dumps({"cmd": line, "rc": rc, "log": str(log), "s": round(time.monotonic() - t0, 2)}), flush=True)
     return 0
 
 

@@ -350,7 +350,7 @@ def test_checksum_scheme_serves_any_registered_format(tmp_path):
         with pytest.raises(checkpoint.CheckpointError, match="checksum"):
             checkpoint.load(tmp_path, "toy", cfg)
     finally:
-        del checkpoint.FORMATS["toy"]
+        checkpoint.unregister("toy")
 
 
 def test_checkpoint_without_checksum_is_refused(tmp_path, reference_run):

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 from helpers import run_train, small_config
 
-from uavbs_marl import checkpoint, report
+from uavbs_marl import checkpoint, report, rundir
 from uavbs_marl.agents import registry
 from uavbs_marl.agents.learner import METRICS
 from uavbs_marl.config import load_config
@@ -64,13 +64,13 @@ class RandomSearch:
 
 
 @pytest.fixture
-def toy(monkeypatch):
-    """The toy registered for this test only (the registry and the checkpoint formats are restored after)."""
-    monkeypatch.setattr(registry, "LEARNERS", dict(registry.LEARNERS))
-    monkeypatch.setattr(checkpoint, "FORMATS", dict(checkpoint.FORMATS))
-    return registry.register(registry.LearnerSpec(
+def toy():
+    """The toy registered for this test only (unregistered after: the registry, its checkpoint format and its
+    run-directory file)."""
+    yield registry.register(registry.LearnerSpec(
         "toy", ToyConfig, lambda scenario, hyper, env, seed, device: RandomSearch(scenario, hyper, env, seed),
         chunk=16, checkpoint="npz", label="random search (toy)", color="tab:gray"))
+    registry.unregister("toy")
 
 
 @pytest.mark.slow
@@ -131,3 +131,4 @@ def test_the_registered_learner_is_everywhere_a_learner_is_named(toy):
 
 def test_the_toy_is_gone_after_its_test():
     assert "toy" not in registry.LEARNERS and "toy" not in checkpoint.FORMATS
+    assert "toy" not in rundir.CHECKPOINT_FILES and "toy.npz" not in rundir.run_files()

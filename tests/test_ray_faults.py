@@ -1,8 +1,9 @@
 """The sweep on Ray when something dies: a killed worker process is retried from the checkpoint that reached the
 driver, a driver stopped by Ctrl-C is resumed by the same command, and a sweep on a real two-node cluster on
-127.0.0.1 (ray.cluster_utils.Cluster: a head and a second node, each its own raylet, started and torn down in the
-test) survives a killed raylet; a VDN run's checkpoint travels too. Tiny tabular runs of seconds each, compared
-with the tiny sweep on the local backend (made once a session: tests/test_sweep_signals.py compares with it too)."""
+127.0.0.1 (ray.cluster_utils.Cluster: a head and a second node, each its own raylet, started once for the module's
+two cluster tests and torn down after them) survives a killed raylet; a VDN run's checkpoint travels too. Tiny
+tabular runs of seconds each, compared with the tiny sweep on the local backend (made once a session:
+tests/test_sweep_signals.py compares with it too)."""
 
 import json
 import os
@@ -31,8 +32,6 @@ from helpers import (
 )
 
 ray = pytest.importorskip("ray", reason="Ray is not installed: pip install -e '.[ray]' (CI installs it)")
-
-from uavbs_marl import distributed  # noqa: E402  (after the skip: without Ray this module has nothing to test)
 
 EPISODES = TINY_EPISODES  # 10 checkpoints per run: a fault lands between two of them
 RUNS = TINY_RUNS
@@ -99,6 +98,19 @@ def wait_for_shipped_checkpoint(out: Path, proc: subprocess.Popen, pick=lambda n
     raise AssertionError(f"no checkpoint reached the driver in {scaled(600):.0f} s while the sweep ran")
 
 
+def signal_pending(pid: int, signum: int) -> bool:
+    """Whether `signum` waits, pending, for process `pid` (stopped, it takes none until SIGCONT)."""
+    try:
+        lines = Path(f"/proc/{pid}/status").read_text().splitlines()
+    except OSError:  # it ended
+        return False
+    mask = 0
+    for line in lines:
+        if line.startswith(("SigPnd:", "ShdPnd:")):
+            mask |= int(line.split()[1], 16)
+    return bool(mask >> (signum - 1) & 1)
+
+
 def no_trainer_left() -> bool:
     deadline = time.monotonic() + scaled(60)
     while ray_trainers() and time.monotonic() < deadline:
@@ -124,10 +136,13 @@ def test_a_killed_worker_is_retried_from_its_checkpoint_and_ctrl_c_then_rerun_re
             time.sleep(0.05)
         flying, in_flight = wait_for_shipped_checkpoint(out, proc, lambda name, pid: name != victim)
         # Frozen, that run cannot end before the stop reaches its trainer (relayed by the task, which asks every
-        # CONTROL_S), however loaded the machine; the SIGTERM waits for it and is taken when it goes on.
+        # CONTROL_S), however loaded the machine; the SIGTERM waits, pending, and is taken when it goes on.
         os.kill(in_flight, signal.SIGSTOP)
         os.killpg(proc.pid, signal.SIGINT)
-        time.sleep(3 * distributed.CONTROL_S + 2)
+        deadline = time.monotonic() + TIMEOUT
+        while not signal_pending(in_flight, signal.SIGTERM):
+            assert time.monotonic() < deadline, "the stop never reached the frozen trainer"
+            time.sleep(0.05)
         os.kill(in_flight, signal.SIGCONT)
         stdout, stderr = proc.communicate(timeout=TIMEOUT)
     finally:
@@ -154,10 +169,11 @@ def test_a_killed_worker_is_retried_from_its_checkpoint_and_ctrl_c_then_rerun_re
     assert_tiny_correct(out, reference)
 
 
-@pytest.fixture
-def cluster():
-    """A head node (1 CPU) and a second node (1 CPU), each with its own raylet, on 127.0.0.1; torn down whatever
-    happens. Node deaths are noticed within seconds."""
+@pytest.fixture(scope="module")
+def two_nodes():
+    """A head node (1 CPU) and a second node (1 CPU), each with its own raylet, on 127.0.0.1: one cluster for the
+    module's cluster tests (starting one is seconds of CPU on a loaded machine), torn down whatever happens. Node
+    deaths are noticed within seconds."""
     from ray.cluster_utils import Cluster
 
     c = Cluster(initialize_head=True, head_node_args={
@@ -165,38 +181,23 @@ def cluster():
         "_system_config": {"health_check_initial_delay_ms": 0, "health_check_period_ms": 500,
                            "health_check_failure_threshold": 3}})
     try:
-        node = c.add_node(num_cpus=1, node_ip_address="127.0.0.1")
+        nodes = [c.add_node(num_cpus=1, node_ip_address="127.0.0.1")]
         c.wait_for_nodes()
-        yield c, node
+        yield c, nodes
     finally:
         c.shutdown()
 
 
-@pytest.mark.slow(seconds=95)
-def test_the_sweep_on_a_two_node_cluster_survives_a_killed_raylet(cluster, config_dir, reference, tmp_path):
-    c, node = cluster
-    out = tmp_path / "sweep"
-    cmd = sweep_cmd(*TINY_ARGS, "--config-dir", config_dir, "--out", out, "--backend", "ray", "--address", c.address)
-    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            start_new_session=True)
-    raylet = node.all_processes["raylet"][0].process
-
-    def on_second_node(name, pid):
-        return _ppid(_ppid(pid)) == raylet.pid  # the trainer's Ray worker process is a child of that node's raylet
-
-    try:
-        victim, _ = wait_for_shipped_checkpoint(out, proc, on_second_node)
-        raylet.kill()  # SIGKILL: the node dies with its running task
-        stdout, stderr = proc.communicate(timeout=TIMEOUT)
-    finally:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGKILL)
-            proc.wait()
-    assert proc.returncode == 0, stdout + stderr
-    assert "2 node(s), 2 CPUs" in stdout
-    line = next(line for line in run_lines(stdout) if victim in line)
-    assert "retried from its checkpoint at episode" in line, stdout
-    assert_tiny_correct(out, reference)
+@pytest.fixture
+def cluster(two_nodes):
+    """The module's cluster with a live second node: a test that killed one leaves its dead node behind, and the
+    next test gets a new one (its raylet is waited for)."""
+    c, nodes = two_nodes
+    if nodes[-1].all_processes["raylet"][0].process.poll() is not None:
+        c.remove_node(nodes[-1], allow_graceful=False)
+        nodes.append(c.add_node(num_cpus=1, node_ip_address="127.0.0.1"))
+        c.wait_for_nodes()
+    return c, nodes[-1]
 
 
 VDN_EPISODES = 2048  # a checkpoint every 512 episodes: the fault lands after the first reached the driver
@@ -240,3 +241,30 @@ def test_a_vdn_run_killed_on_the_cluster_resumes_from_its_shipped_checkpoint(clu
     for f in ("config.toml", "metrics.csv"):
         assert (out / victim / f).read_bytes() == (ref / f).read_bytes(), f
     assert same(state_of(out / victim / "vdn.pt"), state_of(ref / "vdn.pt"))
+
+
+@pytest.mark.slow(seconds=95)
+def test_the_sweep_on_a_two_node_cluster_survives_a_killed_raylet(cluster, config_dir, reference, tmp_path):
+    c, node = cluster
+    out = tmp_path / "sweep"
+    cmd = sweep_cmd(*TINY_ARGS, "--config-dir", config_dir, "--out", out, "--backend", "ray", "--address", c.address)
+    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            start_new_session=True)
+    raylet = node.all_processes["raylet"][0].process
+
+    def on_second_node(name, pid):
+        return _ppid(_ppid(pid)) == raylet.pid  # the trainer's Ray worker process is a child of that node's raylet
+
+    try:
+        victim, _ = wait_for_shipped_checkpoint(out, proc, on_second_node)
+        raylet.kill()  # SIGKILL: the node dies with its running task
+        stdout, stderr = proc.communicate(timeout=TIMEOUT)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+    assert proc.returncode == 0, stdout + stderr
+    assert "2 node(s), 2 CPUs" in stdout
+    line = next(line for line in run_lines(stdout) if victim in line)
+    assert "retried from its checkpoint at episode" in line, stdout
+    assert_tiny_correct(out, reference)

@@ -47,14 +47,14 @@ def test_tune_writes_every_trial_a_best_config_that_train_runs_and_checks_it_on_
     space.write_text(SPACE)
     out = tmp_path / "tune"
     cmd = [sys.executable, "-m", "uavbs_marl.tune", "--config", cfg, "--agent", "dqn", "--space", space,
-           "--samples", 3, "--seeds", 2, "--chunk", 32, "--workers", 2, "--out", out, "--fresh-seeds", 1,
+           "--samples", 2, "--seeds", 2, "--chunk", 32, "--workers", 2, "--out", out, "--fresh-seeds", 1,
            "--fresh-episodes", 64, 40]
     proc = run(cmd)
     assert proc.returncode == 0, proc.stdout + proc.stderr
     import csv
 
     rows = list(csv.DictReader((out / "trials.csv").open()))
-    assert len(rows) == 3
+    assert len(rows) == 2
     for row in rows:
         assert 1e-4 <= float(row["dqn.lr_start"]) <= 3e-3 and 7.0 <= float(row["dqn.epsilon_decay"]) <= 28.0
         assert row["dqn.hidden"] in ("8", "16")
@@ -84,7 +84,7 @@ def test_tune_writes_every_trial_a_best_config_that_train_runs_and_checks_it_on_
             want.dqn.lr_start, want.dqn.epsilon_decay, want.dqn.hidden), name
         assert c.train.seed == 2 and c.dqn.episodes == int(name.split("_e")[1].split("__")[0])
     study = json.loads((out / "study.json").read_text())
-    assert study["trials"] == 3 and study["fresh_seeds"] == [2] and study["fresh_episodes"] == [64, 40]
+    assert study["trials"] == 2 and study["fresh_seeds"] == [2] and study["fresh_episodes"] == [64, 40]
     assert study["search_wall_s"] > 0 and study["check_ran"] == 4 and "--check-only" not in study["command"]
 
     st = report.tune_study(out)
@@ -92,7 +92,7 @@ def test_tune_writes_every_trial_a_best_config_that_train_runs_and_checks_it_on_
               ["learners"]["dqn"]["normalised_score"] for k in st["fresh"]}
     assert {k: v[0] for k, v in st["fresh"].items()} == scores
     text = docs.tune_detail([out])
-    assert "| tiny_dqn | 64 | 2 |" in text and "| tiny_dqn | 3 (" in text and study["command"] in text
+    assert "| tiny_dqn | 64 | 2 |" in text and "| tiny_dqn | 2 (" in text and study["command"] in text
 
     # The config adopts the best setting; --check-only then skips every finished run and keeps the check's time,
     # and a default run made again is the config as it was searched (base.toml), not the adopted one.

@@ -187,13 +187,12 @@ def test_status_is_running_while_the_lock_is_held_and_finished_wins(tmp_path):
 @pytest.fixture
 def plugin_learner():
     """A learner registered from outside the package (as an entry point's would be), unregistered after."""
-    from uavbs_marl import checkpoint
     from uavbs_marl.agents import registry
 
     spec = registry.register(registry.LearnerSpec("toyfile", registry.get("tabular").config, lambda *a: None, 8,
                                                   "torch", "toy"))
     yield spec
-    del registry.LEARNERS[spec.name], checkpoint.FORMATS[spec.name], rundir.CHECKPOINT_FILES[spec.name]
+    registry.unregister(spec.name)
 
 
 def test_every_registered_learners_checkpoint_is_a_run_file_and_travels(tmp_path, plugin_learner):

@@ -30,7 +30,7 @@ from typing import Any
 
 import numpy as np
 
-from .rundir import atomic_write, register_checkpoint_file
+from .rundir import atomic_write, register_checkpoint_file, unregister_checkpoint_file
 
 FORMAT = "uavbs-marl-checkpoint/1"  # the header inside the payload (kind, config, episode, ...)
 MAGIC = b"UAVBS-CHECKPOINT/2"
@@ -58,6 +58,12 @@ def register(kind: str, filename: str, encode: Callable[[dict, dict], bytes],
     """Add (or replace) learner `kind`'s checkpoint format; its file becomes one of the run directory's."""
     register_checkpoint_file(kind, filename)
     FORMATS[kind] = Format(filename, encode, decode)
+
+
+def unregister(kind: str) -> None:
+    """Remove learner `kind`'s checkpoint format and its run-directory file (the inverse of `register`)."""
+    FORMATS.pop(kind, None)
+    unregister_checkpoint_file(kind)
 
 
 # The defaults of a config table's keys (`register_defaults`): a checkpoint written before a key existed was

@@ -220,6 +220,11 @@ def register_checkpoint_file(kind: str, filename: str) -> None:
     CHECKPOINT_FILES[kind] = filename
 
 
+def unregister_checkpoint_file(kind: str) -> None:
+    """Learner `kind`'s checkpoint file is no longer one of a run directory's (its learner was unregistered)."""
+    CHECKPOINT_FILES.pop(kind, None)
+
+
 def checkpoint_files() -> tuple[str, ...]:
     """The checkpoint file of every registered learner, in registration order (a plugin's too)."""
     return tuple(CHECKPOINT_FILES.values())

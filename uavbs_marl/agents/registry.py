@@ -109,6 +109,12 @@ def register(spec: LearnerSpec, replace: bool = False) -> LearnerSpec:
     return spec
 
 
+def unregister(name: str) -> None:
+    """Remove learner `name` and its checkpoint format (the inverse of `register`; a plugin's tests use it)."""
+    LEARNERS.pop(name, None)
+    checkpoint.unregister(name)
+
+
 def get(name: str) -> LearnerSpec:
     return LEARNERS[name]
 
