@@ -17,7 +17,7 @@ from uavbs_marl.validation import ConfigError
 
 TINY = {"scenario": {"name": "tiny", "width": 6, "height": 6, "flight_time": 12, "users": [[1.0, 5.0], [5.0, 2.0]],
                      "obstacles": [[2.0, 1.0, 4.0, 3.0, 20.0]], "landing": [[0, 0]], "cell_size": 3.0},
-        "dqn": {"n_envs": 8}}
+        "dqn": {"n_envs": 8}, "train": {"figures": False}}  # figures: a second of CPU a run, checked in one test
 
 
 def test_resolve_applies_the_overrides_to_the_resolved_config():
@@ -48,6 +48,7 @@ def test_a_bad_file_value_is_named_by_its_field_and_an_unknown_override_refused(
 
 def test_a_run_from_python_writes_what_the_cli_writes(tmp_path):
     cfg = experiment.resolve(TINY, agent="tabular", episodes=400)
+    cfg.train.figures = True
     assert experiment.run(cfg, tmp_path / "lib") is True
     args = ["--out", str(tmp_path / "cli"), "--agent", "tabular", "--episodes", "400", "--quiet"]
     (tmp_path / "tiny.toml").write_text((tmp_path / "lib" / "config.toml").read_text())
@@ -67,7 +68,8 @@ def test_a_run_from_python_writes_what_the_cli_writes(tmp_path):
 
 
 def test_a_run_with_figures_off_writes_everything_but_the_figures(tmp_path):
-    cfg = experiment.resolve(TINY, agent="tabular", episodes=400)
+    cfg = experiment.resolve({**TINY, "train": {}}, agent="tabular", episodes=400)
+    assert cfg.train.figures is True  # the default
     cfg.train.figures = False
     assert experiment.run(cfg, tmp_path / "bare") is True
     names = sorted(p.name for p in (tmp_path / "bare").iterdir())

@@ -197,7 +197,7 @@ def test_the_report_over_damaged_runs(tmp_path_factory, hurt, seed):
 
 
 @pytest.mark.slow
-@RUN_DAMAGE
+@settings(RUN_DAMAGE, max_examples=6)  # each example draws up to two runs' figures: a second of CPU each
 @given(damages, st.integers(0, 2**16))
 def test_plots_over_damaged_runs(tmp_path_factory, hurt, seed):
     from uavbs_marl import plots

@@ -27,7 +27,7 @@ from uavbs_marl.evaluate import main as evaluate_main
 
 TINY = {"scenario": {"name": "tiny", "width": 6, "height": 6, "flight_time": 12, "users": [[1.0, 5.0], [5.0, 2.0]],
                      "obstacles": [[2.0, 1.0, 4.0, 3.0, 20.0]], "landing": [[0, 0], [1, 0]], "cell_size": 3.0},
-        "ippo": {"n_envs": 16}, "mappo": {"n_envs": 16}}
+        "ippo": {"n_envs": 16}, "mappo": {"n_envs": 16}, "train": {"figures": False}}  # no test here reads them
 
 
 def test_a_masked_move_has_log_probability_minus_infinity_and_nothing_is_nan():
@@ -114,6 +114,7 @@ def test_ippo_and_mappo_beat_random_moves_clearly_on_paper_n2(tmp_path):
     joint optimum, where random moves score 0 and the optimum 1 (measured: 0.79 for both, seed 0)."""
     for kind in ("ippo", "mappo"):
         cfg = experiment.resolve("configs/paper_n2.toml", agent=kind, episodes=2048)
+        cfg.train.figures = False
         assert experiment.run(cfg, tmp_path / kind, quiet=True) is True
         s = json.loads((tmp_path / kind / "summary.json").read_text())["learners"][kind]
         assert s["normalised_score"] >= 0.5, (kind, s["normalised_score"])

@@ -103,7 +103,7 @@ def test_marker_is_written_first_and_a_crash_leftover_may_be_replaced(tmp_path):
 
 
 def test_scenario_name_cannot_lead_out_of_runs(scratch):
-    cfg = small_config(scratch.parent, "").read_text().replace('name = "small"', 'name = "../../../x/y"')
+    cfg = small_config(scratch.parent, NO_FIGURES).read_text().replace('name = "small"', 'name = "../../../x/y"')
     (scratch / "evil.toml").write_text(cfg)
     assert run_train("--config", "evil.toml", "--agent", "tabular", "--episodes", 8) == 0
     made = [p for p in (scratch / "runs").iterdir()]
@@ -298,7 +298,7 @@ def test_evaluate_flags_are_checked_and_named(tmp_path, capsys, args, message):
 
 def test_reference_equal_to_random_gives_an_undefined_score(tmp_path):
     # No path loss and no shadow: every position has the same rate, so the optimum equals random moves.
-    flat = SMALL.replace("cell_size = 3.0", "cell_size = 3.0\npathloss_exponent = 0.0\nshadow_attenuation = 1.0")
+    flat = SMALL.replace("cell_size = 3.0", "cell_size = 3.0\npathloss_exponent = 0.0\nshadow_attenuation = 1.0") + NO_FIGURES
     (tmp_path / "flat.toml").write_text(flat)
     out = tmp_path / "run"
     assert run_train("--config", tmp_path / "flat.toml", "--episodes", 16, "--out", out) == 0
