@@ -1,9 +1,11 @@
-"""The sweep on Ray when something dies: a killed worker process is retried from the checkpoint that reached the
-driver, a driver stopped by Ctrl-C is resumed by the same command, and a sweep on a real two-node cluster on
-127.0.0.1 (ray.cluster_utils.Cluster: a head and a second node, each its own raylet, started once for the module's
-two cluster tests and torn down after them) survives a killed raylet; a VDN run's checkpoint travels too. Tiny
-tabular runs of seconds each, compared with the tiny sweep on the local backend (made once a session:
-tests/test_sweep_signals.py compares with it too)."""
+"""The sweep on Ray gives the local backend's run directories, bit for bit, and survives what dies. A killed
+worker process is retried from the checkpoint that reached the driver; a driver stopped by Ctrl-C is resumed by the
+same command; on a real two-node cluster on 127.0.0.1 (ray.cluster_utils.Cluster: a head and a second node, each
+its own raylet, started once for the module's cluster tests and torn down after them) the --quick plan's DQN runs
+are the local backend's, a VDN run's checkpoint travels, and the sweep survives a killed raylet. Tiny tabular runs
+of seconds each, compared with the tiny sweep on the local backend (made once a session: tests/test_sweep_signals.py
+compares with it too). The search is tests/test_ray_tune.py's: two files, which pytest-xdist's --dist loadfile
+spreads over its workers."""
 
 import json
 import os
@@ -198,6 +200,26 @@ def cluster(two_nodes):
         nodes.append(c.add_node(num_cpus=1, node_ip_address="127.0.0.1"))
         c.wait_for_nodes()
     return c, nodes[-1]
+
+
+@pytest.mark.slow(seconds=60)
+def test_the_quick_sweep_gives_the_same_run_directories_on_both_backends(cluster, tmp_path):
+    """The --quick plan of the DQN (every variant), runs cut to 64 episodes, on the local backend and on the
+    two-node cluster: bit for bit. (The table's runs on Ray are compared with the local backend's by the fault tests
+    here, VDN's too; QMIX runs through the same trainer command and backend. Left out to keep the test's time.)"""
+    c, _ = cluster
+    outs, lines = {}, {}
+    for backend, where in (("local", []), ("ray", ["--address", c.address])):
+        outs[backend] = tmp_path / backend
+        proc = run(sweep_cmd("--quick", "--learners", "dqn", "--episodes", 64, "--backend", backend, *where,
+                             "--out", outs[backend]))
+        assert proc.returncode == 0, proc.stdout + proc.stderr
+        lines[backend] = sorted(line.split()[2] for line in run_lines(proc.stdout))  # one progress line per run
+        assert json.loads((outs[backend] / "_sweeps.jsonl").read_text().splitlines()[-1])["backend"] == backend
+    names = sorted(p.name for p in outs["local"].iterdir() if "__" in p.name)
+    assert len(names) == 5 and names == sorted(p.name for p in outs["ray"].iterdir() if "__" in p.name)
+    assert lines["local"] == lines["ray"] == names
+    assert_same_runs(outs["ray"], outs["local"], names)
 
 
 VDN_EPISODES = 2048  # a checkpoint every 512 episodes: the fault lands after the first reached the driver
