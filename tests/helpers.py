@@ -229,6 +229,18 @@ def made_once(tmp_path_factory, name: str, make) -> Path:
     return path
 
 
+def plan_with_variants(folder: Path, keep: tuple[str, ...]) -> Path:
+    """configs/sweep.toml with only the variants `keep`: a --plan of fewer runs."""
+    text = (ROOT / "configs" / "sweep.toml").read_text()
+    start = text.index("[variants]\n")
+    end = text.index("\n[", start + 1)
+    lines = [line for line in text[start:end].splitlines() if line == "[variants]" or line.split(" =")[0] in keep]
+    assert len(lines) == 1 + len(keep), lines
+    path = folder / "plan.toml"
+    path.write_text(text[:start] + "\n".join(lines) + "\n" + text[end:])
+    return path
+
+
 # ------------------------------------------------------------------ the tiny sweep (tests/test_ray*.py, test_sweep_signals.py)
 
 TINY_EPISODES = 200_000  # 10 checkpoints per run: a fault or a signal lands between two of them

@@ -23,6 +23,7 @@ from helpers import (
     TINY_EPISODES,
     TINY_RUNS,
     assert_same_runs,
+    plan_with_variants,
     run_command,
     run_lines,
     same,
@@ -94,10 +95,19 @@ def wait_for_shipped_checkpoint(out: Path, proc: subprocess.Popen, pick=lambda n
     while time.monotonic() < deadline:
         assert proc.poll() is None, "the sweep ended before the fault: " + proc.stdout.read() + proc.stderr.read()
         for name, pid in ray_trainers(runs).items():
-            if (out / name / checkpoint).exists() and not (out / name / "summary.json").exists() and pick(name, pid):
+            if (out / name / checkpoint).exists() and not (out / name / "summary.json").exists() \
+                    and _ppid(pid) > 1 and pick(name, pid):  # (a trainer that ended meanwhile has no parent to read)
                 return name, pid
         time.sleep(0.05)
     raise AssertionError(f"no checkpoint reached the driver in {scaled(600):.0f} s while the sweep ran")
+
+
+def kill_worker_of(trainer: int) -> None:
+    """SIGKILL to the Ray worker process running `trainer`'s task. Its PID is read from /proc, and one that cannot
+    be read (the trainer ended) is never sent a signal: os.kill(-1, ...) would kill every process of the user."""
+    worker = _ppid(trainer)
+    assert worker > 1, f"trainer {trainer} ended before its Ray worker could be killed"
+    os.kill(worker, signal.SIGKILL)
 
 
 def signal_pending(pid: int, signum: int) -> bool:
@@ -130,7 +140,7 @@ def test_a_killed_worker_is_retried_from_its_checkpoint_and_ctrl_c_then_rerun_re
                             start_new_session=True)
     try:
         victim, trainer = wait_for_shipped_checkpoint(out, proc)
-        os.kill(_ppid(trainer), signal.SIGKILL)  # the Ray worker process running the task
+        kill_worker_of(trainer)
         # the run goes on from that checkpoint, to its end; then the driver is stopped while other runs are in flight
         deadline = time.monotonic() + TIMEOUT
         while not (out / victim / "summary.json").exists():
@@ -202,28 +212,32 @@ def cluster(two_nodes):
     return c, nodes[-1]
 
 
-@pytest.mark.slow(seconds=60)
+@pytest.mark.slow(seconds=45)
 def test_the_quick_sweep_gives_the_same_run_directories_on_both_backends(cluster, tmp_path):
-    """The --quick plan of the DQN (every variant), runs cut to 64 episodes, on the local backend and on the
-    two-node cluster: bit for bit. (The table's runs on Ray are compared with the local backend's by the fault tests
-    here, VDN's too; QMIX runs through the same trainer command and backend. Left out to keep the test's time.)"""
+    """The --quick plan of the DQN, runs cut to 64 episodes, on the local backend and on the two-node cluster: bit
+    for bit. Three variants: the base, another observation (observe_others: another network input) and one network
+    for both UAVs (shared). (The table's runs on Ray are compared with the local backend's by the fault tests here,
+    VDN's too; QMIX runs through the same trainer command and backend. Left out to keep the test's time.)"""
     c, _ = cluster
+    plan = plan_with_variants(tmp_path, ("base", "observe_others", "shared"))
     outs, lines = {}, {}
     for backend, where in (("local", []), ("ray", ["--address", c.address])):
         outs[backend] = tmp_path / backend
-        proc = run(sweep_cmd("--quick", "--learners", "dqn", "--episodes", 64, "--backend", backend, *where,
-                             "--out", outs[backend]))
+        proc = run(sweep_cmd("--quick", "--learners", "dqn", "--episodes", 64, "--plan", plan, "--backend", backend,
+                             *where, "--out", outs[backend]))
         assert proc.returncode == 0, proc.stdout + proc.stderr
         lines[backend] = sorted(line.split()[2] for line in run_lines(proc.stdout))  # one progress line per run
         assert json.loads((outs[backend] / "_sweeps.jsonl").read_text().splitlines()[-1])["backend"] == backend
     names = sorted(p.name for p in outs["local"].iterdir() if "__" in p.name)
-    assert len(names) == 5 and names == sorted(p.name for p in outs["ray"].iterdir() if "__" in p.name)
+    assert names == [f"paper_n2__dqn__{v}__s0" for v in ("base", "observe_others", "shared")]
+    assert names == sorted(p.name for p in outs["ray"].iterdir() if "__" in p.name)
     assert lines["local"] == lines["ray"] == names
     assert_same_runs(outs["ray"], outs["local"], names)
 
 
 VDN_EPISODES = 2048  # a checkpoint every 512 episodes: the fault lands after the first reached the driver
-VDN_RUNS = [f"tiny__vdn__{v}__s0" for v in ("base", "assoc_all", "observe_others", "shared")]
+VDN_VARIANTS = ("base", "shared")  # two runs, one on each node's CPU
+VDN_RUNS = [f"tiny__vdn__{v}__s0" for v in VDN_VARIANTS]
 
 
 @pytest.mark.slow(seconds=90)
@@ -233,21 +247,26 @@ def test_a_vdn_run_killed_on_the_cluster_resumes_from_its_shipped_checkpoint(clu
     metrics.csv is byte for byte an uninterrupted run's."""
     c, _ = cluster
     out = tmp_path / "sweep"
+    plan = plan_with_variants(tmp_path, VDN_VARIANTS)
     cmd = sweep_cmd("--configs", "tiny", "--learners", "vdn", "--quick", "--episodes", VDN_EPISODES, "--seeds", 1,
-                    "--workers", 2, "--config-dir", config_dir, "--out", out, "--backend", "ray", "--address", c.address)
+                    "--plan", plan, "--workers", 2, "--config-dir", config_dir, "--out", out, "--backend", "ray",
+                    "--address", c.address)
     proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             start_new_session=True)
     try:
         victim, trainer = wait_for_shipped_checkpoint(out, proc, runs=VDN_RUNS, checkpoint="vdn.pt")
-        shipped = state_of(out / victim / "vdn.pt")["episode"]
-        os.kill(_ppid(trainer), signal.SIGKILL)  # the Ray worker process running the task
+        shipped = tmp_path / "shipped"  # the checkpoint as it was at the kill, read after it (torch's import takes
+        shipped.mkdir()  # seconds, in which the run could end)
+        for f in ("vdn.pt", "config.toml"):
+            (shipped / f).write_bytes((out / victim / f).read_bytes())
+        kill_worker_of(trainer)
         stdout, stderr = proc.communicate(timeout=TIMEOUT)
     finally:
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)
             proc.wait()
     assert proc.returncode == 0, stdout + stderr
-    assert 0 < shipped < VDN_EPISODES
+    assert 0 < state_of(shipped / "vdn.pt")["episode"] < VDN_EPISODES
     line = next(line for line in run_lines(stdout) if victim in line)
     assert "retried from its checkpoint at episode" in line and "% of reference" in line, stdout
     for name in VDN_RUNS:

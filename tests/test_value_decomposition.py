@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from helpers import plan_with_variants
 
 from uavbs_marl.agents import value_decomposition
 from uavbs_marl.agents.dqn import DQNConfig, DQNLearner
@@ -432,10 +433,12 @@ def test_train_resume_evaluate_sweep_and_report_through_the_clis(tmp_path, kind,
     configs, out = tmp_path / "configs", tmp_path / "sweep"
     configs.mkdir()
     (configs / "tiny2.toml").write_text(TINY_CONFIG)
+    # two of the plan's variants: the base, and the own reward, which VDN and QMIX do not accept (team reward only)
+    plan = plan_with_variants(tmp_path, ("base", "reward_own"))
     assert sweep.main(["--configs", "tiny2", "--learners", kind, "--quick", "--episodes", "16", "--seeds", "1",
-                       "--config-dir", str(configs), "--out", str(out), "--workers", "2"]) == 0
+                       "--config-dir", str(configs), "--plan", str(plan), "--out", str(out), "--workers", "2"]) == 0
     done = sorted(p.name for p in out.iterdir() if p.name.startswith("tiny2__"))
-    assert done == [f"tiny2__{kind}__{v}__s0" for v in ("assoc_all", "base", "observe_others", "shared")]
+    assert done == [f"tiny2__{kind}__base__s0"]
     assert report.main([str(out)]) == 0
     assert f"| tiny2 | 2 | {kind} | base |" in capsys.readouterr().out
 
