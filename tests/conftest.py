@@ -68,3 +68,10 @@ def pytest_collection_modifyitems(session, config, items):
 
 def pytest_report_header(config):
     return config.stash.get(WARM_NOTE, None)
+
+
+def pytest_terminal_summary(terminalreporter, exitstatus, config):
+    """The warming's line again at the end, where a log's tail shows it (a cold cache costs a minute here)."""
+    note = config.stash.get(WARM_NOTE, None)
+    if note:
+        terminalreporter.write_line(note)

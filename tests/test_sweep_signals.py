@@ -281,7 +281,8 @@ def test_a_trainer_that_ignores_the_stop_is_killed_after_the_grace_and_nothing_n
     counts = executor.run_chains(chains, tmp_path, tmp_path, workers=2, interrupt=interrupt, backend=Stubborn(),
                                  prepare=prepare)
     assert len(started) == 2 and [p.returncode for p in started] == [-signal.SIGKILL] * 2
-    assert counts["stopped"] == [c[0].name for c in chains[:2]] and counts["done"] == 0
+    # (in the order their ends were read: either may come first)
+    assert sorted(counts["stopped"]) == sorted(c[0].name for c in chains[:2]) and counts["done"] == 0
     err = capsys.readouterr()
     assert "still running after 0.5 s: killing 2 trainer(s)" in err.err
     assert err.out.count("stopped by SIGKILL") == 2
