@@ -70,12 +70,14 @@ $(BM_VENV)/.installed: pyproject.toml Makefile
 	$(call install,$(BM_VENV),--no-deps benchmarl==1.5.2 -e .)
 	touch $@
 
-# BenchMARL's venv is built while the main venv is (pip spends much of its time on the disk and the network), and
-# its 7 tests run on one core beside the main suite (they wait for nothing of it); their output comes at the end.
+# BenchMARL's venv is built while the main venv is, and its 7 tests run on one core beside the main suite; their
+# output comes at the end. They train on the world, so they first wait for numba's cache of its code, which one of
+# the two warms (tests/warm_caches.py: cold, the suite's warming and theirs had compiled the same code at once).
 test:
 	@{ $(MAKE) --no-print-directory setup-benchmarl > $(BM_VENV).log 2>&1 || { echo "make setup-benchmarl failed:"; \
 	   cat $(BM_VENV).log; exit 1; }; \
-	   $(BM_PY) -m pytest -p no:cacheprovider --durations=5 tests/test_benchmarl.py; } > $(BM_VENV)-tests.log 2>&1 & \
+	   $(BM_PY) tests/warm_caches.py; $(BM_PY) -m pytest -p no:cacheprovider --durations=5 tests/test_benchmarl.py; } \
+	   > $(BM_VENV)-tests.log 2>&1 & \
 	bm=$$!; \
 	$(MAKE) --no-print-directory setup-interop && $(PY) -m pytest -n $(TEST_WORKERS) --dist loadfile --durations=15; \
 	status=$$?; wait $$bm; bm_status=$$?; \

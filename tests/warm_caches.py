@@ -13,6 +13,7 @@ bracket's best response and Lagrangian bound). Cold, measured alone here: the re
 step first, and the learners' part, which needs it after the table's training loop, then reads it."""
 
 import contextlib
+import fcntl
 import io
 import subprocess
 import sys
@@ -79,10 +80,17 @@ def main(argv: list[str]) -> int:
         return PARTS[argv[0]]()
     if marker().exists():
         return 0
-    procs = [subprocess.Popen([sys.executable, __file__, part]) for part in PARTS]
-    codes = [p.wait() for p in procs]
-    if max(codes) == 0:
-        marker().touch()
+    # One warming at a time (`make test` starts BenchMARL's venv's tests beside the suite, and both warm the one
+    # cache of these sources): the second waits for the first, then finds the mark and compiles nothing.
+    marker().parent.mkdir(parents=True, exist_ok=True)
+    with open(marker().parent / ".warming.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        if marker().exists():
+            return 0
+        procs = [subprocess.Popen([sys.executable, __file__, part]) for part in PARTS]
+        codes = [p.wait() for p in procs]
+        if max(codes) == 0:
+            marker().touch()
     return max(codes)
 
 
