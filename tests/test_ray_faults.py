@@ -7,6 +7,7 @@ of seconds each, compared with the tiny sweep on the local backend (made once a 
 compares with it too). The search is tests/test_ray_tune.py's: two files, which pytest-xdist's --dist loadfile
 spreads over its workers."""
 
+import contextlib
 import json
 import os
 import signal
@@ -110,6 +111,18 @@ def kill_worker_of(trainer: int) -> None:
     os.kill(worker, signal.SIGKILL)
 
 
+@contextlib.contextmanager
+def group_killed_at_exit(proc: subprocess.Popen):
+    """The sweep's process group (its own session) is killed if it still runs when the block ends, whatever
+    happened in it."""
+    try:
+        yield proc
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+
+
 def signal_pending(pid: int, signum: int) -> bool:
     """Whether `signum` waits, pending, for process `pid` (stopped, it takes none until SIGCONT)."""
     try:
@@ -138,7 +151,7 @@ def test_a_killed_worker_is_retried_from_its_checkpoint_and_ctrl_c_then_rerun_re
     # Ctrl-C as a terminal sends it: to the driver's whole process group
     proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             start_new_session=True)
-    try:
+    with group_killed_at_exit(proc):
         victim, trainer = wait_for_shipped_checkpoint(out, proc)
         kill_worker_of(trainer)
         # the run goes on from that checkpoint, to its end; then the driver is stopped while other runs are in flight
@@ -157,10 +170,6 @@ def test_a_killed_worker_is_retried_from_its_checkpoint_and_ctrl_c_then_rerun_re
             time.sleep(0.05)
         os.kill(in_flight, signal.SIGCONT)
         stdout, stderr = proc.communicate(timeout=TIMEOUT)
-    finally:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGKILL)
-            proc.wait()
     assert proc.returncode == 130, stdout + stderr
     assert "Resume with:" in stderr
     line = next(line for line in run_lines(stdout) if victim in line)
@@ -253,7 +262,7 @@ def test_a_vdn_run_killed_on_the_cluster_resumes_from_its_shipped_checkpoint(clu
                     "--address", c.address)
     proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             start_new_session=True)
-    try:
+    with group_killed_at_exit(proc):
         victim, trainer = wait_for_shipped_checkpoint(out, proc, runs=VDN_RUNS, checkpoint="vdn.pt")
         shipped = tmp_path / "shipped"  # the checkpoint as it was at the kill, read after it (torch's import takes
         shipped.mkdir()  # seconds, in which the run could end)
@@ -261,10 +270,6 @@ def test_a_vdn_run_killed_on_the_cluster_resumes_from_its_shipped_checkpoint(clu
             (shipped / f).write_bytes((out / victim / f).read_bytes())
         kill_worker_of(trainer)
         stdout, stderr = proc.communicate(timeout=TIMEOUT)
-    finally:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGKILL)
-            proc.wait()
     assert proc.returncode == 0, stdout + stderr
     assert 0 < state_of(shipped / "vdn.pt")["episode"] < VDN_EPISODES
     line = next(line for line in run_lines(stdout) if victim in line)
@@ -296,14 +301,10 @@ def test_the_sweep_on_a_two_node_cluster_survives_a_killed_raylet(cluster, confi
     def on_second_node(name, pid):
         return _ppid(_ppid(pid)) == raylet.pid  # the trainer's Ray worker process is a child of that node's raylet
 
-    try:
+    with group_killed_at_exit(proc):
         victim, _ = wait_for_shipped_checkpoint(out, proc, on_second_node)
         raylet.kill()  # SIGKILL: the node dies with its running task
         stdout, stderr = proc.communicate(timeout=TIMEOUT)
-    finally:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGKILL)
-            proc.wait()
     assert proc.returncode == 0, stdout + stderr
     assert "2 node(s), 2 CPUs" in stdout
     line = next(line for line in run_lines(stdout) if victim in line)
