@@ -16,8 +16,8 @@ setup: $(VENV)/.installed
 # One install call per venv (each call resolves the whole set again), no byte-compiling of every installed file
 # (torch and Ray are tens of thousands of them: Python compiles what it imports, once), no version check.
 PIP = -m pip install -q --no-compile --disable-pip-version-check
-# uv installs what pip does (the same versions: `pip freeze` of both venvs compared) in 6 s with its cache warm and
-# 10 s cold, where pip took 52 s for the main venv here. pip puts uv into the venv (2 s); uv takes torch's CPU
+# uv installs what pip does (the same versions: `pip freeze` of both venvs compared): the main venv in 12.6 s
+# through `make setup-interop` (uv alone: 6 s with its cache warm, 10 s cold), where pip took 52 s here. pip puts uv into the venv (2 s); uv takes torch's CPU
 # build from the folder where it lies on disk, named with its local version (+cpu: uv would otherwise prefer
 # PyPI's CUDA build of that version). Where uv cannot be had or fails, pip installs the same list.
 WHEELS ?= /opt/wheels

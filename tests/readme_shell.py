@@ -13,7 +13,6 @@ import os
 import runpy
 import shlex
 import sys
-import time
 from pathlib import Path
 
 
@@ -76,9 +75,7 @@ def main() -> int:
     warm()
     for i, line in enumerate(json.loads(a) for a in sys.argv[2:]):
         log = logs / f"{i:02d}.log"
-        t0 = time.monotonic()
-        rc = run_one(line, log)
-        print(json.dumps({"cmd": line, "rc": rc, "log": str(log), "s": round(time.monotonic() - t0, 2)}), flush=True)
+        print(json.dumps({"cmd": line, "rc": run_one(line, log), "log": str(log)}), flush=True)
     return 0
 
 

@@ -86,7 +86,8 @@ QUICK = {
        f"--seeds 3 --episodes 13500 --workers 2 --out runs/tune/{c} --fresh-episodes 13500 27000": None
        for c in ("city30_n1", "city30_n3")},
     "python -m uavbs_marl.docs --tune runs/tune/city30_n1 runs/tune/city30_n3": None,  # checked by --check
-    # docs/cluster.md's measurement of the backends: the same plan on each (the Ray one: tests/test_ray_faults.py, on a cluster)
+    # docs/cluster.md's measurement of the backends: the same plan on each (the Ray one: tests/test_ray_faults.py, on
+    # a cluster)
     "python -m uavbs_marl.sweep --configs paper_n2 --no-paper30 --seeds 1 --workers 2 --out runs/backends/local":
         "python -m uavbs_marl.sweep --quick --learners tabular --out {tmp}/sweep",
     "python -m uavbs_marl.sweep --configs paper_n2 --no-paper30 --seeds 1 --workers 2 --out runs/backends/ray --backend ray": None,

@@ -298,7 +298,8 @@ def test_evaluate_flags_are_checked_and_named(tmp_path, capsys, args, message):
 
 def test_reference_equal_to_random_gives_an_undefined_score(tmp_path):
     # No path loss and no shadow: every position has the same rate, so the optimum equals random moves.
-    flat = SMALL.replace("cell_size = 3.0", "cell_size = 3.0\npathloss_exponent = 0.0\nshadow_attenuation = 1.0") + NO_FIGURES
+    flat = SMALL.replace("cell_size = 3.0", "cell_size = 3.0\npathloss_exponent = 0.0\nshadow_attenuation = 1.0")
+    flat += NO_FIGURES
     (tmp_path / "flat.toml").write_text(flat)
     out = tmp_path / "run"
     assert run_train("--config", tmp_path / "flat.toml", "--episodes", 16, "--out", out) == 0

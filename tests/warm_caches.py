@@ -9,8 +9,9 @@ public commands (the table's compiled training loop and the DQN over the world's
 Monte Carlo with fading) with tests/test_fast_path.py's own compiled loop, and the references' (the N = 1 DP, the
 joint DP's pair rates on shared links with their interference tables and the scoring of given cells, the N = 3
 bracket's best response and Lagrangian bound). Cold, measured alone here: the references' part 58 s, the learners'
-44 s, both at once 64 s (with the test's loop in the references' part: 75 s and 26 s alone, 87 s at once). A function compiled by both parts would be compiled twice: the references' part compiles the world's batch
-step first, and the learners' part, which needs it after the table's training loop, then reads it."""
+44 s, both at once 64 s (with the test's loop in the references' part: 75 s and 26 s alone, 87 s at once). A
+function compiled by both parts would be compiled twice: the references' part compiles the world's batch step
+first, and the learners' part, which needs it after the table's training loop, then reads it."""
 
 import contextlib
 import fcntl
