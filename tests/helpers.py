@@ -319,6 +319,16 @@ def same(x, y) -> bool:
     return x == y
 
 
+def _differences(x, y, where="") -> list[str]:
+    """Where two JSON values differ: a list of "path: x != y" (for an assertion's message)."""
+    if isinstance(x, dict) and isinstance(y, dict):
+        return [d for k in sorted(x.keys() | y.keys(), key=str)
+                for d in _differences(x.get(k), y.get(k), f"{where}/{k}")]
+    if isinstance(x, list) and isinstance(y, list) and len(x) == len(y):
+        return [d for i, (u, v) in enumerate(zip(x, y)) for d in _differences(u, v, f"{where}[{i}]")]
+    return [] if x == y else [f"{where}: {str(x)[:200]} != {str(y)[:200]}"]
+
+
 def assert_same_runs(out: Path, ref: Path, names) -> None:
     """Bit for bit: config.toml and metrics.csv; the summary's results and the checkpoint's state (their wall
     times aside); each (learner, episode) row once."""
@@ -333,7 +343,7 @@ def assert_same_runs(out: Path, ref: Path, names) -> None:
         for s in (sa, sb):
             for v in s["learners"].values():
                 assert v.pop("wall_time_s") > 0 and v["finished"] is True
-        assert sa == sb, name
+        assert sa == sb, (name, _differences(sa, sb))
         assert sorted(p.name for p in a.iterdir()) == sorted(p.name for p in b.iterdir()), name
         for ckpt in [p for p in b.iterdir() if p.suffix in (".npz", ".pt")]:
             assert same(state_of(a / ckpt.name), state_of(ckpt)), f"{name}/{ckpt.name}"

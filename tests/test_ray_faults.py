@@ -88,19 +88,74 @@ def ray_trainers(runs=RUNS) -> dict[str, int]:
     return found
 
 
-def wait_for_shipped_checkpoint(out: Path, proc: subprocess.Popen, pick=lambda name, pid: True, runs=RUNS,
-                                checkpoint="tabular.npz") -> tuple[str, int]:
-    """A run still training whose checkpoint has reached the driver's --out, and its trainer's PID. Waits as long
-    as the sweep runs (the limit only stops a hung sweep)."""
+def run_dir_of(trainer: int) -> Path | None:
+    """The scratch run directory a Ray task's trainer writes (its --out or --resume argument)."""
+    args = _cmdline(trainer).split(b"\0")
+    for flag in (b"--out", b"--resume"):
+        if flag in args[:-1]:
+            return Path(os.fsdecode(args[args.index(flag) + 1]))
+    return None
+
+
+FROZEN: set[int] = set()  # the trainers stopped by SIGSTOP: group_killed_at_exit thaws any left, whatever happened
+
+
+def _stop(pid: int) -> bool:
+    try:
+        os.kill(pid, signal.SIGSTOP)
+    except ProcessLookupError:
+        return False
+    FROZEN.add(pid)
+    return True
+
+
+def thaw(pid: int) -> None:
+    """SIGCONT to a trainer frozen by freeze_at_shipped_checkpoint (it takes the signals pending meanwhile)."""
+    FROZEN.discard(pid)
+    with contextlib.suppress(ProcessLookupError):
+        os.kill(pid, signal.SIGCONT)
+
+
+def freeze_at_shipped_checkpoint(out: Path, proc: subprocess.Popen, pick=lambda name, pid: True, runs=RUNS,
+                                 checkpoint="tabular.npz", episodes=EPISODES) -> tuple[str, int]:
+    """A run's trainer frozen (SIGSTOP) at a checkpoint it wrote in its scratch folder before its last (episode <
+    `episodes`), once that checkpoint has reached the driver's --out; returns the run's name and the trainer's PID. Frozen, the run cannot end before the
+    fault however fast the machine is (a fast one ran a whole run between two looks at the driver's folder); the
+    caller thaws it after the fault. Waits as long as the sweep runs (the limit only stops a hung sweep)."""
     deadline = time.monotonic() + scaled(600)
+    first_seen = {}  # trainer PID -> its checkpoint's signature when first seen (a resumed run starts with one)
     while time.monotonic() < deadline:
         assert proc.poll() is None, "the sweep ended before the fault: " + proc.stdout.read() + proc.stderr.read()
         for name, pid in ray_trainers(runs).items():
-            if (out / name / checkpoint).exists() and not (out / name / "summary.json").exists() \
-                    and _ppid(pid) > 1 and pick(name, pid):  # (a trainer that ended meanwhile has no parent to read)
+            scratch = run_dir_of(pid)
+            if scratch is None or not pick(name, pid):
+                continue
+            sig = _signature(scratch / checkpoint)
+            if pid not in first_seen:
+                first_seen[pid] = sig
+            elif sig is not None and sig != first_seen[pid] and _ppid(pid) > 1 and _stop(pid):
+                try:
+                    written = (scratch / checkpoint).read_bytes()
+                    last = state_of(scratch / checkpoint)["episode"] >= episodes  # the run ends when thawed
+                except OSError:  # it had ended: its task removed the scratch folder
+                    last = True
+                if last:
+                    thaw(pid)
+                    continue
+                while not (out / name / checkpoint).exists() or (out / name / checkpoint).read_bytes() != written:
+                    assert proc.poll() is None and time.monotonic() < deadline, "the frozen run's checkpoint never came"
+                    time.sleep(0.05)
                 return name, pid
-        time.sleep(0.05)
+        time.sleep(0.01)
     raise AssertionError(f"no checkpoint reached the driver in {scaled(600):.0f} s while the sweep ran")
+
+
+def _signature(path: Path):
+    try:
+        st = path.stat()
+    except OSError:
+        return None
+    return st.st_ino, st.st_mtime_ns, st.st_size
 
 
 def kill_worker_of(trainer: int) -> None:
@@ -118,6 +173,8 @@ def group_killed_at_exit(proc: subprocess.Popen):
     try:
         yield proc
     finally:
+        for pid in list(FROZEN):  # a frozen trainer would never take the SIGTERM its dead worker left it
+            thaw(pid)
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)
             proc.wait()
@@ -152,23 +209,23 @@ def test_a_killed_worker_is_retried_from_its_checkpoint_and_ctrl_c_then_rerun_re
     proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             start_new_session=True)
     with group_killed_at_exit(proc):
-        victim, trainer = wait_for_shipped_checkpoint(out, proc)
+        victim, trainer = freeze_at_shipped_checkpoint(out, proc)
         kill_worker_of(trainer)
+        thaw(trainer)  # it takes the SIGTERM its worker's death sent (PR_SET_PDEATHSIG) and ends
         # the run goes on from that checkpoint, to its end; then the driver is stopped while other runs are in flight
         deadline = time.monotonic() + TIMEOUT
         while not (out / victim / "summary.json").exists():
             assert proc.poll() is None and time.monotonic() < deadline, "the retried run did not end"
             time.sleep(0.05)
-        flying, in_flight = wait_for_shipped_checkpoint(out, proc, lambda name, pid: name != victim)
+        flying, in_flight = freeze_at_shipped_checkpoint(out, proc, lambda name, pid: name != victim)
         # Frozen, that run cannot end before the stop reaches its trainer (relayed by the task, which asks every
         # CONTROL_S), however loaded the machine; the SIGTERM waits, pending, and is taken when it goes on.
-        os.kill(in_flight, signal.SIGSTOP)
         os.killpg(proc.pid, signal.SIGINT)
         deadline = time.monotonic() + TIMEOUT
         while not signal_pending(in_flight, signal.SIGTERM):
             assert time.monotonic() < deadline, "the stop never reached the frozen trainer"
             time.sleep(0.05)
-        os.kill(in_flight, signal.SIGCONT)
+        thaw(in_flight)
         stdout, stderr = proc.communicate(timeout=TIMEOUT)
     assert proc.returncode == 130, stdout + stderr
     assert "Resume with:" in stderr
@@ -244,7 +301,7 @@ def test_the_quick_sweep_gives_the_same_run_directories_on_both_backends(cluster
     assert_same_runs(outs["ray"], outs["local"], names)
 
 
-VDN_EPISODES = 2048  # a checkpoint every 512 episodes: the fault lands after the first reached the driver
+VDN_EPISODES = 2048  # a checkpoint every 512 episodes: the victim is frozen at one before the last
 VDN_VARIANTS = ("base", "shared")  # two runs, one on each node's CPU
 VDN_RUNS = [f"tiny__vdn__{v}__s0" for v in VDN_VARIANTS]
 
@@ -263,12 +320,14 @@ def test_a_vdn_run_killed_on_the_cluster_resumes_from_its_shipped_checkpoint(clu
     proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             start_new_session=True)
     with group_killed_at_exit(proc):
-        victim, trainer = wait_for_shipped_checkpoint(out, proc, runs=VDN_RUNS, checkpoint="vdn.pt")
-        shipped = tmp_path / "shipped"  # the checkpoint as it was at the kill, read after it (torch's import takes
-        shipped.mkdir()  # seconds, in which the run could end)
+        victim, trainer = freeze_at_shipped_checkpoint(out, proc, runs=VDN_RUNS, checkpoint="vdn.pt",
+                                                       episodes=VDN_EPISODES)
+        shipped = tmp_path / "shipped"  # the checkpoint as it was at the kill
+        shipped.mkdir()
         for f in ("vdn.pt", "config.toml"):
             (shipped / f).write_bytes((out / victim / f).read_bytes())
         kill_worker_of(trainer)
+        thaw(trainer)
         stdout, stderr = proc.communicate(timeout=TIMEOUT)
     assert proc.returncode == 0, stdout + stderr
     assert 0 < state_of(shipped / "vdn.pt")["episode"] < VDN_EPISODES
@@ -302,8 +361,9 @@ def test_the_sweep_on_a_two_node_cluster_survives_a_killed_raylet(cluster, confi
         return _ppid(_ppid(pid)) == raylet.pid  # the trainer's Ray worker process is a child of that node's raylet
 
     with group_killed_at_exit(proc):
-        victim, _ = wait_for_shipped_checkpoint(out, proc, on_second_node)
+        victim, trainer = freeze_at_shipped_checkpoint(out, proc, on_second_node)
         raylet.kill()  # SIGKILL: the node dies with its running task
+        thaw(trainer)
         stdout, stderr = proc.communicate(timeout=TIMEOUT)
     assert proc.returncode == 0, stdout + stderr
     assert "2 node(s), 2 CPUs" in stdout
