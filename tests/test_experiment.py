@@ -60,7 +60,6 @@ def test_a_run_from_python_writes_what_the_cli_writes(tmp_path):
     lib, cli = (json.loads((tmp_path / d / "summary.json").read_text()) for d in ("lib", "cli"))
     for s in (lib, cli):
         s["learners"]["tabular"].pop("wall_time_s")
-        s["reference"].pop("seconds")
     assert lib == cli
     assert lib["run"] == {"scenario": "tiny", "n_uavs": 1, "learners": ["tabular"], "variant": "-", "seed": 0,
                           "version": "0.1.0"}
@@ -114,3 +113,15 @@ def assert_same_state(a, b, where="state"):
 def test_resume_of_an_interrupted_run_ends_where_the_whole_run_ends(tmp_path, monkeypatch):
     cfg = experiment.resolve(TINY, agent="tabular", episodes=3000)
     stopped_and_resumed(cfg, tmp_path, monkeypatch, stop_at=experiment.FIRST_CHUNK)  # after the first chunk
+
+
+def test_the_summarys_reference_is_the_same_whether_a_run_computed_it_or_read_it(tmp_path, monkeypatch):
+    """Two runs of one seed that compute the reference side by side (a sweep's on a cold cache) write the same
+    summary: the bracket's compute time, the cache's, is not in it."""
+    cfg = experiment.resolve(TINY, agent="tabular", episodes=300, n_uavs=2)
+    values = []
+    for i in range(2):  # computed twice, each time on a cold cache, then read from the cache
+        monkeypatch.setenv("UAVBS_REFERENCE_CACHE", str(tmp_path / f"cache{i}"))
+        values += [experiment.reference_values(cfg), experiment.reference_values(cfg)]
+    assert "seconds" not in values[0]
+    assert all(v == values[0] for v in values[1:])

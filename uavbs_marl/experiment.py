@@ -484,9 +484,12 @@ def normalised(value: float, reference: float | None, random: float | None) -> f
 
 def reference_values(cfg: ExperimentConfig) -> dict[str, Any]:
     """The reference bracket (`references.bracket.certify`: the best flights found and a proven upper
-    bound, cached per scenario) and the random policy's expected mean sum rate."""
+    bound, cached per scenario; its compute time left out) and the random policy's expected mean sum rate."""
     env = cfg.env
     out = certify(cfg.scenario, env.association).to_dict()
+    # what computing it took is the cache's, not the run's: two runs of one seed computing it side by side
+    # (a sweep on a cold cache) would write different summaries
+    del out["seconds"]
     rand = rollout(cfg.scenario, random_policy(cfg.train.seed), 2000, cfg.train.seed, env.association,
                    env.reward_sharing, expected=True)
     out["random_mean_sum_rate"] = float(rand.mean_sum_rate.mean())
