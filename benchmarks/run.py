@@ -123,7 +123,7 @@ def table(res: dict) -> str:
                 lines.append(f"| {factor} | {r['value']} | {r['step_ns_per_uav_step']['median']:.1f} | "
                              f"{r['shadow_map_ms']['median']:.2f} | {r['world_bytes'] / 1e6:.2f} |")
         if (HERE.parent / "docs" / "scaling.png").exists():
-            lines += ["", "![scaling](docs/scaling.png)"]
+            lines += ["", "![scaling](scaling.png)"]  # (the table lives in docs/benchmarks.md)
     if res.get("fleet"):
         lines += [""] + fleet_table(res["fleet"])
     if res.get("ppo"):

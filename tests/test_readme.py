@@ -188,6 +188,20 @@ def test_the_readme_links_every_page_and_stays_short():
     assert len(readme.splitlines()) < 300
 
 
+def test_every_relative_link_of_the_readme_and_docs_names_a_file_that_exists():
+    """Links and images relative to the page they are on (docs/benchmarks.md once showed docs/docs/scaling.png)."""
+    import re
+
+    broken = []
+    for page in [ROOT / "README.md", *sorted((ROOT / "docs").rglob("*.md"))]:
+        for target in re.findall(r"\]\(([^)\s]+)\)", page.read_text()):
+            path = target.split("#")[0]
+            if path and "://" not in path and not path.startswith("mailto:") \
+                    and not (page.parent / path).exists():
+                broken.append(f"{page.relative_to(ROOT)}: {target}")
+    assert not broken, broken
+
+
 def test_the_readme_reads_in_the_order_a_newcomer_reads():
     """What the project is, the two commands, the environment in ten lines of code, the headline results,
     then links: the first code to paste comes before the results, and few words come before the first page."""
