@@ -6,7 +6,7 @@ import pytest
 from helpers import run_checked
 
 from uavbs_marl import Scenario
-from uavbs_marl.envs.world import MAP_CHANNELS, World, map_shape
+from uavbs_marl.envs.world import GLOBAL_MAP_CHANNELS, MAP_CHANNELS, World, map_shape
 
 # 5 x 4 cells; the box x in [2, 3), y in [1, 3) blocks cells (2, 1) and (2, 2); users in cells (1, 3), (3, 0) and
 # (3, 0) again; UAV 0 lands on (0, 0), UAV 1 on (4, 3)
@@ -75,6 +75,28 @@ def test_a_batch_of_different_positions_and_two_uavs_on_one_cell():
             np.testing.assert_array_equal(m[b, n, 3], cells((x, y)))
             np.testing.assert_array_equal(m[b, n, 4], cells((ox, oy)))
     assert m[2, 0, 4, 1, 1] == m[2, 0, 3, 1, 1] == 1.0
+
+
+@pytest.mark.parametrize("view", ["map", "map_centred"])
+def test_the_global_map_state_of_a_hand_made_map(view):
+    """What a centralised critic sees (`World.global_state` with a map view): the map with no UAV's own channel,
+    the UAVs counted per cell and every landing cell marked, then the time left; the same whichever view the
+    UAVs have."""
+    world = World(HAND, 2)
+    world.reset(seed=0)
+    world.step(np.array([[UP, LEFT], [RIGHT, DOWN]]))
+    world.state.pos[1] = [[1, 1], [1, 1]]  # env 1: both UAVs on one cell
+    g = world.global_state(view)
+    assert g.shape == (2, len(GLOBAL_MAP_CHANNELS) * 5 * 4 + 1) and g.dtype == np.float32
+    lone = HAND.expected_rate_map().sum(axis=0)
+    for b, uavs in enumerate([cells((0, 1), (3, 3)), cells((1, 1), value=2.0)]):
+        grid = g[b, :-1].reshape(len(GLOBAL_MAP_CHANNELS), 5, 4)
+        np.testing.assert_array_equal(grid[0], cells((2, 1), (2, 2)))
+        np.testing.assert_array_equal(grid[1], cells((1, 3)) + cells((3, 0), value=2.0))
+        np.testing.assert_allclose(grid[2], lone / lone.max(), rtol=1e-6)
+        np.testing.assert_array_equal(grid[3], uavs)
+        np.testing.assert_array_equal(grid[4], cells((0, 0), (4, 3)))
+        assert g[b, -1] == pytest.approx(7 / 8)
 
 
 def test_walking_users_are_drawn_where_they_are_now():

@@ -573,6 +573,69 @@ MAP_CHANNELS = ("obstacles", "users", "rates", "uav", "other_uavs", "landing")
 GLOBAL_MAP_CHANNELS = ("obstacles", "users", "rates", "uavs", "landing")
 
 
+# The map observations are written by compiled loops into the observation itself ([B, N, C W' H' + 1] or the
+# global [B, C W H + 1]), from the pool's layers flattened to one index per cell (x H + y): in numpy they were
+# fancy-indexed copies, 22 ms of a rollout step at B = 256 on a 20 x 20 centred view (2.6 ms so).
+@njit(cache=True, _nrt=False)
+def _write_map_observations(pos, t, maps, obstacles, users, rates, landing, left, w, centred, out):
+    """out [B, N, C W' H' + 1]: each UAV's map (`World.map_observations`), flattened in C order, then the time
+    left. Every entry is written. obstacles [P, W H], users [P, S, W H], rates [P, S', W H]."""
+    n_envs, n_uavs = pos.shape[0], pos.shape[1]
+    h = obstacles.shape[1] // w
+    vh = 2 * h - 1 if centred else h
+    plane = (2 * w - 1) * vh if centred else w * h
+    for b in range(n_envs):
+        m = maps[b]
+        su = min(t[b], users.shape[1] - 1)
+        sr = min(su, rates.shape[1] - 1)
+        for n in range(n_uavs):
+            o = out[b, n]
+            if centred:  # beyond the grid: nowhere to fly
+                ox, oy = w - 1 - pos[b, n, 0], h - 1 - pos[b, n, 1]
+                o[:plane] = 1.0
+                o[plane:len(MAP_CHANNELS) * plane] = 0.0
+            else:
+                ox, oy = 0, 0
+                o[3 * plane:len(MAP_CHANNELS) * plane] = 0.0
+            for x in range(w):  # a row of the grid: a run of H cells of the output, per channel
+                src, dst = x * h, (ox + x) * vh + oy
+                for y in range(h):
+                    o[dst + y] = obstacles[m, src + y]
+                for y in range(h):
+                    o[plane + dst + y] = users[m, su, src + y]
+                for y in range(h):
+                    o[2 * plane + dst + y] = rates[m, sr, src + y]
+            for k in range(n_uavs):
+                cell = (ox + pos[b, k, 0]) * vh + oy + pos[b, k, 1]
+                if k == n:
+                    o[3 * plane + cell] = 1.0
+                else:
+                    o[4 * plane + cell] += 1.0
+            o[5 * plane + (ox + landing[n, 0]) * vh + oy + landing[n, 1]] = 1.0
+            o[len(MAP_CHANNELS) * plane] = left[b]
+
+
+@njit(cache=True, _nrt=False)
+def _write_global_map(pos, t, maps, obstacles, users, rates, landing, left, h, out):
+    """out [B, C W H + 1]: the map seen by no UAV in particular (`World.global_state`), then the time left."""
+    n_envs, n_uavs = pos.shape[0], pos.shape[1]
+    plane = obstacles.shape[1]
+    for b in range(n_envs):
+        m = maps[b]
+        su = min(t[b], users.shape[1] - 1)
+        sr = min(su, rates.shape[1] - 1)
+        o = out[b]
+        for i in range(plane):
+            o[i] = obstacles[m, i]
+            o[plane + i] = users[m, su, i]
+            o[2 * plane + i] = rates[m, sr, i]
+            o[3 * plane + i] = 0.0
+            o[4 * plane + i] = 0.0
+        for k in range(n_uavs):
+            o[3 * plane + pos[b, k, 0] * h + pos[b, k, 1]] += 1.0
+            o[4 * plane + landing[k, 0] * h + landing[k, 1]] = 1.0
+        o[len(GLOBAL_MAP_CHANNELS) * plane] = left[b]
+
 def observation_size(n_uavs: int, observe_others: bool = False, view: str = "position", width: int = 0,
                      height: int = 0) -> int:
     """D of `World.observations`: (x, y, t), plus the other UAVs' (x, y) if observed; for a map view (on a grid of
@@ -732,9 +795,14 @@ class World:
         `map_observations` (centred or not) flattened in C order, then `time_left()`."""
         if view != "position":
             check_choice("view", view, OBSERVATIONS)
-            maps = self.map_observations(view == "map_centred").reshape(self.n_envs, self.n_uavs, -1)
-            left = np.broadcast_to(self.time_left()[:, None, None], (self.n_envs, self.n_uavs, 1))
-            return np.concatenate([maps, left], axis=-1)
+            centred = view == "map_centred"
+            sc = self.scenario
+            out = np.empty((self.n_envs, self.n_uavs, observation_size(self.n_uavs, False, view, sc.width, sc.height)),
+                           dtype=np.float32)
+            st = self.state
+            _write_map_observations(st.pos, st.t, st.map, *self._flat_layers(), self._landing, self.time_left(),
+                                    sc.width, centred, out)
+            return out
         own = self.state.pos.astype(np.float32) / self._scale  # [B, N, 2]
         t = np.broadcast_to((self.state.t.astype(np.float32) / self.scenario.flight_time)[:, None, None],
                             (self.n_envs, self.n_uavs, 1))
@@ -754,33 +822,9 @@ class World:
         UAV's cell; the number of other UAVs in the cell; 1 on this UAV's landing cell. With `centred`,
         [B, N, C, 2W - 1, 2H - 1] shifted so that the UAV's cell is the centre, the cells beyond the grid marked
         as obstacles. The time left is `time_left()`."""
-        sc, B, N = self.scenario, self.n_envs, self.n_uavs
-        W, H = sc.width, sc.height
-        obstacles, users, rates = self._map_layers()
-        step = np.minimum(self.state.t, users.shape[1] - 1)  # [B]: the layers' step (one for standing users)
-        m = self.state.map
-        out = np.zeros((B, N, len(MAP_CHANNELS), W, H), dtype=np.float32)
-        out[:, :, 0] = obstacles[m][:, None]
-        out[:, :, 1] = users[m, step][:, None]
-        out[:, :, 2] = rates[m, np.minimum(step, rates.shape[1] - 1)][:, None]
-        b, n = np.arange(B)[:, None], np.arange(N)[None, :]
-        px, py = self.state.pos[..., 0], self.state.pos[..., 1]  # [B, N]
-        out[b, n, 3, px, py] = 1.0
-        everyone = np.zeros((B, W, H), dtype=np.float32)
-        np.add.at(everyone, (np.repeat(np.arange(B), N), px.ravel(), py.ravel()), 1.0)
-        out[:, :, 4] = everyone[:, None]
-        out[b, n, 4, px, py] -= 1.0
-        out[:, np.arange(N), 5, self._landing[:, 0], self._landing[:, 1]] = 1.0
-        if not centred:
-            return out
-        view = np.zeros((B, N) + map_shape(W, H, True), dtype=np.float32)
-        view[:, :, 0] = 1.0  # beyond the grid: nowhere to fly
-        xs = (W - 1 - px)[:, :, None, None] + np.arange(W)[:, None]  # [B, N, W, 1]: where grid column x lands
-        ys = (H - 1 - py)[:, :, None, None] + np.arange(H)[None, :]  # [B, N, 1, H]
-        bb, nn = b[:, :, None, None], n[:, :, None, None]
-        for c in range(len(MAP_CHANNELS)):
-            view[bb, nn, c, xs, ys] = out[:, :, c]
-        return view
+        view = "map_centred" if centred else "map"
+        shape = (self.n_envs, self.n_uavs) + map_shape(self.scenario.width, self.scenario.height, centred)
+        return self.observations(view=view)[..., :-1].reshape(shape)
 
     def _map_layers(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The map observation's layers of every map of the pool, computed once per pool: obstacles [P, W, H];
@@ -805,6 +849,10 @@ class World:
             self._layers = (obstacles, users, rates)
         return self._layers
 
+    def _flat_layers(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """`_map_layers` with one index per cell (x H + y): views, no copy."""
+        return tuple(layer.reshape(layer.shape[:-2] + (-1,)) for layer in self._map_layers())
+
     def time_left(self) -> np.ndarray:
         """float32 [B]: (T - t) / T, the share of the flight still to fly (1 at reset, 0 at the end)."""
         return ((self.scenario.flight_time - self.state.t) / self.scenario.flight_time).astype(np.float32)
@@ -816,12 +864,11 @@ class World:
         landing cells; `GLOBAL_MAP_CHANNELS`), then `time_left()`."""
         if view != "position":
             check_choice("view", view, OBSERVATIONS)
-            m = self.map_observations()[:, 0]  # [B, C, W, H] as UAV 0 sees it
-            everyone = m[:, 3] + m[:, 4]
-            landing = np.zeros_like(everyone)
-            landing[:, self._landing[:, 0], self._landing[:, 1]] = 1.0
-            grid = np.stack([m[:, 0], m[:, 1], m[:, 2], everyone, landing], axis=1).reshape(self.n_envs, -1)
-            return np.concatenate([grid, self.time_left()[:, None]], axis=1)
+            sc, st = self.scenario, self.state
+            out = np.empty((self.n_envs, len(GLOBAL_MAP_CHANNELS) * sc.width * sc.height + 1), dtype=np.float32)
+            _write_global_map(st.pos, st.t, st.map, *self._flat_layers(), self._landing, self.time_left(), sc.height,
+                              out)
+            return out
         pos = (self.state.pos.astype(np.float32) / self._scale).reshape(self.n_envs, -1)
         t = (self.state.t / self.scenario.flight_time).astype(np.float32)[:, None]
         return np.concatenate([pos, t], axis=1)
