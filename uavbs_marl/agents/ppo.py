@@ -370,9 +370,10 @@ class PPOLearner:
                 if should_stop is not None and should_stop():
                     raise TrainingInterrupted("stopped inside an update")
                 idx = order[start:start + size]
-                logp_all = masked_log_probs(self.actor(flat["actor_x"][:, idx]), flat["mask"][:, idx])
+                actor_x = flat["actor_x"][:, idx]  # (a map observation's rows: a fifth of an update was gathers)
+                logp_all = masked_log_probs(self.actor(actor_x), flat["mask"][:, idx])
                 logp = logp_all.gather(-1, flat["act"][:, idx].unsqueeze(-1)).squeeze(-1)
-                value = self.critic(flat["critic_x" if self.centralised else "actor_x"][:, idx]).squeeze(-1)
+                value = self.critic(flat["critic_x"][:, idx] if self.centralised else actor_x).squeeze(-1)
                 policy_loss = clipped_surrogate(logp, flat["logp"][:, idx], adv[:, idx], c.clip)
                 value_loss = clipped_value_loss(value, old_value[:, idx], target[:, idx], c.value_clip)
                 entropy = entropy_of(logp_all).mean()
