@@ -37,6 +37,8 @@ from helpers import (
 
 ray = pytest.importorskip("ray", reason="Ray is not installed: pip install -e '.[ray]' (CI installs it)")
 
+from uavbs_marl.distributed import _signature  # noqa: E402 (a file's identity, as a task's watcher sees it)
+
 EPISODES = TINY_EPISODES  # 10 checkpoints per run: a fault lands between two of them
 RUNS = TINY_RUNS
 TIMEOUT = COMMAND_TIMEOUT
@@ -148,14 +150,6 @@ def freeze_at_shipped_checkpoint(out: Path, proc: subprocess.Popen, pick=lambda 
                 return name, pid
         time.sleep(0.01)
     raise AssertionError(f"no checkpoint reached the driver in {scaled(600):.0f} s while the sweep ran")
-
-
-def _signature(path: Path):
-    try:
-        st = path.stat()
-    except OSError:
-        return None
-    return st.st_ino, st.st_mtime_ns, st.st_size
 
 
 def kill_worker_of(trainer: int) -> None:
