@@ -143,6 +143,22 @@ def test_paper_configs_are_small():
         assert est.peak < limit, path
 
 
+def test_every_learner_that_reads_maps_fits_on_every_shipped_family():
+    """`--agent ippo`, `mappo` or `dqn` on a family config is not refused for memory: each has its own section
+    where its default would not fit (MAPPO keeps the global map of every step besides the UAVs' own)."""
+    from pathlib import Path
+
+    from uavbs_marl import experiment
+    from uavbs_marl.agents import registry
+
+    readers = [name for name in registry.names() if registry.get(name).maps]
+    assert {"ippo", "mappo", "dqn"} <= set(readers)
+    for path in sorted((Path(__file__).parents[1] / "configs").glob("family_*.toml")):
+        for agent in readers:
+            est = resources.experiment_estimate(experiment.resolve(path, agent=agent))  # refused: ResourceError
+            assert est.peak < 2 * 2**30, (path.name, agent)
+
+
 # ---------------------------------------------------------------------- the estimates are honest
 def traced_peak(fn) -> int:
     tracemalloc.start()
