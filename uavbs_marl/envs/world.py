@@ -575,7 +575,7 @@ GLOBAL_MAP_CHANNELS = ("obstacles", "users", "rates", "uavs", "landing")
 
 # The map observations are written by compiled loops into the observation itself ([B, N, C W' H' + 1] or the
 # global [B, C W H + 1]), from the pool's layers flattened to one index per cell (x H + y): in numpy they were
-# fancy-indexed copies, 22 ms of a rollout step at B = 256 on a 20 x 20 centred view (2.6 ms so).
+# fancy-indexed copies: 22 ms a call at B = 256 on family_city_n2's centred view, 1.05 ms so (measured 2026-12-23).
 @njit(cache=True, _nrt=False)
 def _write_map_observations(pos, t, maps, obstacles, users, rates, landing, left, w, centred, out):
     """out [B, N, C W' H' + 1]: each UAV's map (`World.map_observations`), flattened in C order, then the time
@@ -635,6 +635,7 @@ def _write_global_map(pos, t, maps, obstacles, users, rates, landing, left, h, o
             o[3 * plane + pos[b, k, 0] * h + pos[b, k, 1]] += 1.0
             o[4 * plane + landing[k, 0] * h + landing[k, 1]] = 1.0
         o[len(GLOBAL_MAP_CHANNELS) * plane] = left[b]
+
 
 def observation_size(n_uavs: int, observe_others: bool = False, view: str = "position", width: int = 0,
                      height: int = 0) -> int:
