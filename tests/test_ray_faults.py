@@ -121,9 +121,10 @@ def thaw(pid: int) -> None:
 def freeze_at_shipped_checkpoint(out: Path, proc: subprocess.Popen, pick=lambda name, pid: True, runs=RUNS,
                                  checkpoint="tabular.npz", episodes=EPISODES) -> tuple[str, int]:
     """A run's trainer frozen (SIGSTOP) at a checkpoint it wrote in its scratch folder before its last (episode <
-    `episodes`), once that checkpoint has reached the driver's --out; returns the run's name and the trainer's PID. Frozen, the run cannot end before the
-    fault however fast the machine is (a fast one ran a whole run between two looks at the driver's folder); the
-    caller thaws it after the fault. Waits as long as the sweep runs (the limit only stops a hung sweep)."""
+    `episodes`), once that checkpoint has reached the driver's --out; returns the run's name and the trainer's PID.
+    Frozen, the run cannot end before the fault however fast the machine is (CI's ran a whole run between two looks
+    at the driver's folder); the caller thaws it after the fault. Waits as long as the sweep runs (the limit only
+    stops a hung sweep)."""
     deadline = time.monotonic() + scaled(600)
     first_seen = {}  # trainer PID -> its checkpoint's signature when first seen (a resumed run starts with one)
     while time.monotonic() < deadline:
@@ -143,6 +144,7 @@ def freeze_at_shipped_checkpoint(out: Path, proc: subprocess.Popen, pick=lambda 
                     last = True
                 if last:
                     thaw(pid)
+                    first_seen[pid] = sig  # not again: it writes no other checkpoint
                     continue
                 while not (out / name / checkpoint).exists() or (out / name / checkpoint).read_bytes() != written:
                     assert proc.poll() is None and time.monotonic() < deadline, "the frozen run's checkpoint never came"
