@@ -144,7 +144,8 @@ LAYERS = (
     ("experiment", "plots"),  # the library layer: the one way a run happens, and its figures
     ("sweep_plan",),  # what a sweep runs, as data
     ("executor", "distributed"),  # running the runs, on a backend
-    ("train", "evaluate", "reference", "maps", "generalise", "sweep", "tune", "report", "docs", "integrations"),
+    ("train", "evaluate", "reference", "maps", "generalise", "sweep", "tune", "report", "archive", "docs",
+     "integrations"),
 )
 
 

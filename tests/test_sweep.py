@@ -5,7 +5,7 @@ from pathlib import Path
 
 import pytest
 
-from uavbs_marl import executor, rundir, sweep, sweep_plan
+from uavbs_marl import archive, executor, rundir, sweep, sweep_plan
 from uavbs_marl.config import load_config
 from uavbs_marl.validation import ConfigError
 
@@ -389,15 +389,21 @@ def test_goal_quick_sweep_end_to_end_with_its_table_and_pictures(tmp_path, capsy
     assert sorted(p.name for p in (tmp_path / "figs").iterdir()) == ["tiny1_trajectories.png", "tiny2_trajectories.png"]
     # the pages' sections, with the pictures written beside the test, not into docs/
     monkeypatch.setattr(docs, "GOAL_PICTURES", tmp_path / "pictures")
-    page = docs.goal(out)
+    page = docs.goal([out])
     assert "**The goal row of each config**" in page and "![tiny2_trajectories](multi_uav/goal/tiny2_trajectories.png)" in page
     assert (tmp_path / "pictures" / "tiny2_trajectories.png").is_file()
-    headline = docs.goal_headline(out).splitlines()
+    headline = docs.goal_headline([out]).splitlines()
+    # the study's archive (results/, committed) gives the same tables and pictures without the checkpoints
+    archive.archive(out, tmp_path / "results" / "goal")
+    assert docs.goal_headline([tmp_path / "results" / "goal"]).splitlines()[1:] == headline[1:]
+    pictures = (tmp_path / "pictures" / "tiny2_trajectories.png").read_bytes()
+    assert docs.goal([tmp_path / "results" / "goal"]).split("\n", 1)[1] == page.split("\n", 1)[1]
+    assert (tmp_path / "pictures" / "tiny2_trajectories.png").read_bytes() == pictures
     assert headline[2] == "| config | N | reference gap | tabular | vdn | goal reached by |"
     assert headline[4].startswith("| tiny1 | 1 | exact | ") and headline[4].endswith(" | - | none |")  # no VDN, one UAV
     assert headline[5].startswith("| tiny2 | 2 | ")
     with pytest.raises(SystemExit, match="no finished goal runs"):
-        docs.goal(tmp_path / "configs")
+        docs.goal([tmp_path / "configs"])
 
 
 def _goal_row(config, n, learner, seed, score, wall=10.0, modes="max_snr/difference"):

@@ -32,7 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
-from . import evaluate, executor, generalise, maps, plots, report, sweep, sweep_plan, train, tune
+from . import archive, evaluate, executor, generalise, maps, plots, report, sweep, sweep_plan, train, tune
 from .agents import registry
 from .config import EnvConfig, TrainConfig, load_config
 from .envs import uavbs_v0
@@ -95,7 +95,8 @@ def cli_reference() -> str:
     os.environ["COLUMNS"] = "100"  # argparse wraps to the terminal: fix the width so the text is stable
     out = []
     for name, mod in (("train", train), ("evaluate", evaluate), ("sweep", sweep), ("tune", tune), ("report", report),
-                      ("plots", plots), ("maps", maps), ("generalise", generalise)):
+                      ("plots", plots), ("maps", maps), ("generalise", generalise),
+                      ("archive", archive)):
         buf = io.StringIO()
         with contextlib.redirect_stdout(buf), contextlib.suppress(SystemExit):
             if name == "train":
@@ -432,11 +433,18 @@ GOAL_PICTURES = DOCS / "multi_uav" / "goal"
 GOAL_PPO_PICTURES = DOCS / "multi_uav" / "goal_ppo"
 
 
-def _goal_rows(goal_dir: Path, flag: str) -> list[dict]:
-    rows = [r for r in report.collect(goal_dir) if r["variant"] == sweep_plan.GOAL]
+def _goal_rows(goal_dirs: list[Path], flag: str) -> list[dict]:
+    """The goal runs under every folder (sweep folders, or their archives in results/): one study may have been
+    run, and archived, in parts."""
+    rows = [r for d in goal_dirs for r in report.collect(d) if r["variant"] == sweep_plan.GOAL]
     if not rows:
-        raise SystemExit(f"{flag} {goal_dir}: no finished goal runs (made by python -m uavbs_marl.sweep --goal)")
+        raise SystemExit(f"{flag} {' '.join(map(str, goal_dirs))}: no finished goal runs (made by python -m "
+                         "uavbs_marl.sweep --goal)")
     return rows
+
+
+def _sources(dirs: list[Path]) -> str:
+    return "`" + "`, `".join(map(str, dirs)) + "`"
 
 
 def _goal_caption() -> str:
@@ -444,22 +452,25 @@ def _goal_caption() -> str:
             f"{report.GOAL_MEAN} mean and {report.GOAL_MIN} min over {report.GOAL_SEEDS} seeds")
 
 
-def goal_headline(goal_dir: Path, flag: str = "--goal") -> str:
+def goal_headline(goal_dirs: list[Path], flag: str = "--goal") -> str:
     """The README's goal table: one row per multi-UAV config, each learner's score and who reaches the goal."""
-    return (f"From `{goal_dir}` ({_goal_caption()}):\n\n" + report.goal_rows(_goal_rows(goal_dir, flag)) + "\n")
+    return (f"From {_sources(goal_dirs)} ({_goal_caption()}):\n\n" + report.goal_rows(_goal_rows(goal_dirs, flag))
+            + "\n")
 
 
-def goal(goal_dir: Path, pictures: Path | None = None, flag: str = "--goal", link: str = "multi_uav/goal") -> str:
+def goal(goal_dirs: list[Path], pictures: Path | None = None, flag: str = "--goal",
+         link: str = "multi_uav/goal") -> str:
     """docs/sweep.md's goal section: the goal rows, the full table, the references and the pictures of the
-    worst seeds (into `pictures`, GOAL_PICTURES by default; `link`: that folder as docs/sweep.md links it), from a
-    `sweep --goal` folder."""
-    rows = _goal_rows(goal_dir, flag)
+    worst seeds (into `pictures`, GOAL_PICTURES by default; `link`: that folder as docs/sweep.md links it), from
+    `sweep --goal` folders (or their archives)."""
+    rows = _goal_rows(goal_dirs, flag)
     pictures = GOAL_PICTURES if pictures is None else pictures
     pictures.mkdir(parents=True, exist_ok=True)
     for old in pictures.glob("*_trajectories.png"):  # this folder's pictures are all written here
         old.unlink()
     pics = report.pictures(rows, pictures, sweep_plan.GOAL)
-    return (f"From `{goal_dir}` (`python -m uavbs_marl.report {goal_dir}`).\n\n" + sweep_timing(goal_dir)
+    return (f"From {_sources(goal_dirs)} (`python -m uavbs_marl.report DIR` on each).\n\n"
+            + "".join(sweep_timing(d) for d in goal_dirs)
             + f"**The goal row of each config** ({_goal_caption()})\n\n" + report.goal_rows(rows) + "\n\n"
             + "**Each learner's goal runs** (wall time: mean ± standard deviation over seeds)\n\n"
             + report.goal_table(rows) + "\n\n**References**\n\n" + report.references(rows) + "\n\n"
@@ -560,10 +571,11 @@ def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m uavbs_marl.docs", description=__doc__.split("\n\n")[0])
     p.add_argument("--paper", type=Path, help="run directory of the paper reproduction")
     p.add_argument("--sweep", type=Path, help="folder of the multi-UAV sweep's run directories")
-    p.add_argument("--goal", type=Path, help="folder of the goal sweep's run directories (sweep --goal)")
-    p.add_argument("--goal-ppo", type=Path, metavar="DIR",
-                   help="folder of the PPO learners' goal sweep (runs/goal_ppo): the README's and docs/sweep.md's "
-                        "PPO goal sections")
+    p.add_argument("--goal", type=Path, nargs="+", metavar="DIR",
+                   help="folders of the goal sweep's run directories (sweep --goal), or their archives (results/)")
+    p.add_argument("--goal-ppo", type=Path, nargs="+", metavar="DIR",
+                   help="folders of the PPO learners' goal sweep (runs/goal_ppo, or its archive): the README's and "
+                        "docs/sweep.md's PPO goal sections")
     p.add_argument("--models", type=Path, nargs="+", metavar="DIR",
                    help="folders of goal runs on the model extensions and their orthogonal configs (runs/models runs/goal)")
     p.add_argument("--bench", type=Path, help="benchmarks/results.json")
