@@ -67,3 +67,22 @@ def test_bad_input_is_refused_with_a_message_and_nothing_written(tmp_path, capsy
         assert says in err and "Traceback" not in err
     assert sorted(p.name for p in foreign.iterdir()) == ["notes.txt"]
     assert not (tmp_path / "a").exists() and not (tmp_path / "b").exists() and not (src / "inside").exists()
+
+
+def test_every_archived_run_in_the_repository_is_a_finished_run_with_a_valid_config():
+    """results/ is what the README's tables are rebuilt from: each run in it loads as the trainer wrote it."""
+    from pathlib import Path
+
+    from uavbs_marl import rundir
+    from uavbs_marl.config import load_config
+
+    root = Path(__file__).resolve().parents[1] / "results"
+    folders = [p for p in root.iterdir() if p.is_dir()]
+    assert folders and all((f / archive.MARKER).is_file() for f in folders)
+    runs = sorted(p.parent for p in root.rglob("summary.json"))
+    assert runs
+    for run in runs:
+        assert rundir.status(run) == rundir.FINISHED, run
+        cfg = load_config(run / "config.toml")
+        summary = json.loads((run / "summary.json").read_text())
+        assert (summary["run"]["n_uavs"], summary["run"]["seed"]) == (cfg.scenario.n_uavs, cfg.train.seed), run
