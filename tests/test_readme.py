@@ -71,6 +71,15 @@ QUICK = {
         "python -m uavbs_marl.sweep --quick --goal --learners mappo --episodes 256 --out {tmp}/goal_ppo",
     "python -m uavbs_marl.docs --goal-ppo runs/goal_ppo": None,  # rewrites the README: checked by --check
     "python -m uavbs_marl.report runs/goal_ppo": "python -m uavbs_marl.report {tmp}/goal_ppo",
+    # results/: the archive of a sweep (after the sweep, before the report), and the report on it
+    **{c: "python -m uavbs_marl.archive {tmp}/goal_ppo {tmp}/results/goal_ppo" for c in (
+        "python -m uavbs_marl.archive runs/X results/X", "python -m uavbs_marl.archive runs/goal_ppo results/goal_ppo",
+        "python -m uavbs_marl.archive SRC DEST")},
+    **{c: "python -m uavbs_marl.report {tmp}/results/goal_ppo" for c in (
+        "python -m uavbs_marl.report DEST", "python -m uavbs_marl.report DIR")},
+    "python -m uavbs_marl.report results/fleet_n4_ppo_settings": "python -m uavbs_marl.report results/fleet_n4_ppo_settings",
+    "python -m uavbs_marl.docs --goal DEST": None,  # rewrites the pages: checked by --check
+    "python -m uavbs_marl.docs --goal-ppo results/goal_ppo": None,
     "python -m uavbs_marl.report runs/sweep": "python -m uavbs_marl.report {tmp}/sweep",
     "python -m uavbs_marl.report runs/goal": "python -m uavbs_marl.report {tmp}/goal",
     # Ray: tests/test_ray*.py run each of these (the --quick sweep on Ray, a cluster by --address, the search)
