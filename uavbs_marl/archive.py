@@ -28,12 +28,12 @@ import json
 import sys
 from pathlib import Path
 
-from . import rundir
+from . import executor, rundir
 from .validation import ConfigError
 
 MARKER = ".uavbs-archive"
-RUN_FILES = (rundir.CONFIG, rundir.SUMMARY, rundir.EVALUATION, "generalisation.json")
-FOLDER_FILES = ("_sweeps.jsonl",)
+RUN_FILES = (rundir.CONFIG, rundir.SUMMARY, rundir.EVALUATION, rundir.GENERALISATION)
+FOLDER_FILES = (executor.SWEEP_LOG,)
 
 
 def _finished_runs(src: Path) -> tuple[list[Path], list[Path]]:

@@ -43,7 +43,7 @@ from .envs.scenario import Scenario
 from .plots import pyplot
 from .references.bracket import certify
 from .references.joint import best_response
-from .rundir import atomic_write
+from .rundir import GENERALISATION, atomic_write
 from .validation import ConfigError
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -56,6 +56,11 @@ PAGES = {"reproduction": README, "references": README, "reference-speed": DOCS /
          "goal": DOCS / "sweep.md", "goal-ppo": DOCS / "sweep.md", "benchmarks": DOCS / "benchmarks.md", "config-reference": DOCS / "config.md",
          "cli-reference": DOCS / "cli.md"}
 CODE_SECTIONS = ("config-reference", "cli-reference")  # from the code alone: what --check checks
+
+
+def _sources(dirs) -> str:
+    """The folders a generated section comes from, as the pages name them: `a`, `b`."""
+    return "`" + "`, `".join(map(str, dirs)) + "`"
 
 
 def _default_text(v) -> str:
@@ -214,7 +219,7 @@ def models(roots: list[Path]) -> str:
     table = report.models_table(rows)
     if not table:
         raise SystemExit(f"--models {' '.join(map(str, roots))}: no goal runs on *_shared or moving-user configs")
-    return (f"From `{'`, `'.join(map(str, roots))}` (`python -m uavbs_marl.report` on them); each learner's goal "
+    return (f"From {_sources(roots)} (`python -m uavbs_marl.report` on them); each learner's goal "
             "setting, normalised score mean (min) over 3 seeds, and the mean distance in cells between the two "
             "UAVs over the flight (its lowest seed):\n\n" + table + "\n")
 
@@ -240,7 +245,7 @@ def _generalisation_runs(dirs: list[Path]) -> list[dict]:
     """Every run under `dirs` with a generalisation.json (`python -m uavbs_marl.generalise`), with its summary."""
     runs = []
     for d in dirs:
-        for path in sorted(Path(d).rglob("generalisation.json")):
+        for path in sorted(Path(d).rglob(GENERALISATION)):
             report_ = json.loads(path.read_text())
             summary_ = json.loads((path.parent / "summary.json").read_text())
             cfg = load_config(path.parent / "config.toml")
@@ -277,7 +282,7 @@ def generalisation(dirs: list[Path], figure_dir: Path = DOCS) -> str:
             f"| {mean:.3f} | {p5:.3f} | {min(h['worst'] for h in held):.3f} "
             f"| {np.mean([r['entry']['gap'] for r in rs]):+.3f} | {rs[0]['baseline']['mean']:.3f} | {met} |")
     figure = generalisation_curve(groups, figure_dir / "generalisation_curve.png")
-    return (f"From `{'`, `'.join(map(str, dirs))}` (`python -m uavbs_marl.generalise RUN_DIR` on each run, then "
+    return (f"From {_sources(dirs)} (`python -m uavbs_marl.generalise RUN_DIR` on each run, then "
             "`python -m uavbs_marl.docs --generalisation DIR`). Normalised score per map, (policy - random) / (upper "
             "- random) against that map's own exact optimum, flown greedily with expected rates; means over the "
             "seeds. Training maps' mean: on the first 100 maps of the training split; held-out: the family's 100 "
@@ -302,7 +307,7 @@ def generalisation_headline(dirs: list[Path]) -> str:
         lines.append(f"| {family} | {kind} | {len(rs)} | {np.mean([r['entry']['episodes'] for r in rs]):,.0f} "
                      f"({np.mean([r['wall_s'] for r in rs]) / 60:.0f} min) | {np.mean([h['mean'] for h in held]):.3f} "
                      f"| {np.mean([h['p5'] for h in held]):.3f} | {rs[0]['baseline']['mean']:.3f} | {target} |")
-    return (f"From `{'`, `'.join(map(str, dirs))}`; normalised against each held-out map's exact optimum (the "
+    return (f"From {_sources(dirs)}; normalised against each held-out map's exact optimum (the "
             "family's 100 held-out maps, flown greedily); the goal: mean (and 5th percentile), over 3 seeds, "
             "beating the baseline. The curve and every run: [docs/generalisation.md](docs/generalisation.md).\n\n"
             + "\n".join(lines) + "\n")
@@ -357,7 +362,7 @@ def _tune_intro(studies: list[dict]) -> str:
         + (f", then the check's {st['check_ran']} runs in {st['check_wall_s'] / 60:.0f} min" if st.get("check_ran") else "")
         + f", on {st['workers']} workers" for st in studies)
     commands = "\n".join(st["command"] for st in studies)
-    return (f"From `{'`, `'.join(str(st['dir']) for st in studies)}`, made by\n\n```bash\n{commands}\n```\n\n({runs}; "
+    return (f"From {_sources(st['dir'] for st in studies)}, made by\n\n```bash\n{commands}\n```\n\n({runs}; "
             f"{_machine(studies[0])}). "
             "Normalised score (learned - random) / (reference - random); the check runs the config searched around, "
             "as it was (default: the study's base.toml), and with the best setting (tuned), on fresh seeds that the "
@@ -419,7 +424,7 @@ def scale(measured: list[Path], cost_dirs: list[Path]) -> str:
             "figures and the idle tail)\n\n" + "\n".join(lines) + "\n\n"
             + both
             + f"**On paper: the default sweep** (`python -m uavbs_marl.sweep`: {cost['runs']} runs). Each run is costed by "
-              f"the finished runs of its config, learner and episodes in `{'`, `'.join(map(str, cost_dirs))}`: "
+              f"the finished runs of its config, learner and episodes in {_sources(cost_dirs)}: "
               f"{cost['core_s'] / 3600:.1f} core-hours in all, its longest chain {cost['chain_s'] / 60:.0f} min."
             + missing + f" Wall time = max((core-seconds + {cost['runs']} x {per_run:.1f} s of overhead) / cores, the "
               "longest chain). A run is costed by the first folder that has its kind; runs timed with other work on "
@@ -441,10 +446,6 @@ def _goal_rows(goal_dirs: list[Path], flag: str) -> list[dict]:
         raise SystemExit(f"{flag} {' '.join(map(str, goal_dirs))}: no finished goal runs (made by python -m "
                          "uavbs_marl.sweep --goal)")
     return rows
-
-
-def _sources(dirs: list[Path]) -> str:
-    return "`" + "`, `".join(map(str, dirs)) + "`"
 
 
 def _goal_caption() -> str:

@@ -185,6 +185,7 @@ class Interrupt(StopSignals):
             self.insist = True
 
 
+SWEEP_LOG = "_sweeps.jsonl"  # a sweep folder's record of its invocations (`record_timing`, `timings`)
 STOP_GRACE_S = 60  # after a stop signal: the time each trainer has to write its checkpoint before it is killed
 POLL_S = 0.1
 
@@ -263,14 +264,14 @@ def run_chains(chains: list[list[Run]], out: Path, config_dir: Path, workers: in
 def record_timing(out: Path, entry: dict) -> None:
     """Append one line per sweep invocation to out/_sweeps.jsonl: the README's sweep time comes from
     here (a sweep that skipped finished runs is no timing of the whole)."""
-    with (out / "_sweeps.jsonl").open("a") as fh:
+    with (out / SWEEP_LOG).open("a") as fh:
         fh.write(json.dumps(entry) + "\n")
 
 
 def timings(out: Path) -> list[dict]:
     """The invocations recorded in out/_sweeps.jsonl; a torn line (a sweep killed while appending it) or one that
     is not an invocation's record is skipped."""
-    path = Path(out) / "_sweeps.jsonl"
+    path = Path(out) / SWEEP_LOG
     if not path.is_file():
         return []
     need = ("argv", "runs", "ran", "skipped", "failed", "workers", "wall_s")

@@ -142,7 +142,7 @@ def main(argv=None) -> int:
                 continue
             report["seconds"] = round(time.monotonic() - t0, 1)
             print(format_report(report))
-            if not rundir.write_report(run_dir / "generalisation.json", report):
+            if not rundir.write_report(run_dir / rundir.GENERALISATION, report):
                 return 1
     return status
 

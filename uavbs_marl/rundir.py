@@ -45,6 +45,7 @@ CONFIG = "config.toml"
 METRICS = "metrics.csv"
 SUMMARY = "summary.json"
 EVALUATION = "evaluation.json"
+GENERALISATION = "generalisation.json"  # `python -m uavbs_marl.generalise RUN_DIR`
 FIGURES = ("fig2_trajectory.png", "fig3_learning_curves.png")
 # A run directory's status (`status`)
 NEW, RUNNING, INTERRUPTED, FINISHED = "new", "running", "interrupted", "finished"
