@@ -3,13 +3,14 @@ pool never draws a held-out map and resumes exactly, a PPO over a family resumes
 `python -m uavbs_marl.generalise` scores a family run on its training and held-out maps."""
 
 import json
+import shutil
 
 import numpy as np
 import pytest
 import torch
 
 from uavbs_marl import ConfigError
-from uavbs_marl.config import config_from_dict
+from uavbs_marl.config import config_from_dict, load_config
 from uavbs_marl.envs.families import HELD_OUT_START
 from uavbs_marl.envs.pool import MapPool
 from uavbs_marl.envs.world import World
@@ -187,6 +188,29 @@ def test_generalise_scores_a_family_run_on_both_splits(tmp_path, monkeypatch):
     row = next(line for line in table.splitlines() if line.startswith("| tiny |"))
     assert f"| {ippo['held_out']['mean']:.3f} |" in row and "| unlimited |" in row
     assert (tmp_path / "generalisation_curve.png").stat().st_size > 1000
+    # a second study's run of the family with another setting is its own row, labelled by what differs, never
+    # averaged into the first (its score made different to tell the rows apart)
+    other = tmp_path / "other"
+    shutil.copytree(run, other)
+    text = (other / "config.toml").read_text()
+    at = text.index("entropy_start", text.index("[ippo]\n"))
+    line = text[at:text.index("\n", at)]
+    (other / "config.toml").write_text(text[:at] + "entropy_start = 0.2" + text[at + len(line):])
+    scored = json.loads((other / "generalisation.json").read_text())
+    scored["policies"]["ippo"]["held_out"]["mean"] = -0.5
+    (other / "generalisation.json").write_text(json.dumps(scored))
+    rows = [line for line in docs.generalisation([tmp_path], figure_dir=tmp_path).splitlines()
+            if line.startswith("| tiny |")]
+    default = load_config(run / "config.toml").ippo.entropy_start
+    assert len(rows) == 2 and f"| ippo (map), entropy_start {default} |" in "\n".join(rows)
+    assert any("entropy_start 0.2" in r and "| -0.500 |" in r for r in rows)
+    assert any(f"| {ippo['held_out']['mean']:.3f} |" in r and f"entropy_start {default}" in r for r in rows)
+    # the README's headline keeps the runs of the shipped config's setting (here made the second run's)
+    second = tuple(sorted((k, v) for k, v in vars(load_config(other / "config.toml").ippo).items()
+                          if k not in docs.NOT_A_SETTING))
+    monkeypatch.setattr(docs, "_shipped_setting", lambda family, kind: second)
+    headline = [line for line in docs.generalisation_headline([tmp_path]).splitlines() if line.startswith("| tiny |")]
+    assert len(headline) == 1 and headline[0].startswith("| tiny | ippo | 1 |") and "| -0.500 |" in headline[0]
 
 
 def test_generalise_refuses_a_run_of_one_map(tmp_path, capsys):

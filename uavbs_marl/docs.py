@@ -251,12 +251,33 @@ def _generalisation_runs(dirs: list[Path]) -> list[dict]:
             cfg = load_config(path.parent / "config.toml")
             for kind, entry in report_["policies"].items():
                 learned = summary_["learners"][kind]
+                setting = {k: v for k, v in dataclasses.asdict(cfg.learners[kind]).items() if k not in NOT_A_SETTING}
                 runs.append({"dir": path.parent, "family": report_["family"], "kind": kind,
                              "train_maps": report_["train_maps"], "seed": cfg.train.seed, "entry": entry,
                              "baseline": report_["splits"]["held_out"]["baseline"],
                              "env_steps": learned["env_steps"], "wall_s": learned["wall_time_s"],
-                             "observation": cfg.env.observation})
+                             "observation": cfg.env.observation, "setting": tuple(sorted(setting.items()))})
+    _label_settings(runs)
     return runs
+
+
+# a learner's keys that do not change what it learns, left out when runs are grouped by their setting
+NOT_A_SETTING = ("device", "torch_threads")
+
+
+def _label_settings(runs: list[dict]) -> None:
+    """Give each run a `label`: its learner, and where runs of one family and learner differ in hyperparameters
+    (the folders of two studies: another budget, another entropy bonus), the keys that differ, so that no row
+    averages two settings."""
+    by_learner: dict[tuple, set] = {}
+    for r in runs:
+        by_learner.setdefault((r["family"], r["kind"]), set()).add(r["setting"])
+    for r in runs:
+        settings = by_learner[(r["family"], r["kind"])]
+        differ = sorted({k for s in settings for k, v in s if any(dict(o).get(k) != v for o in settings)})
+        mine = dict(r["setting"])
+        r["label"] = r["kind"] + "".join(f", {k} {mine[k]:,}" if isinstance(mine[k], int) and not isinstance(
+            mine[k], bool) else f", {k} {mine[k]}" for k in differ)
 
 
 def generalisation(dirs: list[Path], figure_dir: Path = DOCS) -> str:
@@ -268,7 +289,7 @@ def generalisation(dirs: list[Path], figure_dir: Path = DOCS) -> str:
                          "uavbs_marl.generalise RUN_DIR)")
     groups: dict[tuple, list[dict]] = {}
     for r in runs:
-        groups.setdefault((r["family"], r["kind"], r["observation"], r["train_maps"]), []).append(r)
+        groups.setdefault((r["family"], r["label"], r["observation"], r["train_maps"]), []).append(r)
     lines = ["| family | learner | training maps | seeds | env steps | wall time | training maps' mean | held-out mean "
              "| held-out 5th pct. | worst | gap | circling baseline (held-out mean) | goal |",
              "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
@@ -277,7 +298,7 @@ def generalisation(dirs: list[Path], figure_dir: Path = DOCS) -> str:
         mean, p5 = float(np.mean([h["mean"] for h in held])), float(np.mean([h["p5"] for h in held]))
         met = _goal_verdict(family, rs) if not n else ""
         lines.append(
-            f"| {family} | {kind} ({obs}) | {n or 'unlimited'} | {len(rs)} | {np.mean([r['env_steps'] for r in rs]):,.0f} "
+            f"| {family} | {rs[0]['kind']} ({obs}){kind[len(rs[0]['kind']):]} | {n or 'unlimited'} | {len(rs)} | {np.mean([r['env_steps'] for r in rs]):,.0f} "
             f"| {np.mean([r['wall_s'] for r in rs]) / 60:.1f} min | {np.mean([r['entry']['train']['mean'] for r in rs]):.3f} "
             f"| {mean:.3f} | {p5:.3f} | {min(h['worst'] for h in held):.3f} "
             f"| {np.mean([r['entry']['gap'] for r in rs]):+.3f} | {rs[0]['baseline']['mean']:.3f} | {met} |")
@@ -291,25 +312,39 @@ def generalisation(dirs: list[Path], figure_dir: Path = DOCS) -> str:
             + f"\n\n![held-out score against the number of training maps]({figure.name})\n")
 
 
+def _shipped_setting(family: str, kind: str) -> tuple | None:
+    """The setting of `kind` in the shipped configs/<family>.toml (None where there is no such file)."""
+    path = ROOT / "configs" / f"{family}.toml"
+    if not path.exists():
+        return None
+    learner = dataclasses.asdict(load_config(path).learners[kind])
+    return tuple(sorted((k, v) for k, v in learner.items() if k not in NOT_A_SETTING))
+
+
 def generalisation_headline(dirs: list[Path]) -> str:
-    """The README's headline: each family's runs with unlimited training maps, held out, against the goal."""
+    """The README's headline: each family's runs with unlimited training maps, held out, against the goal. Where
+    some of a family's runs have the setting of its shipped config, only those: the runs the config reproduces
+    (docs/generalisation.md tables every setting)."""
     runs = [r for r in _generalisation_runs(dirs) if not r["train_maps"]]
     if not runs:
         raise SystemExit(f"--generalisation {' '.join(map(str, dirs))}: no scored run with unlimited training maps")
+    shipped = [r for r in runs if r["setting"] == _shipped_setting(r["family"], r["kind"])]
+    runs = [r for r in runs if r in shipped or not any(s["family"] == r["family"] for s in shipped)]
     groups: dict[tuple, list[dict]] = {}
     for r in runs:
-        groups.setdefault((r["family"], r["kind"]), []).append(r)
+        groups.setdefault((r["family"], r["label"]), []).append(r)
     lines = ["| family | learner | seeds | episodes (wall time) | held-out mean | 5th pct. | circling baseline | goal |",
              "|---|---|---|---|---|---|---|---|"]
     for (family, kind), rs in sorted(groups.items()):
         held = [r["entry"]["held_out"] for r in rs]
         target = _goal_verdict(family, rs)
-        lines.append(f"| {family} | {kind} | {len(rs)} | {np.mean([r['entry']['episodes'] for r in rs]):,.0f} "
+        lines.append(f"| {family} | {rs[0]['kind'] if rs[0] in shipped else kind} | {len(rs)} | {np.mean([r['entry']['episodes'] for r in rs]):,.0f} "
                      f"({np.mean([r['wall_s'] for r in rs]) / 60:.0f} min) | {np.mean([h['mean'] for h in held]):.3f} "
                      f"| {np.mean([h['p5'] for h in held]):.3f} | {rs[0]['baseline']['mean']:.3f} | {target} |")
     return (f"From {_sources(dirs)}; normalised against each held-out map's exact optimum (the "
-            "family's 100 held-out maps, flown greedily); the goal: mean (and 5th percentile), over 3 seeds, "
-            "beating the baseline. The curve and every run: [docs/generalisation.md](docs/generalisation.md).\n\n"
+            "family's 100 held-out maps, flown greedily); each family's runs of its config's setting; the goal: mean "
+            "(and 5th percentile), over 3 seeds, beating the baseline. The curve and every run, every setting: "
+            "[docs/generalisation.md](docs/generalisation.md).\n\n"
             + "\n".join(lines) + "\n")
 
 
