@@ -211,6 +211,21 @@ def test_generalise_scores_a_family_run_on_both_splits(tmp_path, monkeypatch):
     monkeypatch.setattr(docs, "_shipped_setting", lambda family, kind: second)
     headline = [line for line in docs.generalisation_headline([tmp_path]).splitlines() if line.startswith("| tiny |")]
     assert len(headline) == 1 and headline[0].startswith("| tiny | ippo | 1 |") and "| -0.500 |" in headline[0]
+    # the worst held-out maps are kept in the report, the worst first, so that an archive (no checkpoint, no
+    # figure) draws them again: here the docs' figure of a family with a goal
+    worst = ippo["worst_maps"]
+    assert [m["score"] for m in worst] == sorted(m["score"] for m in worst) and worst[0]["score"] == ippo["held_out"]["worst"]
+    assert all(m["seed"] >= HELD_OUT_START and m["optimum"] > 0 for m in worst)
+    from uavbs_marl import archive
+
+    kept = tmp_path / "kept"
+    assert archive.main([str(run), str(kept / "run")]) == 0
+    assert not list(kept.rglob("*.png")) and not list(kept.rglob("*.pt"))
+    monkeypatch.setitem(docs.GOALS, "tiny", (0.9, None))
+    (tmp_path / "figures").mkdir()
+    section = docs.generalisation([kept], figure_dir=tmp_path / "figures")
+    assert "generalisation_worst_tiny.png" in section
+    assert (tmp_path / "figures" / "generalisation_worst_tiny.png").stat().st_size > 1000
 
 
 def test_generalise_refuses_a_run_of_one_map(tmp_path, capsys):

@@ -303,13 +303,30 @@ def generalisation(dirs: list[Path], figure_dir: Path = DOCS) -> str:
             f"| {mean:.3f} | {p5:.3f} | {min(h['worst'] for h in held):.3f} "
             f"| {np.mean([r['entry']['gap'] for r in rs]):+.3f} | {rs[0]['baseline']['mean']:.3f} | {met} |")
     figure = generalisation_curve(groups, figure_dir / "generalisation_curve.png")
+    worst = "".join(_worst_maps(group, rs, figure_dir) for group, rs in sorted(_headline_groups(runs).items())
+                    if group[0] in GOALS)
     return (f"From {_sources(dirs)} (`python -m uavbs_marl.generalise RUN_DIR` on each run, then "
             "`python -m uavbs_marl.docs --generalisation DIR`). Normalised score per map, (policy - random) / (upper "
             "- random) against that map's own exact optimum, flown greedily with expected rates; means over the "
             "seeds. Training maps' mean: on the first 100 maps of the training split; held-out: the family's 100 "
             "held-out maps; gap: the first less the second. Goal (issue 21): the held-out mean (and 5th percentile) "
             "over 3 seeds, and beating the circling baseline there.\n\n" + "\n".join(lines)
-            + f"\n\n![held-out score against the number of training maps]({figure.name})\n")
+            + f"\n\n![held-out score against the number of training maps]({figure.name})\n" + worst)
+
+
+def _worst_maps(group: tuple, rs: list[dict], figure_dir: Path) -> str:
+    """The worst seed's worst held-out maps of a family's headline runs, drawn again from its generalisation.json
+    (its flights and the optimum's are kept there) into docs/generalisation_worst_<family>.png."""
+    family, label = group
+    scored = [r for r in rs if "worst_maps" in r["entry"]]
+    if not scored:
+        return ""
+    r = min(scored, key=lambda r: r["entry"]["held_out"]["mean"])
+    path = generalise.draw_worst(figure_dir / f"generalisation_worst_{family}.png",
+                                 {"policies": {r["kind"]: r["entry"]}}, load_config(r["dir"] / "config.toml"))
+    return (f"\n**{family}, {label}: the worst seed's worst held-out maps** (seed {r['seed']}, held-out mean "
+            f"{r['entry']['held_out']['mean']:.3f}; the policy's flights on top, the optimum's below, drawn from "
+            f"`{r['dir'].name}/{GENERALISATION}`):\n\n![{family}: the worst held-out maps]({path.name})\n")
 
 
 def _shipped_setting(family: str, kind: str) -> tuple | None:
@@ -321,24 +338,33 @@ def _shipped_setting(family: str, kind: str) -> tuple | None:
     return tuple(sorted((k, v) for k, v in learner.items() if k not in NOT_A_SETTING))
 
 
+def _headline_groups(runs: list[dict]) -> dict[tuple, list[dict]]:
+    """{(family, label): runs} of the runs with unlimited training maps; where some of a family's runs have the
+    setting of its shipped config, only those (labelled by the learner alone): the runs the config reproduces."""
+    runs = [r for r in runs if not r["train_maps"]]
+    shipped = [r for r in runs if r["setting"] == _shipped_setting(r["family"], r["kind"])]
+    groups: dict[tuple, list[dict]] = {}
+    for r in runs:
+        if r in shipped:
+            groups.setdefault((r["family"], r["kind"]), []).append(r)
+        elif not any(s["family"] == r["family"] for s in shipped):
+            groups.setdefault((r["family"], r["label"]), []).append(r)
+    return groups
+
+
 def generalisation_headline(dirs: list[Path]) -> str:
     """The README's headline: each family's runs with unlimited training maps, held out, against the goal. Where
     some of a family's runs have the setting of its shipped config, only those: the runs the config reproduces
     (docs/generalisation.md tables every setting)."""
-    runs = [r for r in _generalisation_runs(dirs) if not r["train_maps"]]
-    if not runs:
+    groups = _headline_groups(_generalisation_runs(dirs))
+    if not groups:
         raise SystemExit(f"--generalisation {' '.join(map(str, dirs))}: no scored run with unlimited training maps")
-    shipped = [r for r in runs if r["setting"] == _shipped_setting(r["family"], r["kind"])]
-    runs = [r for r in runs if r in shipped or not any(s["family"] == r["family"] for s in shipped)]
-    groups: dict[tuple, list[dict]] = {}
-    for r in runs:
-        groups.setdefault((r["family"], r["label"]), []).append(r)
     lines = ["| family | learner | seeds | episodes (wall time) | held-out mean | 5th pct. | circling baseline | goal |",
              "|---|---|---|---|---|---|---|---|"]
     for (family, kind), rs in sorted(groups.items()):
         held = [r["entry"]["held_out"] for r in rs]
         target = _goal_verdict(family, rs)
-        lines.append(f"| {family} | {rs[0]['kind'] if rs[0] in shipped else kind} | {len(rs)} | {np.mean([r['entry']['episodes'] for r in rs]):,.0f} "
+        lines.append(f"| {family} | {kind} | {len(rs)} | {np.mean([r['entry']['episodes'] for r in rs]):,.0f} "
                      f"({np.mean([r['wall_s'] for r in rs]) / 60:.0f} min) | {np.mean([h['mean'] for h in held]):.3f} "
                      f"| {np.mean([h['p5'] for h in held]):.3f} | {rs[0]['baseline']['mean']:.3f} | {target} |")
     return (f"From {_sources(dirs)}; normalised against each held-out map's exact optimum (the "

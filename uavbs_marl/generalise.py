@@ -11,7 +11,9 @@ N = 1 and 2 (`references.maps`; cached per machine, so a second run of the same 
 gives the mean, the 5th percentile and the worst map of each split, their difference (the generalisation gap),
 and the circling baseline on the same maps (`baselines.circle_policy`), which a learned policy must beat to count.
 It is written to RUN_DIR/generalisation.json (atomically, holding the run's lock), and the worst held-out maps
-are drawn, each policy's flight beside the optimum's, into RUN_DIR/generalisation_worst.png.
+are drawn, each policy's flight beside the optimum's, into RUN_DIR/generalisation_worst.png. The report keeps
+those maps' seeds and both flights (`worst_maps`), so that an archive of the run (`python -m uavbs_marl.archive`,
+which leaves figures and checkpoints behind) draws them again (`python -m uavbs_marl.docs --generalisation`).
 """
 
 from __future__ import annotations
@@ -56,7 +58,6 @@ def score_run(run_dir: Path, n_maps: int = DEFAULT_MAPS, progress: bool = False)
     if not learners:
         raise checkpoint.CheckpointError(f"{run_dir} holds no learner checkpoint")
     assoc = cfg.env.association
-    worst = []  # (kind, map, its score, the policy's cells) of the worst held-out maps
     report = {"run_dir": str(run_dir), "family": fam.name or template.name, "train_maps": fam.train_maps,
               "held_out_digest": fam.digest(template, fam.held_out_seeds()), "splits": {}, "policies": {}}
     for split in ("train", "held_out"):
@@ -74,24 +75,35 @@ def score_run(run_dir: Path, n_maps: int = DEFAULT_MAPS, progress: bool = False)
             entry[split] = {**summary(scores), "landed": float(flown.landed.mean()),
                             "worst_seed": int(seeds[int(np.argmin(scores))])}
             if split == "held_out":
-                worst += [(kind, maps[i], scores[i], flown.cells[i]) for i in np.argsort(scores)[:WORST_DRAWN]]
+                entry["worst_maps"] = [worst_map(maps[i], seeds[i], scores[i], flown.cells[i], assoc)
+                                       for i in np.argsort(scores)[:WORST_DRAWN]]
     for entry in report["policies"].values():
         entry["gap"] = entry["train"]["mean"] - entry["held_out"]["mean"]
         entry["beats_baseline"] = entry["held_out"]["mean"] > report["splits"]["held_out"]["baseline"]["mean"]
-    report["worst_figure"] = str(draw_worst(run_dir / "generalisation_worst.png", worst, assoc))
+    report["worst_figure"] = str(draw_worst(run_dir / "generalisation_worst.png", report, cfg))
     return report
 
 
-def draw_worst(path: Path, worst: list, association: str) -> Path:
-    """Each policy's worst held-out maps: its flight (top) and the optimum's (bottom), with both scores."""
+def worst_map(scenario, seed: int, score: float, cells: np.ndarray, association: str) -> dict:
+    """One of a policy's worst held-out maps, as the report keeps it: enough to draw it again anywhere from the
+    report and the run's config (the map is its family's draw of `seed`), the optimum's flight included."""
+    best = certify(scenario, association)
+    return {"seed": int(seed), "score": float(score), "cells": np.asarray(cells).tolist(),
+            "optimum": float(best.lower), "optimum_cells": np.asarray(best.cells).tolist()}
+
+
+def draw_worst(path: Path, report: dict, cfg) -> Path:
+    """Each policy's worst held-out maps (the report's `worst_maps`): its flight (top) and the optimum's (bottom),
+    with both scores. `cfg`: the run's config, whose family draws the maps again."""
+    worst = [(kind, m) for kind, entry in report["policies"].items() for m in entry["worst_maps"]]
     plt = pyplot()
     fig, axes = plt.subplots(2, len(worst), figsize=(3.4 * len(worst), 7.0), squeeze=False)
-    for col, (kind, sc, score, cells) in enumerate(worst):
-        best = certify(sc, association)
-        draw_map(axes[0, col], sc, trajectories=cells, legend=False, label_users=False,
-                 title=f"{kind} on {sc.name}: {score:.3f}")
-        draw_map(axes[1, col], sc, trajectories=best.cells, legend=False, label_users=False,
-                 title=f"optimum ({best.lower:.3f} bit/s/Hz)")
+    for col, (kind, m) in enumerate(worst):
+        sc = cfg.family.draw(cfg.template, m["seed"])
+        draw_map(axes[0, col], sc, trajectories=np.asarray(m["cells"]), legend=False, label_users=False,
+                 title=f"{kind} on {sc.name}: {m['score']:.3f}")
+        draw_map(axes[1, col], sc, trajectories=np.asarray(m["optimum_cells"]), legend=False, label_users=False,
+                 title=f"optimum ({m['optimum']:.3f} bit/s/Hz)")
     fig.suptitle("The worst held-out maps: each policy's flight (top) and the optimum's (bottom), normalised scores")
     fig.tight_layout()
     return save_figure(fig, path)
