@@ -10,7 +10,8 @@ each (one rollout = n_envs whole episodes and their update), after one warm-up c
 
 The limit: the world's own step rate at the same batch (random moves, no network), and the networks' forward
 and backward at the update's minibatch size; and one update split into its rollout (acting) and its
-update (the minibatch epochs), so that the profile says where the time goes.
+update (the minibatch epochs), so that the profile says where the time goes; within the update, torch's profiler
+gives each kind of operator's share (`OP_KINDS`).
 """
 
 from __future__ import annotations
@@ -49,7 +50,31 @@ def steps_per_minute(kind: str, cfg, rollouts: int, repeats: int) -> dict:
         collect.append(t1 - t0)
         update.append(time.perf_counter() - t1)
     return {"env_steps_per_minute": float(np.median(rates)), "spread": [float(min(rates)), float(max(rates))],
-            "rollout_s": float(np.median(collect)), "update_s": float(np.median(update)), "n_envs": B, "T": T}
+            "rollout_s": float(np.median(collect)), "update_s": float(np.median(update)), "n_envs": B, "T": T,
+            "update_profile": update_profile(learner)}
+
+
+# where an update's time goes: torch's operators by kind (self time, so that no operator is counted twice)
+OP_KINDS = {"matrix products": ("aten::bmm", "aten::baddbmm", "aten::mm", "aten::addmm", "aten::matmul",
+                                "aten::convolution_backward", "aten::mkldnn_convolution", "aten::_convolution"),
+            "tanh": ("aten::tanh", "aten::tanh_backward"),
+            "row gathers": ("aten::index", "aten::gather", "aten::index_select", "aten::scatter_add_"),
+            "copies": ("aten::copy_", "aten::cat", "aten::clone", "aten::contiguous")}
+
+
+def update_profile(learner) -> dict:
+    """One update under torch's profiler: the share of its operator time of each of `OP_KINDS`, the rest as
+    "other" (softmax, losses, Adam, gradient clipping: many small operators)."""
+    from torch.profiler import ProfilerActivity, profile
+
+    buf, _ = learner._collect(None)
+    with profile(activities=[ProfilerActivity.CPU]) as prof:
+        learner._update(buf, 0.0, None)
+    times = {e.key: e.self_cpu_time_total for e in prof.key_averages()}
+    total = sum(times.values())
+    shares = {kind: sum(times.get(op, 0.0) for op in ops) / total for kind, ops in OP_KINDS.items()}
+    shares["other"] = 1.0 - sum(shares.values())
+    return shares
 
 
 def world_limit(cfg, n_envs: int, repeats: int) -> float:

@@ -48,8 +48,25 @@ def test_the_ppo_table_names_its_machine_and_gives_each_runs_rate_beside_the_lim
 
     run = {"learner": "mappo", "config": "paper_n2", "n_uavs": 2, "n_envs": 512, "env_steps_per_minute": 2.21e6,
            "spread": [2.2e6, 2.24e6], "world_env_steps_per_minute": 140.5e6, "rollout_s": 0.11, "update_s": 0.56,
-           "update_lower_bound_s": 0.46}
+           "update_lower_bound_s": 0.46,
+           "update_profile": {"matrix products": 0.4, "tanh": 0.3, "row gathers": 0.1, "copies": 0.05, "other": 0.15}}
+    old = {k: v for k, v in run.items() if k != "update_profile"}  # results written before the profile existed
     lines = ppo_table({"machine": {"cpu": "AMD EPYC", "cores": 2, "date": "2026-12-22 05:35"}, "quick": False,
-                       "runs": [run]})
+                       "runs": [run, old]})
     assert "AMD EPYC (2 cores), 2026-12-22 05:35" in lines[0] and "3 calls of 4 rollouts" in lines[0]
-    assert lines[-1] == "| mappo | paper_n2 | 2 | 512 | 2.21 M (2.20 - 2.24) | 140.5 M | 0.11 | 0.56 | 0.46 |"
+    assert lines[-2] == ("| mappo | paper_n2 | 2 | 512 | 2.21 M (2.20 - 2.24) | 140.5 M | 0.11 | 0.56 | 0.46 "
+                         "| 40 % / 30 % / 10 % / 5 % / 15 % |")
+    assert lines[-1].endswith("| 0.46 | - |")
+
+
+def test_the_update_profile_shares_an_updates_operator_time_out():
+    from benchmarks.bench_ppo import OP_KINDS, update_profile
+    from uavbs_marl.agents import registry
+    from uavbs_marl.experiment import resolve
+
+    cfg = resolve({"scenario": {"width": 5, "height": 5, "flight_time": 8, "users": [[2.5, 2.5]], "obstacles": [],
+                                "landing": [[0, 0], [1, 0]]},
+                   "mappo": {"n_envs": 16, "episodes": 16, "hidden": 8, "epochs": 1, "minibatches": 2}}, agent="mappo")
+    shares = update_profile(registry.make_learner("mappo", cfg))
+    assert list(shares) == [*OP_KINDS, "other"] and sum(shares.values()) == pytest.approx(1.0)
+    assert shares["matrix products"] > 0 and shares["tanh"] > 0 and all(v >= 0 for v in shares.values())
