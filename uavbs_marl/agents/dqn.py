@@ -41,7 +41,7 @@ from dataclasses import asdict
 import numpy as np
 import torch
 
-from ..envs.pool import map_signature, pool_world
+from ..envs.pool import map_signature, pool_world, start_rollout
 from ..envs.world import World, map_shape, observation_size
 from ..validation import check_bool, check_int, from_table, to_table
 from .adam import Adam
@@ -285,13 +285,7 @@ class QCore:
             lr = step_size_schedule(e0, c.episodes, c.lr_start, c.lr_end, c.lr_decay)
             for group in self.optimizer.param_groups:
                 group["lr"] = lr
-            if self.pool is not None:
-                self.pool.reset(world)  # new draws into the pool, and each environment's map for this rollout
-            if self.world_seeded:
-                world.reset()  # the fading streams continue
-            else:
-                world.reset(seed=self.seed)
-                self.world_seeded = True
+            self.world_seeded = start_rollout(world, self.pool, self.seed, self.world_seeded)
             sum_rate = np.zeros(B)
             ret = 0.0
             safety = np.zeros(B)

@@ -34,7 +34,7 @@ from dataclasses import asdict
 import numpy as np
 import torch
 
-from ..envs.pool import map_signature, pool_world
+from ..envs.pool import map_signature, pool_world, start_rollout
 from ..envs.world import GLOBAL_MAP_CHANNELS, N_ACTIONS, World, map_shape, observation_size
 from ..validation import check_bool, check_int, from_table, to_table
 from .adam import Adam
@@ -292,13 +292,7 @@ class PPOLearner:
         """One rollout of B whole episodes: the inputs, masks, moves, log-probabilities, values and rewards,
         [T, G, M, ...], and each episode's metrics."""
         c, world, T, B = self.cfg, self.world, self.scenario.flight_time, self.cfg.n_envs
-        if self.pool is not None:
-            self.pool.reset(world)  # new draws into the pool, and each environment's map for this rollout
-        if self.world_seeded:
-            world.reset()  # the fading streams continue
-        else:
-            world.reset(seed=self.seed)
-            self.world_seeded = True
+        self.world_seeded = start_rollout(world, self.pool, self.seed, self.world_seeded)
         G, M = self.n_nets, B * self.n_uavs // self.n_nets
         dev = self.device
         buf = {"actor_x": torch.empty(T, G, M, self.actor_in, device=dev),

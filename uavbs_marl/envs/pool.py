@@ -91,6 +91,19 @@ def pool_world(scenario, n_envs: int, association: str, reward_sharing: str, poo
     return World(scenario, n_envs, association, reward_sharing, maps=pool.maps(), n_users=pool.max_users)
 
 
+def start_rollout(world: World, pool: MapPool | None, seed: int, seeded: bool) -> bool:
+    """Reset a learner's `world` for its next batch of episodes: new draws into `pool` (if any) and each
+    environment's map, then the world seeded by `seed` the first time only, so that the fading streams continue
+    from one batch to the next. Returns True: the world is seeded (the learner keeps it, and its checkpoint)."""
+    if pool is not None:
+        pool.reset(world)
+    if seeded:
+        world.reset()
+    else:
+        world.reset(seed=seed)
+    return True
+
+
 def map_signature(view: str, pool: MapPool | None) -> dict:
     """What a map-reading learner adds to its checkpoint's signature: its view and its family's pool; nothing for
     the paper's observation on one map, so that checkpoints written before maps existed still load."""
