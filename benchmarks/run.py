@@ -135,23 +135,25 @@ def ppo_table(ppo: dict) -> list[str]:
     """IPPO's and MAPPO's env steps per minute, training included, beside the machine's limits at the same batch:
     the world alone (random moves) and the update's forward and backward passes alone."""
     m = ppo["machine"]
+    profiled = any("update_profile" in r for r in ppo["runs"])  # (results of before 2026-12-23 have no profile)
     lines = [f"IPPO and MAPPO (`bench_ppo`, measured on {m['cpu']} ({m['cores']} cores), {m['date']}): env steps per "
              "minute, training included (rollout and update), one core, median (min - max) of "
              f"{'1 call of 1 rollout (quick)' if ppo['quick'] else '3 calls of 4 rollouts'}; "
              "beside it the world's own rate at the same batch and one rollout's split into acting and its update, "
-             "with the update's floor (its minibatches' forward and backward passes alone), and where the update's "
-             "time goes (torch's profiler, one update: each kind of operator's share of its operator time):", "",
-             "| learner | config | N | n_envs | env steps / min | world alone | rollout [s] | update [s] | update floor [s] "
-             "| update: matrix products, tanh, row gathers, copies, other |",
-             "|---|---|---|---|---|---|---|---|---|---|"]
+             "with the update's floor (its minibatches' forward and backward passes alone)"
+             + (", and where the update's time goes (torch's profiler, one update: each kind of operator's share of "
+                "its operator time)" if profiled else "") + ":", "",
+             "| learner | config | N | n_envs | env steps / min | world alone | rollout [s] | update [s] | update floor [s] |"
+             + (" update: matrix products / tanh / row gathers / copies / other |" if profiled else ""),
+             "|---|---|---|---|---|---|---|---|---|" + ("---|" if profiled else "")]
     for r in ppo["runs"]:
         lo, hi = r["spread"]
         shares = r.get("update_profile")
-        profile = " / ".join(f"{100 * v:.0f} %" for v in shares.values()) if shares else "-"
+        profile = (" / ".join(f"{100 * v:.0f} %" for v in shares.values()) if shares else "-") + " |"
         lines.append(f"| {r['learner']} | {r['config']} | {r['n_uavs']} | {r['n_envs']} | "
                      f"{r['env_steps_per_minute'] / 1e6:.2f} M ({lo / 1e6:.2f} - {hi / 1e6:.2f}) | "
                      f"{r['world_env_steps_per_minute'] / 1e6:.1f} M | {r['rollout_s']:.2f} | {r['update_s']:.2f} | "
-                     f"{r['update_lower_bound_s']:.2f} | {profile} |")
+                     f"{r['update_lower_bound_s']:.2f} |" + (f" {profile}" if profiled else ""))
     return lines
 
 

@@ -57,6 +57,11 @@ def test_the_ppo_table_names_its_machine_and_gives_each_runs_rate_beside_the_lim
     assert lines[-2] == ("| mappo | paper_n2 | 2 | 512 | 2.21 M (2.20 - 2.24) | 140.5 M | 0.11 | 0.56 | 0.46 "
                          "| 40 % / 30 % / 10 % / 5 % / 15 % |")
     assert lines[-1].endswith("| 0.46 | - |")
+    # results without any profile: the table of before, no empty column
+    lines = ppo_table({"machine": {"cpu": "AMD EPYC", "cores": 2, "date": "2026-12-22 05:35"}, "quick": False,
+                       "runs": [old]})
+    assert lines[-1] == "| mappo | paper_n2 | 2 | 512 | 2.21 M (2.20 - 2.24) | 140.5 M | 0.11 | 0.56 | 0.46 |"
+    assert "profiler" not in lines[0] and lines[2].endswith("| update floor [s] |")
 
 
 def test_the_update_profile_shares_an_updates_operator_time_out():
