@@ -422,7 +422,7 @@ def test_goal_table_marks_the_learners_that_reach_the_goal():
     head, rule, c2, c4 = report.goal_rows(rows).splitlines()
     assert head == "| config | N | reference gap | tabular | dqn | vdn | qmix | goal reached by |"
     assert c2 == ("| c2 | 2 | 0.99 % | 0.960 (0.950) / 0.950 (0.940) | 0.957 (0.890) / 0.947 (0.880) | 0.940 (0.930) / "
-                  "0.930 (0.920) | 0.980 (0.970) / 0.970 (0.960) | tabular, qmix (2 of 3 seeds) |")
+                  "0.930 (0.920) | 0.980 (0.970) / 0.970 (0.960), 2 of 3 seeds | tabular, qmix (2 of 3 seeds) |")
     assert c4 == "| c4 | 4 | 0.99 % | 0.500 (0.500) / 0.490 (0.490) | - | - | - | none |"
     lines = report.goal_table(rows).splitlines()
     assert lines[2] == "| c2 | 2 | tabular | max_snr/difference | 3 | 100 | 0.960 | 0.950 | 0.950 | 0.940 | yes | 10.0 ± 0.0 |"

@@ -302,10 +302,12 @@ def goal_table(rows: list[dict]) -> str:
 
 
 def _score_cell(runs: list[dict] | None) -> str:
-    """A learner's normalised and certified scores over its seeds as "mean (min) / mean (min)", "-" without runs."""
+    """A learner's normalised and certified scores over its seeds as "mean (min) / mean (min)", "-" without runs;
+    a study still short of the goal's seeds says how many it has."""
     if not runs:
         return "-"
-    return f"{_mean_min(_scores(runs))} / {_mean_min(_scores(runs, 'certified_score'))}"
+    short = f", {len(runs)} of {GOAL_SEEDS} seeds" if len(runs) < GOAL_SEEDS else ""
+    return f"{_mean_min(_scores(runs))} / {_mean_min(_scores(runs, 'certified_score'))}{short}"
 
 
 def _mean_min(scores) -> str:
