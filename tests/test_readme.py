@@ -64,8 +64,10 @@ QUICK = {
     "python -m uavbs_marl.sweep --goal --learners mappo --workers 2 --configs fleet_n8 fleet_n4 city30_n3 street_n2 "
     "paper_n3 clusters_n2 paper_n2 paper_n2_shared clusters_n2_shared --out runs/goal_ppo":
         "python -m uavbs_marl.sweep --quick --goal --learners mappo --episodes 256 --out {tmp}/goal_ppo",
-    "python -m uavbs_marl.sweep --goal --learners ippo --workers 2 --configs street_n2 paper_n3 clusters_n2 paper_n2 "
-    "paper_n2_shared clusters_n2_shared --out runs/goal_ppo":
+    "python -m uavbs_marl.sweep --goal --learners ippo --workers 1 --configs paper_n2 paper_n2_shared clusters_n2 "
+    "clusters_n2_shared street_n2 paper_n3 fleet_n4 city30_n3 fleet_n8 --out runs/goal_ppo":
+        "python -m uavbs_marl.sweep --quick --goal --learners ippo --episodes 256 --out {tmp}/goal_ppo",
+    "python -m uavbs_marl.sweep --goal --learners ippo --workers 1 ...":  # docs/sweep.md's short form
         "python -m uavbs_marl.sweep --quick --goal --learners ippo --episodes 256 --out {tmp}/goal_ppo",
     "python -m uavbs_marl.sweep --goal --learners mappo --configs ... --out runs/goal_ppo":  # the README's short form
         "python -m uavbs_marl.sweep --quick --goal --learners mappo --episodes 256 --out {tmp}/goal_ppo",
@@ -129,7 +131,7 @@ QUICK = {
     "python -m uavbs_marl.train --config configs/family_uniform_n1.toml":
         "python -m uavbs_marl.train --config configs/family_uniform_n1.toml --train-maps 8 --episodes 256 --out {tmp}/family",
     "python -m uavbs_marl.generalise RUN_DIR": "python -m uavbs_marl.generalise {tmp}/family --maps 3",
-    "python -m uavbs_marl.docs --generalisation runs/generalise": None,  # rewrites the README: checked by --check
+    "python -m uavbs_marl.docs --generalisation results/generalise*": None,  # rewrites the README: checked by --check
     "python -m uavbs_marl.docs --generalisation DIR": None,
     "python -m uavbs_marl.maps CONFIG --figure PNG":
         "python -m uavbs_marl.maps configs/family_city_n2.toml --figure {tmp}/maps.png",
