@@ -29,5 +29,6 @@ def test_models_table_pairs_shared_configs_with_their_orthogonal_ones_and_adds_m
     paper, shared, street = lines[2:]
     assert "| orthogonal | standing | 1.5000 | exact | 2.00 | 0.910 (0.900) / 0.900 (0.890), 2.0 | - |" in paper
     assert "| shared | standing |" in shared and "0.800 (0.800) / 0.790 (0.790)" in shared
-    assert "| moving |" in street and street.endswith("| - | 0.700 (0.700) / 0.690 (0.690), 2.0 |")
+    # one seed of the goal's three: the cell says so
+    assert "| moving |" in street and street.endswith("| - | 0.700 (0.700) / 0.690 (0.690), 1 of 3 seeds, 2.0 |")
     assert report.models_table([_row("clusters_n2", "tabular", 0, 0.5)]) == ""
