@@ -206,8 +206,7 @@ def test_generalise_scores_a_family_run_on_both_splits(tmp_path, monkeypatch):
     assert any("entropy_start 0.2" in r and "| -0.500 |" in r for r in rows)
     assert any(f"| {ippo['held_out']['mean']:.3f} |" in r and f"entropy_start {default}" in r for r in rows)
     # the README's headline keeps the runs of the shipped config's setting (here made the second run's)
-    second = tuple(sorted((k, v) for k, v in vars(load_config(other / "config.toml").ippo).items()
-                          if k not in docs.NOT_A_SETTING))
+    second = docs.learner_setting(load_config(other / "config.toml"), "ippo")
     monkeypatch.setattr(docs, "_shipped_setting", lambda family, kind: second)
     headline = [line for line in docs.generalisation_headline([tmp_path]).splitlines() if line.startswith("| tiny |")]
     assert len(headline) == 1 and headline[0].startswith("| tiny | ippo | 1 |") and "| -0.500 |" in headline[0]

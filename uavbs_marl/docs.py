@@ -251,12 +251,11 @@ def _generalisation_runs(dirs: list[Path]) -> list[dict]:
             cfg = load_config(path.parent / "config.toml")
             for kind, entry in report_["policies"].items():
                 learned = summary_["learners"][kind]
-                setting = {k: v for k, v in dataclasses.asdict(cfg.learners[kind]).items() if k not in NOT_A_SETTING}
                 runs.append({"dir": path.parent, "family": report_["family"], "kind": kind,
                              "train_maps": report_["train_maps"], "seed": cfg.train.seed, "entry": entry,
                              "baseline": report_["splits"]["held_out"]["baseline"],
                              "env_steps": learned["env_steps"], "wall_s": learned["wall_time_s"],
-                             "observation": cfg.env.observation, "setting": tuple(sorted(setting.items()))})
+                             "observation": cfg.env.observation, "setting": learner_setting(cfg, kind)})
     _label_settings(runs)
     return runs
 
@@ -265,19 +264,26 @@ def _generalisation_runs(dirs: list[Path]) -> list[dict]:
 NOT_A_SETTING = ("device", "torch_threads")
 
 
+def learner_setting(cfg, kind: str) -> tuple:
+    """The hyperparameters of `kind` in `cfg` that change what it learns, as sorted (key, value) pairs: two runs
+    of one family and learner belong in one row only where these are equal."""
+    return tuple(sorted((k, v) for k, v in dataclasses.asdict(cfg.learners[kind]).items() if k not in NOT_A_SETTING))
+
+
 def _label_settings(runs: list[dict]) -> None:
-    """Give each run a `label`: its learner, and where runs of one family and learner differ in hyperparameters
-    (the folders of two studies: another budget, another entropy bonus), the keys that differ, so that no row
-    averages two settings."""
+    """Give each run its `differs`: where runs of one family and learner differ in hyperparameters (the folders
+    of two studies: another budget, another entropy bonus), the keys that differ with this run's values
+    (", episodes 25,600"), so that no row averages two settings; and its `label`, the learner and that."""
     by_learner: dict[tuple, set] = {}
     for r in runs:
         by_learner.setdefault((r["family"], r["kind"]), set()).add(r["setting"])
+    differ = {key: sorted({k for s in settings for k, v in s if any(dict(o).get(k) != v for o in settings)})
+              for key, settings in by_learner.items()}
     for r in runs:
-        settings = by_learner[(r["family"], r["kind"])]
-        differ = sorted({k for s in settings for k, v in s if any(dict(o).get(k) != v for o in settings)})
         mine = dict(r["setting"])
-        r["label"] = r["kind"] + "".join(f", {k} {mine[k]:,}" if isinstance(mine[k], int) and not isinstance(
-            mine[k], bool) else f", {k} {mine[k]}" for k in differ)
+        r["differs"] = "".join(f", {k} {mine[k]:,}" if isinstance(mine[k], int) and not isinstance(mine[k], bool)
+                               else f", {k} {mine[k]}" for k in differ[(r["family"], r["kind"])])
+        r["label"] = r["kind"] + r["differs"]
 
 
 def generalisation(dirs: list[Path], figure_dir: Path = DOCS) -> str:
@@ -293,12 +299,12 @@ def generalisation(dirs: list[Path], figure_dir: Path = DOCS) -> str:
     lines = ["| family | learner | training maps | seeds | env steps | wall time | training maps' mean | held-out mean "
              "| held-out 5th pct. | worst | gap | circling baseline (held-out mean) | goal |",
              "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
-    for (family, kind, obs, n), rs in sorted(groups.items(), key=lambda kv: (kv[0][0], kv[0][1], kv[0][3] or 1e18)):
+    for (family, _label, obs, n), rs in sorted(groups.items(), key=lambda kv: (kv[0][0], kv[0][1], kv[0][3] or 1e18)):
         held = [r["entry"]["held_out"] for r in rs]
         mean, p5 = float(np.mean([h["mean"] for h in held])), float(np.mean([h["p5"] for h in held]))
         met = _goal_verdict(family, rs) if not n else ""
         lines.append(
-            f"| {family} | {rs[0]['kind']} ({obs}){kind[len(rs[0]['kind']):]} | {n or 'unlimited'} | {len(rs)} | {np.mean([r['env_steps'] for r in rs]):,.0f} "
+            f"| {family} | {rs[0]['kind']} ({obs}){rs[0]['differs']} | {n or 'unlimited'} | {len(rs)} | {np.mean([r['env_steps'] for r in rs]):,.0f} "
             f"| {np.mean([r['wall_s'] for r in rs]) / 60:.1f} min | {np.mean([r['entry']['train']['mean'] for r in rs]):.3f} "
             f"| {mean:.3f} | {p5:.3f} | {min(h['worst'] for h in held):.3f} "
             f"| {np.mean([r['entry']['gap'] for r in rs]):+.3f} | {rs[0]['baseline']['mean']:.3f} | {met} |")
@@ -332,22 +338,21 @@ def _worst_maps(group: tuple, rs: list[dict], figure_dir: Path) -> str:
 def _shipped_setting(family: str, kind: str) -> tuple | None:
     """The setting of `kind` in the shipped configs/<family>.toml (None where there is no such file)."""
     path = ROOT / "configs" / f"{family}.toml"
-    if not path.exists():
-        return None
-    learner = dataclasses.asdict(load_config(path).learners[kind])
-    return tuple(sorted((k, v) for k, v in learner.items() if k not in NOT_A_SETTING))
+    return learner_setting(load_config(path), kind) if path.exists() else None
 
 
 def _headline_groups(runs: list[dict]) -> dict[tuple, list[dict]]:
     """{(family, label): runs} of the runs with unlimited training maps; where some of a family's runs have the
     setting of its shipped config, only those (labelled by the learner alone): the runs the config reproduces."""
     runs = [r for r in runs if not r["train_maps"]]
-    shipped = [r for r in runs if r["setting"] == _shipped_setting(r["family"], r["kind"])]
+    shipped_settings = {key: _shipped_setting(*key) for key in {(r["family"], r["kind"]) for r in runs}}
+    shipped = [r["setting"] == shipped_settings[(r["family"], r["kind"])] for r in runs]
+    families_shipped = {r["family"] for r, ok in zip(runs, shipped) if ok}
     groups: dict[tuple, list[dict]] = {}
-    for r in runs:
-        if r in shipped:
+    for r, ok in zip(runs, shipped):
+        if ok:
             groups.setdefault((r["family"], r["kind"]), []).append(r)
-        elif not any(s["family"] == r["family"] for s in shipped):
+        elif r["family"] not in families_shipped:
             groups.setdefault((r["family"], r["label"]), []).append(r)
     return groups
 
