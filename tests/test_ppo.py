@@ -13,6 +13,7 @@ from helpers import stopped_and_resumed
 from uavbs_marl import experiment
 from uavbs_marl.agents import registry
 from uavbs_marl.agents.ppo import (
+    GroupMLP,
     MAPPOConfig,
     PPOLearner,
     ReturnNorm,
@@ -106,6 +107,52 @@ def test_a_stopped_mappo_run_resumes_to_the_same_metrics(tmp_path, monkeypatch):
     cfg = experiment.resolve(TINY, agent="mappo", episodes=96)
     part = stopped_and_resumed(cfg, tmp_path, monkeypatch, stop_at=32)
     assert evaluate_main([str(part), "--episodes", "20"]) == 0
+
+
+def test_the_relu_network_is_the_mlp_written_out():
+    gen = torch.Generator().manual_seed(3)
+    net = GroupMLP(2, 3, 5, 4, 1.0, gen, activation="relu")
+    x = torch.randn(2, 7, 3, generator=gen)
+    w, b = net.weights, net.biases
+    for g in range(2):  # each group is its own MLP: relu(relu(x W0 + b0) W1 + b1) W2 + b2
+        h = torch.clamp(x[g] @ w[0][g] + b[0][g], min=0)
+        h = torch.clamp(h @ w[1][g] + b[1][g], min=0)
+        assert torch.allclose(net(x)[g], h @ w[2][g] + b[2][g], atol=1e-6)
+    with pytest.raises(ValueError, match="activation"):
+        experiment.resolve({**TINY, "mappo": {"activation": "gelu"}}, agent="mappo")
+
+
+@pytest.mark.parametrize("share", [True, False])
+def test_the_critic_heads_give_each_uav_its_own_value_from_one_row_per_environment(share):
+    tiny = {**TINY, "mappo": {"n_envs": 16, "critic_heads": True, "share_parameters": share}}
+    learner = registry.make_learner("mappo", experiment.resolve(tiny, agent="mappo", episodes=16))
+    world, n = learner.world, learner.n_uavs
+    world.reset(seed=0)
+    _, critic_x, _ = learner._observe(world)
+    assert critic_x.shape == (1, 16, learner.state_dim) and learner.critic_in == learner.state_dim
+    with torch.no_grad():
+        heads = learner.critic(critic_x)[0]  # [B, N]: head n is UAV n's value
+        values = learner._per_uav(learner._values(critic_x), 16)
+    assert heads.shape == (16, n) and torch.equal(values, heads)
+    buf, _ = learner._collect(None)
+    assert buf["critic_x"].shape == (TINY["scenario"]["flight_time"], 1, 16, learner.state_dim)
+    assert math.isfinite(learner._update(buf, 0.01, None))
+
+
+def test_a_stopped_run_with_relu_and_critic_heads_resumes_to_the_same_metrics(tmp_path, monkeypatch):
+    monkeypatch.setitem(registry.LEARNERS, "mappo", dataclasses.replace(registry.LEARNERS["mappo"], chunk=32))
+    tiny = {**TINY, "mappo": {"n_envs": 16, "critic_heads": True, "activation": "relu"}}
+    stopped_and_resumed(experiment.resolve(tiny, agent="mappo", episodes=96), tmp_path, monkeypatch, stop_at=32)
+
+
+def test_a_checkpoint_from_before_a_setting_existed_loads_as_that_settings_default():
+    cfg = experiment.resolve(TINY, agent="mappo", episodes=16)
+    state = registry.make_learner("mappo", cfg).state_dict()
+    del state["signature"]["cfg"]["activation"], state["signature"]["cfg"]["critic_heads"]
+    registry.make_learner("mappo", cfg).load_state_dict(state)  # the defaults: what such a run trained with
+    state["signature"]["cfg"]["critic_heads"] = True
+    with pytest.raises(ValueError, match="cfg differ"):
+        registry.make_learner("mappo", cfg).load_state_dict(state)
 
 
 @pytest.mark.slow

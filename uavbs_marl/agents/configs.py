@@ -107,7 +107,11 @@ class PPOConfig:
         512, int_in(1, 65536),
         "episodes per rollout on the batched world (train(n) rounds n up to a multiple of this). Large: one "
         "rollout is one update's data, and the world and the networks are fastest per step on wide batches")
-    hidden: int = param(64, int_in(1, 4096), "units of each of the two tanh hidden layers of the actor and of the critic")
+    hidden: int = param(64, int_in(1, 4096), "units of each of the two hidden layers of the actor and of the critic")
+    activation: str = param(
+        "tanh", one_of("tanh", "relu"),
+        "the hidden layers' nonlinearity: tanh (CleanRL's and Andrychowicz et al. 2021's choice for PPO) or relu "
+        "(MAPPO's reference code). relu is cheaper here: torch's CPU tanh was 31 % of an update on fleet_n8")
     gamma: float = param(0.99, float_in(0.0, 1.0), "discount factor (the DQN's, so both value the same flights)")
     gae_lambda: float = param(
         0.95, float_in(0.0, 1.0),
@@ -149,3 +153,9 @@ class IPPOConfig(PPOConfig):
 @dataclass
 class MAPPOConfig(PPOConfig):
     """MAPPO: the critic sees the global state."""
+
+    critic_heads: bool = param(
+        False, boolean(),
+        "the critic reads each environment's global state once and outputs one value per UAV (N heads), "
+        "instead of once per UAV with its id: the same inputs, N times fewer critic rows (an update's "
+        "minibatches then hold whole env steps, all UAVs of one step together)")

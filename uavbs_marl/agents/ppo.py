@@ -18,7 +18,9 @@ One learner class, read top to bottom:
 Actors and critics: one network each shared by all UAVs, with a one-hot UAV id appended to its input
 (the default: MAPPO's parameter sharing), or one network per UAV (`share_parameters = false`). IPPO's
 critic reads what the actor reads; MAPPO's reads `World.global_state` (every UAV's position and t), plus
-the id. Rewards are the env's (`env.reward_sharing`: team, own or difference); MAPPO's natural one is the
+the id, or (`critic_heads`) the state alone, once per environment, with one output per UAV: the same values
+from N times fewer rows, an update's minibatches then drawn as whole env steps. The hidden layers are tanh
+or relu (`activation`). Rewards are the env's (`env.reward_sharing`: team, own or difference); MAPPO's natural one is the
 team reward.
 
 Metrics per episode (`METRICS`): mean_sum_rate, return (mean over UAVs of their undiscounted returns),
@@ -44,16 +46,20 @@ from .encoder import MapEncoder, map_network
 from .learner import METRICS, TrainingInterrupted
 
 # --------------------------------------------------------------------------------------------------
-# networks: G independent two-layer tanh MLPs evaluated as one batched matrix product
+# networks: G independent two-layer MLPs evaluated as one batched matrix product
+
+ACTIVATIONS = {"tanh": torch.tanh, "relu": torch.relu}
 
 
 class GroupMLP(torch.nn.Module):
-    """G MLPs in -> hidden -> hidden -> out with tanh, on inputs [G, M, in] (one per UAV, or G = 1 shared).
-    Orthogonal initialisation (gain sqrt 2, the output `out_gain`: 0.01 for the actor, so the first policy
-    is near uniform; 1 for the critic), drawn from `generator`."""
+    """G MLPs in -> hidden -> hidden -> out with `activation` (tanh or relu), on inputs [G, M, in] (one per
+    UAV, or G = 1 shared). Orthogonal initialisation (gain sqrt 2, the output `out_gain`: 0.01 for the actor,
+    so the first policy is near uniform; 1 for the critic), drawn from `generator`."""
 
-    def __init__(self, n_groups: int, n_in: int, hidden: int, n_out: int, out_gain: float, generator):
+    def __init__(self, n_groups: int, n_in: int, hidden: int, n_out: int, out_gain: float, generator,
+                 activation: str = "tanh"):
         super().__init__()
+        self.act = ACTIVATIONS[activation]
         dims = [(n_in, hidden), (hidden, hidden), (hidden, n_out)]
         gains = [2 ** 0.5, 2 ** 0.5, out_gain]
         self.weights = torch.nn.ParameterList()
@@ -67,8 +73,8 @@ class GroupMLP(torch.nn.Module):
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         w, b = self.weights, self.biases
-        h = torch.tanh(torch.baddbmm(b[0], x, w[0]))
-        h = torch.tanh(torch.baddbmm(b[1], h, w[1]))
+        h = self.act(torch.baddbmm(b[0], x, w[0]))
+        h = self.act(torch.baddbmm(b[1], h, w[1]))
         return torch.baddbmm(b[2], h, w[2])
 
 
@@ -185,7 +191,10 @@ class PPOLearner:
         self.n_nets = 1 if c.share_parameters else N
         ids = N if c.share_parameters else 0  # a shared network tells the UAVs apart by a one-hot id
         self.actor_in = self.obs_dim + ids
-        self.critic_in = (self.state_dim if self.centralised else self.obs_dim) + ids
+        # MAPPO's critic heads: one critic row per environment, its global state, out N values (no id needed)
+        self.critic_heads = self.centralised and bool(getattr(c, "critic_heads", False))
+        self.critic_in = self.state_dim if self.critic_heads else (
+            (self.state_dim if self.centralised else self.obs_dim) + ids)
         self.episode = 0
         self.updates = 0
         self.world_seeded = False
@@ -193,17 +202,20 @@ class PPOLearner:
         self.sample_gen = torch.Generator(device=self.device).manual_seed(self.seed + 1)
         self.actor = self._network(map_shape(W, H, observation == "map_centred"), self.actor_in, N_ACTIONS, 0.01)
         critic_map = (len(GLOBAL_MAP_CHANNELS), W, H) if self.centralised else map_shape(W, H, observation == "map_centred")
-        self.critic = self._network(critic_map, self.critic_in, 1, 1.0)
+        self.critic = (self._network(critic_map, self.critic_in, N, 1.0, n_groups=1) if self.critic_heads
+                       else self._network(critic_map, self.critic_in, 1, 1.0))
         self.optimizer = Adam([*self.actor.parameters(), *self.critic.parameters()], lr=c.lr_start, eps=1e-5)
         self.value_norm = ReturnNorm()
         self._eye = torch.eye(N, device=self.device)
 
-    def _network(self, shape, n_in: int, n_out: int, out_gain: float) -> torch.nn.Module:
-        """GroupMLP on the inputs; with a map view, on `MapEncoder`'s features of them."""
+    def _network(self, shape, n_in: int, n_out: int, out_gain: float, n_groups: int | None = None) -> torch.nn.Module:
+        """GroupMLP on the inputs (`n_groups` networks: default one per UAV or one shared); with a map view,
+        on `MapEncoder`'s features of them."""
+        groups = self.n_nets if n_groups is None else n_groups
         encoder = None if self.view == "position" else MapEncoder(
-            self.n_nets, shape, self.torch_gen, centred=shape[1] > self.scenario.width)
+            groups, shape, self.torch_gen, centred=shape[1] > self.scenario.width)
         width = n_in if encoder is None else encoder.out_size(n_in)
-        head = GroupMLP(self.n_nets, width, self.cfg.hidden, n_out, out_gain, self.torch_gen)
+        head = GroupMLP(groups, width, self.cfg.hidden, n_out, out_gain, self.torch_gen, self.cfg.activation)
         return map_network(encoder, head).to(self.device)
 
     # ---------------------------------------------------------------------------------------------
@@ -226,16 +238,26 @@ class PPOLearner:
         return x.transpose(0, 1)
 
     def _observe(self, world: World) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """The actor's and critic's inputs [G, M, F] and the masks [G, M, 4] of `world`'s current state."""
+        """The actor's and critic's inputs [G, M, F] (the critic's with heads: [1, B, S], a state per
+        environment) and the masks [G, M, 4] of `world`'s current state."""
         obs = torch.from_numpy(world.observations(self.observe_others, self.view)).to(self.device)
         masks = torch.from_numpy(world.action_masks().astype(bool)).to(self.device)
         actor_x = self._inputs(obs)
-        if self.centralised:
+        if self.critic_heads:
+            critic_x = torch.from_numpy(world.global_state(self.view)).to(self.device)[None]
+        elif self.centralised:
             state = torch.from_numpy(world.global_state(self.view)).to(self.device)
             critic_x = self._inputs(state[:, None, :].expand(-1, self.n_uavs, -1))
         else:
             critic_x = actor_x
         return actor_x, critic_x, self._inputs(masks, ids=False)
+
+    def _values(self, critic_x: torch.Tensor) -> torch.Tensor:
+        """The critic's values [G, M] (with heads: of [1, E, S] states, E x N values in the actor's layout)."""
+        v = self.critic(critic_x)
+        if self.critic_heads:
+            return self._inputs(v[0].unsqueeze(-1), ids=False).squeeze(-1)
+        return v.squeeze(-1)
 
     # ---------------------------------------------------------------------------------------------
     # acting
@@ -297,7 +319,8 @@ class PPOLearner:
         dev = self.device
         buf = {"actor_x": torch.empty(T, G, M, self.actor_in, device=dev),
                # IPPO's critic reads the actor's input: stored once (a map observation is thousands of floats)
-               **({"critic_x": torch.empty(T, G, M, self.critic_in, device=dev)} if self.centralised else {}),
+               **({"critic_x": torch.empty(T, *((1, B) if self.critic_heads else (G, M)), self.critic_in, device=dev)}
+                  if self.centralised else {}),
                "mask": torch.empty(T, G, M, N_ACTIONS, dtype=torch.bool, device=dev),
                "act": torch.empty(T, G, M, dtype=torch.int64, device=dev),
                "logp": torch.empty(T, G, M, device=dev),
@@ -316,7 +339,7 @@ class PPOLearner:
                 # Gumbel-max: argmax(log pi + Gumbel noise) is a sample of pi; a masked move (-inf) never wins
                 u = torch.rand(logp_all.shape, generator=self.sample_gen, device=dev).clamp_(1e-12, 1.0)
                 act = (logp_all - torch.log(-torch.log(u))).argmax(-1)
-                value = self.critic(critic_x).squeeze(-1)
+                value = self._values(critic_x)
                 if c.normalise_values:
                     value = value * self.value_norm.std + self.value_norm.mean
                 out = world.step(self._per_uav(act, B).cpu().numpy())
@@ -352,22 +375,28 @@ class PPOLearner:
             target, old_value = returns, buf["value"]
         adv = (adv - adv.mean()) / (adv.std() + 1e-8)
         G = self.n_nets
-        # flatten time into the sample axis of each network: [G, T M, ...]
-        flat = {k: v.transpose(0, 1).reshape(G, -1, *v.shape[3:]) for k, v in buf.items()}
+        # flatten time into the sample axis of each network: [G, T M, ...] (the critic's heads' states: [1, T B, S])
+        flat = {k: v.transpose(0, 1).reshape(v.shape[1], -1, *v.shape[3:]) for k, v in buf.items()}
         adv, target, old_value = (x.transpose(0, 1).reshape(G, -1) for x in (adv, target, old_value))
         n = flat["act"].shape[1]
-        size = max(1, n // c.minibatches)
+        # what a minibatch draws: rows (a UAV's step); with critic heads whole env steps, a step's UAVs together
+        n_draws = flat["critic_x"].shape[1] if self.critic_heads else n
+        per_draw = n // n_draws  # rows per env step: N with a shared actor, else 1
+        size = max(1, n_draws // c.minibatches)
         losses = []
         for _ in range(c.epochs):
-            order = torch.randperm(n, generator=self.torch_gen).to(self.device)
-            for start in range(0, n - size + 1, size):
+            order = torch.randperm(n_draws, generator=self.torch_gen).to(self.device)
+            for start in range(0, n_draws - size + 1, size):
                 if should_stop is not None and should_stop():
                     raise TrainingInterrupted("stopped inside an update")
-                idx = order[start:start + size]
+                draws = order[start:start + size]
+                idx = draws if per_draw == 1 else (
+                    draws[:, None] * per_draw + torch.arange(per_draw, device=self.device)).reshape(-1)
                 actor_x = flat["actor_x"][:, idx]  # (a map observation's rows: a fifth of an update was gathers)
                 logp_all = masked_log_probs(self.actor(actor_x), flat["mask"][:, idx])
                 logp = logp_all.gather(-1, flat["act"][:, idx].unsqueeze(-1)).squeeze(-1)
-                value = self.critic(flat["critic_x"][:, idx] if self.centralised else actor_x).squeeze(-1)
+                value = self._values(flat["critic_x"][:, draws if self.critic_heads else idx]
+                                     if self.centralised else actor_x)
                 policy_loss = clipped_surrogate(logp, flat["logp"][:, idx], adv[:, idx], c.clip)
                 value_loss = clipped_value_loss(value, old_value[:, idx], target[:, idx], c.value_clip)
                 entropy = entropy_of(logp_all).mean()
@@ -405,7 +434,10 @@ class PPOLearner:
         """Restore a `state_dict`; refuses one of another scenario, configuration or shape."""
         if not isinstance(d, dict) or "signature" not in d:
             raise ValueError("not a PPO checkpoint (no 'signature' entry)")
-        mine, theirs = self.signature(), d["signature"]
+        mine, theirs = self.signature(), dict(d["signature"])
+        if isinstance(theirs.get("cfg"), dict):
+            # a checkpoint from before a setting existed trained with what is now that setting's default
+            theirs["cfg"] = {**asdict(type(self.cfg)()), **theirs["cfg"]}
         diff = sorted(k for k in set(mine) | set(theirs) if mine.get(k) != theirs.get(k))
         if diff:
             raise ValueError(f"checkpoint does not match this learner: {', '.join(diff)} differ")
