@@ -57,7 +57,7 @@ def steps_per_minute(kind: str, cfg, rollouts: int, repeats: int) -> dict:
 # where an update's time goes: torch's operators by kind (self time, so that no operator is counted twice)
 OP_KINDS = {"matrix products": ("aten::bmm", "aten::baddbmm", "aten::mm", "aten::addmm", "aten::matmul",
                                 "aten::convolution_backward", "aten::mkldnn_convolution", "aten::_convolution"),
-            "tanh": ("aten::tanh", "aten::tanh_backward"),
+            "activations": ("aten::tanh", "aten::tanh_backward", "aten::relu", "aten::threshold_backward"),
             "row gathers": ("aten::index", "aten::gather", "aten::index_select", "aten::scatter_add_"),
             "copies": ("aten::copy_", "aten::cat", "aten::clone", "aten::contiguous")}
 

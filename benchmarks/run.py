@@ -144,7 +144,7 @@ def ppo_table(ppo: dict) -> list[str]:
              + (", and where the update's time goes (torch's profiler, one update: each kind of operator's share of "
                 "its operator time)" if profiled else "") + ":", "",
              "| learner | config | N | n_envs | env steps / min | world alone | rollout [s] | update [s] | update floor [s] |"
-             + (" update: matrix products / tanh / row gathers / copies / other |" if profiled else ""),
+             + (" update: matrix products / activations / row gathers / copies / other |" if profiled else ""),
              "|---|---|---|---|---|---|---|---|---|" + ("---|" if profiled else "")]
     for r in ppo["runs"]:
         lo, hi = r["spread"]

@@ -436,7 +436,8 @@ class PPOLearner:
             raise ValueError("not a PPO checkpoint (no 'signature' entry)")
         mine, theirs = self.signature(), dict(d["signature"])
         if isinstance(theirs.get("cfg"), dict):
-            # a checkpoint from before a setting existed trained with what is now that setting's default
+            # a checkpoint from before a setting existed trained with what is now that setting's default (so a
+            # new setting's default is the behaviour before it: relu and critic_heads are opt-in, see sweep.toml)
             theirs["cfg"] = {**asdict(type(self.cfg)()), **theirs["cfg"]}
         diff = sorted(k for k in set(mine) | set(theirs) if mine.get(k) != theirs.get(k))
         if diff:
