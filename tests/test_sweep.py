@@ -282,18 +282,13 @@ def test_goal_plan_runs_each_learners_one_setting_on_every_multi_uav_config(tmp_
     assert {(r.learner, r.episodes) for r in runs} == {("tabular", 800_000), ("dqn", 6_000), ("vdn", 6_000),
                                                          ("qmix", 6_000), ("ippo", 100_000), ("mappo", 100_000)}
     # one setting per learner, the same on every config: what its written config flies
-    # (MAPPO's one setting is also its faster network: relu, the critic's heads)
-    mappo_net = {"mappo": {"activation": "relu", "critic_heads": True}}
     for learner, reward in GOAL_REWARD.items():
-        assert PLAN.changes("goal", learner) == ({"env": {"reward_sharing": reward}} if reward != "team" else
-                                                 mappo_net if learner == "mappo" else {})
+        assert PLAN.changes("goal", learner) == ({"env": {"reward_sharing": reward}} if reward != "team" else {})
         for config in ("paper_n3", "fleet_n8"):
             run = sweep_plan.Run(config, learner, "goal", seed=1, episodes=7)
             cfg = load_config(sweep_plan.write_config(run, CONFIGS, tmp_path / run.name, PLAN))
             assert (cfg.env.reward_sharing, cfg.train.agent, getattr(cfg, learner).episodes) == (reward, learner, 7)
             assert cfg.scenario.n_uavs == N_UAVS[config]
-            if learner == "mappo":
-                assert (cfg.mappo.activation, cfg.mappo.critic_heads) == ("relu", True)
     # VDN and QMIX skip a single-UAV config, as in the default plan; --quick's episodes
     quick = sweep_plan.plan_goal(["city30_n1", "paper_n2"], 1, "quick", sp=PLAN, n_uavs=N_UAVS)
     assert [(r.config, r.learner, r.episodes) for r in quick] == [

@@ -437,7 +437,7 @@ class PPOLearner:
         mine, theirs = self.signature(), dict(d["signature"])
         if isinstance(theirs.get("cfg"), dict):
             # a checkpoint from before a setting existed trained with what is now that setting's default (so a
-            # new setting's default is the behaviour before it: relu and critic_heads are opt-in, see sweep.toml)
+            # new setting's default is the behaviour before it: relu and critic_heads are opt-in)
             theirs["cfg"] = {**asdict(type(self.cfg)()), **theirs["cfg"]}
         diff = sorted(k for k in set(mine) | set(theirs) if mine.get(k) != theirs.get(k))
         if diff:
