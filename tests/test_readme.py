@@ -76,10 +76,21 @@ QUICK = {
     # results/: the archive of a sweep (after the sweep, before the report), and the report on it
     **{c: "python -m uavbs_marl.archive {tmp}/goal_ppo {tmp}/results/goal_ppo" for c in (
         "python -m uavbs_marl.archive runs/X results/X", "python -m uavbs_marl.archive runs/goal_ppo results/goal_ppo",
+        "python -m uavbs_marl.archive runs/goal results/goal",
         "python -m uavbs_marl.archive SRC DEST")},
     **{c: "python -m uavbs_marl.report {tmp}/results/goal_ppo" for c in (
         "python -m uavbs_marl.report DEST", "python -m uavbs_marl.report DIR")},
     "python -m uavbs_marl.report results/fleet_n4_ppo_settings": "python -m uavbs_marl.report results/fleet_n4_ppo_settings",
+    "python -m uavbs_marl.report results/mappo_fast_settings": "python -m uavbs_marl.report results/mappo_fast_settings",
+    # the six learners' goal table and the models table, from the archives (rewrite the pages: checked by --check)
+    "python -m uavbs_marl.docs --goal results/goal results/goal_ppo": None,
+    "python -m uavbs_marl.docs --models results/goal results/goal_ppo": None,
+    # the four older learners' goal study of 2026-12-23: the README's short form, and as logged in docs/sweep.md
+    **{c: "python -m uavbs_marl.sweep --quick --goal --learners tabular --out {tmp}/goal" for c in (
+        "python -m uavbs_marl.sweep --goal --learners tabular dqn vdn qmix --workers 2 --configs ... --out runs/goal",
+        *(f"python -m uavbs_marl.sweep --goal --learners tabular dqn vdn qmix --workers {w} --configs paper_n2 paper_n3 "
+          "clusters_n2 paper_n2_shared clusters_n2_shared street_n2 city30_n3 fleet_n4 fleet_n8 --out runs/goal"
+          for w in (1, 2)))},
     "python -m uavbs_marl.docs --goal DEST": None,  # rewrites the pages: checked by --check
     "python -m uavbs_marl.docs --goal-ppo results/goal_ppo": None,
     "python -m uavbs_marl.report runs/sweep": "python -m uavbs_marl.report {tmp}/sweep",
@@ -183,7 +194,7 @@ def test_generated_sections_are_current():
     assert main(["--check"]) == 0, "README.md is stale: run python -m uavbs_marl.docs"
 
 
-@pytest.mark.parametrize("name", ["reproduction", "references", "reference-speed", "goal-headline", "goal-ppo-headline", "ecosystem", "models", "multi-uav", "goal", "goal-ppo", "benchmarks",
+@pytest.mark.parametrize("name", ["reproduction", "references", "reference-speed", "goal-headline", "ecosystem", "models", "multi-uav", "goal", "goal-ppo", "benchmarks",
                                   "tune", "tune-detail", "scale", "config-reference", "cli-reference"])
 def test_readme_has_generated_section(name):
     from uavbs_marl.docs import PAGES as SECTION_PAGES

@@ -4,8 +4,9 @@ from run directories.
     python -m uavbs_marl.docs                       # config reference and CLI help (from the code)
     python -m uavbs_marl.docs --paper runs/paper_n1 --sweep runs/sweep --bench benchmarks/results.json
     python -m uavbs_marl.docs --ecosystem runs/ecosystem   # the study of BenchMARL's and our learners
-    python -m uavbs_marl.docs --goal runs/goal      # the goal table (README headline, docs/sweep.md in full)
-    python -m uavbs_marl.docs --goal-ppo runs/goal_ppo   # the same for the PPO learners' goal study
+    python -m uavbs_marl.docs --goal results/goal results/goal_ppo   # the goal table of all six learners
+                                                    # (README headline, docs/sweep.md in full)
+    python -m uavbs_marl.docs --goal-ppo results/goal_ppo   # docs/sweep.md's section of the PPO learners' study
     python -m uavbs_marl.docs --models runs/models runs/goal   # interference and moving users vs their references
     python -m uavbs_marl.docs --references          # the shipped configs' reference brackets (README)
     python -m uavbs_marl.docs --bench-reference benchmarks/results_reference.json   # their speed
@@ -50,7 +51,7 @@ ROOT = Path(__file__).resolve().parent.parent
 README = ROOT / "README.md"
 DOCS = ROOT / "docs"
 # Where each generated section lives: the README keeps what a newcomer reads, the long tables have pages.
-PAGES = {"reproduction": README, "references": README, "reference-speed": DOCS / "references.md", "goal-headline": README, "goal-ppo-headline": README, "ecosystem": DOCS / "interop.md", "models": README, "tune": README, "generalisation-headline": README,
+PAGES = {"reproduction": README, "references": README, "reference-speed": DOCS / "references.md", "goal-headline": README, "ecosystem": DOCS / "interop.md", "models": README, "tune": README, "generalisation-headline": README,
          "generalisation": DOCS / "generalisation.md",
          "tune-detail": DOCS / "cluster.md", "scale": DOCS / "cluster.md", "multi-uav": DOCS / "sweep.md",
          "goal": DOCS / "sweep.md", "goal-ppo": DOCS / "sweep.md", "benchmarks": DOCS / "benchmarks.md", "config-reference": DOCS / "config.md",
@@ -641,8 +642,8 @@ def main(argv=None) -> int:
     p.add_argument("--goal", type=Path, nargs="+", metavar="DIR",
                    help="folders of the goal sweep's run directories (sweep --goal), or their archives (results/)")
     p.add_argument("--goal-ppo", type=Path, nargs="+", metavar="DIR",
-                   help="folders of the PPO learners' goal sweep (runs/goal_ppo, or its archive): the README's and "
-                        "docs/sweep.md's PPO goal sections")
+                   help="folders of the PPO learners' goal sweep (runs/goal_ppo, or its archive): docs/sweep.md's "
+                        "PPO goal section (the README's goal table takes them with --goal)")
     p.add_argument("--models", type=Path, nargs="+", metavar="DIR",
                    help="folders of goal runs on the model extensions and their orthogonal configs (runs/models runs/goal)")
     p.add_argument("--bench", type=Path, help="benchmarks/results.json")
@@ -680,7 +681,6 @@ def main(argv=None) -> int:
             bodies["goal-headline"] = lambda: goal_headline(args.goal)
             bodies["goal"] = lambda: goal(args.goal)
         if args.goal_ppo:
-            bodies["goal-ppo-headline"] = lambda: goal_headline(args.goal_ppo, "--goal-ppo")
             bodies["goal-ppo"] = lambda: goal(args.goal_ppo, GOAL_PPO_PICTURES, "--goal-ppo", "multi_uav/goal_ppo")
         if args.models:
             bodies["models"] = lambda: models(args.models)
