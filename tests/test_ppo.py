@@ -155,6 +155,20 @@ def test_a_checkpoint_from_before_a_setting_existed_loads_as_that_settings_defau
         registry.make_learner("mappo", cfg).load_state_dict(state)
 
 
+def test_a_run_checkpointed_before_a_setting_existed_resumes_and_a_changed_setting_is_refused(tmp_path):
+    from uavbs_marl import checkpoint
+    full = experiment.resolve(TINY, agent="mappo", episodes=16).to_dict()
+    old = json.loads(json.dumps(full))
+    del old["mappo"]["activation"], old["mappo"]["critic_heads"]  # as written before the two settings existed
+    checkpoint.save(tmp_path, "mappo", {"x": torch.zeros(1)}, old, {"episode": 0})
+    state, _ = checkpoint.load(tmp_path, "mappo", full)  # the defaults: what such a run trained with
+    assert torch.equal(state["x"], torch.zeros(1))
+    old["mappo"]["critic_heads"] = True
+    checkpoint.save(tmp_path, "mappo", {"x": torch.zeros(1)}, old, {"episode": 0})
+    with pytest.raises(checkpoint.CheckpointError, match="critic_heads"):
+        checkpoint.load(tmp_path, "mappo", full)
+
+
 @pytest.mark.slow
 def test_ippo_and_mappo_beat_random_moves_clearly_on_paper_n2(tmp_path):
     """2,048 episodes (4 updates of 512 episodes): both reach half of the way from random moves to the

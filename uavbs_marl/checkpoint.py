@@ -63,6 +63,7 @@ def register(kind: str, filename: str, encode: Callable[[dict, dict], bytes],
 def unregister(kind: str) -> None:
     """Remove learner `kind`'s checkpoint format and its run-directory file (the inverse of `register`)."""
     FORMATS.pop(kind, None)
+    SECTION_DEFAULTS.pop(kind, None)
     unregister_checkpoint_file(kind)
 
 

@@ -105,6 +105,8 @@ def register(spec: LearnerSpec, replace: bool = False) -> LearnerSpec:
         raise ValueError(f"checkpoint = {spec.checkpoint!r}: must be one of {', '.join(CHECKPOINT_FORMATS)}")
     ext, encode, decode = CHECKPOINT_FORMATS[spec.checkpoint]
     checkpoint.register(spec.name, f"{spec.name}.{ext}", encode, decode)
+    # a checkpoint written before one of its settings existed compares as that setting's default
+    checkpoint.register_defaults(spec.name, spec.config)
     LEARNERS[spec.name] = spec
     return spec
 
