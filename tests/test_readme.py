@@ -82,6 +82,7 @@ QUICK = {
         "python -m uavbs_marl.report DEST", "python -m uavbs_marl.report DIR")},
     "python -m uavbs_marl.report results/fleet_n4_ppo_settings": "python -m uavbs_marl.report results/fleet_n4_ppo_settings",
     "python -m uavbs_marl.report results/mappo_fast_settings": "python -m uavbs_marl.report results/mappo_fast_settings",
+    "python -m uavbs_marl.report results/goal_mappo_fast": "python -m uavbs_marl.report results/goal_mappo_fast",
     # the six learners' goal table and the models table, from the archives (rewrite the pages: checked by --check)
     "python -m uavbs_marl.docs --goal results/goal results/goal_ppo": None,
     "python -m uavbs_marl.docs --models results/goal results/goal_ppo": None,
