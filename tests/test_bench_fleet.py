@@ -74,4 +74,4 @@ def test_the_update_profile_shares_an_updates_operator_time_out():
                    "mappo": {"n_envs": 16, "episodes": 16, "hidden": 8, "epochs": 1, "minibatches": 2}}, agent="mappo")
     shares = update_profile(registry.make_learner("mappo", cfg))
     assert list(shares) == [*OP_KINDS, "other"] and sum(shares.values()) == pytest.approx(1.0)
-    assert shares["matrix products"] > 0 and shares["tanh"] > 0 and all(v >= 0 for v in shares.values())
+    assert shares["matrix products"] > 0 and shares["activations"] > 0 and all(v >= 0 for v in shares.values())
