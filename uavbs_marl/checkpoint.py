@@ -72,10 +72,15 @@ def unregister(kind: str) -> None:
 SECTION_DEFAULTS: dict[str, dict[str, Any]] = {}
 
 
+def defaults_of(config_class) -> dict[str, Any]:
+    """The defaults of `config_class`'s fields (a `validation.param` dataclass), as a table holds them (no None)."""
+    return {f.name: f.default for f in dataclasses.fields(config_class)
+            if f.default is not dataclasses.MISSING and f.default is not None}
+
+
 def register_defaults(section: str, config_class) -> None:
-    """Record the defaults of `config_class`'s fields (a `validation.param` dataclass) for table `section`."""
-    SECTION_DEFAULTS[section] = {f.name: f.default for f in dataclasses.fields(config_class)
-                                 if f.default is not dataclasses.MISSING and f.default is not None}
+    """Record the defaults of `config_class`'s fields for table `section`."""
+    SECTION_DEFAULTS[section] = defaults_of(config_class)
 
 
 def _with_defaults(section: str, table: Any) -> Any:

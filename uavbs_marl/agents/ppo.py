@@ -36,6 +36,7 @@ from dataclasses import asdict
 import numpy as np
 import torch
 
+from .. import checkpoint
 from ..envs.pool import map_signature, pool_world, start_rollout
 from ..envs.world import GLOBAL_MAP_CHANNELS, N_ACTIONS, World, map_shape, observation_size
 from ..validation import check_bool, check_int, from_table, to_table
@@ -202,8 +203,9 @@ class PPOLearner:
         self.sample_gen = torch.Generator(device=self.device).manual_seed(self.seed + 1)
         self.actor = self._network(map_shape(W, H, observation == "map_centred"), self.actor_in, N_ACTIONS, 0.01)
         critic_map = (len(GLOBAL_MAP_CHANNELS), W, H) if self.centralised else map_shape(W, H, observation == "map_centred")
-        self.critic = (self._network(critic_map, self.critic_in, N, 1.0, n_groups=1) if self.critic_heads
-                       else self._network(critic_map, self.critic_in, 1, 1.0))
+        # with heads: one network (whatever the actor's sharing) and a value per UAV
+        n_values, critic_nets = (N, 1) if self.critic_heads else (1, None)
+        self.critic = self._network(critic_map, self.critic_in, n_values, 1.0, n_groups=critic_nets)
         self.optimizer = Adam([*self.actor.parameters(), *self.critic.parameters()], lr=c.lr_start, eps=1e-5)
         self.value_norm = ReturnNorm()
         self._eye = torch.eye(N, device=self.device)
@@ -243,11 +245,9 @@ class PPOLearner:
         obs = torch.from_numpy(world.observations(self.observe_others, self.view)).to(self.device)
         masks = torch.from_numpy(world.action_masks().astype(bool)).to(self.device)
         actor_x = self._inputs(obs)
-        if self.critic_heads:
-            critic_x = torch.from_numpy(world.global_state(self.view)).to(self.device)[None]
-        elif self.centralised:
+        if self.centralised:
             state = torch.from_numpy(world.global_state(self.view)).to(self.device)
-            critic_x = self._inputs(state[:, None, :].expand(-1, self.n_uavs, -1))
+            critic_x = state[None] if self.critic_heads else self._inputs(state[:, None, :].expand(-1, self.n_uavs, -1))
         else:
             critic_x = actor_x
         return actor_x, critic_x, self._inputs(masks, ids=False)
@@ -438,7 +438,7 @@ class PPOLearner:
         if isinstance(theirs.get("cfg"), dict):
             # a checkpoint from before a setting existed trained with what is now that setting's default (so a
             # new setting's default is the behaviour before it: relu and critic_heads are opt-in)
-            theirs["cfg"] = {**asdict(type(self.cfg)()), **theirs["cfg"]}
+            theirs["cfg"] = {**checkpoint.defaults_of(type(self.cfg)), **theirs["cfg"]}
         diff = sorted(k for k in set(mine) | set(theirs) if mine.get(k) != theirs.get(k))
         if diff:
             raise ValueError(f"checkpoint does not match this learner: {', '.join(diff)} differ")
