@@ -7,7 +7,7 @@ TORCH ?= torch==2.13.0
 # pytest-xdist's workers: the suite is CPU-bound (trainers, Ray clusters), but its Ray tests wait on clusters and
 # subprocesses, and --dist loadfile keeps each long file on one worker. A fresh-clone .ci/run on the 2 cores here
 # (2026-12-23, one after the other, BenchMARL's tests beside them) took 7 min 27 s with 2 workers, 7 min 10 s with
-# 3, 6 min 52 s and 7 min 10 s with 4. (Before tests/conftest.py set one thread per torch, 4 took 15 min 45 s where 2 took 12.)
+# 3, 6 min 52 s, 7 min 10 s and 7 min 40 s with 4. (Before tests/conftest.py set one thread per torch, 4 took 15 min 45 s where 2 took 12.)
 TEST_WORKERS ?= 4
 
 .PHONY: setup setup-interop setup-benchmarl test test-fast run bench clean
