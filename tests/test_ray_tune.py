@@ -1,13 +1,12 @@
 """Hyperparameter search on Ray Tune (`python -m uavbs_marl.tune`): every trial a run directory, the best setting
 a config that train runs, its check on fresh seeds, a search stopped by SIGTERM recorded as interrupted, and the
-refusals of a bad search space or an unfinished search."""
+refusals of a bad search space or an unfinished search. (The search stopped by SIGTERM is in
+test_ray_tune_sigterm.py: pytest-xdist's loadfile gives each file one worker, and this file's search is the suite's
+longest test.)"""
 
 import json
 import shutil
-import signal
-import subprocess
 import sys
-import time
 from pathlib import Path
 
 import pytest
@@ -116,48 +115,6 @@ def test_the_check_adopts_a_setting_only_if_it_wins_on_average_and_at_its_worst_
     assert not tuned_wins([0.90, 0.92, 0.94], [0.80, 0.99, 0.99])  # better on average, worse at its worst seed
     assert not tuned_wins([0.5, 0.75, 1.0], [0.75, 0.75, 0.75])  # the same mean is no win
     assert not tuned_wins([0.90, 0.92], [])
-
-
-@pytest.mark.slow(seconds=40)
-def test_a_tune_search_stopped_by_sigterm_is_recorded_as_interrupted_and_feeds_nothing(config_dir, tmp_path):
-    """The fault: SIGTERM to the tune driver once a trial has written its first chunk (waited on by its file, not
-    by the clock). The driver asks Tune to stop, exits with one line, records the search as interrupted, writes no
-    best setting and runs no check; --check-only then refuses it and says how to restart."""
-    cfg = config_dir / "tiny_long.toml"
-    cfg.write_text(TINY + "[dqn]\nepisodes = 1000000\n")  # never finishes by itself
-    space = tmp_path / "space.toml"
-    space.write_text("[dqn.lr_start]\nloguniform = [1e-4, 3e-3]\n")
-    out = tmp_path / "tune"
-    cmd = [sys.executable, "-m", "uavbs_marl.tune", "--config", cfg, "--agent", "dqn", "--space", space,
-           "--samples", 3, "--seeds", 1, "--chunk", 64, "--workers", 1, "--out", out, "--fresh-seeds", 1]
-    proc = subprocess.Popen(list(map(str, cmd)), cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    try:
-        deadline = time.monotonic() + TIMEOUT  # a generous bound on the wait, not a timing being tested
-        while not list(out.glob("trials/*/s0/summary.json")):
-            assert proc.poll() is None and time.monotonic() < deadline, proc.communicate()
-            time.sleep(0.5)
-        proc.send_signal(signal.SIGTERM)
-        stdout, stderr = proc.communicate(timeout=TIMEOUT)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.communicate()
-    assert proc.returncode == 128 + signal.SIGTERM, stdout + stderr
-    assert "Traceback" not in stderr and "Aborted" not in stderr, stderr
-    last = stderr.strip().splitlines()[-1]
-    assert last.startswith("SIGTERM: the search stopped") and "interrupted" in last and "Restart" in last, stderr
-    study = json.loads((out / "study.json").read_text())
-    assert study["search"] == "interrupted" and study["interrupted"] == "SIGTERM" and "trials" not in study
-    assert study["trials_reported"] >= 1
-    assert not (out / "best.toml").exists() and not (out / "trials.csv").exists() and not (out / "fresh").exists()
-    again = run([*cmd, "--check-only"])
-    assert again.returncode == 2 and "no finished search" in again.stderr and "Traceback" not in again.stderr
-    # as an older version left it: best.toml and trials.csv beside the study's record of the interruption
-    shutil.copy(cfg, out / "best.toml")
-    (out / "trials.csv").write_text("trial,dqn.lr_start,episodes,score,score_min,early_stopped,run_dirs\n")
-    again = run([*cmd, "--check-only"])
-    assert again.returncode == 2 and "interrupted (SIGTERM)" in again.stderr and "Restart it" in again.stderr
-    assert not (out / "fresh").exists()
 
 
 def test_check_only_needs_a_finished_search(tmp_path, capsys):
