@@ -67,6 +67,9 @@ QUICK = {
     "python -m uavbs_marl.sweep --goal --learners ippo --workers 1 --configs paper_n2 paper_n2_shared clusters_n2 "
     "clusters_n2_shared street_n2 paper_n3 fleet_n4 city30_n3 fleet_n8 --out runs/goal_ppo":
         "python -m uavbs_marl.sweep --quick --goal --learners ippo --episodes 256 --out {tmp}/goal_ppo",
+    "python -m uavbs_marl.sweep --goal --learners ippo --workers 2 --configs paper_n2 paper_n2_shared clusters_n2 "
+    "clusters_n2_shared street_n2 paper_n3 fleet_n4 city30_n3 fleet_n8 --out runs/goal_ppo":  # its fleet_n8, resumed
+        "python -m uavbs_marl.sweep --quick --goal --learners ippo --episodes 256 --out {tmp}/goal_ppo",
     "python -m uavbs_marl.sweep --goal --learners ippo --workers 1 ...":  # docs/sweep.md's short form
         "python -m uavbs_marl.sweep --quick --goal --learners ippo --episodes 256 --out {tmp}/goal_ppo",
     "python -m uavbs_marl.sweep --goal --learners mappo --configs ... --out runs/goal_ppo":  # the README's short form
