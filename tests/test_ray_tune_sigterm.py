@@ -20,8 +20,8 @@ run = run_command
 
 @pytest.mark.slow(seconds=40)
 def test_a_tune_search_stopped_by_sigterm_is_recorded_as_interrupted_and_feeds_nothing(tmp_path):
-    """The fault: SIGTERM to the tune driver once a trial has written its first chunk (waited on by its file, not
-    by the clock). The driver asks Tune to stop, exits with one line, records the search as interrupted, writes no
+    """The fault: SIGTERM to the tune driver once it has a trial's first report (waited on by its file, not by
+    the clock). The driver asks Tune to stop, exits with one line, records the search as interrupted, writes no
     best setting and runs no check; --check-only then refuses it and says how to restart."""
     cfg = tmp_path / "tiny_long.toml"
     cfg.write_text(TINY + "[dqn]\nepisodes = 1000000\n")  # never finishes by itself
@@ -33,7 +33,10 @@ def test_a_tune_search_stopped_by_sigterm_is_recorded_as_interrupted_and_feeds_n
     proc = subprocess.Popen(list(map(str, cmd)), cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         deadline = time.monotonic() + TIMEOUT  # a generous bound on the wait, not a timing being tested
-        while not list(out.glob("trials/*/s0/summary.json")):
+        # the event: Tune's driver has logged a trial's first report (its result.json, written by the driver's
+        # logger once the result has reached it). The trial's own summary.json comes before its report, and a
+        # SIGTERM between the two (a busy machine) leaves the driver with no reported score
+        while not any(p.stat().st_size for p in (out / "ray").rglob("result.json")):
             assert proc.poll() is None and time.monotonic() < deadline, proc.communicate()
             time.sleep(0.5)
         proc.send_signal(signal.SIGTERM)

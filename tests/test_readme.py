@@ -98,6 +98,17 @@ QUICK = {
     "python -m uavbs_marl.archive runs/goal_tabular results/goal_tabular":
         "python -m uavbs_marl.archive {tmp}/goal_ppo {tmp}/results/goal_ppo",
     "python -m uavbs_marl.report results/goal_tabular_800k": "python -m uavbs_marl.report results/goal_tabular_800k",
+    "python -m uavbs_marl.report results/goal_tabular": "python -m uavbs_marl.report results/goal_tabular",
+    # the table's goal study at 3.2 million episodes (2026-12-24): as logged, its archive, and the tables from it
+    "python -m uavbs_marl.sweep --goal --learners tabular --workers 2 --configs fleet_n8 fleet_n4 city30_n3 street_n2 "
+    "clusters_n2_shared clusters_n2 paper_n3 paper_n2_shared paper_n2 --out runs/goal_tabular_3200k":
+        "python -m uavbs_marl.sweep --quick --goal --learners tabular --out {tmp}/goal",
+    "python -m uavbs_marl.sweep --goal --learners tabular --workers 2 --configs ... --out runs/goal_tabular_3200k":
+        "python -m uavbs_marl.sweep --quick --goal --learners tabular --out {tmp}/goal",
+    "python -m uavbs_marl.archive runs/goal_tabular_3200k results/goal_tabular_3200k":
+        "python -m uavbs_marl.archive {tmp}/goal_ppo {tmp}/results/goal_ppo",
+    "python -m uavbs_marl.docs --goal results/goal results/goal_tabular_3200k results/goal_ppo": None,
+    "python -m uavbs_marl.docs --models results/goal results/goal_tabular_3200k results/goal_ppo": None,
     # the four older learners' goal study of 2026-12-23: the README's short form, and as logged in docs/sweep.md
     **{c: "python -m uavbs_marl.sweep --quick --goal --learners tabular --out {tmp}/goal" for c in (
         "python -m uavbs_marl.sweep --goal --learners tabular dqn vdn qmix --workers 2 --configs ... --out runs/goal",
