@@ -17,7 +17,7 @@ def test_each_n_flies_fleet_n8s_map_with_its_first_landing_cells_and_the_goal_se
         assert sc.n_uavs == n and np.array_equal(sc.landing, fleet.landing[:n])
         assert np.array_equal(sc.users, fleet.users) and sc.width == fleet.width == 40
         assert (cfg.env.reward_sharing, cfg.train.seed) == (reward, 2)
-        assert getattr(cfg, learner).episodes == (1_600_000 if learner == "tabular" else 6_000)  # a goal run's schedules
+        assert getattr(cfg, learner).episodes == (3_200_000 if learner == "tabular" else 6_000)  # a goal run's schedules
 
 
 def test_a_timing_counts_the_timed_episodes_only():

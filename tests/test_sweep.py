@@ -279,7 +279,7 @@ def test_goal_plan_runs_each_learners_one_setting_on_every_multi_uav_config(tmp_
     names = [r.name for r in runs]
     assert len(runs) == 6 * 6 * 3 == len(set(names))
     assert "fleet_n8__qmix__goal__s2" in names and {r.variant for r in runs} == {"goal"}
-    assert {(r.learner, r.episodes) for r in runs} == {("tabular", 1_600_000), ("dqn", 6_000), ("vdn", 6_000),
+    assert {(r.learner, r.episodes) for r in runs} == {("tabular", 3_200_000), ("dqn", 6_000), ("vdn", 6_000),
                                                          ("qmix", 6_000), ("ippo", 100_000), ("mappo", 100_000)}
     # one setting per learner, the same on every config: what its written config flies
     for learner, reward in GOAL_REWARD.items():
