@@ -1,8 +1,7 @@
 """Hyperparameter search on Ray Tune (`python -m uavbs_marl.tune`): every trial a run directory, the best setting
-a config that train runs, its check on fresh seeds, a search stopped by SIGTERM recorded as interrupted, and the
-refusals of a bad search space or an unfinished search. (The search stopped by SIGTERM is in
-test_ray_tune_sigterm.py: pytest-xdist's loadfile gives each file one worker, and this file's search is the suite's
-longest test.)"""
+a config that train runs, its check on fresh seeds, and the refusals of a bad search space or an unfinished search.
+(A search stopped by SIGTERM is test_ray_tune_sigterm.py's: pytest-xdist's loadfile gives each file one worker, and
+this file's search is the suite's longest test.)"""
 
 import json
 import shutil

@@ -79,42 +79,26 @@ QUICK = {
     # results/: the archive of a sweep (after the sweep, before the report), and the report on it
     **{c: "python -m uavbs_marl.archive {tmp}/goal_ppo {tmp}/results/goal_ppo" for c in (
         "python -m uavbs_marl.archive runs/X results/X", "python -m uavbs_marl.archive runs/goal_ppo results/goal_ppo",
-        "python -m uavbs_marl.archive runs/goal results/goal",
         "python -m uavbs_marl.archive SRC DEST")},
     **{c: "python -m uavbs_marl.report {tmp}/results/goal_ppo" for c in (
         "python -m uavbs_marl.report DEST", "python -m uavbs_marl.report DIR")},
     "python -m uavbs_marl.report results/fleet_n4_ppo_settings": "python -m uavbs_marl.report results/fleet_n4_ppo_settings",
-    "python -m uavbs_marl.report results/mappo_fast_settings": "python -m uavbs_marl.report results/mappo_fast_settings",
     "python -m uavbs_marl.report results/goal_mappo_fast": "python -m uavbs_marl.report results/goal_mappo_fast",
     # the six learners' goal table and the models table, from the archives (rewrite the pages: checked by --check)
-    "python -m uavbs_marl.docs --goal results/goal results/goal_tabular results/goal_ppo": None,
-    "python -m uavbs_marl.docs --models results/goal results/goal_tabular results/goal_ppo": None,
-    # the table's goal study at its 1.6 million episodes (2026-12-24): as logged in docs/sweep.md, and its archive
-    "python -m uavbs_marl.sweep --goal --learners tabular --workers 2 --configs fleet_n8 fleet_n4 city30_n3 street_n2 "
-    "clusters_n2_shared clusters_n2 paper_n3 paper_n2_shared paper_n2 --out runs/goal_tabular":
-        "python -m uavbs_marl.sweep --quick --goal --learners tabular --out {tmp}/goal",
-    "python -m uavbs_marl.sweep --goal --learners tabular --workers 2 --configs ... --out runs/goal_tabular":
-        "python -m uavbs_marl.sweep --quick --goal --learners tabular --out {tmp}/goal",  # the README's short form
-    "python -m uavbs_marl.archive runs/goal_tabular results/goal_tabular":
-        "python -m uavbs_marl.archive {tmp}/goal_ppo {tmp}/results/goal_ppo",
     "python -m uavbs_marl.report results/goal_tabular_800k": "python -m uavbs_marl.report results/goal_tabular_800k",
     "python -m uavbs_marl.report results/goal_tabular": "python -m uavbs_marl.report results/goal_tabular",
-    # the table's goal study at 3.2 million episodes (2026-12-24): as logged, its archive, and the tables from it
+    # the table's goal study at 3.2 million episodes (2026-12-24): as logged, the README's short form, and the tables
     "python -m uavbs_marl.sweep --goal --learners tabular --workers 2 --configs fleet_n8 fleet_n4 city30_n3 street_n2 "
     "clusters_n2_shared clusters_n2 paper_n3 paper_n2_shared paper_n2 --out runs/goal_tabular_3200k":
         "python -m uavbs_marl.sweep --quick --goal --learners tabular --out {tmp}/goal",
     "python -m uavbs_marl.sweep --goal --learners tabular --workers 2 --configs ... --out runs/goal_tabular_3200k":
         "python -m uavbs_marl.sweep --quick --goal --learners tabular --out {tmp}/goal",
-    "python -m uavbs_marl.archive runs/goal_tabular_3200k results/goal_tabular_3200k":
-        "python -m uavbs_marl.archive {tmp}/goal_ppo {tmp}/results/goal_ppo",
     "python -m uavbs_marl.docs --goal results/goal results/goal_tabular_3200k results/goal_ppo": None,
     "python -m uavbs_marl.docs --models results/goal results/goal_tabular_3200k results/goal_ppo": None,
-    # the four older learners' goal study of 2026-12-23: the README's short form, and as logged in docs/sweep.md
-    **{c: "python -m uavbs_marl.sweep --quick --goal --learners tabular --out {tmp}/goal" for c in (
-        "python -m uavbs_marl.sweep --goal --learners tabular dqn vdn qmix --workers 2 --configs ... --out runs/goal",
-        *(f"python -m uavbs_marl.sweep --goal --learners tabular dqn vdn qmix --workers {w} --configs paper_n2 paper_n3 "
-          "clusters_n2 paper_n2_shared clusters_n2_shared street_n2 city30_n3 fleet_n4 fleet_n8 --out runs/goal"
-          for w in (1, 2)))},
+    # the four older learners' goal study of 2026-12-23, as logged in docs/sweep.md
+    **{f"python -m uavbs_marl.sweep --goal --learners tabular dqn vdn qmix --workers {w} --configs paper_n2 paper_n3 "
+       "clusters_n2 paper_n2_shared clusters_n2_shared street_n2 city30_n3 fleet_n4 fleet_n8 --out runs/goal":
+       "python -m uavbs_marl.sweep --quick --goal --learners tabular --out {tmp}/goal" for w in (1, 2)},
     "python -m uavbs_marl.docs --goal DEST": None,  # rewrites the pages: checked by --check
     "python -m uavbs_marl.docs --goal-ppo results/goal_ppo": None,
     "python -m uavbs_marl.report runs/sweep": "python -m uavbs_marl.report {tmp}/sweep",
