@@ -5,7 +5,7 @@ numpy, numba's compiled-code machinery, torch, matplotlib and the package): each
 state, so no command sees another's modules, globals or signal handlers, and none pays the 2 to 4 s of CPU that
 importing them costs (24 commands: about a minute of the suite's CPU).
 
-    python tests/readme_shell.py LOG_DIR CMD_JSON...   # prints one JSON line per command: {"cmd", "rc", "log"}
+    python tests/readme_shell.py LOG_DIR CMD_JSON...   # one JSON line per command: {"cmd", "rc", "log", "cpu_s", "wall_s"}
 """
 
 import json
@@ -13,6 +13,7 @@ import os
 import runpy
 import shlex
 import sys
+import time
 from pathlib import Path
 
 
@@ -34,8 +35,9 @@ def warm() -> None:
     one(1)
 
 
-def run_one(line: str, log: Path) -> int:
-    """Fork, run `line` in the child as the interpreter would, return its exit code."""
+def run_one(line: str, log: Path) -> tuple[int, float]:
+    """Fork, run `line` in the child as the interpreter would; return its exit code and CPU seconds (its own and
+    its children's that it waited for)."""
     args = shlex.split(line)
     assert args[0] == "python", line
     pid = os.fork()
@@ -65,7 +67,8 @@ def run_one(line: str, log: Path) -> int:
             sys.stdout.flush()
             sys.stderr.flush()
             os._exit(code)
-    return os.waitstatus_to_exitcode(os.waitpid(pid, 0)[1])
+    _, status, usage = os.wait4(pid, 0)
+    return os.waitstatus_to_exitcode(status), usage.ru_utime + usage.ru_stime
 
 
 def main() -> int:
@@ -75,7 +78,10 @@ def main() -> int:
     warm()
     for i, line in enumerate(json.loads(a) for a in sys.argv[2:]):
         log = logs / f"{i:02d}.log"
-        print(json.dumps({"cmd": line, "rc": run_one(line, log), "log": str(log)}), flush=True)
+        t0 = time.monotonic()
+        rc, cpu_s = run_one(line, log)
+        print(json.dumps({"cmd": line, "rc": rc, "log": str(log), "cpu_s": round(cpu_s, 2),
+                          "wall_s": round(time.monotonic() - t0, 2)}), flush=True)
     return 0
 
 

@@ -277,11 +277,12 @@ def cluster(two_nodes):
 @pytest.mark.slow(seconds=45)
 def test_the_quick_sweep_gives_the_same_run_directories_on_both_backends(cluster, tmp_path):
     """The --quick plan of the DQN, runs cut to 64 episodes, on the local backend and on the two-node cluster: bit
-    for bit. Three variants: the base, another observation (observe_others: another network input) and one network
-    for both UAVs (shared). (The table's runs on Ray are compared with the local backend's by the fault tests here,
-    VDN's too; QMIX runs through the same trainer command and backend. Left out to keep the test's time.)"""
+    for bit. Two variants: the base and one network for both UAVs (shared: another checkpoint layout). (The table's
+    runs on Ray are compared with the local backend's by the fault tests here, VDN's too; QMIX, and the DQN's other
+    variants, run through the same trainer command and backend. Left out to keep the test's time: each DQN trainer
+    is about 5 s of CPU, most of it starting.)"""
     c, _ = cluster
-    plan = plan_with_variants(tmp_path, ("base", "observe_others", "shared"))
+    plan = plan_with_variants(tmp_path, ("base", "shared"))
     outs, lines = {}, {}
     for backend, where in (("local", []), ("ray", ["--address", c.address])):
         outs[backend] = tmp_path / backend
@@ -291,7 +292,7 @@ def test_the_quick_sweep_gives_the_same_run_directories_on_both_backends(cluster
         lines[backend] = sorted(line.split()[2] for line in run_lines(proc.stdout))  # one progress line per run
         assert json.loads((outs[backend] / "_sweeps.jsonl").read_text().splitlines()[-1])["backend"] == backend
     names = sorted(p.name for p in outs["local"].iterdir() if "__" in p.name)
-    assert names == [f"paper_n2__dqn__{v}__s0" for v in ("base", "observe_others", "shared")]
+    assert names == [f"paper_n2__dqn__{v}__s0" for v in ("base", "shared")]
     assert names == sorted(p.name for p in outs["ray"].iterdir() if "__" in p.name)
     assert lines["local"] == lines["ray"] == names
     assert_same_runs(outs["ray"], outs["local"], names)

@@ -9,7 +9,7 @@ import sys
 from pathlib import Path
 
 import pytest
-from helpers import COMMAND_TIMEOUT, ROOT, TINY, run_command
+from helpers import COMMAND_TIMEOUT, NO_FIGURES, ROOT, TINY, run_command
 
 ray = pytest.importorskip("ray", reason="Ray is not installed: pip install -e '.[ray]' (CI installs it)")
 
@@ -25,47 +25,54 @@ def config_dir(tmp_path_factory) -> Path:
 
 
 SPACE = """
-[dqn.lr_start]
-loguniform = [1e-4, 3e-3]
-[dqn.epsilon_decay]
+[tabular.alpha]
+loguniform = [0.05, 0.5]
+[tabular.epsilon_decay]
 uniform = [7.0, 28.0]
-[dqn.hidden]
-choice = [8, 16]
+[tabular.gamma]
+choice = [0.95, 0.99]
 """
 
 
-@pytest.mark.slow(seconds=135)
+@pytest.mark.slow(seconds=100)
 def test_tune_writes_every_trial_a_best_config_that_train_runs_and_checks_it_on_fresh_seeds(config_dir, tmp_path):
+    """The search, its best config and the check on fresh seeds, end to end on Ray, with the table: the machinery is
+    the same for every learner (a trial trains in-process through the library layer, the check runs trainers as a
+    sweep does), and the table's trainers start without torch, a fraction of the DQN's CPU (the DQN's search is
+    test_ray_tune_sigterm.py's)."""
     from uavbs_marl import docs, report
     from uavbs_marl.config import load_config
 
-    cfg = config_dir / "tiny_dqn.toml"
-    cfg.write_text(TINY + "[dqn]\nepisodes = 64\n")
+    cfg = config_dir / "tiny_tab.toml"
+    cfg.write_text(TINY + NO_FIGURES + "[tabular]\nepisodes = 64\n")  # (best.toml's run: no figure to look at)
     space = tmp_path / "space.toml"
     space.write_text(SPACE)
     out = tmp_path / "tune"
-    cmd = [sys.executable, "-m", "uavbs_marl.tune", "--config", cfg, "--agent", "dqn", "--space", space,
+    cmd = [sys.executable, "-m", "uavbs_marl.tune", "--config", cfg, "--agent", "tabular", "--space", space,
            "--samples", 2, "--seeds", 2, "--chunk", 32, "--workers", 2, "--out", out, "--fresh-seeds", 1,
            "--fresh-episodes", 64, 40]
     proc = run(cmd)
     assert proc.returncode == 0, proc.stdout + proc.stderr
     import csv
 
+    def setting(c) -> tuple:
+        return c.tabular.alpha, c.tabular.epsilon_decay, c.tabular.gamma
+
     rows = list(csv.DictReader((out / "trials.csv").open()))
     assert len(rows) == 2
     for row in rows:
-        assert 1e-4 <= float(row["dqn.lr_start"]) <= 3e-3 and 7.0 <= float(row["dqn.epsilon_decay"]) <= 28.0
-        assert row["dqn.hidden"] in ("8", "16")
+        assert 0.05 <= float(row["tabular.alpha"]) <= 0.5 and 7.0 <= float(row["tabular.epsilon_decay"]) <= 28.0
+        assert row["tabular.gamma"] in ("0.95", "0.99")
         scores = []
         for d in map(Path, row["run_dirs"].split()):  # each seed a run directory, its summary the trial's score
-            s = json.loads((d / "summary.json").read_text())["learners"]["dqn"]
-            assert s["episodes"] == int(row["episodes"]) and (d / "dqn.pt").is_file() and (d / "metrics.csv").is_file()
+            s = json.loads((d / "summary.json").read_text())["learners"]["tabular"]
+            assert s["episodes"] == int(row["episodes"]) and (d / "tabular.npz").is_file() and (d / "metrics.csv").is_file()
             scores.append(s["normalised_score"])
         assert float(row["score"]) == pytest.approx(sum(scores) / 2) and float(row["score_min"]) == min(scores)
     best = load_config(out / "best.toml")
-    assert (best.dqn.lr_start, best.dqn.epsilon_decay, best.dqn.hidden) == (
-        float(rows[0]["dqn.lr_start"]), float(rows[0]["dqn.epsilon_decay"]), int(rows[0]["dqn.hidden"]))
-    assert best.train.agent == "dqn" and best.dqn.episodes == 64
+    assert setting(best) == (float(rows[0]["tabular.alpha"]), float(rows[0]["tabular.epsilon_decay"]),
+                             float(rows[0]["tabular.gamma"]))
+    assert best.train.agent == "tabular" and best.tabular.episodes == 64
     proc = run([sys.executable, "-m", "uavbs_marl.train", "--config", out / "best.toml", "--out", tmp_path / "best",
                 "--quiet"])
     assert proc.returncode == 0, proc.stdout + proc.stderr
@@ -74,35 +81,33 @@ def test_tune_writes_every_trial_a_best_config_that_train_runs_and_checks_it_on_
     # at both budgets, each a finished run directory whose config says so.
     base = load_config(cfg)
     fresh = sorted(p.name for p in (out / "fresh").iterdir() if not p.name.startswith("_"))
-    assert fresh == sorted(f"tiny_dqn__dqn__{arm}_e{n}__s2" for arm in ("default", "tuned") for n in (40, 64)), fresh
+    assert fresh == sorted(f"tiny_tab__tabular__{arm}_e{n}__s2" for arm in ("default", "tuned") for n in (40, 64)), fresh
     for name in fresh:
         c = load_config(out / "fresh" / name / "config.toml")
-        want = best if "__tuned_" in name else base
-        assert (c.dqn.lr_start, c.dqn.epsilon_decay, c.dqn.hidden) == (
-            want.dqn.lr_start, want.dqn.epsilon_decay, want.dqn.hidden), name
-        assert c.train.seed == 2 and c.dqn.episodes == int(name.split("_e")[1].split("__")[0])
+        assert setting(c) == setting(best if "__tuned_" in name else base), name
+        assert c.train.seed == 2 and c.tabular.episodes == int(name.split("_e")[1].split("__")[0])
     study = json.loads((out / "study.json").read_text())
     assert study["trials"] == 2 and study["fresh_seeds"] == [2] and study["fresh_episodes"] == [64, 40]
     assert study["search_wall_s"] > 0 and study["check_ran"] == 4 and "--check-only" not in study["command"]
 
     st = report.tune_study(out)
-    scores = {k: json.loads((out / "fresh" / f"tiny_dqn__dqn__{k[0]}_e{k[1]}__s2" / "summary.json").read_text())
-              ["learners"]["dqn"]["normalised_score"] for k in st["fresh"]}
+    scores = {k: json.loads((out / "fresh" / f"tiny_tab__tabular__{k[0]}_e{k[1]}__s2" / "summary.json").read_text())
+              ["learners"]["tabular"]["normalised_score"] for k in st["fresh"]}
     assert {k: v[0] for k, v in st["fresh"].items()} == scores
     text = docs.tune_detail([out])
-    assert "| tiny_dqn | 64 | 2 |" in text and "| tiny_dqn | 2 (" in text and study["command"] in text
+    assert "| tiny_tab | 64 | 2 |" in text and "| tiny_tab | 2 (" in text and study["command"] in text
 
     # The config adopts the best setting; --check-only then skips every finished run and keeps the check's time,
     # and a default run made again is the config as it was searched (base.toml), not the adopted one.
-    cfg.write_text(TINY + f"[dqn]\nepisodes = 64\nlr_start = {best.dqn.lr_start}\n")
-    redo = out / "fresh" / "tiny_dqn__dqn__default_e40__s2"
+    cfg.write_text(TINY + NO_FIGURES + f"[tabular]\nepisodes = 64\nalpha = {best.tabular.alpha}\n")
+    redo = out / "fresh" / "tiny_tab__tabular__default_e40__s2"
     shutil.rmtree(redo)
     before = {p: p.stat().st_mtime_ns for p in (out / "fresh").rglob("metrics.csv")}
     proc = run([*cmd, "--check-only"])
     assert proc.returncode == 0, proc.stdout + proc.stderr
     assert proc.stdout.count("skipped (done)") == 3
     assert {p: p.stat().st_mtime_ns for p in (out / "fresh").rglob("metrics.csv") if redo not in p.parents} == before
-    assert load_config(redo / "config.toml").dqn.lr_start == base.dqn.lr_start != best.dqn.lr_start
+    assert load_config(redo / "config.toml").tabular.alpha == base.tabular.alpha != best.tabular.alpha
     again = json.loads((out / "study.json").read_text())
     assert again["check_ran"] == 1 and again["search_wall_s"] == study["search_wall_s"]
 

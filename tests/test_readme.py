@@ -38,7 +38,6 @@ QUICK = {
     # the same program as make run: one run serves both (train --force is tests/test_train_cli.py's)
     "python -m uavbs_marl.train --n-uavs 1": "python -m uavbs_marl.train --n-uavs 1 --episodes 200 --out {run}",
     "make test": None,  # this is the command running now
-    "make test-fast": None,  # the same suite less the tests marked slow
     "make bench": "python -m benchmarks.run --quick --only env tabular --out-dir {tmp}/bench",
     "python -m benchmarks.run": "python -m benchmarks.run --quick --only env tabular --out-dir {tmp}/bench",
     "python -m benchmarks.run [--quick]": "python -m benchmarks.run --quick --only env tabular --out-dir {tmp}/bench",
@@ -57,9 +56,6 @@ QUICK = {
     "python -m uavbs_marl.sweep --gap --configs city30_n3 clusters_n2 --workers 2":
         "python -m uavbs_marl.sweep --quick --gap --configs clusters_n2 --learners tabular --out {tmp}/sweep",
     "python -m uavbs_marl.sweep --goal --workers 2": "python -m uavbs_marl.sweep --quick --goal --learners tabular --out {tmp}/goal",
-    # as logged in docs/sweep.md's goal timing table (the longest configs first)
-    "python -m uavbs_marl.sweep --goal --workers 2 --configs fleet_n8 fleet_n4 city30_n3 clusters_n2 paper_n3 paper_n2 "
-    "--out runs/goal": "python -m uavbs_marl.sweep --quick --goal --learners tabular --out {tmp}/goal",
     # as logged in docs/sweep.md's PPO goal timing table (the longest configs first)
     "python -m uavbs_marl.sweep --goal --learners mappo --workers 2 --configs fleet_n8 fleet_n4 city30_n3 street_n2 "
     "paper_n3 clusters_n2 paper_n2 paper_n2_shared clusters_n2_shared --out runs/goal_ppo":
@@ -72,10 +68,6 @@ QUICK = {
         "python -m uavbs_marl.sweep --quick --goal --learners ippo --episodes 256 --out {tmp}/goal_ppo",
     "python -m uavbs_marl.sweep --goal --learners ippo --workers 1 ...":  # docs/sweep.md's short form
         "python -m uavbs_marl.sweep --quick --goal --learners ippo --episodes 256 --out {tmp}/goal_ppo",
-    "python -m uavbs_marl.sweep --goal --learners mappo --configs ... --out runs/goal_ppo":  # the README's short form
-        "python -m uavbs_marl.sweep --quick --goal --learners mappo --episodes 256 --out {tmp}/goal_ppo",
-    "python -m uavbs_marl.docs --goal-ppo runs/goal_ppo": None,  # rewrites the README: checked by --check
-    "python -m uavbs_marl.report runs/goal_ppo": "python -m uavbs_marl.report {tmp}/goal_ppo",
     # results/: the archive of a sweep (after the sweep, before the report), and the report on it
     **{c: "python -m uavbs_marl.archive {tmp}/goal_ppo {tmp}/results/goal_ppo" for c in (
         "python -m uavbs_marl.archive runs/X results/X", "python -m uavbs_marl.archive runs/goal_ppo results/goal_ppo",
@@ -84,10 +76,9 @@ QUICK = {
         "python -m uavbs_marl.report DEST", "python -m uavbs_marl.report DIR")},
     "python -m uavbs_marl.report results/fleet_n4_ppo_settings": "python -m uavbs_marl.report results/fleet_n4_ppo_settings",
     "python -m uavbs_marl.report results/goal_mappo_fast": "python -m uavbs_marl.report results/goal_mappo_fast",
-    # the six learners' goal table and the models table, from the archives (rewrite the pages: checked by --check)
-    "python -m uavbs_marl.report results/goal_tabular_800k": "python -m uavbs_marl.report results/goal_tabular_800k",
-    "python -m uavbs_marl.report results/goal_tabular": "python -m uavbs_marl.report results/goal_tabular",
     # the table's goal study at 3.2 million episodes (2026-12-24): as logged, the README's short form, and the tables
+    # (the six learners' goal table, the models table and the table's three budgets, from the archives: they rewrite
+    # the pages)
     "python -m uavbs_marl.sweep --goal --learners tabular --workers 2 --configs fleet_n8 fleet_n4 city30_n3 street_n2 "
     "clusters_n2_shared clusters_n2 paper_n3 paper_n2_shared paper_n2 --out runs/goal_tabular_3200k":
         "python -m uavbs_marl.sweep --quick --goal --learners tabular --out {tmp}/goal",
@@ -95,6 +86,7 @@ QUICK = {
         "python -m uavbs_marl.sweep --quick --goal --learners tabular --out {tmp}/goal",
     "python -m uavbs_marl.docs --goal results/goal results/goal_tabular_3200k results/goal_ppo": None,
     "python -m uavbs_marl.docs --models results/goal results/goal_tabular_3200k results/goal_ppo": None,
+    "python -m uavbs_marl.docs --budgets results/goal_tabular_800k results/goal_tabular results/goal_tabular_3200k": None,
     # the four older learners' goal study of 2026-12-23, as logged in docs/sweep.md
     **{f"python -m uavbs_marl.sweep --goal --learners tabular dqn vdn qmix --workers {w} --configs paper_n2 paper_n3 "
        "clusters_n2 paper_n2_shared clusters_n2_shared street_n2 city30_n3 fleet_n4 fleet_n8 --out runs/goal":
@@ -131,12 +123,9 @@ QUICK = {
     "python -m uavbs_marl.report": "python -m uavbs_marl.report {tmp}/sweep",
     "python -m uavbs_marl.report runs/ecosystem": "python -m uavbs_marl.report {tmp}/sweep",  # the same program
     "python -m uavbs_marl.docs": "python -m uavbs_marl.docs --check",
-    "python -m uavbs_marl.docs --paper runs/paper_n1_s0": None,  # rewrites the README: checked by --check
     "python -m uavbs_marl.docs --sweep runs/sweep": None,
-    "python -m uavbs_marl.docs --goal runs/goal": None,
     "python -m uavbs_marl.sweep --goal --configs paper_n2_shared clusters_n2_shared street_n2 --out runs/models":
         "python -m uavbs_marl.sweep --quick --goal --configs paper_n2_shared --learners tabular --out {tmp}/models",
-    "python -m uavbs_marl.docs --models runs/models runs/goal": None,  # rewrites the README: checked by --check
     "python -m uavbs_marl.docs --bench benchmarks/results.json": None,
     "python configs/generate.py": "python configs/generate.py --check",
     "python -m uavbs_marl.reference CONFIG": "python -m uavbs_marl.reference configs/paper_n3.toml --json",
@@ -159,14 +148,19 @@ QUICK = {
     # a run of one map, trained by the first command (the paper's map: the uniform family's size, N and T)
     "python -m uavbs_marl.maps CONFIG --score RUN_DIR":
         "python -m uavbs_marl.maps configs/family_uniform_n1.toml --score {run} --maps 3",
-    "python -m uavbs_marl.maps CONFIG --write-map SEED FILE":
-        "python -m uavbs_marl.maps configs/family_uniform_n1.toml --write-map h3 {tmp}/h3.toml",
 }
 
 
 def test_every_readme_command_has_a_quick_form():
     missing = [c for c in readme_commands() if c not in QUICK]
     assert not missing, f"README commands without a quick form in tests/test_readme.py: {missing}"
+
+
+def test_every_quick_form_is_of_a_command_the_pages_show():
+    """A command the pages no longer show takes its quick form with it (a dead one costs the suite its run)."""
+    shown = set(readme_commands())
+    dead = [c for c in QUICK if c not in shown]
+    assert not dead, f"quick forms in tests/test_readme.py of commands no page shows: {dead}"
 
 
 @pytest.mark.slow(seconds=170)
@@ -202,7 +196,7 @@ def test_generated_sections_are_current():
     assert main(["--check"]) == 0, "README.md is stale: run python -m uavbs_marl.docs"
 
 
-@pytest.mark.parametrize("name", ["reproduction", "references", "reference-speed", "goal-headline", "ecosystem", "models", "multi-uav", "goal", "goal-ppo", "benchmarks",
+@pytest.mark.parametrize("name", ["reproduction", "references", "reference-speed", "goal-headline", "ecosystem", "models", "multi-uav", "goal", "goal-budgets", "goal-ppo", "benchmarks",
                                   "tune", "tune-detail", "scale", "config-reference", "cli-reference"])
 def test_readme_has_generated_section(name):
     from uavbs_marl.docs import PAGES as SECTION_PAGES

@@ -433,6 +433,29 @@ def test_goal_table_marks_the_learners_that_reach_the_goal():
     assert report.goal_table(rows[-3:]) == report.goal_rows(rows[-3:]) == ""
 
 
+def test_goal_studies_of_one_setting_at_several_budgets_are_tabled_side_by_side_and_never_pooled():
+    from uavbs_marl import report
+
+    def budget(episodes, scores, config="c2", walls=(10.0, 12.0, 11.0)):
+        return [dict(_row(config, 2, "tabular", "goal", s, v, episodes=episodes, wall=w), modes="max_snr/difference")
+                for s, (v, w) in enumerate(zip(scores, walls))]
+
+    rows = budget(800, (0.90, 0.92, 0.85)) + budget(1600, (0.96, 0.97, 0.95), walls=(20.0, 25.0, 22.0))
+    rows += budget(800, (0.99, 0.99, 0.99), config="c4") + budget(1600, (0.99, 0.98), config="c4")  # 2 seeds so far
+    rows += [_goal_row("c2", 2, "dqn", s, 0.5) for s in range(3)]  # one budget: no table of its own
+    title, _, head, rule, c2, c4, blank, count = report.budget_table(rows).splitlines()
+    assert title == "**tabular**" and not blank
+    assert head == "| config | N | 800 episodes | 1,600 episodes | wall time per run at 1,600 [s] |"
+    assert c2 == "| c2 | 2 | 0.890 (0.850) | **0.960 (0.950)** | 20 to 25 |"
+    assert c4 == "| c4 | 2 | **0.990 (0.990)** | 0.985 (0.980), 2 seeds | 10 to 12 |"  # 2 seeds: not judged
+    assert count == "The goal reached on 1 of 2 configs at 800 episodes, 1 of 2 configs at 1,600 episodes."
+    # the goal tables take each learner's largest budget: seeds of two budgets are not one sample of six
+    goal = report.goal_rows(rows).splitlines()
+    assert goal[2].startswith("| c2 | 2 | 0.99 % | 0.960 (0.950) / ") and "| tabular |" in goal[2]
+    assert "| c2 | 2 | tabular | max_snr/difference | 3 | 1,600 | 0.960 | 0.950 |" in report.goal_table(rows)
+    assert report.budget_table([r for r in rows if r["summary"]["episodes"] == 800]) == ""
+
+
 def test_sweep_figures_has_each_run_draw_its_own(tmp_path):
     configs, out = tmp_path / "configs", tmp_path / "goal"
     configs.mkdir()

@@ -7,6 +7,8 @@ from run directories.
     python -m uavbs_marl.docs --goal results/goal results/goal_tabular_3200k results/goal_ppo   # the goal table of all six learners
                                                     # (README headline, docs/sweep.md in full)
     python -m uavbs_marl.docs --goal-ppo results/goal_ppo   # docs/sweep.md's section of the PPO learners' study
+    python -m uavbs_marl.docs --budgets results/goal_tabular_800k results/goal_tabular results/goal_tabular_3200k
+                                                    # the table's goal at three budgets (docs/sweep.md)
     python -m uavbs_marl.docs --models results/goal results/goal_tabular_3200k results/goal_ppo   # interference and moving users vs their references
     python -m uavbs_marl.docs --references          # the shipped configs' reference brackets (README)
     python -m uavbs_marl.docs --bench-reference benchmarks/results_reference.json   # their speed
@@ -54,7 +56,7 @@ DOCS = ROOT / "docs"
 PAGES = {"reproduction": README, "references": README, "reference-speed": DOCS / "references.md", "goal-headline": README, "ecosystem": DOCS / "interop.md", "models": README, "tune": README, "generalisation-headline": README,
          "generalisation": DOCS / "generalisation.md",
          "tune-detail": DOCS / "cluster.md", "scale": DOCS / "cluster.md", "multi-uav": DOCS / "sweep.md",
-         "goal": DOCS / "sweep.md", "goal-ppo": DOCS / "sweep.md", "benchmarks": DOCS / "benchmarks.md", "config-reference": DOCS / "config.md",
+         "goal": DOCS / "sweep.md", "goal-budgets": DOCS / "sweep.md", "goal-ppo": DOCS / "sweep.md", "benchmarks": DOCS / "benchmarks.md", "config-reference": DOCS / "config.md",
          "cli-reference": DOCS / "cli.md"}
 CODE_SECTIONS = ("config-reference", "cli-reference")  # from the code alone: what --check checks
 
@@ -547,6 +549,16 @@ def goal(goal_dirs: list[Path], pictures: Path | None = None, flag: str = "--goa
             + "\n".join(f"![{p.stem}]({link}/{p.name})" for p in sorted(pics)) + "\n")
 
 
+def goal_budgets(dirs: list[Path]) -> str:
+    """docs/sweep.md's table of one learner's goal studies at several budgets (the table's at 800,000, 1.6 million
+    and 3.2 million episodes), from their folders or archives."""
+    text = report.budget_table(_goal_rows(dirs, "--budgets"))
+    if not text:
+        raise SystemExit(f"--budgets {' '.join(map(str, dirs))}: no learner has goal runs at two budgets or more")
+    return (f"From {_sources(dirs)} (`python -m uavbs_marl.report` on them together); {_goal_caption()}, in bold "
+            f"where the seeds reach it.\n\n" + text + "\n")
+
+
 def _machine(timing: dict) -> str:
     m = timing["machine"]
     return f"{m['cpu']}, {m['cores']} cores, {m['date']}"
@@ -644,6 +656,9 @@ def main(argv=None) -> int:
     p.add_argument("--goal-ppo", type=Path, nargs="+", metavar="DIR",
                    help="folders of the PPO learners' goal sweep (runs/goal_ppo, or its archive): docs/sweep.md's "
                         "PPO goal section (the README's goal table takes them with --goal)")
+    p.add_argument("--budgets", type=Path, nargs="+", metavar="DIR",
+                   help="folders of one learner's goal studies at several budgets (results/goal_tabular_800k "
+                        "results/goal_tabular results/goal_tabular_3200k): docs/sweep.md's table of them")
     p.add_argument("--models", type=Path, nargs="+", metavar="DIR",
                    help="folders of goal runs on the model extensions and their orthogonal configs (runs/models runs/goal)")
     p.add_argument("--bench", type=Path, help="benchmarks/results.json")
@@ -682,6 +697,8 @@ def main(argv=None) -> int:
             bodies["goal"] = lambda: goal(args.goal)
         if args.goal_ppo:
             bodies["goal-ppo"] = lambda: goal(args.goal_ppo, GOAL_PPO_PICTURES, "--goal-ppo", "multi_uav/goal_ppo")
+        if args.budgets:
+            bodies["goal-budgets"] = lambda: goal_budgets(args.budgets)
         if args.models:
             bodies["models"] = lambda: models(args.models)
         if args.tune:

@@ -20,7 +20,7 @@ import argparse
 import csv
 import json
 import sys
-from collections import defaultdict
+from collections import Counter, defaultdict
 from pathlib import Path
 
 import numpy as np
@@ -250,11 +250,17 @@ def methods_cell(ref: dict) -> str:
 
 
 def _goal_groups(rows: list[dict]) -> dict:
-    """(config, N) -> learner -> the goal runs of that learner on that config, by seed."""
+    """(config, N) -> learner -> the goal runs of that learner on that config, by seed. Where a learner's goal
+    runs there are of several budgets (goal studies of one setting at different episode counts, reported together),
+    its runs at the largest: the seeds of different budgets are not one sample (`budget_table` shows each)."""
     groups = defaultdict(lambda: defaultdict(list))
     for r in sorted(rows, key=lambda r: r["seed"]):
         if r["variant"] == GOAL:
             groups[(r["config"], r["n"])][r["learner"]].append(r)
+    for by_learner in groups.values():
+        for learner, runs in by_learner.items():
+            largest = max(r["summary"].get("episodes", 0) for r in runs)
+            by_learner[learner] = [r for r in runs if r["summary"].get("episodes", 0) == largest]
     return groups
 
 
@@ -337,6 +343,48 @@ def goal_rows(rows: list[dict]) -> str:
                 reached.append(learner + (f" ({len(runs)} of {GOAL_SEEDS} seeds)" if len(runs) < GOAL_SEEDS else ""))
         lines.append(f"| {config} | {n} | {gap_cell(ref)} | " + " | ".join(cells) + f" | {', '.join(reached) or 'none'} |")
     return "\n".join(lines)
+
+
+def budget_table(rows: list[dict]) -> str:
+    """A learner's goal runs at several budgets (goal studies of one setting at different episode counts, e.g.
+    the table's at 800,000, 1.6 million and 3.2 million episodes): per config, the normalised score's mean (min)
+    over the seeds at each budget, in bold where it reaches the goal, and the wall time per run at the largest
+    budget (lowest to highest); under each learner's table, how many configs each budget reaches. "" unless a
+    learner has goal runs at two budgets or more."""
+    by_learner = defaultdict(lambda: defaultdict(lambda: defaultdict(list)))  # learner -> (config, N) -> episodes
+    for r in sorted(rows, key=lambda r: r["seed"]):
+        if r["variant"] == GOAL:
+            by_learner[r["learner"]][(r["config"], r["n"])][r["summary"]["episodes"]].append(r)
+    parts = []
+    for learner in _learner_order(by_learner):
+        groups = by_learner[learner]
+        budgets = sorted({e for by_budget in groups.values() for e in by_budget})
+        if len(budgets) < 2:
+            continue
+        lines = [f"**{learner}**\n",
+                 "| config | N | " + " | ".join(f"{e:,} episodes" for e in budgets)
+                 + f" | wall time per run at {budgets[-1]:,} [s] |",
+                 "|---|---|" + "---|" * (len(budgets) + 1)]
+        reached = Counter()
+        for (config, n), by_budget in sorted(groups.items()):
+            cells = []
+            for e in budgets:
+                runs = by_budget.get(e)
+                if not runs:
+                    cells.append("-")
+                    continue
+                cell = _mean_min(_scores(runs)) + (f", {len(runs)} seeds" if len(runs) != GOAL_SEEDS else "")
+                if len(runs) >= GOAL_SEEDS and reaches_goal(_scores(runs)):
+                    reached[e] += 1
+                    cell = f"**{cell}**"
+                cells.append(cell)
+            walls = [r["summary"]["wall_time_s"] for r in by_budget.get(budgets[-1], [])]
+            wall = f"{min(walls):,.0f} to {max(walls):,.0f}" if walls else "-"
+            lines.append(f"| {config} | {n} | " + " | ".join(cells) + f" | {wall} |")
+        lines.append("\nThe goal reached on " + ", ".join(f"{reached[e]} of {len(groups)} configs at {e:,} episodes"
+                                                           for e in budgets) + ".")
+        parts.append("\n".join(lines))
+    return "\n\n".join(parts)
 
 
 SHARED_SUFFIX = "_shared"  # configs/X_shared.toml is X with co-channel interference (links = "shared")
@@ -528,6 +576,10 @@ def main(argv=None) -> int:
                f"over {GOAL_SEEDS} seeds)\n\n" + goal_rows(rows) + "\n\n" + goal if goal else "")
             + "\n\n## Normalised scores of the multi-UAV configs\n\n"
             + findings(rows) + "\n\n## Results (mean ± standard deviation over seeds)\n\n" + table(rows) + "\n")
+    budgets = budget_table(rows)
+    if budgets:  # one learner's goal studies at several budgets: side by side
+        text += (f"\n## The goal at each budget (normalised score mean (min) over seeds; in bold where it is >= "
+                 f"{GOAL_MEAN} mean and >= {GOAL_MIN} min)\n\n" + budgets + "\n")
     if any(r["learner"].startswith("benchmarl-") for r in rows):  # another library's runs: compare at equal env steps
         text += "\n## Every library at the same budget of environment steps\n\n" + ecosystem(rows) + "\n"
     print(text)
