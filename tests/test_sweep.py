@@ -453,6 +453,7 @@ def test_goal_studies_of_one_setting_at_several_budgets_are_tabled_side_by_side_
     goal = report.goal_rows(rows).splitlines()
     assert goal[2].startswith("| c2 | 2 | 0.99 % | 0.960 (0.950) / ") and "| tabular |" in goal[2]
     assert "| c2 | 2 | tabular | max_snr/difference | 3 | 1,600 | 0.960 | 0.950 |" in report.goal_table(rows)
+    assert "| c2 | tabular | - | goal | 0.96 (0.95) | goal |" in report.findings(rows)
     assert report.budget_table([r for r in rows if r["summary"]["episodes"] == 800]) == ""
 
 

@@ -129,10 +129,24 @@ def _ms(values, fmt="{:.3f}") -> str:
     return fmt.format(v.mean()) + " ± " + fmt.format(v.std(ddof=1))
 
 
+def _budget(row: dict) -> int:
+    """What tells apart goal runs of one setting from studies at different budgets (reported together): their
+    episodes. Other variants are grouped by their setting alone (a wall-time budget gives each seed its own count)."""
+    return row["summary"].get("episodes", 0) if row["variant"] == GOAL else 0
+
+
+def _largest_goal_budget(rows: list[dict]) -> list[dict]:
+    """The rows, with each learner's goal runs on a config at its largest budget only (`_goal_groups`)."""
+    largest = defaultdict(int)
+    for r in rows:
+        largest[(r["config"], r["learner"])] = max(largest[(r["config"], r["learner"])], _budget(r))
+    return [r for r in rows if _budget(r) == largest[(r["config"], r["learner"])] or r["variant"] != GOAL]
+
+
 def table(rows: list[dict]) -> str:
     groups = defaultdict(list)
     for r in rows:
-        groups[(r["config"], r["n"], r["learner"], r["variant"], r["modes"])].append(r)
+        groups[(r["config"], r["n"], r["learner"], r["variant"], r["modes"], _budget(r))].append(r)
     head = ("| config | N | learner | variant | modes | seeds | episodes | wall time [s] | mean sum rate | "
             "fraction of reference | normalised score | certified score | safety act. | collisions | landed |")
     lines = [head, "|" + "---|" * (head.count("|") - 1)]
@@ -157,7 +171,7 @@ def findings(rows: list[dict], goal: float = 0.9) -> str:
     """Per multi-UAV config and learner: the base setting's normalised score and the best variant's,
     mean over seeds, against the goal of `goal`."""
     groups = defaultdict(list)
-    for r in rows:
+    for r in _largest_goal_budget(rows):
         if r["n"] > 1:
             groups[(r["config"], r["learner"], r["variant"])].append(r["summary"]["normalised_score"])
     lines = [f"| config | learner | base: normalised score (min over seeds) | best variant | its score (min) | goal {goal} reached by |",
@@ -259,8 +273,7 @@ def _goal_groups(rows: list[dict]) -> dict:
             groups[(r["config"], r["n"])][r["learner"]].append(r)
     for by_learner in groups.values():
         for learner, runs in by_learner.items():
-            largest = max(r["summary"].get("episodes", 0) for r in runs)
-            by_learner[learner] = [r for r in runs if r["summary"].get("episodes", 0) == largest]
+            by_learner[learner] = _largest_goal_budget(runs)
     return groups
 
 
