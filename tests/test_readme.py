@@ -71,6 +71,7 @@ QUICK = {
     # results/: the archive of a sweep (after the sweep, before the report), and the report on it
     **{c: "python -m uavbs_marl.archive {tmp}/goal_ppo {tmp}/results/goal_ppo" for c in (
         "python -m uavbs_marl.archive runs/X results/X", "python -m uavbs_marl.archive runs/goal_ppo results/goal_ppo",
+        "python -m uavbs_marl.archive runs/ecosystem results/ecosystem",
         "python -m uavbs_marl.archive SRC DEST")},
     **{c: "python -m uavbs_marl.report {tmp}/results/goal_ppo" for c in (
         "python -m uavbs_marl.report DEST", "python -m uavbs_marl.report DIR")},
@@ -119,7 +120,8 @@ QUICK = {
     "make setup-benchmarl": None,
     "python -m uavbs_marl.integrations.benchmarl --algorithm mappo --config configs/clusters_n2.toml": None,
     "python -m uavbs_marl.integrations.benchmarl study --out runs/ecosystem --workers 2": None,
-    "python -m uavbs_marl.docs --ecosystem runs/ecosystem": None,  # rewrites docs/interop.md: checked by --check
+    "python -m uavbs_marl.docs --ecosystem results/ecosystem": None,  # rewrites docs/interop.md
+    "python -m uavbs_marl.report results/ecosystem": "python -m uavbs_marl.report results/ecosystem",  # its archive
     "python -m uavbs_marl.report": "python -m uavbs_marl.report {tmp}/sweep",
     "python -m uavbs_marl.report runs/ecosystem": "python -m uavbs_marl.report {tmp}/sweep",  # the same program
     "python -m uavbs_marl.docs": "python -m uavbs_marl.docs --check",

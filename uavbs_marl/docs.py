@@ -3,7 +3,7 @@ from run directories.
 
     python -m uavbs_marl.docs                       # config reference and CLI help (from the code)
     python -m uavbs_marl.docs --paper runs/paper_n1 --sweep runs/sweep --bench benchmarks/results.json
-    python -m uavbs_marl.docs --ecosystem runs/ecosystem   # the study of BenchMARL's and our learners
+    python -m uavbs_marl.docs --ecosystem results/ecosystem   # the study of BenchMARL's and our learners
     python -m uavbs_marl.docs --goal results/goal results/goal_tabular_3200k results/goal_ppo   # the goal table of all six learners
                                                     # (README headline, docs/sweep.md in full)
     python -m uavbs_marl.docs --goal-ppo results/goal_ppo   # docs/sweep.md's section of the PPO learners' study
