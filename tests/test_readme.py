@@ -38,6 +38,7 @@ QUICK = {
     # the same program as make run: one run serves both (train --force is tests/test_train_cli.py's)
     "python -m uavbs_marl.train --n-uavs 1": "python -m uavbs_marl.train --n-uavs 1 --episodes 200 --out {run}",
     "make test": None,  # this is the command running now
+    "make test-fast": None,  # the same suite less the tests marked slow
     "make bench": "python -m benchmarks.run --quick --only env tabular --out-dir {tmp}/bench",
     "python -m benchmarks.run": "python -m benchmarks.run --quick --only env tabular --out-dir {tmp}/bench",
     "python -m benchmarks.run [--quick]": "python -m benchmarks.run --quick --only env tabular --out-dir {tmp}/bench",
