@@ -367,7 +367,7 @@ def budget_table(rows: list[dict]) -> str:
     by_learner = defaultdict(lambda: defaultdict(lambda: defaultdict(list)))  # learner -> (config, N) -> episodes
     for r in sorted(rows, key=lambda r: r["seed"]):
         if r["variant"] == GOAL:
-            by_learner[r["learner"]][(r["config"], r["n"])][r["summary"]["episodes"]].append(r)
+            by_learner[r["learner"]][(r["config"], r["n"])][_budget(r)].append(r)
     parts = []
     for learner in _learner_order(by_learner):
         groups = by_learner[learner]
