@@ -111,3 +111,62 @@ def test_set_rng_state_continues_the_streams():
         assert np.array_equal(b.step(acts[t]).link_rate, expected)
     with pytest.raises(ValueError, match="shape"):
         b.set_rng_state(np.zeros(3, dtype=np.uint64))
+
+
+def _splitmix_uniforms(state: int, n: int):
+    """n uniforms of splitmix64 from `state`, in plain Python integers (Vigna's splitmix64.c), and the
+    state after them: an implementation apart from the compiled one in envs/channel.py."""
+    mask = (1 << 64) - 1
+    out = []
+    for _ in range(n):
+        state = (state + 0x9E3779B97F4A7C15) & mask
+        z = state
+        z = ((z ^ (z >> 30)) * 0xBF58476D1CE4E5B9) & mask
+        z = ((z ^ (z >> 27)) * 0x94D049BB133111EB) & mask
+        out.append(((z ^ (z >> 31)) >> 11) / 2.0**53)
+    return np.array(out), state
+
+
+@pytest.mark.parametrize("association, sharing", [("max_snr", "team"), ("max_snr", "own"),
+                                                  ("max_snr", "difference"), ("all", "difference")])
+def test_faded_step_of_four_uavs_against_a_model_that_draws_every_link(association, sharing):
+    """Rules 4 and 5 with fading, N = 4 and K = 5, against numpy: every link draws its uniform in
+    UAV-major order and gets its rate by eqs. (3)-(5), the server is the largest gain (ties to the lower
+    index, numpy's argmax), the runner-up the largest of the others; links that do not serve carry 0.
+    The step computes only the rates it reads (envs/world.py, `_faded_rates`): this pins that it reads
+    the right ones and leaves the stream where drawing every link would."""
+    sc = Scenario.random(8, 8, 5, 2, seed=4, n_uavs=4).replace(boundary_penalty=0.0, safety_penalty=0.0,
+                                                                 collision_penalty=0.0)
+    w = World(sc, 3, association, sharing)
+    w.reset(seed=7)
+    gain, sigma, (n_uavs, n_users) = sc.gain_map, sc.rayleigh_scale, (sc.n_uavs, sc.n_users)
+    acts = np.random.default_rng(2).integers(0, 4, size=(sc.flight_time, 3, n_uavs))
+    runner_ups = 0
+    for a in acts:
+        before = [int(s) for s in w.state.rng]
+        out = w.step(a)
+        for b in range(3):
+            u, after = _splitmix_uniforms(before[b], n_uavs * n_users)
+            assert int(w.state.rng[b]) == after
+            x = sigma * np.sqrt(-2.0 * np.log(1.0 - u.reshape(n_uavs, n_users)))
+            g = np.array([[gain[k, px, py] for k in range(n_users)] for px, py in w.state.pos[b]])  # [N, K]
+            rate = np.log2(1.0 + g * 10.0 ** (x / 10.0))
+            if association == "all":
+                served = runner_up = np.full(n_users, -1)
+                link = rate
+                diff = rate.sum(axis=1)
+            else:
+                served = g.argmax(axis=0)
+                others = np.where(np.arange(n_uavs)[:, None] == served[None, :], -np.inf, g)
+                runner_up = others.argmax(axis=0)
+                link = np.where(np.arange(n_uavs)[:, None] == served[None, :], rate, 0.0)
+                diff = np.zeros(n_uavs)
+                for k in range(n_users):
+                    diff[served[k]] += rate[served[k], k] - rate[runner_up[k], k]
+            want = {"team": np.full(n_uavs, link.sum()), "own": link.sum(axis=1), "difference": diff}[sharing]
+            assert np.array_equal(out.served[b], served)
+            assert np.array_equal(out.runner_up[b], runner_up)
+            assert np.allclose(out.link_rate[b], link, rtol=0, atol=1e-12)
+            assert np.allclose(out.reward[b], want, rtol=0, atol=1e-12)
+            runner_ups += int((runner_up >= 0).sum())
+    assert association == "all" or runner_ups > 0

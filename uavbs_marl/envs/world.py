@@ -97,7 +97,10 @@ State = namedtuple("State", "pos t rng map")
 # (rule 2). "landed" alone always means: on its landing cell with no flight left.
 # transmit: with shared links, the UAV transmitted in the step (it served someone, or idle_transmit);
 # always True with orthogonal links (each link its own channel: nothing to switch off).
-Out = namedtuple("Out", "reward link_rate served safety bump collide early_landing transmit")
+# runner_up [B, K]: with max_snr, the UAV that would serve user k had its server not flown (the best of the
+# others by large-scale gain, ties to the lower index), -1 if there is none or with association all; the
+# difference reward and the rates it reads need it, so the association finds it in the same pass.
+Out = namedtuple("Out", "reward link_rate served safety bump collide early_landing transmit runner_up")
 
 
 @njit(cache=True, inline="always")
@@ -142,13 +145,13 @@ def _mark_collisions(b, pos, landing_cell, collide):
 
 
 @njit(cache=True, inline="always", _nrt=False)
-def _difference_rewards(b, pos, gain, n_users, served, link_rate, reward):
+def _difference_rewards(b, n_users, served, runner_up, link_rate, reward):
     """reward[b, n] = the sum rate minus the sum rate had UAV n not flown (Wolpert and Tumer's
     difference reward), from every link's rate before the association zeroes the links that do not
     serve. A user served by n would be served by the best of the other UAVs (max_snr: the largest
     gain, ties to the lower index), so n is credited with the rate it adds over that UAV's; under
     association all (served = -1) every link adds its own rate, and the difference reward is own."""
-    n_uavs = pos.shape[1]
+    n_uavs = link_rate.shape[1]
     for n in range(n_uavs):
         reward[b, n] = 0.0
     for k in range(n_users):
@@ -157,44 +160,27 @@ def _difference_rewards(b, pos, gain, n_users, served, link_rate, reward):
             for n in range(n_uavs):
                 reward[b, n] += link_rate[b, n, k]
             continue
-        second = -1
-        second_gain = 0.0
-        for n in range(n_uavs):
-            if n != s:
-                g = gain[k, pos[b, n, 0], pos[b, n, 1]]
-                if second < 0 or g > second_gain:
-                    second = n
-                    second_gain = g
+        second = runner_up[b, k]
         reward[b, s] += link_rate[b, s, k] - (link_rate[b, second, k] if second >= 0 else 0.0)
 
 
 @njit(cache=True, inline="always", _nrt=False)
-def _server_without(b, k, skip, pos, gain, served):
-    """The UAV serving user k had UAV `skip` not flown (skip = -1: as served): the best of the others
-    by large-scale gain, ties to the lower index; -1 if there is no other."""
-    s = served[b, k]
-    if s != skip:
-        return s
-    best = -1
-    best_gain = 0.0
-    for n in range(pos.shape[1]):
-        if n != skip:
-            g = gain[k, pos[b, n, 0], pos[b, n, 1]]
-            if best < 0 or g > best_gain:
-                best = n
-                best_gain = g
-    return best
+def _server_without(b, k, skip, out):
+    """The UAV serving user k had UAV `skip` not flown (skip = -1: as served): its server, or if that is
+    `skip` the runner-up (-1 if there is no other)."""
+    s = out.served[b, k]
+    return s if s != skip else out.runner_up[b, k]
 
 
 @njit(cache=True, inline="always", _nrt=False)
-def _transmits_without(b, j, skip, pos, gain, n_users, out):
+def _transmits_without(b, j, skip, n_users, out):
     """Whether UAV j transmits had UAV `skip` not flown (skip = -1: in the step as flown)."""
     if out.transmit[b, j]:
         return True  # it keeps its users without `skip`, and idle_transmit is in out.transmit already
     if skip < 0:
         return False
     for k in range(n_users):
-        if out.served[b, k] == skip and _server_without(b, k, skip, pos, gain, out.served) == j:
+        if out.served[b, k] == skip and out.runner_up[b, k] == j:
             return True
     return False
 
@@ -203,9 +189,8 @@ def _transmits_without(b, j, skip, pos, gain, n_users, out):
 def _shared_rate(b, k, skip, m, pos, static, out):
     """User k's rate on the shared band had UAV `skip` not flown (skip = -1: as flown), on map m. With fading,
     out.link_rate[b, :, k] holds the received powers S_n of the step's draws."""
-    gain = static.gain[m]
     n_users = static.n_users[m]
-    s = _server_without(b, k, skip, pos, gain, out.served)
+    s = _server_without(b, k, skip, out)
     if s < 0:
         return 0.0
     sx = pos[b, s, 0]
@@ -214,13 +199,13 @@ def _shared_rate(b, k, skip, m, pos, static, out):
     if static.fading:
         interference = 0.0
         for j in range(n_uavs):
-            if j != s and j != skip and _transmits_without(b, j, skip, pos, gain, n_users, out):
+            if j != s and j != skip and _transmits_without(b, j, skip, n_users, out):
                 interference += out.link_rate[b, j, k]
         return sinr_rate(out.link_rate[b, s, k], interference)
     # expected: sum_q A_s[q] prod_j M_j[q] over the transmitting interferers j (channel.py)
     alone = True
     for j in range(n_uavs):
-        if j != s and j != skip and _transmits_without(b, j, skip, pos, gain, n_users, out):
+        if j != s and j != skip and _transmits_without(b, j, skip, n_users, out):
             alone = False
     if alone:
         return static.expected_rate[m, k, sx, sy]
@@ -228,7 +213,7 @@ def _shared_rate(b, k, skip, m, pos, static, out):
     for q in range(static.interference_a.shape[4]):
         p = static.interference_a[m, k, sx, sy, q]
         for j in range(n_uavs):
-            if j != s and j != skip and _transmits_without(b, j, skip, pos, gain, n_users, out):
+            if j != s and j != skip and _transmits_without(b, j, skip, n_users, out):
                 p *= static.interference_m[m, k, pos[b, j, 0], pos[b, j, 1], q]
         acc += p
     return acc
@@ -268,6 +253,36 @@ def _serve_shared(b, state, static, out):
 
 
 @njit(cache=True, inline="always", _nrt=False)
+def _faded_rates(b, state, static, gain, n_users, out):
+    """Orthogonal links with fading: link_rate[b, n, k] = the rate of link (n, k) under its draw, for
+    every link whose rate the step reads: the server's, with difference rewards also the runner-up's,
+    and every link under association all. Rule 4 draws for every link, UAV-major, and so does this, but
+    a link whose rate is never read keeps its uniform number (the caller zeroes it) and skips the four
+    libm calls of its rate: with N = 8 and K = 16 that leaves 16 (32 with difference rewards) of 128.
+    The rates and the stream are those of computing every link, bit for bit. (Drawing only the needed
+    numbers, from splitmix64's counter, measured slower than this sequential pass.)"""
+    pos = state.pos
+    rng = state.rng
+    link_rate = out.link_rate
+    n_uavs = pos.shape[1]
+    sigma = static.rayleigh_scale
+    difference = static.reward_sharing == SHARE_DIFFERENCE
+    for n in range(n_uavs):
+        for k in range(n_users):
+            link_rate[b, n, k] = uniform(rng, b)
+    for k in range(n_users):
+        s = out.served[b, k]
+        if s < 0:
+            for n in range(n_uavs):
+                link_rate[b, n, k] = rate(gain[k, pos[b, n, 0], pos[b, n, 1]], rayleigh(link_rate[b, n, k], sigma))
+            continue
+        link_rate[b, s, k] = rate(gain[k, pos[b, s, 0], pos[b, s, 1]], rayleigh(link_rate[b, s, k], sigma))
+        r = out.runner_up[b, k]
+        if difference and r >= 0:
+            link_rate[b, r, k] = rate(gain[k, pos[b, r, 0], pos[b, r, 1]], rayleigh(link_rate[b, r, k], sigma))
+
+
+@njit(cache=True, inline="always", _nrt=False)
 def _serve(b, state, static, out):
     """Rules 4 and 5 (module docstring) for the UAVs where they are: association, rates, rewards."""
     pos = state.pos
@@ -280,39 +295,49 @@ def _serve(b, state, static, out):
         expected = static.expected_rate[m]
     link_rate = out.link_rate
     served = out.served
+    runner_up = out.runner_up
     n_uavs = pos.shape[1]
     n_users = static.n_users[m]
     for k in range(n_users, gain.shape[0]):  # users the map does not have (a pool's padding): no link
         served[b, k] = -1
+        runner_up[b, k] = -1
         for n in range(n_uavs):
             link_rate[b, n, k] = 0.0
-    # association
+    # association, and the runner-up in the same pass: a UAV that beats the best so far makes the best
+    # the runner-up (it beat every earlier one, or tied and came first); one that does not may beat the
+    # runner-up. Strict comparisons keep both ties at the lower index.
     for k in range(n_users):
         best = -1  # ASSOC_ALL: served by every UAV
+        second = -1
         if static.association == ASSOC_MAX_SNR:
             best = 0
             best_gain = gain[k, pos[b, 0, 0], pos[b, 0, 1]]
+            second_gain = 0.0
             for n in range(1, n_uavs):
                 g = gain[k, pos[b, n, 0], pos[b, n, 1]]
                 if g > best_gain:
+                    second = best
+                    second_gain = best_gain
                     best_gain = g
                     best = n
+                elif second < 0 or g > second_gain:
+                    second = n
+                    second_gain = g
         served[b, k] = best
+        runner_up[b, k] = second
     if static.links == LINKS_SHARED:
         total = _serve_shared(b, state, static, out)
     else:
         # rates (fading drawn for every link, UAV-major, so the stream does not depend on the mode);
         # first every link's rate as if it served, then the links that do not serve are zeroed
-        for n in range(n_uavs):
-            x = pos[b, n, 0]
-            y = pos[b, n, 1]
-            for k in range(n_users):
-                if static.fading:
-                    link_rate[b, n, k] = rate(gain[k, x, y], rayleigh(uniform(state.rng, b), static.rayleigh_scale))
-                else:
-                    link_rate[b, n, k] = expected[k, x, y]
+        if static.fading:
+            _faded_rates(b, state, static, gain, n_users, out)
+        else:
+            for n in range(n_uavs):
+                for k in range(n_users):
+                    link_rate[b, n, k] = expected[k, pos[b, n, 0], pos[b, n, 1]]
         if static.reward_sharing == SHARE_DIFFERENCE:
-            _difference_rewards(b, pos, gain, n_users, served, link_rate, out.reward)
+            _difference_rewards(b, n_users, served, out.runner_up, link_rate, out.reward)
         total = 0.0
         for n in range(n_uavs):
             for k in range(n_users):
@@ -679,6 +704,7 @@ def make_out(scenario, n_envs: int, n_users: int | None = None) -> Out:
         collide=np.zeros((n_envs, n), dtype=np.bool_),
         early_landing=np.zeros((n_envs, n), dtype=np.bool_),
         transmit=np.ones((n_envs, n), dtype=np.bool_),
+        runner_up=np.zeros((n_envs, k), dtype=np.int64),
     )
 
 

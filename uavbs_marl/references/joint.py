@@ -65,7 +65,8 @@ def _expected_world(scenario, association: str, n_uavs: int | None = None):
                   rng=np.zeros(1, dtype=np.uint64), map=np.zeros(1, dtype=np.int64))
     flags = {name: np.zeros((1, n), dtype=np.bool_) for name in ("safety", "bump", "collide", "early_landing")}
     out = Out(reward=np.zeros((1, n)), link_rate=np.zeros((1, n, sc.n_users)),
-              served=np.zeros((1, sc.n_users), dtype=np.int64), transmit=np.ones((1, n), dtype=np.bool_), **flags)
+              served=np.zeros((1, sc.n_users), dtype=np.int64), transmit=np.ones((1, n), dtype=np.bool_),
+              runner_up=np.zeros((1, sc.n_users), dtype=np.int64), **flags)
     return static, state, out
 
 
