@@ -198,7 +198,11 @@ def no_trainer_left() -> bool:
 
 @pytest.mark.slow(seconds=60)
 def test_a_killed_worker_is_retried_from_its_checkpoint_and_ctrl_c_then_rerun_resumes(config_dir, reference,
-                                                                                      tmp_path):
+                                                                                      cluster, tmp_path):
+    """The sweep on a Ray it starts itself (a laptop's `--backend ray`): a killed worker's run is retried from its
+    checkpoint, Ctrl-C stops it with a checkpoint of every run in flight, and the rerun, on the module's cluster
+    (another Ray than the one the runs began on: a sweep's runs belong to its folder, not to a cluster; and one Ray
+    start fewer, seconds of CPU), resumes them to the uninterrupted result."""
     out = tmp_path / "sweep"
     cmd = sweep_cmd(*TINY_ARGS, "--config-dir", config_dir, "--out", out, "--backend", "ray")
     # Ctrl-C as a terminal sends it: to the driver's whole process group
@@ -238,7 +242,7 @@ def test_a_killed_worker_is_retried_from_its_checkpoint_and_ctrl_c_then_rerun_re
     log = (out / "_logs" / f"{victim}.log").read_text()
     assert "retrying from its checkpoint at episode" in log, log
 
-    proc = run(cmd)
+    proc = run([*cmd, "--address", cluster[0].address])
     assert proc.returncode == 0, proc.stdout + proc.stderr
     assert_tiny_correct(out, reference)
 

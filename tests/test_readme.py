@@ -78,13 +78,13 @@ QUICK = {
         "python -m uavbs_marl.report DEST", "python -m uavbs_marl.report DIR")},
     "python -m uavbs_marl.report results/fleet_n4_ppo_settings": "python -m uavbs_marl.report results/fleet_n4_ppo_settings",
     "python -m uavbs_marl.report results/goal_mappo_fast": "python -m uavbs_marl.report results/goal_mappo_fast",
-    # the table's goal study at 3.2 million episodes (2026-12-24): as logged, the README's short form, and the tables
-    # (the six learners' goal table, the models table and the table's three budgets, from the archives: they rewrite
-    # the pages)
+    # the table's goal study at 3.2 million episodes (its run of 2026-12-24 with the faster world step, the archive's):
+    # as logged, the README's short form, and the tables (the six learners' goal table, the models table and the
+    # table's three budgets, from the archives: they rewrite the pages)
     "python -m uavbs_marl.sweep --goal --learners tabular --workers 2 --configs fleet_n8 fleet_n4 city30_n3 street_n2 "
-    "clusters_n2_shared clusters_n2 paper_n3 paper_n2_shared paper_n2 --out runs/goal_tabular_3200k":
+    "clusters_n2_shared clusters_n2 paper_n3 paper_n2_shared paper_n2 --out runs/goal_tabular_fast":
         "python -m uavbs_marl.sweep --quick --goal --learners tabular --out {tmp}/goal",
-    "python -m uavbs_marl.sweep --goal --learners tabular --workers 2 --configs ... --out runs/goal_tabular_3200k":
+    "python -m uavbs_marl.sweep --goal --learners tabular --workers 2 --configs ... --out runs/goal_tabular_fast":
         "python -m uavbs_marl.sweep --quick --goal --learners tabular --out {tmp}/goal",
     "python -m uavbs_marl.docs --goal results/goal results/goal_tabular_3200k results/goal_ppo": None,
     "python -m uavbs_marl.docs --models results/goal results/goal_tabular_3200k results/goal_ppo": None,
