@@ -50,7 +50,7 @@ def test_a_pool_flies_every_map_as_a_world_of_that_map_alone(sharing):
     pool.assign(np.arange(B) % 3)
     rng = np.random.default_rng(0)
     actions = rng.integers(0, 4, size=(steps, B, 2))
-    got = {"reward": [], "rate": [], "served": [], "mask": [], "obs": []}
+    got = {"reward": [], "rate": [], "served": [], "runner_up": [], "mask": [], "obs": []}
     for t in range(steps):
         got["mask"].append(pool.action_masks().copy())
         got["obs"].append(pool.observations(view="map"))
@@ -58,6 +58,7 @@ def test_a_pool_flies_every_map_as_a_world_of_that_map_alone(sharing):
         got["reward"].append(out.reward.copy())
         got["rate"].append(out.link_rate.copy())
         got["served"].append(out.served.copy())
+        got["runner_up"].append(out.runner_up.copy())
     for b in range(B):
         m = maps[b % 3]
         alone = World(m, 1, "max_snr", sharing)
@@ -71,7 +72,9 @@ def test_a_pool_flies_every_map_as_a_world_of_that_map_alone(sharing):
             K = m.n_users
             np.testing.assert_array_equal(out.link_rate[0], got["rate"][t][b][:, :K])
             np.testing.assert_array_equal(out.served[0], got["served"][t][b][:K])
+            np.testing.assert_array_equal(out.runner_up[0], got["runner_up"][t][b][:K])
             assert (got["rate"][t][b][:, K:] == 0).all() and (got["served"][t][b][K:] == -1).all()
+            assert (got["runner_up"][t][b][K:] == -1).all()
 
 
 def test_a_refreshed_pool_flies_its_new_maps_exactly_too():
