@@ -78,6 +78,8 @@ QUICK = {
         "python -m uavbs_marl.report DEST", "python -m uavbs_marl.report DIR")},
     "python -m uavbs_marl.report results/fleet_n4_ppo_settings": "python -m uavbs_marl.report results/fleet_n4_ppo_settings",
     "python -m uavbs_marl.report results/goal_mappo_fast": "python -m uavbs_marl.report results/goal_mappo_fast",
+    **{f"python -m uavbs_marl.report results/{d}": f"python -m uavbs_marl.report results/{d}"
+       for d in ("mappo_separate_networks", "mappo_hidden128")},
     # the table's goal study at 3.2 million episodes (its run of 2026-12-24 with the faster world step, the archive's):
     # as logged, the README's short form, and the tables (the six learners' goal table, the models table and the
     # table's three budgets, from the archives: they rewrite the pages)
