@@ -253,6 +253,12 @@ def _serve_shared(b, state, static, out):
 
 
 @njit(cache=True, inline="always", _nrt=False)
+def _rate_of_draw(b, n, k, pos, gain, link_rate, sigma):
+    """link_rate[b, n, k], holding link (n, k)'s uniform draw, becomes that link's faded rate."""
+    link_rate[b, n, k] = rate(gain[k, pos[b, n, 0], pos[b, n, 1]], rayleigh(link_rate[b, n, k], sigma))
+
+
+@njit(cache=True, inline="always", _nrt=False)
 def _faded_rates(b, state, static, gain, n_users, out):
     """Orthogonal links with fading: link_rate[b, n, k] = the rate of link (n, k) under its draw, for
     every link whose rate the step reads: the server's, with difference rewards also the runner-up's,
@@ -274,12 +280,12 @@ def _faded_rates(b, state, static, gain, n_users, out):
         s = out.served[b, k]
         if s < 0:
             for n in range(n_uavs):
-                link_rate[b, n, k] = rate(gain[k, pos[b, n, 0], pos[b, n, 1]], rayleigh(link_rate[b, n, k], sigma))
+                _rate_of_draw(b, n, k, pos, gain, link_rate, sigma)
             continue
-        link_rate[b, s, k] = rate(gain[k, pos[b, s, 0], pos[b, s, 1]], rayleigh(link_rate[b, s, k], sigma))
+        _rate_of_draw(b, s, k, pos, gain, link_rate, sigma)
         r = out.runner_up[b, k]
         if difference and r >= 0:
-            link_rate[b, r, k] = rate(gain[k, pos[b, r, 0], pos[b, r, 1]], rayleigh(link_rate[b, r, k], sigma))
+            _rate_of_draw(b, r, k, pos, gain, link_rate, sigma)
 
 
 @njit(cache=True, inline="always", _nrt=False)
@@ -329,7 +335,8 @@ def _serve(b, state, static, out):
         total = _serve_shared(b, state, static, out)
     else:
         # rates (fading drawn for every link, UAV-major, so the stream does not depend on the mode);
-        # first every link's rate as if it served, then the links that do not serve are zeroed
+        # first each link's rate as if it served (with fading only the links read: _faded_rates), then the
+        # links that do not serve are zeroed
         if static.fading:
             _faded_rates(b, state, static, gain, n_users, out)
         else:
@@ -337,7 +344,7 @@ def _serve(b, state, static, out):
                 for k in range(n_users):
                     link_rate[b, n, k] = expected[k, pos[b, n, 0], pos[b, n, 1]]
         if static.reward_sharing == SHARE_DIFFERENCE:
-            _difference_rewards(b, n_users, served, out.runner_up, link_rate, out.reward)
+            _difference_rewards(b, n_users, served, runner_up, link_rate, out.reward)
         total = 0.0
         for n in range(n_uavs):
             for k in range(n_users):
@@ -692,9 +699,11 @@ def make_state(scenario, n_envs: int) -> State:
     )
 
 
-def make_out(scenario, n_envs: int, n_users: int | None = None) -> Out:
-    """The per-environment outputs; `n_users`: the user axis (a pool's largest K; default the scenario's)."""
-    n, k = scenario.n_uavs, scenario.n_users if n_users is None else n_users
+def make_out(scenario, n_envs: int, n_users: int | None = None, n_uavs: int | None = None) -> Out:
+    """The per-environment outputs; `n_users`: the user axis (a pool's largest K; default the scenario's);
+    `n_uavs`: the UAV axis (default the scenario's N; a reference scoring fewer UAVs' cells uses fewer)."""
+    n = scenario.n_uavs if n_uavs is None else n_uavs
+    k = scenario.n_users if n_users is None else n_users
     return Out(
         reward=np.zeros((n_envs, n)),
         link_rate=np.zeros((n_envs, n, k)),

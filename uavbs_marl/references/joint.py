@@ -38,10 +38,10 @@ from ..envs.world import (
     DX,
     DY,
     N_ACTIONS,
-    Out,
     State,
     check_links,
     landing_mask,
+    make_out,
     make_static,
     pair_sum_rates,
     score_cells,
@@ -63,11 +63,7 @@ def _expected_world(scenario, association: str, n_uavs: int | None = None):
     n = sc.n_uavs if n_uavs is None else n_uavs
     state = State(pos=np.zeros((1, n, 2), dtype=np.int64), t=np.zeros(1, dtype=np.int64),
                   rng=np.zeros(1, dtype=np.uint64), map=np.zeros(1, dtype=np.int64))
-    flags = {name: np.zeros((1, n), dtype=np.bool_) for name in ("safety", "bump", "collide", "early_landing")}
-    out = Out(reward=np.zeros((1, n)), link_rate=np.zeros((1, n, sc.n_users)),
-              served=np.zeros((1, sc.n_users), dtype=np.int64), transmit=np.ones((1, n), dtype=np.bool_),
-              runner_up=np.zeros((1, sc.n_users), dtype=np.int64), **flags)
-    return static, state, out
+    return static, state, make_out(sc, 1, n_uavs=n)
 
 
 def _scored(scenario, cells: np.ndarray, association: str) -> np.ndarray:
