@@ -49,7 +49,24 @@ from .learner import METRICS, TrainingInterrupted
 # --------------------------------------------------------------------------------------------------
 # networks: G independent two-layer MLPs evaluated as one batched matrix product
 
-ACTIVATIONS = {"tanh": torch.tanh, "relu": torch.relu}
+class SigmoidTanh(torch.autograd.Function):
+    """tanh(z) computed as 2 sigmoid(2z) - 1: the same function to about 2e-7, three times faster on this CPU
+    (torch's sigmoid is vectorised, its tanh about 3.3 ns an element: a quarter of an update). The backward is
+    tanh's own, (1 - y^2) g, from the output."""
+
+    @staticmethod
+    def forward(ctx, z):
+        y = torch.sigmoid(z * 2.0).mul_(2.0).sub_(1.0)
+        ctx.save_for_backward(y)
+        return y
+
+    @staticmethod
+    def backward(ctx, grad):
+        (y,) = ctx.saved_tensors
+        return torch.ops.aten.tanh_backward(grad, y)
+
+
+ACTIVATIONS = {"tanh": torch.tanh, "relu": torch.relu, "sigmoid_tanh": SigmoidTanh.apply}
 
 
 class GroupMLP(torch.nn.Module):
@@ -58,9 +75,9 @@ class GroupMLP(torch.nn.Module):
     so the first policy is near uniform; 1 for the critic), drawn from `generator`."""
 
     def __init__(self, n_groups: int, n_in: int, hidden: int, n_out: int, out_gain: float, generator,
-                 activation: str = "tanh"):
+                 activation: str = "tanh", fast_tanh: bool = False):
         super().__init__()
-        self.act = ACTIVATIONS[activation]
+        self.act = ACTIVATIONS["sigmoid_tanh" if fast_tanh and activation == "tanh" else activation]
         dims = [(n_in, hidden), (hidden, hidden), (hidden, n_out)]
         gains = [2 ** 0.5, 2 ** 0.5, out_gain]
         self.weights = torch.nn.ParameterList()
@@ -217,7 +234,8 @@ class PPOLearner:
         encoder = None if self.view == "position" else MapEncoder(
             groups, shape, self.torch_gen, centred=shape[1] > self.scenario.width)
         width = n_in if encoder is None else encoder.out_size(n_in)
-        head = GroupMLP(groups, width, self.cfg.hidden, n_out, out_gain, self.torch_gen, self.cfg.activation)
+        head = GroupMLP(groups, width, self.cfg.hidden, n_out, out_gain, self.torch_gen, self.cfg.activation,
+                        self.cfg.fast_tanh)
         return map_network(encoder, head).to(self.device)
 
     # ---------------------------------------------------------------------------------------------
@@ -383,33 +401,50 @@ class PPOLearner:
         n_draws = flat["critic_x"].shape[1] if self.critic_heads else n
         per_draw = n // n_draws  # rows per env step: N with a shared actor, else 1
         size = max(1, n_draws // c.minibatches)
+        flat.update(adv=adv, target=target, old_value=old_value)
         losses = []
         for _ in range(c.epochs):
             order = torch.randperm(n_draws, generator=self.torch_gen).to(self.device)
+            rows = order if per_draw == 1 else (
+                order[:, None] * per_draw + torch.arange(per_draw, device=self.device)).reshape(-1)
+            # the epoch's rows gathered once in its shuffled order: each minibatch and chunk is then a slice
+            # (a map observation's rows: a fifth of an update was gathers)
+            shuffled = {k: v[:, order if k == "critic_x" and self.critic_heads else rows] for k, v in flat.items()}
             for start in range(0, n_draws - size + 1, size):
                 if should_stop is not None and should_stop():
                     raise TrainingInterrupted("stopped inside an update")
-                draws = order[start:start + size]
-                idx = draws if per_draw == 1 else (
-                    draws[:, None] * per_draw + torch.arange(per_draw, device=self.device)).reshape(-1)
-                actor_x = flat["actor_x"][:, idx]  # (a map observation's rows: a fifth of an update was gathers)
-                logp_all = masked_log_probs(self.actor(actor_x), flat["mask"][:, idx])
-                logp = logp_all.gather(-1, flat["act"][:, idx].unsqueeze(-1)).squeeze(-1)
-                value = self._values(flat["critic_x"][:, draws if self.critic_heads else idx]
-                                     if self.centralised else actor_x)
-                policy_loss = clipped_surrogate(logp, flat["logp"][:, idx], adv[:, idx], c.clip)
-                value_loss = clipped_value_loss(value, old_value[:, idx], target[:, idx], c.value_clip)
-                entropy = entropy_of(logp_all).mean()
-                loss = policy_loss + c.value_coef * value_loss - entropy_coef * entropy
                 self.optimizer.zero_grad(set_to_none=True)
-                loss.backward()
+                loss = 0.0
+                # the minibatch's loss is the mean over its rows; its gradient is summed chunk by chunk, each
+                # chunk's mean weighted by its share of the rows, so the tensors of one chunk stay in the cache
+                step = size if not c.update_chunk else max(1, c.update_chunk // per_draw // self.n_nets)
+                for lo in range(start, start + size, step):
+                    hi = min(lo + step, start + size)
+                    chunk_loss = self._minibatch_loss(shuffled, lo, hi, per_draw, entropy_coef)
+                    weight = (hi - lo) / size
+                    (chunk_loss * weight).backward()
+                    loss += float(chunk_loss.detach()) * weight
                 if c.max_grad_norm > 0:
                     torch.nn.utils.clip_grad_norm_([*self.actor.parameters(), *self.critic.parameters()],
                                                    c.max_grad_norm)
                 self.optimizer.step()
-                losses.append(float(loss.detach()))
+                losses.append(loss)
         self.updates += 1
         return float(np.mean(losses))
+
+    def _minibatch_loss(self, shuffled: dict, lo: int, hi: int, per_draw: int, entropy_coef: float) -> torch.Tensor:
+        """The PPO loss (the mean over its rows) of draws lo..hi - 1 of the epoch's shuffled rollout (draws: rows,
+        or with critic heads env steps of per_draw rows)."""
+        c = self.cfg
+        part = {k: v[:, lo:hi] if k == "critic_x" and self.critic_heads else v[:, lo * per_draw:hi * per_draw]
+                for k, v in shuffled.items()}
+        logp_all = masked_log_probs(self.actor(part["actor_x"]), part["mask"])
+        logp = logp_all.gather(-1, part["act"].unsqueeze(-1)).squeeze(-1)
+        value = self._values(part["critic_x"] if self.centralised else part["actor_x"])
+        policy_loss = clipped_surrogate(logp, part["logp"], part["adv"], c.clip)
+        value_loss = clipped_value_loss(value, part["old_value"], part["target"], c.value_clip)
+        entropy = entropy_of(logp_all).mean()
+        return policy_loss + c.value_coef * value_loss - entropy_coef * entropy
 
     # ---------------------------------------------------------------------------------------------
     # checkpoints

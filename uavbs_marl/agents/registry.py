@@ -260,7 +260,8 @@ def _q_net_policy(episodes, n_uavs, hyper, observe_others):
 
 def _ppo_memory(label: str, centralised: bool):
     """The rollout buffer (inputs, masks, moves, log-probabilities, values, rewards: [T, B N, ...] float32,
-    held twice while flattened for the minibatches; IPPO's critic reads the actor's inputs), the networks with
+    held three times in an update: flattened, and gathered in each epoch's shuffled order; IPPO's critic reads
+    the actor's inputs), the networks with
     Adam's moments, the world."""
     def memory(scenario, hyper, env):
         N, K, T, B = scenario.n_uavs, scenario.n_users, scenario.flight_time, hyper.n_envs
@@ -273,10 +274,13 @@ def _ppo_memory(label: str, centralised: bool):
         row = 4 * (actor_in + critic_in + 4) + 4 + 8 + 3 * 4
         h, G = hyper.hidden, 1 if hyper.share_parameters else N
         params = G * ((actor_in + max(critic_in, actor_in)) * h + 4 * h * h + 5 * h + 5)
-        step = (B * T * N // max(hyper.minibatches, 1)) * (4 * 8 * h + 64)  # a minibatch's saved activations
+        # the rows of one forward and backward pass: a minibatch, or a chunk of it (update_chunk)
+        rows = B * T * N // max(hyper.minibatches, 1)
+        rows = min(rows, hyper.update_chunk) if getattr(hyper, "update_chunk", 0) else rows
+        step = rows * (4 * 8 * h + 64)  # a pass's saved activations
         if view != "position":  # the conv encoder's activations: 8 + 16 / 4 channels a cell, and their gradients
-            step += (B * T * N // max(hyper.minibatches, 1)) * 4 * 2 * 2 * 12 * W * H * (2 if centralised else 1)
-        return {f"{label} rollout buffer": 2 * T * B * N * row,
+            step += rows * 4 * 2 * 2 * 12 * W * H * (2 if centralised else 1)
+        return {f"{label} rollout buffer": 3 * T * B * N * row,
                 f"{label} networks, gradients and Adam moments": 16 * params,
                 f"{label} world and activations": resources.world_bytes(B, N, K) + step}
 
