@@ -15,7 +15,6 @@ from uavbs_marl.agents import registry
 from uavbs_marl.agents.ppo import (
     GroupMLP,
     MAPPOConfig,
-    PPOLearner,
     ReturnNorm,
     clipped_surrogate,
     clipped_value_loss,
@@ -96,10 +95,10 @@ def test_the_critic_reads_the_global_state_only_for_mappo(kind):
     cfg = experiment.resolve(TINY, agent=kind, episodes=16)
     learner = registry.make_learner(kind, cfg)
     n = cfg.scenario.n_uavs
-    assert learner.critic_in == (2 * n + 1 if kind == "mappo" else 3) + n  # + the one-hot id
-    separate = PPOLearner(Scenario.paper().with_n_uavs(2), dataclasses.replace(MAPPOConfig(), n_envs=4,
-                          share_parameters=False), centralised=True)
-    assert (separate.n_nets, separate.actor_in, separate.critic_in) == (2, 3, 5)
+    assert (learner.n_nets, learner.critic_in) == (n, 2 * n + 1 if kind == "mappo" else 3)  # a network per UAV
+    shared = registry.make_learner(kind, experiment.resolve({**TINY, kind: {"n_envs": 16, "share_parameters": True}},
+                                                            agent=kind, episodes=16))
+    assert (shared.n_nets, shared.critic_in) == (1, (2 * n + 1 if kind == "mappo" else 3) + n)  # + the one-hot id
 
 
 def test_a_stopped_mappo_run_resumes_to_the_same_metrics(tmp_path, monkeypatch):
@@ -155,6 +154,18 @@ def test_a_checkpoint_from_before_a_setting_existed_loads_as_that_settings_defau
         registry.make_learner("mappo", cfg).load_state_dict(state)
 
 
+def test_a_checkpoint_from_before_fast_tanh_and_update_chunk_loads_as_what_it_ran_not_as_todays_default():
+    """The two keys came with new defaults: a checkpoint without them ran torch.tanh on whole minibatches."""
+    cfg = experiment.resolve(TINY, agent="mappo", episodes=16)
+    state = registry.make_learner("mappo", cfg).state_dict()
+    del state["signature"]["cfg"]["fast_tanh"], state["signature"]["cfg"]["update_chunk"]
+    with pytest.raises(ValueError, match="cfg differ"):
+        registry.make_learner("mappo", cfg).load_state_dict(state)
+    old = experiment.resolve({**TINY, "mappo": {"n_envs": 16, "fast_tanh": False, "update_chunk": 0}},
+                             agent="mappo", episodes=16)
+    registry.make_learner("mappo", old).load_state_dict(state)
+
+
 def test_a_run_checkpointed_before_a_setting_existed_resumes_and_a_changed_setting_is_refused(tmp_path):
     from uavbs_marl import checkpoint
     full = experiment.resolve(TINY, agent="mappo", episodes=16).to_dict()
@@ -167,6 +178,66 @@ def test_a_run_checkpointed_before_a_setting_existed_resumes_and_a_changed_setti
     checkpoint.save(tmp_path, "mappo", {"x": torch.zeros(1)}, old, {"episode": 0})
     with pytest.raises(checkpoint.CheckpointError, match="critic_heads"):
         checkpoint.load(tmp_path, "mappo", full)
+
+
+def test_a_run_written_before_fast_tanh_and_update_chunk_evaluates_and_reruns_as_it_ran(tmp_path):
+    """A run directory from before the two keys: its config.toml and checkpoint lack them. Loaded, they mean
+    what the run did (torch.tanh, whole minibatches), so evaluate accepts its checkpoint; a hand-written
+    experiment file without them gets today's defaults."""
+    from uavbs_marl import checkpoint
+    from uavbs_marl.config import load_config
+    run = tmp_path / "old"
+    cfg = experiment.resolve({**TINY, "mappo": {"n_envs": 16, "fast_tanh": False, "update_chunk": 0}},
+                             agent="mappo", episodes=32)
+    assert experiment.run(cfg, run, quiet=True) is True
+    text = (run / "config.toml").read_text()
+    stripped = "\n".join(line for line in text.splitlines() if not line.startswith(("fast_tanh", "update_chunk")))
+    assert text.count("\nfast_tanh = ") == text.count("\nupdate_chunk = ") == 2 and "fast_tanh" not in stripped
+    (run / "config.toml").write_text(stripped + "\n")
+    old = json.loads(json.dumps(cfg.to_dict()))
+    for kind in ("ippo", "mappo"):
+        del old[kind]["fast_tanh"], old[kind]["update_chunk"]
+    state, header = checkpoint.load(run, "mappo", cfg.to_dict())
+    checkpoint.save(run, "mappo", state, old, {k: v for k, v in header.items() if k not in ("format", "kind", "config")})
+    written = load_config(run / "config.toml")
+    assert (written.mappo.fast_tanh, written.mappo.update_chunk) == (False, 0)
+    assert evaluate_main([str(run), "--episodes", "4"]) == 0
+    (tmp_path / "mine").mkdir()
+    (tmp_path / "mine" / "config.toml").write_text(stripped + "\n")  # no run beside it: an experiment file
+    mine = load_config(tmp_path / "mine" / "config.toml")
+    assert (mine.mappo.fast_tanh, mine.mappo.update_chunk) == (True, 8192)
+
+
+def test_the_sigmoid_tanh_is_tanh_and_so_is_its_gradient():
+    from uavbs_marl.agents.ppo import SigmoidTanh
+    x = torch.linspace(-12, 12, 20001, requires_grad=True)
+    y = SigmoidTanh.apply(x)
+    assert (y - torch.tanh(x)).abs().max() < 3e-7 and y.abs().max() <= 1.0
+    (g,) = torch.autograd.grad(y.sum(), x)
+    assert torch.allclose(g, 1 - torch.tanh(x.detach()) ** 2, atol=1e-6)
+    fast = GroupMLP(2, 3, 5, 4, 1.0, torch.Generator().manual_seed(3), fast_tanh=True)
+    plain = GroupMLP(2, 3, 5, 4, 1.0, torch.Generator().manual_seed(3))
+    inputs = torch.randn(2, 7, 3)
+    assert torch.allclose(fast(inputs), plain(inputs), atol=1e-6) and not torch.equal(fast(inputs), plain(inputs))
+
+
+@pytest.mark.parametrize("kind,extra", [("mappo", {}), ("ippo", {"share_parameters": True}),
+                                        ("mappo", {"critic_heads": True, "share_parameters": True})])
+def test_an_update_in_chunks_is_the_update_of_the_whole_minibatch(kind, extra):
+    """The gradient summed over chunks of 7 rows (not a divisor of a minibatch) equals the whole minibatch's up to
+    float rounding: the same parameters after an update, the same loss."""
+    learners = []
+    for chunk in (0, 7 * (1 if extra.get("share_parameters") else 2)):
+        tiny = {**TINY, kind: {"n_envs": 16, "update_chunk": chunk, **extra}}
+        learner = registry.make_learner(kind, experiment.resolve(tiny, agent=kind, episodes=16))
+        buf, _ = learner._collect(None)
+        learners.append((learner, learner._update(buf, 0.05, None)))
+    (whole, loss_whole), (chunked, loss_chunked) = learners
+    assert math.isclose(loss_whole, loss_chunked, rel_tol=1e-5, abs_tol=1e-6)
+    for a, b in zip([*whole.actor.parameters(), *whole.critic.parameters()],
+                    [*chunked.actor.parameters(), *chunked.critic.parameters()]):
+        assert torch.allclose(a, b, atol=1e-5), (a - b).abs().max()
+    assert any(not torch.equal(a, b) for a, b in zip(whole.actor.parameters(), chunked.actor.parameters()))
 
 
 @pytest.mark.slow

@@ -18,7 +18,6 @@ Payload formats are registered per learner kind (`register`): a file name, an en
 
 from __future__ import annotations
 
-import dataclasses
 import hashlib
 import io
 import json
@@ -31,6 +30,7 @@ from typing import Any
 import numpy as np
 
 from .rundir import atomic_write, register_checkpoint_file, unregister_checkpoint_file
+from .validation import absent_values
 
 FORMAT = "uavbs-marl-checkpoint/1"  # the header inside the payload (kind, config, episode, ...)
 MAGIC = b"UAVBS-CHECKPOINT/2"
@@ -67,20 +67,15 @@ def unregister(kind: str) -> None:
     unregister_checkpoint_file(kind)
 
 
-# The defaults of a config table's keys (`register_defaults`): a checkpoint written before a key existed was
-# trained with its default, so a missing key compares as that default (a new option does not orphan old runs).
+# What a missing key of a config table meant (`register_defaults`): a checkpoint written before a key existed
+# was trained with the value of runs before it (its default, or its `param(before=...)`), so a missing key compares
+# as that value (a new option does not orphan old runs, and a changed default does not pass for the old one).
 SECTION_DEFAULTS: dict[str, dict[str, Any]] = {}
 
 
-def defaults_of(config_class) -> dict[str, Any]:
-    """The defaults of `config_class`'s fields (a `validation.param` dataclass), as a table holds them (no None)."""
-    return {f.name: f.default for f in dataclasses.fields(config_class)
-            if f.default is not dataclasses.MISSING and f.default is not None}
-
-
 def register_defaults(section: str, config_class) -> None:
-    """Record the defaults of `config_class`'s fields for table `section`."""
-    SECTION_DEFAULTS[section] = defaults_of(config_class)
+    """Record what a missing key of table `section` (fields of `config_class`) meant: `validation.absent_values`."""
+    SECTION_DEFAULTS[section] = absent_values(config_class)
 
 
 def _with_defaults(section: str, table: Any) -> Any:

@@ -15,11 +15,12 @@ for a value lives next to the value; `from_table` applies them and refuses unkno
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from . import checkpoint
+from . import checkpoint, rundir
 from .agents import registry
 from .envs.families import DRAWN, Family, check_fits, family_from_table
 from .envs.scenario import Scenario
@@ -166,8 +167,35 @@ def config_from_dict(data: dict[str, Any]) -> ExperimentConfig:
     return cfg
 
 
-def load_config(path: str | Path | None = None) -> ExperimentConfig:
-    """Read and validate an experiment file; None gives the paper's defaults."""
+def load_config(path: str | Path | None = None, written: bool | None = None) -> ExperimentConfig:
+    """Read and validate an experiment file; None gives the paper's defaults.
+
+    `written`: the file is a run's config.toml, which the project wrote with every key as it then stood, so a key
+    it lacks was added since, and takes the value the run ran with (`validation.absent_values`: a key's
+    `before`, where a new key's default is not what earlier runs did), not today's default. None: decided by
+    `is_run_config` (a config.toml beside its run's summary.json, metrics.csv or run marker)."""
     if path is None:
         return config_from_dict({})
-    return config_from_dict(read_toml(path, "config file"))
+    data = read_toml(path, "config file")
+    if written or (written is None and is_run_config(path)):
+        data = with_absent_values(data)
+    return config_from_dict(data)
+
+
+def is_run_config(path: str | Path) -> bool:
+    """Whether `path` is a run directory's config.toml (or an archived copy of one, with its summary.json)."""
+    path = Path(path)
+    return path.name == rundir.CONFIG and any(
+        (path.parent / name).exists() for name in (rundir.SUMMARY, rundir.METRICS, rundir.MARKER))
+
+
+def with_absent_values(data: dict[str, Any]) -> dict[str, Any]:
+    """A written config's tables with each missing key that has a `before` value set to it (`load_config`)."""
+    classes = {"env": EnvConfig, "train": TrainConfig, **{n: spec.config for n, spec in registry.LEARNERS.items()}}
+    out = dict(data)
+    for section, cls in classes.items():
+        table = data.get(section)
+        if isinstance(table, dict):
+            before = {f.name: f.metadata["before"] for f in dataclasses.fields(cls) if "before" in f.metadata}
+            out[section] = {**{k: v for k, v in before.items() if k not in table}, **table}
+    return out

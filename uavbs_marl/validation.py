@@ -224,11 +224,26 @@ class Rule:
         return f"Rule({self.allowed!r})"
 
 
-def param(default: Any, check: Rule, doc: str = "") -> Any:
-    """A dataclass field with its rule and a one-line description."""
+def param(default: Any, check: Rule, doc: str = "", before: Any = None) -> Any:
+    """A dataclass field with its rule and a one-line description. `before`: for a key added after runs were
+    written without it whose default is not what those runs did, the value they ran with (`absent_values`)."""
+    meta = {"check": check, "doc": doc, **({"before": before} if before is not None else {})}
     if isinstance(default, (list, dict)) or hasattr(default, "shape"):
-        return field(default_factory=lambda: default.copy(), metadata={"check": check, "doc": doc})
-    return field(default=default, metadata={"check": check, "doc": doc})
+        return field(default_factory=lambda: default.copy(), metadata=meta)
+    return field(default=default, metadata=meta)
+
+
+def absent_values(cls) -> dict[str, Any]:
+    """What a key missing from a table that the project wrote (a run's config.toml, a checkpoint's config) meant
+    when it was written: the key did not exist yet, so the run ran with its `before` value where it has one, else
+    with its default."""
+    out = {}
+    for f in dataclasses.fields(cls):
+        if "before" in f.metadata:
+            out[f.name] = f.metadata["before"]
+        elif f.default is not dataclasses.MISSING and f.default is not None:
+            out[f.name] = f.default
+    return out
 
 
 def int_in(lo=None, hi=None) -> Rule:

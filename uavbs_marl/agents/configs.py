@@ -113,9 +113,10 @@ class PPOConfig:
         "the hidden layers' nonlinearity: tanh (CleanRL's and Andrychowicz et al. 2021's choice for PPO) or relu "
         "(MAPPO's reference code). relu is cheaper here: torch's CPU tanh was 31 % of an update on fleet_n8")
     fast_tanh: bool = param(
-        False, boolean(),
-        "compute tanh as 2 sigmoid(2x) - 1 (the same function to 2e-7): torch's CPU tanh is three times slower "
-        "than its sigmoid here, a quarter of an update. False (torch.tanh): the runs before 2026-12-24 bit for bit")
+        True, boolean(),
+        "compute tanh as 2 sigmoid(2x) - 1, the same function to 2e-7: torch's CPU tanh is three times slower than "
+        "its sigmoid here, a quarter of an update (2026-12-24). false: torch.tanh, as the runs before that day",
+        before=False)
     gamma: float = param(0.99, float_in(0.0, 1.0), "discount factor (the DQN's, so both value the same flights)")
     gae_lambda: float = param(
         0.95, float_in(0.0, 1.0),
@@ -141,12 +142,17 @@ class PPOConfig:
     value_coef: float = param(0.5, float_in(0.0, 100.0), "weight of the value loss in the total loss (one optimiser for actor and critic)")
     max_grad_norm: float = param(0.5, float_in(0.0, 1e6), "clip the gradient's global norm to this (0: no clipping)")
     share_parameters: bool = param(
-        True, boolean(),
-        "one actor and one critic for all UAVs, with a one-hot UAV id in their input; false: one of each per UAV")
+        False, boolean(),
+        "false: one actor and one critic per UAV, so the UAVs' policies may differ from the start. On MAPPO's goal "
+        "study's worst fleet_n4 seed the shared network (true: one of each for all UAVs, a one-hot UAV id in their "
+        "input; the default before 2026-12-24) sent two UAVs to one cluster, 0.825 of the optimum; separate "
+        "networks 0.989")
     update_chunk: int = param(
-        0, int_in(0, 10**9),
+        8192, int_in(0, 10**9),
         "rows (UAV steps, over all networks) per forward and backward pass of an update: a minibatch's gradient is "
-        "summed over chunks of this size, the same gradient up to float rounding. 0: the whole minibatch at once")
+        "summed over chunks of this size, the same gradient up to float rounding. 8192: a chunk's activations stay "
+        "in this CPU's caches (fleet_n8's MAPPO update 2.9 -> 2.3 s with fast_tanh). 0: the whole minibatch at "
+        "once, as the runs before 2026-12-24", before=0)
     torch_threads: int = param(
         1, int_in(0, 1024),
         "torch.set_num_threads at construction (process-wide; 0: leave as is). 1: the small matrix products "
@@ -160,25 +166,7 @@ class IPPOConfig(PPOConfig):
 
 @dataclass
 class MAPPOConfig(PPOConfig):
-    """MAPPO: the critic sees the global state. Its defaults differ from IPPO's in three settings (its goal study
-    of 2026-12-24 ran with them; IPPO's of 2026-12-23 with the PPOConfig defaults)."""
-
-    share_parameters: bool = param(
-        False, boolean(),
-        "false (the default): one actor and one critic per UAV, so the UAVs' policies may differ from the start; "
-        "on the goal study's worst fleet_n4 seed the shared network (a one-hot id in its input) sent two UAVs to one "
-        "cluster (0.825 of the optimum), separate ones did not (0.989, 2026-12-24). true: one of each for all UAVs")
-    fast_tanh: bool = param(
-        True, boolean(),
-        "compute tanh as 2 sigmoid(2x) - 1 (the same function to 2e-7): torch's CPU tanh is three times slower "
-        "than its sigmoid here, a quarter of an update. False (torch.tanh): MAPPO's runs before 2026-12-24 bit "
-        "for bit")
-    update_chunk: int = param(
-        8192, int_in(0, 10**9),
-        "rows (UAV steps, over all networks) per forward and backward pass of an update: a minibatch's gradient is "
-        "summed over chunks of this size, the same gradient up to float rounding. 8192: a chunk's activations stay "
-        "in this CPU's cache (fleet_n8's update 2.9 -> 2.3 s with fast_tanh). 0: the whole minibatch at once "
-        "(MAPPO's runs before 2026-12-24)")
+    """MAPPO: the critic sees the global state."""
 
     critic_heads: bool = param(
         False, boolean(),

@@ -14,14 +14,16 @@ One learner class, read top to bottom:
    surrogate (Schulman et al. 2017), the clipped value loss on normalised values (value normalisation
    by the running mean and variance of the returns, as MAPPO's ValueNorm), an entropy bonus whose
    coefficient falls linearly over training, gradient-norm clipping, Adam with a linearly annealed step.
+   Each epoch gathers the rollout once in its shuffled order; a minibatch's gradient is summed over chunks of
+   `update_chunk` rows, so that a chunk's activations stay in the CPU's caches.
 
-Actors and critics: one network each shared by all UAVs, with a one-hot UAV id appended to its input
-(the default: MAPPO's parameter sharing), or one network per UAV (`share_parameters = false`). IPPO's
-critic reads what the actor reads; MAPPO's reads `World.global_state` (every UAV's position and t), plus
-the id, or (`critic_heads`) the state alone, once per environment, with one output per UAV: the same values
-from N times fewer rows, an update's minibatches then drawn as whole env steps. The hidden layers are tanh
-or relu (`activation`). Rewards are the env's (`env.reward_sharing`: team, own or difference); MAPPO's natural one is the
-team reward.
+Actors and critics: one network each per UAV (the default), or one shared by all UAVs with a one-hot UAV id
+appended to its input (`share_parameters = true`, MAPPO's parameter sharing; the default before 2026-12-24).
+IPPO's critic reads what the actor reads; MAPPO's reads `World.global_state` (every UAV's position and t),
+plus the id if shared, or (`critic_heads`) the state alone, once per environment, with one output per UAV: the
+same values from N times fewer rows, an update's minibatches then drawn as whole env steps. The hidden layers
+are tanh (computed as 2 sigmoid(2x) - 1: `fast_tanh`) or relu (`activation`). Rewards are the env's
+(`env.reward_sharing`: team, own or difference); MAPPO's natural one is the team reward.
 
 Metrics per episode (`METRICS`): mean_sum_rate, return (mean over UAVs of their undiscounted returns),
 safety, bumps, collisions, epsilon (here the policy's exploration: the mean over steps and UAVs of one
@@ -36,10 +38,9 @@ from dataclasses import asdict
 import numpy as np
 import torch
 
-from .. import checkpoint
 from ..envs.pool import map_signature, pool_world, start_rollout
 from ..envs.world import GLOBAL_MAP_CHANNELS, N_ACTIONS, World, map_shape, observation_size
-from ..validation import check_bool, check_int, from_table, to_table
+from ..validation import absent_values, check_bool, check_int, from_table, to_table
 from .adam import Adam
 from .configs import IPPOConfig, MAPPOConfig, PPOConfig
 from .dqn import resolve_device
@@ -471,9 +472,9 @@ class PPOLearner:
             raise ValueError("not a PPO checkpoint (no 'signature' entry)")
         mine, theirs = self.signature(), dict(d["signature"])
         if isinstance(theirs.get("cfg"), dict):
-            # a checkpoint from before a setting existed trained with what is now that setting's default (so a
-            # new setting's default is the behaviour before it: relu and critic_heads are opt-in)
-            theirs["cfg"] = {**checkpoint.defaults_of(type(self.cfg)), **theirs["cfg"]}
+            # a checkpoint from before a setting existed trained with that setting's `before` value, or its
+            # default where it has none (relu and critic_heads are opt-in; fast_tanh and update_chunk were off)
+            theirs["cfg"] = {**absent_values(type(self.cfg)), **theirs["cfg"]}
         diff = sorted(k for k in set(mine) | set(theirs) if mine.get(k) != theirs.get(k))
         if diff:
             raise ValueError(f"checkpoint does not match this learner: {', '.join(diff)} differ")
