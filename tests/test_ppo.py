@@ -95,10 +95,10 @@ def test_the_critic_reads_the_global_state_only_for_mappo(kind):
     cfg = experiment.resolve(TINY, agent=kind, episodes=16)
     learner = registry.make_learner(kind, cfg)
     n = cfg.scenario.n_uavs
-    assert (learner.n_nets, learner.critic_in) == (n, 2 * n + 1 if kind == "mappo" else 3)  # a network per UAV
-    shared = registry.make_learner(kind, experiment.resolve({**TINY, kind: {"n_envs": 16, "share_parameters": True}},
-                                                            agent=kind, episodes=16))
-    assert (shared.n_nets, shared.critic_in) == (1, (2 * n + 1 if kind == "mappo" else 3) + n)  # + the one-hot id
+    assert (learner.n_nets, learner.critic_in) == (1, (2 * n + 1 if kind == "mappo" else 3) + n)  # + the one-hot id
+    separate = registry.make_learner(kind, experiment.resolve(
+        {**TINY, kind: {"n_envs": 16, "share_parameters": False}}, agent=kind, episodes=16))
+    assert (separate.n_nets, separate.actor_in, separate.critic_in) == (n, 3, 2 * n + 1 if kind == "mappo" else 3)
 
 
 def test_a_stopped_mappo_run_resumes_to_the_same_metrics(tmp_path, monkeypatch):
@@ -221,13 +221,13 @@ def test_the_sigmoid_tanh_is_tanh_and_so_is_its_gradient():
     assert torch.allclose(fast(inputs), plain(inputs), atol=1e-6) and not torch.equal(fast(inputs), plain(inputs))
 
 
-@pytest.mark.parametrize("kind,extra", [("mappo", {}), ("ippo", {"share_parameters": True}),
+@pytest.mark.parametrize("kind,extra", [("mappo", {"share_parameters": False}), ("ippo", {}),
                                         ("mappo", {"critic_heads": True, "share_parameters": True})])
 def test_an_update_in_chunks_is_the_update_of_the_whole_minibatch(kind, extra):
     """The gradient summed over chunks of 7 rows (not a divisor of a minibatch) equals the whole minibatch's up to
     float rounding: the same parameters after an update, the same loss."""
     learners = []
-    for chunk in (0, 7 * (1 if extra.get("share_parameters") else 2)):
+    for chunk in (0, 7 * (1 if extra.get("share_parameters", True) else 2)):
         tiny = {**TINY, kind: {"n_envs": 16, "update_chunk": chunk, **extra}}
         learner = registry.make_learner(kind, experiment.resolve(tiny, agent=kind, episodes=16))
         buf, _ = learner._collect(None)

@@ -142,11 +142,10 @@ class PPOConfig:
     value_coef: float = param(0.5, float_in(0.0, 100.0), "weight of the value loss in the total loss (one optimiser for actor and critic)")
     max_grad_norm: float = param(0.5, float_in(0.0, 1e6), "clip the gradient's global norm to this (0: no clipping)")
     share_parameters: bool = param(
-        False, boolean(),
-        "false: one actor and one critic per UAV, so the UAVs' policies may differ from the start. On MAPPO's goal "
-        "study's worst fleet_n4 seed the shared network (true: one of each for all UAVs, a one-hot UAV id in their "
-        "input; the default before 2026-12-24) sent two UAVs to one cluster, 0.825 of the optimum; separate "
-        "networks 0.989")
+        True, boolean(),
+        "one actor and one critic for all UAVs, with a one-hot UAV id in their input; false: one of each per UAV "
+        "(MAPPO's goal study with it, 2026-12-24: fleet_n4 reached, paper_n3, city30_n3, street_n2 and fleet_n8 "
+        "lower than shared; docs/sweep.md)")
     update_chunk: int = param(
         8192, int_in(0, 10**9),
         "rows (UAV steps, over all networks) per forward and backward pass of an update: a minibatch's gradient is "

@@ -17,12 +17,12 @@ One learner class, read top to bottom:
    Each epoch gathers the rollout once in its shuffled order; a minibatch's gradient is summed over chunks of
    `update_chunk` rows, so that a chunk's activations stay in the CPU's caches.
 
-Actors and critics: one network each per UAV (the default), or one shared by all UAVs with a one-hot UAV id
-appended to its input (`share_parameters = true`, MAPPO's parameter sharing; the default before 2026-12-24).
-IPPO's critic reads what the actor reads; MAPPO's reads `World.global_state` (every UAV's position and t),
-plus the id if shared, or (`critic_heads`) the state alone, once per environment, with one output per UAV: the
-same values from N times fewer rows, an update's minibatches then drawn as whole env steps. The hidden layers
-are tanh (computed as 2 sigmoid(2x) - 1: `fast_tanh`) or relu (`activation`). Rewards are the env's
+Actors and critics: one network each shared by all UAVs, with a one-hot UAV id appended to its input
+(the default: MAPPO's parameter sharing), or one network per UAV (`share_parameters = false`). IPPO's
+critic reads what the actor reads; MAPPO's reads `World.global_state` (every UAV's position and t), plus
+the id, or (`critic_heads`) the state alone, once per environment, with one output per UAV: the same values
+from N times fewer rows, an update's minibatches then drawn as whole env steps. The hidden layers are tanh
+(computed as 2 sigmoid(2x) - 1: `fast_tanh`) or relu (`activation`). Rewards are the env's
 (`env.reward_sharing`: team, own or difference); MAPPO's natural one is the team reward.
 
 Metrics per episode (`METRICS`): mean_sum_rate, return (mean over UAVs of their undiscounted returns),
