@@ -57,7 +57,8 @@ def steps_per_minute(kind: str, cfg, rollouts: int, repeats: int) -> dict:
 # where an update's time goes: torch's operators by kind (self time, so that no operator is counted twice)
 OP_KINDS = {"matrix products": ("aten::bmm", "aten::baddbmm", "aten::mm", "aten::addmm", "aten::matmul",
                                 "aten::convolution_backward", "aten::mkldnn_convolution", "aten::_convolution"),
-            "activations": ("aten::tanh", "aten::tanh_backward", "aten::relu", "aten::threshold_backward"),
+            "activations": ("aten::tanh", "aten::tanh_backward", "aten::sigmoid", "aten::relu",
+                            "aten::threshold_backward"),
             "row gathers": ("aten::index", "aten::gather", "aten::index_select", "aten::scatter_add_"),
             "copies": ("aten::copy_", "aten::cat", "aten::clone", "aten::contiguous")}
 
@@ -98,20 +99,25 @@ def world_limit(cfg, n_envs: int, repeats: int) -> float:
 
 
 def network_limit(kind: str, cfg, repeats: int) -> dict:
-    """Seconds of one forward and one forward + backward of actor and critic at the minibatch size."""
+    """Seconds of one forward and one forward + backward of actor and critic over a minibatch, in the update's
+    chunks (`update_chunk` rows over all networks; 0: the whole minibatch at once)."""
     learner = registry.make_learner(kind, cfg)
     c = learner.cfg
     rows = c.n_envs * cfg.scenario.flight_time * cfg.scenario.n_uavs // learner.n_nets // c.minibatches
+    step = min(rows, max(1, c.update_chunk // learner.n_nets)) if c.update_chunk else rows
     xa = torch.rand(learner.n_nets, rows, learner.actor_in)
     xc = torch.rand(learner.n_nets, rows, learner.critic_in)
+    chunks = [slice(lo, lo + step) for lo in range(0, rows, step)]
     fwd, both = [], []
     for _ in range(repeats):
         t0 = time.perf_counter()
         with torch.no_grad():
-            learner.actor(xa), learner.critic(xc)
+            for s in chunks:
+                learner.actor(xa[:, s]), learner.critic(xc[:, s])
         fwd.append(time.perf_counter() - t0)
         t0 = time.perf_counter()
-        (learner.actor(xa).sum() + learner.critic(xc).sum()).backward()
+        for s in chunks:
+            (learner.actor(xa[:, s]).sum() + learner.critic(xc[:, s]).sum()).backward()
         both.append(time.perf_counter() - t0)
     epochs_s = float(np.median(both)) * c.minibatches * c.epochs
     return {"minibatch_rows": rows, "forward_s": float(np.median(fwd)), "forward_backward_s": float(np.median(both)),

@@ -466,3 +466,13 @@ def test_sweep_figures_has_each_run_draw_its_own(tmp_path):
     run = out / "tiny1__tabular__goal__s0"
     assert load_config(run / "config.toml").train.figures is True
     assert sorted(p.name for p in run.glob("*.png")) == ["fig2_trajectory.png", "fig3_learning_curves.png"]
+
+
+def test_a_learners_goal_runs_come_from_the_last_folder_that_has_them():
+    """A learner's goal study run again (its setting changed) supersedes the earlier archive, which keeps the
+    other learners' runs: docs --goal OLD NEW takes IPPO from OLD and MAPPO from NEW, never both MAPPOs pooled."""
+    from uavbs_marl import docs
+    old = [{"learner": "ippo", "seed": 0}, {"learner": "mappo", "seed": 0}, {"learner": "mappo", "seed": 1}]
+    new = [{"learner": "mappo", "seed": 0, "new": True}]
+    assert docs.latest_per_learner([old, new]) == [old[0], new[0]]
+    assert docs.latest_per_learner([new, old]) == old

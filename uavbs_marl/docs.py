@@ -94,7 +94,10 @@ def config_reference() -> str:
             rule = f.metadata.get("check")
             allowed = getattr(rule, "allowed", "")
             default = _default_text(getattr(defaults, f.name))
-            out.append(f"| `{f.name}` | `{default}` | {allowed} | {f.metadata.get('doc', '')} |")
+            doc = f.metadata.get("doc", "")
+            if "before" in f.metadata:  # what a run's config.toml or checkpoint without the key ran with
+                doc += f" (a run written without this key: `{_default_text(f.metadata['before'])}`)"
+            out.append(f"| `{f.name}` | `{default}` | {allowed} | {doc} |")
         out.append("")
     return "\n".join(out).rstrip() + "\n"
 
@@ -218,7 +221,7 @@ def models(roots: list[Path]) -> str:
     """The README's table of the model extensions (interference, moving users) against their exact
     references: the goal runs of `sweep --goal` on the *_shared configs and street_n2, beside the
     orthogonal configs' goal runs."""
-    rows = [r for root in roots for r in report.collect(root)]
+    rows = latest_per_learner([report.collect(root) for root in roots])
     table = report.models_table(rows)
     if not table:
         raise SystemExit(f"--models {' '.join(map(str, roots))}: no goal runs on *_shared or moving-user configs")
@@ -507,10 +510,19 @@ GOAL_PICTURES = DOCS / "multi_uav" / "goal"
 GOAL_PPO_PICTURES = DOCS / "multi_uav" / "goal_ppo"
 
 
-def _goal_rows(goal_dirs: list[Path], flag: str) -> list[dict]:
+def latest_per_learner(rows_of_dirs: list[list[dict]]) -> list[dict]:
+    """The rows of each learner from the last folder that has any: a learner's goal study run again (its setting
+    changed) is given after the archive of the earlier one, which holds other learners' runs too."""
+    last = {r["learner"]: i for i, rows in enumerate(rows_of_dirs) for r in rows}
+    return [r for i, rows in enumerate(rows_of_dirs) for r in rows if last[r["learner"]] == i]
+
+
+def _goal_rows(goal_dirs: list[Path], flag: str, latest: bool = True) -> list[dict]:
     """The goal runs under every folder (sweep folders, or their archives in results/): one study may have been
-    run, and archived, in parts."""
-    rows = [r for d in goal_dirs for r in report.collect(d) if r["variant"] == sweep_plan.GOAL]
+    run, and archived, in parts. `latest`: each learner's from the last folder that has it (`latest_per_learner`);
+    else all (one learner's studies at several budgets)."""
+    per_dir = [[r for r in report.collect(d) if r["variant"] == sweep_plan.GOAL] for d in goal_dirs]
+    rows = latest_per_learner(per_dir) if latest else [r for rs in per_dir for r in rs]
     if not rows:
         raise SystemExit(f"{flag} {' '.join(map(str, goal_dirs))}: no finished goal runs (made by python -m "
                          "uavbs_marl.sweep --goal)")
@@ -552,7 +564,7 @@ def goal(goal_dirs: list[Path], pictures: Path | None = None, flag: str = "--goa
 def goal_budgets(dirs: list[Path]) -> str:
     """docs/sweep.md's table of one learner's goal studies at several budgets (the table's at 800,000, 1.6 million
     and 3.2 million episodes), from their folders or archives."""
-    text = report.budget_table(_goal_rows(dirs, "--budgets"))
+    text = report.budget_table(_goal_rows(dirs, "--budgets", latest=False))
     if not text:
         raise SystemExit(f"--budgets {' '.join(map(str, dirs))}: no learner has goal runs at two budgets or more")
     return (f"From {_sources(dirs)} (`python -m uavbs_marl.report` on them together); {_goal_caption()}, in bold "
@@ -652,7 +664,8 @@ def main(argv=None) -> int:
     p.add_argument("--paper", type=Path, help="run directory of the paper reproduction")
     p.add_argument("--sweep", type=Path, help="folder of the multi-UAV sweep's run directories")
     p.add_argument("--goal", type=Path, nargs="+", metavar="DIR",
-                   help="folders of the goal sweep's run directories (sweep --goal), or their archives (results/)")
+                   help="folders of the goal sweep's run directories (sweep --goal), or their archives (results/); "
+                        "each learner's runs come from the last folder that has any")
     p.add_argument("--goal-ppo", type=Path, nargs="+", metavar="DIR",
                    help="folders of the PPO learners' goal sweep (runs/goal_ppo, or its archive): docs/sweep.md's "
                         "PPO goal section (the README's goal table takes them with --goal)")
