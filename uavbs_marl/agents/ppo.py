@@ -14,8 +14,8 @@ One learner class, read top to bottom:
    surrogate (Schulman et al. 2017), the clipped value loss on normalised values (value normalisation
    by the running mean and variance of the returns, as MAPPO's ValueNorm), an entropy bonus whose
    coefficient falls linearly over training, gradient-norm clipping, Adam with a linearly annealed step.
-   Each epoch gathers the rollout once in its shuffled order; a minibatch's gradient is summed over chunks of
-   `update_chunk` rows, so that a chunk's activations stay in the CPU's caches.
+   A minibatch's rows are gathered once, and its gradient is summed over chunks of `update_chunk` rows, so
+   that a chunk's activations stay in the CPU's caches.
 
 Actors and critics: one network each shared by all UAVs, with a one-hot UAV id appended to its input
 (the default: MAPPO's parameter sharing), or one network per UAV (`share_parameters = false`). IPPO's
@@ -404,24 +404,25 @@ class PPOLearner:
         size = max(1, n_draws // c.minibatches)
         flat.update(adv=adv, target=target, old_value=old_value)
         losses = []
+        # the draws of one chunk: the minibatch's loss is the mean over its rows, its gradient summed chunk by
+        # chunk, each chunk's mean weighted by its share of the rows, so that a chunk's tensors stay in the caches
+        step = size if not c.update_chunk else max(1, c.update_chunk // per_draw // self.n_nets)
         for _ in range(c.epochs):
             order = torch.randperm(n_draws, generator=self.torch_gen).to(self.device)
-            rows = order if per_draw == 1 else (
-                order[:, None] * per_draw + torch.arange(per_draw, device=self.device)).reshape(-1)
-            # the epoch's rows gathered once in its shuffled order: each minibatch and chunk is then a slice
-            # (a map observation's rows: a fifth of an update was gathers)
-            shuffled = {k: v[:, order if k == "critic_x" and self.critic_heads else rows] for k, v in flat.items()}
             for start in range(0, n_draws - size + 1, size):
                 if should_stop is not None and should_stop():
                     raise TrainingInterrupted("stopped inside an update")
+                draws = order[start:start + size]
+                rows = draws if per_draw == 1 else (
+                    draws[:, None] * per_draw + torch.arange(per_draw, device=self.device)).reshape(-1)
+                # the minibatch's rows gathered once (a map observation's rows: a fifth of an update was gathers),
+                # its chunks slices of them
+                batch = {k: v[:, draws if k == "critic_x" and self.critic_heads else rows] for k, v in flat.items()}
                 self.optimizer.zero_grad(set_to_none=True)
                 loss = 0.0
-                # the minibatch's loss is the mean over its rows; its gradient is summed chunk by chunk, each
-                # chunk's mean weighted by its share of the rows, so the tensors of one chunk stay in the cache
-                step = size if not c.update_chunk else max(1, c.update_chunk // per_draw // self.n_nets)
-                for lo in range(start, start + size, step):
-                    hi = min(lo + step, start + size)
-                    chunk_loss = self._minibatch_loss(shuffled, lo, hi, per_draw, entropy_coef)
+                for lo in range(0, size, step):
+                    hi = min(lo + step, size)
+                    chunk_loss = self._minibatch_loss(batch, lo, hi, per_draw, entropy_coef)
                     weight = (hi - lo) / size
                     (chunk_loss * weight).backward()
                     loss += float(chunk_loss.detach()) * weight
@@ -433,12 +434,12 @@ class PPOLearner:
         self.updates += 1
         return float(np.mean(losses))
 
-    def _minibatch_loss(self, shuffled: dict, lo: int, hi: int, per_draw: int, entropy_coef: float) -> torch.Tensor:
-        """The PPO loss (the mean over its rows) of draws lo..hi - 1 of the epoch's shuffled rollout (draws: rows,
+    def _minibatch_loss(self, batch: dict, lo: int, hi: int, per_draw: int, entropy_coef: float) -> torch.Tensor:
+        """The PPO loss (the mean over its rows) of draws lo..hi - 1 of a minibatch's gathered rows (draws: rows,
         or with critic heads env steps of per_draw rows)."""
         c = self.cfg
         part = {k: v[:, lo:hi] if k == "critic_x" and self.critic_heads else v[:, lo * per_draw:hi * per_draw]
-                for k, v in shuffled.items()}
+                for k, v in batch.items()}
         logp_all = masked_log_probs(self.actor(part["actor_x"]), part["mask"])
         logp = logp_all.gather(-1, part["act"].unsqueeze(-1)).squeeze(-1)
         value = self._values(part["critic_x"] if self.centralised else part["actor_x"])

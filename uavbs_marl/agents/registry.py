@@ -260,8 +260,7 @@ def _q_net_policy(episodes, n_uavs, hyper, observe_others):
 
 def _ppo_memory(label: str, centralised: bool):
     """The rollout buffer (inputs, masks, moves, log-probabilities, values, rewards: [T, B N, ...] float32,
-    held three times in an update: flattened, and gathered in each epoch's shuffled order; IPPO's critic reads
-    the actor's inputs), the networks with
+    held twice while flattened for the minibatches; IPPO's critic reads the actor's inputs), the networks with
     Adam's moments, the world."""
     def memory(scenario, hyper, env):
         N, K, T, B = scenario.n_uavs, scenario.n_users, scenario.flight_time, hyper.n_envs
@@ -277,10 +276,11 @@ def _ppo_memory(label: str, centralised: bool):
         # the rows of one forward and backward pass: a minibatch, or a chunk of it (update_chunk)
         rows = B * T * N // max(hyper.minibatches, 1)
         rows = min(rows, hyper.update_chunk) if getattr(hyper, "update_chunk", 0) else rows
-        step = rows * (4 * 8 * h + 64)  # a pass's saved activations
+        # a pass's saved activations, and the minibatch's gathered rows
+        step = rows * (4 * 8 * h + 64) + (B * T * N // max(hyper.minibatches, 1)) * row
         if view != "position":  # the conv encoder's activations: 8 + 16 / 4 channels a cell, and their gradients
             step += rows * 4 * 2 * 2 * 12 * W * H * (2 if centralised else 1)
-        return {f"{label} rollout buffer": 3 * T * B * N * row,
+        return {f"{label} rollout buffer": 2 * T * B * N * row,
                 f"{label} networks, gradients and Adam moments": 16 * params,
                 f"{label} world and activations": resources.world_bytes(B, N, K) + step}
 
