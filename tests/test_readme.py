@@ -80,10 +80,12 @@ QUICK = {
     "python -m uavbs_marl.report results/goal_mappo_fast": "python -m uavbs_marl.report results/goal_mappo_fast",
     "python -m uavbs_marl.report results/goal_ppo": "python -m uavbs_marl.report results/goal_ppo",
     **{f"python -m uavbs_marl.report results/{d}": f"python -m uavbs_marl.report results/{d}"
-       for d in ("mappo_separate_networks", "mappo_hidden128", "mappo_separate_goal")},
+       for d in ("mappo_separate_networks", "mappo_hidden128", "mappo_separate_goal", "goal_ippo_fast")},
     "python -m uavbs_marl.sweep --goal --learners mappo --workers 2 --configs fleet_n8 fleet_n4 city30_n3 street_n2 "
     "paper_n3 clusters_n2 paper_n2 paper_n2_shared clusters_n2_shared --out runs/goal_mappo_fast2":
         "python -m uavbs_marl.sweep --quick --goal --learners mappo --episodes 256 --out {tmp}/goal_ppo",
+    "python -m uavbs_marl.sweep --goal --learners ippo --workers 2 --configs fleet_n8 city30_n3 --out runs/goal_ippo_fast":
+        "python -m uavbs_marl.sweep --quick --goal --learners ippo --episodes 256 --out {tmp}/goal_ppo",
     "python -m uavbs_marl.sweep --goal --learners mappo --workers 2 --configs ... --out runs/goal_mappo_sep":
         "python -m uavbs_marl.sweep --quick --goal --learners mappo --episodes 256 --out {tmp}/goal_ppo",
     # the table's goal study at 3.2 million episodes (its run of 2026-12-24 with the faster world step, the archive's):
