@@ -78,7 +78,8 @@ def register_defaults(section: str, config_class) -> None:
     SECTION_DEFAULTS[section] = absent_values(config_class)
 
 
-def _with_defaults(section: str, table: Any) -> Any:
+def with_absent_values(section: str, table: Any) -> Any:
+    """Table `section` with each key it lacks set to what it meant when written (`register_defaults`)."""
     return {**SECTION_DEFAULTS.get(section, {}), **table} if isinstance(table, dict) else table
 
 
@@ -179,7 +180,7 @@ def load(run_dir: str | Path, kind: str, config: dict[str, Any]) -> tuple[dict[s
     if not isinstance(header, dict) or header.get("format") != FORMAT or header.get("kind") != kind:
         raise CheckpointError(f"{path} is not a uavbs-marl {kind} checkpoint (header {header!r:.200})")
     for section in ("scenario", "env", kind):
-        if _with_defaults(section, header["config"].get(section)) != _with_defaults(section, config.get(section)):
+        if with_absent_values(section, header["config"].get(section)) != with_absent_values(section, config.get(section)):
             raise CheckpointError(
                 f"{path} was trained with another [{section}] configuration than this run's config.toml: "
                 f"{_diff(header['config'].get(section), config.get(section))}")

@@ -15,7 +15,6 @@ for a value lives next to the value; `from_table` applies them and refuses unkno
 
 from __future__ import annotations
 
-import dataclasses
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -190,12 +189,6 @@ def is_run_config(path: str | Path) -> bool:
 
 
 def with_absent_values(data: dict[str, Any]) -> dict[str, Any]:
-    """A written config's tables with each missing key that has a `before` value set to it (`load_config`)."""
-    classes = {"env": EnvConfig, "train": TrainConfig, **{n: spec.config for n, spec in registry.LEARNERS.items()}}
-    out = dict(data)
-    for section, cls in classes.items():
-        table = data.get(section)
-        if isinstance(table, dict):
-            before = {f.name: f.metadata["before"] for f in dataclasses.fields(cls) if "before" in f.metadata}
-            out[section] = {**{k: v for k, v in before.items() if k not in table}, **table}
-    return out
+    """A written config's tables with each missing key set to what it meant when written (`load_config`): the
+    table of `checkpoint.register_defaults`, which a checkpoint's config is compared through."""
+    return {section: checkpoint.with_absent_values(section, table) for section, table in data.items()}
