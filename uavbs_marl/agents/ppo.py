@@ -416,8 +416,9 @@ class PPOLearner:
                 rows = draws if per_draw == 1 else (
                     draws[:, None] * per_draw + torch.arange(per_draw, device=self.device)).reshape(-1)
                 # the minibatch's rows gathered once (a map observation's rows: a fifth of an update was gathers),
-                # its chunks slices of them
-                batch = {k: v[:, draws if k == "critic_x" and self.critic_heads else rows] for k, v in flat.items()}
+                # its chunks slices of them; index_select, the same copy as v[:, rows], is 3 to 7 times faster here
+                batch = {k: v.index_select(1, draws if k == "critic_x" and self.critic_heads else rows)
+                         for k, v in flat.items()}
                 self.optimizer.zero_grad(set_to_none=True)
                 loss = 0.0
                 for lo in range(0, size, step):
