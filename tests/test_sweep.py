@@ -470,9 +470,11 @@ def test_sweep_figures_has_each_run_draw_its_own(tmp_path):
 
 def test_a_learners_goal_runs_come_from_the_last_folder_that_has_them():
     """A learner's goal study run again (its setting changed) supersedes the earlier archive, which keeps the
-    other learners' runs: docs --goal OLD NEW takes IPPO from OLD and MAPPO from NEW, never both MAPPOs pooled."""
+    other learners' runs: docs --goal OLD NEW takes IPPO from OLD and MAPPO from NEW, never both MAPPOs pooled;
+    a study run again on one config supersedes that config's runs only."""
     from uavbs_marl import docs
-    old = [{"learner": "ippo", "seed": 0}, {"learner": "mappo", "seed": 0}, {"learner": "mappo", "seed": 1}]
-    new = [{"learner": "mappo", "seed": 0, "new": True}]
-    assert docs.latest_per_learner([old, new]) == [old[0], new[0]]
+    old = [{"learner": "ippo", "config": "a", "seed": 0}, {"learner": "mappo", "config": "a", "seed": 0},
+           {"learner": "mappo", "config": "a", "seed": 1}, {"learner": "mappo", "config": "b", "seed": 0}]
+    new = [{"learner": "mappo", "config": "a", "seed": 0, "new": True}]
+    assert docs.latest_per_learner([old, new]) == [old[0], old[3], new[0]]
     assert docs.latest_per_learner([new, old]) == old

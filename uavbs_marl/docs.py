@@ -511,15 +511,18 @@ GOAL_PPO_PICTURES = DOCS / "multi_uav" / "goal_ppo"
 
 
 def latest_per_learner(rows_of_dirs: list[list[dict]]) -> list[dict]:
-    """The rows of each learner from the last folder that has any: a learner's goal study run again (its setting
-    changed) is given after the archive of the earlier one, which holds other learners' runs too."""
-    last = {r["learner"]: i for i, rows in enumerate(rows_of_dirs) for r in rows}
-    return [r for i, rows in enumerate(rows_of_dirs) for r in rows if last[r["learner"]] == i]
+    """The rows of each learner on each config from the last folder that has any: a learner's goal study run again
+    (its setting changed), on some configs or all, is given after the archive of the earlier one, which holds
+    other learners' and configs' runs too; seeds of two studies are never pooled."""
+    def key(r):
+        return r["learner"], r.get("config")
+    last = {key(r): i for i, rows in enumerate(rows_of_dirs) for r in rows}
+    return [r for i, rows in enumerate(rows_of_dirs) for r in rows if last[key(r)] == i]
 
 
 def _goal_rows(goal_dirs: list[Path], flag: str, latest: bool = True) -> list[dict]:
     """The goal runs under every folder (sweep folders, or their archives in results/): one study may have been
-    run, and archived, in parts. `latest`: each learner's from the last folder that has it (`latest_per_learner`);
+    run, and archived, in parts. `latest`: each learner's on each config from the last folder that has it (`latest_per_learner`);
     else all (one learner's studies at several budgets)."""
     per_dir = [[r for r in report.collect(d) if r["variant"] == sweep_plan.GOAL] for d in goal_dirs]
     rows = latest_per_learner(per_dir) if latest else [r for rs in per_dir for r in rs]

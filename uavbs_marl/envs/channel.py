@@ -88,12 +88,19 @@ def _expected_rate(g, sigma, nodes, weights):
     out = np.empty(g.size)
     # The Rayleigh density x/sigma^2 exp(-x^2 / 2 sigma^2) is below 1e-30 past 12 sigma.
     half = 6.0 * sigma
+    # what depends on the node only, once: its weight times the density, and rate()'s 10^(X/10) (the same
+    # operations in the same order as computed per gain, so the same numbers: one log per gain and node)
+    coef = np.empty(nodes.size)
+    fade = np.empty(nodes.size)
+    for j in range(nodes.size):
+        x = half * (nodes[j] + 1.0)
+        pdf = x / (sigma * sigma) * np.exp(-x * x / (2.0 * sigma * sigma))
+        coef[j] = weights[j] * half * pdf
+        fade[j] = np.exp(x * _LN10_OVER_10)
     for i in range(g.size):
         acc = 0.0
         for j in range(nodes.size):
-            x = half * (nodes[j] + 1.0)
-            pdf = x / (sigma * sigma) * np.exp(-x * x / (2.0 * sigma * sigma))
-            acc += weights[j] * half * pdf * rate(g[i], x)
+            acc += coef[j] * (np.log(1.0 + g[i] * fade[j]) * _INV_LN2)
         out[i] = acc
     return out
 

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from collections import deque
 from dataclasses import dataclass, fields, replace
-from functools import cached_property
+from functools import cached_property, lru_cache
 from pathlib import Path
 from typing import Any
 
@@ -485,9 +485,17 @@ def free_cells(width, height, obstacles, altitude) -> np.ndarray:
 
 def flight_distances(free: np.ndarray, cell) -> np.ndarray:
     """int [W, H]: moves from `cell` to every cell over the free ones (UNREACHABLE where there is no way)."""
-    w, h = free.shape
+    free = np.ascontiguousarray(free, dtype=bool)
+    return _flight_distances(free.shape, free.tobytes(), int(cell[0]), int(cell[1])).copy()
+
+
+@lru_cache(maxsize=1024)
+def _flight_distances(shape: tuple[int, int], free_bytes: bytes, x0: int, y0: int) -> np.ndarray:
+    """flight_distances, once per map and cell: every Scenario built (each replace, each config loaded) checks its
+    way home, and a report builds hundreds of one map (a Python BFS: 6 ms on 30 x 30)."""
+    w, h = shape
+    free = np.frombuffer(free_bytes, dtype=bool).reshape(shape)
     dist = np.full((w, h), UNREACHABLE, dtype=np.int64)
-    x0, y0 = int(cell[0]), int(cell[1])
     if not free[x0, y0]:
         return dist
     dist[x0, y0] = 0
