@@ -221,6 +221,38 @@ def test_the_sigmoid_tanh_is_tanh_and_so_is_its_gradient():
     assert torch.allclose(fast(inputs), plain(inputs), atol=1e-6) and not torch.equal(fast(inputs), plain(inputs))
 
 
+FAULTS = """
+import resource, sys
+import torch
+if sys.argv[1] == "keep":
+    from uavbs_marl.agents.allocator import keep_freed_memory
+    assert keep_freed_memory()
+x = torch.ones(8192, 64)
+def chunk():  # a chunk's activations: eight of 2 MB alive at once, then all freed (16 MB at the heap's top)
+    hs = [x * float(i) for i in range(8)]
+    return sum(float(h[0, 0]) for h in hs)
+chunk()
+before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+for _ in range(20):
+    chunk()
+print(resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before)
+"""
+
+
+@pytest.mark.skipif(not __import__("sys").platform.startswith("linux"), reason="glibc's mallopt: Linux only")
+def test_an_updates_freed_activations_are_reused_not_faulted_in_again():
+    """With glibc's defaults each round of 2 MB activations is fresh pages (8 x 512 page faults); once
+    keep_freed_memory() has run (the PPO learners call it), the freed pages are reused."""
+    import subprocess
+    import sys
+
+    def faults(mode):
+        proc = subprocess.run([sys.executable, "-c", FAULTS, mode], capture_output=True, text=True, check=True)
+        return int(proc.stdout)
+    assert faults("plain") > 20 * 8 * 512 // 2  # the defaults: the pages given back and faulted in again
+    assert faults("keep") < 20 * 512  # kept: not one chunk's worth over the 20 rounds
+
+
 @pytest.mark.parametrize("kind,extra", [("mappo", {"share_parameters": False}), ("ippo", {}),
                                         ("mappo", {"critic_heads": True, "share_parameters": True})])
 def test_an_update_in_chunks_is_the_update_of_the_whole_minibatch(kind, extra):

@@ -42,6 +42,7 @@ from ..envs.pool import map_signature, pool_world, start_rollout
 from ..envs.world import GLOBAL_MAP_CHANNELS, N_ACTIONS, World, map_shape, observation_size
 from ..validation import absent_values, check_bool, check_int, from_table, to_table
 from .adam import Adam
+from .allocator import keep_freed_memory
 from .configs import IPPOConfig, MAPPOConfig, PPOConfig
 from .dqn import resolve_device
 from .encoder import MapEncoder, map_network
@@ -201,6 +202,7 @@ class PPOLearner:
         self.device = resolve_device(device)
         if c.torch_threads:
             torch.set_num_threads(c.torch_threads)
+        keep_freed_memory()  # process-wide, as the threads: an update's activations reuse freed pages (allocator.py)
         self.view, self.pool = observation, pool
         self.world = pool_world(scenario, c.n_envs, association, reward_sharing, pool)  # (which checks the modes)
         self.n_uavs = N = scenario.n_uavs
