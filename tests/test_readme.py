@@ -45,7 +45,8 @@ QUICK = {
     "python -m benchmarks.run --only fleet": "python -m benchmarks.run --quick --only fleet --out-dir {tmp}/bench",
     "python -m uavbs_marl.evaluate RUN_DIR": "python -m uavbs_marl.evaluate {run} --episodes 100",
     "python -m uavbs_marl.evaluate runs/paper_n1_s0 --episodes 10000": "python -m uavbs_marl.evaluate {run} --episodes 100",
-    "python -m uavbs_marl.train": "python -m uavbs_marl.train --config configs/paper_n2.toml --agent dqn --episodes 40 --out {tmp}/n2",
+    **{c: "python -m uavbs_marl.train --config configs/paper_n2.toml --agent dqn --episodes 40 --out {tmp}/n2"
+       for c in ("python -m uavbs_marl.train", "python -m uavbs_marl.train --config C")},
     "python -m uavbs_marl.plots RUN_DIR": "python -m uavbs_marl.plots {run}",
     "python -m uavbs_marl.sweep": "python -m uavbs_marl.sweep --quick --learners tabular --out {tmp}/sweep",
     "python -m uavbs_marl.sweep --workers 2": "python -m uavbs_marl.sweep --quick --learners tabular --out {tmp}/sweep",
@@ -74,7 +75,8 @@ QUICK = {
     "python -m uavbs_marl.report results/goal_mappo_fast": "python -m uavbs_marl.report results/goal_mappo_fast",
     "python -m uavbs_marl.report results/goal_ppo": "python -m uavbs_marl.report results/goal_ppo",
     **{f"python -m uavbs_marl.report results/{d}": f"python -m uavbs_marl.report results/{d}"
-       for d in ("mappo_separate_networks", "mappo_hidden128", "mappo_separate_goal", "goal_ippo_fast")},
+       for d in ("mappo_separate_networks", "mappo_hidden128", "mappo_separate_goal", "goal_ippo_fast",
+                 "mappo_difference")},
     "python -m uavbs_marl.sweep --goal --learners mappo --workers 2 --configs fleet_n8 fleet_n4 city30_n3 street_n2 "
     "paper_n3 clusters_n2 paper_n2 paper_n2_shared clusters_n2_shared --out runs/goal_mappo_fast2":
         "python -m uavbs_marl.sweep --quick --goal --learners mappo --episodes 256 --out {tmp}/goal_ppo",
