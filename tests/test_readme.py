@@ -82,7 +82,9 @@ QUICK = {
         "python -m uavbs_marl.sweep --quick --goal --learners mappo --episodes 256 --out {tmp}/goal_ppo",
     "python -m uavbs_marl.sweep --goal --learners ippo --workers 2 --configs fleet_n8 city30_n3 --out runs/goal_ippo_fast":
         "python -m uavbs_marl.sweep --quick --goal --learners ippo --episodes 256 --out {tmp}/goal_ppo",
-    # IPPO's study of 2026-12-24 with MAPPO's fleet_n8 again (results/goal_ippo), as logged
+    # IPPO's study of 2026-12-24 with MAPPO's fleet_n8 again (results/goal_ippo), and its fleet_n8 again, as logged
+    "python -m uavbs_marl.sweep --goal --learners ippo --workers 2 --configs fleet_n8 --out runs/goal_ippo_n8":
+        "python -m uavbs_marl.sweep --quick --goal --learners ippo --episodes 256 --out {tmp}/goal_ppo",
     "python -m uavbs_marl.sweep --goal --learners ippo mappo --workers 2 --configs fleet_n8 --out runs/goal_ppo_fast3":
         "python -m uavbs_marl.sweep --quick --goal --learners ippo --episodes 256 --out {tmp}/goal_ppo",
     "python -m uavbs_marl.sweep --goal --learners ippo --workers 2 --configs city30_n3 fleet_n4 street_n2 paper_n3 "
@@ -98,15 +100,15 @@ QUICK = {
         "python -m uavbs_marl.sweep --quick --goal --learners tabular --out {tmp}/goal",
     "python -m uavbs_marl.sweep --goal --learners tabular --workers 2 --configs ... --out runs/goal_tabular_fast":
         "python -m uavbs_marl.sweep --quick --goal --learners tabular --out {tmp}/goal",
-    "python -m uavbs_marl.docs --goal results/goal results/goal_tabular_3200k results/goal_mappo results/goal_ippo": None,
-    "python -m uavbs_marl.docs --models results/goal results/goal_tabular_3200k results/goal_mappo results/goal_ippo": None,
+    "python -m uavbs_marl.docs --goal results/goal results/goal_tabular_3200k results/goal_mappo results/goal_ippo results/goal_ippo_n8": None,
+    "python -m uavbs_marl.docs --models results/goal results/goal_tabular_3200k results/goal_mappo results/goal_ippo results/goal_ippo_n8": None,
     "python -m uavbs_marl.docs --budgets results/goal_tabular_800k results/goal_tabular results/goal_tabular_3200k": None,
     # the four older learners' goal study of 2026-12-23, as logged in docs/sweep.md
     **{f"python -m uavbs_marl.sweep --goal --learners tabular dqn vdn qmix --workers {w} --configs paper_n2 paper_n3 "
        "clusters_n2 paper_n2_shared clusters_n2_shared street_n2 city30_n3 fleet_n4 fleet_n8 --out runs/goal":
        "python -m uavbs_marl.sweep --quick --goal --learners tabular --out {tmp}/goal" for w in (1, 2)},
     "python -m uavbs_marl.docs --goal DEST": None,  # rewrites the pages: checked by --check
-    "python -m uavbs_marl.docs --goal-ppo results/goal_mappo results/goal_ippo": None,
+    "python -m uavbs_marl.docs --goal-ppo results/goal_mappo results/goal_ippo results/goal_ippo_n8": None,
     "python -m uavbs_marl.report runs/sweep": "python -m uavbs_marl.report {tmp}/sweep",
     "python -m uavbs_marl.report runs/goal": "python -m uavbs_marl.report {tmp}/goal",
     # Ray: tests/test_ray*.py run each of these (the --quick sweep on Ray, a cluster by --address, the search)
