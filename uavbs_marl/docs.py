@@ -4,12 +4,12 @@ from run directories.
     python -m uavbs_marl.docs                       # config reference and CLI help (from the code)
     python -m uavbs_marl.docs --paper runs/paper_n1 --sweep runs/sweep --bench benchmarks/results.json
     python -m uavbs_marl.docs --ecosystem results/ecosystem   # the study of BenchMARL's and our learners
-    python -m uavbs_marl.docs --goal results/goal results/goal_tabular_3200k results/goal_ppo results/goal_mappo  # the goal table of all six learners
+    python -m uavbs_marl.docs --goal results/goal results/goal_tabular_3200k results/goal_mappo results/goal_ippo results/goal_ippo_n8  # the goal table of all six learners
                                                     # (README headline, docs/sweep.md in full)
-    python -m uavbs_marl.docs --goal-ppo results/goal_ppo results/goal_mappo  # docs/sweep.md's section of the PPO learners' study
+    python -m uavbs_marl.docs --goal-ppo results/goal_mappo results/goal_ippo results/goal_ippo_n8  # docs/sweep.md's section of the PPO learners' study
     python -m uavbs_marl.docs --budgets results/goal_tabular_800k results/goal_tabular results/goal_tabular_3200k
                                                     # the table's goal at three budgets (docs/sweep.md)
-    python -m uavbs_marl.docs --models results/goal results/goal_tabular_3200k results/goal_ppo results/goal_mappo  # interference and moving users vs their references
+    python -m uavbs_marl.docs --models results/goal results/goal_tabular_3200k results/goal_mappo results/goal_ippo results/goal_ippo_n8  # interference and moving users vs their references
     python -m uavbs_marl.docs --references          # the shipped configs' reference brackets (README)
     python -m uavbs_marl.docs --bench-reference benchmarks/results_reference.json   # their speed
     python -m uavbs_marl.docs --check               # fail if the code-derived sections are stale
@@ -515,7 +515,7 @@ def latest_per_learner(rows_of_dirs: list[list[dict]]) -> list[dict]:
     (its setting changed), on some configs or all, is given after the archive of the earlier one, which holds
     other learners' and configs' runs too; seeds of two studies are never pooled."""
     def key(r):
-        return r["learner"], r.get("config")
+        return r["learner"], r["config"]
     last = {key(r): i for i, rows in enumerate(rows_of_dirs) for r in rows}
     return [r for i, rows in enumerate(rows_of_dirs) for r in rows if last[key(r)] == i]
 

@@ -274,10 +274,10 @@ def _ppo_memory(label: str, centralised: bool):
         h, G = hyper.hidden, 1 if hyper.share_parameters else N
         params = G * ((actor_in + max(critic_in, actor_in)) * h + 4 * h * h + 5 * h + 5)
         # the rows of one forward and backward pass: a minibatch, or a chunk of it (update_chunk)
-        rows = B * T * N // max(hyper.minibatches, 1)
-        rows = min(rows, hyper.update_chunk) if getattr(hyper, "update_chunk", 0) else rows
+        minibatch = B * T * N // max(hyper.minibatches, 1)
+        rows = min(minibatch, hyper.update_chunk) if getattr(hyper, "update_chunk", 0) else minibatch
         # a pass's saved activations, and the minibatch's gathered rows
-        step = rows * (4 * 8 * h + 64) + (B * T * N // max(hyper.minibatches, 1)) * row
+        step = rows * (4 * 8 * h + 64) + minibatch * row
         if view != "position":  # the conv encoder's activations: 8 + 16 / 4 channels a cell, and their gradients
             step += rows * 4 * 2 * 2 * 12 * W * H * (2 if centralised else 1)
         return {f"{label} rollout buffer": 2 * T * B * N * row,

@@ -65,10 +65,21 @@ def rayleigh(u, sigma):
 
 
 @njit(cache=True, inline="always")
+def fading_factor(fading_db):
+    """10^(X/10), as exp(X ln(10) / 10): the same number, cheaper to compute."""
+    return np.exp(fading_db * _LN10_OVER_10)
+
+
+@njit(cache=True, inline="always")
+def rate_of_factor(gain, factor):
+    """log2(1 + gain * factor), as ln(v) / ln(2): `rate` with the fading's factor 10^(X/10) given."""
+    return np.log(1.0 + gain * factor) * _INV_LN2
+
+
+@njit(cache=True, inline="always")
 def rate(gain, fading_db):
     """Equations (3) and (5): log2(1 + P/N * d^-alpha * beta * 10^(X/10)), with gain = P/N d^-alpha beta."""
-    # 10^(X/10) = exp(X ln(10) / 10) and log2(v) = ln(v) / ln(2): the same numbers, cheaper to compute.
-    return np.log(1.0 + gain * np.exp(fading_db * _LN10_OVER_10)) * _INV_LN2
+    return rate_of_factor(gain, fading_factor(fading_db))
 
 
 def large_scale_gain(
@@ -96,11 +107,11 @@ def _expected_rate(g, sigma, nodes, weights):
         x = half * (nodes[j] + 1.0)
         pdf = x / (sigma * sigma) * np.exp(-x * x / (2.0 * sigma * sigma))
         coef[j] = weights[j] * half * pdf
-        fade[j] = np.exp(x * _LN10_OVER_10)
+        fade[j] = fading_factor(x)
     for i in range(g.size):
         acc = 0.0
         for j in range(nodes.size):
-            acc += coef[j] * (np.log(1.0 + g[i] * fade[j]) * _INV_LN2)
+            acc += coef[j] * rate_of_factor(g[i], fade[j])
         out[i] = acc
     return out
 

@@ -486,7 +486,7 @@ def free_cells(width, height, obstacles, altitude) -> np.ndarray:
 def flight_distances(free: np.ndarray, cell) -> np.ndarray:
     """int [W, H]: moves from `cell` to every cell over the free ones (UNREACHABLE where there is no way)."""
     free = np.ascontiguousarray(free, dtype=bool)
-    return _flight_distances(free.shape, free.tobytes(), int(cell[0]), int(cell[1])).copy()
+    return _flight_distances(free.shape, free.tobytes(), int(cell[0]), int(cell[1])).copy()  # (the cache's own: read-only)
 
 
 @lru_cache(maxsize=1024)
@@ -497,6 +497,7 @@ def _flight_distances(shape: tuple[int, int], free_bytes: bytes, x0: int, y0: in
     free = np.frombuffer(free_bytes, dtype=bool).reshape(shape)
     dist = np.full((w, h), UNREACHABLE, dtype=np.int64)
     if not free[x0, y0]:
+        dist.setflags(write=False)
         return dist
     dist[x0, y0] = 0
     queue = deque([(x0, y0)])
@@ -507,6 +508,7 @@ def _flight_distances(shape: tuple[int, int], free_bytes: bytes, x0: int, y0: in
             if 0 <= nx < w and 0 <= ny < h and free[nx, ny] and dist[nx, ny] == UNREACHABLE:
                 dist[nx, ny] = dist[x, y] + 1
                 queue.append((nx, ny))
+    dist.setflags(write=False)
     return dist
 
 
