@@ -24,7 +24,7 @@ import torch
 
 from uavbs_marl.agents import registry
 from uavbs_marl.config import config_from_dict, load_config
-from uavbs_marl.sweep_plan import GOAL, PLAN_FILE, load_plan
+from uavbs_marl.plans import GOAL, PLAN_FILE, load_plan
 
 CONFIG = Path(__file__).resolve().parent.parent / "configs" / "fleet_n8.toml"
 N_UAVS = (1, 2, 4, 8)

@@ -6,7 +6,7 @@ runs are tests/test_benchmarl.py's, in its venv.)"""
 import json
 from pathlib import Path
 
-from uavbs_marl import sweep_plan
+from uavbs_marl import plans
 from uavbs_marl.config import load_config
 from uavbs_marl.integrations import benchmarl as bm
 
@@ -47,7 +47,7 @@ def test_the_equal_steps_runs_collect_as_benchmarls_on_policy_runs_do():
         n_envs = changes[r.learner]["n_envs"]
         assert n_envs * T == batch and r.episodes * T == bm.STUDY_STEPS and r.episodes % n_envs == 0
     # the rate and wall runs are the default setting
-    rate = sweep_plan.Run("paper_n2", "mappo", "study_rate", 0, 5_120)
+    rate = plans.Run("paper_n2", "mappo", "study_rate", 0, 5_120)
     assert bm.study_changes(rate, CONFIGS) == {}
 
 
@@ -60,4 +60,4 @@ def test_a_wall_time_run_gets_the_episodes_that_fit_in_benchmarls_wall_time(tmp_
         (tmp_path / run.name).mkdir()
         summary = {"run": {"learners": [learner]}, "learners": {learner: {"wall_time_s": seconds, "episodes": episodes}}}
         (tmp_path / run.name / "summary.json").write_text(json.dumps(summary))
-    assert sweep_plan.episodes_in_wall_time(wall, tmp_path) == int(150.0 / (3.0 / 5_120))
+    assert plans.episodes_in_wall_time(wall, tmp_path) == int(150.0 / (3.0 / 5_120))

@@ -8,7 +8,7 @@ import signal
 import pytest
 
 from uavbs_marl import distributed, executor
-from uavbs_marl.sweep_plan import Run
+from uavbs_marl.plans import Run
 
 
 class FakeBackend(executor.Backend):

@@ -177,8 +177,8 @@ def test_the_maps_cli_writes_one_map_as_a_plain_config_and_draws_the_family(tmp_
 def test_a_held_out_maps_yardstick_is_its_own_optimum_computed_directly():
     """N = 1: the single-UAV DP on the map; N = 2: the joint DP; the bracket closed on both."""
     from uavbs_marl.references.joint import joint_optimum_2
-    from uavbs_marl.references.maps import map_reference
     from uavbs_marl.references.optimal import optimal_single
+    from uavbs_marl.references.per_map import map_reference
 
     for name, count, exact in (("family_uniform_n1", 5, optimal_single), ("family_city_n2", 2, joint_optimum_2)):
         fam, template = family(name)

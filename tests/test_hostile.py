@@ -17,7 +17,7 @@ from pathlib import Path
 import pytest
 from helpers import fake_run, small_config
 
-from uavbs_marl import docs, executor, rundir, sweep, sweep_plan, train
+from uavbs_marl import docs, executor, plans, rundir, sweep, train
 from uavbs_marl.validation import ConfigError
 
 ROOT = Path(__file__).parent.parent
@@ -107,7 +107,7 @@ def test_a_plan_naming_a_config_by_a_path_is_refused(tmp_path):
         start = text.index(f"\n{key} = [") + len(f"\n{key} = [")
         plan.write_text(text[:start] + '"../escape", ' + text[start:])
         with pytest.raises(ConfigError, match=rf"sweep\.{key}\[0\].*not a path"):
-            sweep_plan.load_plan(plan)
+            plans.load_plan(plan)
 
 
 # ------------------------------------------------------------------ 2. tune says it finished when it did not

@@ -142,10 +142,11 @@ LAYERS = (
     ("agents", "references"),
     ("config",),
     ("experiment", "plots"),  # the library layer: the one way a run happens, and its figures
-    ("sweep_plan",),  # what a sweep runs, as data
+    ("plans",),  # what a sweep runs, as data
     ("executor", "distributed"),  # running the runs, on a backend
-    ("train", "evaluate", "reference", "maps", "generalise", "sweep", "tune", "report", "archive", "docs",
-     "integrations"),
+    ("cli", "integrations"),
+    # the programs' old paths (`python -m uavbs_marl.train`), each the module of the same name in cli/
+    ("train", "evaluate", "reference", "maps", "generalise", "sweep", "tune", "report", "archive", "docs", "sweep_plan"),
 )
 
 
@@ -237,7 +238,7 @@ print("torch" in sys.modules)
 
 def test_a_tables_run_and_the_tools_start_without_torch(tmp_path):
     """torch takes 1.7 s to import here: the CLIs, a table's training and its evaluation never load it (the
-    registry imports a torch learner's module when one is built; the hyperparameters are in agents/configs.py)."""
+    registry imports a torch learner's module when one is built; the hyperparameters are in agents/hyperparams.py)."""
     proc = subprocess.run([sys.executable, "-c", TORCH_FREE, str(tmp_path / "run")], cwd=ROOT.parent,
                           capture_output=True, text=True, env={**os.environ, "MPLBACKEND": "Agg"})
     assert proc.returncode == 0, proc.stderr[-2000:]

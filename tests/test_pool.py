@@ -9,13 +9,16 @@ import numpy as np
 import pytest
 import torch
 
-from uavbs_marl import ConfigError
+from uavbs_marl import (
+    ConfigError,
+    docs,  # noqa: E402  (imported before a test patches what its programs import)
+)
 from uavbs_marl.config import config_from_dict, load_config
 from uavbs_marl.envs.families import HELD_OUT_START
 from uavbs_marl.envs.pool import MapPool
 from uavbs_marl.envs.world import World
 from uavbs_marl.experiment import resolve
-from uavbs_marl.references import maps as map_refs
+from uavbs_marl.references import per_map as map_refs
 
 # a small family: 7 x 7 cells, T = 14, 1 to 3 users and up to 2 boxes; one UAV
 TINY = {
@@ -185,8 +188,6 @@ def test_generalise_scores_a_family_run_on_both_splits(tmp_path, monkeypatch):
     monkeypatch.setattr(map_refs, "map_reference", lambda *a, **k: pytest.fail("a cached reference was computed"))
     assert generalise.main([str(run), "--maps", "4"]) == 0
     # the docs' table and curve read it (the figure into the test's folder, not docs/)
-    from uavbs_marl import docs
-
     table = docs.generalisation([tmp_path], figure_dir=tmp_path)
     row = next(line for line in table.splitlines() if line.startswith("| tiny |"))
     assert f"| {ippo['held_out']['mean']:.3f} |" in row and "| unlimited |" in row

@@ -3,7 +3,7 @@
 import pytest
 
 from uavbs_marl import report
-from uavbs_marl.sweep_plan import GOAL
+from uavbs_marl.plans import GOAL
 
 
 def test_mean_distance_counts_the_flight_after_the_start():

@@ -5,9 +5,9 @@ import json
 
 import pytest
 
-from uavbs_marl import docs, executor, experiment, report, sweep_plan
+from uavbs_marl import docs, executor, experiment, plans, report
 from uavbs_marl.config import config_from_dict
-from uavbs_marl.sweep_plan import Run
+from uavbs_marl.plans import Run
 
 
 def row(config, learner, episodes, wall):
@@ -54,12 +54,12 @@ def test_the_scale_section_gives_each_backends_overhead_per_run_and_the_projecti
     assert "| local | 4 | 2 | 1.0 min | 1.7 min | 5.0 s |" in text
     assert "| ray | 4 | 2 | 1.2 min | 1.7 min | 10.0 s |" in text
     assert "A Ray task costs 5.0 s more than a local process here." in text
-    sp = sweep_plan.load_plan()
-    chains = sweep_plan.plan_paper30(3, "default", sp) + [[r] for r in sweep_plan.plan(sp.configs, 3, "default", None, sp)]
+    sp = plans.load_plan()
+    chains = plans.plan_paper30(3, "default", sp) + [[r] for r in plans.plan(sp.configs, 3, "default", None, sp)]
     runs = sum(map(len, chains))
     assert f"(`python -m uavbs_marl.sweep`: {runs} runs)" in text
     # only paper_n2's DQN runs at the plan's episodes are costed (25 s each); every other planned run is missing
-    n_dqn = len(sweep_plan.plan(["paper_n2"], 3, "default", ["dqn"], sp))
+    n_dqn = len(plans.plan(["paper_n2"], 3, "default", ["dqn"], sp))
     assert sp.episodes["default"]["dqn"] == 6000 and f"{n_dqn * 25 / 3600:.1f} core-hours" in text
     assert f"{runs - n_dqn} planned runs have no finished run" in text
     # 2 cores: (n_dqn x 25 s + runs x 10 s of Ray's overhead) / 2

@@ -5,18 +5,18 @@ from pathlib import Path
 
 import pytest
 
-from uavbs_marl import archive, executor, rundir, sweep, sweep_plan
+from uavbs_marl import archive, executor, plans, rundir, sweep
 from uavbs_marl.config import load_config
 from uavbs_marl.validation import ConfigError
 
 CONFIGS = Path(__file__).parent.parent / "configs"
 
 
-PLAN = sweep_plan.load_plan()
+PLAN = plans.load_plan()
 
 
 def test_plan_covers_every_variant_once():
-    runs = sweep_plan.plan(["paper_n2", "clusters_n2"], seeds=3, mode="default", learners=("tabular", "dqn"))
+    runs = plans.plan(["paper_n2", "clusters_n2"], seeds=3, mode="default", learners=("tabular", "dqn"))
     names = [r.name for r in runs]
     assert len(names) == len(set(names))
     # 5 variants for the DQN, 4 for the table (a table over joint positions is out of reach)
@@ -27,7 +27,7 @@ def test_plan_covers_every_variant_once():
 def test_the_ppo_learners_run_every_variant_but_their_own_base_again():
     """Their networks are shared between the UAVs by default: `shared` (other learners' tables only) would be
     their base run twice; a variant of the env's modes applies to every learner that accepts it."""
-    runs = sweep_plan.plan(["paper_n2"], seeds=1, mode="quick", learners=("ippo", "mappo", "dqn"), sp=PLAN)
+    runs = plans.plan(["paper_n2"], seeds=1, mode="quick", learners=("ippo", "mappo", "dqn"), sp=PLAN)
     variants = {learner: sorted(r.variant for r in runs if r.learner == learner) for learner in ("ippo", "mappo", "dqn")}
     assert variants["ippo"] == variants["mappo"] == ["assoc_all", "base", "observe_others", "reward_own"]
     assert variants["dqn"] == sorted(PLAN.variants)
@@ -37,8 +37,8 @@ def test_the_ppo_learners_run_every_variant_but_their_own_base_again():
 @pytest.mark.parametrize("variant", list(PLAN.variants) + list(PLAN.gap_variants) + ["same_episodes", "same_wall_time"])
 def test_written_config_applies_the_variant(tmp_path, variant):
     learner = "tabular" if variant.startswith("same") else "dqn"
-    run = sweep_plan.Run("paper_n2", learner, variant, seed=2, episodes=123)
-    path = sweep_plan.write_config(run, CONFIGS, tmp_path / run.name)
+    run = plans.Run("paper_n2", learner, variant, seed=2, episodes=123)
+    path = plans.write_config(run, CONFIGS, tmp_path / run.name)
     assert not (tmp_path / run.name).exists()  # train --force may replace the run directory
     cfg = load_config(path)
     assert cfg.train.agent == learner and cfg.train.seed == 2
@@ -52,7 +52,7 @@ def test_written_config_applies_the_variant(tmp_path, variant):
 
 
 def test_paper30_chain_and_wall_time_budget(tmp_path):
-    chains = sweep_plan.plan_paper30(seeds=2, mode="default")
+    chains = plans.plan_paper30(seeds=2, mode="default")
     assert [[r.learner for r in c] for c in chains] == [["dqn", "tabular", "tabular"]] * 2
     dqn, same, wall = chains[0]
     assert dqn.episodes == same.episodes == 27_000 and wall.episodes == 0
@@ -61,7 +61,7 @@ def test_paper30_chain_and_wall_time_budget(tmp_path):
         d.mkdir()
         (d / "summary.json").write_text(json.dumps({"run": {"learners": [kind]}, "learners": {kind: {"wall_time_s": secs, "episodes": eps}}}))
     # the table runs as many episodes as fit in the DQN's 300 s at 0.5 s per 27,000 episodes
-    assert sweep_plan.episodes_in_wall_time(wall, tmp_path) == int(300.0 / (0.5 / 27_000))
+    assert plans.episodes_in_wall_time(wall, tmp_path) == int(300.0 / (0.5 / 27_000))
 
 
 def test_status_of_run_directories(tmp_path):
@@ -110,9 +110,9 @@ def _old_plan(mode, seeds=3, learners=("tabular", "dqn")):
 @pytest.mark.parametrize("mode", ["default", "quick"])
 def test_the_plan_from_sweep_toml_is_the_old_plan_for_tabular_and_dqn(tmp_path, mode):
     old, old_gap, old_paper30 = _old_plan(mode)
-    new = sweep_plan.plan(OLD_CONFIGS, 3, mode, ("tabular", "dqn"))
-    new_gap = sweep_plan.plan_gap(OLD_CONFIGS, 3, mode, ("tabular", "dqn"))
-    new_paper30 = sweep_plan.plan_paper30(3, mode)
+    new = plans.plan(OLD_CONFIGS, 3, mode, ("tabular", "dqn"))
+    new_gap = plans.plan_gap(OLD_CONFIGS, 3, mode, ("tabular", "dqn"))
+    new_paper30 = plans.plan_paper30(3, mode)
     as_tuples = lambda runs: [(r.config, r.learner, r.variant, r.seed, r.episodes) for r in runs]  # noqa: E731
     assert as_tuples(new) == [o[:5] for o in old]
     assert as_tuples(new_gap) == [o[:5] for o in old_gap]
@@ -127,19 +127,19 @@ def test_the_plan_from_sweep_toml_is_the_old_plan_for_tabular_and_dqn(tmp_path, 
         # the label summary.json records, and no figures per run (the plan's run_figures)
         data["train"].update({"agent": learner, "seed": seed, "variant": variant, "figures": False})
         data[learner]["episodes"] = episodes
-        run = sweep_plan.Run(config, learner, variant, seed, episodes)
-        written = load_config(sweep_plan.write_config(run, CONFIGS, tmp_path / run.name)).to_dict()
+        run = plans.Run(config, learner, variant, seed, episodes)
+        written = load_config(plans.write_config(run, CONFIGS, tmp_path / run.name)).to_dict()
         for section in ("scenario", "env", "train", learner):
             assert written[section] == data[section], (run.name, section)
 
 
 def test_vdn_and_qmix_run_on_multi_uav_configs_with_the_team_reward_only():
     n_uavs = {"paper_n2": 2, "city30_n1": 1}
-    runs = sweep_plan.plan(["paper_n2", "city30_n1"], 1, "default", ("vdn", "qmix"), n_uavs=n_uavs)
+    runs = plans.plan(["paper_n2", "city30_n1"], 1, "default", ("vdn", "qmix"), n_uavs=n_uavs)
     assert {r.config for r in runs} == {"paper_n2"}  # one UAV: the mix is the DQN
     assert sorted({r.variant for r in runs}) == ["assoc_all", "base", "observe_others", "shared"]  # no own reward
     assert all(r.episodes == 6_000 for r in runs)
-    assert not sweep_plan.plan_gap(["paper_n2"], 1, "default", ("vdn", "qmix"))  # own / difference rewards only
+    assert not plans.plan_gap(["paper_n2"], 1, "default", ("vdn", "qmix"))  # own / difference rewards only
 
 
 @pytest.mark.parametrize("text, field", [
@@ -157,7 +157,7 @@ def test_a_bad_sweep_plan_is_refused_naming_the_key(tmp_path, capsys, text, fiel
     path = tmp_path / "sweep.toml"
     path.write_text(text)
     with pytest.raises(ConfigError) as info:
-        sweep_plan.load_plan(path)
+        plans.load_plan(path)
     assert info.value.field == field
     assert sweep.main(["--plan", str(path)]) == 2
     err = capsys.readouterr().err
@@ -171,7 +171,7 @@ def test_bad_arguments_are_refused(capsys):
 
 
 def test_gap_plan():
-    runs = sweep_plan.plan_gap(["clusters_n2"], seeds=2, mode="default", learners=("tabular", "dqn"))
+    runs = plans.plan_gap(["clusters_n2"], seeds=2, mode="default", learners=("tabular", "dqn"))
     assert {(r.learner, r.episodes) for r in runs} == {("tabular", 3_200_000), ("dqn", 27_000)}
     gap = [r for r in runs if r.config == "clusters_n2"]
     assert sorted((r.learner, r.variant, r.seed) for r in gap) == sorted(
@@ -181,14 +181,14 @@ def test_gap_plan():
     ablation = [r for r in runs if r.config != "clusters_n2"]
     assert [(r.config, r.learner, r.variant, r.seed) for r in ablation] == [
         ("city30_n1", "dqn", "default_memory", s) for s in range(2)]
-    assert all(r.config == "clusters_n2" for r in sweep_plan.plan_gap(["clusters_n2"], 2, "default", ("tabular",)))
+    assert all(r.config == "clusters_n2" for r in plans.plan_gap(["clusters_n2"], 2, "default", ("tabular",)))
 
 
 def test_memory_ablation_restores_the_defaults(tmp_path):
     from uavbs_marl.agents.dqn import DQNConfig
 
-    run = sweep_plan.Run("city30_n1", "dqn", "default_memory", seed=1, episodes=27_000)
-    cfg = load_config(sweep_plan.write_config(run, CONFIGS, tmp_path / run.name))
+    run = plans.Run("city30_n1", "dqn", "default_memory", seed=1, episodes=27_000)
+    cfg = load_config(plans.write_config(run, CONFIGS, tmp_path / run.name))
     scaled = load_config(CONFIGS / "city30_n1.toml").dqn
     assert (cfg.dqn.replay_size, cfg.dqn.target_every) == (DQNConfig().replay_size, DQNConfig().target_every)
     assert (scaled.replay_size, scaled.target_every) != (cfg.dqn.replay_size, cfg.dqn.target_every)
@@ -275,7 +275,7 @@ GOAL_REWARD = {"tabular": "difference", "dqn": "difference", "vdn": "team", "qmi
 
 def test_goal_plan_runs_each_learners_one_setting_on_every_multi_uav_config(tmp_path):
     assert PLAN.goal_configs == ("paper_n2", "paper_n3", "clusters_n2", "city30_n3", "fleet_n4", "fleet_n8")
-    runs = sweep_plan.plan_goal(PLAN.goal_configs, 3, "default", sp=PLAN, n_uavs=N_UAVS)
+    runs = plans.plan_goal(PLAN.goal_configs, 3, "default", sp=PLAN, n_uavs=N_UAVS)
     names = [r.name for r in runs]
     assert len(runs) == 6 * 6 * 3 == len(set(names))
     assert "fleet_n8__qmix__goal__s2" in names and {r.variant for r in runs} == {"goal"}
@@ -285,18 +285,18 @@ def test_goal_plan_runs_each_learners_one_setting_on_every_multi_uav_config(tmp_
     for learner, reward in GOAL_REWARD.items():
         assert PLAN.changes("goal", learner) == ({"env": {"reward_sharing": reward}} if reward != "team" else {})
         for config in ("paper_n3", "fleet_n8"):
-            run = sweep_plan.Run(config, learner, "goal", seed=1, episodes=7)
-            cfg = load_config(sweep_plan.write_config(run, CONFIGS, tmp_path / run.name, PLAN))
+            run = plans.Run(config, learner, "goal", seed=1, episodes=7)
+            cfg = load_config(plans.write_config(run, CONFIGS, tmp_path / run.name, PLAN))
             assert (cfg.env.reward_sharing, cfg.train.agent, getattr(cfg, learner).episodes) == (reward, learner, 7)
             assert cfg.scenario.n_uavs == N_UAVS[config]
     # VDN and QMIX skip a single-UAV config, as in the default plan; --quick's episodes
-    quick = sweep_plan.plan_goal(["city30_n1", "paper_n2"], 1, "quick", sp=PLAN, n_uavs=N_UAVS)
+    quick = plans.plan_goal(["city30_n1", "paper_n2"], 1, "quick", sp=PLAN, n_uavs=N_UAVS)
     assert [(r.config, r.learner, r.episodes) for r in quick] == [
         ("city30_n1", "tabular", 20_000), ("city30_n1", "dqn", 512),
         ("city30_n1", "ippo", 1_024), ("city30_n1", "mappo", 1_024),
         ("paper_n2", "tabular", 20_000), ("paper_n2", "dqn", 512), ("paper_n2", "vdn", 512), ("paper_n2", "qmix", 512),
         ("paper_n2", "ippo", 1_024), ("paper_n2", "mappo", 1_024)]
-    assert [r.learner for r in sweep_plan.plan_goal(["paper_n2"], 1, "default", ("vdn",), PLAN)] == ["vdn"]
+    assert [r.learner for r in plans.plan_goal(["paper_n2"], 1, "default", ("vdn",), PLAN)] == ["vdn"]
 
 
 MINIMAL_PLAN = """[sweep]
@@ -328,10 +328,10 @@ GOAL_EPISODES = "\n[goal.episodes]\ndefault = {tabular = 1, vdn = 1}\nquick = {t
 def test_a_bad_goal_plan_is_refused_naming_the_key(tmp_path, capsys, extra, field):
     path = tmp_path / "sweep.toml"
     path.write_text(MINIMAL_PLAN + '[goal]\nsettings = {tabular = {}, vdn = {}}' + GOAL_EPISODES)
-    assert sweep_plan.load_plan(path).goal_settings == {"tabular": {}, "vdn": {}}  # the plan without the fault loads
+    assert plans.load_plan(path).goal_settings == {"tabular": {}, "vdn": {}}  # the plan without the fault loads
     path.write_text(MINIMAL_PLAN + extra)
     with pytest.raises(ConfigError) as info:
-        sweep_plan.load_plan(path)
+        plans.load_plan(path)
     assert info.value.field == field
     assert sweep.main(["--plan", str(path), "--goal"]) == 2
     err = capsys.readouterr().err

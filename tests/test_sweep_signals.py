@@ -17,7 +17,7 @@ from pathlib import Path
 import pytest
 from helpers import TINY_ARGS, TINY_EPISODES, TINY_RUNS, scaled, tiny_configs, tiny_sweep
 
-from uavbs_marl import executor, rundir, sweep, sweep_plan
+from uavbs_marl import executor, plans, rundir, sweep
 
 ROOT = Path(__file__).parent.parent
 EPISODES = TINY_EPISODES  # 10 chunks of the trainer's: a signal lands mid-run, between two checkpoints
@@ -277,7 +277,7 @@ def test_a_trainer_that_ignores_the_stop_is_killed_after_the_grace_and_nothing_n
         return executor.Launch(run, ["unused"], out / run.name, None, out / "log")
 
     monkeypatch.setattr(executor, "STOP_GRACE_S", 0.5)
-    chains = [[sweep_plan.Run("tiny", "tabular", v, 0, 10)] for v in ("base", "assoc_all", "reward_own")]
+    chains = [[plans.Run("tiny", "tabular", v, 0, 10)] for v in ("base", "assoc_all", "reward_own")]
     counts = executor.run_chains(chains, tmp_path, tmp_path, workers=2, interrupt=interrupt, backend=Stubborn(),
                                  prepare=prepare)
     assert len(started) == 2 and [p.returncode for p in started] == [-signal.SIGKILL] * 2

@@ -3,7 +3,7 @@
     python -m uavbs_marl.sweep --quick --backend ray                      # Ray started here, on this machine
     python -m uavbs_marl.sweep --backend ray --address HEAD_IP:6379       # an existing cluster (`ray start`, `ray up`)
 
-The plan, the run directories, the progress lines, the resume and the report are the local backend's (sweep_plan.py,
+The plan, the run directories, the progress lines, the resume and the report are the local backend's (plans.py,
 executor.py): this module only replaces the trainer process of a run by a Ray task, behind the executor's `Backend`
 interface (`launch`, `poll`, `signal`, `collect`), so the sweep's scheduling and stop logic are the same code for
 both.

@@ -28,7 +28,7 @@ from pathlib import Path
 from . import rundir
 from .experiment import StopSignals
 from .orphan import guarded
-from .sweep_plan import Run, SweepPlan, episodes_in_wall_time, write_config
+from .plans import Run, SweepPlan, episodes_in_wall_time, write_config
 
 
 @dataclass

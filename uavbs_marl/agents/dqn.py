@@ -2,7 +2,7 @@
 
 One learner, read top to bottom:
 
-1. `DQNConfig` (in configs.py, which loads without torch): every hyperparameter, with its check and
+1. `DQNConfig` (in hyperparams.py, which loads without torch): every hyperparameter, with its check and
    the reason for its value.
 2. `QNets`: G multilayer perceptrons (x, y, t [, others' x, y]) -> 100 -> 100 -> 4 Q-values, stored as
    stacked weight tensors and evaluated with batched matrix products, so the N independent learners
@@ -45,8 +45,8 @@ from ..envs.pool import map_signature, pool_world, start_rollout
 from ..envs.world import World, map_shape, observation_size
 from ..validation import check_bool, check_int, from_table, to_table
 from .adam import Adam
-from .configs import DQNConfig
 from .encoder import MapEncoder
+from .hyperparams import DQNConfig
 from .learner import METRICS, TrainingInterrupted
 from .replay import ReplayMemory
 from .schedules import epsilon as epsilon_schedule

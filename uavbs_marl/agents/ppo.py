@@ -43,9 +43,9 @@ from ..envs.world import GLOBAL_MAP_CHANNELS, N_ACTIONS, World, map_shape, obser
 from ..validation import absent_values, check_bool, check_int, from_table, to_table
 from .adam import Adam
 from .allocator import keep_freed_memory
-from .configs import IPPOConfig, MAPPOConfig, PPOConfig
 from .dqn import resolve_device
 from .encoder import MapEncoder, map_network
+from .hyperparams import IPPOConfig, MAPPOConfig, PPOConfig
 from .learner import METRICS, TrainingInterrupted
 
 # --------------------------------------------------------------------------------------------------

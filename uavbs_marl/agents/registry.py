@@ -26,7 +26,7 @@ from .. import checkpoint, resources
 from ..envs.pool import MapPool
 from ..envs.world import GLOBAL_MAP_CHANNELS, REWARD_SHARING, observation_size
 from ..validation import ConfigError
-from .configs import DQNConfig, IPPOConfig, MAPPOConfig, QMIXConfig, VDNConfig
+from .hyperparams import DQNConfig, IPPOConfig, MAPPOConfig, QMIXConfig, VDNConfig
 from .learner import Learner
 from .tabular import TabularConfig, TabularLearner
 
@@ -172,7 +172,7 @@ def cuda_available() -> bool:
 def torch_learner(module: str, name: str) -> type:
     """The learner class `name` of agents/<module>.py, imported when a learner is built: the torch learners'
     modules load torch, 1.7 s of start-up here that a table's run, a sweep's driver, the report and the docs
-    would pay for nothing (their hyperparameters are in configs.py, which does not import torch)."""
+    would pay for nothing (their hyperparameters are in hyperparams.py, which does not import torch)."""
     return getattr(importlib.import_module(f"{__package__}.{module}"), name)
 
 

@@ -43,8 +43,8 @@ import torch
 
 from ..envs.world import World
 from ..validation import ConfigError, from_table, to_table
-from .configs import QMIXConfig, VDNConfig
 from .dqn import QCore
+from .hyperparams import QMIXConfig, VDNConfig
 
 # --------------------------------------------------------------------------------------------------
 # The mixers: [M, N] per-UAV values and [M, S] states -> [M] team values

@@ -44,7 +44,7 @@ from ..envs import uavbs_v0
 from ..envs.scenario import Scenario
 from ..experiment import default_run_dir, print_summary, reference_values, resolve, summarize_policy, write_summary
 from ..machine import machine
-from ..sweep_plan import ROOT, Run
+from ..plans import ROOT, Run
 from ..validation import ConfigError, check_int, dump_toml
 
 try:  # BenchMARL lives in its own venv (.venv-benchmarl): without it the module still loads, to say so
@@ -84,7 +84,7 @@ STUDY_VARIANT = "study"
 #   frames per update and number of updates), i.e. n_envs = that batch / T episodes per rollout;
 # - "study_rate": RATE_ROLLOUTS rollouts of their default setting, whose measured time per episode sizes the next;
 # - "study_wall": their default setting for as many episodes as fit in the wall time of BenchMARL's MAPPO run on
-#   the same config and seed (sweep_plan.episodes_in_wall_time, as the paper30 chain's same-wall-time run).
+#   the same config and seed (plans.episodes_in_wall_time, as the paper30 chain's same-wall-time run).
 ON_POLICY_NATIVE = ("ippo", "mappo")
 WALL_RIVAL = "benchmarl-mappo"
 RATE_VARIANT, WALL_VARIANT = "study_rate", "study_wall"
@@ -335,7 +335,7 @@ def _default_n_envs(learner: str) -> int:
 @dataclasses.dataclass(frozen=True)
 class StudyChanges:
     """One native run's changes to its config, as a sweep plan (`changes` and `run_figures` are what
-    sweep_plan.write_config asks of one)."""
+    plans.write_config asks of one)."""
 
     tables: dict
     run_figures: bool = False

@@ -1,0 +1,163 @@
+"""Score a policy trained over a family of maps on maps it has flown and on maps it has never seen.
+
+    python -m uavbs_marl.generalise RUN_DIR [RUN_DIR ...]   # each run's policies, training and held-out maps
+    python -m uavbs_marl.generalise RUN_DIR --maps 20       # the first 20 maps of each split only
+
+A run of a config with `[scenario.family]` (an `ippo` or `mappo` run with a map observation) is flown, greedily and
+with expected rates, on the family's held-out split (100 maps that no training run draws) and on as many maps of
+its training split (seeds 0, 1, ...; a run with `train_maps = n` trained on exactly those n). Each map's score is
+normalised between random moves on that map (0) and that map's certified upper bound (1): its exact optimum for
+N = 1 and 2 (`references.per_map`; cached per machine, so a second run of the same family costs nothing). The report
+gives the mean, the 5th percentile and the worst map of each split, their difference (the generalisation gap),
+and the circling baseline on the same maps (`baselines.circle_policy`), which a learned policy must beat to count.
+It is written to RUN_DIR/generalisation.json (atomically, holding the run's lock), and the worst held-out maps
+are drawn, each policy's flight beside the optimum's, into RUN_DIR/generalisation_worst.png. The report keeps
+those maps' seeds and both flights (`worst_maps`), so that an archive of the run (`python -m uavbs_marl.archive`,
+which leaves figures and checkpoints behind) draws them again (`python -m uavbs_marl.docs --generalisation`).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from .. import checkpoint, rundir
+from ..config import load_config
+from ..envs.render import draw_map
+from ..envs.rollout import rollout
+from ..plots import pyplot, save_figure
+from ..references.bracket import certify
+from ..references.per_map import family_references, summary
+from ..validation import ConfigError, check_int
+from .evaluate import trained_learners
+
+DEFAULT_MAPS = 100
+WORST_DRAWN = 4  # held-out maps drawn per policy, the worst first
+
+
+def split_seeds(family, split: str, n: int) -> list[int]:
+    """The first n maps of a split: "held_out", or "train" (seeds 0..; at most the family's train_maps)."""
+    if split == "held_out":
+        return family.held_out_seeds()[:n]
+    return [family.train_seed(i) for i in range(min(n, family.train_maps or n))]
+
+
+def score_run(run_dir: Path, n_maps: int = DEFAULT_MAPS, progress: bool = False) -> dict:
+    """The generalisation report of run_dir's trained policies (see the module)."""
+    cfg = load_config(run_dir / "config.toml")
+    fam, template = cfg.family, cfg.template
+    if fam is None:
+        raise ConfigError("RUN_DIR", str(run_dir), "was trained on one map (its config has no [scenario.family]): "
+                                                  "python -m uavbs_marl.maps FAMILY_CONFIG --score RUN_DIR scores a "
+                                                  "one-map run on a family's held-out maps")
+    learners = trained_learners(run_dir, cfg, cfg.to_dict())
+    if not learners:
+        raise checkpoint.CheckpointError(f"{run_dir} holds no learner checkpoint")
+    assoc = cfg.env.association
+    report = {"run_dir": str(run_dir), "family": fam.name or template.name, "train_maps": fam.train_maps,
+              "held_out_digest": fam.digest(template, fam.held_out_seeds()), "splits": {}, "policies": {}}
+    for split in ("train", "held_out"):
+        seeds = split_seeds(fam, split, n_maps)
+        refs = family_references(fam, template, seeds, assoc, progress=f"{split} maps' references" if progress else None)
+        maps = [fam.draw(template, s) for s in seeds]
+        report["splits"][split] = {
+            "seeds": [seeds[0], seeds[-1]], "maps": len(seeds),
+            "baseline": summary([r.normalised(r.baseline) for r in refs]),
+            "largest_gap": max((r.upper - r.lower) / r.upper for r in refs)}
+        for kind, learner in learners.items():
+            flown = rollout(maps[0], learner.policy, len(maps), 0, assoc, "team", expected=True, maps=maps)
+            scores = [r.normalised(v) for r, v in zip(refs, flown.mean_sum_rate)]
+            entry = report["policies"].setdefault(kind, {"episodes": int(learner.episode)})
+            entry[split] = {**summary(scores), "landed": float(flown.landed.mean()),
+                            "worst_seed": int(seeds[int(np.argmin(scores))])}
+            if split == "held_out":
+                entry["worst_maps"] = [worst_map(maps[i], seeds[i], scores[i], flown.cells[i], assoc)
+                                       for i in np.argsort(scores)[:WORST_DRAWN]]
+    for entry in report["policies"].values():
+        entry["gap"] = entry["train"]["mean"] - entry["held_out"]["mean"]
+        entry["beats_baseline"] = entry["held_out"]["mean"] > report["splits"]["held_out"]["baseline"]["mean"]
+    report["worst_figure"] = str(draw_worst(run_dir / "generalisation_worst.png", report, cfg))
+    return report
+
+
+def worst_map(scenario, seed: int, score: float, cells: np.ndarray, association: str) -> dict:
+    """One of a policy's worst held-out maps, as the report keeps it: enough to draw it again anywhere from the
+    report and the run's config (the map is its family's draw of `seed`), the optimum's flight included."""
+    best = certify(scenario, association)
+    return {"seed": int(seed), "score": float(score), "cells": np.asarray(cells).tolist(),
+            "optimum": float(best.lower), "optimum_cells": np.asarray(best.cells).tolist()}
+
+
+def draw_worst(path: Path, report: dict, cfg) -> Path:
+    """Each policy's worst held-out maps (the report's `worst_maps`): its flight (top) and the optimum's (bottom),
+    with both scores. `cfg`: the run's config, whose family draws the maps again."""
+    worst = [(kind, m) for kind, entry in report["policies"].items() for m in entry["worst_maps"]]
+    plt = pyplot()
+    fig, axes = plt.subplots(2, len(worst), figsize=(3.4 * len(worst), 7.0), squeeze=False)
+    for col, (kind, m) in enumerate(worst):
+        sc = cfg.family.draw(cfg.template, m["seed"])
+        draw_map(axes[0, col], sc, trajectories=np.asarray(m["cells"]), legend=False, label_users=False,
+                 title=f"{kind} on {sc.name}: {m['score']:.3f}")
+        draw_map(axes[1, col], sc, trajectories=np.asarray(m["optimum_cells"]), legend=False, label_users=False,
+                 title=f"optimum ({m['optimum']:.3f} bit/s/Hz)")
+    fig.suptitle("The worst held-out maps: each policy's flight (top) and the optimum's (bottom), normalised scores")
+    fig.tight_layout()
+    return save_figure(fig, path)
+
+
+def format_report(report: dict) -> str:
+    lines = [f"{report['run_dir']}: family {report['family']}, "
+             f"{report['train_maps'] or 'unlimited'} training maps; held-out digest {report['held_out_digest']}"]
+    head = f"{'policy':28s} {'split':9s} {'maps':>5s} {'mean':>6s} {'p5':>6s} {'worst':>6s} {'landed':>7s}"
+    lines += [head, "-" * len(head)]
+    for kind, entry in report["policies"].items():
+        for split in ("train", "held_out"):
+            s = entry[split]
+            lines.append(f"{kind + ' (' + format(entry['episodes'], ',') + ' ep.)':28s} {split:9s} {s['maps']:5d} "
+                         f"{s['mean']:6.3f} {s['p5']:6.3f} {s['worst']:6.3f} {100 * s['landed']:6.1f}%")
+    for split in ("train", "held_out"):
+        b = report["splits"][split]["baseline"]
+        lines.append(f"{'circling baseline':28s} {split:9s} {b['maps']:5d} {b['mean']:6.3f} {b['p5']:6.3f} "
+                     f"{b['worst']:6.3f}")
+    for kind, entry in report["policies"].items():
+        lines.append(f"{kind}: generalisation gap {entry['gap']:+.3f} (training maps' mean less the held-out maps'); "
+                     f"{'beats' if entry['beats_baseline'] else 'does not beat'} the circling baseline on held-out maps")
+    return "\n".join(lines)
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(prog="python -m uavbs_marl.generalise", description=__doc__.split("\n\n")[0],
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("run_dirs", nargs="+", type=Path, metavar="RUN_DIR")
+    p.add_argument("--maps", type=int, default=DEFAULT_MAPS,
+                   help=f"maps of each split to score on (default {DEFAULT_MAPS}: the whole held-out split)")
+    args = p.parse_args(argv)
+    status = 0
+    for run_dir in args.run_dirs:
+        try:
+            check_int("--maps", args.maps, 1, 100_000)
+            rd = rundir.open_existing(str(run_dir), "RUN_DIR", writer="generalise")
+        except ConfigError as err:
+            print(f"error: {err}", file=sys.stderr)
+            return 2
+        with rd:  # one writer: a run that is still training is refused
+            t0 = time.monotonic()
+            try:
+                report = score_run(run_dir, args.maps, progress=sys.stderr.isatty())
+            except (ConfigError, checkpoint.CheckpointError) as err:
+                print(f"error: {err}", file=sys.stderr)
+                status = 2
+                continue
+            report["seconds"] = round(time.monotonic() - t0, 1)
+            print(format_report(report))
+            if not rundir.write_report(run_dir / rundir.GENERALISATION, report):
+                return 1
+    return status
+
+
+if __name__ == "__main__":
+    sys.exit(main())
