@@ -240,10 +240,14 @@ def make_figures(run_dir: str | Path) -> list[Path]:
     return [fig2_trajectory(run_dir, scenario, summary), fig3_learning_curves(run_dir, metrics, summary)]
 
 
-def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="python -m uavbs_marl.plots", description="Redraw a run's figures.")
+def parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="uavbs plots", description="Redraw a run's figures.")
     p.add_argument("run_dirs", nargs="+", type=Path)
-    args = p.parse_args(argv)
+    return p
+
+
+def main(argv=None) -> int:
+    args = parser().parse_args(argv)
     failed = 0
     for d in args.run_dirs:  # a run directory that cannot be drawn is named, the others are drawn
         try:

@@ -95,14 +95,18 @@ def archive(src: Path, dest: Path, replace: bool = False) -> dict:
     return {"copied": [d for d, _ in new + differ], "same": same, "left_out": unfinished}
 
 
-def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="python -m uavbs_marl.archive", description=__doc__.split("\n\n")[0],
+def parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="uavbs archive", description=__doc__.split("\n\n")[0],
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("src", type=Path, metavar="SRC", help="folder of run directories (a sweep's --out, runs/...)")
     p.add_argument("dest", type=Path, metavar="DEST", help="the archive folder (results/...): created, or added to")
     p.add_argument("--replace", action="store_true",
                    help="overwrite archived files whose run has other results now (default: refuse, naming them)")
-    args = p.parse_args(argv)
+    return p
+
+
+def main(argv=None) -> int:
+    args = parser().parse_args(argv)
     try:
         done = archive(args.src, args.dest, args.replace)
     except ConfigError as err:

@@ -23,11 +23,8 @@ of the paper run are copied into docs/ so the README can show them.
 from __future__ import annotations
 
 import argparse
-import contextlib
 import dataclasses
-import io
 import json
-import os
 import re
 import shutil
 import sys
@@ -48,7 +45,7 @@ from ..references.bracket import certify
 from ..references.joint import best_response
 from ..rundir import GENERALISATION, atomic_write
 from ..validation import ConfigError
-from . import archive, evaluate, generalise, maps, report, sweep, train, tune
+from . import generalise, reference_markdown, report
 
 ROOT = Path(__file__).resolve().parents[2]
 README = ROOT / "README.md"
@@ -104,20 +101,7 @@ def config_reference() -> str:
 
 
 def cli_reference() -> str:
-    os.environ["COLUMNS"] = "100"  # argparse wraps to the terminal: fix the width so the text is stable
-    out = []
-    for name, mod in (("train", train), ("evaluate", evaluate), ("sweep", sweep), ("tune", tune), ("report", report),
-                      ("plots", plots), ("maps", maps), ("generalise", generalise),
-                      ("archive", archive)):
-        buf = io.StringIO()
-        with contextlib.redirect_stdout(buf), contextlib.suppress(SystemExit):
-            if name == "train":
-                mod.parse_args(["--help"])
-            else:
-                mod.main(["--help"])
-        text = re.sub(r"\n\n+", "\n\n", buf.getvalue().strip())
-        out.append(f"```text\n$ python -m uavbs_marl.{name} --help\n{text}\n```")
-    return "\n\n".join(out) + "\n"
+    return reference_markdown()  # `uavbs`'s table and each subcommand's parser (uavbs_marl/cli/__init__.py)
 
 
 def paper_map() -> Path:

@@ -94,14 +94,18 @@ def format_table(report: dict) -> str:
     return "\n".join(lines)
 
 
-def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="python -m uavbs_marl.evaluate", description=__doc__.split("\n\n")[0])
+def parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="uavbs evaluate", description=__doc__.split("\n\n")[0])
     p.add_argument("run_dir", type=Path)
     p.add_argument("--episodes", type=int, default=10_000, help="Monte Carlo episodes per policy (default 10,000)")
     p.add_argument("--seed", type=int, default=1, help="seed of the fading draws (default 1)")
     p.add_argument("--device", choices=("cpu", "cuda", "auto"), default="cpu",
                    help="torch device of the learners' networks (default cpu, whatever the run was trained on)")
-    args = p.parse_args(argv)
+    return p
+
+
+def main(argv=None) -> int:
+    args = parser().parse_args(argv)
     try:
         check_int("--episodes", args.episodes, 1, MAX_EPISODES)
         check_int("--seed", args.seed, 0, 2**63 - 1)

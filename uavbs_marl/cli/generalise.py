@@ -129,13 +129,17 @@ def format_report(report: dict) -> str:
     return "\n".join(lines)
 
 
-def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="python -m uavbs_marl.generalise", description=__doc__.split("\n\n")[0],
+def parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="uavbs generalise", description=__doc__.split("\n\n")[0],
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("run_dirs", nargs="+", type=Path, metavar="RUN_DIR")
     p.add_argument("--maps", type=int, default=DEFAULT_MAPS,
                    help=f"maps of each split to score on (default {DEFAULT_MAPS}: the whole held-out split)")
-    args = p.parse_args(argv)
+    return p
+
+
+def main(argv=None) -> int:
+    args = parser().parse_args(argv)
     status = 0
     for run_dir in args.run_dirs:
         try:

@@ -39,8 +39,8 @@ from ..validation import ConfigError, check_int, dump_toml
 from .evaluate import trained_learners
 
 
-def parse_args(argv=None) -> argparse.Namespace:
-    p = argparse.ArgumentParser(prog="python -m uavbs_marl.maps", description=__doc__.split("\n\n")[0],
+def parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="uavbs maps", description=__doc__.split("\n\n")[0],
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("config", type=Path, help="an experiment file with a [scenario.family] table")
     p.add_argument("--figure", type=Path, help="draw 8 training maps and 4 held-out maps into this PNG")
@@ -51,7 +51,11 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--score", type=Path, metavar="RUN_DIR",
                    help="fly this run's trained policies on the held-out maps, scored against each map's bracket")
     p.add_argument("--maps", type=int, help="with --baseline or --score: only the first MAPS held-out maps")
-    return p.parse_args(argv)
+    return p
+
+
+def parse_args(argv=None) -> argparse.Namespace:
+    return parser().parse_args(argv)
 
 
 def map_seed(text: str, family) -> int:

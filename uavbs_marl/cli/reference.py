@@ -23,15 +23,19 @@ from ..references.bracket import certify
 from ..validation import ConfigError, check_int
 
 
-def parse_args(argv=None) -> argparse.Namespace:
-    p = argparse.ArgumentParser(prog="python -m uavbs_marl.reference", description=__doc__.split("\n\n")[0],
+def parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="uavbs reference", description=__doc__.split("\n\n")[0],
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("config", type=Path, help="experiment TOML file")
     p.add_argument("--n-uavs", type=int, help="number of UAVs (replaces the scenario's; landing cells by rule)")
     p.add_argument("--association", choices=ASSOCIATIONS, help="default: the config's env.association")
     p.add_argument("--json", action="store_true", help="one JSON object on stdout")
     p.add_argument("--no-cache", action="store_true", help="recompute, and do not read or write the cache")
-    return p.parse_args(argv)
+    return p
+
+
+def parse_args(argv=None) -> argparse.Namespace:
+    return parser().parse_args(argv)
 
 
 def main(argv=None) -> int:

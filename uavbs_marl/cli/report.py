@@ -565,12 +565,16 @@ def tune_fresh_table(studies: list[dict]) -> str:
     return "\n".join(lines)
 
 
-def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="python -m uavbs_marl.report", description=__doc__.split("\n\n")[0])
+def parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="uavbs report", description=__doc__.split("\n\n")[0])
     p.add_argument("roots", nargs="+", type=Path, help="directories searched for run directories")
     p.add_argument("--out", type=Path, help="write the tables (markdown) to this file")
     p.add_argument("--figures", type=Path, help="write one trajectory picture per config into this folder")
-    args = p.parse_args(argv)
+    return p
+
+
+def main(argv=None) -> int:
+    args = parser().parse_args(argv)
     try:  # the limits every config is loaded under: a bad value is one message, not a skip of every run
         resources.memory_limit(), resources.setup_limit()
     except ConfigError as err:

@@ -48,9 +48,8 @@ from ..validation import ConfigError
 LOCAL_WORKERS = 2  # --workers on the local backend: this machine's cores
 
 
-def main(argv=None) -> int:
-    argv = list(sys.argv[1:] if argv is None else argv)
-    p = argparse.ArgumentParser(prog="python -m uavbs_marl.sweep", description=__doc__.split("\n\n")[0])
+def parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="uavbs sweep", description=__doc__.split("\n\n")[0])
     p.add_argument("--workers", type=int, help="runs at once (default: 2, this machine's cores; with --backend ray, "
                                                 "the cluster's CPUs)")
     p.add_argument("--backend", choices=("local", "ray"), default="local",
@@ -76,7 +75,12 @@ def main(argv=None) -> int:
     p.add_argument("--plan", type=Path, default=PLAN_FILE, help="the sweep's plan (default: configs/sweep.toml)")
     p.add_argument("--config-dir", type=Path, help="folder of the experiment files (default: the repository's configs/)")
     p.add_argument("--out", type=Path, default=Path("runs/sweep"))
-    args = p.parse_args(argv)
+    return p
+
+
+def main(argv=None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    args = parser().parse_args(argv)
     args.config_dir = args.config_dir or ROOT / "configs"
     try:
         sp = load_plan(args.plan)

@@ -34,8 +34,8 @@ from ..validation import ConfigError
 FLAGS = {name: f"--{name.replace('_', '-')}" for name in experiment.OVERRIDES}
 
 
-def parse_args(argv=None) -> argparse.Namespace:
-    p = argparse.ArgumentParser(prog="python -m uavbs_marl.train", description=__doc__.split("\n\n")[0],
+def parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="uavbs train", description=__doc__.split("\n\n")[0],
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--n-uavs", type=int, help="number of UAVs (replaces the scenario's; landing cells by rule)")
     p.add_argument("--config", type=Path, help="experiment TOML file (default: the paper's setup)")
@@ -54,7 +54,11 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--force", action="store_true",
                    help="replace the run directory given by --out (only one this project wrote: it holds .uavbs-run)")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
-    return p.parse_args(argv)
+    return p
+
+
+def parse_args(argv=None) -> argparse.Namespace:
+    return parser().parse_args(argv)
 
 
 def resolve_config(args: argparse.Namespace) -> ExperimentConfig:

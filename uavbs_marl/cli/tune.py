@@ -313,8 +313,8 @@ def _restart_command(argv: list[str]) -> str:
     return shlex.join(["python", "-m", "uavbs_marl.tune", *(a for a in argv if a != "--check-only")])
 
 
-def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="python -m uavbs_marl.tune", description=__doc__.split("\n\n")[0])
+def parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="uavbs tune", description=__doc__.split("\n\n")[0])
     p.add_argument("--config", type=Path, required=True, help="experiment TOML file: the setting searched around")
     p.add_argument("--agent", choices=registry.names(), default="dqn", help="the learner to tune (default dqn)")
     p.add_argument("--space", type=Path, required=True, help="the search space (TOML, see above)")
@@ -330,8 +330,12 @@ def main(argv=None) -> int:
     p.add_argument("--fresh-episodes", type=int, nargs="+", metavar="N",
                    help="the check's budgets, episodes per seed (default: the search's)")
     p.add_argument("--check-only", action="store_true", help="only the check, on the finished search in --out")
+    return p
+
+
+def main(argv=None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
-    args = p.parse_args(argv)
+    args = parser().parse_args(argv)
     for flag in ("samples", "seeds", "episodes", "chunk", "workers"):
         value = getattr(args, flag)
         if value is not None and value < 1:
