@@ -48,7 +48,7 @@ $(VENV)/.installed: pyproject.toml
 # the MARL libraries of tests/test_interop.py and examples/, and Ray for tests/test_ray*.py (torch is
 # pinned as in setup; the core runs without either: `make run` needs only setup). It is setup and more.
 setup-interop: $(VENV)/.interop
-INTEROP_EXTRAS := dev,interop,ray# a variable: a comma in $(call install,...)'s arguments would split them
+INTEROP_EXTRAS := dev,interop,ray,log# a variable: a comma in $(call install,...)'s arguments would split them
 
 $(VENV)/.interop: pyproject.toml
 	[ -x $(PY) ] || $(PYTHON) -m venv $(VENV)

@@ -6,6 +6,7 @@ An experiment file has these tables; every key is optional and defaults to the p
     [scenario.family]  optional: a family of maps drawn per seed over the rest of [scenario] (`envs.families`)
     [env]       n_uavs, association, reward_sharing, observe_others
     [train]     agent, episodes, seed, device, checkpoint_every, figures
+    [log]       the loggers beside metrics.csv: tensorboard (`loggers`)
     [<learner>] one per registered learner (`agents.registry`): its hyperparameters, e.g. [tabular]
                 (`agents.tabular.TabularConfig`), [dqn] (`agents.dqn.DQNConfig`), [vdn], [qmix]
 
@@ -15,7 +16,7 @@ for a value lives next to the value; `from_table` applies them and refuses unkno
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -79,6 +80,16 @@ class TrainConfig:
 
 
 @dataclass
+class LogConfig:
+    tensorboard: bool = param(False, boolean(), "also write metrics.csv's per-episode metrics (the learners' losses "
+                                                "among them) as TensorBoard event files, RUN_DIR/tensorboard/<learner>/ "
+                                                "(the log extra: pip install 'uavbs-marl[log]'; docs/logging.md)")
+
+
+checkpoint.register_defaults("log", LogConfig)
+
+
+@dataclass
 class ExperimentConfig:
     """The resolved experiment; each registered learner's config is `learners[name]`, also `cfg.<name>`.
 
@@ -91,6 +102,7 @@ class ExperimentConfig:
     learners: dict[str, Any]
     family: Family | None = None
     template: Scenario | None = None
+    log: LogConfig = field(default_factory=LogConfig)
 
     def __getattr__(self, name: str):
         learners = self.__dict__.get("learners")
@@ -129,16 +141,19 @@ class ExperimentConfig:
         return table
 
     def to_dict(self) -> dict[str, Any]:
-        return {"scenario": self.scenario_table(), "env": to_table(self.env), "train": to_table(self.train),
-                **{name: to_table(hyper) for name, hyper in self.learners.items()}}
+        out = {"scenario": self.scenario_table(), "env": to_table(self.env), "train": to_table(self.train)}
+        # [log] only where a logger is on: a run without one writes the config.toml and checkpoints it always wrote
+        if self.log != LogConfig():
+            out["log"] = to_table(self.log)
+        return {**out, **{name: to_table(hyper) for name, hyper in self.learners.items()}}
 
     def save(self, path: str | Path) -> None:
         Path(path).write_text(dump_toml(self.to_dict()))
 
 
 def sections() -> tuple[str, ...]:
-    """The tables an experiment file may have: scenario, env, train and one per registered learner."""
-    return ("scenario", "env", "train", *registry.names())
+    """The tables an experiment file may have: scenario, env, train, log and one per registered learner."""
+    return ("scenario", "env", "train", "log", *registry.names())
 
 
 def config_from_dict(data: dict[str, Any]) -> ExperimentConfig:
@@ -158,6 +173,7 @@ def config_from_dict(data: dict[str, Any]) -> ExperimentConfig:
         scenario=scenario, family=family, template=template,
         env=from_table(EnvConfig, data.get("env"), "env"),
         train=from_table(TrainConfig, data.get("train"), "train"),
+        log=from_table(LogConfig, data.get("log"), "log"),
         learners={name: from_table(spec.config, data.get(name), name) for name, spec in registry.LEARNERS.items()},
     )
     for name in cfg.learner_names():

@@ -34,7 +34,7 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
-from . import checkpoint, rundir
+from . import checkpoint, loggers, rundir
 from ._version import __version__
 from .agents import registry
 from .agents.learner import METRICS, TrainingInterrupted
@@ -54,7 +54,7 @@ CHUNK_SECONDS = 1.0
 FIRST_CHUNK = 1_000
 CHECKPOINT_SECONDS = 60.0  # a checkpoint at least this often, besides every checkpoint_every episodes
 
-OVERRIDES = ("n_uavs", "agent", "episodes", "seed", "device", "train_maps")
+OVERRIDES = ("n_uavs", "agent", "episodes", "seed", "device", "train_maps", "tensorboard")
 
 
 def resolve(config: str | Path | dict | ExperimentConfig | None = None, *, names: dict[str, str] | None = None,
@@ -62,7 +62,8 @@ def resolve(config: str | Path | dict | ExperimentConfig | None = None, *, names
     """The one way a config file (or dict, or config) and overrides become the run's `ExperimentConfig`.
 
     overrides: n_uavs (replaces the scenario's; landing cells by rule), agent, episodes (every learner's
-    count), seed, device, train_maps (a family's distinct training maps); None leaves a value as it is. Every
+    count), seed, device, train_maps (a family's distinct training maps), tensorboard (log.tensorboard); None
+    leaves a value as it is. Every
     value is validated here, once: a bad override is named as the caller knows it (`names`: e.g. {"seed": "--seed"} for a command line; default the
     keyword), a bad file value by its field. The scenario in the result is the world that is flown (n_uavs
     applied), so config.toml says what ran. Memory and set-up time are checked before anything is computed."""
@@ -83,6 +84,12 @@ def resolve(config: str | Path | dict | ExperimentConfig | None = None, *, names
             raise ConfigError((names or {}).get(given, given), err.value, err.allowed) from None
         raise
     check_reads_maps(cfg)
+    try:
+        loggers.check(cfg.log)  # a logger's package, before anything is computed
+    except ConfigError as err:
+        if overrides.get("tensorboard") is not None:
+            raise ConfigError((names or {}).get("tensorboard", "tensorboard"), err.value, err.allowed) from None
+        raise
     given = overrides.get("device") is not None
     check_device(cfg, (names or {}).get("device", "device") if given else "train.device")
     return cfg
@@ -108,7 +115,7 @@ def check_reads_maps(cfg: ExperimentConfig) -> None:
 def _override_of_field(field: str) -> str | None:
     """The override that sets a config field, so that an error names what the caller gave."""
     fixed = {"env.n_uavs": "n_uavs", "train.agent": "agent", "train.seed": "seed", "train.device": "device",
-             "scenario.family.train_maps": "train_maps"}
+             "scenario.family.train_maps": "train_maps", "log.tensorboard": "tensorboard"}
     if field in fixed:
         return fixed[field]
     return "episodes" if field in {f"{name}.episodes" for name in registry.names()} else None
@@ -121,6 +128,8 @@ def _apply(cfg: ExperimentConfig, overrides: dict[str, Any]) -> ExperimentConfig
     for name in ("agent", "episodes", "seed", "device"):
         if overrides.get(name) is not None:
             data["train"][name] = overrides[name]
+    if overrides.get("tensorboard") is not None:
+        data.setdefault("log", {})["tensorboard"] = overrides["tensorboard"]
     if overrides.get("train_maps") is not None:
         if cfg.family is None:
             raise ConfigError("scenario.family.train_maps", overrides["train_maps"],
@@ -355,6 +364,7 @@ class LearnerRun:
     def __init__(self, kind: str, cfg: ExperimentConfig, run_dir: Path, metrics: MetricsFile,
                  start: tuple[Any, float] | None = None):
         self.kind, self.cfg, self.run_dir, self.metrics = kind, cfg, run_dir, metrics
+        self.log = loggers.open_log(cfg.log, run_dir, kind)  # TensorBoard's events beside the rows ([log])
         self.learner, self.wall = start if start is not None else (make_learner(kind, cfg), 0.0)
         self.total = self.learner.cfg.episodes
 
@@ -366,11 +376,12 @@ class LearnerRun:
         """The next min(n, left) episodes; their metrics and wall time. Raises TrainingInterrupted (from the
         learner's should_stop) with nothing appended: then `rewind`."""
         first = self.learner.episode
-        t0 = time.perf_counter()
+        started, t0 = time.time(), time.perf_counter()
         m = self.learner.train(min(n, self.total - first), **kwargs)
         dt = time.perf_counter() - t0
         self.wall += dt
         self.metrics.append(self.kind, first, m)
+        self.log.append(first, m, started, started + dt)
         return m, dt
 
     def rewind(self) -> None:
@@ -378,9 +389,11 @@ class LearnerRun:
         self.learner = None  # its memory goes before the restored learner's comes
         self.learner, self.wall = restore(self.kind, self.cfg, self.run_dir)
         self.metrics.truncate(self.kind, self.learner.episode)
+        self.log.truncate(self.learner.episode)
 
     def save(self) -> None:
         self.metrics.sync()  # no checkpoint is ahead of its rows
+        self.log.sync()
         checkpoint.save(self.run_dir, self.kind, self.learner.state_dict(), self.cfg.to_dict(),
                         {"episode": self.learner.episode, "wall_time_s": self.wall})
 
@@ -543,6 +556,7 @@ class Experiment:
 
     @classmethod
     def create(cls, cfg: ExperimentConfig, out: str | Path | None = None, force: bool = False) -> Experiment:
+        loggers.check(cfg.log)  # a logger's missing package, before the run directory is made
         return cls(cfg, start_run_dir(cfg, out, force), {})
 
     @classmethod
@@ -573,6 +587,8 @@ class Experiment:
                 MetricsFile(metrics)
             for note in MetricsFile(metrics).reconcile(episodes):
                 print(f"metrics.csv: {note}", file=sys.stderr)
+            for note in loggers.reconcile(cfg.log, path, episodes):  # the events as the rows: each step once
+                print(note, file=sys.stderr)
             return cls(cfg, rd, restored)
         except BaseException:
             rd.close()

@@ -97,10 +97,10 @@ def register(spec: LearnerSpec, replace: bool = False) -> LearnerSpec:
         raise TypeError(f"register takes a LearnerSpec, got {type(spec).__name__}")
     if spec.name in LEARNERS and not replace:
         raise ValueError(f"a learner named {spec.name!r} is registered already")
-    if spec.name in ("scenario", "env", "train", DEFAULT_PAIR) or not spec.name.replace("_", "").isalnum() \
+    if spec.name in ("scenario", "env", "train", "log", DEFAULT_PAIR) or not spec.name.replace("_", "").isalnum() \
             or spec.name != spec.name.lower():
         raise ValueError(f"learner name {spec.name!r}: must be lower-case letters, digits and _, and not a "
-                         f"table of its own (scenario, env, train) or {DEFAULT_PAIR!r}")
+                         f"table of its own (scenario, env, train, log) or {DEFAULT_PAIR!r}")
     if spec.checkpoint not in CHECKPOINT_FORMATS:
         raise ValueError(f"checkpoint = {spec.checkpoint!r}: must be one of {', '.join(CHECKPOINT_FORMATS)}")
     ext, encode, decode = CHECKPOINT_FORMATS[spec.checkpoint]

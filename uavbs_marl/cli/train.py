@@ -3,6 +3,7 @@
     python -m uavbs_marl.train --n-uavs 1                 # the paper: tabular and DQN, figures included
     python -m uavbs_marl.train --config configs/paper_n2.toml --agent dqn --seed 3
     python -m uavbs_marl.train --resume runs/paper_n1      # continue an interrupted run exactly
+    python -m uavbs_marl.train --n-uavs 1 --tensorboard    # and TensorBoard's events: tensorboard --logdir runs/
 
 The run directory holds config.toml (the resolved configuration: rerun it with --config),
 metrics.csv (one row per episode and learner), the checkpoints (each learner's registered file:
@@ -50,6 +51,9 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--out", help="run directory (default: runs/<scenario>_n<N>_s<seed>)")
     p.add_argument("--device", choices=("cpu", "cuda", "auto"),
                    help="torch device of the learners that use torch (default cpu)")
+    p.add_argument("--tensorboard", action="store_true", default=None,
+                   help="also write the metrics as TensorBoard event files in the run directory ([log] tensorboard; "
+                        "docs/logging.md)")
     p.add_argument("--resume", type=Path, metavar="DIR", help="continue the interrupted run in DIR")
     p.add_argument("--force", action="store_true",
                    help="replace the run directory given by --out (only one this project wrote: it holds .uavbs-run)")
@@ -70,7 +74,7 @@ def resolve_config(args: argparse.Namespace) -> ExperimentConfig:
 def prepare(args: argparse.Namespace) -> Experiment:
     """Check every input, then lock the run directory, and only then touch anything in it."""
     if args.resume is not None:
-        given = [FLAGS.get(n, f"--{n}") for n in ("n_uavs", "config", "agent", "episodes", "seed", "out")
+        given = [FLAGS.get(n, f"--{n}") for n in ("n_uavs", "config", "agent", "episodes", "seed", "out", "tensorboard")
                  if getattr(args, n) is not None]
         if given or args.force:
             raise ConfigError("--resume", str(args.resume),
