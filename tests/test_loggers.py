@@ -7,7 +7,16 @@ import json
 
 import numpy as np
 import pytest
-from helpers import NO_FIGURES, run_train, small_config, stopped_and_resumed
+from helpers import (
+    NO_FIGURES,
+    plan_with_variants,
+    run_command,
+    run_train,
+    small_config,
+    stopped_and_resumed,
+    sweep_cmd,
+    tiny_config_dir,
+)
 
 from uavbs_marl import experiment, loggers
 from uavbs_marl.agents import registry
@@ -138,6 +147,18 @@ def test_asking_for_tensorboard_without_it_is_one_line(tmp_path, monkeypatch, ca
     assert not out.exists()  # refused before the run directory is made
     with pytest.raises(ConfigError, match=r"log\.tensorboard.*uavbs-marl\[log\]"):
         experiment.resolve(TINY)
+    # sweep and tune say so before any run (or Ray) starts
+    from uavbs_marl.cli import sweep, tune
+
+    config = small_config(tmp_path, NO_FIGURES)
+    space = tmp_path / "space.toml"
+    space.write_text("[tabular.step_size]\nuniform = [0.1, 0.5]\n")
+    for main, argv in ((sweep.main, ["--configs", "small", "--config-dir", str(tmp_path), "--quick"]),
+                       (tune.main, ["--config", str(config), "--agent", "tabular", "--space", str(space)])):
+        assert main([*argv, "--out", str(tmp_path / "out"), "--tensorboard"]) == 2
+        err = capsys.readouterr().err.strip()
+        assert len(err.splitlines()) == 1 and err.startswith("error: --tensorboard") and "uavbs-marl[log]" in err
+    assert not (tmp_path / "out").exists()
 
 
 def test_a_bad_log_value_names_the_key(tmp_path, capsys):
@@ -147,3 +168,23 @@ def test_a_bad_log_value_names_the_key(tmp_path, capsys):
     assert "log.tensorboard" in err and "'yes'" in err
     with pytest.raises(ConfigError, match=r"log\.tensorbord"):
         experiment.resolve({**TINY, "log": {"tensorbord": True}})
+
+
+def test_a_sweep_with_tensorboard_is_one_logdir(tmp_path):
+    """sweep --tensorboard: every run's events in its run directory, so that `tensorboard --logdir OUT` (its
+    EventMultiplexer) finds one run per run directory and learner, each the run's metrics.csv."""
+    from tensorboard.backend.event_processing.plugin_event_multiplexer import EventMultiplexer
+
+    plan = plan_with_variants(tmp_path, ("base", "reward_own"))
+    out = tmp_path / "sweep"
+    proc = run_command(sweep_cmd("--configs", "tiny", "--learners", "tabular", "--quick", "--episodes", 200,
+                                 "--workers", 2, "--plan", plan, "--config-dir", tiny_config_dir(tmp_path / "configs"),
+                                 "--out", out, "--tensorboard"))
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    names = [f"tiny__tabular__{v}__s0" for v in ("base", "reward_own")]
+    mux = EventMultiplexer().AddRunsFromDirectory(str(out))
+    mux.Reload()
+    assert sorted(mux.Runs()) == sorted(f"{name}/{loggers.DIR}/tabular" for name in names)
+    for name in names:
+        assert "[log]\ntensorboard = true" in (out / name / "config.toml").read_text()
+        assert_events_are_the_rows(out / name, ("tabular",))

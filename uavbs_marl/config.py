@@ -83,7 +83,7 @@ class TrainConfig:
 class LogConfig:
     tensorboard: bool = param(False, boolean(), "also write metrics.csv's per-episode metrics (the learners' losses "
                                                 "among them) as TensorBoard event files, RUN_DIR/tensorboard/<learner>/ "
-                                                "(the log extra: pip install 'uavbs-marl[log]'; docs/logging.md)")
+                                                "(the log extra: pip install 'uavbs-marl[log]'; docs/run_directory.md)")
 
 
 checkpoint.register_defaults("log", LogConfig)

@@ -48,6 +48,7 @@ class SweepPlan:
     goal_settings: dict | None = None  # learner -> {table: {key: value}}: its one setting for multi-UAV configs
     goal_episodes: dict | None = None  # mode -> learner -> episodes
     run_figures: bool = False  # each run draws its own figures (train.figures), as a lone train does
+    run_tensorboard: bool = False  # each run writes TensorBoard's events too (log.tensorboard: sweep --tensorboard)
 
     def changes(self, variant: str, learner: str | None = None) -> dict:
         """The tables a variant changes (the paper30 chain's variants change none); the goal variant's
@@ -265,6 +266,8 @@ def write_config(run: Run, config_dir: Path, run_dir: Path, sp: SweepPlan | None
     for section, values in sp.changes(run.variant, run.learner).items():
         data[section].update(values)
     data["train"].update({"agent": run.learner, "seed": run.seed, "variant": run.variant, "figures": sp.run_figures})
+    if getattr(sp, "run_tensorboard", False):  # (a plan of tune's or benchmarl's has no such field: off)
+        data["log"] = {"tensorboard": True}
     data[run.learner]["episodes"] = run.episodes
     # Beside the run directory, not in it: train --force would replace the run directory's contents.
     path = run_dir.parent / "_configs" / f"{run_dir.name}.toml"

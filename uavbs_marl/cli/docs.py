@@ -34,7 +34,7 @@ import numpy as np
 
 from .. import executor, plans, plots
 from ..agents import registry
-from ..config import EnvConfig, TrainConfig, load_config
+from ..config import EnvConfig, LogConfig, TrainConfig, load_config
 from ..envs import uavbs_v0
 from ..envs.families import Family
 from ..envs.render import draw_map
@@ -80,7 +80,8 @@ def _default_text(v) -> str:
 
 def config_reference() -> str:
     out = []
-    tables = [("scenario", Scenario), ("scenario.family", Family), ("env", EnvConfig), ("train", TrainConfig)]
+    tables = [("scenario", Scenario), ("scenario.family", Family), ("env", EnvConfig), ("train", TrainConfig),
+              ("log", LogConfig)]
     for section, cls in tables + [(name, spec.config) for name, spec in registry.LEARNERS.items()]:
         out.append(f"**[{section}]**\n")
         out.append("| key | default | allowed | meaning |\n|---|---|---|---|")

@@ -37,8 +37,9 @@ import sys
 import time
 from pathlib import Path
 
+from .. import loggers
 from ..agents import registry
-from ..config import load_config
+from ..config import LogConfig, load_config
 from ..distributed import RayBackend, check_address
 from ..executor import Interrupt, LocalBackend, record_timing, run_chains
 from ..machine import machine
@@ -72,6 +73,9 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--figures", action="store_true",
                    help="each run draws its own figures as train does (default: the plan's run_figures; the report "
                         "draws the sweep's, and python -m uavbs_marl.plots RUN_DIR a run's)")
+    p.add_argument("--tensorboard", action="store_true",
+                   help="each run also writes TensorBoard's events into its run directory ([log] tensorboard): "
+                        "tensorboard --logdir OUT shows the sweep")
     p.add_argument("--plan", type=Path, default=PLAN_FILE, help="the sweep's plan (default: configs/sweep.toml)")
     p.add_argument("--config-dir", type=Path, help="folder of the experiment files (default: the repository's configs/)")
     p.add_argument("--out", type=Path, default=Path("runs/sweep"))
@@ -89,6 +93,13 @@ def main(argv=None) -> int:
         return 2
     if args.figures:
         sp = dataclasses.replace(sp, run_figures=True)
+    if args.tensorboard:
+        try:
+            loggers.check(LogConfig(tensorboard=True))  # the package, before any run starts
+        except ConfigError as err:
+            print(f"error: --tensorboard {err.allowed}", file=sys.stderr)
+            return 2
+        sp = dataclasses.replace(sp, run_tensorboard=True)
     if args.address is not None and args.backend != "ray":
         print("error: --address is for --backend ray", file=sys.stderr)
         return 2

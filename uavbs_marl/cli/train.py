@@ -53,7 +53,7 @@ def parser() -> argparse.ArgumentParser:
                    help="torch device of the learners that use torch (default cpu)")
     p.add_argument("--tensorboard", action="store_true", default=None,
                    help="also write the metrics as TensorBoard event files in the run directory ([log] tensorboard; "
-                        "docs/logging.md)")
+                        "docs/run_directory.md)")
     p.add_argument("--resume", type=Path, metavar="DIR", help="continue the interrupted run in DIR")
     p.add_argument("--force", action="store_true",
                    help="replace the run directory given by --out (only one this project wrote: it holds .uavbs-run)")

@@ -49,7 +49,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from .. import executor, experiment, rundir
+from .. import executor, experiment, loggers, rundir
 from ..agents import registry
 from ..config import config_from_dict, load_config
 from ..distributed import RayBackend, check_address
@@ -174,6 +174,7 @@ class FreshPlan:
     default: dict  # {section: {key: value}}
     tuned: dict
     run_figures: bool = False  # as a sweep's runs: the check's figure is the study's
+    run_tensorboard: bool = False  # tune --tensorboard: the fresh runs' events too
 
     def changes(self, variant: str, learner: str | None = None) -> dict:
         return self.tuned if fresh_arm(variant)[0] == "tuned" else self.default
@@ -219,7 +220,8 @@ def search_wall_s(out: Path) -> float | None:
 
 def check(args, out: Path, space: dict, episodes: int, backend) -> int:
     """The fresh-seed check (see the module's docstring); 0, 1 if a run failed, 128 + signal if stopped."""
-    plan = FreshPlan(setting_of(out / "base.toml", space), setting_of(out / "best.toml", space))
+    plan = FreshPlan(setting_of(out / "base.toml", space), setting_of(out / "best.toml", space),
+                     run_tensorboard=getattr(args, "tensorboard", False))
     seeds = range(args.seeds, args.seeds + args.fresh_seeds)
     budgets = args.fresh_episodes or [episodes]
     runs = fresh_runs(args.config.stem, args.agent, seeds, budgets)
@@ -329,6 +331,9 @@ def parser() -> argparse.ArgumentParser:
                    help="seeds of the check after the search, S .. S + K - 1 (default 3; 0: no check)")
     p.add_argument("--fresh-episodes", type=int, nargs="+", metavar="N",
                    help="the check's budgets, episodes per seed (default: the search's)")
+    p.add_argument("--tensorboard", action="store_true",
+                   help="every trial's and fresh run's run directory also holds TensorBoard's events ([log] "
+                        "tensorboard, written into base.toml and best.toml): tensorboard --logdir OUT")
     p.add_argument("--check-only", action="store_true", help="only the check, on the finished search in --out")
     return p
 
@@ -368,12 +373,16 @@ def main(argv=None) -> int:
         return 2
     try:
         base = load_config(args.config).to_dict()
+        if args.tensorboard:
+            base["log"] = {"tensorboard": True}
+            loggers.check(config_from_dict(base).log)  # the package, before Ray starts
         if args.episodes:
             base[args.agent]["episodes"] = args.episodes
             config_from_dict(base)
         space = load_space(args.space, base, args.agent)
     except ConfigError as err:
-        print(f"error: {err}", file=sys.stderr)
+        print(f"error: --tensorboard {err.allowed}" if err.field == "log.tensorboard" and args.tensorboard
+              else f"error: {err}", file=sys.stderr)
         return 2
     try:
         import optuna  # noqa: F401  (only checked here: the search imports it through Tune)
