@@ -216,7 +216,6 @@ def test_plots_over_damaged_runs(tmp_path_factory, hurt, seed):
 @given(damages, st.integers(0, 2**16))
 def test_docs_over_damaged_runs(tmp_path_factory, hurt, seed):
     import shutil
-    from pathlib import Path
 
     import pytest
 
@@ -224,7 +223,7 @@ def test_docs_over_damaged_runs(tmp_path_factory, hurt, seed):
 
     tmp = tmp_path_factory.mktemp("docs")
     runs, intact = damaged_runs(tmp / "runs", hurt, seed)
-    root, repo = Path(docs.__file__).parent.parent, tmp / "repo"
+    root, repo = docs.ROOT, tmp / "repo"
     (repo / "docs").mkdir(parents=True)
     pages = {}
     for name, page in docs.PAGES.items():  # copies of the pages: the repository's are never written here
