@@ -188,3 +188,12 @@ def test_a_sweep_with_tensorboard_is_one_logdir(tmp_path):
     for name in names:
         assert "[log]\ntensorboard = true" in (out / name / "config.toml").read_text()
         assert_events_are_the_rows(out / name, ("tabular",))
+
+
+def test_train_tensorboard_writes_the_events_and_resume_keeps_the_runs_setting(tmp_path, capsys):
+    out = tmp_path / "run"
+    assert run_train("--config", small_config(tmp_path, NO_FIGURES), "--agent", "tabular", "--episodes", 64,
+                     "--out", out, "--tensorboard") == 0
+    assert_events_are_the_rows(out, ("tabular",))
+    assert run_train("--resume", out, "--tensorboard") == 2  # the logger is the run's config: it stays as it began
+    assert "--tensorboard" in capsys.readouterr().err

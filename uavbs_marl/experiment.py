@@ -376,12 +376,12 @@ class LearnerRun:
         """The next min(n, left) episodes; their metrics and wall time. Raises TrainingInterrupted (from the
         learner's should_stop) with nothing appended: then `rewind`."""
         first = self.learner.episode
-        started, t0 = time.time(), time.perf_counter()
+        t0 = time.perf_counter()
         m = self.learner.train(min(n, self.total - first), **kwargs)
         dt = time.perf_counter() - t0
         self.wall += dt
         self.metrics.append(self.kind, first, m)
-        self.log.append(first, m, started, started + dt)
+        self.log.append(first, m, dt)
         return m, dt
 
     def rewind(self) -> None:

@@ -267,8 +267,8 @@ def cut(path: Path, episodes: int) -> int:
 class NoLog:
     """No logger on: nothing written, nothing read."""
 
-    def append(self, first: int, metrics: dict, started: float, ended: float) -> None:
-        pass
+    def append(self, first: int, metrics: dict, seconds: float) -> None:
+        """A chunk's rows: episodes first, first + 1, ..., trained in the `seconds` that have just ended."""
 
     def truncate(self, episodes: int) -> None:
         pass
@@ -288,10 +288,12 @@ class TensorBoardLog(NoLog):
         self.tags = METRICS
         self.encode = encoder(self.tags)
 
-    def append(self, first: int, metrics: dict, started: float, ended: float) -> None:
+    def append(self, first: int, metrics: dict, seconds: float) -> None:
         n = len(metrics[METRICS[0]])
         if n == 0:
             return
+        ended = time.time()
+        started = ended - seconds
         values = np.stack([np.asarray(metrics[c], dtype=np.float64) for c in self.tags], axis=1)
         walls = started + (ended - started) * np.arange(1, n + 1) / n  # the chunk's episodes, spread over its time
         steps = np.arange(first, first + n)
