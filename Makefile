@@ -45,8 +45,9 @@ $(VENV)/.installed: pyproject.toml
 	$(call install,$(VENV),"$(TORCH)" -e ".[dev]")
 	touch $@
 
-# the MARL libraries of tests/test_interop.py and examples/, and Ray for tests/test_ray*.py (torch is
-# pinned as in setup; the core runs without either: `make run` needs only setup). It is setup and more.
+# the MARL libraries of tests/test_interop.py and examples/, Ray for tests/test_ray*.py and TensorBoard for
+# tests/test_loggers.py (the log extra: tianshou requires it already, so it adds no package; alone, 13 packages
+# in 6 s) (torch is pinned as in setup; the core runs without any: `make run` needs only setup). It is setup and more.
 setup-interop: $(VENV)/.interop
 INTEROP_EXTRAS := dev,interop,ray,log# a variable: a comma in $(call install,...)'s arguments would split them
 
