@@ -73,6 +73,15 @@ def test_the_encoding_is_tensorboards_byte_for_byte():
     assert loggers.encoder(METRICS) is loggers.encode
 
 
+def test_the_record_checksums_are_tensorboards():
+    from tensorboard.compat.tensorflow_stub.pywrap_tensorflow import masked_crc32c
+
+    rnd = np.random.default_rng(1)
+    for length in (0, 1, 8, 151):
+        rows = rnd.integers(0, 256, size=(5, length), dtype=np.uint8)
+        assert loggers.masked_crc(rows).tolist() == [masked_crc32c(row.tobytes()) for row in rows]
+
+
 def test_without_the_logger_a_run_writes_what_it_always_wrote(tmp_path):
     off = {k: v for k, v in TINY.items() if k != "log"}
     assert experiment.run(experiment.resolve(off, agent="tabular", episodes=200), tmp_path / "off") is True

@@ -13,8 +13,9 @@ Why the events are encoded here: TensorBoard's Python writer builds a protobuf m
 record in pure Python, about 100 us an episode here, 25 times what a table's training takes (4 us an episode). A
 chunk's rows are encoded at once with numpy instead (`encode`: the Event layout of TensorBoard's event.proto and
 summary.proto, checksummed as TFRecord frames them), each writer first checking that encoding against TensorBoard's
-own serialiser (`tensorboard.compat.proto`), which writes the file instead if the two ever differ. TensorBoard is
-needed for that and to read the files: the `log` extra (pip install 'uavbs-marl[log]').
+own serialiser (`tensorboard.compat.proto`), which writes the file instead if the two ever differ; numpy only (no
+compiled code: nothing for numba's cache). TensorBoard is needed for that and to read the files: the `log` extra
+(pip install 'uavbs-marl[log]').
 """
 
 from __future__ import annotations
@@ -27,7 +28,6 @@ import time
 from pathlib import Path
 
 import numpy as np
-from numba import njit
 
 from .agents.learner import METRICS
 from .validation import ConfigError
@@ -75,22 +75,15 @@ def _crc_table() -> np.ndarray:
 CRC_TABLE = _crc_table()
 
 
-@njit(cache=True)
-def _masked_crc(rows: np.ndarray, table: np.ndarray) -> np.ndarray:
-    out = np.empty(rows.shape[0], dtype=np.uint32)
-    for i in range(rows.shape[0]):
-        crc = np.int64(0xFFFFFFFF)
-        for j in range(rows.shape[1]):
-            crc = np.int64(table[(crc ^ rows[i, j]) & 0xFF]) ^ (crc >> 8)
-        crc ^= 0xFFFFFFFF
-        out[i] = (((crc >> 15) | (crc << 17)) + 0xA282EAD8) & 0xFFFFFFFF
-    return out
-
-
 def masked_crc(rows: np.ndarray) -> np.ndarray:
-    """TFRecord's masked CRC-32C of each row of a uint8 array [n, L] (compiled: a chunk's records at 1 ns a byte,
-    where TensorBoard's pure-Python CRC takes 0.4 us)."""
-    return _masked_crc(np.ascontiguousarray(rows, dtype=np.uint8), CRC_TABLE).astype("<u4")
+    """TFRecord's masked CRC-32C of each row of a uint8 array [n, L]: the rows side by side, a byte column at a
+    time (about 0.5 ns a byte at a block's 4096 rows, where TensorBoard's pure-Python CRC takes 0.4 us)."""
+    rows = np.asarray(rows, dtype=np.uint8)
+    crc = np.full(rows.shape[0], 0xFFFFFFFF, dtype=np.uint32)
+    for j in range(rows.shape[1]):
+        crc = CRC_TABLE[(crc ^ rows[:, j]) & np.uint32(0xFF)] ^ (crc >> np.uint32(8))
+    crc ^= np.uint32(0xFFFFFFFF)
+    return (((crc >> np.uint32(15)) | (crc << np.uint32(17))) + np.uint32(0xA282EAD8)).astype("<u4")
 
 
 def frame(data: np.ndarray) -> bytes:
