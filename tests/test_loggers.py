@@ -161,7 +161,7 @@ def test_asking_for_tensorboard_without_it_is_one_line(tmp_path, monkeypatch, ca
 
     config = small_config(tmp_path, NO_FIGURES)
     space = tmp_path / "space.toml"
-    space.write_text("[tabular.step_size]\nuniform = [0.1, 0.5]\n")
+    space.write_text("[tabular.alpha]\nuniform = [0.1, 0.5]\n")
     for main, argv in ((sweep.main, ["--configs", "small", "--config-dir", str(tmp_path), "--quick"]),
                        (tune.main, ["--config", str(config), "--agent", "tabular", "--space", str(space)])):
         assert main([*argv, "--out", str(tmp_path / "out"), "--tensorboard"]) == 2
@@ -206,3 +206,12 @@ def test_train_tensorboard_writes_the_events_and_resume_keeps_the_runs_setting(t
     assert_events_are_the_rows(out, ("tabular",))
     assert run_train("--resume", out, "--tensorboard") == 2  # the logger is the run's config: it stays as it began
     assert "--tensorboard" in capsys.readouterr().err
+
+
+def test_a_ray_sweep_with_tensorboard_is_refused(tmp_path, capsys):
+    from uavbs_marl.cli import sweep
+
+    assert sweep.main(["--quick", "--backend", "ray", "--tensorboard", "--out", str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "--tensorboard" in err and "local backend" in err
+    assert not (tmp_path / "out").exists()

@@ -93,6 +93,10 @@ def main(argv=None) -> int:
         return 2
     if args.figures:
         sp = dataclasses.replace(sp, run_figures=True)
+    if args.tensorboard and args.backend == "ray":
+        print("error: --tensorboard: the Ray backend brings back a run's files (rundir.run_files), not TensorBoard's "
+              "events: use the local backend", file=sys.stderr)
+        return 2
     if args.tensorboard:
         try:
             loggers.check(LogConfig(tensorboard=True))  # the package, before any run starts

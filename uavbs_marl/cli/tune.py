@@ -174,7 +174,6 @@ class FreshPlan:
     default: dict  # {section: {key: value}}
     tuned: dict
     run_figures: bool = False  # as a sweep's runs: the check's figure is the study's
-    run_tensorboard: bool = False  # tune --tensorboard: the fresh runs' events too
 
     def changes(self, variant: str, learner: str | None = None) -> dict:
         return self.tuned if fresh_arm(variant)[0] == "tuned" else self.default
@@ -220,8 +219,7 @@ def search_wall_s(out: Path) -> float | None:
 
 def check(args, out: Path, space: dict, episodes: int, backend) -> int:
     """The fresh-seed check (see the module's docstring); 0, 1 if a run failed, 128 + signal if stopped."""
-    plan = FreshPlan(setting_of(out / "base.toml", space), setting_of(out / "best.toml", space),
-                     run_tensorboard=getattr(args, "tensorboard", False))
+    plan = FreshPlan(setting_of(out / "base.toml", space), setting_of(out / "best.toml", space))
     seeds = range(args.seeds, args.seeds + args.fresh_seeds)
     budgets = args.fresh_episodes or [episodes]
     runs = fresh_runs(args.config.stem, args.agent, seeds, budgets)
@@ -332,8 +330,9 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--fresh-episodes", type=int, nargs="+", metavar="N",
                    help="the check's budgets, episodes per seed (default: the search's)")
     p.add_argument("--tensorboard", action="store_true",
-                   help="every trial's and fresh run's run directory also holds TensorBoard's events ([log] "
-                        "tensorboard, written into base.toml and best.toml): tensorboard --logdir OUT")
+                   help="every trial's run directory also holds TensorBoard's events ([log] tensorboard, written "
+                        "into base.toml and best.toml; not the fresh-seed check's runs, which the Ray backend "
+                        "brings back without them): tensorboard --logdir OUT/trials")
     p.add_argument("--check-only", action="store_true", help="only the check, on the finished search in --out")
     return p
 
