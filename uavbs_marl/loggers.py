@@ -10,9 +10,9 @@ checkpoint, and cut back to the checkpoints where metrics.csv is (on resume, `re
 resumed run holds each step once. A run without a logger writes nothing of this (`open_log` gives `NO_LOG`).
 
 Why the events are encoded here: TensorBoard's Python writer builds a protobuf message per value and checksums each
-record in pure Python, about 100 us an episode here, 25 times what a table's training takes (4 us an episode). A
-chunk's rows are encoded at once with numpy instead (`encode`: the Event layout of TensorBoard's event.proto and
-summary.proto, checksummed as TFRecord frames them), each writer first checking that encoding against TensorBoard's
+record in pure Python (0.4 us a byte: tens of us for an episode's 164 bytes, where a table trains an episode in
+about 4 us). A chunk's rows are encoded at once with numpy instead (`encode`, 0.7 us an episode here: the Event
+layout of TensorBoard's event.proto and summary.proto, checksummed as TFRecord frames them), each writer first checking that encoding against TensorBoard's
 own serialiser (`tensorboard.compat.proto`), which writes the file instead if the two ever differ; numpy only (no
 compiled code: nothing for numba's cache). TensorBoard is needed for that and to read the files: the `log` extra
 (pip install 'uavbs-marl[log]').
