@@ -13,6 +13,7 @@ from pathlib import Path
 
 import numba
 import numpy as np
+import pytest
 
 import uavbs_marl
 from uavbs_marl import Scenario, _numba_cache
@@ -89,3 +90,41 @@ def test_the_worlds_kernels_compile_once_whatever_form_their_arrays_come_in():
     for sc in (Scenario.load(PACKAGE.parent / "configs" / "street_n2.toml"), Scenario.paper().with_n_uavs(2).replace(links="shared")):
         fly(World(sc, 2), np.zeros((2, 2), dtype=np.int64))
     assert [len(k.signatures) for k in kernels] == compiled
+
+
+@pytest.mark.parametrize("damage", ["random .nbi and .nbc", "random .nbc", "cut short"])
+def test_an_unreadable_cache_entry_is_dropped_said_and_compiled_again(tmp_path, damage):
+    """Issue 42: .nbc/.nbi files of random bytes stopped a run with an UnpicklingError traceback. Each unreadable
+    entry is dropped with one line, the function compiled again and cached anew; no temporary file is left."""
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path / "cache")}
+
+    def hits():
+        proc = subprocess.run([sys.executable, "-c", HITS], env=env, capture_output=True, text=True)
+        assert proc.returncode == 0 and "Traceback" not in proc.stderr, proc.stderr
+        return tuple(int(v) for v in proc.stdout.split()), proc.stderr
+
+    assert hits() == ((0, 1), "")
+    files = sorted(p for p in (tmp_path / "cache").rglob("*.single_path-*") if p.suffix in (".nbi", ".nbc"))
+    assert {p.suffix for p in files} == {".nbi", ".nbc"}
+    rng = np.random.default_rng(0)
+    for path in files:
+        if damage == "cut short":
+            path.write_bytes(path.read_bytes()[: path.stat().st_size // 2])
+        elif path.suffix == ".nbc" or damage.startswith("random .nbi"):
+            path.write_bytes(rng.integers(0, 256, path.stat().st_size, dtype=np.uint8).tobytes())
+    counts, err = hits()
+    assert counts == (0, 1)
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("numba cache: ") and "compiling" in lines[0] and "single_path" in lines[0]
+    assert hits() == ((1, 0), "")  # cached anew
+    assert not [p for p in (tmp_path / "cache").rglob("*") if ".tmp" in p.name]
+
+
+def test_a_failed_cache_write_leaves_no_temporary_file(tmp_path):
+    from numba.core.caching import IndexDataCacheFile
+
+    cache_file = IndexDataCacheFile(str(tmp_path), "f-1.py311", ("stamp", 1))
+    with pytest.raises(KeyboardInterrupt), cache_file._open_for_write(str(tmp_path / "f-1.py311.nbi")) as f:
+        f.write(b"half")
+        raise KeyboardInterrupt
+    assert list(tmp_path.iterdir()) == []

@@ -18,7 +18,6 @@ from uavbs_marl.envs.families import HELD_OUT_START
 from uavbs_marl.envs.pool import MapPool
 from uavbs_marl.envs.world import World
 from uavbs_marl.experiment import resolve
-from uavbs_marl.references import per_map as map_refs
 
 # a small family: 7 x 7 cells, T = 14, 1 to 3 users and up to 2 boxes; one UAV
 TINY = {
@@ -184,9 +183,13 @@ def test_generalise_scores_a_family_run_on_both_splits(tmp_path, monkeypatch):
     assert report["splits"]["held_out"]["seeds"] == [HELD_OUT_START, HELD_OUT_START + 3]
     assert ippo["gap"] == pytest.approx(ippo["train"]["mean"] - ippo["held_out"]["mean"])
     assert (run / "generalisation_worst.png").stat().st_size > 1000  # the worst maps, drawn
-    # the references are cached: a second scoring computes none
-    monkeypatch.setattr(map_refs, "map_reference", lambda *a, **k: pytest.fail("a cached reference was computed"))
+    # each map's bracket is cached (and checked when it is read): a second scoring writes no entry and scores the same
+    entries = {p: p.read_bytes() for p in (tmp_path / "refs").glob("*.json")}
+    assert len(entries) >= 8  # the 4 + 4 maps'
     assert generalise.main([str(run), "--maps", "4"]) == 0
+    assert {p: p.read_bytes() for p in (tmp_path / "refs").glob("*.json")} == entries
+    again = json.loads((run / "generalisation.json").read_text())
+    assert again["policies"]["ippo"]["held_out"] == ippo["held_out"] and again["splits"] == report["splits"]
     # the docs' table and curve read it (the figure into the test's folder, not docs/)
     table = docs.generalisation([tmp_path], figure_dir=tmp_path)
     row = next(line for line in table.splitlines() if line.startswith("| tiny |"))

@@ -16,18 +16,27 @@ Numba still checks each entry against a hash of its own source file's content.
 folder is `NUMBA_CACHE_DIR` (if set), else the user's cache (`$XDG_CACHE_HOME` or `~/.cache`, then
 `uavbs_marl/numba`), plus `numba-<hash>`. Where that is not writable, numba falls back to the
 package's `__pycache__` and then to its own user-wide folder.
+
+A cache file on disk is nothing to trust. numba unpickles its index (`.nbi`) and machine code (`.nbc`) files as
+they are, and one of random bytes or cut short stopped the program with an `UnpicklingError` traceback.
+`guard_cache_files()` (run by `configure`) makes an entry that cannot be read, or rebuilt, count as no entry: its
+files are dropped, one line says so on stderr, and the function is compiled again (and cached anew). A cache write
+that fails, or is interrupted (Ctrl-C), removes its temporary file: numba's own write removed it on errors only.
 """
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import os
+import sys
+import uuid
 from pathlib import Path
 
 import numba
 import numpy as np
 from numba.core import config
-from numba.core.caching import UserProvidedCacheLocator
+from numba.core.caching import Cache, IndexDataCacheFile, UserProvidedCacheLocator
 
 HERE = Path(__file__).resolve().parent
 # Every module with @njit(cache=True), and so every source the cached machine code depends on.
@@ -66,7 +75,58 @@ def configure() -> str:
     base = os.environ.get("NUMBA_CACHE_DIR") or str(user_cache())
     config.CACHE_DIR = os.path.join(base, f"numba-{source_key()}")
     config.CACHE_LOCATOR_CLASSES = ",".join((f"{__name__}.PackageLocator",) + FALLBACKS)
+    guard_cache_files()
     return config.CACHE_DIR
+
+
+def guard_cache_files() -> None:
+    """numba's cache, made to treat an unreadable entry as a miss and to leave no temporary file (module docstring).
+    Idempotent: it wraps numba's methods once per process."""
+    if getattr(Cache, "_uavbs_guarded", False):
+        return
+    load = Cache._load_overload
+
+    def _load_overload(self, sig, target_context):
+        try:
+            return load(self, sig, target_context)
+        except SystemError:  # numba's wrapping of a KeyboardInterrupt inside compiled code: not the file's fault
+            raise
+        except Exception as err:  # noqa: BLE001 (random bytes unpickle into any error, and rebuild into any other)
+            dropped = drop_entry(self._cache_file)
+            print(f"numba cache: {dropped or self._cache_path} could not be read ({type(err).__name__}); dropped, "
+                  f"compiling {self._name} again", file=sys.stderr, flush=True)
+            return None
+
+    Cache._load_overload = _load_overload
+    IndexDataCacheFile._open_for_write = _open_for_write
+    Cache._uavbs_guarded = True
+
+
+def drop_entry(cache_file: IndexDataCacheFile) -> str:
+    """Remove one function's index and machine-code files (another process may be reading them: it then only
+    misses); the index's path, or "" where nothing could be removed."""
+    index = Path(cache_file._index_path)
+    removed = ""
+    for path in [index, *index.parent.glob(cache_file._data_name_pattern.replace("{number:d}", "*"))]:
+        with contextlib.suppress(OSError):
+            path.unlink()
+            removed = removed or str(index)
+    return removed
+
+
+@contextlib.contextmanager
+def _open_for_write(self, filepath):
+    """numba's `IndexDataCacheFile._open_for_write` (a uniquely named temporary file, then a rename), with the
+    temporary file removed on any exit that is not the rename, a KeyboardInterrupt included."""
+    tmpname = f"{filepath}.tmp.{uuid.uuid4().hex[:16]}"
+    try:
+        with open(tmpname, "wb") as f:
+            yield f
+        os.replace(tmpname, filepath)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            os.unlink(tmpname)
+        raise
 
 
 def readonly(a, dtype) -> np.ndarray:

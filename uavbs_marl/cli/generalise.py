@@ -7,7 +7,7 @@ A run of a config with `[scenario.family]` (an `ippo` or `mappo` run with a map 
 with expected rates, on the family's held-out split (100 maps that no training run draws) and on as many maps of
 its training split (seeds 0, 1, ...; a run with `train_maps = n` trained on exactly those n). Each map's score is
 normalised between random moves on that map (0) and that map's certified upper bound (1): its exact optimum for
-N = 1 and 2 (`references.per_map`; cached per machine, so a second run of the same family costs nothing). The report
+N = 1 and 2 (`references.per_map`; each map's bracket cached per machine and checked on every read). The report
 gives the mean, the 5th percentile and the worst map of each split, their difference (the generalisation gap),
 and the circling baseline on the same maps (`baselines.circle_policy`), which a learned policy must beat to count.
 It is written to RUN_DIR/generalisation.json (atomically, holding the run's lock), and the worst held-out maps

@@ -1,7 +1,7 @@
 """The yardstick of a family's maps: each map's certified bracket, random moves and the circling baseline.
 
 A policy that flies many maps is scored map by map against that map's own optimum (N = 1: the single-UAV DP;
-N = 2: the joint DP; N >= 3: the certified bracket, `bracket.certify`, cached by content), normalised between
+N = 2: the joint DP; N >= 3: the certified bracket, `bracket.certify`, cached by content and checked on every read), normalised between
 random moves on that map (0) and the optimum's upper bound (1). The baseline every learned policy must beat is
 `baselines.circle_policy`: each UAV flies to the cell of its best reachable sum rate, circles there and flies home
 in time, planned on the map itself.
@@ -9,17 +9,12 @@ in time, planned on the map itself.
 
 from __future__ import annotations
 
-import hashlib
-import json
-import os
-from dataclasses import asdict, dataclass
-from pathlib import Path
+from dataclasses import dataclass
 
 import numpy as np
 from tqdm import tqdm
 
 from ..envs.rollout import random_policy, rollout
-from ..rundir import atomic_write
 from .baselines import circle_policy
 from .bracket import certify
 
@@ -56,34 +51,12 @@ def summary(values: np.ndarray) -> dict:
     return {"maps": int(len(v)), "mean": float(v.mean()), "p5": float(np.percentile(v, 5)), "worst": float(v.min())}
 
 
-REFERENCE_VERSION = 1  # bump when a reference's computation changes: the cache's entries of older ones are not read
-
-
-def reference_cache_dir() -> Path:
-    """Where `family_references` keeps each map's yardstick: $UAVBS_REFERENCE_CACHE, else the user's cache."""
-    given = os.environ.get("UAVBS_REFERENCE_CACHE")
-    if given:
-        return Path(given)
-    return Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "uavbs_marl" / "references"
-
-
-def family_references(family, template, seeds, association: str = "max_snr", progress: str | None = None,
-                      cache: Path | None = None) -> list[MapReference]:
-    """`map_reference` of each map seed of a family, computed once per machine: kept in one JSON file per family
-    (its parameters, the template, the association), keyed by map seed, written atomically. A map is a pure
-    function of the family, the template and its seed (`envs.families`), so an entry never goes stale; a file
-    that does not parse is set aside, never trusted, and computed again."""
-    key = json.dumps([REFERENCE_VERSION, family.to_dict(), template.to_dict(), association], sort_keys=True)
-    path = (cache or reference_cache_dir()) / f"{hashlib.sha256(key.encode()).hexdigest()[:20]}.json"
-    try:
-        known = {int(k): MapReference(**v) for k, v in json.loads(path.read_text())["maps"].items()}
-    except (OSError, ValueError, KeyError, TypeError):
-        known = {}
-    missing = [int(s) for s in seeds if int(s) not in known]
-    for s in tqdm(missing, desc=progress or "map references", unit="map", disable=progress is None or not missing):
-        known[s] = map_reference(family.draw(template, s), s, association)
-    if missing:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        atomic_write(path, json.dumps({"key": json.loads(key), "maps": {str(k): asdict(v) for k, v in
-                                                                     sorted(known.items())}}))
-    return [known[int(s)] for s in seeds]
+def family_references(family, template, seeds, association: str = "max_snr",
+                      progress: str | None = None) -> list[MapReference]:
+    """`map_reference` of each map seed of a family. Each map's bracket comes from `certify`'s cache, where every
+    entry read is checked (for N <= 2 by the exact DP itself, for N >= 3 by its multipliers' bound); the random
+    moves and the circling baseline are flown again, tens of milliseconds a map. There is no second cache of
+    these numbers: one that kept them would have to be checked by computing them again."""
+    seeds = [int(s) for s in seeds]
+    return [map_reference(family.draw(template, s), s, association)
+            for s in tqdm(seeds, desc=progress or "map references", unit="map", disable=progress is None)]
