@@ -94,7 +94,7 @@ def guard_cache_files() -> None:
         except Exception as err:  # noqa: BLE001 (random bytes unpickle into any error, and rebuild into any other)
             dropped = drop_entry(self._cache_file)
             print(f"numba cache: {dropped or self._cache_path} could not be read ({type(err).__name__}); dropped, "
-                  f"compiling {self._name} again", file=sys.stderr, flush=True)
+                  f"compiling {self._py_func.__qualname__} again", file=sys.stderr, flush=True)
             return None
 
     Cache._load_overload = _load_overload
