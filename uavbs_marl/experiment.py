@@ -45,7 +45,7 @@ from .envs.rollout import random_policy, rollout
 from .plots import make_figures
 from .references.bracket import certify, closed
 from .resources import check_experiment
-from .validation import ConfigError, dump_toml
+from .validation import ConfigError, check_bool, dump_toml
 
 # A learner whose train() cannot be asked to stop inside a chunk (the compiled table loop) runs chunks
 # of about this many seconds, so a stop request waits no longer; the first chunk is small until the
@@ -73,8 +73,11 @@ def resolve(config: str | Path | dict | ExperimentConfig | None = None, *, names
         cfg = config
     elif isinstance(config, dict):
         cfg = config_from_dict(config)
-    else:
+    elif config is None or isinstance(config, (str, os.PathLike)):
         cfg = load_config(config)
+    else:
+        raise ConfigError("config", config, "must be a config file's path (str or Path), a dict of its tables, an "
+                                            "ExperimentConfig, or None (the paper's defaults)")
     try:
         cfg = _apply(cfg, overrides)
     except ConfigError as err:
@@ -193,10 +196,14 @@ class SetupStopped(KeyboardInterrupt):
 
 
 @contextlib.contextmanager
-def setup_stop():
+def setup_stop(received: list[int] | None = None):
     """Ctrl-C and SIGTERM raise SetupStopped while the setup runs (the maps and the reference are loops and numpy
-    calls of seconds at most between two chances to stop: a stop takes effect within seconds)."""
+    calls of seconds at most between two chances to stop: a stop takes effect within seconds). `received`: each
+    signal's number is appended to it, so that a caller can tell an error that the stop caused (numba turns an
+    exception raised inside its dispatch into a SystemError) from one of its own."""
     def handle(signum, frame):
+        if received is not None:
+            received.append(signum)
         raise SetupStopped(signum)
 
     old = {sig: signal.signal(sig, handle) for sig in (signal.SIGINT, signal.SIGTERM)}
@@ -618,12 +625,29 @@ class Experiment:
 
 def run(cfg: ExperimentConfig, run_dir: str | Path | None = None, force: bool = False, quiet: bool = False) -> bool:
     """Train cfg into a new run directory (see `Experiment.run`); True if it finished."""
+    check_run_arguments(cfg, run_dir, force=force, quiet=quiet)
     with Experiment.create(cfg, run_dir, force) as exp:
         return exp.run(quiet)
 
 
+def check_run_arguments(cfg: Any, run_dir: Any, **flags: Any) -> None:
+    """`run`'s arguments, before anything is written: a wrong type is named (a config file's path is what
+    `resolve` takes, not `run`)."""
+    if not isinstance(cfg, ExperimentConfig):
+        hint = (": experiment.resolve(path) reads a config file into one" if isinstance(cfg, (str, os.PathLike, dict))
+                else "")
+        raise ConfigError("cfg", cfg, f"must be an ExperimentConfig (what experiment.resolve returns){hint}")
+    if not (run_dir is None or isinstance(run_dir, (str, os.PathLike))):
+        raise ConfigError("run_dir", run_dir, "must be a path (str or Path), or None (runs/<scenario>_n<N>_s<seed>)")
+    for name, value in flags.items():
+        check_bool(name, value)
+
+
 def resume(run_dir: str | Path, device: str | None = None, quiet: bool = False) -> bool:
     """Continue the interrupted run in run_dir to where the uninterrupted run would have ended."""
+    if not isinstance(run_dir, (str, os.PathLike)):
+        raise ConfigError("run_dir", run_dir, "must be a run directory's path (str or Path)")
+    check_bool("quiet", quiet)
     with Experiment.resume(run_dir, device) as exp:
         return exp.run(quiet)
 

@@ -125,6 +125,8 @@ def check_float(
 
 
 def check_bool(field: str, value: Any) -> bool:
+    if getattr(getattr(value, "dtype", None), "kind", None) == "b" and getattr(value, "ndim", None) == 0:  # numpy's
+        value = value.item()
     if not isinstance(value, bool):
         raise ConfigError(field, value, "must be true or false")
     return value

@@ -24,6 +24,7 @@ from ..envs.rollout import flight_policy, random_policy, rollout
 from ..references.bracket import certify
 from ..resources import check_evaluation
 from ..validation import ConfigError, check_int
+from .stops import stoppable
 
 MAX_EPISODES = 1 << 24  # the batched world's limit on environments flown at once (World's n_envs)
 
@@ -66,6 +67,7 @@ def evaluate_run(run_dir: Path, episodes: int, seed: int, device: str | None = N
     policies[f"reference ({ref.lower_method})"] = flight_policy(ref.cells)
     policies["random moves"] = random_policy(seed)
     results = {}
+    print(f"{run_dir}: flying {len(policies)} policies, {episodes:,} episodes each", file=sys.stderr, flush=True)
     for name, policy in policies.items():
         r = rollout(cfg.scenario, policy, episodes, seed, env.association, env.reward_sharing, expected=False)
         rate = r.mean_sum_rate
@@ -94,6 +96,7 @@ def format_table(report: dict) -> str:
     return "\n".join(lines)
 
 
+@stoppable("evaluate")
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m uavbs_marl.evaluate", description=__doc__.split("\n\n")[0])
     p.add_argument("run_dir", type=Path)

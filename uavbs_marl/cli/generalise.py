@@ -34,6 +34,7 @@ from ..references.bracket import certify
 from ..references.per_map import family_references, summary
 from ..validation import ConfigError, check_int
 from .evaluate import trained_learners
+from .stops import stoppable
 
 DEFAULT_MAPS = 100
 WORST_DRAWN = 4  # held-out maps drawn per policy, the worst first
@@ -129,6 +130,7 @@ def format_report(report: dict) -> str:
     return "\n".join(lines)
 
 
+@stoppable("generalise")
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m uavbs_marl.generalise", description=__doc__.split("\n\n")[0],
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -146,6 +148,7 @@ def main(argv=None) -> int:
             return 2
         with rd:  # one writer: a run that is still training is refused
             t0 = time.monotonic()
+            print(f"{run_dir}: scoring on up to {args.maps:,} maps of each split", file=sys.stderr, flush=True)
             try:
                 report = score_run(run_dir, args.maps, progress=sys.stderr.isatty())
             except (ConfigError, checkpoint.CheckpointError) as err:

@@ -37,6 +37,7 @@ from ..references.per_map import map_reference, summary
 from ..rundir import atomic_write
 from ..validation import ConfigError, check_int, dump_toml
 from .evaluate import trained_learners
+from .stops import stoppable
 
 
 def parse_args(argv=None) -> argparse.Namespace:
@@ -136,6 +137,7 @@ def score_policies(cfg, policies: dict, refs: list) -> dict:
     return out
 
 
+@stoppable("maps")
 def main(argv=None) -> int:
     args = parse_args(argv)
     try:

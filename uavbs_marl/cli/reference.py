@@ -21,6 +21,7 @@ from ..config import load_config
 from ..envs.world import ASSOCIATIONS
 from ..references.bracket import certify
 from ..validation import ConfigError, check_int
+from .stops import stoppable
 
 
 def parse_args(argv=None) -> argparse.Namespace:
@@ -34,6 +35,7 @@ def parse_args(argv=None) -> argparse.Namespace:
     return p.parse_args(argv)
 
 
+@stoppable("reference")
 def main(argv=None) -> int:
     args = parse_args(argv)
     try:
@@ -42,6 +44,8 @@ def main(argv=None) -> int:
         if args.n_uavs is not None:
             scenario = scenario.with_n_uavs(check_int("--n-uavs", args.n_uavs, 1, 64))
         association = args.association or cfg.env.association
+        if not args.json:  # what is being certified, before what may take minutes (N >= 3 from scratch)
+            print(f"{args.config}: N = {scenario.n_uavs}, association {association}, links {scenario.links}", flush=True)
         t0 = time.perf_counter()
         bracket = certify(scenario, association, cache=not args.no_cache)
         wall = time.perf_counter() - t0
@@ -57,7 +61,6 @@ def main(argv=None) -> int:
         print(json.dumps(out))
         return 0
     exact = " (exact)" if bracket.exact else ""
-    print(f"{args.config}: N = {scenario.n_uavs}, association {association}, links {scenario.links}")
     print(f"lower {bracket.lower:.6f} bit/s/Hz  ({bracket.lower_method})")
     print(f"upper {bracket.upper:.6f} bit/s/Hz  ({bracket.upper_method})")
     print(f"gap   {100 * bracket.gap:.3f} %{exact}; computed in {bracket.seconds:.1f} s"

@@ -58,6 +58,9 @@ def _load_run(run_dir: Path):
             and isinstance(summary["run"].get("variant"), str)
             and all(isinstance(s, dict) for s in summary["learners"].values())):
         return "summary.json is not a run's summary (no run, learners and reference)"
+    if not _number(summary["reference"].get("random_mean_sum_rate")):
+        return (f"summary.json: reference.random_mean_sum_rate is "
+                f"{summary['reference'].get('random_mean_sum_rate', 'missing')!r}, not a number")
     try:
         return summary, load_config(run_dir / "config.toml")
     except ConfigError as err:  # a torn or foreign config.toml (read_toml names it), or a bad environment variable
@@ -66,13 +69,31 @@ def _load_run(run_dir: Path):
         return f"config.toml: {err.strerror or err}"
 
 
-def _finished_ok(s: dict) -> bool:
-    """A finished learner's summary with the numbers the tables read (a damaged one is skipped)."""
-    return s.get("finished") is True and _number(s.get("episodes")) and _number(s.get("env_steps"))
+# what the tables and pictures read of a finished learner's entry in summary.json: numbers, and one flag
+NUMBERS = ("episodes", "env_steps", "wall_time_s", "mean_sum_rate", "safety_activations", "collisions")
+
+
+def learner_problem(s: dict, cfg) -> str | None:
+    """What keeps a finished learner's summary out of the tables (a damaged one is skipped, the file named by the
+    caller): a value the tables read that is not a finite number, `landed` not true or false, or flights that are
+    not the run's N lists of T + 1 cells. None: it can be reported."""
+    for key in NUMBERS:
+        if not _number(s.get(key)):
+            return f"{key} is {s.get(key, 'missing')!r}, not a number"
+    if not isinstance(s.get("landed"), bool):
+        return f"landed is {s.get('landed', 'missing')!r}, not true or false"
+    traj, T, N = s.get("trajectory"), cfg.scenario.flight_time, cfg.scenario.n_uavs
+    try:
+        cells = np.asarray([traj[f"uav_{n}"] for n in range(N)], dtype=np.int64)
+    except (TypeError, KeyError, ValueError, OverflowError):
+        cells = None
+    if cells is None or cells.shape != (N, T + 1, 2):
+        return f"trajectory is not {N} lists of {T + 1} cells"
+    return None
 
 
 def _number(v) -> bool:
-    return isinstance(v, (int, float)) and not isinstance(v, bool)
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and bool(np.isfinite(v))
 
 
 def collect(root: Path) -> list[dict]:
@@ -90,8 +111,9 @@ def collect(root: Path) -> list[dict]:
         for learner, s in summary["learners"].items():
             if not s.get("finished"):
                 continue
-            if not _finished_ok(s):
-                print(f"skipped {run_dir} ({learner}): summary.json lacks its numbers", file=sys.stderr)
+            problem = learner_problem(s, cfg)
+            if problem is not None:
+                print(f"skipped {run_dir} ({learner}): summary.json: {problem}", file=sys.stderr)
                 continue
             rows.append({
                 "run_dir": run_dir, "config": cfg.run_name(), "n": cfg.scenario.n_uavs, "learner": learner,
