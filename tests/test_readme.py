@@ -151,6 +151,8 @@ QUICK = {
     "python -m uavbs_marl.docs --references": None,  # rewrites the README (a minute of solvers): its table is tested
     "python -m benchmarks.bench_reference": "python -m benchmarks.bench_reference --quick --out {tmp}/reference.json",
     "python -m uavbs_marl.docs --bench-reference benchmarks/results_reference.json": None,
+    "python -m benchmarks.bench_cache_check":
+        "python -m benchmarks.bench_cache_check --quick --repeats 1 --out {tmp}/cache_check.json",
     "python -m benchmarks.interference": "python -m benchmarks.interference --quick",
     "python -m benchmarks.los": "python -m benchmarks.los",
     "python -m uavbs_marl.train --config configs/family_uniform_n1.toml":
