@@ -8,6 +8,7 @@ import runpy
 import subprocess
 import sys
 from pathlib import Path
+from unittest import mock
 
 import pytest
 
@@ -43,8 +44,12 @@ def help_in_process(call, argv0: str) -> str:
 @pytest.mark.parametrize("name", list(cli.SUBCOMMANDS))
 def test_uavbs_name_and_python_m_give_the_same_help(name):
     via_uavbs = help_in_process(lambda: cli.main([name, "--help"]), "uavbs")
-    via_module = help_in_process(lambda: runpy.run_module(f"uavbs_marl.{name}", run_name="__main__"),
-                                 str(PACKAGE / f"{name}.py"))
+    # python -m starts with the alias unimported; an earlier test's import of it (the alias is the cli module itself)
+    # would make runpy refuse the module's loader
+    with mock.patch.dict(sys.modules):
+        sys.modules.pop(f"uavbs_marl.{name}", None)
+        via_module = help_in_process(lambda: runpy.run_module(f"uavbs_marl.{name}", run_name="__main__"),
+                                     str(PACKAGE / f"{name}.py"))
     assert via_uavbs == via_module
     assert via_uavbs.startswith(f"usage: uavbs {name} ")
     assert via_uavbs.count("usage:") == 1 and "options:" in via_uavbs
@@ -84,7 +89,7 @@ def test_every_program_is_in_the_table_with_a_parser_named_uavbs_name():
     """A subcommand is one line in SUBCOMMANDS, over its module cli/NAME.py (parser(), main()) and its python -m path
     uavbs_marl/NAME.py; and every program of cli/ is in the table (docs.py rewrites this repository's pages, which
     is no user's command)."""
-    programs = {p.stem for p in (PACKAGE / "cli").glob("*.py")} - {"__init__", "docs"}
+    programs = {p.stem for p in (PACKAGE / "cli").glob("*.py")} - {"__init__", "docs", "stops"}  # stops: a helper
     assert programs == set(cli.SUBCOMMANDS)
     for name in cli.SUBCOMMANDS:
         assert (PACKAGE / f"{name}.py").exists(), f"python -m uavbs_marl.{name}: add its alias uavbs_marl/{name}.py"
