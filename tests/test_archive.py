@@ -6,6 +6,7 @@ import json
 from helpers import fake_run
 
 from uavbs_marl import archive, report
+from uavbs_marl.reporting import archives
 
 
 def _sweep(root):
@@ -26,8 +27,10 @@ def test_the_archive_holds_the_tables_files_of_finished_runs_and_the_report_read
     done = archive.archive(src, dest)
     assert done["left_out"] == [src / "small__tabular__base__s2"]
     kept = sorted(str(p.relative_to(dest)) for p in dest.rglob("*") if p.is_file())
-    assert kept == [".uavbs-archive", "_sweeps.jsonl"] + [f"small__tabular__base__s{s}/{name}" for s in (0, 1)
-                                                          for name in ("config.toml", "summary.json")]
+    assert kept == [".uavbs-archive", "SHA256SUMS", "_sweeps.jsonl"] + [
+        f"small__tabular__base__s{s}/{name}" for s in (0, 1) for name in ("SHA256SUMS", "config.toml", "summary.json")]
+    for folder in (dest, dest / "small__tabular__base__s0"):  # each folder's digest: sha256sum's format, checked
+        archives.verify(folder)
     assert not (dest / "small__tabular__base__s0" / "metrics.csv").exists()  # what the tables do not read stays
     strip = lambda rows: [{k: v for k, v in r.items() if k != "run_dir"} for r in rows]  # noqa: E731
     assert strip(report.collect(dest)) == strip(report.collect(src))
@@ -79,6 +82,9 @@ def test_every_archived_run_in_the_repository_is_a_finished_run_with_a_valid_con
     root = Path(__file__).resolve().parents[1] / "results"
     folders = [p for p in root.iterdir() if p.is_dir()]
     assert folders and all((f / archive.MARKER).is_file() for f in folders)
+    for folder in folders:  # every archived folder matches its digest
+        for sub in archives.archived_folders(folder):
+            archives.verify(sub)
     runs = sorted(p.parent for p in root.rglob("summary.json"))
     assert runs
     for run in runs:

@@ -181,19 +181,21 @@ def no_traceback(fn):
 @RUN_DAMAGE
 @given(damages, st.integers(0, 2**16))
 def test_the_report_over_damaged_runs(tmp_path_factory, hurt, seed):
+    """A damaged run is refused, named in one line, rather than tabled as fewer runs; one whose summary.json is
+    gone is a run not finished (left out); one whose files the tables do not read is reported."""
     from uavbs_marl import report
 
     root = tmp_path_factory.mktemp("runs")
     runs, intact = damaged_runs(root, hurt, seed)
     code, out, err = no_traceback(lambda: report.main([str(root)]))
-    rows, _, err_collect = no_traceback(lambda: report.collect(root))
-    reported = {r["run_dir"] for r in rows}
-    assert set(intact) <= reported
-    for r in runs:
-        assert r in reported or f"skipped {r}" in err_collect or not (r / "summary.json").exists()
-    assert code == (0 if rows else 2), err
-    if not rows:
-        assert err.strip().splitlines()[-1].startswith("error: ")
+    if code == 0:
+        reported = {r["run_dir"] for r in report.collect(root)}
+        assert set(intact) <= reported
+        assert all(r in reported for r in runs if (r / "summary.json").is_file()), err  # none skipped silently
+    else:
+        assert code == 2 and not out
+        assert len(err.strip().splitlines()) == 1 and err.startswith("error: "), err
+        assert any(str(r) in err for r in runs if r not in intact) or "no finished runs" in err, err
 
 
 @pytest.mark.slow
@@ -216,7 +218,6 @@ def test_plots_over_damaged_runs(tmp_path_factory, hurt, seed):
 @given(damages, st.integers(0, 2**16))
 def test_docs_over_damaged_runs(tmp_path_factory, hurt, seed):
     import shutil
-    from pathlib import Path
 
     import pytest
 
@@ -224,7 +225,7 @@ def test_docs_over_damaged_runs(tmp_path_factory, hurt, seed):
 
     tmp = tmp_path_factory.mktemp("docs")
     runs, intact = damaged_runs(tmp / "runs", hurt, seed)
-    root, repo = Path(docs.__file__).parent.parent, tmp / "repo"
+    root, repo = docs.ROOT, tmp / "repo"
     (repo / "docs").mkdir(parents=True)
     pages = {}
     for name, page in docs.PAGES.items():  # copies of the pages: the repository's are never written here
@@ -239,10 +240,10 @@ def test_docs_over_damaged_runs(tmp_path_factory, hurt, seed):
         mp.setattr(docs, "street_map", lambda: None)
         code, out, err = no_traceback(lambda: docs.main(["--sweep", str(tmp / "runs")]))
     page, marker = pages["multi-uav"], "<!-- generated:multi-uav -->"
-    if code == 2:
-        # the runs skipped are named first, one line each; the refusal is the last line
+    if code == 2:  # a damaged run is refused in one line naming it; no page is written
         assert {p: p.read_text() for p in pages.values()} == before and err.strip().splitlines()[-1].startswith("error: ")
-        assert not intact
+        assert len(err.strip().splitlines()) == 1 and (any(str(r) in err for r in runs if r not in intact)
+                                                       or str(tmp / "runs") in err), err
     else:
         assert code == 0
         after = page.read_text()

@@ -262,19 +262,21 @@ def test_a_bad_ray_address_is_one_line_quickly(tmp_path, capsys, closed_port, mu
     assert not out.exists()
 
 
-def test_the_report_skips_a_torn_or_foreign_summary_names_it_and_goes_on(tmp_path, capsys):
+def test_the_report_refuses_a_torn_or_foreign_summary_naming_it_rather_than_table_fewer_runs(tmp_path, capsys):
     from uavbs_marl import report
 
-    good = fake_run(tmp_path / "runs" / "good")
+    fake_run(tmp_path / "runs" / "good")
     for name, text in (("torn", '{"reference": {"optimal_mean'), ("notjson", "not json at all"), ("list", "[1, 2]")):
         d = fake_run(tmp_path / "runs" / name, seed=1)
         (d / "summary.json").write_text(text)
+        assert report.main([str(tmp_path / "runs")]) == 2
+        captured = capsys.readouterr()
+        one_line_error(captured.err)
+        assert str(d / "summary.json") in captured.err and "skipped" not in captured.err and not captured.out
+        (d / "summary.json").unlink()
+        d.rename(tmp_path / f"aside_{name}")
     assert report.main([str(tmp_path / "runs")]) == 0
-    captured = capsys.readouterr()
-    assert "Traceback" not in captured.err
-    for name in ("torn", "notjson", "list"):
-        assert f"skipped {tmp_path / 'runs' / name}: summary.json" in captured.err
-    assert "| small | 1 | tabular | - |" in captured.out and str(good) not in captured.err
+    assert "| small | 1 | tabular | - |" in capsys.readouterr().out
 
 
 @pytest.mark.parametrize("var, value", [("UAVBS_MEMORY_LIMIT_GB", "abc"), ("UAVBS_SETUP_LIMIT_S", "-1"),

@@ -20,7 +20,7 @@ FUNCTION_LEVEL = {
     "torch": "checkpoint.py and registry.cuda_available: a table's run and its checkpoint go without importing torch",
     "gymnasium": "envs/__init__: the Gymnasium registration, without loading gymnasium for the core",
     "numba": "_numba_cache configures numba's cache directory when called, before any compiled function",
-    "benchmarks": "docs.py: the benchmarks package lives beside the package, not in it (not installed)",
+    "benchmarks": "reporting/sections.py: the benchmarks package lives beside the package, not in it (not installed)",
     "ray": "distributed.py and tune.py: Ray is an optional extra, imported where a Ray backend or search runs",
     "optuna": "tune.py: the search's sampler, in the ray extra with Ray Tune",
     # integrations/benchmarl.py imports them at its top inside a try: BenchMARL lives in its own venv (torchrl 0.11),
@@ -144,6 +144,7 @@ LAYERS = (
     ("experiment", "plots"),  # the library layer: the one way a run happens, and its figures
     ("plans",),  # what a sweep runs, as data
     ("executor", "distributed"),  # running the runs, on a backend
+    ("reporting",),  # reading finished runs and archives, and writing the pages' tables
     ("cli", "integrations"),
     # the programs' old paths (`python -m uavbs_marl.train`), each the module of the same name in cli/
     ("train", "evaluate", "reference", "maps", "generalise", "sweep", "tune", "report", "archive", "docs", "sweep_plan"),

@@ -27,11 +27,10 @@ import numpy as np
 
 from .. import checkpoint, rundir
 from ..config import load_config
-from ..envs.render import draw_map
 from ..envs.rollout import rollout
-from ..plots import pyplot, save_figure
 from ..references.bracket import certify
 from ..references.per_map import family_references, summary
+from ..reporting.figures import draw_worst
 from ..validation import ConfigError, check_int
 from .evaluate import trained_learners
 
@@ -90,23 +89,6 @@ def worst_map(scenario, seed: int, score: float, cells: np.ndarray, association:
     best = certify(scenario, association)
     return {"seed": int(seed), "score": float(score), "cells": np.asarray(cells).tolist(),
             "optimum": float(best.lower), "optimum_cells": np.asarray(best.cells).tolist()}
-
-
-def draw_worst(path: Path, report: dict, cfg) -> Path:
-    """Each policy's worst held-out maps (the report's `worst_maps`): its flight (top) and the optimum's (bottom),
-    with both scores. `cfg`: the run's config, whose family draws the maps again."""
-    worst = [(kind, m) for kind, entry in report["policies"].items() for m in entry["worst_maps"]]
-    plt = pyplot()
-    fig, axes = plt.subplots(2, len(worst), figsize=(3.4 * len(worst), 7.0), squeeze=False)
-    for col, (kind, m) in enumerate(worst):
-        sc = cfg.family.draw(cfg.template, m["seed"])
-        draw_map(axes[0, col], sc, trajectories=np.asarray(m["cells"]), legend=False, label_users=False,
-                 title=f"{kind} on {sc.name}: {m['score']:.3f}")
-        draw_map(axes[1, col], sc, trajectories=np.asarray(m["optimum_cells"]), legend=False, label_users=False,
-                 title=f"optimum ({m['optimum']:.3f} bit/s/Hz)")
-    fig.suptitle("The worst held-out maps: each policy's flight (top) and the optimum's (bottom), normalised scores")
-    fig.tight_layout()
-    return save_figure(fig, path)
 
 
 def format_report(report: dict) -> str:

@@ -55,6 +55,7 @@ from ..config import config_from_dict, load_config
 from ..distributed import RayBackend, check_address
 from ..machine import machine
 from ..plans import Run
+from ..reporting.tables import fresh_arm
 from ..validation import ConfigError, dump_toml, read_toml
 
 DISTRIBUTIONS = ("uniform", "loguniform", "choice")
@@ -182,12 +183,6 @@ class FreshPlan:
 def fresh_variant(arm: str, episodes: int) -> str:
     """A fresh run's variant: its arm and budget, "tuned_e27000"."""
     return f"{arm}_e{episodes}"
-
-
-def fresh_arm(variant: str) -> tuple[str, int]:
-    """"tuned_e27000" -> ("tuned", 27000): the arm and budget of a fresh run's variant."""
-    arm, episodes = variant.rsplit("_e", 1)
-    return arm, int(episodes)
 
 
 def fresh_runs(config: str, agent: str, seeds, budgets) -> list[Run]:
