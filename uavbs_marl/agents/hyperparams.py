@@ -1,5 +1,5 @@
-"""The hyperparameters of the torch learners: one dataclass each, every field with its check and the
-reason for its default.
+"""The hyperparameters of the torch learners: one dataclass each, every field with its check and
+what it does.
 
 They live apart from their learners (dqn.py, value_decomposition.py, ppo.py) because loading any
 config reads every learner's table, and the learners' modules import torch: 1.7 s of start-up here
@@ -29,42 +29,36 @@ class DQNConfig:
     n_envs: int = param(
         20, int_in(1, 65536),
         "episodes collected in parallel on the batched world; train(n) runs n rounded up to a multiple of "
-        "this. 20 divides 27,000 and gives one gradient step per 20 new transitions: more environments "
-        "per step are faster per episode but update less often (measured: benchmarks/README.md)")
+        "this. More environments are faster per episode but update less often per transition")
     replay_size: int = param(
         50_000, int_in(1, 10**8),
-        "replay memory in transitions (one per environment and step); 50,000 = the last 1,000 episodes "
-        "of T = 50: old enough to decorrelate the minibatches, recent enough to follow the improving "
-        "policy. Scale it with T (the city30 configs: 116,000 for T = 116; measured: benchmarks/README.md)")
+        "replay memory in transitions (one per environment and step); 50,000 holds the last 1,000 "
+        "episodes of T = 50. Scale it with the flight time T (the city30 configs: 116,000 for T = 116)")
     batch_size: int = param(
         128, int_in(1, 65536),
-        "transitions per gradient step (per network); the cost of a step is nearly proportional to it "
-        "at this size (the 100 x 100 matrix products dominate)")
+        "transitions per gradient step (per network)")
     learning_starts: int = param(
         1_000, int_in(0, 10**8),
-        "transitions in memory before the first gradient step (50 batched steps of 20 envs: the first "
-        "rollout fills it with random flights so the first minibatches are not all from t = 0)")
+        "transitions in memory before the first gradient step (1,000: 50 batched steps of 20 envs)")
     train_every: int = param(1, int_in(1, 10**6), "batched env steps between gradient updates (1: one update per batched step)")
-    gradient_steps: int = param(1, int_in(1, 10**6), "gradient steps at each update (with n_envs = 20: one step per 20 new transitions)")
+    gradient_steps: int = param(1, int_in(1, 10**6), "gradient steps at each update")
     target_every: int = param(
         500, int_in(1, 10**8),
         "gradient steps between copies into the target network (Mnih et al. 2015's hard update); 500 "
-        "steps = 200 episodes of T = 50 at n_envs = 20, 135 copies in 27,000 episodes. Scale it with T, "
-        "as replay_size (the city30 configs: 1,160)")
+        "steps are 200 episodes of T = 50 at n_envs = 20. Scale it with T, as replay_size (city30: 1,160)")
     double_dqn: bool = param(
         False, boolean(),
         "Double DQN target (van Hasselt et al., 2016): the online network picks the next action, the "
-        "target network values it. Off: plain DQN already reaches > 99 % of the optimum here")
+        "target network values it; false: the plain DQN target")
     loss: str = param(
         "huber", one_of("huber", "mse"),
-        "TD loss: huber (smooth L1 with delta 1, Mnih et al.'s error clipping: a large TD error early in "
-        "training, when Q-values of ~55 are far off, cannot blow up a step) or mse")
+        "TD loss: huber (smooth L1 with delta 1, Mnih et al.'s error clipping, so that a large TD error "
+        "cannot blow up a step) or mse")
     share_parameters: bool = param(False, boolean(), "one network for all UAVs (else one per UAV, each learning from its own reward)")
     torch_threads: int = param(
         1, int_in(0, 1024),
-        "torch.set_num_threads at construction (process-wide; 0: leave as is). 1: the networks' small "
-        "matrix products gain little from a second thread, and every op waits for it while another "
-        "process holds that core (measured: benchmarks/README.md). Keep it fixed for bit-identical runs")
+        "torch threads, set by torch.set_num_threads at construction (process-wide; 0: leave as is). "
+        "Keep it fixed for bit-identical runs")
 
 
 # --------------------------------------------------------------------------------------------------
@@ -86,11 +80,10 @@ class QMIXConfig(VDNConfig):
 
     mixing_embed: int = param(
         32, int_in(1, 4096),
-        "units of the mixer's hidden layer (Rashid et al.'s and pymarl's 32): Q_tot = w2 . elu(W1 q + b1) + V(s)")
+        "units of the mixer's hidden layer: Q_tot = w2 . elu(W1 q + b1) + V(s)")
     hypernet_hidden: int = param(
         64, int_in(0, 4096),
-        "hidden units of the hypernetworks that make W1 and w2 from the state (pymarl's 64, two layers); "
-        "0: one linear layer each")
+        "hidden units of the hypernetworks that make W1 and w2 from the state (two layers); 0: one linear layer each")
 
 
 # --------------------------------------------------------------------------------------------------
@@ -101,61 +94,55 @@ class QMIXConfig(VDNConfig):
 class PPOConfig:
     episodes: int = param(
         100_000, int_in(1, 10**9),
-        "training episodes (all UAVs together); the length the step size and entropy schedules fall over. "
-        "100,000 episodes of T = 50 are 5 million env steps: about 2 minutes here at n_envs = 512")
+        "training episodes (all UAVs together); the length the step size and entropy schedules fall over "
+        "(100,000 episodes of T = 50 are 5 million env steps)")
     n_envs: int = param(
         512, int_in(1, 65536),
-        "episodes per rollout on the batched world (train(n) rounds n up to a multiple of this). Large: one "
-        "rollout is one update's data, and the world and the networks are fastest per step on wide batches")
+        "episodes per rollout on the batched world, one update's data (train(n) rounds n up to a multiple "
+        "of this)")
     hidden: int = param(64, int_in(1, 4096), "units of each of the two hidden layers of the actor and of the critic")
     activation: str = param(
         "tanh", one_of("tanh", "relu"),
         "the hidden layers' nonlinearity: tanh (CleanRL's and Andrychowicz et al. 2021's choice for PPO) or relu "
-        "(MAPPO's reference code). relu is cheaper here: torch's CPU tanh was 31 % of an update on fleet_n8")
+        "(MAPPO's reference code; cheaper on a CPU)")
     fast_tanh: bool = param(
         True, boolean(),
-        "compute tanh as 2 sigmoid(2x) - 1, the same function to 2e-7: torch's CPU tanh is three times slower than "
-        "its sigmoid here, a quarter of an update (2026-12-24). false: torch.tanh, as the runs before that day",
+        "compute tanh as 2 sigmoid(2x) - 1, the same function to 2e-7 and faster on a CPU than torch.tanh; "
+        "false: torch.tanh",
         before=False)
-    gamma: float = param(0.99, float_in(0.0, 1.0), "discount factor (the DQN's, so both value the same flights)")
+    gamma: float = param(0.99, float_in(0.0, 1.0), "discount factor")
     gae_lambda: float = param(
         0.95, float_in(0.0, 1.0),
-        "GAE's lambda: 0.95 trades the critic's bias against the returns' variance as in Schulman et al. 2016")
-    clip: float = param(0.2, float_in(0.0, 10.0, lo_open=True), "clip range of the probability ratio (Schulman et al. 2017: 0.2)")
+        "GAE's lambda (Schulman et al. 2016): 0 trusts the critic, 1 the sampled returns")
+    clip: float = param(0.2, float_in(0.0, 10.0, lo_open=True), "clip range of the probability ratio")
     value_clip: float = param(
         0.2, float_in(0.0, 1000.0),
-        "clip range of the value update, in normalised units (MAPPO's 0.2; 0: no value clipping)")
+        "clip range of the value update, in normalised return units (0: no value clipping)")
     normalise_values: bool = param(
         True, boolean(),
-        "the critic predicts returns standardised by their running mean and variance (MAPPO's ValueNorm): "
-        "returns here are tens of bit/s/Hz, which a tanh network fits poorly unscaled")
-    epochs: int = param(4, int_in(1, 1000), "passes over each rollout (MAPPO's 5 to 15 for few agents; 4 keeps the policy close at this batch)")
-    minibatches: int = param(4, int_in(1, 65536), "minibatches per pass: n_envs x T x N / minibatches samples each")
+        "the critic predicts returns standardised by their running mean and variance (MAPPO's ValueNorm)")
+    epochs: int = param(4, int_in(1, 1000), "passes over each rollout")
+    minibatches: int = param(4, int_in(1, 65536), "minibatches per pass, of n_envs x T x N / minibatches UAV steps each")
     lr_start: float = param(0.001, float_in(0.0, 1.0, lo_open=True), "Adam step size at the first episode")
     lr_end: float = param(0.0001, float_in(0.0, 1.0, lo_open=True), "Adam step size at the last episode (linear in between)")
     entropy_start: float = param(
         0.05, float_in(0.0, 10.0),
-        "entropy bonus coefficient at the first episode. 0.05, not the usual 0.01: with 0.01 a fleet commits to "
-        "directions before it has tried them all, and two UAVs take one cluster (fleet_n4, seed 1: 0.753 of the "
-        "optimum; with 0.05: 0.993, measured 2026-12-23); it falls to entropy_end, so the end policy is sharp")
+        "entropy bonus coefficient at the first episode, falling linearly to entropy_end (a fleet needs more "
+        "than the usual 0.01 to try every direction: docs/studies/ppo_settings.md)")
     entropy_end: float = param(0.0, float_in(0.0, 10.0), "entropy coefficient at the last episode (linear in between): the policy may settle")
     value_coef: float = param(0.5, float_in(0.0, 100.0), "weight of the value loss in the total loss (one optimiser for actor and critic)")
     max_grad_norm: float = param(0.5, float_in(0.0, 1e6), "clip the gradient's global norm to this (0: no clipping)")
     share_parameters: bool = param(
         True, boolean(),
-        "one actor and one critic for all UAVs, with a one-hot UAV id in their input; false: one of each per UAV "
-        "(MAPPO's goal study with it, 2026-12-24: fleet_n4 reached, paper_n3, city30_n3, street_n2 and fleet_n8 "
-        "lower than shared; docs/sweep.md)")
+        "one actor and one critic for all UAVs, with a one-hot UAV id in their input; false: one of each per UAV")
     update_chunk: int = param(
         8192, int_in(0, 10**9),
         "rows (UAV steps, over all networks) per forward and backward pass of an update: a minibatch's gradient is "
-        "summed over chunks of this size, the same gradient up to float rounding. 8192: a chunk's activations stay "
-        "in this CPU's caches (fleet_n8's MAPPO update 2.9 -> 2.3 s with fast_tanh). 0: the whole minibatch at "
-        "once, as the runs before 2026-12-24", before=0)
+        "summed over chunks of this size, the same gradient up to float rounding, so that a chunk's activations "
+        "stay in the CPU's caches. 0: the whole minibatch at once", before=0)
     torch_threads: int = param(
         1, int_in(0, 1024),
-        "torch.set_num_threads at construction (process-wide; 0: leave as is). 1: the small matrix products "
-        "gain little from a second thread, which a second trainer on the machine needs")
+        "torch threads, set by torch.set_num_threads at construction (process-wide; 0: leave as is)")
 
 
 @dataclass
