@@ -1,4 +1,5 @@
-"""The README and the pages under docs/ as a new user reads them: every command they show runs (in
+"""The README and the pages under docs/ as a new user reads them: the README is a product page in a fixed
+order and of a bounded length, the reference pages say what is (no dates), every command the pages show runs (in
 quick mode), and the sections generated from the code are current."""
 
 import json
@@ -15,23 +16,56 @@ from helpers import scaled
 import uavbs_marl  # noqa: F401  (its import sets numba's cache folder)
 
 ROOT = Path(__file__).parent.parent
-PAGES = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
-README = "\n".join(p.read_text() for p in PAGES)  # the README and the pages it links to, read as one
+README_PATH = ROOT / "README.md"
+REFERENCE_PAGES = sorted((ROOT / "docs").glob("*.md"))  # what is and how to run it: no dates
+STUDY_PAGES = sorted((ROOT / "docs" / "studies").glob("*.md"))  # one page per study: its dates and machines
+PAGES = [README_PATH, *REFERENCE_PAGES, *STUDY_PAGES]
+CHANGELOG = ROOT / "CHANGELOG.md"
+
+# A generated section: <!-- generated:NAME --> ... <!-- /generated:NAME -->, written by python -m uavbs_marl.docs.
+GENERATED = re.compile(r"<!-- generated:([\w-]+) -->.*?<!-- /generated:\1 -->", re.S)
+# A date as the pages used to write them (2026-12-24, 2026-12-24 13:08), or a month's name with a year.
+DATE = re.compile(r"\b(?:19|20)\d\d-[01]\d-[0-3]\d\b|\b(?:January|February|March|April|May|June|July|August|"
+                  r"September|October|November|December) (?:\d{1,2}, )?(?:19|20)\d\d\b")
+# The README's sections, in the order a newcomer reads them (issue 41): what it is and the map, the two
+# commands, the environment, the paper reproduced, the yardstick, the goal table, one policy for many maps, the
+# index of docs/, the dependencies.
+README_SECTIONS = ["## Two commands", "## The environment in ten lines", "## The paper, reproduced",
+                   "## The yardstick", "## The goal table", "## One policy for many maps", "## Documentation",
+                   "## Dependencies"]
+README_MAX_WORDS = 1500
+MAX_LINE = 120
+# The columns of a generated table that may hold a date: where and when its figures were measured.
+PROVENANCE_COLUMNS = {"when", "date", "measured", "machine", "provenance", "made"}
+
+
+def hand_written(text: str) -> str:
+    """A page less its generated sections (their markers kept, so what surrounds them stays apart)."""
+    return GENERATED.sub(lambda m: f"<!-- generated:{m.group(1)} -->\n<!-- /generated:{m.group(1)} -->", text)
+
+
+def readme_words(text: str) -> int:
+    """Words as a reader counts them: whitespace-separated tokens with a letter or digit (a table's pipes and
+    rules are not words)."""
+    return sum(1 for token in text.split() if re.search(r"[A-Za-z0-9]", token))
 
 
 def readme_commands() -> list[str]:
-    """Every command line in the README's ```bash blocks and in its `python -m ...` inline code."""
+    """Every command line the pages show by hand, in ```bash blocks and as `python -m ...` or `make ...` inline
+    code. A generated section's commands are a record of what made its table (a sweep's log), not instructions:
+    `python -m uavbs_marl.docs --check` keeps those current."""
+    text = "\n".join(hand_written(p.read_text()) for p in PAGES)
     cmds = []
-    for block in re.findall(r"```bash\n(.*?)```", README, re.S):
+    for block in re.findall(r"```bash\n(.*?)```", text, re.S):
         for line in block.splitlines():
             line = line.split("#", 1)[0].strip()
             if line:
                 cmds.append(line)
-    cmds += re.findall(r"`((?:python|make) [^`]+)`", README)
+    cmds += re.findall(r"`((?:python|make) [^`]+)`", text)
     return sorted(set(c.strip() for c in cmds))
 
 
-# The quick form of each README command: the same program and options, with few episodes, into a
+# The quick form of each command the pages show: the same program and options, with few episodes, into a
 # temporary folder. {tmp} is the test's folder, {run} a paper run made by the first command.
 QUICK = {
     "make run": "python -m uavbs_marl.train --n-uavs 1 --episodes 200 --out {run}",
@@ -42,9 +76,9 @@ QUICK = {
     "make bench": "python -m benchmarks.run --quick --only env tabular --out-dir {tmp}/bench",
     "python -m benchmarks.run": "python -m benchmarks.run --quick --only env tabular --out-dir {tmp}/bench",
     "python -m benchmarks.run [--quick]": "python -m benchmarks.run --quick --only env tabular --out-dir {tmp}/bench",
+    "python -m benchmarks.run --quick": "python -m benchmarks.run --quick --only env tabular --out-dir {tmp}/bench",
     "python -m benchmarks.run --only fleet": "python -m benchmarks.run --quick --only fleet --out-dir {tmp}/bench",
     "python -m uavbs_marl.evaluate RUN_DIR": "python -m uavbs_marl.evaluate {run} --episodes 100",
-    "python -m uavbs_marl.evaluate runs/paper_n1_s0 --episodes 10000": "python -m uavbs_marl.evaluate {run} --episodes 100",
     **{c: "python -m uavbs_marl.train --config configs/paper_n2.toml --agent dqn --episodes 40 --out {tmp}/n2"
        for c in ("python -m uavbs_marl.train", "python -m uavbs_marl.train --config C")},
     "python -m uavbs_marl.plots RUN_DIR": "python -m uavbs_marl.plots {run}",
@@ -52,22 +86,12 @@ QUICK = {
     "python -m uavbs_marl.sweep --workers 2": "python -m uavbs_marl.sweep --quick --learners tabular --out {tmp}/sweep",
     "python -m uavbs_marl.sweep --gap --configs clusters_n2 city30_n3":
         "python -m uavbs_marl.sweep --quick --gap --configs clusters_n2 --learners tabular --out {tmp}/sweep",
-    # as logged in the README's sweep timing table
-    "python -m uavbs_marl.sweep --gap --configs clusters_n2 city30_n3 --workers 2":
-        "python -m uavbs_marl.sweep --quick --gap --configs clusters_n2 --learners tabular --out {tmp}/sweep",
-    "python -m uavbs_marl.sweep --gap --configs city30_n3 clusters_n2 --workers 2":
-        "python -m uavbs_marl.sweep --quick --gap --configs clusters_n2 --learners tabular --out {tmp}/sweep",
     "python -m uavbs_marl.sweep --goal --workers 2": "python -m uavbs_marl.sweep --quick --goal --learners tabular --out {tmp}/goal",
-    # as logged in docs/sweep.md's PPO goal timing table (the longest configs first)
-    "python -m uavbs_marl.sweep --goal --learners mappo --workers 2 --configs fleet_n8 fleet_n4 city30_n3 street_n2 "
-    "paper_n3 clusters_n2 paper_n2 paper_n2_shared clusters_n2_shared --out runs/goal_ppo":
-        "python -m uavbs_marl.sweep --quick --goal --learners mappo --episodes 256 --out {tmp}/goal_ppo",
     "python -m uavbs_marl.sweep --goal --learners ippo --workers 1 ...":  # docs/sweep.md's short form
         "python -m uavbs_marl.sweep --quick --goal --learners ippo --episodes 256 --out {tmp}/goal_ppo",
     # results/: the archive of a sweep (after the sweep, before the report), and the report on it
     **{c: "python -m uavbs_marl.archive {tmp}/goal_ppo {tmp}/results/goal_ppo" for c in (
-        "python -m uavbs_marl.archive runs/X results/X", "python -m uavbs_marl.archive runs/goal_ppo results/goal_ppo",
-        "python -m uavbs_marl.archive runs/ecosystem results/ecosystem",
+        "python -m uavbs_marl.archive runs/X results/X", "python -m uavbs_marl.archive runs/ecosystem results/ecosystem",
         "python -m uavbs_marl.archive SRC DEST")},
     **{c: "python -m uavbs_marl.report {tmp}/results/goal_ppo" for c in (
         "python -m uavbs_marl.report DEST", "python -m uavbs_marl.report DIR")},
@@ -77,9 +101,6 @@ QUICK = {
     **{f"python -m uavbs_marl.report results/{d}": f"python -m uavbs_marl.report results/{d}"
        for d in ("mappo_separate_networks", "mappo_hidden128", "mappo_separate_goal", "goal_ippo_fast",
                  "mappo_difference")},
-    "python -m uavbs_marl.sweep --goal --learners mappo --workers 2 --configs fleet_n8 fleet_n4 city30_n3 street_n2 "
-    "paper_n3 clusters_n2 paper_n2 paper_n2_shared clusters_n2_shared --out runs/goal_mappo_fast2":
-        "python -m uavbs_marl.sweep --quick --goal --learners mappo --episodes 256 --out {tmp}/goal_ppo",
     "python -m uavbs_marl.sweep --goal --learners ippo --workers 2 --configs fleet_n8 city30_n3 --out runs/goal_ippo_fast":
         "python -m uavbs_marl.sweep --quick --goal --learners ippo --episodes 256 --out {tmp}/goal_ppo",
     # IPPO's study of 2026-12-24 with MAPPO's fleet_n8 again (results/goal_ippo), and its fleet_n8 again, as logged
@@ -92,63 +113,28 @@ QUICK = {
         "python -m uavbs_marl.sweep --quick --goal --learners ippo --episodes 256 --out {tmp}/goal_ppo",
     "python -m uavbs_marl.sweep --goal --learners mappo --workers 2 --configs ... --out runs/goal_mappo_sep":
         "python -m uavbs_marl.sweep --quick --goal --learners mappo --episodes 256 --out {tmp}/goal_ppo",
-    # the table's goal study at 3.2 million episodes (its run of 2026-12-24 with the faster world step, the archive's):
-    # as logged, the README's short form, and the tables (the six learners' goal table, the models table and the
-    # table's three budgets, from the archives: they rewrite the pages)
-    "python -m uavbs_marl.sweep --goal --learners tabular --workers 2 --configs fleet_n8 fleet_n4 city30_n3 street_n2 "
-    "clusters_n2_shared clusters_n2 paper_n3 paper_n2_shared paper_n2 --out runs/goal_tabular_fast":
-        "python -m uavbs_marl.sweep --quick --goal --learners tabular --out {tmp}/goal",
-    "python -m uavbs_marl.sweep --goal --learners tabular --workers 2 --configs ... --out runs/goal_tabular_fast":
-        "python -m uavbs_marl.sweep --quick --goal --learners tabular --out {tmp}/goal",
-    "python -m uavbs_marl.docs --goal results/goal results/goal_tabular_3200k results/goal_mappo results/goal_ippo results/goal_ippo_n8": None,
-    "python -m uavbs_marl.docs --models results/goal results/goal_tabular_3200k results/goal_mappo results/goal_ippo results/goal_ippo_n8": None,
-    "python -m uavbs_marl.docs --budgets results/goal_tabular_800k results/goal_tabular results/goal_tabular_3200k": None,
-    # the four older learners' goal study of 2026-12-23, as logged in docs/sweep.md
-    **{f"python -m uavbs_marl.sweep --goal --learners tabular dqn vdn qmix --workers {w} --configs paper_n2 paper_n3 "
-       "clusters_n2 paper_n2_shared clusters_n2_shared street_n2 city30_n3 fleet_n4 fleet_n8 --out runs/goal":
-       "python -m uavbs_marl.sweep --quick --goal --learners tabular --out {tmp}/goal" for w in (1, 2)},
-    "python -m uavbs_marl.docs --goal DEST": None,  # rewrites the pages: checked by --check
-    "python -m uavbs_marl.docs --goal-ppo results/goal_mappo results/goal_ippo results/goal_ippo_n8": None,
-    "python -m uavbs_marl.report runs/sweep": "python -m uavbs_marl.report {tmp}/sweep",
-    "python -m uavbs_marl.report runs/goal": "python -m uavbs_marl.report {tmp}/goal",
     # Ray: tests/test_ray*.py run each of these (the --quick sweep on Ray, a cluster by --address, the search)
     "python -m uavbs_marl.sweep --backend ray": None,
-    "python -m uavbs_marl.sweep --backend ray [--address HOST:PORT]": None,
     "python -m uavbs_marl.sweep --quick --backend ray": None,
     "python -m uavbs_marl.sweep --backend ray --address HEAD_IP:6379": None,
     "python -m uavbs_marl.tune": None,
     "python -m uavbs_marl.tune --config configs/city30_n1.toml --agent dqn --space configs/spaces/dqn.toml "
     "--samples 20 --seeds 3": None,
-    # the study's commands, as study.json records them (tests/test_ray_tune.py runs the search and its check)
-    **{f"python -m uavbs_marl.tune --config configs/{c}.toml --agent dqn --space configs/spaces/dqn.toml --samples 20 "
-       f"--seeds 3 --episodes 13500 --workers 2 --out runs/tune/{c} --fresh-episodes 13500 27000": None
-       for c in ("city30_n1", "city30_n3")},
-    "python -m uavbs_marl.docs --tune runs/tune/city30_n1 runs/tune/city30_n3": None,  # checked by --check
-    # docs/cluster.md's measurement of the backends: the same plan on each (the Ray one: tests/test_ray_faults.py, on
-    # a cluster)
-    "python -m uavbs_marl.sweep --configs paper_n2 --no-paper30 --seeds 1 --workers 2 --out runs/backends/local":
-        "python -m uavbs_marl.sweep --quick --learners tabular --out {tmp}/sweep",
-    "python -m uavbs_marl.sweep --configs paper_n2 --no-paper30 --seeds 1 --workers 2 --out runs/backends/ray --backend ray": None,
     "python -m uavbs_marl.docs --scale runs/backends/local runs/backends/ray --costs runs/backends/local "
     "runs/tune/city30_n1/fresh runs/goal": None,  # checked by --check
     # BenchMARL's venv only: tests/test_benchmarl.py runs the task's command (quick) and the study's machinery
     "make setup-benchmarl": None,
     "python -m uavbs_marl.integrations.benchmarl --algorithm mappo --config configs/clusters_n2.toml": None,
     "python -m uavbs_marl.integrations.benchmarl study --out runs/ecosystem --workers 2": None,
-    "python -m uavbs_marl.docs --ecosystem results/ecosystem": None,  # rewrites docs/interop.md
-    "python -m uavbs_marl.report results/ecosystem": "python -m uavbs_marl.report results/ecosystem",  # its archive
     "python -m uavbs_marl.report": "python -m uavbs_marl.report {tmp}/sweep",
     "python -m uavbs_marl.report runs/ecosystem": "python -m uavbs_marl.report {tmp}/sweep",  # the same program
     "python -m uavbs_marl.docs": "python -m uavbs_marl.docs --check",
-    "python -m uavbs_marl.docs --sweep runs/sweep": None,
-    "python -m uavbs_marl.sweep --goal --configs paper_n2_shared clusters_n2_shared street_n2 --out runs/models":
-        "python -m uavbs_marl.sweep --quick --goal --configs paper_n2_shared --learners tabular --out {tmp}/models",
     "python -m uavbs_marl.docs --bench benchmarks/results.json": None,
     "python configs/generate.py": "python configs/generate.py --check",
     "python -m uavbs_marl.reference CONFIG": "python -m uavbs_marl.reference configs/paper_n3.toml --json",
     "python -m uavbs_marl.reference CONFIG [--n-uavs N] [--association A] [--json]":
         "python -m uavbs_marl.reference configs/paper_n1.toml --n-uavs 3 --association all --json",
-    "python -m uavbs_marl.docs --references": None,  # rewrites the README (a minute of solvers): its table is tested
+    "python -m uavbs_marl.docs --references": None,  # rewrites docs/references.md (a minute of solvers)
     "python -m benchmarks.bench_reference": "python -m benchmarks.bench_reference --quick --out {tmp}/reference.json",
     "python -m uavbs_marl.docs --bench-reference benchmarks/results_reference.json": None,
     "python -m benchmarks.interference": "python -m benchmarks.interference --quick",
@@ -156,7 +142,6 @@ QUICK = {
     "python -m uavbs_marl.train --config configs/family_uniform_n1.toml":
         "python -m uavbs_marl.train --config configs/family_uniform_n1.toml --train-maps 8 --episodes 256 --out {tmp}/family",
     "python -m uavbs_marl.generalise RUN_DIR": "python -m uavbs_marl.generalise {tmp}/family --maps 3",
-    "python -m uavbs_marl.docs --generalisation results/generalise*": None,  # rewrites the README: checked by --check
     "python -m uavbs_marl.docs --generalisation DIR": None,
     "python -m uavbs_marl.maps CONFIG --figure PNG":
         "python -m uavbs_marl.maps configs/family_city_n2.toml --figure {tmp}/maps.png",
@@ -213,43 +198,114 @@ def test_generated_sections_are_current():
     assert main(["--check"]) == 0, "README.md is stale: run python -m uavbs_marl.docs"
 
 
-@pytest.mark.parametrize("name", ["reproduction", "references", "reference-speed", "goal-headline", "ecosystem", "models", "multi-uav", "goal", "goal-budgets", "goal-ppo", "benchmarks",
-                                  "tune", "tune-detail", "scale", "config-reference", "cli-reference"])
-def test_readme_has_generated_section(name):
+def _section_names():
     from uavbs_marl.docs import PAGES as SECTION_PAGES
 
-    text = SECTION_PAGES[name].read_text()
-    assert f"<!-- generated:{name} -->" in text and f"<!-- /generated:{name} -->" in text
+    return sorted(SECTION_PAGES)
 
 
-def test_the_readme_links_every_page_and_stays_short():
-    readme = (ROOT / "README.md").read_text()
-    for page in PAGES[1:]:
-        assert f"(docs/{page.name})" in readme, page.name
-    assert len(readme.splitlines()) < 300
+@pytest.mark.parametrize("name", _section_names())
+def test_every_generated_section_has_one_place(name):
+    """Each section the docs program writes has its markers on exactly one page, the README or one under docs/
+    (a section may move to another page, never be lost or written twice)."""
+    pages = [p for p in [README_PATH, *sorted((ROOT / "docs").rglob("*.md"))]
+             if f"<!-- generated:{name} -->" in p.read_text() and f"<!-- /generated:{name} -->" in p.read_text()]
+    assert len(pages) == 1, f"generated:{name} is on {[str(p.relative_to(ROOT)) for p in pages]}"
+
+
+def test_the_readme_is_in_the_order_a_newcomer_reads():
+    """Its sections are exactly the issue's, in its order; the map comes before the commands, the environment's
+    code is at most ten lines, and each result sits in its own section."""
+    readme = README_PATH.read_text()
+    assert readme.startswith("# "), "the README opens with the project's name"
+    assert re.findall(r"^## .*$", readme, re.M) == README_SECTIONS
+    assert "## " not in readme.split("\n", 1)[1].split("![", 1)[0], "the map is the first thing after the intro"
+
+    def section(heading):
+        start = readme.index(heading)
+        nxt = readme.find("\n## ", start + 1)
+        return readme[start:nxt if nxt > 0 else None]
+
+    code = re.findall(r"```python\n(.*?)```", section("## The environment in ten lines"), re.S)
+    assert len(code) == 1 and len(code[0].strip().splitlines()) <= 10
+    paper = section("## The paper, reproduced")
+    assert "<!-- generated:reproduction -->" in paper and "fig3_learning_curves.png" in paper
+    assert "<!-- generated:goal-headline -->" in section("## The goal table")
+    assert "<!-- generated:generalisation-headline -->" in section("## One policy for many maps")
+    yardstick = section("## The yardstick").split("\n", 1)[1].strip()
+    assert "\n\n" not in yardstick, "the yardstick is one paragraph"
+
+
+def test_the_readme_is_short():
+    readme = README_PATH.read_text()
+    words = readme_words(readme)
+    assert words <= README_MAX_WORDS, f"README.md has {words} words (at most {README_MAX_WORDS})"
+    long = [f"{len(line)} chars: {line[:60]}" for line in hand_written(readme).splitlines()
+            if len(line) > MAX_LINE]
+    assert not long, f"README.md lines over {MAX_LINE} characters: {long}"
+
+
+def test_the_readme_names_no_date_no_run_folder_and_no_archive():
+    """What a figure is and how to make it stays; when, on what machine and in which folder it was made is the
+    study page's. Inside a generated section a date may stand only in a provenance column of a table."""
+    readme = README_PATH.read_text()
+    own = hand_written(readme)
+    assert not DATE.findall(own), DATE.findall(own)
+    assert not re.findall(r"\bresults/\w+", own), re.findall(r"\bresults/\w+", own)
+    assert not re.findall(r"\bruns/\w+/", own), "run folders belong to the study pages"
+    for m in GENERATED.finditer(readme):
+        header = None
+        for line in m.group(0).splitlines():
+            cells = [c.strip().lower() for c in line.strip().strip("|").split("|")] if line.startswith("|") else None
+            if cells and header is None:
+                header = cells
+            elif not cells:
+                header = None
+            if not DATE.search(line):
+                continue
+            assert cells and header, f"generated:{m.group(1)}: a date outside a table: {line[:120]}"
+            bad = [header[i] for i, c in enumerate(cells) if DATE.search(c) and i < len(header)
+                   and header[i] not in PROVENANCE_COLUMNS]
+            assert not bad, f"generated:{m.group(1)}: a date in the column(s) {bad}"
+
+
+@pytest.mark.parametrize("page", REFERENCE_PAGES, ids=lambda p: p.name)
+def test_a_reference_page_has_no_date(page):
+    """The reference pages say what is, not when: dates live in docs/studies/*.md and CHANGELOG.md."""
+    dates = DATE.findall(hand_written(page.read_text()))
+    assert not dates, f"{page.name}: {dates}"
+
+
+def test_the_readme_indexes_every_page_in_one_line_each():
+    readme = README_PATH.read_text()
+    index = readme[readme.index("## Documentation"):readme.index("## Dependencies")]
+    for page in [*REFERENCE_PAGES, *STUDY_PAGES, CHANGELOG]:
+        link = f"({page.relative_to(ROOT)})"
+        lines = [line for line in index.splitlines() if link in line]
+        assert len(lines) == 1 and lines[0].startswith("- "), f"{link}: one line of the index each"
+
+
+def test_the_changelog_keeps_a_changelog():
+    """Keep a Changelog's form: versions as second-level headings, newest first, what is new under
+    [Unreleased], each version's changes grouped under its kinds."""
+    text = CHANGELOG.read_text()
+    versions = re.findall(r"^## \[([^\]]+)\]", text, re.M)
+    assert versions[:2] == ["Unreleased", "0.1.0"], versions
+    kinds = set(re.findall(r"^### (\w+)", text, re.M))
+    assert kinds and kinds <= {"Added", "Changed", "Deprecated", "Removed", "Fixed", "Security"}, kinds
+    import tomllib
+
+    version = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["version"]
+    assert version in versions, f"pyproject's version {version} has no section"
 
 
 def test_every_relative_link_of_the_readme_and_docs_names_a_file_that_exists():
     """Links and images relative to the page they are on (docs/benchmarks.md once showed docs/docs/scaling.png)."""
-    import re
-
     broken = []
-    for page in [ROOT / "README.md", *sorted((ROOT / "docs").rglob("*.md"))]:
+    for page in [README_PATH, CHANGELOG, *sorted((ROOT / "docs").rglob("*.md"))]:
         for target in re.findall(r"\]\(([^)\s]+)\)", page.read_text()):
             path = target.split("#")[0]
             if path and "://" not in path and not path.startswith("mailto:") \
                     and not (page.parent / path).exists():
                 broken.append(f"{page.relative_to(ROOT)}: {target}")
     assert not broken, broken
-
-
-def test_the_readme_reads_in_the_order_a_newcomer_reads():
-    """What the project is, the two commands, the environment in ten lines of code, the headline results,
-    then links: the first code to paste comes before the results, and few words come before the first page."""
-    readme = (ROOT / "README.md").read_text()
-    order = [readme.index(h) for h in ("## Two commands", "```python", "## Results", "<!-- generated:references -->",
-                                       "<!-- generated:goal-headline -->")]
-    assert order == sorted(order)
-    code = readme[readme.index("```python") + 9:readme.index("```", readme.index("```python") + 9)]
-    assert len(code.strip().splitlines()) <= 10
-    assert len(readme[:readme.index("](docs/")].split()) <= 1200
