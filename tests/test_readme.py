@@ -95,12 +95,6 @@ QUICK = {
         "python -m uavbs_marl.archive SRC DEST")},
     **{c: "python -m uavbs_marl.report {tmp}/results/goal_ppo" for c in (
         "python -m uavbs_marl.report DEST", "python -m uavbs_marl.report DIR")},
-    "python -m uavbs_marl.report results/fleet_n4_ppo_settings": "python -m uavbs_marl.report results/fleet_n4_ppo_settings",
-    "python -m uavbs_marl.report results/goal_mappo_fast": "python -m uavbs_marl.report results/goal_mappo_fast",
-    "python -m uavbs_marl.report results/goal_ppo": "python -m uavbs_marl.report results/goal_ppo",
-    **{f"python -m uavbs_marl.report results/{d}": f"python -m uavbs_marl.report results/{d}"
-       for d in ("mappo_separate_networks", "mappo_hidden128", "mappo_separate_goal", "goal_ippo_fast",
-                 "mappo_difference")},
     "python -m uavbs_marl.sweep --goal --learners ippo --workers 2 --configs fleet_n8 city30_n3 --out runs/goal_ippo_fast":
         "python -m uavbs_marl.sweep --quick --goal --learners ippo --episodes 256 --out {tmp}/goal_ppo",
     # IPPO's study of 2026-12-24 with MAPPO's fleet_n8 again (results/goal_ippo), and its fleet_n8 again, as logged
