@@ -188,7 +188,11 @@ def main(argv=None) -> int:
         for name in chosen:
             if name not in located:
                 raise PageError(f"no page (README.md, docs/**/*.md) has the section <!-- generated:{name} -->")
-        made = {name: SECTIONS[name].render(sources, ctx) for name, sources in chosen.items()}  # all before any write
+        ctx.located = located
+        made = {}
+        for name, sources in chosen.items():  # all before any write; links relative to the section's page
+            ctx.page = located[name]
+            made[name] = SECTIONS[name].render(sources, ctx)
     except (SourceError, PageError, ConfigError) as err:
         print(f"error: {str(err).removeprefix('error: ')}; nothing was written", file=sys.stderr)
         return 2

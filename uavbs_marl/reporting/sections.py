@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import os
 import shutil
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -53,10 +54,21 @@ class Context:
     figures_dir: Path | None = None  # where the pictures go (default: the root's docs/)
     costs: list = field(default_factory=list)  # --scale's --costs: the folders of runs that cost a sweep
     rows_of: dict = field(default_factory=dict)  # folder -> its rows, read once per invocation
+    page: Path | None = None  # the page that holds the section being made (default: a page in docs/)
+    located: dict = field(default_factory=dict)  # {section: its page}, for links from one section to another's
 
     @property
     def docs(self) -> Path:
         return self.figures_dir or self.root / "docs"
+
+    def link(self, target: Path) -> str:
+        """`target` (a picture, a page) as a link relative to the page the section is on."""
+        base = Path(self.page).parent if self.page is not None else self.root / "docs"
+        return Path(os.path.relpath(Path(target).absolute(), Path(base).absolute())).as_posix()
+
+    def page_of(self, section: str, default: str) -> Path:
+        """The page that holds another section (`default`, relative to the root, where none is located)."""
+        return self.located.get(section, self.root / default)
 
     def rows(self, source: Source) -> list[dict]:
         if source.path not in self.rows_of:
@@ -307,7 +319,7 @@ def multi_uav(sources, ctx: Context | None = None) -> str:
             + "**Normalised scores** (learned - random) / (reference - random)\n\n"
             + tables.findings(rows) + "\n\n**All results** (mean ± standard deviation over seeds)\n\n"
             + tables.results_table(rows) + "\n")
-    return text + "\n" + "\n".join(f"![{p.stem}](multi_uav/{p.name})" for p in pics) + "\n"  # relative to docs/
+    return text + "\n" + "\n".join(f"![{p.stem}]({ctx.link(p)})" for p in pics) + "\n"
 
 
 def _from(sources: list[Source], flag: str, also: str = "") -> str:
@@ -397,7 +409,7 @@ def goal(sources, ctx: Context | None = None, flag: str = "--goal", pictures: st
             + tables.goal_table(rows, seeds) + "\n\n**References**\n\n" + tables.references(rows) + "\n\n"
             + "Each picture: the reference's flight and each learner's at its worst seed, the one that decides "
               "whether it reaches the goal.\n\n"
-            + "\n".join(f"![{p.stem}](multi_uav/{pictures}/{p.name})" for p in sorted(pics)) + "\n")
+            + "\n".join(f"![{p.stem}]({ctx.link(p)})" for p in sorted(pics)) + "\n")
 
 
 def goal_ppo(sources, ctx: Context | None = None) -> str:
@@ -599,7 +611,7 @@ def generalisation(sources, ctx: Context | None = None) -> str:
             + tables.table(["family", "learner", "training maps", "seeds", "env steps", "wall time",
                             "training maps' mean", "held-out mean", "held-out 5th pct.", "worst", "gap",
                             "circling baseline (held-out mean)", "goal"], lines)
-            + f"\n\n![held-out score against the number of training maps]({curve.name})\n" + worst)
+            + f"\n\n![held-out score against the number of training maps]({ctx.link(curve)})\n" + worst)
 
 
 def _worst_maps(group: tuple, rs: list[dict], ctx: Context) -> str:
@@ -615,7 +627,7 @@ def _worst_maps(group: tuple, rs: list[dict], ctx: Context) -> str:
         figures.draw_worst(path, {"policies": {r["kind"]: r["entry"]}}, load_config(r["dir"] / "config.toml"))
     return (f"\n**{family}, {label}: the worst seed's worst held-out maps** (seed {r['seed']}, held-out mean "
             f"{r['entry']['held_out']['mean']:.3f}; the policy's flights on top, the optimum's below, drawn from "
-            f"its `{GENERALISATION}`):\n\n![{family}: the worst held-out maps]({path.name})\n")
+            f"its `{GENERALISATION}`):\n\n![{family}: the worst held-out maps]({ctx.link(path)})\n")
 
 
 def generalisation_headline(sources, ctx: Context | None = None) -> str:
@@ -624,6 +636,7 @@ def generalisation_headline(sources, ctx: Context | None = None) -> str:
     every setting)."""
     sources, ctx = _args(sources, ctx)
     _, groups, seeds, accepted = _generalisation_checked(sources, ctx)
+    full = ctx.link(ctx.page_of("generalisation", "docs/studies/generalisation.md"))
     if not groups:
         raise SourceError(f"--generalisation {names(as_sources(sources))}: no scored run with unlimited training maps")
     lines = []
@@ -636,7 +649,7 @@ def generalisation_headline(sources, ctx: Context | None = None) -> str:
     return (f"{_from(as_sources(sources), '--generalisation')}; normalised against each held-out map's exact optimum "
             "(the family's 100 held-out maps, flown greedily); each family's runs of its config's setting; the goal: "
             f"mean (and 5th percentile), over {seeds} seeds, beating the baseline. The curve and every run, every "
-            "setting: [docs/generalisation.md](docs/generalisation.md).\n\n" + (ACCEPTED_NOTE + "\n" if accepted else "")
+            f"setting: [{full}]({full}).\n\n" + (ACCEPTED_NOTE + "\n" if accepted else "")
             + tables.table(["family", "learner", "seeds", "episodes (wall time)", "held-out mean", "5th pct.",
                             "circling baseline", "goal"], lines) + "\n")
 
