@@ -91,8 +91,7 @@ QUICK = {
         "python -m uavbs_marl.sweep --quick --goal --learners ippo --episodes 256 --out {tmp}/goal_ppo",
     # results/: the archive of a sweep (after the sweep, before the report), and the report on it
     **{c: "python -m uavbs_marl.archive {tmp}/goal_ppo {tmp}/results/goal_ppo" for c in (
-        "python -m uavbs_marl.archive runs/X results/X", "python -m uavbs_marl.archive runs/ecosystem results/ecosystem",
-        "python -m uavbs_marl.archive SRC DEST")},
+        "python -m uavbs_marl.archive runs/X results/X", "python -m uavbs_marl.archive SRC DEST")},
     **{c: "python -m uavbs_marl.report {tmp}/results/goal_ppo" for c in (
         "python -m uavbs_marl.report DEST", "python -m uavbs_marl.report DIR")},
     "python -m uavbs_marl.sweep --goal --learners ippo --workers 2 --configs fleet_n8 city30_n3 --out runs/goal_ippo_fast":

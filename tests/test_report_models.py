@@ -33,3 +33,11 @@ def test_models_table_pairs_shared_configs_with_their_orthogonal_ones_and_adds_m
     # a bracket open by more than 0.1 %: the certified score after the mark; one seed of the goal's three: said
     assert "| moving |" in street and street.endswith("| - | 0.700 (0.700) † 0.690 (0.690), 1 of 3 seeds, 2.0 |")
     assert report.models_table([_row("clusters_n2", "tabular", 0, 0.5)]) == ""
+
+
+def test_a_score_cell_gives_the_certified_score_only_where_the_bracket_is_open_by_more_than_a_tenth_of_a_percent():
+    from uavbs_marl.reporting.markdown import SCORE_LEGEND, WIDE_MARK, score_cell
+
+    assert score_cell([0.9, 0.95], [0.89, 0.94], 0.0009) == "0.925 (0.900)"  # the two cannot differ at 3 digits
+    assert score_cell([0.9, 0.95], [0.89, 0.94], 0.0011) == "0.925 (0.900) † 0.915 (0.890)"
+    assert WIDE_MARK == "†" and "0.1 %" in SCORE_LEGEND and "certified" in SCORE_LEGEND
