@@ -133,11 +133,15 @@ def test_a_value_just_inside_the_bracket_passes_and_just_above_the_upper_bound_i
     file.write_text(json.dumps(summary))
     archives.record_digests(copy, replace=True)
     _refused(copy, file, "outside", capsys)
-    rand = summary["reference"]["random_mean_sum_rate"]
-    learner["mean_sum_rate"] = rand - 1.01 * runs.BELOW_RANDOM * (upper - rand)  # far below random moves
+    learner["mean_sum_rate"] = 0.0  # a policy that serves no one: worse than random moves, but possible
     file.write_text(json.dumps(summary))
     archives.record_digests(copy, replace=True)
-    _refused(copy, file, "outside", capsys)
+    assert report.main([str(copy)]) == 0
+    capsys.readouterr()
+    learner["mean_sum_rate"] = -1e-3  # a negative sum of rates
+    file.write_text(json.dumps(summary))
+    archives.record_digests(copy, replace=True)
+    _refused(copy, file, "mean_sum_rate = -0.001 is not a number >= 0", capsys)
 
 
 def test_a_seed_fewer_than_the_plan_is_refused_unless_accepted_and_then_the_table_says_so(tmp_path, pristine, capsys):

@@ -188,7 +188,11 @@ def test_generalise_scores_a_family_run_on_both_splits(tmp_path, monkeypatch):
     monkeypatch.setattr(map_refs, "map_reference", lambda *a, **k: pytest.fail("a cached reference was computed"))
     assert generalise.main([str(run), "--maps", "4"]) == 0
     # the docs' table and curve read it (the figure into the test's folder, not docs/)
-    table = docs.generalisation([tmp_path], figure_dir=tmp_path)
+    from uavbs_marl.reporting import sections
+    from uavbs_marl.reporting.sections import Context, Source
+
+    one = [Source(tmp_path, seeds=1)]  # a study of one seed: its plan says so
+    table = docs.generalisation(one, Context(figures_dir=tmp_path))
     row = next(line for line in table.splitlines() if line.startswith("| tiny |"))
     assert f"| {ippo['held_out']['mean']:.3f} |" in row and "| unlimited |" in row
     assert (tmp_path / "generalisation_curve.png").stat().st_size > 1000
@@ -203,7 +207,7 @@ def test_generalise_scores_a_family_run_on_both_splits(tmp_path, monkeypatch):
     scored = json.loads((other / "generalisation.json").read_text())
     scored["policies"]["ippo"]["held_out"]["mean"] = -0.5
     (other / "generalisation.json").write_text(json.dumps(scored))
-    rows = [line for line in docs.generalisation([tmp_path], figure_dir=tmp_path).splitlines()
+    rows = [line for line in docs.generalisation(one, Context(figures_dir=tmp_path)).splitlines()
             if line.startswith("| tiny |")]
     default = load_config(run / "config.toml").ippo.entropy_start
     assert len(rows) == 2 and f"| ippo (map), entropy_start {default} |" in "\n".join(rows)
@@ -211,8 +215,9 @@ def test_generalise_scores_a_family_run_on_both_splits(tmp_path, monkeypatch):
     assert any(f"| {ippo['held_out']['mean']:.3f} |" in r and f"entropy_start {default}" in r for r in rows)
     # the README's headline keeps the runs of the shipped config's setting (here made the second run's)
     second = docs.learner_setting(load_config(other / "config.toml"), "ippo")
-    monkeypatch.setattr(docs, "_shipped_setting", lambda family, kind: second)
-    headline = [line for line in docs.generalisation_headline([tmp_path]).splitlines() if line.startswith("| tiny |")]
+    monkeypatch.setattr(sections, "_shipped_setting", lambda root, family, kind: second)
+    headline = [line for line in docs.generalisation_headline(one, Context(figures_dir=tmp_path)).splitlines()
+                if line.startswith("| tiny |")]
     assert len(headline) == 1 and headline[0].startswith("| tiny | ippo | 1 |") and "| -0.500 |" in headline[0]
     # the worst held-out maps are kept in the report, the worst first, so that an archive (no checkpoint, no
     # figure) draws them again: here the docs' figure of a family with a goal
@@ -226,7 +231,7 @@ def test_generalise_scores_a_family_run_on_both_splits(tmp_path, monkeypatch):
     assert not list(kept.rglob("*.png")) and not list(kept.rglob("*.pt"))
     monkeypatch.setitem(docs.GOALS, "tiny", (0.9, None))
     (tmp_path / "figures").mkdir()
-    section = docs.generalisation([kept], figure_dir=tmp_path / "figures")
+    section = docs.generalisation([Source(kept, seeds=1)], Context(figures_dir=tmp_path / "figures"))
     assert "generalisation_worst_tiny.png" in section
     assert (tmp_path / "figures" / "generalisation_worst_tiny.png").stat().st_size > 1000
 

@@ -7,8 +7,9 @@ fewer runs:
 - a summary.json that cannot be read (torn, not JSON, not a run's summary, a folder in its place), a finished
   learner without its numbers, a number that is not finite, a reference with lower > upper;
 - in an archive, a run whose files are not the ones its digest records (`archives.verify`);
-- a learned value outside [random - (upper - random), upper + ABOVE_UPPER * upper]: above the proven upper bound
-  (no flight set the env allows does better), or further below the random moves than they are below the bound.
+- a learned value outside [random - random, upper + ABOVE_UPPER * upper]: above the proven upper bound (no
+  flight set the env allows does better), or below 0 (a sum of rates; a policy may do worse than random moves,
+  down to serving no one, so the tolerance below random is the whole of it).
 
 A run still training or interrupted (no summary.json, or a learner not finished) is not an error: it is left out.
 Every row is scored against the current bracket of its scenario (`rescored`).
@@ -28,7 +29,6 @@ from ..validation import ConfigError
 from . import archives
 
 ABOVE_UPPER = 1e-6  # relative: the upper bound is proven, so only the rounding of floats lies above it
-BELOW_RANDOM = 1.0  # in (upper - random): a learner may do worse than random moves, but not by more than this
 
 
 class SourceError(ValueError):
@@ -111,8 +111,9 @@ def collect(root: Path) -> list[dict]:
 
 
 def check_range(path: Path, learner: str, value: float, random: float, upper: float) -> None:
-    """Refuse a learned value no flight set can have (above the proven upper bound) or far below random moves."""
-    low, high = random - BELOW_RANDOM * (upper - random), upper + ABOVE_UPPER * abs(upper)
+    """Refuse a learned value no flight set can have: above the proven upper bound, or a negative sum of rates
+    (`random` less a tolerance of all of it: a policy may do worse than random moves, down to serving no one)."""
+    low, high = random - random - ABOVE_UPPER * abs(upper), upper + ABOVE_UPPER * abs(upper)
     if not low <= value <= high:
         raise SourceError(f"{path}: {learner}'s mean_sum_rate {value:.6g} is outside [{low:.6g}, {high:.6g}] (random "
                           f"{random:.6g}, proven upper bound {upper:.6g}): refused")

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 import os
 import shutil
 from dataclasses import dataclass, field
@@ -470,14 +471,15 @@ def learner_setting(cfg, kind: str) -> tuple:
 
 
 def _check_split(path: Path, where: str, s) -> None:
-    """A generalisation score of a split: finite normalised scores in [-1, 1] (against each map's exact optimum:
-    above 1 is impossible, below -1 further under random moves than they are under the optimum)."""
+    """A generalisation score of a split: finite normalised scores at most 1 (against each map's exact optimum:
+    above 1 is impossible; below 0 is a policy worse than random moves, without a bound: one that serves no one
+    scores -random / (optimum - random) on that map)."""
     if not isinstance(s, dict):
         raise SourceError(f"{path}: {where} is not a split's scores")
     for key in ("mean", "p5", "worst"):
         v = s.get(key)
-        if not (isinstance(v, (int, float)) and not isinstance(v, bool) and -1.0 <= v <= 1.0 + 1e-6):
-            raise SourceError(f"{path}: {where}.{key} = {v!r} is not a normalised score in [-1, 1]: refused")
+        if not (isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and v <= 1.0 + 1e-6):
+            raise SourceError(f"{path}: {where}.{key} = {v!r} is not a normalised score (finite, at most 1): refused")
     if s["worst"] > s["p5"] + 1e-9:
         raise SourceError(f"{path}: {where} has worst {s['worst']} > p5 {s['p5']}: refused")
 
