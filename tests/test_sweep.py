@@ -388,22 +388,29 @@ def test_goal_quick_sweep_end_to_end_with_its_table_and_pictures(tmp_path, capsy
     assert "| tiny2 | 2 | vdn | max_snr/team | 1 | 16 |" in text
     assert sorted(p.name for p in (tmp_path / "figs").iterdir()) == ["tiny1_trajectories.png", "tiny2_trajectories.png"]
     # the pages' sections, with the pictures written beside the test, not into docs/
-    monkeypatch.setattr(docs, "GOAL_PICTURES", tmp_path / "pictures")
-    page = docs.goal([out])
+    from uavbs_marl.reporting.runs import SourceError
+    from uavbs_marl.reporting.sections import Context, Source
+
+    ctx = lambda: Context(root=tmp_path)  # noqa: E731  (the pictures into tmp_path/docs/multi_uav/goal)
+    one = lambda path: [Source(path, seeds=1)]  # noqa: E731  (a quick sweep: its plan is one seed)
+    pictures_dir = tmp_path / "docs" / "multi_uav" / "goal"
+    page = docs.goal(one(out), ctx())
     assert "**The goal row of each config**" in page and "![tiny2_trajectories](multi_uav/goal/tiny2_trajectories.png)" in page
-    assert (tmp_path / "pictures" / "tiny2_trajectories.png").is_file()
-    headline = docs.goal_headline([out]).splitlines()
+    assert (pictures_dir / "tiny2_trajectories.png").is_file()
+    headline = docs.goal_headline(one(out), ctx()).splitlines()
     # the study's archive (results/, committed) gives the same tables and pictures without the checkpoints
     archive.archive(out, tmp_path / "results" / "goal")
-    assert docs.goal_headline([tmp_path / "results" / "goal"]).splitlines()[1:] == headline[1:]
-    pictures = (tmp_path / "pictures" / "tiny2_trajectories.png").read_bytes()
-    assert docs.goal([tmp_path / "results" / "goal"]).split("\n", 1)[1] == page.split("\n", 1)[1]
-    assert (tmp_path / "pictures" / "tiny2_trajectories.png").read_bytes() == pictures
+    assert docs.goal_headline(one(tmp_path / "results" / "goal"), ctx()).splitlines()[1:] == headline[1:]
+    pictures = (pictures_dir / "tiny2_trajectories.png").read_bytes()
+    assert docs.goal(one(tmp_path / "results" / "goal"), ctx()).split("\n", 1)[1] == page.split("\n", 1)[1]
+    assert (pictures_dir / "tiny2_trajectories.png").read_bytes() == pictures
     assert headline[2] == "| config | N | reference gap | tabular | vdn | goal reached by |"
     assert headline[4].startswith("| tiny1 | 1 | exact | ") and headline[4].endswith(" | - | none |")  # no VDN, one UAV
     assert headline[5].startswith("| tiny2 | 2 | ")
-    with pytest.raises(SystemExit, match="no finished goal runs"):
-        docs.goal([tmp_path / "configs"])
+    with pytest.raises(SourceError, match="no finished goal runs"):
+        docs.goal(one(tmp_path / "configs"), ctx())
+    with pytest.raises(SourceError, match="has 1 seeds where its study's plan has 3"):  # the goal's plan: 3 seeds
+        docs.goal_headline([out], ctx())
 
 
 def _goal_row(config, n, learner, seed, score, wall=10.0, modes="max_snr/difference"):
@@ -421,9 +428,10 @@ def test_goal_table_marks_the_learners_that_reach_the_goal():
     rows += [_row("c2", 2, "tabular", "base", s, 0.1) for s in range(3)]  # other variants are not goal runs
     head, rule, c2, c4 = report.goal_rows(rows).splitlines()
     assert head == "| config | N | reference gap | tabular | dqn | vdn | qmix | goal reached by |"
-    assert c2 == ("| c2 | 2 | 0.99 % | 0.960 (0.950) / 0.950 (0.940) | 0.957 (0.890) / 0.947 (0.880) | 0.940 (0.930) / "
-                  "0.930 (0.920) | 0.980 (0.970) / 0.970 (0.960), 2 of 3 seeds | tabular, qmix (2 of 3 seeds) |")
-    assert c4 == "| c4 | 4 | 0.99 % | 0.500 (0.500) / 0.490 (0.490) | - | - | - | none |"
+    # a bracket open by 0.99 %: each cell's certified score after the mark
+    assert c2 == ("| c2 | 2 | 0.99 % | 0.960 (0.950) † 0.950 (0.940) | 0.957 (0.890) † 0.947 (0.880) | 0.940 (0.930) † "
+                  "0.930 (0.920) | 0.980 (0.970) † 0.970 (0.960), 2 of 3 seeds | tabular, qmix (2 of 3 seeds) |")
+    assert c4 == "| c4 | 4 | 0.99 % | 0.500 (0.500) † 0.490 (0.490) | - | - | - | none |"
     lines = report.goal_table(rows).splitlines()
     assert lines[2] == "| c2 | 2 | tabular | max_snr/difference | 3 | 100 | 0.960 | 0.950 | 0.950 | 0.940 | yes | 10.0 ± 0.0 |"
     assert lines[3].startswith("| c2 | 2 | dqn | max_snr/difference | 3 | 100 | 0.957 | 0.890 | 0.947 | 0.880 | no |")
@@ -451,7 +459,7 @@ def test_goal_studies_of_one_setting_at_several_budgets_are_tabled_side_by_side_
     assert count == "The goal reached on 1 of 2 configs at 800 episodes, 1 of 2 configs at 1,600 episodes."
     # the goal tables take each learner's largest budget: seeds of two budgets are not one sample of six
     goal = report.goal_rows(rows).splitlines()
-    assert goal[2].startswith("| c2 | 2 | 0.99 % | 0.960 (0.950) / ") and "| tabular |" in goal[2]
+    assert goal[2].startswith("| c2 | 2 | 0.99 % | 0.960 (0.950) † ") and "| tabular |" in goal[2]
     assert "| c2 | 2 | tabular | max_snr/difference | 3 | 1,600 | 0.960 | 0.950 |" in report.goal_table(rows)
     assert "| c2 | tabular | - | goal | 0.96 (0.95) | goal |" in report.findings(rows)
     assert report.budget_table([r for r in rows if r["summary"]["episodes"] == 800]) == ""
