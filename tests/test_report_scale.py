@@ -37,7 +37,7 @@ def _finished_run(root, name, config, learner, episodes, wall):
     cfg.save(d / "config.toml")
     (d / "summary.json").write_text(json.dumps({"run": experiment.run_record(cfg), "reference": {}, "learners": {learner: {
         "finished": True, "episodes": episodes, "env_steps": episodes * cfg.scenario.flight_time, "wall_time_s": wall,
-        "normalised_score": 0.5}}}))
+        "mean_sum_rate": 1.0, "normalised_score": 0.5}}}))  # a finished learner has its numbers
 
 
 def test_the_scale_section_gives_each_backends_overhead_per_run_and_the_projection(tmp_path):
@@ -64,5 +64,7 @@ def test_the_scale_section_gives_each_backends_overhead_per_run_and_the_projecti
     assert f"{runs - n_dqn} planned runs have no finished run" in text
     # 2 cores: (n_dqn x 25 s + runs x 10 s of Ray's overhead) / 2
     assert f"| 2 | {(n_dqn * 25 + runs * 10) / 2 / 60:.0f} min |" in text
-    with pytest.raises(SystemExit, match="no finished sweep invocation"):
+    from uavbs_marl.reporting.runs import SourceError
+
+    with pytest.raises(SourceError, match="no finished sweep invocation"):
         docs.scale([tmp_path / "nothing"], [])
