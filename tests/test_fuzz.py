@@ -230,6 +230,7 @@ def test_docs_over_damaged_runs(tmp_path_factory, hurt, seed):
     pages = {}
     for name, page in docs.PAGES.items():  # copies of the pages: the repository's are never written here
         pages[name] = repo / page.relative_to(root)
+        pages[name].parent.mkdir(parents=True, exist_ok=True)  # docs/studies/ too
         if not pages[name].exists():
             shutil.copy(page, pages[name])
     before = {p: p.read_text() for p in pages.values()}

@@ -41,6 +41,7 @@ def pages(tmp_path, monkeypatch):
     pages = {}
     for name, page in docs.PAGES.items():
         copy = root / page.relative_to(ROOT)
+        copy.parent.mkdir(parents=True, exist_ok=True)  # docs/studies/ too
         if not copy.exists():
             shutil.copy(page, copy)
         pages[name] = copy
