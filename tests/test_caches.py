@@ -90,8 +90,7 @@ def test_a_poisoned_reference_cache_is_noticed_by_reference_train_report_and_doc
     section = re.compile(r"<!-- generated:references -->.*?<!-- /generated:references -->", re.S)
     assert section.sub("", readme) == section.sub("", readme_before)  # the rest of the README as it was
     new, committed = row_of(readme, "paper_n2"), row_of(readme_before, "paper_n2")
-    when = row_of(readme_before, "config").index("certified in [s]")  # what computing took: this machine's
-    assert new[:when] + new[when + 1:] == committed[:when] + committed[when + 1:]
+    assert new == committed  # the true bracket's row, not the poisoned entry's
 
 
 @pytest.mark.parametrize("n_uavs", [1, 2, 3])

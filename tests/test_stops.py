@@ -109,22 +109,17 @@ def summary_edited(tmp_path: Path, edit) -> Path:
     (lambda s: s["learners"]["tabular"]["trajectory"].update(uav_0=[[0, 0]]), "trajectory"),
 ])
 def test_report_names_a_summary_whose_numbers_are_not_numbers(tmp_path, capsys, edit, named):
+    """A damaged run among good ones stops the report (no table from fewer runs) in one line that names the file
+    and the key; nothing is written and the good run is left as it was."""
     run = summary_edited(tmp_path, edit)
     good = fake_run(tmp_path / "runs" / "good", seed=1)
-    assert report.main([str(tmp_path / "runs"), "--figures", str(tmp_path / "figures")]) == 0
+    before = files(good)
+    assert report.main([str(tmp_path / "runs"), "--figures", str(tmp_path / "figures")]) == 2
     err = capsys.readouterr().err
     assert "Traceback" not in err
-    (line,) = [ln for ln in err.splitlines() if ln.startswith("skipped")]
-    assert str(run) in line and "summary.json" in line and named in line and str(good) not in err
-    run.rename(tmp_path / "elsewhere")  # alone, it is the one line of an error
-    shutil_good = good.rename(tmp_path / "good")
-    (tmp_path / "runs").rmdir()
-    (tmp_path / "runs").mkdir()
-    (tmp_path / "elsewhere").rename(tmp_path / "runs" / "run")
-    assert report.main([str(tmp_path / "runs")]) == 2
-    err = capsys.readouterr().err
-    assert "Traceback" not in err and err.strip().splitlines()[-1].startswith("error: no finished runs")
-    assert shutil_good.exists()
+    (line,) = err.strip().splitlines()
+    assert line.startswith("error: ") and str(run / "summary.json") in line and named in line
+    assert str(good) not in err and files(good) == before and not (tmp_path / "figures").exists()
 
 
 # ------------------------------------------------------------------ the Python API

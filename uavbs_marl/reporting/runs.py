@@ -21,6 +21,8 @@ import json
 import math
 from pathlib import Path
 
+import numpy as np
+
 from ..config import load_config
 from ..experiment import normalised
 from ..plans import GOAL
@@ -55,8 +57,8 @@ def _summary(run_dir: Path) -> dict:
         raise SourceError(f"{path}: not a run's summary (no run, learners and reference)")
     ref = summary["reference"]
     for key in ("lower", "upper", "random_mean_sum_rate"):
-        if key in ref and not _finite(ref[key]):
-            raise SourceError(f"{path}: reference.{key} = {ref[key]!r} is not a finite number")
+        if (key in ref or key == "random_mean_sum_rate") and not _finite(ref.get(key)):
+            raise SourceError(f"{path}: reference.{key} = {ref.get(key, 'missing')!r} is not a finite number")
     if _finite(ref.get("lower")) and _finite(ref.get("upper")) and ref["lower"] > ref["upper"] * (1 + ABOVE_UPPER):
         raise SourceError(f"{path}: its reference has lower {ref['lower']} > upper {ref['upper']}")
     for learner, s in summary["learners"].items():
@@ -66,7 +68,27 @@ def _summary(run_dir: Path) -> dict:
             if not _finite(s.get(key)) or s[key] < 0:
                 raise SourceError(f"{path}: {learner}'s {key} = {s.get(key)!r} is not a number >= 0 (a finished "
                                   "learner's summary lacks its numbers)")
+        for key in ("safety_activations", "collisions"):  # the results table's columns
+            if key in s and not _finite(s[key]):
+                raise SourceError(f"{path}: {learner}'s {key} = {s[key]!r} is not a number")
+        if "landed" in s and not isinstance(s["landed"], bool):
+            raise SourceError(f"{path}: {learner}'s landed = {s['landed']!r} is not true or false")
     return summary
+
+
+def _check_flights(path: Path, summary: dict, cfg) -> None:
+    """A finished learner's flights, which the pictures draw: the run's N lists of T + 1 cells."""
+    N, T = cfg.scenario.n_uavs, cfg.scenario.flight_time
+    for learner, s in summary["learners"].items():
+        if s.get("finished") is not True or "trajectory" not in s:
+            continue
+        traj = s["trajectory"]
+        try:
+            cells = np.asarray([traj[f"uav_{n}"] for n in range(N)], dtype=np.int64)
+        except (TypeError, KeyError, ValueError, OverflowError):
+            cells = None
+        if cells is None or cells.shape != (N, T + 1, 2):
+            raise SourceError(f"{path}: {learner}'s trajectory is not {N} lists of {T + 1} cells")
 
 
 def load_run(run_dir: Path):
@@ -78,11 +100,13 @@ def load_run(run_dir: Path):
         raise SourceError(str(err)) from None
     summary = _summary(run_dir)
     try:
-        return summary, load_config(run_dir / "config.toml")
+        cfg = load_config(run_dir / "config.toml")
     except ConfigError as err:  # a torn or foreign config.toml (read_toml names it), or a bad environment variable
         raise SourceError(str(err)) from None
     except OSError as err:
         raise SourceError(f"{run_dir / 'config.toml'}: {err.strerror or err}") from None
+    _check_flights(run_dir / "summary.json", summary, cfg)
+    return summary, cfg
 
 
 def modes(cfg, learner: str) -> str:
