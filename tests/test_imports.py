@@ -23,6 +23,7 @@ FUNCTION_LEVEL = {
     "benchmarks": "docs.py: the benchmarks package lives beside the package, not in it (not installed)",
     "ray": "distributed.py and tune.py: Ray is an optional extra, imported where a Ray backend or search runs",
     "optuna": "tune.py: the search's sampler, in the ray extra with Ray Tune",
+    "minari": "offline.py: Minari is the optional `offline` extra, imported where a dataset is written or read",
     # integrations/benchmarl.py imports them at its top inside a try: BenchMARL lives in its own venv (torchrl 0.11),
     # and without it the module still loads, to say so
     "benchmarl": "integrations/benchmarl.py: BenchMARL's own venv (.venv-benchmarl) only",
@@ -141,12 +142,13 @@ LAYERS = (
     ("envs",),
     ("agents", "references"),
     ("config",),
-    ("experiment", "plots"),  # the library layer: the one way a run happens, and its figures
+    ("experiment", "plots", "offline"),  # the library layer: the one way a run happens, and its figures
     ("plans",),  # what a sweep runs, as data
     ("executor", "distributed"),  # running the runs, on a backend
     ("cli", "integrations"),
     # the programs' old paths (`python -m uavbs_marl.train`), each the module of the same name in cli/
-    ("train", "evaluate", "reference", "maps", "generalise", "sweep", "tune", "report", "archive", "docs", "sweep_plan"),
+    ("train", "evaluate", "reference", "maps", "generalise", "sweep", "tune", "report", "archive", "docs", "sweep_plan",
+     "dataset"),
 )
 
 

@@ -431,6 +431,28 @@ def train_learner(kind: str, cfg: ExperimentConfig, run_dir: Path, metrics: Metr
     return lr
 
 
+def trained_learners(run_dir: Path, cfg, config: dict) -> dict:
+    """{kind: learner} restored from run_dir's verified checkpoints (`config`: the run's config as written, which
+    each checkpoint must match); learners without a checkpoint are left out."""
+    learners = {}
+    for kind in cfg.learner_names():
+        if not checkpoint.checkpoint_path(run_dir, kind).exists():
+            continue
+        state, header = checkpoint.load(run_dir, kind, config)
+        learner = make_learner(kind, cfg)
+        if "sample_gen" in state:
+            # the replay-sampling generator belongs to the training device (a CUDA one cannot be restored
+            # on a CPU); evaluation never samples the replay memory, so the fresh one is kept
+            state = {**state, "sample_gen": learner.sample_gen.get_state()}
+        try:
+            learner.load_state_dict(state)
+        except (ValueError, RuntimeError, KeyError, TypeError) as err:
+            raise checkpoint.CheckpointError(f"{checkpoint.checkpoint_path(run_dir, kind)} does not fit this run's "
+                                             f"learner ({type(err).__name__}: {err})") from None
+        learners[kind] = learner
+    return learners
+
+
 def summarize(kind: str, learner, cfg: ExperimentConfig, meta: dict[str, Any], reference: dict[str, Any]) -> dict:
     """The greedy policy's expected performance, against the reference, with its trajectory."""
     out = summarize_policy(learner.policy, cfg, meta, reference)

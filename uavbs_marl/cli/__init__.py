@@ -26,6 +26,7 @@ SUBCOMMANDS = {
     "maps": "a family's maps: draw them, their references and the circling baseline",
     "generalise": "score a family policy on the family's training and held-out maps",
     "archive": "keep finished runs' result files in results/",
+    "dataset": "a Minari dataset of flights (optimal, circling, random or trained) for offline RL",
 }
 
 

@@ -18,36 +18,15 @@ from pathlib import Path
 import numpy as np
 
 from .. import checkpoint, rundir
-from ..agents.registry import check_device, make_learner
+from ..agents.registry import check_device
 from ..config import load_config
 from ..envs.rollout import flight_policy, random_policy, rollout
+from ..experiment import trained_learners
 from ..references.bracket import certify
 from ..resources import check_evaluation
 from ..validation import ConfigError, check_int
 
 MAX_EPISODES = 1 << 24  # the batched world's limit on environments flown at once (World's n_envs)
-
-
-def trained_learners(run_dir: Path, cfg, config: dict) -> dict:
-    """{kind: learner} restored from run_dir's verified checkpoints (`config`: the run's config as written, which
-    each checkpoint must match); learners without a checkpoint are left out."""
-    learners = {}
-    for kind in cfg.learner_names():
-        if not checkpoint.checkpoint_path(run_dir, kind).exists():
-            continue
-        state, header = checkpoint.load(run_dir, kind, config)
-        learner = make_learner(kind, cfg)
-        if "sample_gen" in state:
-            # the replay-sampling generator belongs to the training device (a CUDA one cannot be restored
-            # on a CPU); evaluation never samples the replay memory, so the fresh one is kept
-            state = {**state, "sample_gen": learner.sample_gen.get_state()}
-        try:
-            learner.load_state_dict(state)
-        except (ValueError, RuntimeError, KeyError, TypeError) as err:
-            raise checkpoint.CheckpointError(f"{checkpoint.checkpoint_path(run_dir, kind)} does not fit this run's "
-                                             f"learner ({type(err).__name__}: {err})") from None
-        learners[kind] = learner
-    return learners
 
 
 def evaluate_run(run_dir: Path, episodes: int, seed: int, device: str | None = None) -> dict:

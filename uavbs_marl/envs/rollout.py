@@ -80,6 +80,19 @@ def random_policy(seed: int = 0) -> Policy:
     return act
 
 
+def masked_random_policy(seed=0) -> Policy:
+    """Uniformly random moves among those the action mask allows (`World.action_masks`: no boundary hit, no safety
+    override), so a flight of one UAV pays no penalty; `seed`: anything `np.random.default_rng` takes."""
+    rng = np.random.default_rng(seed)
+
+    def act(world: World) -> np.ndarray:
+        # a uniform draw per move, zero where the mask forbids it: the largest is uniform among the allowed
+        u = rng.random((world.n_envs, world.n_uavs, 4)) * world.action_masks()
+        return u.argmax(axis=2)
+
+    return act
+
+
 def flight_policy(cells: np.ndarray) -> Policy:
     """Replay a planned team flight, cells [T + 1, N, 2], in every environment of the batch. A stay in
     place is flown as a boundary hit (the first blocked move, `world.flight_actions`)."""

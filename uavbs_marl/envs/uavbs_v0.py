@@ -64,14 +64,18 @@ def observation_space(dim: int, action_mask_in_obs: bool, high: float = 1.0):
 
 
 def resolve_scenario(scenario, n_uavs) -> Scenario:
-    """A Scenario from the `scenario` keyword (a Scenario, a TOML path, or None for the paper's),
-    with `n_uavs` UAVs if given (landing cells by the rule of `Scenario.with_n_uavs`)."""
+    """A Scenario from the `scenario` keyword (a Scenario, a TOML path, a `[scenario]` table as a dict, as
+    `Scenario.to_dict` gives one: what a Gymnasium EnvSpec can store, or None for the paper's), with `n_uavs` UAVs
+    if given (landing cells by the rule of `Scenario.with_n_uavs`)."""
     if scenario is None:
         scenario = Scenario.paper()
     elif isinstance(scenario, (str, os.PathLike)):
         scenario = Scenario.load(scenario)
+    elif isinstance(scenario, dict):
+        scenario = Scenario.from_dict(scenario)
     elif not isinstance(scenario, Scenario):
-        raise ConfigError("scenario", scenario, "must be a uavbs_marl.Scenario, a path to a TOML file, or None")
+        raise ConfigError("scenario", scenario, "must be a uavbs_marl.Scenario, a path to a TOML file, a [scenario] "
+                          "table (dict), or None")
     if n_uavs is not None:
         scenario = scenario.with_n_uavs(n_uavs)
     return scenario
