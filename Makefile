@@ -48,11 +48,16 @@ $(VENV)/.installed: pyproject.toml
 # the MARL libraries of tests/test_interop.py and examples/, and Ray for tests/test_ray*.py (torch is
 # pinned as in setup; the core runs without either: `make run` needs only setup). It is setup and more.
 setup-interop: $(VENV)/.interop
-INTEROP_EXTRAS := dev,interop,ray# a variable: a comma in $(call install,...)'s arguments would split them
+INTEROP_EXTRAS := dev,interop,ray,offline# a variable: a comma in $(call install,...)'s arguments would split them
+# d3rlpy pins gymnasium==1.0.0 (the interop extra pins 1.2.2): installed after the extras without its dependencies,
+# which the offline extra lists (pyproject.toml). The two add 20 packages and 5 to 10 s to an install from a warm uv
+# cache here (17 s without them, 22 to 27 s with them).
+OFFLINE_NO_DEPS ?= d3rlpy==2.8.1
 
 $(VENV)/.interop: pyproject.toml
 	[ -x $(PY) ] || $(PYTHON) -m venv $(VENV)
 	$(call install,$(VENV),"$(TORCH)" -e ".[$(INTEROP_EXTRAS)]")
+	$(call install,$(VENV),--no-deps $(OFFLINE_NO_DEPS))
 	touch $(VENV)/.installed $@
 
 # BenchMARL 1.5.2 needs torchrl 0.11 (the interop extra has 0.15) and lists torchvision, which does not import

@@ -28,11 +28,18 @@ KEY_LINES = {
     "tianshou_dqn": ["random allowed moves (Tianshou baseline)", "learned beats random: "],
     # BenchMARL's venv only (.venv-benchmarl): tests/test_benchmarl.py runs it there and checks it beats random
     "benchmarl_mappo": ["learned beats random: True"],
+    # offline RL on a Minari dataset (the offline extra): d3rlpy's loader, then BC and CQL scored by minari
+    "d3rlpy_offline": ["loaded through minari.load_dataset: ", "aligned: True", "normalized score, the dataset's own flights: ",
+                       "normalized score, discrete BC: ", "normalized score, discrete CQL: "],
 }
-LIBRARY = {"benchmarl_mappo": "benchmarl", "sb3_ppo": "sb3_contrib", "rllib_ppo": "ray.rllib", "torchrl_reinforce": "torchrl", "tianshou_dqn": "tianshou"}
+LIBRARY = {"benchmarl_mappo": "benchmarl", "sb3_ppo": "sb3_contrib", "rllib_ppo": "ray.rllib", "torchrl_reinforce": "torchrl", "tianshou_dqn": "tianshou",
+           "d3rlpy_offline": "d3rlpy"}
 
-SLOW = {"tianshou_dqn"}  # about 50 s on a loaded machine: pytest -m "not slow" (make test-fast) leaves it out
+# about 50 s on a loaded machine (d3rlpy_offline: importing torch, d3rlpy and scikit-learn, and building two
+# networks, most of it): pytest -m "not slow" (make test-fast) leaves them out
+SLOW = {"tianshou_dqn", "d3rlpy_offline"}
 RATES = ("external_learner", "benchmarl_mappo")  # examples scored by mean sum rate on our world, not by returns
+SCORED = ("d3rlpy_offline",)  # scored by minari's normalised score (1: the certified optimum, 0: random flights)
 
 
 def run_example(name):
@@ -55,7 +62,12 @@ def test_example_runs(name):
     for line in KEY_LINES[name]:
         assert line in proc.stdout, f"{name}: {line!r} not in output:\n{proc.stdout}"
     returns = [float(v) for v in re.findall(r"mean (?:team |episode )?return, [^:]+: (-?[0-9.]+)", proc.stdout)]
-    if name in LIBRARY and name not in RATES:  # the random baseline and the trained policy, both measured
+    if name in SCORED:  # the dataset's own flights score about 1 (the optimum's), the learners a finite number
+        scores = dict(re.findall(r"normalized score, ([^:]+): (-?[0-9.]+)", proc.stdout))
+        assert set(scores) == {"the dataset's own flights", "discrete BC", "discrete CQL"}, proc.stdout
+        assert all(map(math.isfinite, map(float, scores.values())))
+        assert abs(float(scores["the dataset's own flights"]) - 1.0) < 0.05
+    elif name in LIBRARY and name not in RATES:  # the random baseline and the trained policy, both measured
         assert len(returns) == 2 and all(map(math.isfinite, returns)), proc.stdout
     if name in RATES:  # flown on our world: mean sum rates
         rates = dict(re.findall(r"mean sum rate, (random moves|learned policy):\s+([0-9.]+)", proc.stdout))

@@ -101,12 +101,14 @@ def make_env(cfg: ExperimentConfig, scenario) -> gymnasium.Env:
 
 def env_spec(cfg: ExperimentConfig, scenario) -> gymnasium.envs.registration.EnvSpec:
     """What `MinariDataset.recover_environment()` makes: the env of `scenario` (a family's first map), its kwargs
-    plain values (the [scenario] table), so that Minari can store them."""
+    plain values (the [scenario] table), so that Minari can store them. Its max_episode_steps is T (d3rlpy wraps the
+    env in a TimeLimit of that many steps; the env itself terminates then)."""
+    T = scenario.flight_time
     if scenario.n_uavs == 1:
         kwargs = {"scenario": scenario.to_dict(), "observation": cfg.env.observation}
-        return dataclasses.replace(gymnasium.spec(GYM_ENV_ID), kwargs=kwargs)
+        return dataclasses.replace(gymnasium.spec(GYM_ENV_ID), kwargs=kwargs, max_episode_steps=T)
     kwargs = {"scenario": scenario.to_dict(), "association": cfg.env.association, "observation": cfg.env.observation}
-    return dataclasses.replace(gymnasium.spec(JOINT_ENV_ID), kwargs=kwargs)
+    return dataclasses.replace(gymnasium.spec(JOINT_ENV_ID), kwargs=kwargs, max_episode_steps=T)
 
 
 class Maps:
