@@ -87,7 +87,7 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         out = args.out or Path(tmp) / "paper_n1_optimal"
         cfg = load_config(ROOT / "configs" / "paper_n1.toml")
-        summary = offline.write_dataset(cfg, "optimal", args.episodes, out, reference_episodes=max(args.episodes, 200))
+        summary = offline.write_dataset(cfg, "optimal", args.episodes, out, reference_episodes=max(args.episodes, 50 if args.quick else 200))
         print(f"dataset {summary['dataset_id']}: {summary['episodes']} episodes, {summary['steps']} steps, "
               f"ref_min_score {summary['ref_min_score']:.3f}, ref_max_score {summary['ref_max_score']:.3f}")
         os.environ["MINARI_DATASETS_PATH"] = str(out)  # Minari's storage root: the dataset's own folder

@@ -123,6 +123,9 @@ def test_normalised_scores_are_exact_without_fading(tmp_path):
     c = minari.get_normalized_score(circ, np.array([ep.rewards.sum() for ep in circ.iterate_episodes()]))
     assert 0.0 < c.mean() <= 1.0 + 1e-12  # on this small map circling is optimal
     assert s_opt["ref_min_score"] == s_rnd["ref_min_score"]  # one random reference, whatever the policy
+    # the summary's scores: of the returns, and of the sum rates (equal: these flights pay no penalty)
+    assert s_opt["normalized_score"] == pytest.approx(1.0, abs=1e-12) == s_opt["certified_score"]
+    assert s_rnd["normalized_score"] == pytest.approx(0.0, abs=1e-12) == s_rnd["certified_score"]
 
 
 def test_normalised_scores_within_monte_carlo_error_with_fading(tmp_path):

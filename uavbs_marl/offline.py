@@ -31,8 +31,11 @@ Reference scores, in the units of an episode's return (the undiscounted sum of t
   the random policy's stream of episode j, so a `random` dataset's episodes are the first reference flights.
 
 So `minari.get_normalized_score(dataset, T x mean sum rate)` is the project's certified score (against the upper
-bound), with the masked random flight as zero; a flight without penalties (the optimal, circling and masked random
-ones with one UAV) has exactly that return. Nothing is written until every episode is flown: the dataset is built
+bound), with the masked random flight as zero; a flight without penalties has exactly that return (the masked random
+one, the circling one, and the optimum wherever it never hovers: a hover is a move into a wall or an obstacle, which
+the world allows at the boundary penalty, and on family_uniform_n1's 1 m cells the optimum often hovers). The
+summary gives both: `normalized_score` of the returns (what minari computes from the rewards) and `certified_score`
+of T x the mean sum rate (the score of the project's tables). Nothing is written until every episode is flown: the dataset is built
 in a temporary directory beside `out`, then renamed to it; an existing `out` is refused.
 """
 
@@ -180,6 +183,7 @@ def fly_episode(env: gymnasium.Env, policy: Policy, seed: int, record: bool = Tr
     obs, info = env.reset(seed=seed)
     joint = isinstance(env.action_space, gymnasium.spaces.MultiDiscrete)
     observations, actions, rewards, terms, truncs = [obs], [], [], [], []
+    sum_rate = 0.0  # the team's sum rate over the episode: the return less every penalty
     infos = {k: [v] for k, v in info.items()}
     done = False
     while not done:
@@ -188,6 +192,7 @@ def fly_episode(env: gymnasium.Env, policy: Policy, seed: int, record: bool = Tr
         obs, reward, terminated, truncated, info = env.step(action)
         done = terminated or truncated
         rewards.append(reward)
+        sum_rate += float(info["sum_rate"]) if "sum_rate" in info else float(np.sum(info["rates"]))
         if record:
             observations.append(obs)
             actions.append(action)
@@ -195,7 +200,7 @@ def fly_episode(env: gymnasium.Env, policy: Policy, seed: int, record: bool = Tr
             truncs.append(truncated)
             for k, v in info.items():
                 infos[k].append(v)
-    out = {"return": float(np.sum(rewards))}
+    out = {"return": float(np.sum(rewards)), "sum_rate": sum_rate}
     if record:
         out.update(observations=np.stack(observations), actions=np.asarray(actions), rewards=np.asarray(rewards),
                    terminations=np.asarray(terms), truncations=np.asarray(truncs),
@@ -274,12 +279,13 @@ def write_dataset(cfg: ExperimentConfig, policy: str, episodes: int, out: str | 
     ref_min, per_map_min = random_reference(cfg, maps, map_seeds, seed, reference_episodes)
     ref_max = float(np.mean([uppers[s] for s in map_seeds]))
 
-    buffers, returns, env, env_seed = [], [], None, None
+    buffers, returns, sum_rates, env, env_seed = [], [], [], None, None
     for i, s in enumerate(map_seeds):
         if env is None or s != env_seed:
             env, env_seed = make_env(cfg, maps.scenario(s)), s
         ep = fly_episode(env, make(i, s), seed + i)
         returns.append(ep["return"])
+        sum_rates.append(ep["sum_rate"])
         buffers.append(minari.data_collector.EpisodeBuffer(
             id=i, seed=seed + i, options={"map_seed": int(s)}, observations=ep["observations"],
             actions=ep["actions"], rewards=ep["rewards"], terminations=ep["terminations"],
@@ -313,6 +319,8 @@ def write_dataset(cfg: ExperimentConfig, policy: str, episodes: int, out: str | 
                 "reference_episodes": reference_flights(map_seeds, reference_episodes),
                 "mean_return": float(np.mean(returns)),
                 "normalized_score": float(np.mean(minari.get_normalized_score(dataset, np.asarray(returns)))),
+                # the project's certified score: the same normalisation of T x the mean sum rate (no penalties)
+                "certified_score": float(np.mean(minari.get_normalized_score(dataset, np.asarray(sum_rates)))),
                 "map_seeds": sorted(set(map_seeds)) if len(set(map_seeds)) <= 10_000 else "many",
                 "per_map": {str(s): {"ref_min": per_map_min[s], "ref_max": uppers[s]} for s in dict.fromkeys(map_seeds)}
                 if len(set(map_seeds)) <= 10_000 else {},

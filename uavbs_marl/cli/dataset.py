@@ -54,7 +54,8 @@ def main(argv=None) -> int:
     print(f"{summary['dataset_id']}: {summary['episodes']:,} episodes, {summary['steps']:,} steps, "
           f"{summary['bytes'] / 2**20:.1f} MiB in {args.out}, {summary['seconds']:.1f} s")
     print(f"ref_min_score {summary['ref_min_score']:.4f}, ref_max_score {summary['ref_max_score']:.4f}; "
-          f"mean return {summary['mean_return']:.4f}, normalized score {summary['normalized_score']:.4f}")
+          f"mean return {summary['mean_return']:.4f}, normalized score {summary['normalized_score']:.4f} (of the "
+          f"returns; of the sum rates, without the penalties: {summary['certified_score']:.4f})")
     print(f"load it: MINARI_DATASETS_PATH={args.out} python -c \"import minari; "
           f"minari.load_dataset('{summary['dataset_id']}')\"")
     return 0
