@@ -162,6 +162,14 @@ QUICK = {
         "python -m uavbs_marl.maps configs/family_city_n2.toml --figure {tmp}/maps.png",
     "python -m uavbs_marl.maps CONFIG --baseline":
         "python -m uavbs_marl.maps configs/family_uniform_n1.toml --baseline --maps 5",
+    # docs/datasets.md: the dataset command and each shipped dataset's, on 3 episodes
+    **{c: "python -m uavbs_marl.dataset configs/paper_n2.toml --policy optimal --episodes 3 --reference-episodes 3 "
+          "--out {tmp}/dataset"
+       for c in ("python -m uavbs_marl.dataset", "python -m uavbs_marl.dataset CONFIG --policy optimal|circle|random|RUN_DIR --episodes N --out DIR",
+                 *(f"python -m uavbs_marl.dataset configs/{name}.toml --policy {policy} --episodes {n} --out data/{name}_{policy}"
+                   for name, policy, n in (("paper_n1", "optimal", 1000), ("paper_n1", "random", 1000),
+                                           ("paper_n2", "optimal", 1000), ("family_uniform_n1", "optimal", 1000),
+                                           ("family_city_n2", "optimal", 200))))},
     # a run of one map, trained by the first command (the paper's map: the uniform family's size, N and T)
     "python -m uavbs_marl.maps CONFIG --score RUN_DIR":
         "python -m uavbs_marl.maps configs/family_uniform_n1.toml --score {run} --maps 3",

@@ -48,7 +48,7 @@ from ..references.bracket import certify
 from ..references.joint import best_response
 from ..rundir import GENERALISATION, atomic_write
 from ..validation import ConfigError
-from . import archive, evaluate, generalise, maps, report, sweep, train, tune
+from . import archive, dataset, evaluate, generalise, maps, report, sweep, train, tune
 
 ROOT = Path(__file__).resolve().parents[2]
 README = ROOT / "README.md"
@@ -108,7 +108,7 @@ def cli_reference() -> str:
     out = []
     for name, mod in (("train", train), ("evaluate", evaluate), ("sweep", sweep), ("tune", tune), ("report", report),
                       ("plots", plots), ("maps", maps), ("generalise", generalise),
-                      ("archive", archive)):
+                      ("archive", archive), ("dataset", dataset)):
         buf = io.StringIO()
         with contextlib.redirect_stdout(buf), contextlib.suppress(SystemExit):
             if name == "train":
