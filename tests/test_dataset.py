@@ -252,3 +252,34 @@ def test_the_command_prints_the_id_and_scores(tmp_path, capsys):
     assert "uavbs/small_n1/circle-v0: 2 episodes, 24 steps" in text and "normalized score" in text
     with offline.datasets_root(out):
         assert "uavbs/small_n1/circle-v0" in minari.list_local_datasets()
+
+
+HOVER = """
+[scenario]
+name = "hover"
+width = 6
+height = 6
+flight_time = 24
+users = [[5.5, 5.5]]
+obstacles = []
+landing = [[0, 0]]
+cell_size = 10.0
+fading = false
+"""
+
+
+def test_a_hovering_optimum_pays_the_boundary_penalty_in_its_return(tmp_path):
+    """The optimum hovers over the corner user (4 moves into the walls, which the world allows at the boundary
+    penalty): its returns fall 4 penalties short of T x its sum rate, so minari's score of the returns is below 1;
+    the summary's certified score, of the sum rates, is 1."""
+    cfg, ds, summary = write(tmp_path, HOVER, "optimal", 2, "hover", reference_episodes=4)
+    penalty = cfg.scenario.boundary_penalty
+    for ep in ds.iterate_episodes():
+        assert ep.infos["boundary_hit"].sum() == 4
+        # the mask forbade each of those moves: the data says the optimum left the masked moves
+        assert not ep.infos["action_mask"][np.arange(24), ep.actions][ep.infos["boundary_hit"][1:].ravel()].any()
+        sum_rate = ep.infos["rates"][1:].sum()
+        assert ep.rewards.sum() == pytest.approx(sum_rate - 4 * penalty, abs=1e-9)
+    assert summary["certified_score"] == pytest.approx(1.0, abs=1e-12)
+    span = summary["ref_max_score"] - summary["ref_min_score"]
+    assert summary["normalized_score"] == pytest.approx(1.0 - 4 * penalty / span, abs=1e-9)
