@@ -24,6 +24,7 @@ FUNCTION_LEVEL = {
     "ray": "distributed.py and tune.py: Ray is an optional extra, imported where a Ray backend or search runs",
     "optuna": "tune.py: the search's sampler, in the ray extra with Ray Tune",
     "tensorboard": "loggers.py: TensorBoard is the optional log extra, imported where a run logs to it",
+    "minari": "offline.py: Minari is the optional `offline` extra, imported where a dataset is written or read",
     # integrations/benchmarl.py imports them at its top inside a try: BenchMARL lives in its own venv (torchrl 0.11),
     # and without it the module still loads, to say so
     "benchmarl": "integrations/benchmarl.py: BenchMARL's own venv (.venv-benchmarl) only",
@@ -142,13 +143,14 @@ LAYERS = (
     ("envs",),
     ("agents", "references"),
     ("config",),
-    ("experiment", "plots", "loggers"),  # the library layer: the one way a run happens, its figures and loggers
+    ("experiment", "plots", "loggers", "offline"),  # the library layer: the one way a run happens, its figures, loggers and datasets
     ("plans",),  # what a sweep runs, as data
     ("executor", "distributed"),  # running the runs, on a backend
     ("reporting",),  # reading finished runs and archives, and writing the pages' tables
     ("cli", "integrations"),
     # the programs' old paths (`python -m uavbs_marl.train`), each the module of the same name in cli/
-    ("train", "evaluate", "reference", "maps", "generalise", "sweep", "tune", "report", "archive", "docs", "sweep_plan"),
+    ("train", "evaluate", "reference", "maps", "generalise", "sweep", "tune", "report", "archive", "docs", "sweep_plan",
+     "dataset"),
 )
 
 
