@@ -176,10 +176,14 @@ def close(estimate, actual, factor=2.0):
 @pytest.mark.parametrize("w, h, k, m, n", [(40, 30, 8, 6, 2), (60, 60, 3, 20, 1), (25, 20, 60, 2, 3)])
 def test_scenario_estimate(w, h, k, m, n):
     rng = np.random.default_rng(w)
-    users = rng.uniform(0, [w, h], (k, 2))
     x0 = rng.integers(1, w - 3, m)
     y0 = rng.integers(1, h - 3, m)
     obstacles = np.stack([x0, y0, x0 + 2, y0 + 2, np.full(m, 10.0)], axis=1).astype(float)
+    users = rng.uniform(0, [w, h], (4 * k, 2))
+    inside = ((users[:, None, 0] > x0) & (users[:, None, 0] < x0 + 2)
+              & (users[:, None, 1] > y0) & (users[:, None, 1] < y0 + 2)).any(axis=1)
+    users = users[~inside][:k]  # users stand outside the obstacles
+    assert len(users) == k
     landing = [[i, 0] for i in range(n)]
 
     def build():

@@ -25,6 +25,7 @@ from .envs.families import DRAWN, Family, check_fits, family_from_table
 from .envs.scenario import Scenario
 from .envs.world import ASSOCIATIONS, OBSERVATIONS, REWARD_SHARING, check_links
 from .validation import (
+    ConfigError,
     boolean,
     check_keys,
     dump_toml,
@@ -61,6 +62,17 @@ class EnvConfig:
 
 
 checkpoint.register_defaults("env", EnvConfig)
+
+
+def check_env(env: EnvConfig, family: Family | None) -> None:
+    """The [env] table's rules across its fields and the family's (each field's own range is its `param`'s): on
+    load, so that a contradiction is refused before any run directory is made, not when the first learner builds
+    its pool (`envs.pool.MapPool`, which ignores map_refresh when the pool holds the whole training split)."""
+    whole = family is not None and 0 < family.train_maps <= env.map_pool
+    if family is not None and not whole and env.map_refresh > env.map_pool:
+        raise ConfigError("env.map_refresh", env.map_refresh,
+                          f"must be at most env.map_pool = {env.map_pool} (the maps of the pool redrawn before each "
+                          f"batch): lower map_refresh, or raise map_pool")
 
 
 @dataclass
@@ -160,6 +172,7 @@ def config_from_dict(data: dict[str, Any]) -> ExperimentConfig:
         train=from_table(TrainConfig, data.get("train"), "train"),
         learners={name: from_table(spec.config, data.get(name), name) for name, spec in registry.LEARNERS.items()},
     )
+    check_env(cfg.env, family)
     for name in cfg.learner_names():
         registry.check_modes(name, cfg.env)
     check_links(scenario, cfg.env.association, "env.association")  # at load time, not when a World is built

@@ -258,13 +258,22 @@ def plan(configs, seeds: int, mode: str, learners=None, sp: SweepPlan | None = N
     return runs
 
 
-def write_config(run: Run, config_dir: Path, run_dir: Path, sp: SweepPlan | None = None) -> Path:
-    cfg = load_config(config_dir / f"{run.config}.toml")
-    data = cfg.to_dict()
+def run_table(run: Run, config_dir: Path, sp: SweepPlan | None = None) -> dict:
+    """The experiment a run trains, as the tables of its config file: its config with the plan's changes of its
+    variant and learner, its learner, seed, variant and episodes (a run planned with 0 episodes, whose count its
+    chain's earlier runs decide, keeps its learner's own until then)."""
+    data = load_config(config_dir / f"{run.config}.toml").to_dict()
     sp = sp or load_plan()
     for section, values in sp.changes(run.variant, run.learner).items():
         data[section].update(values)
     data["train"].update({"agent": run.learner, "seed": run.seed, "variant": run.variant, "figures": sp.run_figures})
+    if run.episodes:
+        data[run.learner]["episodes"] = run.episodes
+    return data
+
+
+def write_config(run: Run, config_dir: Path, run_dir: Path, sp: SweepPlan | None = None) -> Path:
+    data = run_table(run, config_dir, sp)
     data[run.learner]["episodes"] = run.episodes
     # Beside the run directory, not in it: train --force would replace the run directory's contents.
     path = run_dir.parent / "_configs" / f"{run_dir.name}.toml"

@@ -244,10 +244,11 @@ def rollout_bytes(n_envs: int, n_uavs: int, n_users: int, T: int) -> int:
 
 
 # ---------------------------------------------------------------------------------------------- reference
-def reference_estimate(scenario, association: str = "max_snr") -> Estimate:
+def reference_estimate(scenario, association: str = "max_snr", n_users: int | None = None) -> Estimate:
     """`references.bracket.certify`: the exact optimum for N <= 2 (dynamic programming), the Lagrangian bound and
-    best response beyond."""
-    C, T, K, N = scenario.width * scenario.height, scenario.flight_time, scenario.n_users, scenario.n_uavs
+    best response beyond. `n_users`: instead of the scenario's (a family's maps: the most a map can have)."""
+    C, T, N = scenario.width * scenario.height, scenario.flight_time, scenario.n_uavs
+    K = scenario.n_users if n_users is None else n_users
     if N == 1:
         mem = {"optimum: values and choices [T, W, H]": 16 * T * C + 64 * C}
         secs = {"optimum (dynamic programming)": SECONDS_PER_SINGLE_DP * T * C}
@@ -274,6 +275,25 @@ def reference_estimate(scenario, association: str = "max_snr") -> Estimate:
             secs["best response: rates under interference"] = (SECONDS_PER_INTERFERENCE_TERM * BEST_RESPONSE_ROUNDS
                                                                * N * T * C * K * N * Q)
     return Estimate({}, {"reference": mem}, secs)
+
+
+def certify_estimate(scenario, association: str = "max_snr", n_users: int | None = None) -> Estimate:
+    """What certifying a scenario's reference needs: its maps (the moving users' per-step maps too), then the
+    reference itself (`reference_estimate`). The part of `train`'s estimate before the learners, and all of the
+    `reference` command's; `n_users` as in `reference_estimate` (the maps' part is the reference's own at most)."""
+    K = scenario.n_users if n_users is None else max(n_users, scenario.n_users)
+    est = scenario_estimate(scenario.width, scenario.height, K, len(scenario.obstacles), scenario.n_uavs)
+    return est.add(moving_estimate(scenario)).add(reference_estimate(scenario, association, K))
+
+
+def check_reference(scenario, association: str = "max_snr", n_users: int | None = None,
+                    what: str = "the reference") -> Estimate:
+    """Refuse a reference (`references.bracket.certify`, of one map or of each of a family's) that would exceed the
+    limits, as `check_experiment` refuses the same scenario for `train`: the `reference`, `maps` and `generalise`
+    commands call it before computing anything. A family's maps: `scenario` one of them (a template of the same
+    size, N and T), `n_users` the most users a map can have."""
+    return check(certify_estimate(scenario, association, n_users), what,
+                 lambda part: _describe_scenario_part(scenario, part))
 
 
 # ---------------------------------------------------------------------------------------------- learners
@@ -338,8 +358,7 @@ def experiment_estimate(cfg) -> Estimate:
     """`train`: the scenario's maps, then the reference (exact optimum and 2,000 random flights), then
     the learners (trained one after the other, the first kept while the second trains)."""
     sc = cfg.resolved_scenario()
-    est = scenario_estimate(sc.width, sc.height, sc.n_users, len(sc.obstacles), sc.n_uavs)
-    est = est.add(moving_estimate(sc)).add(reference_estimate(sc, cfg.env.association))
+    est = certify_estimate(sc, cfg.env.association)
     est.phases["random reference flights"] = {
         "random reference flights [2000, T + 1, N, 2]":
             rollout_bytes(REFERENCE_RANDOM_EPISODES, sc.n_uavs, sc.n_users, sc.flight_time)}
@@ -358,17 +377,22 @@ def _describe(cfg):
                 found = spec.describe(part, hyper, sc) if spec.describe is not None else None
                 if found is not None:
                     return found
-        if part.startswith("moving users"):
-            return ("scenario.user_speed", sc.user_speed, "use a shorter flight, fewer moving users, a smaller map, or "
-                    "a speed whose positions repeat (the maps are [T, K, W, H], computed once per distinct position)")
-        if part.startswith(("random reference", "optimum", "best response")):
-            return "scenario.flight_time", sc.flight_time, "use a shorter flight or a smaller map"
-        text = _scenario_text(sc.width, sc.height, sc.n_users, len(sc.obstacles), sc.n_uavs)
-        if part.startswith("joint optimum"):
-            return "scenario", text, "use a smaller map or a shorter flight (the exact optimum of two UAVs grows as (W H)^2 T)"
-        return "scenario", text, "use a smaller map or fewer users or obstacles"
+        return _describe_scenario_part(sc, part)
 
     return describe
+
+
+def _describe_scenario_part(sc, part: str):
+    """The field that drives a part of the scenario's, the moving users' or the reference's estimate."""
+    if part.startswith("moving users"):
+        return ("scenario.user_speed", sc.user_speed, "use a shorter flight, fewer moving users, a smaller map, or "
+                "a speed whose positions repeat (the maps are [T, K, W, H], computed once per distinct position)")
+    if part.startswith(("random reference", "optimum", "best response")):
+        return "scenario.flight_time", sc.flight_time, "use a shorter flight or a smaller map"
+    text = _scenario_text(sc.width, sc.height, sc.n_users, len(sc.obstacles), sc.n_uavs)
+    if part.startswith("joint optimum"):
+        return "scenario", text, "use a smaller map or a shorter flight (the exact optimum of two UAVs grows as (W H)^2 T)"
+    return "scenario", text, "use a smaller map or fewer users or obstacles"
 
 
 def check_experiment(cfg) -> Estimate:

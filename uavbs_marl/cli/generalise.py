@@ -32,6 +32,7 @@ from ..envs.rollout import rollout
 from ..plots import pyplot, save_figure
 from ..references.bracket import certify
 from ..references.per_map import family_references, summary
+from ..resources import check_reference
 from ..validation import ConfigError, check_int
 from .evaluate import trained_learners
 
@@ -54,10 +55,11 @@ def score_run(run_dir: Path, n_maps: int = DEFAULT_MAPS, progress: bool = False)
         raise ConfigError("RUN_DIR", str(run_dir), "was trained on one map (its config has no [scenario.family]): "
                                                   "python -m uavbs_marl.maps FAMILY_CONFIG --score RUN_DIR scores a "
                                                   "one-map run on a family's held-out maps")
+    assoc = cfg.env.association
+    check_reference(cfg.resolved_scenario(), assoc, fam.max_users, "each map's reference")  # before any is computed
     learners = trained_learners(run_dir, cfg, cfg.to_dict())
     if not learners:
         raise checkpoint.CheckpointError(f"{run_dir} holds no learner checkpoint")
-    assoc = cfg.env.association
     report = {"run_dir": str(run_dir), "family": fam.name or template.name, "train_maps": fam.train_maps,
               "held_out_digest": fam.digest(template, fam.held_out_seeds()), "splits": {}, "policies": {}}
     for split in ("train", "held_out"):

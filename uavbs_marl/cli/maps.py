@@ -34,6 +34,7 @@ from ..envs.render import draw_map
 from ..envs.rollout import rollout
 from ..plots import pyplot, save_figure
 from ..references.per_map import map_reference, summary
+from ..resources import check_reference
 from ..rundir import atomic_write
 from ..validation import ConfigError, check_int, dump_toml
 from .evaluate import trained_learners
@@ -146,6 +147,8 @@ def main(argv=None) -> int:
         seed = map_seed(args.write_map[0], fam) if args.write_map else None
         if args.maps is not None:
             check_int("--maps", args.maps, 1, fam.held_out)
+        if args.baseline or args.score:  # each held-out map's reference: memory and time, as train checks them
+            check_reference(cfg.resolved_scenario(), cfg.env.association, fam.max_users, "each map's reference")
         policies = run_policies(args.score, cfg) if args.score else None
     except (ConfigError, CheckpointError) as err:
         print(f"error: {err}", file=sys.stderr)

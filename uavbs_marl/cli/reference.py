@@ -20,6 +20,7 @@ from pathlib import Path
 from ..config import load_config
 from ..envs.world import ASSOCIATIONS
 from ..references.bracket import certify
+from ..resources import check_reference
 from ..validation import ConfigError, check_int
 
 
@@ -42,6 +43,7 @@ def main(argv=None) -> int:
         if args.n_uavs is not None:
             scenario = scenario.with_n_uavs(check_int("--n-uavs", args.n_uavs, 1, 64))
         association = args.association or cfg.env.association
+        check_reference(scenario, association)  # memory and time, as train checks them, before computing any
         t0 = time.perf_counter()
         bracket = certify(scenario, association, cache=not args.no_cache)
         wall = time.perf_counter() - t0

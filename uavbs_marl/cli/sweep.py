@@ -37,12 +37,24 @@ import sys
 import time
 from pathlib import Path
 
+from .. import experiment
 from ..agents import registry
 from ..config import load_config
 from ..distributed import RayBackend, check_address
 from ..executor import Interrupt, LocalBackend, record_timing, run_chains
 from ..machine import machine
-from ..plans import GOAL, PLAN_FILE, ROOT, load_plan, name_problem, plan, plan_gap, plan_goal, plan_paper30
+from ..plans import (
+    GOAL,
+    PLAN_FILE,
+    ROOT,
+    load_plan,
+    name_problem,
+    plan,
+    plan_gap,
+    plan_goal,
+    plan_paper30,
+    run_table,
+)
 from ..validation import ConfigError
 
 LOCAL_WORKERS = 2  # --workers on the local backend: this machine's cores
@@ -136,6 +148,17 @@ def main(argv=None) -> int:
         except ConfigError as err:
             hint = "" if c in configs else " (the paper30 runs or an ablation need it: --no-paper30 leaves them out)"
             print(f"error: {err}{hint}", file=sys.stderr)
+            return 2
+    checked = set()  # every run's experiment as train resolves it (the plan's changes, memory, ...), before any starts
+    for run in (r for chain in chains for r in chain):
+        key = (run.config, run.learner, run.variant, run.episodes)  # the seed changes no rule
+        if key in checked:
+            continue
+        checked.add(key)
+        try:
+            experiment.resolve(run_table(run, args.config_dir, sp))
+        except ConfigError as err:
+            print(f"error: run {run.name}: {err}", file=sys.stderr)
             return 2
     try:
         args.out.mkdir(parents=True, exist_ok=True)

@@ -38,6 +38,7 @@ import argparse
 import csv
 import dataclasses
 import io
+import itertools
 import json
 import logging
 import math
@@ -104,13 +105,39 @@ def load_space(path: Path, base: dict, agent: str | None = None) -> dict[str, tu
                 trial = json.loads(json.dumps(base))
                 trial[section][key] = v
                 try:
-                    config_from_dict(trial)
+                    _resolve(trial, agent)
                 except ConfigError as err:
-                    raise ConfigError(f"space.{name}", v, f"a valid {err.field}: {err.allowed}") from None
+                    why = f"a valid {name}: {err.allowed}" if err.field == name else f"refused with the config: {err}"
+                    raise ConfigError(f"space.{name}", v, why) from None
             space[name] = (dist, values)
     if not space:
         raise ConfigError("space", str(path), "at least one key to search over")
+    check_combinations(base, space, agent)
     return space
+
+
+MAX_COMBINATIONS = 64  # corners of a space checked together before the search starts (each a config resolved)
+
+
+def _resolve(data: dict, agent: str | None):
+    """A trial's experiment as the trial resolves it (`trial`): the rules across fields, the learner's, memory."""
+    return experiment.resolve(data, agent=agent, seed=0) if agent is not None else config_from_dict(data)
+
+
+def check_combinations(base: dict, space: dict, agent: str | None) -> None:
+    """Values valid alone can be refused together (env.map_refresh above env.map_pool, a network and a replay memory
+    that fit alone but not both): the corners of the space (each range's ends, each choice) are resolved as a trial
+    resolves its setting, when there are at most MAX_COMBINATIONS of them, so a trial does not fail once Ray runs."""
+    corners = [list(dict.fromkeys(values)) for _, values in space.values()]
+    if math.prod(len(c) for c in corners) > MAX_COMBINATIONS:
+        return
+    for combo in itertools.product(*corners):
+        setting = dict(zip(space, combo))
+        try:
+            _resolve(apply(base, setting), agent)
+        except ConfigError as err:
+            given = ", ".join(f"{k} = {v!r}" for k, v in setting.items())
+            raise ConfigError("space", given, f"a setting the search can draw is refused: {err}") from None
 
 
 def _is_integer(cfg, section: str, key: str) -> bool:
@@ -367,6 +394,7 @@ def main(argv=None) -> int:
         if args.episodes:
             base[args.agent]["episodes"] = args.episodes
             config_from_dict(base)
+        _resolve(base, args.agent)  # the trials' experiment, before Ray starts: learner, maps, device, memory
         space = load_space(args.space, base, args.agent)
     except ConfigError as err:
         print(f"error: {err}", file=sys.stderr)

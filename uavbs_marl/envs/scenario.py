@@ -35,7 +35,7 @@ from ..validation import (
     text,
 )
 from .channel import expected_rate, interference_tables, large_scale_gain
-from .shadow import segments_cross_boxes, shadow_map
+from .shadow import ground_segments_cross_boxes, shadow_map
 
 UNREACHABLE = 1 << 30
 LINKS = ("orthogonal", "shared")
@@ -517,6 +517,20 @@ def in_footprint(p, obstacles) -> bool:
     return any(x0 <= p[0] <= x1 and y0 <= p[1] <= y1 for x0, y0, x1, y1, _ in obstacles)
 
 
+def inside_footprint(points: np.ndarray, footprints: np.ndarray, chunk: int = 512) -> np.ndarray:
+    """bool [n]: whether each ground point [n, 2] lies strictly inside (not on the edge of) some footprint
+    (x0, y0, x1, y1) of [M, 4], whatever the obstacle's height. In numpy, `chunk` points at a time (memory
+    chunk x M); a route's many waypoints go through the compiled `shadow.ground_segments_cross_boxes` instead."""
+    points = np.asarray(points, dtype=np.float64).reshape(-1, 2)
+    out = np.zeros(len(points), dtype=bool)
+    if len(footprints):
+        x0, y0, x1, y1 = (np.asarray(footprints, dtype=np.float64)[None, :, i] for i in range(4))
+        for a in range(0, len(points), chunk):
+            x, y = points[a:a + chunk, :1], points[a:a + chunk, 1:]
+            out[a:a + chunk] = ((x0 < x) & (x < x1) & (y0 < y) & (y < y1)).any(axis=1)
+    return out
+
+
 def _validate(d: dict[str, Any]) -> None:
     """Field-by-field checks (types, signs, finiteness, ranges): each field's own rule."""
     for f in fields(Scenario):
@@ -524,40 +538,83 @@ def _validate(d: dict[str, Any]) -> None:
 
 
 def _validate_geometry(sc: Scenario) -> None:
-    """Checks that need several fields together: everything on the map, a way home in time."""
+    """Checks that need several fields together: everything on the map, users and waypoints outside the obstacles,
+    walks that cross none, a way home in time. Vectorised (the waypoint and walk tests compiled,
+    `shadow.ground_segments_cross_boxes`), with the verdict and the message of the first bad item in the order the
+    fields are read: users, obstacles, then route by route its waypoints and then its walks, then the landing cells."""
     s = "scenario."
-    for i, (x, y) in enumerate(sc.users.tolist()):
-        if not (0 <= x <= sc.width and 0 <= y <= sc.height):
-            raise ConfigError(f"{s}users[{i}]", [x, y],
-                              f"must lie on the map: 0 <= x <= {sc.width}, 0 <= y <= {sc.height}")
-    for i, (x0, y0, x1, y1, h) in enumerate(sc.obstacles.tolist()):
-        row = [x0, y0, x1, y1, h]
-        if not (0 <= x0 < x1 <= sc.width and 0 <= y0 < y1 <= sc.height):
-            raise ConfigError(f"{s}obstacles[{i}]", row,
+    W, H = sc.width, sc.height
+    on_map = f"must lie on the map: 0 <= x <= {W}, 0 <= y <= {H}"
+    users, obstacles = sc.users, sc.obstacles
+    bad = ~((users[:, 0] >= 0) & (users[:, 0] <= W) & (users[:, 1] >= 0) & (users[:, 1] <= H))
+    if bad.any():
+        i = int(np.argmax(bad))
+        raise ConfigError(f"{s}users[{i}]", users[i].tolist(), on_map)
+    x0, y0, x1, y1, h = obstacles.T
+    bad_box = ~((x0 >= 0) & (x0 < x1) & (x1 <= W) & (y0 >= 0) & (y0 < y1) & (y1 <= H))
+    bad = bad_box | ~(h > 0)
+    if bad.any():
+        i = int(np.argmax(bad))
+        if bad_box[i]:
+            raise ConfigError(f"{s}obstacles[{i}]", obstacles[i].tolist(),
                               f"footprint must lie on the map with x0 < x1, y0 < y1: "
-                              f"0 <= x0 < x1 <= {sc.width}, 0 <= y0 < y1 <= {sc.height}")
-        if not h > 0:
-            raise ConfigError(f"{s}obstacles[{i}]", row, "height must be > 0 metres")
+                              f"0 <= x0 < x1 <= {W}, 0 <= y0 < y1 <= {H}")
+        raise ConfigError(f"{s}obstacles[{i}]", obstacles[i].tolist(), "height must be > 0 metres")
+    footprints = obstacles[:, :4]
+    inside = inside_footprint(users, footprints)
+    if inside.any():
+        i = int(np.argmax(inside))
+        raise ConfigError(f"{s}users[{i}]", users[i].tolist(), "must not lie inside an obstacle (a user stands on the "
+                          "ground outside every footprint, as a route's waypoints do)")
     if sc.routes and len(sc.routes) != sc.n_users:
         raise ConfigError(f"{s}routes", sc.routes, f"must hold one list of waypoints per user ({sc.n_users}), or be []")
-    boxes = np.zeros((len(sc.obstacles), 6))
-    boxes[:, [0, 1, 3, 4]] = sc.obstacles[:, :4]
-    boxes[:, 2], boxes[:, 5] = -1.0, 1.0  # the footprints, as boxes around the ground plane z = 0
-    for k, route in enumerate(sc.routes):
-        for i, (x, y) in enumerate(route):
-            if not (0 <= x <= sc.width and 0 <= y <= sc.height):
-                raise ConfigError(f"{s}routes[{k}][{i}]", [x, y],
-                                  f"must lie on the map: 0 <= x <= {sc.width}, 0 <= y <= {sc.height}")
-            if any(x0 < x < x1 and y0 < y < y1 for x0, y0, x1, y1, _ in sc.obstacles.tolist()):
-                raise ConfigError(f"{s}routes[{k}][{i}]", [x, y], "must not lie inside an obstacle")
-        if not route:
-            continue
-        path = np.vstack([sc.users[k], route] + ([sc.users[k][None]] if sc.route_end == "loop" else []))
-        for i in range(len(path) - 1):
-            a, b = np.append(path[i], 0.0), np.append(path[i + 1], 0.0)
-            if segments_cross_boxes(a, b, boxes):
-                raise ConfigError(f"{s}routes[{k}]", route,
-                                  f"the walk from {path[i].tolist()} to {path[i + 1].tolist()} crosses an obstacle")
+    if any(len(r) for r in sc.routes):
+        _validate_routes(sc, footprints, on_map)
+    _validate_landing(sc)
+
+
+def _validate_routes(sc: Scenario, footprints: np.ndarray, on_map: str) -> None:
+    """Every waypoint on the map and outside every obstacle, and no walk across one: all routes' waypoints and walks
+    tested at once, the first bad one of the first bad route reported."""
+    s = "scenario."
+    W, H = sc.width, sc.height
+    lengths = np.array([len(r) for r in sc.routes])
+    points = np.array([p for r in sc.routes for p in r], dtype=np.float64).reshape(-1, 2)
+    first = np.concatenate([[0], np.cumsum(lengths)])  # route k's waypoints: points[first[k]:first[k + 1]]
+    off = ~((points[:, 0] >= 0) & (points[:, 0] <= W) & (points[:, 1] >= 0) & (points[:, 1] <= H))
+    inside = ground_segments_cross_boxes(points, points, footprints)
+    # the walks: user k's position, its waypoints, and (loop) back to its position
+    loop = sc.route_end == "loop"
+    starts, ends, owner = [], [], []
+    for k, n in enumerate(lengths.tolist()):
+        if n:
+            path = np.vstack([sc.users[k][None], points[first[k]:first[k + 1]]] + ([sc.users[k][None]] if loop else []))
+            starts.append(path[:-1])
+            ends.append(path[1:])
+            owner.append(np.full(len(path) - 1, k))
+    starts, ends, owner = np.concatenate(starts), np.concatenate(ends), np.concatenate(owner)
+    crossing = ground_segments_cross_boxes(starts, ends, footprints)
+    bad_point = off | inside
+    bad_routes = set(np.repeat(np.arange(len(lengths)), lengths)[bad_point].tolist()) | set(owner[crossing].tolist())
+    if not bad_routes:
+        return
+    k = min(bad_routes)
+    route = sc.routes[k]
+    mine = bad_point[first[k]:first[k + 1]]
+    if mine.any():
+        i = int(np.argmax(mine))
+        p = list(route[i])  # as given (the message shows the user's numbers)
+        if off[first[k] + i]:
+            raise ConfigError(f"{s}routes[{k}][{i}]", p, on_map)
+        raise ConfigError(f"{s}routes[{k}][{i}]", p, "must not lie inside an obstacle")
+    j = int(np.argmax(crossing & (owner == k)))
+    raise ConfigError(f"{s}routes[{k}]", route,
+                      f"the walk from {starts[j].tolist()} to {ends[j].tolist()} crosses an obstacle")
+
+
+def _validate_landing(sc: Scenario) -> None:
+    """Shared links only with standing users; every landing cell on the grid, free, its own, and not walled in."""
+    s = "scenario."
     if sc.moving and sc.links == "shared":
         raise ConfigError(f"{s}links", sc.links, "must be \"orthogonal\" with moving users (shared links with "
                           "routes are not supported yet)")
