@@ -21,7 +21,7 @@ from typing import Any
 
 from . import checkpoint, rundir
 from .agents import registry
-from .envs.families import DRAWN, Family, check_fits, family_from_table
+from .envs.families import DRAWN, Family, check_fits, family_from_table, with_written_preset
 from .envs.scenario import Scenario
 from .envs.world import ASSOCIATIONS, OBSERVATIONS, REWARD_SHARING, check_links
 from .validation import (
@@ -124,6 +124,15 @@ class ExperimentConfig:
         fam = self.family
         return (fam.name or self.template.name) + (f"_maps{fam.train_maps}" if fam.train_maps else "")
 
+    def map_used(self) -> str | None:
+        """With a family: the line that says which of its maps a command of one map flies (the scenario, its first
+        training map), and how to fly another; None for a config of one map."""
+        if self.family is None:
+            return None
+        fam = self.family
+        return (f"map {self.scenario.name}: training map 0 of the {fam.kind} family {fam.name or self.template.name} "
+                f"(another: python -m uavbs_marl.maps CONFIG --write-map SEED FILE writes it as a config of one map)")
+
     def learner_names(self) -> list[str]:
         """The learners train.agent selects, in the order they train."""
         return registry.learners_of(self.train.agent)
@@ -162,7 +171,7 @@ def config_from_dict(data: dict[str, Any]) -> ExperimentConfig:
         family = family_from_table(scenario_table["family"], table)
         # placeholders where the family draws: every map brings its own users and obstacles
         template = Scenario.from_dict({**table, "users": [[0.5, 0.5]], "obstacles": []})
-        check_fits(family, template)
+        check_fits(family, template, given=scenario_table["family"])
         scenario = family.draw(template, family.train_seed(0))
     else:
         scenario = Scenario() if scenario_table is None else Scenario.from_dict(scenario_table)
@@ -190,7 +199,7 @@ def load_config(path: str | Path | None = None, written: bool | None = None) -> 
         return config_from_dict({})
     data = read_toml(path, "config file")
     if written or (written is None and is_run_config(path)):
-        data = with_absent_values(data)
+        data = with_written_preset(with_absent_values(data))
     return config_from_dict(data)
 
 

@@ -81,12 +81,13 @@ def evaluate_run(run_dir: Path, episodes: int, seed: int, device: str | None = N
             "collisions_per_episode": float(r.collisions.sum(axis=1).mean()),
             "landing_success": float(r.landed.mean()),
         }
-    return {"run_dir": str(run_dir), "seed": seed, "fading": cfg.scenario.fading, "policies": results}
+    return {"run_dir": str(run_dir), **({"map": cfg.scenario.name, "map_used": cfg.map_used()} if cfg.family else {}),
+            "seed": seed, "fading": cfg.scenario.fading, "policies": results}
 
 
 def format_table(report: dict) -> str:
     head = f"{'policy':32s} {'mean':>7s} {'std':>6s} {'p5':>6s} {'p95':>6s} {'safety':>7s} {'bumps':>6s} {'coll.':>6s} {'landed':>7s}"
-    lines = [head, "-" * len(head)]
+    lines = ([report["map_used"]] if report.get("map_used") else []) + [head, "-" * len(head)]
     for name, r in report["policies"].items():
         lines.append(f"{name:32s} {r['mean_sum_rate']:7.4f} {r['std']:6.3f} {r['p5']:6.3f} {r['p95']:6.3f} "
                      f"{r['safety_activations_per_episode']:7.2f} {r['boundary_hits_per_episode']:6.2f} "

@@ -53,13 +53,16 @@ def main(argv=None) -> int:
     except ValueError as err:  # a scenario with no feasible flight set
         print(f"error: {args.config}: {err}", file=sys.stderr)
         return 2
-    out = {"config": str(args.config), "n_uavs": scenario.n_uavs, "association": association, **bracket.to_dict(),
+    out = {"config": str(args.config), **({"map": scenario.name} if cfg.family is not None else {}),
+           "n_uavs": scenario.n_uavs, "association": association, **bracket.to_dict(),
            "wall_time_s": round(wall, 3)}
     if args.json:
         print(json.dumps(out))
         return 0
     exact = " (exact)" if bracket.exact else ""
     print(f"{args.config}: N = {scenario.n_uavs}, association {association}, links {scenario.links}")
+    if cfg.family is not None:
+        print(cfg.map_used())
     print(f"lower {bracket.lower:.6f} bit/s/Hz  ({bracket.lower_method})")
     print(f"upper {bracket.upper:.6f} bit/s/Hz  ({bracket.upper_method})")
     print(f"gap   {100 * bracket.gap:.3f} %{exact}; computed in {bracket.seconds:.1f} s"

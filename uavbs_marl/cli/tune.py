@@ -74,16 +74,20 @@ def load_space(path: Path, base: dict, agent: str | None = None) -> dict[str, tu
     space = {}
     defaults = config_from_dict({})
     for section, table in data.items():
-        if section not in base or not isinstance(table, dict):
-            raise ConfigError(f"space.{section}", section, f"a config section: one of {', '.join(base)}")
+        # only what a search may set is listed as allowed: not the scenario, not another learner's section, not
+        # the keys the search sets itself
+        searchable = [t for t in base if t != "scenario" and (agent is None or t not in registry.names() or t == agent)]
+        if section not in base or section == "scenario" or not isinstance(table, dict):
+            raise ConfigError(f"space.{section}", section, f"a config section the trials' settings are in: one of "
+                                                          f"{', '.join(searchable)} (not the scenario)")
         if agent is not None and section in registry.names() and section != agent:
             raise ConfigError(f"space.{section}", section, f"the tuned learner's section, [{agent}] (--agent): "
                                                           f"the trials train {agent} alone")
         for key, spec in table.items():
             name = f"{section}.{key}"
-            if section == "scenario" or key not in _fields(section):
-                raise ConfigError(f"space.{name}", key, f"a key of [{section}] (not the scenario): "
-                                                          f"{', '.join(_fields(section))}")
+            if key not in _fields(section):
+                keys = [k for k in _fields(section) if f"{section}.{k}" not in SET_BY_THE_SEARCH]
+                raise ConfigError(f"space.{name}", key, f"a key of [{section}]: {', '.join(keys)}")
             if name in SET_BY_THE_SEARCH:
                 raise ConfigError(f"space.{name}", key, f"a key the search does not set itself ({SET_BY_THE_SEARCH[name]})")
             if not isinstance(spec, dict) or len(spec) != 1 or next(iter(spec)) not in DISTRIBUTIONS:

@@ -62,6 +62,13 @@ CITY_PRESETS = {
     "high_rise": (0.5, 300.0, 50.0),
 }
 
+CITY_KEYS = ("alpha", "beta", "gamma")  # what a preset sets; a key of them given beside the preset overrides it
+# the keys each kind draws nothing from: one given with another value than its default is refused (it would be
+# ignored); at its default it is what the project writes in a run's config.toml, every key with its value
+UNUSED_KEYS = {"uniform": ("clusters", "cluster_radius", "preset", *CITY_KEYS),
+               "clusters": ("preset", *CITY_KEYS),
+               "city": ("obstacles", "obstacle_side", "obstacle_height", "clusters", "cluster_radius")}
+
 HELD_OUT_START = 2**31  # map seeds from here on are the held-out split; the training split lies below
 MAX_DRAWS = 1000  # attempts at a valid map from one seed before the family is refused as too crowded
 MAX_FAMILY_USERS = 256
@@ -168,7 +175,8 @@ class Family:
         return np.array(boxes, dtype=np.float64).reshape(-1, 5)
 
     def city_parameters(self) -> tuple[float, float, float]:
-        """(alpha, beta, gamma): the preset's, or the table's own."""
+        """(alpha, beta, gamma): the preset's, or the fields' own. (From a table, `family_from_table`: the preset's
+        with the keys the table gives beside it, and the preset dropped where one of them differs.)"""
         return CITY_PRESETS[self.preset] if self.preset else (self.alpha, self.beta, self.gamma)
 
     def _city(self, template: Scenario, rng: np.random.Generator) -> np.ndarray:
@@ -234,7 +242,11 @@ class Family:
 
     # ------------------------------------------------------------------ TOML
     def to_dict(self) -> dict:
-        return {f.name: list(v) if isinstance(v := getattr(self, f.name), tuple) else v for f in fields(self)}
+        """The [scenario.family] table, every key: a preset's alpha, beta and gamma as the preset's values (so that
+        the table read back, where a key beside the preset overrides it, draws the same maps)."""
+        table = {f.name: list(v) if isinstance(v := getattr(self, f.name), tuple) else v for f in fields(self)}
+        table.update(zip(CITY_KEYS, self.city_parameters()))
+        return table
 
     def digest(self, template: Scenario, seeds) -> str:
         """A short digest of the maps of `seeds` (their users and obstacles): the same on every machine."""
@@ -260,13 +272,42 @@ def family_from_table(data, template_table: dict, section: str = "scenario.famil
     for f in fields(Family):
         v = data.get(f.name, f.default)
         values[f.name] = f.metadata["check"](f"{section}.{f.name}", v)
+    kind = values["kind"]
+    defaults = {f.name: f.default for f in fields(Family)}
+    for name in UNUSED_KEYS[kind]:
+        if name in data and values[name] != defaults[name]:
+            used = [f.name for f in fields(Family) if f.name not in UNUSED_KEYS[kind] and f.name != "kind"]
+            raise ConfigError(f"{section}.{name}", data[name],
+                              f"is not drawn from by kind = {kind!r} (it would be ignored): leave it out, or give the "
+                              f"kind that uses it; the keys of a {kind} family: {', '.join(used)}")
+    if values["preset"]:
+        # the preset's alpha, beta and gamma, and a key given beside it overriding the preset's (as documented): a
+        # preset overridden is no longer the preset's city, so the family's maps (and digest) are the values'
+        preset = dict(zip(CITY_KEYS, CITY_PRESETS[values["preset"]]))
+        given = {k: values[k] for k in CITY_KEYS if k in data}
+        merged = {**preset, **given}
+        values.update(merged)
+        if merged != preset:
+            values["preset"] = ""
     return Family(**values)
 
 
-def check_fits(fam: Family, template: Scenario, section: str = "scenario.family") -> None:
+def with_written_preset(table: dict) -> dict:
+    """A run's config.toml as the project wrote it (`config.load_config(written=True)`): before the keys beside a
+    preset overrode it, the project wrote a preset's family with the default alpha, beta and gamma, which the preset
+    replaced; since, it writes the preset's own values. So, in a written table, the preset stands for all three."""
+    family = table.get("scenario", {}).get("family") if isinstance(table.get("scenario"), dict) else None
+    if isinstance(family, dict) and family.get("preset") and family.get("preset") in CITY_PRESETS:
+        table = {**table, "scenario": {**table["scenario"],
+                                       "family": {k: v for k, v in family.items() if k not in CITY_KEYS}}}
+    return table
+
+
+def check_fits(fam: Family, template: Scenario, section: str = "scenario.family", given=None) -> None:
     """Refuse a family whose maps cannot be drawn: more box area than half the map, boxes wider than the map, a
     city whose streets are narrower than a cell. (The config then draws the first training map: a family that cannot
-    draw one is refused there, on load.)"""
+    draw one is refused there, on load.) `given`: the keys the table gives, so that a city's streets name the key
+    the user gave (the preset, or alpha or beta beside it)."""
     area = template.width * template.height
     if fam.kind in ("uniform", "clusters"):
         if fam.obstacle_side[0] >= min(template.width, template.height):
@@ -282,7 +323,10 @@ def check_fits(fam: Family, template: Scenario, section: str = "scenario.family"
         alpha, beta, _ = fam.city_parameters()
         street = (1000.0 / math.sqrt(beta) - 1000.0 * math.sqrt(alpha / beta)) / template.cell_size
         if street < 1.0:
-            field = f"{section}.preset" if fam.preset else f"{section}.alpha"
-            raise ConfigError(field, fam.preset or alpha, f"leaves streets {street:.2f} cells wide (cells of "
+            given = given if isinstance(given, dict) else {}
+            name = "preset" if fam.preset else next((k for k in ("alpha", "beta") if k in given),
+                                                    "preset" if given.get("preset") else "alpha")
+            value = {"preset": fam.preset or given.get("preset"), "alpha": alpha, "beta": beta}[name]
+            raise ConfigError(f"{section}.{name}", value, f"leaves streets {street:.2f} cells wide (cells of "
                               f"{template.cell_size:g} m): a UAV could not fly between the buildings; a smaller "
                               "built-up fraction, fewer buildings, or smaller cells")
