@@ -22,8 +22,12 @@ The kinds:
   ``cluster_radius`` cells around its cluster's centre; boxes as in ``uniform``.
 - ``city``: the built-up model of ITU-R P.1410: square buildings of equal footprint on a regular grid, covering
   the fraction ``alpha`` of the ground, ``beta`` of them per km^2, their heights Rayleigh-distributed with scale
-  ``gamma`` metres. ``preset`` names the standard's settings (`CITY_PRESETS`); the grid's offset is drawn per
-  map. Users stand in the streets.
+  ``gamma`` metres. ``preset`` names the standard's settings (`CITY_PRESETS`); ``alpha``, ``beta`` or ``gamma``
+  given beside it overrides the preset's value (the maps, and their digest, are then the values'). The grid's
+  offset is drawn per map. Users stand in the streets.
+
+A key that the kind draws nothing from (``obstacles`` of a city, ``preset`` of a uniform family, ...) is refused
+unless it has its default value (as a run's config.toml writes every key).
 
 Every map is valid, or drawn again (from the same stream, so deterministically): every landing cell free, every
 user outside the obstacles' footprints, and every user's cell reachable by some UAV that still gets home in time
@@ -110,7 +114,8 @@ class Family:
     clusters: tuple = param((1, 3), _int_range(1, MAX_FAMILY_USERS), "C, the users' clusters (clusters)")
     cluster_radius: float = param(1.5, float_in(0.0, 4096.0, lo_open=True),
                                   "standard deviation of a user around its cluster's centre, cells (clusters)")
-    preset: str = param("", one_of("", *CITY_PRESETS), "city: ITU-R P.1410's setting, or \"\" for alpha, beta, gamma")
+    preset: str = param("", one_of("", *CITY_PRESETS), "city: ITU-R P.1410's alpha, beta and gamma (any of them given "
+                                                       "beside it overrides the preset's), or \"\" for the three keys")
     alpha: float = param(0.3, float_in(0.0, 1.0, lo_open=True, hi_open=True),
                          "city: the built-up fraction of the ground (ITU-R P.1410's alpha)")
     beta: float = param(500.0, float_in(0.0, 1e6, lo_open=True), "city: buildings per km^2 (beta)")
