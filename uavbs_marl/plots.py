@@ -24,7 +24,7 @@ from .config import load_config
 from .envs.render import default_marks, draw_map
 from .envs.scenario import Scenario
 from .references.bracket import closed
-from .rundir import atomic_open
+from .rundir import PNG_SOFTWARE, atomic_open
 
 OPTIMUM_LABEL, OPTIMUM_COLOR = "exact optimum", "tab:green"
 
@@ -226,7 +226,7 @@ def save_figure(fig, path: Path) -> Path:
     """Write the figure atomically (a reader never sees half a PNG) and close it."""
     try:
         with atomic_open(path, "wb") as fh:
-            fig.savefig(fh, format="png", dpi=110)
+            fig.savefig(fh, format="png", dpi=110, metadata={"Software": PNG_SOFTWARE})  # the project's mark
     finally:
         pyplot().close(fig)
     return path

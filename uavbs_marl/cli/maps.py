@@ -35,7 +35,7 @@ from ..envs.rollout import rollout
 from ..plots import pyplot, save_figure
 from ..references.per_map import map_reference, summary
 from ..resources import check_reference
-from ..rundir import atomic_write
+from ..rundir import atomic_write, check_replace, toml_mark
 from ..validation import ConfigError, check_int, dump_toml
 from .evaluate import trained_learners
 
@@ -52,6 +52,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--score", type=Path, metavar="RUN_DIR",
                    help="fly this run's trained policies on the held-out maps, scored against each map's bracket")
     p.add_argument("--maps", type=int, help="with --baseline or --score: only the first MAPS held-out maps")
+    p.add_argument("--force", action="store_true",
+                   help="replace a --figure or --write-map FILE that exists and was not written by this project")
     return p.parse_args(argv)
 
 
@@ -145,6 +147,11 @@ def main(argv=None) -> int:
         if fam is None:
             raise ConfigError("scenario.family", None, f"{args.config} has no [scenario.family] table: it is one map")
         seed = map_seed(args.write_map[0], fam) if args.write_map else None
+        # a file the user names: not a folder, nor a file of the user's (unless --force), checked before any work
+        if args.figure:
+            check_replace(args.figure, "--figure", args.force)
+        if args.write_map:
+            check_replace(args.write_map[1], "--write-map FILE", args.force)
         if args.maps is not None:
             check_int("--maps", args.maps, 1, fam.held_out)
         if args.baseline or args.score:  # each held-out map's reference: memory and time, as train checks them
@@ -168,8 +175,6 @@ def main(argv=None) -> int:
             print(f"figure: {figure(cfg, args.figure)}")
         if args.write_map:
             target = Path(args.write_map[1])
-            if target.is_dir():
-                raise IsADirectoryError(21, "is a directory: give a file name")
             sc = fam.draw(t, seed)
             table = cfg.to_dict()
             table["scenario"] = sc.to_dict()
@@ -177,7 +182,8 @@ def main(argv=None) -> int:
             # map-reading learner are what generalise over maps; `--score` flies this map's policies on the rest)
             table["env"]["observation"] = "position"
             table["train"]["agent"] = "both"
-            atomic_write(target, dump_toml(table))
+            made = f"python -m uavbs_marl.maps {args.config.name} --write-map {args.write_map[0]} FILE"
+            atomic_write(target, toml_mark(" ".join(made.split())) + dump_toml(table))  # one line, whatever the names
             print(f"map {args.write_map[0]} ({sc.name}): {target}")
         if args.baseline or policies:
             refs = baseline(cfg, fam.held_out_seeds()[: args.maps])

@@ -62,6 +62,7 @@ DISTRIBUTIONS = ("uniform", "loguniform", "choice")
 ARMS = ("default", "tuned")  # the fresh-seed check: the config as it is, and with the search's best setting
 
 
+SEARCH_FILES = ("study.json", "trials.csv", "ray")  # in --out: a search's folder (trials.csv: before study.json)
 SET_BY_THE_SEARCH = {"train.seed": "every trial trains seeds 0 .. S-1 (--seeds)",
                      "train.agent": "the learner tuned is --agent"}
 
@@ -420,6 +421,12 @@ def main(argv=None) -> int:
     out = args.out.resolve()
     if out.exists() and not out.is_dir():
         print(f"error: --out {args.out}: is a file, not a folder", file=sys.stderr)
+        return 2
+    # the search writes study.json, base.toml, best.toml, trials.csv, ray/, trials/ and fresh/ into --out: a folder
+    # of the user's (not empty, and no search's) is refused, as train refuses a run directory it did not make
+    if out.is_dir() and not any((out / name).exists() for name in SEARCH_FILES) and any(out.iterdir()):
+        print(f"error: --out {args.out}: holds files this project did not write (no {SEARCH_FILES[0]} of a search): "
+              "give a new or empty folder", file=sys.stderr)
         return 2
     try:
         out.mkdir(parents=True, exist_ok=True)
