@@ -258,3 +258,20 @@ def test_sweep_refuses_a_run_its_trainer_would_refuse_before_making_its_folder(t
     err = capsys.readouterr().err
     assert err.startswith("error: run ") and "train.agent = 'tabular'" in err and "reads maps" in err, err
     assert not out.exists()
+
+
+def test_tunes_space_errors_list_only_what_a_search_may_set(tmp_path):
+    from uavbs_marl.cli import tune
+
+    base = config_from_dict({}).to_dict()
+    space = tmp_path / "space.toml"
+    for text, field in (("[train.nope]\nchoice = [1]\n", "space.train.nope"),
+                        ("[scenario.width]\nchoice = [4]\n", "space.scenario.width"),
+                        ("[nowhere.x]\nchoice = [1]\n", "space.nowhere")):
+        space.write_text(text)
+        with pytest.raises(ConfigError) as err:
+            tune.load_space(space, base, "dqn")
+        msg = str(err.value)
+        assert err.value.field == field, msg
+        listed = msg.rsplit(": ", 1)[1].split(" (")[0].split(", ")
+        assert listed and not {"seed", "agent", "scenario", "ippo", "tabular"} & set(listed), msg

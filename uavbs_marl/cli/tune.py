@@ -78,7 +78,7 @@ def load_space(path: Path, base: dict, agent: str | None = None) -> dict[str, tu
         # only what a search may set is listed as allowed: not the scenario, not another learner's section, not
         # the keys the search sets itself
         searchable = [t for t in base if t != "scenario" and (agent is None or t not in registry.names() or t == agent)]
-        if section not in base or section == "scenario" or not isinstance(table, dict):
+        if section not in base or not isinstance(table, dict):
             raise ConfigError(f"space.{section}", section, f"a config section the trials' settings are in: one of "
                                                           f"{', '.join(searchable)} (not the scenario)")
         if agent is not None and section in registry.names() and section != agent:
@@ -86,6 +86,9 @@ def load_space(path: Path, base: dict, agent: str | None = None) -> dict[str, tu
                                                           f"the trials train {agent} alone")
         for key, spec in table.items():
             name = f"{section}.{key}"
+            if section == "scenario":
+                raise ConfigError(f"space.{name}", key, f"a key of a section the trials' settings are in, "
+                                                          f"{', '.join(searchable)} (the scenario is not searched)")
             if key not in _fields(section):
                 keys = [k for k in _fields(section) if f"{section}.{k}" not in SET_BY_THE_SEARCH]
                 raise ConfigError(f"space.{name}", key, f"a key of [{section}]: {', '.join(keys)}")
