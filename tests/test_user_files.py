@@ -115,3 +115,22 @@ def test_tune_refuses_a_users_folder_as_out(tmp_path, capsys):
     assert tune.main(args) == 2
     err = one_line(capsys.readouterr().err)
     assert "--out" in err and "did not write" in err and (out / "best.toml").read_text() == "# my own best\n"
+
+
+def test_sweep_refuses_a_users_folder_as_out(tmp_path, capsys):
+    from helpers import tiny_config_dir
+
+    from uavbs_marl.cli import sweep
+
+    configs = tiny_config_dir(tmp_path / "configs")
+    out = tmp_path / "mine"
+    out.mkdir()
+    (out / "thesis.tex").write_text("my thesis\n")
+    argv = ["--quick", "--configs", "tiny", "--learners", "tabular", "--config-dir", str(configs), "--out", str(out)]
+    assert sweep.main(argv) == 2
+    err = one_line(capsys.readouterr().err)
+    assert "--out" in err and "did not write" in err and sorted(p.name for p in out.iterdir()) == ["thesis.tex"]
+    (tmp_path / "empty").mkdir()
+    assert sweep.is_sweep_folder(tmp_path / "new") and sweep.is_sweep_folder(tmp_path / "empty")
+    fake_run(out / "a_run")  # a run directory of the project's: a sweep's folder
+    assert sweep.is_sweep_folder(out)

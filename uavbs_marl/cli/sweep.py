@@ -37,11 +37,11 @@ import sys
 import time
 from pathlib import Path
 
-from .. import experiment
+from .. import experiment, rundir
 from ..agents import registry
 from ..config import load_config
 from ..distributed import RayBackend, check_address
-from ..executor import Interrupt, LocalBackend, record_timing, run_chains
+from ..executor import SWEEP_LOG, Interrupt, LocalBackend, record_timing, run_chains
 from ..machine import machine
 from ..plans import (
     GOAL,
@@ -56,6 +56,18 @@ from ..plans import (
     run_table,
 )
 from ..validation import ConfigError
+
+
+def is_sweep_folder(out: Path) -> bool:
+    """Whether --out may be written into: empty, or a sweep's (its log, configs or logs, or a run directory of
+    the project's). A sweep writes _configs/, _logs/ and its log beside the run directories: not into a user's
+    folder."""
+    try:
+        entries = list(out.iterdir())
+    except OSError:
+        return True  # said when it is made a folder, or written
+    return not entries or any(e.name in (SWEEP_LOG, "_configs", "_logs") or rundir.is_marked(e) for e in entries)
+
 
 LOCAL_WORKERS = 2  # --workers on the local backend: this machine's cores
 
@@ -160,6 +172,10 @@ def main(argv=None) -> int:
         except ConfigError as err:
             print(f"error: run {run.name}: {err}", file=sys.stderr)
             return 2
+    if args.out.is_dir() and not is_sweep_folder(args.out):
+        print(f"error: --out {args.out}: holds files this project did not write (no run directory, {SWEEP_LOG}, "
+              "_configs or _logs of a sweep): give a new or empty folder", file=sys.stderr)
+        return 2
     try:
         args.out.mkdir(parents=True, exist_ok=True)
     except OSError as err:
