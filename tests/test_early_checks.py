@@ -275,3 +275,35 @@ def test_tunes_space_errors_list_only_what_a_search_may_set(tmp_path):
         assert err.value.field == field, msg
         listed = msg.rsplit(": ", 1)[1].split(" (")[0].split(", ")
         assert listed and not {"seed", "agent", "scenario", "ippo", "tabular"} & set(listed), msg
+
+
+def python_breadth_first(free, cell):
+    from collections import deque
+
+    from uavbs_marl.envs.scenario import UNREACHABLE
+
+    w, h = free.shape
+    dist = np.full((w, h), UNREACHABLE, dtype=np.int64)
+    if not free[cell]:
+        return dist
+    dist[cell] = 0
+    queue = deque([cell])
+    while queue:
+        x, y = queue.popleft()
+        for nx, ny in ((x, y + 1), (x + 1, y), (x, y - 1), (x - 1, y)):
+            if 0 <= nx < w and 0 <= ny < h and free[nx, ny] and dist[nx, ny] == UNREACHABLE:
+                dist[nx, ny] = dist[x, y] + 1
+                queue.append((nx, ny))
+    return dist
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_the_compiled_flight_distances_are_the_breadth_first_searchs(seed):
+    from uavbs_marl.envs.scenario import flight_distances
+
+    rng = np.random.default_rng(seed)
+    free = rng.random((23, 17)) < 0.7
+    for cell in ((0, 0), (22, 16), tuple(rng.integers(0, [23, 17]))):
+        assert np.array_equal(flight_distances(free, cell), python_breadth_first(free, tuple(map(int, cell))))
+    one = np.ones((1, 5), dtype=bool)
+    assert flight_distances(one, (0, 2)).tolist() == [[2, 1, 0, 1, 2]]

@@ -7,13 +7,13 @@ rates, distances home) are computed from it on demand and cached. It loads from 
 
 from __future__ import annotations
 
-from collections import deque
 from dataclasses import dataclass, fields, replace
 from functools import cached_property, lru_cache
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+from numba import njit
 
 from .. import resources
 from ..validation import (
@@ -496,20 +496,32 @@ def _flight_distances(shape: tuple[int, int], free_bytes: bytes, x0: int, y0: in
     w, h = shape
     free = np.frombuffer(free_bytes, dtype=bool).reshape(shape)
     dist = np.full((w, h), UNREACHABLE, dtype=np.int64)
-    if not free[x0, y0]:
-        dist.setflags(write=False)
-        return dist
-    dist[x0, y0] = 0
-    queue = deque([(x0, y0)])
-    while queue:
-        x, y = queue.popleft()
-        for dx, dy in ((0, 1), (1, 0), (0, -1), (-1, 0)):
-            nx, ny = x + dx, y + dy
-            if 0 <= nx < w and 0 <= ny < h and free[nx, ny] and dist[nx, ny] == UNREACHABLE:
-                dist[nx, ny] = dist[x, y] + 1
-                queue.append((nx, ny))
+    if free[x0, y0]:
+        _breadth_first(free, x0, y0, dist)
     dist.setflags(write=False)
     return dist
+
+
+@njit(cache=True)
+def _breadth_first(free, x0, y0, dist):
+    """The moves from (x0, y0) to every free cell it reaches, into `dist` (UNREACHABLE elsewhere): a breadth-first
+    search, compiled (a 2,048 x 2,048 map: 12 s in Python, on load, before any resource check could refuse it)."""
+    w, h = free.shape
+    queue = np.empty(w * h, dtype=np.int64)  # each cell enters once, as x * h + y
+    dist[x0, y0] = 0
+    queue[0] = x0 * h + y0
+    head, tail = 0, 1
+    while head < tail:
+        x, y = queue[head] // h, queue[head] % h
+        head += 1
+        d = dist[x, y] + 1
+        for k in range(4):
+            nx = x + (0, 1, 0, -1)[k]
+            ny = y + (1, 0, -1, 0)[k]
+            if 0 <= nx < w and 0 <= ny < h and free[nx, ny] and dist[nx, ny] == UNREACHABLE:
+                dist[nx, ny] = d
+                queue[tail] = nx * h + ny
+                tail += 1
 
 
 def in_footprint(p, obstacles) -> bool:
