@@ -407,6 +407,16 @@ def main(argv=None) -> int:
     except ConfigError as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
+    out = args.out.resolve()
+    if out.exists() and not out.is_dir():
+        print(f"error: --out {args.out}: is a file, not a folder", file=sys.stderr)
+        return 2
+    # the search writes study.json, base.toml, best.toml, trials.csv, ray/, trials/ and fresh/ into --out: a folder
+    # of the user's (not empty, and no search's) is refused, as train refuses a run directory it did not make
+    if out.is_dir() and not any((out / name).exists() for name in SEARCH_FILES) and any(out.iterdir()):
+        print(f"error: --out {args.out}: holds files this project did not write (no {SEARCH_FILES[0]} of a search): "
+              "give a new or empty folder", file=sys.stderr)
+        return 2
     try:
         import optuna  # noqa: F401  (only checked here: the search imports it through Tune)
         from ray import tune  # noqa: F401
@@ -421,16 +431,6 @@ def main(argv=None) -> int:
         except ConfigError as err:
             print(f"error: {err}", file=sys.stderr)
             return 2
-    out = args.out.resolve()
-    if out.exists() and not out.is_dir():
-        print(f"error: --out {args.out}: is a file, not a folder", file=sys.stderr)
-        return 2
-    # the search writes study.json, base.toml, best.toml, trials.csv, ray/, trials/ and fresh/ into --out: a folder
-    # of the user's (not empty, and no search's) is refused, as train refuses a run directory it did not make
-    if out.is_dir() and not any((out / name).exists() for name in SEARCH_FILES) and any(out.iterdir()):
-        print(f"error: --out {args.out}: holds files this project did not write (no {SEARCH_FILES[0]} of a search): "
-              "give a new or empty folder", file=sys.stderr)
-        return 2
     try:
         out.mkdir(parents=True, exist_ok=True)
         if not os.access(out, os.W_OK | os.X_OK):
