@@ -20,6 +20,7 @@ from pathlib import Path
 from ..config import load_config
 from ..envs.world import ASSOCIATIONS
 from ..references.bracket import certify
+from ..resources import check_reference
 from ..validation import ConfigError, check_int
 from .stops import stoppable
 
@@ -48,8 +49,11 @@ def main(argv=None) -> int:
         if args.n_uavs is not None:
             scenario = scenario.with_n_uavs(check_int("--n-uavs", args.n_uavs, 1, 64))
         association = args.association or cfg.env.association
+        check_reference(scenario, association)  # memory and time, as train checks them, before computing any
         if not args.json:  # what is being certified, before what may take minutes (N >= 3 from scratch)
             print(f"{args.config}: N = {scenario.n_uavs}, association {association}, links {scenario.links}", flush=True)
+            if cfg.family is not None:
+                print(cfg.map_used(), flush=True)
         t0 = time.perf_counter()
         bracket = certify(scenario, association, cache=not args.no_cache)
         wall = time.perf_counter() - t0
@@ -59,7 +63,8 @@ def main(argv=None) -> int:
     except ValueError as err:  # a scenario with no feasible flight set
         print(f"error: {args.config}: {err}", file=sys.stderr)
         return 2
-    out = {"config": str(args.config), "n_uavs": scenario.n_uavs, "association": association, **bracket.to_dict(),
+    out = {"config": str(args.config), **({"map": scenario.name} if cfg.family is not None else {}),
+           "n_uavs": scenario.n_uavs, "association": association, **bracket.to_dict(),
            "wall_time_s": round(wall, 3)}
     if args.json:
         print(json.dumps(out))

@@ -37,14 +37,37 @@ import sys
 import time
 from pathlib import Path
 
-from .. import loggers
+from .. import experiment, loggers, rundir
 from ..agents import registry
 from ..config import LogConfig, load_config
 from ..distributed import RayBackend, check_address
-from ..executor import Interrupt, LocalBackend, record_timing, run_chains
+from ..executor import SWEEP_LOG, Interrupt, LocalBackend, record_timing, run_chains
 from ..machine import machine
-from ..plans import GOAL, PLAN_FILE, ROOT, load_plan, name_problem, plan, plan_gap, plan_goal, plan_paper30
+from ..plans import (
+    GOAL,
+    PLAN_FILE,
+    ROOT,
+    load_plan,
+    name_problem,
+    plan,
+    plan_gap,
+    plan_goal,
+    plan_paper30,
+    run_table,
+)
 from ..validation import ConfigError
+
+
+def is_sweep_folder(out: Path) -> bool:
+    """Whether --out may be written into: empty, or a sweep's (its log, configs or logs, or a run directory of
+    the project's). A sweep writes _configs/, _logs/ and its log beside the run directories: not into a user's
+    folder."""
+    try:
+        entries = list(out.iterdir())
+    except OSError:
+        return True  # said when it is made a folder, or written
+    return not entries or any(e.name in (SWEEP_LOG, "_configs", "_logs") or rundir.is_marked(e) for e in entries)
+
 
 LOCAL_WORKERS = 2  # --workers on the local backend: this machine's cores
 
@@ -156,6 +179,21 @@ def main(argv=None) -> int:
             hint = "" if c in configs else " (the paper30 runs or an ablation need it: --no-paper30 leaves them out)"
             print(f"error: {err}{hint}", file=sys.stderr)
             return 2
+    checked = set()  # every run's experiment as train resolves it (the plan's changes, memory, ...), before any starts
+    for run in (r for chain in chains for r in chain):
+        key = (run.config, run.learner, run.variant, run.episodes)  # the seed changes no rule
+        if key in checked:
+            continue
+        checked.add(key)
+        try:
+            experiment.resolve(run_table(run, args.config_dir, sp))
+        except ConfigError as err:
+            print(f"error: run {run.name}: {err}", file=sys.stderr)
+            return 2
+    if args.out.is_dir() and not is_sweep_folder(args.out):
+        print(f"error: --out {args.out}: holds files this project did not write (no run directory, {SWEEP_LOG}, "
+              "_configs or _logs of a sweep): give a new or empty folder", file=sys.stderr)
+        return 2
     try:
         args.out.mkdir(parents=True, exist_ok=True)
     except OSError as err:

@@ -38,6 +38,7 @@ import argparse
 import csv
 import dataclasses
 import io
+import itertools
 import json
 import logging
 import math
@@ -62,6 +63,7 @@ DISTRIBUTIONS = ("uniform", "loguniform", "choice")
 ARMS = ("default", "tuned")  # the fresh-seed check: the config as it is, and with the search's best setting
 
 
+SEARCH_FILES = ("study.json", "trials.csv", "ray")  # in --out: a search's folder (trials.csv: before study.json)
 SET_BY_THE_SEARCH = {"train.seed": "every trial trains seeds 0 .. S-1 (--seeds)",
                      "train.agent": "the learner tuned is --agent"}
 
@@ -74,16 +76,23 @@ def load_space(path: Path, base: dict, agent: str | None = None) -> dict[str, tu
     space = {}
     defaults = config_from_dict({})
     for section, table in data.items():
+        # only what a search may set is listed as allowed: not the scenario, not another learner's section, not
+        # the keys the search sets itself
+        searchable = [t for t in base if t != "scenario" and (agent is None or t not in registry.names() or t == agent)]
         if section not in base or not isinstance(table, dict):
-            raise ConfigError(f"space.{section}", section, f"a config section: one of {', '.join(base)}")
+            raise ConfigError(f"space.{section}", section, f"a config section the trials' settings are in: one of "
+                                                          f"{', '.join(searchable)} (not the scenario)")
         if agent is not None and section in registry.names() and section != agent:
             raise ConfigError(f"space.{section}", section, f"the tuned learner's section, [{agent}] (--agent): "
                                                           f"the trials train {agent} alone")
         for key, spec in table.items():
             name = f"{section}.{key}"
-            if section == "scenario" or key not in _fields(section):
-                raise ConfigError(f"space.{name}", key, f"a key of [{section}] (not the scenario): "
-                                                          f"{', '.join(_fields(section))}")
+            if section == "scenario":
+                raise ConfigError(f"space.{name}", key, f"a key of a section the trials' settings are in, "
+                                                          f"{', '.join(searchable)} (the scenario is not searched)")
+            if key not in _fields(section):
+                keys = [k for k in _fields(section) if f"{section}.{k}" not in SET_BY_THE_SEARCH]
+                raise ConfigError(f"space.{name}", key, f"a key of [{section}]: {', '.join(keys)}")
             if name in SET_BY_THE_SEARCH:
                 raise ConfigError(f"space.{name}", key, f"a key the search does not set itself ({SET_BY_THE_SEARCH[name]})")
             if not isinstance(spec, dict) or len(spec) != 1 or next(iter(spec)) not in DISTRIBUTIONS:
@@ -105,13 +114,39 @@ def load_space(path: Path, base: dict, agent: str | None = None) -> dict[str, tu
                 trial = json.loads(json.dumps(base))
                 trial[section][key] = v
                 try:
-                    config_from_dict(trial)
+                    _resolve(trial, agent)
                 except ConfigError as err:
-                    raise ConfigError(f"space.{name}", v, f"a valid {err.field}: {err.allowed}") from None
+                    why = f"a valid {name}: {err.allowed}" if err.field == name else f"refused with the config: {err}"
+                    raise ConfigError(f"space.{name}", v, why) from None
             space[name] = (dist, values)
     if not space:
         raise ConfigError("space", str(path), "at least one key to search over")
+    check_combinations(base, space, agent)
     return space
+
+
+MAX_COMBINATIONS = 64  # corners of a space checked together before the search starts (each a config resolved)
+
+
+def _resolve(data: dict, agent: str | None):
+    """A trial's experiment as the trial resolves it (`trial`): the rules across fields, the learner's, memory."""
+    return experiment.resolve(data, agent=agent, seed=0) if agent is not None else config_from_dict(data)
+
+
+def check_combinations(base: dict, space: dict, agent: str | None) -> None:
+    """Values valid alone can be refused together (env.map_refresh above env.map_pool, a network and a replay memory
+    that fit alone but not both): the corners of the space (each range's ends, each choice) are resolved as a trial
+    resolves its setting, when there are at most MAX_COMBINATIONS of them, so a trial does not fail once Ray runs."""
+    corners = [list(dict.fromkeys(values)) for _, values in space.values()]
+    if math.prod(len(c) for c in corners) > MAX_COMBINATIONS:
+        return
+    for combo in itertools.product(*corners):
+        setting = dict(zip(space, combo))
+        try:
+            _resolve(apply(base, setting), agent)
+        except ConfigError as err:
+            given = ", ".join(f"{k} = {v!r}" for k, v in setting.items())
+            raise ConfigError("space", given, f"a setting the search can draw is refused: {err}") from None
 
 
 def _is_integer(cfg, section: str, key: str) -> bool:
@@ -373,10 +408,21 @@ def main(argv=None) -> int:
         if args.episodes:
             base[args.agent]["episodes"] = args.episodes
             config_from_dict(base)
+        _resolve(base, args.agent)  # the trials' experiment, before Ray starts: learner, maps, device, memory
         space = load_space(args.space, base, args.agent)
     except ConfigError as err:
         print(f"error: --tensorboard {err.allowed}" if err.field == "log.tensorboard" and args.tensorboard
               else f"error: {err}", file=sys.stderr)
+        return 2
+    out = args.out.resolve()
+    if out.exists() and not out.is_dir():
+        print(f"error: --out {args.out}: is a file, not a folder", file=sys.stderr)
+        return 2
+    # the search writes study.json, base.toml, best.toml, trials.csv, ray/, trials/ and fresh/ into --out: a folder
+    # of the user's (not empty, and no search's) is refused, as train refuses a run directory it did not make
+    if out.is_dir() and not any((out / name).exists() for name in SEARCH_FILES) and any(out.iterdir()):
+        print(f"error: --out {args.out}: holds files this project did not write (no {SEARCH_FILES[0]} of a search): "
+              "give a new or empty folder", file=sys.stderr)
         return 2
     try:
         import optuna  # noqa: F401  (only checked here: the search imports it through Tune)
@@ -392,10 +438,6 @@ def main(argv=None) -> int:
         except ConfigError as err:
             print(f"error: {err}", file=sys.stderr)
             return 2
-    out = args.out.resolve()
-    if out.exists() and not out.is_dir():
-        print(f"error: --out {args.out}: is a file, not a folder", file=sys.stderr)
-        return 2
     try:
         out.mkdir(parents=True, exist_ok=True)
         if not os.access(out, os.W_OK | os.X_OK):

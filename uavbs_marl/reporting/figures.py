@@ -15,6 +15,7 @@ from ..envs.render import draw_map
 from ..plans import GOAL
 from ..plots import flight_marks, label, pyplot, save_figure
 from ..references.bracket import certify
+from ..rundir import PNG_SOFTWARE, atomic_open
 from .tables import goal_groups, learner_order
 
 
@@ -24,17 +25,8 @@ def pictures(rows: list[dict], out_dir: Path, variant: str = "base") -> list[Pat
     one that decides whether it reaches the goal."""
     plt = pyplot()
     out_dir.mkdir(parents=True, exist_ok=True)
-    by_config = defaultdict(dict)
-    if variant == GOAL:
-        for (config, _), by_learner in goal_groups(rows).items():
-            by_config[config] = {k: min(runs, key=lambda r: r["summary"]["normalised_score"])
-                                 for k, runs in by_learner.items()}
-    else:
-        for r in sorted(rows, key=lambda r: r["seed"]):
-            if r["variant"] in (variant, "-"):
-                by_config[r["config"]].setdefault(r["learner"], r)
     paths = []
-    for name, learners in sorted(by_config.items()):
+    for name, learners in sorted(_picture_groups(rows, variant).items()):
         first = next(iter(learners.values()))
         sc = load_config(first["run_dir"] / "config.toml").scenario
         panels = [("reference", first["reference"]["trajectory"], first["reference"]["lower"])]
@@ -49,10 +41,32 @@ def pictures(rows: list[dict], out_dir: Path, variant: str = "base") -> list[Pat
         fig.suptitle(f"{name}: greedy flights of all UAVs" + (", each learner's goal setting" if variant == GOAL else ""))
         fig.tight_layout()
         path = out_dir / f"{name}_trajectories.png"
-        fig.savefig(path, dpi=90)
-        plt.close(fig)
+        try:
+            with atomic_open(path, "wb") as fh:  # atomically, with the project's mark (`rundir.check_replace`)
+                fig.savefig(fh, format="png", dpi=90, metadata={"Software": PNG_SOFTWARE})
+        finally:
+            plt.close(fig)
         paths.append(path)
     return paths
+
+
+def picture_paths(rows: list[dict], out_dir: Path, variant: str = "base") -> list[Path]:
+    """The files `pictures` writes into out_dir."""
+    return [out_dir / f"{name}_trajectories.png" for name in sorted(_picture_groups(rows, variant))]
+
+
+def _picture_groups(rows: list[dict], variant: str) -> dict:
+    """{config: {learner: the row pictured}}: see `pictures`."""
+    by_config = defaultdict(dict)
+    if variant == GOAL:
+        for (config, _), by_learner in goal_groups(rows).items():
+            by_config[config] = {k: min(runs, key=lambda r: r["summary"]["normalised_score"])
+                                 for k, runs in by_learner.items()}
+    else:
+        for r in sorted(rows, key=lambda r: r["seed"]):
+            if r["variant"] in (variant, "-"):
+                by_config[r["config"]].setdefault(r["learner"], r)
+    return by_config
 
 
 def paper_map(docs: Path) -> Path:
