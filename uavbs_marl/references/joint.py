@@ -21,7 +21,8 @@ upper bounds (`joint_optimum_2(collisions=True)`, `bound`) include every flight 
 
 `joint_optimum_2`: dynamic programming over (cell of UAV 0, cell of UAV 1, t): with W x H = 225 and
 T = 50 about 2.5 million states, 25 joint moves each (4 moves or a stay), vectorised over all cell
-pairs at once.
+pairs at once. `joint_dp_2` is that DP with its tables: the best joint move (or every tied one) from
+every joint state, which `experts.JointExpert` flies closed-loop.
 `best_response`: starting from each UAV's single optimum, each UAV in turn replans its exact best
 flight given the others' flights (`optimal.plan_flight` with a time-dependent cell reward), until no
 UAV improves: a strong centralised baseline, a lower bound of the joint optimum.
@@ -125,12 +126,43 @@ def flight_value(scenario, cells: np.ndarray, association: str = "max_snr") -> f
     return float(team_rate(scenario, cells[1:], association).mean())
 
 
+# The joint DP's moves of one UAV, by index: the env's four moves, then index N_ACTIONS, staying in place.
+JOINT_MOVES = [(int(DX[a]), int(DY[a])) for a in range(N_ACTIONS)] + [(0, 0)]
+# Two joint moves tie when their values differ by at most this share of the best (sums of T rates in
+# another order differ in their last bits).
+TIE_TOLERANCE = 1e-9
+
+
 def joint_optimum_2(scenario, association: str = "max_snr", collisions: bool = False, stays: bool = True) -> JointPlan:
-    """Exact best pair of flights for two UAVs (dynamic programming over both cells and time).
+    """Exact best pair of flights for two UAVs (dynamic programming over both cells and time, `joint_dp_2`).
 
     collisions: allow the two UAVs in one cell (off the landing cells), as the env does at a penalty:
     the value is then the best of every flight pair the env allows (an upper bound of the collision-free
     optimum). stays: allow staying in place where the env does (`optimal.stay_mask`)."""
+    V, choices = joint_dp_2(scenario, association, collisions, stays)
+    (x0, y0), (x1, y1) = scenario.landing.tolist()
+    if not np.isfinite(V[x0, y0, x1, y1]):
+        raise ValueError("no pair of collision-free flights returns both UAVs in time")
+    moves = JOINT_MOVES
+    cells = [[(x0, y0), (x1, y1)]]
+    for t in range(scenario.flight_time):
+        a0, a1 = divmod(int(choices[t, x0, y0, x1, y1]), len(moves))
+        x0, y0, x1, y1 = x0 + moves[a0][0], y0 + moves[a0][1], x1 + moves[a1][0], y1 + moves[a1][1]
+        cells.append([(int(x0), int(y0)), (int(x1), int(y1))])
+    cells = np.array(cells)
+    return JointPlan(float(V[tuple(scenario.landing.ravel())]) / scenario.flight_time, cells,
+                     "joint dynamic programming")
+
+
+def joint_dp_2(scenario, association: str = "max_snr", collisions: bool = False, stays: bool = True,
+               ties: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    """The joint DP of two UAVs over (cell of UAV 0, cell of UAV 1, t): (V, table).
+
+    V [W, H, W, H]: the best sum of the team's expected sum rates from t = 0 on, both UAVs home at T, from
+    every joint cell (-inf: no such flight pair). table [T, W, H, W, H]: from every joint state at step t,
+    int8 5 a0 + a1, the best joint move (a move 0..3 of `JOINT_MOVES`, or 4 a stay), the first best in
+    that order; with `ties`, uint32 bitmasks of every joint move within `TIE_TOLERANCE` of the best (bit
+    5 a0 + a1; 0 where no flight pair gets home). collisions and stays as in `joint_optimum_2`."""
     if scenario.n_uavs != 2:
         raise ValueError(f"joint_optimum_2 needs a scenario with 2 UAVs, got {scenario.n_uavs}")
     W, H, T = scenario.width, scenario.height, scenario.flight_time
@@ -147,8 +179,8 @@ def joint_optimum_2(scenario, association: str = "max_snr", collisions: bool = F
     allowed_cell = free[:, :, None, None] & free[None, None, :, :] & ~same
     stay = stay_mask(free) if stays else np.zeros((W, H), dtype=bool)
     V = np.where((dist[0][:, :, None, None] == 0) & (dist[1][None, None, :, :] == 0), 0.0, NEG)
-    choices = np.zeros((T, W, H, W, H), dtype=np.int8)
-    moves = [(int(DX[a]), int(DY[a])) for a in range(N_ACTIONS)] + [(0, 0)]  # index N_ACTIONS: stay
+    table = np.zeros((T, W, H, W, H), dtype=np.uint32 if ties else np.int8)
+    moves = JOINT_MOVES
     for t in range(T - 1, -1, -1):
         rem = T - t - 1
         if scenario.moving:  # the users where they are at the end of step t
@@ -159,6 +191,7 @@ def joint_optimum_2(scenario, association: str = "max_snr", collisions: bool = F
         can_stay = [stay | ((dist[n] == 0) & (rem == 0)) for n in range(2)]
         best = np.full((W, H, W, H), NEG)
         arg = np.zeros((W, H, W, H), dtype=np.int8)
+        candidates = []
         for a0, (dx0, dy0) in enumerate(moves):
             s0 = _shift(nxt, dx0, dy0, axes=(0, 1))
             if a0 == N_ACTIONS:
@@ -170,18 +203,16 @@ def joint_optimum_2(scenario, association: str = "max_snr", collisions: bool = F
                 better = cand > best
                 best = np.where(better, cand, best)
                 arg = np.where(better, len(moves) * a0 + a1, arg)
+                if ties:
+                    candidates.append(cand)
         V = best
-        choices[t] = arg
-    (x0, y0), (x1, y1) = scenario.landing.tolist()
-    if not np.isfinite(V[x0, y0, x1, y1]):
-        raise ValueError("no pair of collision-free flights returns both UAVs in time")
-    cells = [[(x0, y0), (x1, y1)]]
-    for t in range(T):
-        a0, a1 = divmod(int(choices[t, x0, y0, x1, y1]), len(moves))
-        x0, y0, x1, y1 = x0 + moves[a0][0], y0 + moves[a0][1], x1 + moves[a1][0], y1 + moves[a1][1]
-        cells.append([(int(x0), int(y0)), (int(x1), int(y1))])
-    cells = np.array(cells)
-    return JointPlan(float(V[tuple(scenario.landing.ravel())]) / T, cells, "joint dynamic programming")
+        if ties:
+            near = best - TIE_TOLERANCE * np.maximum(1.0, np.abs(best))
+            for j, cand in enumerate(candidates):
+                table[t] |= ((cand >= near) & np.isfinite(best)).astype(np.uint32) << np.uint32(j)
+        else:
+            table[t] = arg
+    return V, table
 
 
 def _shift(arr: np.ndarray, dx: int, dy: int, axes: tuple[int, int]) -> np.ndarray:
@@ -213,7 +244,7 @@ def best_response(scenario, association: str = "max_snr", max_rounds: int = 50, 
     for _ in range(max_rounds):
         improved = False
         for n in range(N):
-            reward = _cell_reward_given_others(scenario, cells, n, association)  # [T, W, H]
+            reward = cell_reward_given_others(scenario, cells, n, association)  # [T, W, H]
             plan = plan_flight(scenario.free_mask, scenario.distance_home[n], scenario.landing[n], reward)
             trial = cells.copy()
             trial[:, n] = plan.cells
@@ -244,7 +275,7 @@ def _separate(scenario, cells, association, only_colliding=False):
     for n in range(1, N):
         if only_colliding and not collides(scenario, cells[:, : n + 1]):
             continue
-        reward = _cell_reward_given_others(scenario, cells, n, association, others=range(n))
+        reward = cell_reward_given_others(scenario, cells, n, association, others=range(n))
         plan = plan_flight(scenario.free_mask, scenario.distance_home[n], scenario.landing[n], reward)
         cells = cells.copy()
         cells[:, n] = plan.cells
@@ -283,7 +314,7 @@ def _orthogonal_reward(rates, others, home, serve_all, out):
                 out[t, ox, oy] = -np.inf  # never share a cell in flight
 
 
-def _cell_reward_given_others(scenario, cells, n, association, others=None) -> np.ndarray:
+def cell_reward_given_others(scenario, cells, n, association, others=None) -> np.ndarray:
     """Team sum rate at each step t = 1..T for UAV n in each cell, the others on their flights."""
     N, T = scenario.n_uavs, scenario.flight_time
     W, H = scenario.width, scenario.height
