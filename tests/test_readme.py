@@ -145,6 +145,7 @@ QUICK = {
         "python -m uavbs_marl.sweep --quick --goal --configs paper_n2_shared --learners tabular --out {tmp}/models",
     "python -m uavbs_marl.docs --bench benchmarks/results.json": None,
     "python configs/generate.py": "python configs/generate.py --check",
+    "python -m benchmarks.bench_experts": "python -m benchmarks.bench_experts --quick --out {tmp}/experts.json",
     "python -m uavbs_marl.reference CONFIG": "python -m uavbs_marl.reference configs/paper_n3.toml --json",
     "python -m uavbs_marl.reference CONFIG [--n-uavs N] [--association A] [--json]":
         "python -m uavbs_marl.reference configs/paper_n1.toml --n-uavs 3 --association all --json",
