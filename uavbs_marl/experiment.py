@@ -38,12 +38,13 @@ from . import checkpoint, rundir
 from ._version import __version__
 from .agents import registry
 from .agents.learner import METRICS, TrainingInterrupted
-from .agents.registry import check_device, make_learner
+from .agents.registry import check_device
 from .config import ExperimentConfig, config_from_dict, load_config
 from .envs.families import DRAWN
 from .envs.rollout import random_policy, rollout
 from .plots import make_figures
 from .references.bracket import certify, closed
+from .references.experts import make_expert
 from .resources import check_experiment
 from .validation import ConfigError, dump_toml
 
@@ -326,6 +327,12 @@ class MetricsFile:
                 os.fsync(fd)
             finally:
                 os.close(fd)
+
+
+def make_learner(kind: str, cfg: ExperimentConfig):
+    """Learner `kind` of `cfg`, fresh (`registry.make_learner`), given the references' expert if it learns from one:
+    the library layer is where agents/ and references/ meet (neither imports the other)."""
+    return registry.make_learner(kind, cfg, expert=make_expert)
 
 
 class _Unchanged(Exception):

@@ -172,3 +172,49 @@ class MAPPOConfig(PPOConfig):
         "the critic reads each environment's global state once and outputs one value per UAV (N heads), "
         "instead of once per UAV with its id: the same inputs, N times fewer critic rows (an update's "
         "minibatches then hold whole env steps, all UAVs of one step together)")
+
+
+# --------------------------------------------------------------------------------------------------
+# Learning from the expert (agents/imitation.py): behaviour cloning and DAgger
+
+
+@dataclass
+class BCConfig:
+    episodes: int = param(
+        2048, int_in(1, 10**9),
+        "training episodes: flights collected (by the expert, perturbed) and labelled; train(n) rounds n up to a "
+        "multiple of n_envs. Each round of n_envs episodes is followed by gradient_steps steps on the aggregate")
+    n_envs: int = param(64, int_in(1, 65536), "episodes per round, flown side by side on the batched world")
+    hidden: int = param(64, int_in(1, 4096), "units of each of the two hidden layers (PPO's actor's, so that PPO can start from it)")
+    activation: str = param("tanh", one_of("tanh", "relu"), "the hidden layers' nonlinearity (PPO's actor's)")
+    fast_tanh: bool = param(True, boolean(), "tanh computed as 2 sigmoid(2x) - 1 (PPO's actor's)")
+    share_parameters: bool = param(True, boolean(), "one network for all UAVs with a one-hot UAV id (else one per UAV)")
+    lr: float = param(0.001, float_in(0.0, 1.0, lo_open=True), "Adam step size")
+    batch_size: int = param(256, int_in(1, 1 << 20), "env steps per gradient step, drawn uniformly from the aggregate")
+    gradient_steps: int = param(
+        100, int_in(0, 10**6),
+        "gradient steps after each round: 100 steps of 256 = 25,600 draws, about 8 passes over a round of 64 "
+        "episodes of T = 50")
+    aggregate_size: int = param(
+        50_000, int_in(1, 10**8),
+        "env steps kept in the aggregate (the oldest dropped beyond it), saved in the checkpoint: a map "
+        "observation of 15 x 15 is 2.7 kB a step in float16, so 50,000 steps are 135 MB")
+    perturb: float = param(
+        0.2, float_in(0.0, 1.0),
+        "probability that a UAV's move is a uniformly random allowed move instead of the flying policy's: the "
+        "states off the expert's flights are visited, and labelled, too (coverage)")
+    torch_threads: int = param(1, int_in(0, 1024), "torch.set_num_threads at construction (0: leave as is)")
+
+
+@dataclass
+class DAggerConfig(BCConfig):
+    """BC's settings, the flights flown by the learner itself, mixed with the expert (Ross et al. 2011)."""
+
+    beta_start: float = param(
+        1.0, float_in(0.0, 1.0),
+        "share of the moves the expert makes in the first round (1: the first round is behaviour cloning)")
+    beta_decay: float = param(
+        0.5, float_in(0.0, 1.0),
+        "beta falls by this factor each round (beta_i = beta_start beta_decay^i): after 7 rounds the learner flies "
+        "99 % of the moves")
+    perturb: float = param(0.05, float_in(0.0, 1.0), "probability of a uniformly random allowed move (as BC's)")

@@ -26,7 +26,7 @@ from .. import checkpoint, resources
 from ..envs.pool import MapPool
 from ..envs.world import GLOBAL_MAP_CHANNELS, REWARD_SHARING, observation_size
 from ..validation import ConfigError
-from .hyperparams import DQNConfig, IPPOConfig, MAPPOConfig, QMIXConfig, VDNConfig
+from .hyperparams import BCConfig, DAggerConfig, DQNConfig, IPPOConfig, MAPPOConfig, QMIXConfig, VDNConfig
 from .learner import Learner
 from .tabular import TabularConfig, TabularLearner
 
@@ -66,6 +66,9 @@ class LearnerSpec:
     describe: (part, hyper, scenario) -> (field, value, advice) for a part of `memory` too large, or None.
     policy_memory: (episodes, n_uavs, hyper, observe_others) -> bytes of its greedy policy's temporaries.
     summary: (learner, cfg) -> extra entries of its summary.json record.
+    expert: learns from an expert: its build then takes the keyword `expert`, a factory (n_uavs, association) ->
+        expert (`references.experts.make_expert`), which the library layer passes (`experiment.make_learner`:
+        agents/ never import references/); None where the learner is built only to fly or be evaluated.
     """
 
     name: str
@@ -85,6 +88,7 @@ class LearnerSpec:
     describe: Callable[[str, Any, Any], tuple[str, Any, str] | None] | None = None
     policy_memory: Callable[[int, int, Any, bool], int] = resources.table_policy_bytes
     summary: Callable[[Any, Any], dict] | None = None
+    expert: bool = False
     extra: dict = field(default_factory=dict, compare=False)  # room for a plugin's own notes
 
 
@@ -137,13 +141,16 @@ def learners_of(agent: str) -> list[str]:
     return [agent]
 
 
-def make_learner(name: str, cfg) -> Learner:
-    """Learner `name` of an `ExperimentConfig`, fresh."""
+def make_learner(name: str, cfg, expert: Callable[[int, str], Any] | None = None) -> Learner:
+    """Learner `name` of an `ExperimentConfig`, fresh. `expert`: the factory of the expert a learner that learns
+    from one is given (`LearnerSpec.expert`; the library layer passes references.experts.make_expert)."""
     env, spec = cfg.env, LEARNERS[name]
     extra = {}
     if spec.maps:
         extra["pool"] = None if cfg.family is None else MapPool(cfg.family, cfg.template, env.map_pool,
                                                                 env.map_refresh, cfg.train.seed)
+    if spec.expert:
+        extra["expert"] = expert
     return spec.build(cfg.resolved_scenario(), getattr(cfg, name), env, cfg.train.seed, cfg.train.device, **extra)
 
 
@@ -214,11 +221,11 @@ def _tabular_describe(part, hyper, scenario):
 def _torch_build(module: str, name: str, **extra):
     """The build of a torch learner, agents/<module>.py's class `name`: every one takes the world's modes, the
     observation flag, the seed and the device (and `extra`, PPO's centralised critic)."""
-    def build(scenario, hyper, env, seed, device, **maps):
-        if maps:  # a learner that reads maps: the observation and the family's pool
-            maps["observation"] = env.observation
+    def build(scenario, hyper, env, seed, device, **given):
+        if "pool" in given:  # a learner that reads maps: the observation and the family's pool (and an expert)
+            given["observation"] = env.observation
         return torch_learner(module, name)(scenario, hyper, env.association, env.reward_sharing, env.observe_others,
-                                           seed=seed, device=device, **extra, **maps)
+                                           seed=seed, device=device, **extra, **given)
 
     return build
 
@@ -322,4 +329,46 @@ register(LearnerSpec(
     "mappo", MAPPOConfig, _torch_build("ppo", "PPOLearner", centralised=True), 1024, "torch", "MAPPO", "tab:brown",
     uses_device=True, maps=True,
     memory=_ppo_memory("MAPPO", True), policy_memory=_ppo_policy))
+
+
+def _imitation_memory(label: str):
+    """The aggregate (observations float16 for a map view, float32 else; masks, optimal sets, seeds), the actor
+    with Adam's moments, the world and a minibatch's activations, the expert's tables (one map's)."""
+    def memory(scenario, hyper, env):
+        N, K, T, W, H = scenario.n_uavs, scenario.n_users, scenario.flight_time, scenario.width, scenario.height
+        view = getattr(env, "observation", "position")
+        D = observation_size(N, env.observe_others, view, W, H)
+        row = N * D * (2 if view != "position" else 4) + 2 * N * 4 + 8
+        params = (D + N) * hyper.hidden + hyper.hidden ** 2 + 4 * hyper.hidden
+        rows = hyper.batch_size * N
+        step = rows * (4 * 4 * hyper.hidden + 4 * D) + (rows * 4 * 2 * 2 * 12 * W * H if view != "position" else 0)
+        tables = 2 * T * (W * H) ** 2 if N == 2 else 16 * N * (T + 1) * W * H
+        return {f"{label} aggregate": hyper.aggregate_size * row,
+                f"{label} network, gradients and Adam moments": 16 * params * (1 if hyper.share_parameters else N),
+                f"{label} world, minibatch and expert tables": resources.world_bytes(hyper.n_envs, N, K) + step + tables}
+
+    return memory
+
+
+def _imitation_describe(part, hyper, scenario):
+    if "aggregate" in part:
+        name = "dagger" if isinstance(hyper, DAggerConfig) else "bc"
+        return f"{name}.aggregate_size", hyper.aggregate_size, "keep fewer env steps in the aggregate"
+    return None
+
+
+def _imitation_summary(learner, cfg) -> dict:
+    return {"label_accuracy": learner.accuracy, "rounds": learner.rounds, "aggregate_rows": learner.aggregate.count,
+            "expert_exact": None if learner.expert is None else bool(learner.expert.exact)}
+
+
+# Behaviour cloning and DAgger: one round of n_envs episodes, its labels and its gradient steps is the unit of train()
+register(LearnerSpec(
+    "bc", BCConfig, _torch_build("imitation", "ImitationLearner", dagger=False), 256, "torch", "BC", "tab:olive",
+    uses_device=True, maps=True, expert=True, memory=_imitation_memory("BC"), describe=_imitation_describe,
+    policy_memory=_ppo_policy, summary=_imitation_summary))
+register(LearnerSpec(
+    "dagger", DAggerConfig, _torch_build("imitation", "ImitationLearner", dagger=True), 256, "torch", "DAgger",
+    "tab:cyan", uses_device=True, maps=True, expert=True, memory=_imitation_memory("DAgger"),
+    describe=_imitation_describe, policy_memory=_ppo_policy, summary=_imitation_summary))
 load_plugins()

@@ -1,0 +1,100 @@
+"""Behaviour cloning and DAgger (agents/imitation.py): they learn a small map to its optimum, resume exactly, read a
+family's maps through the map encoder without ever labelling a held-out map, and refuse what they cannot do."""
+
+import dataclasses
+import tomllib
+
+import numpy as np
+import pytest
+import torch
+from helpers import SMALL, stopped_and_resumed
+
+from uavbs_marl import experiment
+from uavbs_marl.agents import registry
+from uavbs_marl.agents.encoder import MapEncoder
+from uavbs_marl.agents.imitation import optimal_set_loss
+from uavbs_marl.envs.families import HELD_OUT_START
+from uavbs_marl.envs.rollout import rollout
+from uavbs_marl.evaluate import main as evaluate_main
+from uavbs_marl.references.optimal import optimal_single
+from uavbs_marl.validation import ConfigError
+
+QUICK = {"n_envs": 16, "gradient_steps": 40, "batch_size": 128}
+
+
+def small(agent, episodes=64, **hyper):
+    data = tomllib.loads(SMALL)
+    data[agent] = {**QUICK, **hyper}
+    return experiment.resolve(data, agent=agent, episodes=episodes)
+
+
+@pytest.mark.parametrize("agent", ["bc", "dagger"])
+def test_it_learns_a_small_map_to_its_optimum(agent):
+    cfg = small(agent, episodes=64)
+    learner = experiment.make_learner(agent, cfg)
+    m = learner.train(64)  # 4 rounds of 16 episodes, 40 gradient steps each
+    sc = cfg.resolved_scenario()
+    r = rollout(sc, learner.policy, expected=True)
+    assert r.mean_sum_rate[0] == pytest.approx(optimal_single(sc, stays=False).value, rel=1e-12)
+    assert m["loss"][-1] < m["loss"][0] and learner.accuracy > 0.9
+    if agent == "dagger":  # beta halves each round: the learner flies more and more of the moves
+        assert m["epsilon"][::16].tolist() == [1.0, 0.5, 0.25, 0.125]
+    else:
+        assert (m["epsilon"] == 1.0).all()
+
+
+@pytest.mark.parametrize("agent", ["bc", "dagger"])
+def test_a_stopped_run_resumes_to_the_same_metrics(agent, tmp_path, monkeypatch):
+    monkeypatch.setitem(registry.LEARNERS, agent, dataclasses.replace(registry.LEARNERS[agent], chunk=16))
+    cfg = small(agent, episodes=48, gradient_steps=10)
+    part = stopped_and_resumed(cfg, tmp_path, monkeypatch, stop_at=16)
+    assert evaluate_main([str(part), "--episodes", "4"]) == 0
+
+
+def test_dagger_over_a_family_reads_maps_and_labels_training_maps_only():
+    cfg = experiment.resolve("configs/family_uniform_n1.toml", agent="dagger", episodes=8)
+    cfg = experiment.resolve({**cfg.to_dict(), "dagger": {"n_envs": 4, "gradient_steps": 2, "batch_size": 32},
+                              "env": {**cfg.to_dict()["env"], "map_pool": 4, "map_refresh": 2}})
+    learner = experiment.make_learner("dagger", cfg)
+    assert isinstance(learner.actor[0], MapEncoder)
+    seen = set()
+    for _ in range(2):
+        learner.train(4)
+        seen |= set(learner.pool.seeds)
+    seeds = learner.aggregate.seeds()
+    assert len(seeds) == 2 * 4 * cfg.scenario.flight_time
+    assert (seeds < HELD_OUT_START).all() and set(seeds.tolist()) <= seen and len(set(seeds.tolist())) > 1
+    assert not set(seeds.tolist()) & set(cfg.family.held_out_seeds())
+
+
+def test_the_optimal_set_loss_credits_any_tied_move():
+    logp = torch.log(torch.tensor([[0.5, 0.3, 0.2, 0.0]]))
+    both = torch.tensor([[True, True, False, False]])
+    assert float(optimal_set_loss(logp, both)) == pytest.approx(-np.log(0.8))
+    assert float(optimal_set_loss(logp, torch.tensor([[False, False, True, False]]))) == pytest.approx(-np.log(0.2))
+
+
+def test_without_an_expert_it_flies_and_loads_but_refuses_to_train():
+    cfg = small("bc")
+    learner = registry.make_learner("bc", cfg)  # as the evaluator builds it: no expert
+    assert rollout(cfg.resolved_scenario(), learner.policy).landed.all()
+    with pytest.raises(RuntimeError, match="bc learns from the expert"):
+        learner.train(16)
+
+
+def test_a_checkpoint_of_the_other_learner_or_settings_is_refused():
+    bc = experiment.make_learner("bc", small("bc"))
+    dagger = experiment.make_learner("dagger", small("dagger"))
+    with pytest.raises(ValueError, match="learner"):
+        bc.load_state_dict(dagger.state_dict())
+    wider = experiment.make_learner("bc", small("bc", hidden=32))
+    with pytest.raises(ValueError, match="cfg"):
+        wider.load_state_dict(bc.state_dict())
+
+
+@pytest.mark.parametrize("table, value, field", [
+    ({"perturb": 1.5}, 1.5, "bc.perturb"), ({"aggregate_size": 0}, 0, "bc.aggregate_size"),
+    ({"activation": "gelu"}, "gelu", "bc.activation")])
+def test_bad_settings_are_named(table, value, field):
+    with pytest.raises(ConfigError, match=field.replace(".", r"\.")):
+        small("bc", **table)

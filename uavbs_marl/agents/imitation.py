@@ -1,0 +1,304 @@
+"""Learning from the expert: behaviour cloning (`bc`) and DAgger (`dagger`, Ross, Gordon and Bagnell 2011).
+
+The expert (`references.experts`: exact for one or two UAVs, a best response from three) gives, for every state of
+the batched world, each UAV's set of optimal actions. This module never imports it: agents/ and references/ stay
+apart (tests/test_imports.py). The library layer (`experiment.make_learner`) passes the learner a factory,
+``expert(n_uavs, association) -> expert``, and the learner asks the expert it makes for ``labels(world)``; a
+learner built without one (to be evaluated) flies and loads, and refuses only to train.
+
+One learner class, read top to bottom:
+
+1. **Rounds.** A round flies n_envs whole episodes in lockstep on the compiled `World` (the config's map, or a
+   family's training maps: `envs.pool.MapPool`). At each step every UAV's move is the expert's with probability
+   beta, else the learner's own greedy move; then, with probability `perturb`, a uniformly random allowed move
+   instead (the states off the expert's flights). `bc`: beta = 1 (the expert's states, perturbed). `dagger`:
+   beta_i = beta_start beta_decay^i in round i, so the learner soon flies its own flights and the expert labels
+   the states it leads to.
+2. **Labels and the aggregate.** Every visited state is labelled by the expert (its optimal set per UAV) and
+   appended, with the observation, the action mask and the map seed, to the aggregate (the last `aggregate_size`
+   env steps). The aggregate is saved in the checkpoint: a resumed run trains on the same rows.
+3. **Training.** `gradient_steps` Adam steps on minibatches drawn uniformly from the aggregate. The loss is the
+   negative log of the probability the policy gives the optimal set, -log sum_{a optimal} pi(a | o), with the
+   masked moves at probability 0: where moves tie, any optimal move is right.
+
+The network is PPO's actor (`ppo.GroupMLP`, on `encoder.MapEncoder`'s features for a map view, a one-hot UAV id
+with shared parameters), so that PPO could start from it. The policy is its most likely allowed move.
+
+Metrics per episode (`METRICS`): the flown episodes' mean_sum_rate, return, safety, bumps and collisions (flights
+of the mixture, not the greedy policy: the run's evaluation scores that); epsilon: the share of moves the expert
+made (beta, for dagger); step_size: Adam's; loss: the round's mean loss. `accuracy` (summary.json): the share of
+the round's visited UAV steps where the learner's greedy move was optimal, before the round's training.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict
+
+import numpy as np
+import torch
+
+from ..envs.pool import map_signature, pool_world, start_rollout
+from ..envs.world import N_ACTIONS, World, map_shape, observation_size
+from ..validation import check_bool, check_int, from_table, to_table
+from .adam import Adam
+from .dqn import resolve_device
+from .encoder import MapEncoder, map_network
+from .hyperparams import BCConfig, DAggerConfig
+from .learner import METRICS, TrainingInterrupted
+from .ppo import GroupMLP, masked_log_probs
+
+ROLLOUT_STREAM = 0x696D6974  # "imit": the mixture's and the perturbation's generator is (seed, ROLLOUT_STREAM)
+
+
+def optimal_set_loss(logp: torch.Tensor, optimal: torch.Tensor) -> torch.Tensor:
+    """-mean log sum_{a in optimal} pi(a): logp [..., 4] masked log-probabilities, optimal bool [..., 4]."""
+    return -torch.logsumexp(logp.masked_fill(~optimal, float("-inf")), dim=-1).mean()
+
+
+class Aggregate:
+    """The labelled env steps, a ring of `size` rows: observations [N, D] (float16 for a map view: 0/1 cells,
+    counts and rates in [0, 1]), action masks and optimal sets [N, 4], the map seed of each row."""
+
+    def __init__(self, size: int, n_uavs: int, obs_dim: int, map_view: bool):
+        self.size, self.count, self.head = size, 0, 0
+        dtype = torch.float16 if map_view else torch.float32
+        self.obs = torch.zeros(size, n_uavs, obs_dim, dtype=dtype)
+        self.mask = torch.zeros(size, n_uavs, N_ACTIONS, dtype=torch.bool)
+        self.optimal = torch.zeros(size, n_uavs, N_ACTIONS, dtype=torch.bool)
+        self.seed = torch.zeros(size, dtype=torch.int64)
+
+    def add(self, obs: np.ndarray, mask: np.ndarray, optimal: np.ndarray, seeds: np.ndarray) -> None:
+        n = len(obs)
+        rows = (self.head + torch.arange(n)) % self.size
+        self.obs[rows] = torch.from_numpy(obs).to(self.obs.dtype)
+        self.mask[rows] = torch.from_numpy(mask)
+        self.optimal[rows] = torch.from_numpy(optimal)
+        self.seed[rows] = torch.from_numpy(np.asarray(seeds, dtype=np.int64))
+        self.head = (self.head + n) % self.size
+        self.count = min(self.count + n, self.size)
+
+    def seeds(self) -> np.ndarray:
+        """The map seeds of the rows held (a family's training split only: tests/test_imitation.py)."""
+        return self.seed[: self.count].numpy()
+
+    def state_dict(self) -> dict:
+        n = self.count
+        return {"count": n, "head": self.head, "obs": self.obs[:n].clone(), "mask": self.mask[:n].clone(),
+                "optimal": self.optimal[:n].clone(), "seed": self.seed[:n].clone()}
+
+    def load_state_dict(self, d: dict) -> None:
+        n = int(d["count"])
+        if n > self.size or d["obs"].shape[1:] != self.obs.shape[1:]:
+            raise ValueError(f"the checkpoint's aggregate ({n} rows of {tuple(d['obs'].shape[1:])}) does not fit "
+                             f"this learner's ({self.size} rows of {tuple(self.obs.shape[1:])})")
+        self.count, self.head = n, int(d["head"])
+        for name in ("obs", "mask", "optimal", "seed"):
+            getattr(self, name)[:n] = d[name]
+
+
+class ImitationLearner:
+    """`bc` or `dagger` (`dagger`) for the N UAVs of `scenario` (module docstring).
+
+    Args:
+        scenario, cfg: the `Scenario` and a `BCConfig` / `DAggerConfig`.
+        association, reward_sharing: the world's modes (the expert values the team's sum rate; the reward only
+            enters the metrics).
+        observe_others: append the other UAVs' (x, y) to each UAV's observation (the position view).
+        seed: seeds the weights, the minibatches, the mixture and the perturbations, the fading streams.
+        device: "cpu", "cuda" or "auto".
+        dagger: the learner flies, mixed with the expert by beta (else behaviour cloning: the expert flies).
+        observation: "position", "map" or "map_centred" (`World.observations`).
+        pool: an `envs.pool.MapPool`: fly its maps (else `scenario`).
+        expert: the factory (n_uavs, association) -> expert (`references.experts.make_expert`); None: this
+            learner flies and loads a checkpoint, but cannot train.
+    """
+
+    def __init__(self, scenario, cfg: BCConfig | None = None, association: str = "max_snr",
+                 reward_sharing: str = "team", observe_others: bool = False, seed: int = 0, device: str = "cpu",
+                 dagger: bool = False, observation: str = "position", pool=None, expert=None):
+        self.dagger = check_bool("dagger", dagger)
+        cls = type(cfg) if cfg is not None else (DAggerConfig if self.dagger else BCConfig)
+        self.name = "dagger" if self.dagger else "bc"
+        self.cfg = c = from_table(cls, to_table(cfg if cfg is not None else cls()), self.name)
+        self.scenario = scenario
+        self.association, self.reward_sharing = association, reward_sharing
+        self.observe_others = check_bool("observe_others", observe_others)
+        self.seed = check_int("seed", seed, 0, 2**63 - 1)
+        self.device = resolve_device(device)
+        if c.torch_threads:
+            torch.set_num_threads(c.torch_threads)
+        self.view, self.pool = observation, pool
+        self.world = pool_world(scenario, c.n_envs, association, reward_sharing, pool)
+        self.expert = None if expert is None else expert(scenario.n_uavs, association)
+        self.n_uavs = N = scenario.n_uavs
+        W, H = scenario.width, scenario.height
+        self.obs_dim = observation_size(N, self.observe_others, observation, W, H)
+        self.n_nets = 1 if c.share_parameters else N
+        self.actor_in = self.obs_dim + (N if c.share_parameters else 0)
+        self.torch_gen = torch.Generator(device="cpu").manual_seed(self.seed)
+        self.rng = np.random.default_rng([self.seed, ROLLOUT_STREAM])
+        shape = map_shape(W, H, observation == "map_centred")
+        encoder = None if observation == "position" else MapEncoder(self.n_nets, shape, self.torch_gen,
+                                                                     centred=observation == "map_centred")
+        width = self.actor_in if encoder is None else encoder.out_size(self.actor_in)
+        head = GroupMLP(self.n_nets, width, c.hidden, N_ACTIONS, 0.01, self.torch_gen, c.activation, c.fast_tanh)
+        self.actor = map_network(encoder, head).to(self.device)
+        self.optimizer = Adam(self.actor.parameters(), lr=c.lr, eps=1e-5)
+        self.aggregate = Aggregate(c.aggregate_size, N, self.obs_dim, observation != "position")
+        self._eye = torch.eye(N, device=self.device)
+        self.episode = 0
+        self.rounds = 0
+        self.world_seeded = False
+        self.accuracy = float("nan")  # the last round's, before its training
+
+    # ---------------------------------------------------------------------------------------------
+    # the network on [B, N, ...] per-UAV rows
+
+    def _inputs(self, obs: torch.Tensor) -> torch.Tensor:
+        """[B, N, D] -> [G, M, D'] (a shared network: G = 1, M = B N, with the one-hot id)."""
+        B, N = obs.shape[:2]
+        if self.n_nets == 1:
+            return torch.cat([obs, self._eye.expand(B, N, N)], dim=-1).reshape(1, B * N, -1)
+        return obs.transpose(0, 1)
+
+    def _per_uav(self, x: torch.Tensor, B: int) -> torch.Tensor:
+        if self.n_nets == 1:
+            return x.reshape(B, self.n_uavs, *x.shape[2:])
+        return x.transpose(0, 1)
+
+    def log_probs(self, obs: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+        """Masked log pi [B, N, 4] of observations [B, N, D] and masks [B, N, 4]."""
+        logits = self._per_uav(self.actor(self._inputs(obs.to(self.device, torch.float32))), obs.shape[0])
+        return masked_log_probs(logits, mask.to(self.device))
+
+    def policy(self, world: World) -> np.ndarray:
+        """The most likely allowed move of each UAV [B, N] in `world` (a `rollout` policy: deterministic)."""
+        if world.n_uavs != self.n_uavs:
+            raise ValueError(f"the world has {world.n_uavs} UAVs, the learner {self.n_uavs}")
+        with torch.no_grad():
+            obs = torch.from_numpy(world.observations(self.observe_others, self.view))
+            mask = torch.from_numpy(world.action_masks().astype(bool))
+            return self.log_probs(obs, mask).argmax(-1).cpu().numpy()
+
+    # ---------------------------------------------------------------------------------------------
+    # training
+
+    def beta(self) -> float:
+        """The share of moves the expert makes in the next round."""
+        return self.cfg.beta_start * self.cfg.beta_decay ** self.rounds if self.dagger else 1.0
+
+    def train(self, n_episodes: int, should_stop=None) -> dict[str, np.ndarray]:
+        """Train the next `n_episodes` (rounded up to a multiple of n_envs): rounds of a rollout, its labels and
+        gradient_steps steps. One value per episode of each of `METRICS`. `should_stop` is asked before every
+        batched step and gradient step (then `TrainingInterrupted`: reload the last checkpoint)."""
+        if self.expert is None:
+            raise RuntimeError(f"{self.name} learns from the expert: build it through uavbs_marl.experiment "
+                               f"(experiment.make_learner), which gives it references.experts.make_expert")
+        c = self.cfg
+        n_episodes = check_int("n_episodes", n_episodes, 0, 10**9)
+        B = c.n_envs
+        n_rounds = -(-n_episodes // B)
+        logs = {k: np.zeros(n_rounds * B) for k in METRICS}
+        for r in range(n_rounds):
+            beta = self.beta()
+            episode_logs = self._collect(beta, should_stop)
+            loss = self._fit(should_stop)
+            s = slice(r * B, (r + 1) * B)
+            for k, v in episode_logs.items():
+                logs[k][s] = v
+            logs["epsilon"][s] = beta
+            logs["step_size"][s] = c.lr
+            logs["loss"][s] = loss
+            self.episode += B
+            self.rounds += 1
+        return logs
+
+    def _collect(self, beta: float, should_stop) -> dict[str, np.ndarray]:
+        """One round's rollout of B episodes, every state labelled into the aggregate; the episodes' metrics."""
+        c, world, T, B, N = self.cfg, self.world, self.scenario.flight_time, self.cfg.n_envs, self.n_uavs
+        self.world_seeded = start_rollout(world, self.pool, self.seed, self.world_seeded)
+        seeds_of_slots = np.asarray(self.pool.seeds if self.pool is not None else [0], dtype=np.int64)
+        sum_rate, safety, bumps, coll = (np.zeros(B) for _ in range(4))
+        ret = np.zeros((B, N))
+        right = 0
+        for _ in range(T):
+            if should_stop is not None and should_stop():
+                raise TrainingInterrupted(f"stopped inside the rollout of episodes {self.episode}.."
+                                          f"{self.episode + B - 1}")
+            obs = world.observations(self.observe_others, self.view)
+            mask = world.action_masks().astype(bool)
+            expert_moves, optimal = self.expert.labels(world)
+            with torch.no_grad():
+                own = self.log_probs(torch.from_numpy(obs), torch.from_numpy(mask)).argmax(-1).cpu().numpy()
+            right += int(optimal[np.arange(B)[:, None], np.arange(N)[None], own].sum())
+            # the mixture, then the perturbation: both drawn whatever beta, so the stream does not depend on it
+            use_expert = self.rng.random((B, N)) < beta
+            moves = np.where(use_expert, expert_moves, own)
+            perturbed = self.rng.random((B, N)) < c.perturb
+            choice = (self.rng.random((B, N, N_ACTIONS)) * mask).argmax(-1)  # a uniform allowed move
+            moves = np.where(perturbed & mask.any(-1), choice, moves)
+            self.aggregate.add(obs, mask, optimal, seeds_of_slots[world.state.map])
+            out = world.step(moves.astype(np.int64))
+            ret += out.reward
+            sum_rate += out.link_rate.sum(axis=(1, 2))
+            safety += out.safety.sum(axis=1)
+            bumps += out.bump.sum(axis=1)
+            coll += out.collide.sum(axis=1)
+        self.accuracy = right / (T * B * N)
+        return {"mean_sum_rate": sum_rate / T, "return": ret.mean(axis=1), "safety": safety, "bumps": bumps,
+                "collisions": coll}
+
+    def _fit(self, should_stop) -> float:
+        """gradient_steps Adam steps on minibatches of the aggregate; the mean loss (nan with none)."""
+        c, agg = self.cfg, self.aggregate
+        losses = []
+        for _ in range(c.gradient_steps):
+            if should_stop is not None and should_stop():
+                raise TrainingInterrupted("stopped inside the training of a round")
+            rows = torch.randint(0, agg.count, (c.batch_size,), generator=self.torch_gen)
+            logp = self.log_probs(agg.obs[rows], agg.mask[rows])
+            loss = optimal_set_loss(logp, agg.optimal[rows].to(self.device))
+            self.optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            self.optimizer.step()
+            losses.append(float(loss.detach()))
+        return float(np.mean(losses)) if losses else float("nan")
+
+    # ---------------------------------------------------------------------------------------------
+    # checkpoints
+
+    def signature(self) -> dict:
+        return {"learner": self.name, "scenario": self.scenario.to_dict(), "cfg": asdict(self.cfg),
+                "association": self.association, "reward_sharing": self.reward_sharing,
+                "observe_others": self.observe_others, "n_nets": self.n_nets, "actor_in": self.actor_in,
+                **map_signature(self.view, self.pool)}
+
+    def state_dict(self) -> dict:
+        """Everything a resumed run needs to continue exactly like an uninterrupted one, the aggregate included."""
+        return {"signature": self.signature(), "episode": self.episode, "rounds": self.rounds,
+                "accuracy": self.accuracy, "actor": self.actor.state_dict(), "optimizer": self.optimizer.state_dict(),
+                "torch_gen": self.torch_gen.get_state(), "rng": self.rng.bit_generator.state,
+                "world": {"rng": torch.from_numpy(self.world.state.rng.view(np.int64).copy()),
+                          "seeded": self.world_seeded},
+                "pool": None if self.pool is None else self.pool.state_dict(),
+                "aggregate": self.aggregate.state_dict()}
+
+    def load_state_dict(self, d: dict) -> None:
+        """Restore a `state_dict`; refuses one of another learner, scenario, configuration or shape."""
+        if not isinstance(d, dict) or "signature" not in d:
+            raise ValueError(f"not a {self.name} checkpoint (no 'signature' entry)")
+        mine, theirs = self.signature(), dict(d["signature"])
+        diff = sorted(k for k in set(mine) | set(theirs) if mine.get(k) != theirs.get(k))
+        if diff:
+            raise ValueError(f"checkpoint does not match this learner: {', '.join(diff)} differ")
+        self.episode, self.rounds = int(d["episode"]), int(d["rounds"])
+        self.accuracy = float(d["accuracy"])
+        self.actor.load_state_dict(d["actor"])
+        self.optimizer.load_state_dict(d["optimizer"])
+        self.torch_gen.set_state(d["torch_gen"])
+        self.rng.bit_generator.state = d["rng"]
+        self.world.set_rng_state(d["world"]["rng"].numpy().view(np.uint64))
+        self.world_seeded = bool(d["world"]["seeded"])
+        if self.pool is not None:
+            self.pool.load_state_dict(d["pool"], self.world)
+        self.aggregate.load_state_dict(d["aggregate"])
