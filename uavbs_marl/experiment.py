@@ -329,10 +329,61 @@ class MetricsFile:
                 os.close(fd)
 
 
-def make_learner(kind: str, cfg: ExperimentConfig):
+def make_learner(kind: str, cfg: ExperimentConfig, warm: bool = True):
     """Learner `kind` of `cfg`, fresh (`registry.make_learner`), given the references' expert if it learns from one:
-    the library layer is where agents/ and references/ meet (neither imports the other)."""
-    return registry.make_learner(kind, cfg, expert=make_expert)
+    the library layer is where agents/ and references/ meet (neither imports the other). With `warm` and an
+    `init_from` in its section, started from that run's actor (`warm_start`)."""
+    learner = registry.make_learner(kind, cfg, expert=make_expert)
+    source = getattr(getattr(cfg, kind), "init_from", "")
+    if warm and source:
+        warm_start(learner, kind, cfg, Path(source))
+    return learner
+
+
+WARM_SOURCES = ("dagger", "bc")  # the learners whose actor a PPO learner can start from (PPO's own network)
+
+
+def warm_source(kind: str, cfg: ExperimentConfig, source: Path) -> tuple[str, dict]:
+    """(learner, checkpoint state) of the bc or dagger run `source` that `kind` of `cfg` may start from; refuses,
+    naming what differs, a folder that is no such run or whose actor has another shape (map size, N, observation,
+    network) or was trained for another association."""
+    field = f"{kind}.init_from"
+    if not (source / rundir.CONFIG).is_file():
+        raise ConfigError(field, str(source), "is not a run directory (no config.toml in it)")
+    src_cfg = load_config(source / rundir.CONFIG)
+    found = [k for k in WARM_SOURCES if checkpoint.checkpoint_path(source, k).exists()]
+    if not found:
+        held = [k for k in registry.LEARNERS if checkpoint.checkpoint_path(source, k).exists()]
+        raise ConfigError(field, str(source), f"holds no bc or dagger checkpoint to start {kind} from (it holds "
+                                              f"{', '.join(held) or 'no checkpoint'}; only an imitation learner's "
+                                              "actor is PPO's network)")
+    src_kind = found[0]
+    state, _ = checkpoint.load(source, src_kind, src_cfg.to_dict())
+    sig, mine = state["signature"], cfg.resolved_scenario()
+    theirs = sig["scenario"]
+    want = {"UAVs (n_uavs)": (len(theirs["landing"]), mine.n_uavs),
+            "grid width": (theirs["width"], mine.width), "grid height": (theirs["height"], mine.height),
+            "env.observation": (sig.get("view", "position"), cfg.env.observation),
+            "env.observe_others": (sig["observe_others"], cfg.env.observe_others),
+            "env.association": (sig["association"], cfg.env.association),
+            f"{kind}.hidden": (sig["cfg"]["hidden"], getattr(cfg, kind).hidden),
+            f"{kind}.activation": (sig["cfg"]["activation"], getattr(cfg, kind).activation),
+            f"{kind}.share_parameters": (sig["cfg"]["share_parameters"], getattr(cfg, kind).share_parameters)}
+    diff = [f"{name} {a!r} there, {b!r} here" for name, (a, b) in want.items() if a != b]
+    if diff:
+        raise ConfigError(field, str(source), f"holds a {src_kind} actor of another shape than this {kind}'s: "
+                                              + "; ".join(diff))
+    return src_kind, state
+
+
+def warm_start(learner, kind: str, cfg: ExperimentConfig, source: Path) -> None:
+    """Start PPO learner `kind` from the bc or dagger actor of run `source` (`warm_source`), its critic regressed on
+    that actor's returns (`PPOLearner.warm_start`; docs/experts.md)."""
+    if not hasattr(learner, "warm_start"):
+        raise ConfigError(f"{kind}.init_from", str(source), f"{kind} cannot start from another run's actor (only "
+                                                            "ippo and mappo can)")
+    _, state = warm_source(kind, cfg, source)
+    learner.warm_start(state["actor"])
 
 
 class _Unchanged(Exception):
@@ -341,9 +392,9 @@ class _Unchanged(Exception):
 
 def restore(kind: str, cfg: ExperimentConfig, run_dir: Path) -> tuple[Any, float]:
     """Learner `kind` as its checkpoint in run_dir left it (a fresh one if there is none), and its wall time."""
-    learner = make_learner(kind, cfg)
     if not checkpoint.checkpoint_path(run_dir, kind).exists():
-        return learner, 0.0
+        return make_learner(kind, cfg), 0.0
+    learner = make_learner(kind, cfg, warm=False)  # the checkpoint holds the warm start's outcome
     state, header = checkpoint.load(run_dir, kind, cfg.to_dict())
     try:
         learner.load_state_dict(state)

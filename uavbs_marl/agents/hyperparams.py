@@ -11,7 +11,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from ..validation import boolean, float_in, int_in, one_of, param
+from ..validation import boolean, float_in, int_in, one_of, param, text
 
 # --------------------------------------------------------------------------------------------------
 # The DQN (agents/dqn.py): the paper's Q-net, Sections IV-B and V-B
@@ -156,6 +156,16 @@ class PPOConfig:
         1, int_in(0, 1024),
         "torch.set_num_threads at construction (process-wide; 0: leave as is). 1: the small matrix products "
         "gain little from a second thread, which a second trainer on the machine needs")
+    init_from: str = param(
+        "", text(1000),
+        "warm start: the directory of a finished bc or dagger run whose actor this one starts from (the same map "
+        "shape, N, observation and network; docs/experts.md), its critic regressed on that actor's own returns "
+        "first. Empty: a fresh actor")
+    init_critic_rollouts: int = param(
+        4, int_in(0, 1000),
+        "with init_from: rollouts of the warm actor whose discounted returns (this config's gamma, rewards and "
+        "penalties) the critic is regressed on before the first update, epochs x minibatches steps each (0: the "
+        "critic starts fresh)")
 
 
 @dataclass

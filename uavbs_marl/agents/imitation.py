@@ -32,6 +32,7 @@ the round's visited UAV steps where the learner's greedy move was optimal, befor
 
 from __future__ import annotations
 
+import time
 from dataclasses import asdict
 
 import numpy as np
@@ -150,6 +151,9 @@ class ImitationLearner:
         self.rounds = 0
         self.world_seeded = False
         self.accuracy = float("nan")  # the last round's, before its training
+        # this process's seconds (not saved: the summary's time split) in the expert's labels, the rollout
+        # (the world and the learner's own moves) and the gradient steps
+        self.seconds = {"expert": 0.0, "rollout": 0.0, "fit": 0.0}
 
     # ---------------------------------------------------------------------------------------------
     # the network on [B, N, ...] per-UAV rows
@@ -201,8 +205,12 @@ class ImitationLearner:
         logs = {k: np.zeros(n_rounds * B) for k in METRICS}
         for r in range(n_rounds):
             beta = self.beta()
+            t0 = time.perf_counter()
             episode_logs = self._collect(beta, should_stop)
+            t1 = time.perf_counter()
             loss = self._fit(should_stop)
+            self.seconds["rollout"] += t1 - t0
+            self.seconds["fit"] += time.perf_counter() - t1
             s = slice(r * B, (r + 1) * B)
             for k, v in episode_logs.items():
                 logs[k][s] = v
@@ -220,14 +228,16 @@ class ImitationLearner:
         seeds_of_slots = np.asarray(self.pool.seeds if self.pool is not None else [0], dtype=np.int64)
         sum_rate, safety, bumps, coll = (np.zeros(B) for _ in range(4))
         ret = np.zeros((B, N))
-        right = 0
+        right, expert_s = 0, 0.0
         for _ in range(T):
             if should_stop is not None and should_stop():
                 raise TrainingInterrupted(f"stopped inside the rollout of episodes {self.episode}.."
                                           f"{self.episode + B - 1}")
             obs = world.observations(self.observe_others, self.view)
             mask = world.action_masks().astype(bool)
+            t0 = time.perf_counter()
             expert_moves, optimal = self.expert.labels(world)
+            expert_s += time.perf_counter() - t0
             with torch.no_grad():
                 own = self.log_probs(torch.from_numpy(obs), torch.from_numpy(mask)).argmax(-1).cpu().numpy()
             right += int(optimal[np.arange(B)[:, None], np.arange(N)[None], own].sum())
@@ -245,6 +255,8 @@ class ImitationLearner:
             bumps += out.bump.sum(axis=1)
             coll += out.collide.sum(axis=1)
         self.accuracy = right / (T * B * N)
+        self.seconds["expert"] += expert_s
+        self.seconds["rollout"] -= expert_s
         return {"mean_sum_rate": sum_rate / T, "return": ret.mean(axis=1), "safety": safety, "bumps": bumps,
                 "collisions": coll}
 

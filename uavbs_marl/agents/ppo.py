@@ -452,6 +452,51 @@ class PPOLearner:
         return policy_loss + c.value_coef * value_loss - entropy_coef * entropy
 
     # ---------------------------------------------------------------------------------------------
+    # the warm start (init_from: experiment.warm_start checks the source and passes its actor)
+
+    def warm_start(self, actor_state: dict) -> float:
+        """Start from another learner's actor (a bc or dagger run's: the same network), then regress the critic
+        on that actor's own discounted returns: init_critic_rollouts rollouts, epochs x minibatches critic-only
+        Adam steps on each (value normalisation's statistics take the returns in first). The critic so learns
+        V of the warm actor under this config's gamma, rewards and penalties (docs/experts.md), not the DP's
+        undiscounted V. Before the first update; the episode count stays 0. The critic's last mean squared
+        error (normalised units; nan without rollouts)."""
+        if self.episode or self.updates:
+            raise RuntimeError("a warm start is for a fresh learner, before its first update")
+        self.actor.load_state_dict(actor_state)
+        c = self.cfg
+        params = list(self.critic.parameters())
+        opt = torch.optim.Adam(params, lr=c.lr_start, eps=1e-5)
+        err = float("nan")
+        for _ in range(c.init_critic_rollouts):
+            buf, _ = self._collect(None)
+            returns = gae(buf["reward"], torch.zeros_like(buf["value"]), c.gamma, 1.0)  # Monte Carlo returns
+            if c.normalise_values:
+                self.value_norm.update(returns)
+                returns = (returns - self.value_norm.mean) / self.value_norm.std
+            G = self.n_nets
+            x = buf["critic_x"] if self.centralised else buf["actor_x"]
+            x = x.transpose(0, 1).reshape(x.shape[1], -1, *x.shape[3:])  # [G, T M, F] (heads: [1, T B, S])
+            target = returns.transpose(0, 1).reshape(G, -1)
+            n = target.shape[1]
+            n_draws = x.shape[1]  # rows, or with critic heads env steps of per_draw rows (as _update)
+            per_draw = n // n_draws
+            size = max(1, n_draws // c.minibatches)
+            for _ in range(c.epochs):
+                order = torch.randperm(n_draws, generator=self.torch_gen).to(self.device)
+                for start in range(0, n_draws - size + 1, size):
+                    draws = order[start:start + size]
+                    rows = draws if per_draw == 1 else (
+                        draws[:, None] * per_draw + torch.arange(per_draw, device=self.device)).reshape(-1)
+                    value = self._values(x.index_select(1, draws))
+                    loss = ((value - target.index_select(1, rows)) ** 2).mean()
+                    opt.zero_grad(set_to_none=True)
+                    loss.backward()
+                    opt.step()
+                    err = float(loss.detach())
+        return err
+
+    # ---------------------------------------------------------------------------------------------
     # checkpoints
 
     def signature(self) -> dict:

@@ -359,7 +359,8 @@ def _imitation_describe(part, hyper, scenario):
 
 def _imitation_summary(learner, cfg) -> dict:
     return {"label_accuracy": learner.accuracy, "rounds": learner.rounds, "aggregate_rows": learner.aggregate.count,
-            "expert_exact": None if learner.expert is None else bool(learner.expert.exact)}
+            "expert_exact": None if learner.expert is None else bool(learner.expert.exact),
+            "seconds": {k: round(v, 3) for k, v in learner.seconds.items()}}
 
 
 # Behaviour cloning and DAgger: one round of n_envs episodes, its labels and its gradient steps is the unit of train()
