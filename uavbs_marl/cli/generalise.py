@@ -2,6 +2,14 @@
 
     python -m uavbs_marl.generalise RUN_DIR [RUN_DIR ...]   # each run's policies, training and held-out maps
     python -m uavbs_marl.generalise RUN_DIR --maps 20       # the first 20 maps of each split only
+    python -m uavbs_marl.generalise POLICY --on MAP.toml    # fly a family's policy on a map of your own
+
+With `--on`, POLICY (a family run's directory, or a shipped policy in `results/`: a config.toml beside the
+learners' checkpoints) is flown on the map of each experiment file given, a user's own included, which must have
+the family's grid (width x height), number of UAVs and flight time T; a map of another shape is refused, with what
+differs. Its flight is scored as every map is (0: random moves on that map, 1: its certified upper bound; and the
+fraction of its optimum), printed, and drawn beside the optimum's into `--figure` (default
+`flown_<MAP>_<learner>.png` in the current folder; an existing file is never overwritten).
 
 A run of a config with `[scenario.family]` (an `ippo` or `mappo` run with a map observation) is flown, greedily and
 with expected rates, on the family's held-out split (100 maps that no training run draws) and on as many maps of
@@ -31,7 +39,7 @@ from ..envs.render import draw_map
 from ..envs.rollout import rollout
 from ..plots import pyplot, save_figure
 from ..references.bracket import certify
-from ..references.per_map import family_references, summary
+from ..references.per_map import family_references, map_reference, summary
 from ..validation import ConfigError, check_int
 from .evaluate import trained_learners
 
@@ -109,6 +117,95 @@ def draw_worst(path: Path, report: dict, cfg) -> Path:
     return save_figure(fig, path)
 
 
+SHAPE = (("width", "grid width"), ("height", "grid height"), ("n_uavs", "UAVs (N)"), ("flight_time", "flight time T"))
+
+
+def check_shape(template, scenario, where: str) -> None:
+    """Refuse a map of another shape than the family's template, naming each difference."""
+    diff = [f"{name} {getattr(scenario, key)} (the family's: {getattr(template, key)})" for key, name in SHAPE
+            if getattr(scenario, key) != getattr(template, key)]
+    if diff:
+        raise ConfigError("--on", where, "is outside the policy's family: its " + ", ".join(diff) + "; the policy "
+                                         "flies maps of its family's grid, N and T only")
+
+
+def fly_on(policy_dir: Path, map_paths: list[Path]) -> list[dict]:
+    """Fly POLICY's learners on each map file's scenario (`--on`): one entry per (map, learner) with the map's
+    reference, the flight's value, its normalised score and its fraction of the optimum, and both flights."""
+    cfg = load_config(policy_dir / "config.toml")
+    if cfg.family is None:
+        raise ConfigError("POLICY", str(policy_dir), "was trained on one map (its config has no [scenario.family]); "
+                                                     "--on flies a family's policy")
+    targets = []
+    for path in map_paths:
+        sc = load_config(path).resolved_scenario()
+        check_shape(cfg.template, sc, str(path))
+        targets.append((path, sc))
+    learners = trained_learners(policy_dir, cfg, cfg.to_dict())
+    if not learners:
+        raise checkpoint.CheckpointError(f"{policy_dir} holds no learner checkpoint")
+    assoc, out = cfg.env.association, []
+    for path, sc in targets:
+        ref = map_reference(sc, 0, assoc)
+        best = certify(sc, assoc)
+        for kind, learner in learners.items():
+            flown = rollout(sc, learner.policy, 1, 0, assoc, "team", expected=True)
+            value = float(flown.mean_sum_rate[0])
+            out.append({"map": str(path), "name": sc.name, "learner": kind, "episodes": int(learner.episode),
+                        "value": value, "score": ref.normalised(value), "of_optimum": value / best.lower,
+                        "optimum": float(best.lower), "upper": float(ref.upper), "random": float(ref.random),
+                        "baseline_score": ref.normalised(ref.baseline), "landed": bool(flown.landed[0]),
+                        "exact": bool(best.upper == best.lower), "cells": np.asarray(flown.cells[0]),
+                        "optimum_cells": np.asarray(best.cells), "scenario": sc})
+    return out
+
+
+def draw_flown(path: Path, entry: dict) -> Path:
+    """The policy's flight (left) beside the optimum's (right) on the map flown."""
+    plt = pyplot()
+    fig, axes = plt.subplots(1, 2, figsize=(9.0, 4.6), squeeze=False)
+    sc = entry["scenario"]
+    draw_map(axes[0, 0], sc, trajectories=entry["cells"], legend=False,
+             title=f"{entry['learner']}: {entry['value']:.4f} bit/s/Hz, score {entry['score']:.3f}")
+    draw_map(axes[0, 1], sc, trajectories=entry["optimum_cells"], legend=False,
+             title=f"optimum: {entry['optimum']:.4f} bit/s/Hz")
+    fig.suptitle(f"{sc.name}: the policy's flight ({entry['of_optimum']:.4f} of the optimum) and the optimum's")
+    fig.tight_layout()
+    return save_figure(fig, path)
+
+
+def format_flown(entry: dict) -> str:
+    return (f"{entry['learner']} ({entry['episodes']:,} ep.) on {entry['name']} ({entry['map']}): "
+            f"{entry['value']:.4f} bit/s/Hz = {entry['of_optimum']:.4f} of the optimum "
+            f"({entry['optimum']:.4f}{'' if entry['exact'] else ', certified upper ' + format(entry['upper'], '.4f')}); "
+            f"normalised score {entry['score']:.3f} (circling baseline {entry['baseline_score']:.3f}); "
+            f"{'landed' if entry['landed'] else 'NOT landed'}")
+
+
+def main_on(policy_dir: Path, map_paths: list[Path], figure: Path | None) -> int:
+    """`--on`: fly, print, draw (module doc); exit 2 on bad input."""
+    try:
+        if not (policy_dir / "config.toml").is_file():
+            raise ConfigError("POLICY", str(policy_dir), "is not a run directory or shipped policy (no config.toml)")
+        for path in map_paths:
+            if not path.is_file():
+                raise ConfigError("--on", str(path), "is not a file (an experiment TOML file with a [scenario])")
+        entries = fly_on(policy_dir, map_paths)
+        figures = [figure if figure is not None and len(entries) == 1 else
+                   (figure.with_name(f"{figure.stem}_{Path(e['map']).stem}_{e['learner']}.png") if figure is not None
+                    else Path(f"flown_{Path(e['map']).stem}_{e['learner']}.png")) for e in entries]
+        for f in figures:
+            if f.exists():
+                raise ConfigError("--figure", str(f), "exists; give another --figure (nothing is overwritten)")
+    except (ConfigError, checkpoint.CheckpointError) as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    for entry, f in zip(entries, figures):
+        print(format_flown(entry))
+        print(f"figure: {draw_flown(f, entry)}")
+    return 0
+
+
 def format_report(report: dict) -> str:
     lines = [f"{report['run_dir']}: family {report['family']}, "
              f"{report['train_maps'] or 'unlimited'} training maps; held-out digest {report['held_out_digest']}"]
@@ -135,7 +232,17 @@ def main(argv=None) -> int:
     p.add_argument("run_dirs", nargs="+", type=Path, metavar="RUN_DIR")
     p.add_argument("--maps", type=int, default=DEFAULT_MAPS,
                    help=f"maps of each split to score on (default {DEFAULT_MAPS}: the whole held-out split)")
+    p.add_argument("--on", nargs="+", type=Path, metavar="MAP", default=None,
+                   help="fly the policy on these maps (experiment TOML files of the family's grid, N and T) instead: "
+                        "print each flight's score, draw it beside the optimum's")
+    p.add_argument("--figure", type=Path, default=None, metavar="PNG",
+                   help="with --on: the figure's file (default flown_<MAP>_<learner>.png; never overwritten)")
     args = p.parse_args(argv)
+    if args.on is not None:
+        if len(args.run_dirs) != 1:
+            print("error: --on flies one POLICY (one run directory or shipped policy)", file=sys.stderr)
+            return 2
+        return main_on(args.run_dirs[0], args.on, args.figure)
     status = 0
     for run_dir in args.run_dirs:
         try:
