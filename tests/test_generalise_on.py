@@ -2,11 +2,15 @@
 shipped config or a user's own file), scored against that map's reference and drawn beside the optimum's flight;
 a map of another shape, a missing file and an existing figure are refused, named, nothing written."""
 
+from pathlib import Path
+
 import pytest
 
 from uavbs_marl import experiment
+from uavbs_marl.cli import archive as archive_cli
 from uavbs_marl.cli.generalise import fly_on
 from uavbs_marl.cli.generalise import main as generalise_main
+from uavbs_marl.validation import ConfigError
 
 OWN_MAP = """
 [scenario]
@@ -72,3 +76,17 @@ def test_another_T_a_missing_file_and_an_existing_figure_are_refused(policy, tmp
     assert "exists" in capsys.readouterr().err and fig.read_bytes() == b"not ours"
     assert generalise_main([str(tmp_path), "--on", "configs/paper_n1.toml"]) == 2
     assert "no config.toml" in capsys.readouterr().err
+
+
+def test_an_archived_policy_flies_as_the_run_does_and_a_large_one_is_refused(policy, tmp_path, monkeypatch):
+    monkeypatch.setattr(archive_cli, "MAX_CHECKPOINT_BYTES", 1000)
+    with pytest.raises(ConfigError, match="dagger.pt.*over the 0 MB"):
+        archive_cli.archive(policy.parent, tmp_path / "big", checkpoints=True)
+    assert not (tmp_path / "big").exists()
+    monkeypatch.undo()
+    done = archive_cli.archive(policy.parent, tmp_path / "results", checkpoints=True)
+    shipped = tmp_path / "results" / policy.name
+    assert shipped / "dagger.pt" in done["copied"]
+    assert (shipped / "dagger.pt").stat().st_size < (policy / "dagger.pt").stat().st_size  # the aggregate dropped
+    run, archived = (fly_on(p, [Path("configs/paper_n1.toml")])[0] for p in (policy, shipped))
+    assert archived["value"] == run["value"] and (archived["cells"] == run["cells"]).all()

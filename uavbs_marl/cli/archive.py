@@ -8,6 +8,11 @@ results/goal_ppo` read the copy as they read the runs (the pictures of flights a
 Checkpoints, metrics.csv and figures stay behind (megabytes per run): `evaluate`, `generalise` and a resume need
 them, the tables do not.
 
+`--checkpoints` ships the policies too: each finished run's learner checkpoints, verified, with what only training
+needs dropped (an imitation learner's aggregate of labelled steps: hundreds of MB), so that `evaluate` and
+`generalise POLICY --on MAP.toml` fly them from the archive; such a checkpoint no longer resumes. One larger than
+8 MB after that is refused, named, and nothing is written.
+
 Why: `runs/` is not committed, and a fresh machine starts without it, so a table whose runs are gone could only
 be kept by hand or dropped. An archive grows: running it again after more runs adds their files.
 
@@ -28,12 +33,43 @@ import json
 import sys
 from pathlib import Path
 
-from .. import executor, rundir
+from .. import checkpoint, executor, rundir
+from ..agents import registry
+from ..config import load_config
 from ..validation import ConfigError
 
 MARKER = ".uavbs-archive"
 RUN_FILES = (rundir.CONFIG, rundir.SUMMARY, rundir.EVALUATION, rundir.GENERALISATION)
 FOLDER_FILES = (executor.SWEEP_LOG,)
+
+
+MAX_CHECKPOINT_BYTES = 8 << 20  # a shipped policy: a map encoder and a small MLP are well under this
+
+
+def policy_checkpoint(run: Path, kind: str) -> bytes:
+    """Run `run`'s verified `kind` checkpoint as shipped: the aggregate of an imitation learner emptied (its rows
+    are training data, not the policy)."""
+    state, header = checkpoint.load(run, kind, load_config(run / rundir.CONFIG).to_dict())
+    agg = state.get("aggregate")
+    if isinstance(agg, dict) and "count" in agg:
+        state = {**state, "aggregate": {**agg, "count": 0, "head": 0,
+                                        **{k: v[:0].clone() for k, v in agg.items() if hasattr(v, "shape")}}}  # a view would keep its storage
+    return checkpoint.frame(checkpoint.FORMATS[kind].encode(header, state), kind)
+
+
+def _checkpoint_files(src: Path, dest: Path) -> list[tuple[Path, bytes]]:
+    """(destination, bytes) of every finished run's shipped checkpoints (`--checkpoints`); refuses one too large."""
+    out = []
+    for run in _finished_runs(src)[0]:
+        for kind in registry.LEARNERS:
+            path = checkpoint.checkpoint_path(run, kind)
+            if path.is_file():
+                data = policy_checkpoint(run, kind)
+                if len(data) > MAX_CHECKPOINT_BYTES:
+                    raise ConfigError("--checkpoints", str(path), f"is {len(data) / 2**20:.1f} MB shipped, over the "
+                                                                  f"{MAX_CHECKPOINT_BYTES >> 20} MB an archive takes")
+                out.append((dest / run.relative_to(src) / path.name, data))
+    return out
 
 
 def _finished_runs(src: Path) -> tuple[list[Path], list[Path]]:
@@ -60,7 +96,7 @@ def _check_destination(dest: Path) -> None:
                                              "it); give a new folder or an archive")
 
 
-def archive(src: Path, dest: Path, replace: bool = False) -> dict:
+def archive(src: Path, dest: Path, replace: bool = False, checkpoints: bool = False) -> dict:
     """Copy the finished runs' result files from `src` into `dest` (the module's rules); returns what it did:
     {"copied": [...], "same": [...], "left_out": [...]} (destination files, and unfinished run directories)."""
     src, dest = Path(src), Path(dest)
@@ -74,8 +110,8 @@ def archive(src: Path, dest: Path, replace: bool = False) -> dict:
         raise ConfigError("SRC", str(src), "holds no finished run (a run directory whose summary.json says every "
                                            "learner finished)")
     new, same, differ = [], [], []
-    for s, d in pairs:
-        data = s.read_bytes()
+    files = [(d, s.read_bytes()) for s, d in pairs] + (_checkpoint_files(src, dest) if checkpoints else [])
+    for d, data in files:
         if not d.exists():
             new.append((d, data))
         elif d.read_bytes() == data:
@@ -102,10 +138,12 @@ def main(argv=None) -> int:
     p.add_argument("dest", type=Path, metavar="DEST", help="the archive folder (results/...): created, or added to")
     p.add_argument("--replace", action="store_true",
                    help="overwrite archived files whose run has other results now (default: refuse, naming them)")
+    p.add_argument("--checkpoints", action="store_true",
+                   help="ship the learners' checkpoints too (training-only data dropped; each at most 8 MB)")
     args = p.parse_args(argv)
     try:
-        done = archive(args.src, args.dest, args.replace)
-    except ConfigError as err:
+        done = archive(args.src, args.dest, args.replace, args.checkpoints)
+    except (ConfigError, checkpoint.CheckpointError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
     except OSError as err:
