@@ -87,3 +87,22 @@ def test_a_run_of_another_learner_or_no_run_is_refused(tmp_path):
         experiment.make_learner("mappo", config("mappo", 16, init_from=str(ippo_run), **PPO))
     with pytest.raises(ConfigError, match="is not a run directory"):
         experiment.make_learner("ippo", config("ippo", 16, init_from=str(tmp_path / "nowhere"), **PPO))
+
+
+def test_a_family_policy_reading_the_map_starts_ppo_too(tmp_path):
+    """The map encoder's actor (a family's dagger run) is copied whole: the first policy is DAgger's on every map."""
+    fam = experiment.resolve("configs/family_uniform_n1.toml", agent="dagger", episodes=8).to_dict()
+    env = {**fam["env"], "map_pool": 4, "map_refresh": 2}
+    dagger = experiment.resolve({**fam, "env": env, "dagger": {"n_envs": 4, "gradient_steps": 2, "batch_size": 32}},
+                                episodes=8)
+    assert experiment.run(dagger, tmp_path / "dagger", quiet=True)
+    teacher, _ = experiment.restore("dagger", dagger, tmp_path / "dagger")
+    ppo = experiment.resolve({**fam, "env": env, "train": {**fam["train"], "agent": "ippo"},
+                              "ippo": {**fam["ippo"], "n_envs": 4, "minibatches": 2, "init_critic_rollouts": 1,
+                                       "init_from": str(tmp_path / "dagger")}}, episodes=8)
+    warm = experiment.make_learner("ippo", ppo)
+    warm.world.reset()
+    obs, mask = warm.world.observations(False, "map_centred"), warm.world.action_masks().astype(bool)
+    with torch.no_grad():
+        want = teacher.log_probs(torch.from_numpy(obs), torch.from_numpy(mask)).exp().numpy()
+    assert np.allclose(warm.action_probs(warm.world), want, rtol=0, atol=1e-6)

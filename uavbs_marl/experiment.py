@@ -363,7 +363,7 @@ def warm_source(kind: str, cfg: ExperimentConfig, source: Path) -> tuple[str, di
     theirs = sig["scenario"]
     want = {"UAVs (n_uavs)": (len(theirs["landing"]), mine.n_uavs),
             "grid width": (theirs["width"], mine.width), "grid height": (theirs["height"], mine.height),
-            "env.observation": (sig.get("view", "position"), cfg.env.observation),
+            "env.observation": (sig.get("observation", "position"), cfg.env.observation),
             "env.observe_others": (sig["observe_others"], cfg.env.observe_others),
             "env.association": (sig["association"], cfg.env.association),
             f"{kind}.hidden": (sig["cfg"]["hidden"], getattr(cfg, kind).hidden),
