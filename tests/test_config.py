@@ -140,7 +140,7 @@ INVALID = [
      "one of 'max_snr', 'all'"),
     ("reward_sharing mine", '[env]\nreward_sharing = "mine"', "env.reward_sharing", "'mine'",
      "one of 'team', 'own'"),
-    ("agent sac", '[train]\nagent = "sac"', "train.agent", "'sac'", "one of 'tabular', 'dqn', 'vdn', 'qmix', 'ippo', 'mappo', 'both'"),
+    ("agent sac", '[train]\nagent = "sac"', "train.agent", "'sac'", "one of 'tabular', 'dqn', 'vdn', 'qmix', 'ippo', 'mappo', 'bc', 'dagger', 'both'"),
     ("device tpu", '[train]\ndevice = "tpu"', "train.device", "'tpu'", "one of 'cpu', 'cuda', 'auto'"),
     ("observe_others string", '[env]\nobserve_others = "no"', "env.observe_others", "'no'", "true or false"),
     # learner hyperparameters
