@@ -159,6 +159,10 @@ QUICK = {
     "python -m uavbs_marl.generalise RUN_DIR": "python -m uavbs_marl.generalise {tmp}/family --maps 3",
     "python -m uavbs_marl.docs --generalisation results/generalise*": None,  # rewrites the README: checked by --check
     "python -m uavbs_marl.docs --generalisation DIR": None,
+    # the shipped DAgger policy of the uniform family, flown on the paper's map
+    "python -m uavbs_marl.generalise POLICY --on MAP.toml [MAP2.toml ...]":
+        "python -m uavbs_marl.generalise results/dagger_family_uniform_n1/dagger_family_uniform_n1_s0 "
+        "--on configs/paper_n1.toml --figure {tmp}/flown.png",
     "python -m uavbs_marl.maps CONFIG --figure PNG":
         "python -m uavbs_marl.maps configs/family_city_n2.toml --figure {tmp}/maps.png",
     "python -m uavbs_marl.maps CONFIG --baseline":
