@@ -124,6 +124,7 @@ QUICK = {
     "python -m uavbs_marl.docs": "python -m uavbs_marl.docs --check",
     "python -m uavbs_marl.docs --bench benchmarks/results.json": None,
     "python configs/generate.py": "python configs/generate.py --check",
+    "python -m benchmarks.bench_experts": "python -m benchmarks.bench_experts --quick --out {tmp}/experts.json",
     "python -m uavbs_marl.reference CONFIG": "python -m uavbs_marl.reference configs/paper_n3.toml --json",
     "python -m uavbs_marl.reference CONFIG [--n-uavs N] [--association A] [--json]":
         "python -m uavbs_marl.reference configs/paper_n1.toml --n-uavs 3 --association all --json",
@@ -138,6 +139,10 @@ QUICK = {
         "python -m uavbs_marl.train --config configs/family_uniform_n1.toml --train-maps 8 --episodes 256 --out {tmp}/family",
     "python -m uavbs_marl.generalise RUN_DIR": "python -m uavbs_marl.generalise {tmp}/family --maps 3",
     "python -m uavbs_marl.docs --generalisation DIR": None,
+    # the shipped DAgger policy of the uniform family, flown on the paper's map
+    "python -m uavbs_marl.generalise POLICY --on MAP.toml [MAP2.toml ...]":
+        "python -m uavbs_marl.generalise results/dagger_family_uniform_n1/dagger_family_uniform_n1_s0 "
+        "--on configs/paper_n1.toml --figure {tmp}/flown.png",
     "python -m uavbs_marl.maps CONFIG --figure PNG":
         "python -m uavbs_marl.maps configs/family_city_n2.toml --figure {tmp}/maps.png",
     "python -m uavbs_marl.maps CONFIG --baseline":

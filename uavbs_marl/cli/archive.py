@@ -8,6 +8,11 @@ reads the runs, and `python -m uavbs_marl.docs` the archives that results/index.
 metrics.csv and figures stay behind (megabytes per run): `evaluate`, `generalise` and a resume need them, the
 tables do not.
 
+`--checkpoints` ships the policies too: each finished run's learner checkpoints, verified, with what only training
+needs dropped (an imitation learner's aggregate of labelled steps: hundreds of MB), so that `evaluate` and
+`generalise POLICY --on MAP.toml` fly them from the archive; such a checkpoint no longer resumes. One larger than
+8 MB after that is refused, named, and nothing is written.
+
 Why: `runs/` is not committed, and a fresh machine starts without it, so a table whose runs are gone could only
 be kept by hand or dropped. An archive grows: running it again after more runs adds their files.
 
@@ -29,7 +34,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from .. import rundir
+from .. import checkpoint, rundir
 from ..reporting.archives import MARKER, RUN_FILES, ArchiveError, archive, plan, record_digests  # noqa: F401
 from ..validation import ConfigError
 
@@ -45,6 +50,8 @@ def parser() -> argparse.ArgumentParser:
                    help="overwrite archived files whose run has other results now (default: refuse, naming them)")
     p.add_argument("--write-digests", type=Path, metavar="DEST",
                    help="record the digests of the archive DEST's files as they are now (no SRC)")
+    p.add_argument("--checkpoints", action="store_true",
+                   help="ship the learners' checkpoints too (training-only data dropped; each at most 8 MB)")
     return p
 
 
@@ -67,8 +74,8 @@ def main(argv=None) -> int:
     if args.src is None or args.dest is None:
         p.error("give SRC and DEST (or --write-digests DEST)")
     try:
-        done = archive(args.src, args.dest, args.replace)
-    except ConfigError as err:
+        done = archive(args.src, args.dest, args.replace, args.checkpoints)
+    except (ConfigError, checkpoint.CheckpointError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
     except OSError as err:

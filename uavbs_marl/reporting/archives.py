@@ -15,7 +15,9 @@ import hashlib
 import json
 from pathlib import Path
 
-from .. import executor, rundir
+from .. import checkpoint, executor, rundir
+from ..agents import registry
+from ..config import load_config
 from ..validation import ConfigError
 
 MARKER = ".uavbs-archive"
@@ -121,7 +123,37 @@ def check_destination(dest: Path) -> None:
                                              "it); give a new folder or an archive")
 
 
-def archive(src: Path, dest: Path, replace: bool = False) -> dict:
+MAX_CHECKPOINT_BYTES = 8 << 20  # a shipped policy: a map encoder and a small MLP are well under this
+
+
+def policy_checkpoint(run: Path, kind: str) -> bytes:
+    """Run `run`'s verified `kind` checkpoint as shipped: the aggregate of an imitation learner emptied (its rows
+    are training data, not the policy)."""
+    state, header = checkpoint.load(run, kind, load_config(run / rundir.CONFIG).to_dict())
+    agg = state.get("aggregate")
+    if isinstance(agg, dict) and "count" in agg:
+        state = {**state, "aggregate": {**agg, "count": 0, "head": 0,  # a view would keep its storage: clone
+                                        **{k: v[:0].clone() for k, v in agg.items() if hasattr(v, "shape")}}}
+    return checkpoint.frame(checkpoint.FORMATS[kind].encode(header, state), kind)
+
+
+def checkpoint_files(src: Path, dest: Path) -> list[tuple[Path, bytes]]:
+    """(destination, bytes) of every finished run's shipped checkpoints (`--checkpoints`); refuses one too large.
+    A checkpoint carries its own checksum (`checkpoint.load` verifies it), so the folder's digest leaves it out."""
+    out = []
+    for run in _finished_runs(src)[0]:
+        for kind in registry.LEARNERS:
+            path = checkpoint.checkpoint_path(run, kind)
+            if path.is_file():
+                data = policy_checkpoint(run, kind)
+                if len(data) > MAX_CHECKPOINT_BYTES:
+                    raise ConfigError("--checkpoints", str(path), f"is {len(data) / 2**20:.1f} MB shipped, over the "
+                                                                  f"{MAX_CHECKPOINT_BYTES >> 20} MB an archive takes")
+                out.append((dest / run.relative_to(src) / path.name, data))
+    return out
+
+
+def archive(src: Path, dest: Path, replace: bool = False, checkpoints: bool = False) -> dict:
     """Copy the finished runs' result files from `src` into `dest`, with each folder's digest (the rules of
     `python -m uavbs_marl.archive`); returns what it did: {"copied": [...], "same": [...], "left_out": [...]}
     (destination files, and unfinished run directories)."""
@@ -137,9 +169,10 @@ def archive(src: Path, dest: Path, replace: bool = False) -> dict:
                                            "learner finished)")
     new, same, differ = [], [], []
     by_folder: dict[Path, dict[str, bytes]] = {}
-    for s, d in pairs:
-        data = s.read_bytes()
+    files = [(d, s.read_bytes()) for s, d in pairs]
+    for d, data in files:
         by_folder.setdefault(d.parent, {})[d.name] = data
+    for d, data in files + (checkpoint_files(src, dest) if checkpoints else []):
         if not d.exists():
             new.append((d, data))
         elif d.read_bytes() == data:
