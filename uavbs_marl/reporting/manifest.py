@@ -5,7 +5,7 @@
     study = "goal"                       # the study it is part of
     learners = ["dqn", "vdn", "qmix"]    # the learners the tables take from it (it holds no other's runs)
     seeds = 3                            # the study's plan: seeds per config and learner
-    feeds = ["goal-headline", "goal", "models"]   # the sections that read it
+    feeds = ["goal-headline", "goal", "models"]   # the sections that read it ([]: none; shipped policies)
     about = "..."                        # one line: what the runs are
 
 Every archive folder in results/ is listed, and every listed folder is an archive. A section reads its archives in
@@ -36,9 +36,9 @@ class Archive:
     about: str
 
 
-def _strings(where: str, key: str, value, allowed=None) -> tuple[str, ...]:
-    if not (isinstance(value, list) and value and all(isinstance(v, str) and v for v in value)):
-        raise ConfigError(f"{where}.{key}", value, "a non-empty list of names")
+def _strings(where: str, key: str, value, allowed=None, empty=False) -> tuple[str, ...]:
+    if not (isinstance(value, list) and (value or empty) and all(isinstance(v, str) and v for v in value)):
+        raise ConfigError(f"{where}.{key}", value, "a list of names" if empty else "a non-empty list of names")
     if allowed is not None:
         for v in value:
             if v not in allowed:
@@ -80,7 +80,7 @@ def load(results: Path, sections) -> list[Archive]:
         if not (isinstance(seeds, int) and not isinstance(seeds, bool) and seeds >= 1):
             raise ConfigError(f"{where}.seeds", seeds, "an integer >= 1")
         archives.append(Archive(results / folder, entry["study"], _strings(where, "learners", entry["learners"]),
-                                seeds, _strings(where, "feeds", entry["feeds"], tuple(sections)), entry["about"]))
+                                seeds, _strings(where, "feeds", entry["feeds"], tuple(sections), empty=True), entry["about"]))
     unlisted = sorted(p.parent.name for p in results.glob(f"*/{MARKER}") if p.parent.name not in seen)
     if unlisted:
         raise ConfigError(str(path), unlisted, "archives in results/ that it does not list: list each (what it is, "
