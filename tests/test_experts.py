@@ -178,7 +178,7 @@ def test_joint_expert_flies_the_paper_n2_optimum():
 def test_response_expert_is_approximate_and_flies_the_lower_flights_from_the_start():
     # T = 4: the lower flights never stay in place (with T = 6 on this grid they hover by a boundary hit, which the
     # env's mask, and so the expert, forbids)
-    sc = tiny(T=4, landing=((0, 0), (1, 0), (2, 0))).replace(users=np.array([[1.5, 1.5], [2.5, 2.5], [3.5, 1.5]]))
+    sc = tiny(T=4, landing=((0, 0), (1, 0), (2, 0))).replace(users=np.array([[1.5, 2.5], [2.5, 2.5], [3.5, 1.5]]))
     expert = make_expert(3)
     assert isinstance(expert, ResponseExpert) and not expert.exact
     r = rollout(sc, expert, expected=True)

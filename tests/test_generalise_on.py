@@ -10,6 +10,7 @@ from uavbs_marl import experiment
 from uavbs_marl.cli import archive as archive_cli
 from uavbs_marl.cli.generalise import fly_on
 from uavbs_marl.cli.generalise import main as generalise_main
+from uavbs_marl.reporting import archives
 from uavbs_marl.validation import ConfigError
 
 OWN_MAP = """
@@ -79,7 +80,7 @@ def test_another_T_a_missing_file_and_an_existing_figure_are_refused(policy, tmp
 
 
 def test_an_archived_policy_flies_as_the_run_does_and_a_large_one_is_refused(policy, tmp_path, monkeypatch):
-    monkeypatch.setattr(archive_cli, "MAX_CHECKPOINT_BYTES", 1000)
+    monkeypatch.setattr(archives, "MAX_CHECKPOINT_BYTES", 1000)
     with pytest.raises(ConfigError, match="dagger.pt.*over the 0 MB"):
         archive_cli.archive(policy.parent, tmp_path / "big", checkpoints=True)
     assert not (tmp_path / "big").exists()

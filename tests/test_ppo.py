@@ -192,7 +192,8 @@ def test_a_run_written_before_fast_tanh_and_update_chunk_evaluates_and_reruns_as
     assert experiment.run(cfg, run, quiet=True) is True
     text = (run / "config.toml").read_text()
     stripped = "\n".join(line for line in text.splitlines() if not line.startswith(("fast_tanh", "update_chunk")))
-    assert text.count("\nfast_tanh = ") == text.count("\nupdate_chunk = ") == 2 and "fast_tanh" not in stripped
+    # PPO's two learners have both keys; bc's and dagger's actor (PPO's) has fast_tanh too
+    assert text.count("\nupdate_chunk = ") == 2 and text.count("\nfast_tanh = ") == 4 and "fast_tanh" not in stripped
     (run / "config.toml").write_text(stripped + "\n")
     old = json.loads(json.dumps(cfg.to_dict()))
     for kind in ("ippo", "mappo"):

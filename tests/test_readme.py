@@ -143,6 +143,19 @@ QUICK = {
     "python -m uavbs_marl.generalise POLICY --on MAP.toml [MAP2.toml ...]":
         "python -m uavbs_marl.generalise results/dagger_family_uniform_n1/dagger_family_uniform_n1_s0 "
         "--on configs/paper_n1.toml --figure {tmp}/flown.png",
+    # the same flight, as docs/studies/dagger.md shows it (one run of the quick form serves all three)
+    "python -m uavbs_marl.generalise RUN_DIR --on configs/paper_n1.toml":
+        "python -m uavbs_marl.generalise results/dagger_family_uniform_n1/dagger_family_uniform_n1_s0 "
+        "--on configs/paper_n1.toml --figure {tmp}/flown.png",
+    "python -m uavbs_marl.generalise results/dagger_family_uniform_n1/dagger_family_uniform_n1_s0 --on\nconfigs/paper_n1.toml":
+        "python -m uavbs_marl.generalise results/dagger_family_uniform_n1/dagger_family_uniform_n1_s0 "
+        "--on configs/paper_n1.toml --figure {tmp}/flown.png",
+    # the DAgger study's runs (minutes each): tests/test_imitation.py and tests/test_warm_start.py train the same
+    # learners small; the benchmark measures speed, which the suite does not
+    "python -m benchmarks.bench_dagger": None,
+    "python -m uavbs_marl.train --config configs/imitation/family_uniform_n1_dagger.toml --agent dagger": None,
+    "python -m uavbs_marl.train --config configs/imitation/family_uniform_n1_ippo_warm.toml\n--agent ippo": None,
+    "python -m uavbs_marl.train --config configs/paper_n2.toml --agent dagger --seed S": None,
     "python -m uavbs_marl.maps CONFIG --figure PNG":
         "python -m uavbs_marl.maps configs/family_city_n2.toml --figure {tmp}/maps.png",
     "python -m uavbs_marl.maps CONFIG --baseline":

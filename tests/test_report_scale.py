@@ -35,9 +35,9 @@ def _finished_run(root, name, config, learner, episodes, wall):
     d.mkdir(parents=True)
     cfg = config_from_dict({"scenario": {"name": config}, "train": {"agent": learner}})
     cfg.save(d / "config.toml")
-    (d / "summary.json").write_text(json.dumps({"run": experiment.run_record(cfg), "reference": {}, "learners": {learner: {
+    (d / "summary.json").write_text(json.dumps({"run": experiment.run_record(cfg), "reference": {"random_mean_sum_rate": 0.5}, "learners": {learner: {
         "finished": True, "episodes": episodes, "env_steps": episodes * cfg.scenario.flight_time, "wall_time_s": wall,
-        "mean_sum_rate": 1.0, "normalised_score": 0.5}}}))  # a finished learner has its numbers
+        "mean_sum_rate": 0.8, "normalised_score": 0.5}}}))  # a finished learner has its numbers (train writes them)
 
 
 def test_the_scale_section_gives_each_backends_overhead_per_run_and_the_projection(tmp_path):

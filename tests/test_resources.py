@@ -144,7 +144,7 @@ def test_paper_configs_are_small():
 
 
 def test_every_learner_that_reads_maps_fits_on_every_shipped_family():
-    """`--agent ippo`, `mappo` or `dqn` on a family config is not refused for memory: each has its own section
+    """`--agent ippo`, `mappo`, `dqn`, `bc` or `dagger` on a family config is not refused for memory: each has its own section
     where its default would not fit (MAPPO keeps the global map of every step besides the UAVs' own)."""
     from pathlib import Path
 

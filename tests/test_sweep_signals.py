@@ -67,6 +67,19 @@ def children(pid: int) -> list[int]:
             if p.name.isdigit() and (f := _stat(int(p.name))) and int(f[1]) == pid]
 
 
+def launched(pid: int) -> set[str]:
+    """The runs whose trainers the sweep `pid` has started: one just launched may not have made its run directory
+    yet on a busy machine, but its command line names it."""
+    names = set()
+    for child in children(pid):
+        try:
+            cmdline = Path(f"/proc/{child}/cmdline").read_bytes().decode(errors="replace")
+        except OSError:
+            continue
+        names |= {name for name in RUNS if name in cmdline}
+    return names
+
+
 def processes_naming(path: Path) -> list[int]:
     """Live processes whose command line names `path` (a trainer of that sweep, wherever it was reparented)."""
     found = []
@@ -136,7 +149,7 @@ def test_a_stop_signal_checkpoints_every_trainer_and_the_rerun_matches(sig, conf
     # the sweep frozen while the runs it has started are listed and the signal is sent: it can start nothing in
     # between (its trainers go on: on a loaded machine one may finish meanwhile, and that is no error)
     os.kill(proc.pid, signal.SIGSTOP)
-    started = {p.name for p in out.iterdir() if p.name in RUNS}
+    started = {p.name for p in out.iterdir() if p.name in RUNS} | launched(proc.pid)
     proc.send_signal(sig)
     os.kill(proc.pid, signal.SIGCONT)
     stdout, stderr = proc.communicate(timeout=TIMEOUT)
