@@ -163,7 +163,8 @@ def test_a_stop_signal_checkpoints_every_trainer_and_the_rerun_matches(sig, conf
     assert entry["interrupted"] == sig.name and entry["done"] + entry["left"] == len(RUNS) and entry["left"] > 0
     assert set(midway(out)) <= set(entry["stopped"]) and midway(out)  # the rerun resumes these, not restarts them
     # nothing was started after the signal: the runs that had not started have no directory
-    assert {p.name for p in out.iterdir() if p.name in RUNS} == started and set(entry["stopped"]) <= started
+    # (a trainer launched just before it may have been stopped before it made its run directory)
+    assert {p.name for p in out.iterdir() if p.name in RUNS} <= started and set(entry["stopped"]) <= started
     if sig == signal.SIGINT:
         return  # the same state as after SIGTERM; a rerun after Ctrl-C is the next test's
     rerun = run_sweep(config_dir, out)
