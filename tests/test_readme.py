@@ -121,7 +121,7 @@ QUICK = {
     "python -m uavbs_marl.integrations.benchmarl study --out runs/ecosystem --workers 2": None,
     "python -m uavbs_marl.report": "python -m uavbs_marl.report {tmp}/sweep",
     "python -m uavbs_marl.report runs/ecosystem": "python -m uavbs_marl.report {tmp}/sweep",  # the same program
-    "python -m uavbs_marl.docs": "python -m uavbs_marl.docs --check",
+    "python -m uavbs_marl.docs": None,  # test_generated_sections_are_current runs it (--check), in this process
     "python -m uavbs_marl.docs --bench benchmarks/results.json": None,
     "python configs/generate.py": "python configs/generate.py --check",
     "python -m benchmarks.bench_experts": "python -m benchmarks.bench_experts --quick --out {tmp}/experts.json",
