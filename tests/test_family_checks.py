@@ -150,3 +150,18 @@ def test_reference_on_a_family_config_says_which_map_it_used(tmp_path, capsys):
                                            "users": [[1.0, 1.0]], "obstacles": [], "landing": [[0, 0]]}}))
     assert reference.main([str(one), "--no-cache"]) == 0
     assert "training map" not in capsys.readouterr().out
+
+
+def test_train_on_a_family_config_says_which_map_its_reference_and_figures_are_of(tmp_path, capsys):
+    from uavbs_marl import experiment
+
+    family = {"scenario": {"name": "f", "width": 6, "height": 6, "flight_time": 12, "landing": [[0, 0]],
+                           "family": {"kind": "uniform", "users": [1, 2], "obstacles": [0, 1], "held_out": 2,
+                                      "train_maps": 4}},
+              "env": {"observation": "map"}, "train": {"agent": "ippo", "figures": False},
+              "ippo": {"n_envs": 8, "minibatches": 1}}
+    cfg = experiment.resolve(family, episodes=8)
+    assert experiment.run(cfg, tmp_path / "run", quiet=True) is True
+    out = capsys.readouterr().out
+    assert ("uniform family f: trains over its first 4 training maps; the reference, figures and summary are of "
+            "f_m0, training map 0") in out

@@ -698,6 +698,12 @@ class Experiment:
         cfg, run_dir = self.cfg, self.path
         with setup_stop():
             print(f"run directory: {run_dir}\n{cfg.scenario!r}", flush=True)
+            if cfg.family is not None:  # which map the reference, the figures and the summary are of
+                fam = cfg.family
+                print(f"{fam.kind} family {fam.name or cfg.template.name}: trains over "
+                      + (f"its first {fam.train_maps} training maps" if fam.train_maps else "a fresh training map at every draw")
+                      + f"; the reference, figures and summary are of {cfg.scenario.name}, training map 0 (held-out "
+                      "scores: python -m uavbs_marl.generalise RUN_DIR)", flush=True)
             metrics = MetricsFile(run_dir / "metrics.csv")
             reference = reference_values(cfg)
             print(reference_line(reference), flush=True)
