@@ -169,3 +169,52 @@ def test_the_default_backend_is_local_and_both_backends_are_backends():
     assert isinstance(default, executor.LocalBackend)
     assert issubclass(executor.LocalBackend, executor.Backend) and issubclass(distributed.RayBackend, executor.Backend)
     assert {"launch", "poll", "signal"} == executor.Backend.__abstractmethods__
+
+
+def test_a_local_ray_start_that_misses_rays_own_deadline_is_tried_again_and_its_processes_ended(monkeypatch, capsys):
+    """Ray gives a new local node a fixed 30 s to register (a busy machine missed it: "The current node timed out
+    during startup"). The start is tried again, after the failed start's processes are ended, and said in one line;
+    any other error, or the last try's, is Ray's own."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    pytest.importorskip("ray", reason="Ray is not installed (psutil comes with it)")
+    import ray  # noqa: F401  (its copy of psutil, on sys.path once ray is imported)
+
+    # a process standing for the failed start's raylet: a child of this process, "/ray/" in its command line
+    fake_ray_dir = Path(sys.prefix) / "ray"
+    left = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(600)", str(fake_ray_dir / "raylet")])
+
+    class FakeRay:
+        def __init__(self, errors):
+            self.errors, self.calls = list(errors), []
+
+        def init(self, **kwargs):
+            self.calls.append("init")
+            if self.errors:
+                raise self.errors.pop(0)
+
+        def shutdown(self):
+            self.calls.append("shutdown")
+
+    timeout = Exception("The current node timed out during startup. This could happen because ...")
+    fake = FakeRay([timeout])
+    try:
+        distributed.start_local(fake, 2, {})
+        assert left.wait(timeout=60) is not None  # ended, not left running beside the new instance
+    finally:
+        left.kill()
+        left.wait()
+    assert fake.calls == ["init", "shutdown", "init"]
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("ray: the local instance did not start") and "try 2 of 3" in err[0]
+
+    fake = FakeRay([timeout] * 3)
+    with pytest.raises(Exception, match="timed out during startup"):
+        distributed.start_local(fake, 2, {})
+    assert fake.calls == ["init", "shutdown", "init", "shutdown", "init"]
+    fake = FakeRay([RuntimeError("something else")])
+    with pytest.raises(RuntimeError, match="something else"):
+        distributed.start_local(fake, 2, {})
+    assert fake.calls == ["init"]

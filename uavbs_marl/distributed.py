@@ -412,6 +412,56 @@ def _speaks_grpc(sock: socket.socket) -> bool:
     return head[3] == 0x04  # the frame type: SETTINGS
 
 
+# Ray waits a fixed 30 s for a new local node's raylet to register with its GCS (ray/_private/node.py), and the
+# raylet a fixed 15 s or so for its Python agents' port files (node_manager.cc); a busy machine (a laptop running
+# other work, a test suite beside it) can miss either: "The current node timed out during startup". A slow machine
+# is no error here: the start is tried again, after the failed start's processes (this process's children, since no
+# trainer runs yet) are ended, and said in one line each time. (Neither wait can be set: on a machine loaded about
+# 5 times over its cores every try can still miss it.)
+LOCAL_START_TRIES = 3
+NODE_START_TIMEOUT = "timed out during startup"
+
+
+def start_local(ray, workers: int | None, kwargs: dict, tries: int = LOCAL_START_TRIES) -> None:
+    """ray.init of a new local instance ("local": never one found running on this host, another user's or another
+    sweep's), tried again where Ray's own startup deadline passed."""
+    for attempt in range(1, tries + 1):
+        try:
+            ray.init(address="local", num_cpus=workers, **kwargs)
+            return
+        except Exception as err:  # Ray raises a bare Exception for it
+            if NODE_START_TIMEOUT not in str(err) or attempt == tries:
+                raise
+        end_ray_children()
+        ray.shutdown()
+        print(f"ray: the local instance did not start within Ray's own deadlines (a busy machine?): starting it again "
+              f"(try {attempt + 1} of {tries})", file=sys.stderr, flush=True)
+
+
+def end_ray_children(grace: float = 10.0) -> None:
+    """End the Ray processes this process started (a failed start leaves its GCS and raylet running)."""
+    import psutil  # Ray's own copy: importing ray puts ray/thirdparty_files on sys.path
+
+    def is_ray(p) -> bool:
+        try:
+            return any(f"{os.sep}ray{os.sep}" in part for part in p.cmdline())
+        except psutil.Error:
+            return False
+
+    children = [p for p in psutil.Process().children(recursive=True) if is_ray(p)]
+    for p in children:
+        try:
+            p.terminate()
+        except psutil.Error:
+            pass
+    _, alive = psutil.wait_procs(children, timeout=grace)
+    for p in alive:
+        try:
+            p.kill()
+        except psutil.Error:
+            pass
+
+
 class RayBackend(Backend):
     """Ray for one sweep: connected (or started) on entering, shut down on leaving; `launch` starts a run's trainer as a
     Ray task (a `RayTrainer`, the job's handle), `poll` and `signal` go to it, `collect` reads the run directory the
@@ -441,8 +491,7 @@ class RayBackend(Backend):
             # group: the sweep handles it (its trainers stop with a checkpoint that still has to reach it)
             old = signal.signal(signal.SIGINT, signal.SIG_IGN)
             try:
-                # "local": a new instance, never one found running on this host (another user's, another sweep's)
-                ray.init(address="local", num_cpus=self.workers, **kwargs)
+                start_local(ray, self.workers, kwargs)
             finally:
                 signal.signal(signal.SIGINT, old)
         from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy
