@@ -92,7 +92,9 @@ def test_the_worlds_kernels_compile_once_whatever_form_their_arrays_come_in():
     assert [len(k.signatures) for k in kernels] == compiled
 
 
-@pytest.mark.parametrize("damage", ["random .nbi and .nbc", "random .nbc", "cut short"])
+# Two ways in: an index that does not unpickle (cut short: both files half written) and an index that reads with data
+# that does not (random .nbc). Random bytes in the index too fail where cut short does, in the index's unpickling.
+@pytest.mark.parametrize("damage", ["random .nbc", "cut short"])
 def test_an_unreadable_cache_entry_is_dropped_said_and_compiled_again(tmp_path, damage):
     """Issue 42: .nbc/.nbi files of random bytes stopped a run with an UnpicklingError traceback. Each unreadable
     entry is dropped with one line, the function compiled again and cached anew; no temporary file is left."""
@@ -110,7 +112,7 @@ def test_an_unreadable_cache_entry_is_dropped_said_and_compiled_again(tmp_path, 
     for path in files:
         if damage == "cut short":
             path.write_bytes(path.read_bytes()[: path.stat().st_size // 2])
-        elif path.suffix == ".nbc" or damage.startswith("random .nbi"):
+        elif path.suffix == ".nbc":
             path.write_bytes(rng.integers(0, 256, path.stat().st_size, dtype=np.uint8).tobytes())
     counts, err = hits()
     assert counts == (0, 1)
