@@ -154,7 +154,8 @@ def scenario_digest(scenario, association: str, reward_sharing: str) -> int:
     d = scenario.to_dict()
     d.pop("name")
     for key, default in (("links", "orthogonal"), ("idle_transmit", False), ("routes", []), ("user_speed", 0.0),
-                         ("route_end", "loop")):  # added later: tables learned
+                         ("route_end", "loop"),
+                         ("channel", "deterministic"), ("los_preset", "urban")):  # added later: tables learned
         if d[key] == default:                                                # before them keep their digest
             d.pop(key)
     d["association"] = association

@@ -199,3 +199,54 @@ def received_power(gain, fading_db):
 def sinr_rate(signal, interference):
     """log2(1 + S / (1 + I)) with S = g 10^(X/10) of the serving link and I the others' sum (shared links)."""
     return np.log(1.0 + signal / (1.0 + interference)) * _INV_LN2
+
+
+# ---------------------------------------------------------------------- probabilistic line of sight
+# Al-Hourani, Kandeepan and Lardner (2014, "Optimal LAP altitude for maximum coverage", IEEE Wireless Commun.
+# Lett. 3(6)): an air-to-ground link is in line of sight with the probability
+#
+#     P_LoS(theta) = 1 / (1 + a exp(-b (theta - a))),   theta = the elevation angle in degrees,
+#
+# and its path loss is the free-space one plus an excess loss eta_LoS or eta_NLoS (dB). Here the free-space part
+# is the project's P/N d^-alpha, so a link's large-scale gain is P/N d^-alpha 10^(-eta/10), eta by its state.
+# (a, b) are the paper's fit to ray tracing over ITU-R P.1410's built-up settings (envs.families.CITY_PRESETS, the
+# same names), with its excess losses eta_LoS and eta_NLoS at 2 GHz: (a, b, eta_LoS, eta_NLoS) per preset.
+AL_HOURANI_PRESETS = {
+    "suburban": (4.88, 0.43, 0.1, 21.0),
+    "urban": (9.61, 0.16, 1.0, 20.0),
+    "dense_urban": (12.08, 0.11, 1.6, 23.0),
+    "high_rise": (27.23, 0.08, 2.3, 34.0),
+}
+_LOS_SALT = np.uint64(0xD1B54A32D192ED03)
+_TWO53 = 9007199254740992.0
+
+
+def elevation_deg(altitude_m, horizontal_m) -> np.ndarray:
+    """The elevation angle, in degrees, of a UAV at `altitude_m` seen from a user `horizontal_m` away on the ground."""
+    return np.degrees(np.arctan2(altitude_m, horizontal_m))
+
+
+def los_probability(theta_deg, a: float, b: float) -> np.ndarray:
+    """Al-Hourani et al.'s P_LoS(theta) = 1 / (1 + a exp(-b (theta - a))), theta in degrees."""
+    return 1.0 / (1.0 + a * np.exp(-b * (np.asarray(theta_deg, dtype=np.float64) - a)))
+
+
+def excess_factor(eta_db: float) -> float:
+    """10^(-eta/10): the factor an excess loss of eta dB puts on the gain."""
+    return 10.0 ** (-eta_db / 10.0)
+
+
+def los_mixture_rate(p_los: np.ndarray, gain_los: np.ndarray, gain_nlos: np.ndarray, sigma: float) -> np.ndarray:
+    """The exact expected rate under the LoS mixture: P_LoS E[rate | LoS] + (1 - P_LoS) E[rate | NLoS], each the
+    expectation over the fading (`expected_rate`, the same quadrature as every other expected rate)."""
+    return p_los * expected_rate(gain_los, sigma) + (1.0 - p_los) * expected_rate(gain_nlos, sigma)
+
+
+@njit(cache=True, inline="always")
+def los_uniform(u):
+    """The uniform number in [0, 1) of a link's line-of-sight draw, from the uniform u of its fading draw: a
+    splitmix64 hash of u's 53 bits with a salt of its own. A second number per link and step that takes nothing
+    from the fading stream (the stream, and every draw of the default channel, stay as they are), the same in the
+    batched and the PettingZoo path, and as independent of u as the generator's outputs are of each other."""
+    _, z = splitmix64(np.uint64(u * _TWO53) ^ _LOS_SALT)
+    return (z >> _S11) * _INV53

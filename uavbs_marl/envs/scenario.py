@@ -34,12 +34,22 @@ from ..validation import (
     read_toml,
     text,
 )
-from .channel import expected_rate, interference_tables, large_scale_gain
+from .channel import (
+    AL_HOURANI_PRESETS,
+    elevation_deg,
+    excess_factor,
+    expected_rate,
+    interference_tables,
+    large_scale_gain,
+    los_mixture_rate,
+    los_probability,
+)
 from .shadow import ground_segments_cross_boxes, shadow_map
 
 UNREACHABLE = 1 << 30
 LINKS = ("orthogonal", "shared")
 ROUTE_ENDS = ("loop", "bounce")
+CHANNELS = ("deterministic", "al_hourani")
 MAX_WAYPOINTS = 4096
 
 
@@ -127,6 +137,13 @@ class Scenario:
             routes[k][0], routes[k][1], ... at `user_speed` cells per step, and at its end either
             goes on around the closed polygon back to users[k] ("loop") or turns back ("bounce").
             Positions are fixed functions of t, so (x, y, t) stays the state.
+        channel: "deterministic" (the paper: beta where an obstacle cuts the line of sight, eq. 5) or
+            "al_hourani" (probabilistic line of sight, Al-Hourani et al. 2014: a link is in line of sight with
+            probability P_LoS(theta) of its elevation angle, drawn per link and step, and its gain is P/N d^-alpha
+            10^(-eta_LoS/10) or 10^(-eta_NLoS/10); the obstacles still block flight, their shadow is replaced by
+            the statistics). `envs.channel` states the formulas.
+        los_preset: with channel "al_hourani", the built-up setting of (a, b, eta_LoS, eta_NLoS)
+            (`envs.channel.AL_HOURANI_PRESETS`, named like ITU-R P.1410's presets of the city family).
     """
 
     width: int = param(15, int_in(2, 4096), "grid cells along x")
@@ -164,6 +181,13 @@ class Scenario:
     user_speed: float = param(0.0, float_in(0.0, 1e6), "moving users: cells walked per step along the route")
     route_end: str = param("loop", one_of(*ROUTE_ENDS),
                            "moving users at the route's end: loop (back to the start) or bounce (turn back)")
+    channel: str = param("deterministic", one_of(*CHANNELS),
+                         "line of sight: deterministic, the obstacles' exact shadow (beta; paper); al_hourani, "
+                         "in line of sight with probability P_LoS(elevation) (Al-Hourani et al. 2014), drawn per "
+                         "link and step, excess losses eta_LoS / eta_NLoS instead of beta")
+    los_preset: str = param("urban", one_of(*AL_HOURANI_PRESETS),
+                            "channel al_hourani: the built-up setting of (a, b, eta_LoS, eta_NLoS), named like "
+                            "ITU-R P.1410's presets")
 
     # ------------------------------------------------------------------ construction and checks
     def __post_init__(self):
@@ -361,11 +385,37 @@ class Scenario:
 
     @cached_property
     def gain_map(self) -> np.ndarray:
-        """float [K, width, height]: the large-scale gain P/N d^-alpha beta (the SNR without fading)."""
-        g = large_scale_gain(self.snr_db, self.distance_map(), self.pathloss_exponent, self._shadow,
-                             self.shadow_attenuation)
+        """float [K, width, height]: the large-scale gain P/N d^-alpha beta (the SNR without fading). With channel
+        al_hourani its mean over the line of sight, P_LoS g_LoS + (1 - P_LoS) g_NLoS (`los_maps`): what association
+        by the best gain compares, a number of the cell and the user as with the deterministic channel."""
+        if self.channel == "al_hourani":
+            p, g_los, g_nlos = self.los_maps
+            g = p * g_los + (1.0 - p) * g_nlos
+        else:
+            g = large_scale_gain(self.snr_db, self.distance_map(), self.pathloss_exponent, self._shadow,
+                                 self.shadow_attenuation)
         g.setflags(write=False)
         return g
+
+    @property
+    def los(self) -> bool:
+        """Whether line of sight is a random draw per link and step (channel al_hourani)."""
+        return self.channel == "al_hourani"
+
+    @cached_property
+    def los_maps(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(P_LoS, g_LoS, g_NLoS), each float [K, width, height], with channel al_hourani: the probability of line of
+        sight at the elevation angle from user k to the cell's centre at the altitude, and the large-scale gains
+        P/N d^-alpha 10^(-eta/10) in and out of line of sight (`envs.channel`)."""
+        a, b, eta_los, eta_nlos = AL_HOURANI_PRESETS[self.los_preset]
+        d = self.distance_map()
+        horizontal = np.sqrt(np.maximum(d * d - self.altitude**2, 0.0))
+        p = los_probability(elevation_deg(self.altitude, horizontal), a, b)
+        free_space = large_scale_gain(self.snr_db, d, self.pathloss_exponent, np.zeros(d.shape, bool), 1.0)
+        maps = (p, free_space * excess_factor(eta_los), free_space * excess_factor(eta_nlos))
+        for m in maps:
+            m.setflags(write=False)
+        return maps
 
     def expected_rate_map(self) -> np.ndarray:
         """float [K, width, height]: E[R_k] over the fading, bit/s/Hz, from each cell centre."""
@@ -374,6 +424,8 @@ class Scenario:
     @cached_property
     def _expected_rate(self) -> np.ndarray:
         sigma = self.rayleigh_scale
+        if self.los:  # the mixture of the two states' expectations over the fading: exact
+            return los_mixture_rate(*self.los_maps, sigma)
         return expected_rate(self.gain_map, sigma)
 
     # ------------------------------------------------------------------ moving users
@@ -627,6 +679,12 @@ def _validate_routes(sc: Scenario, footprints: np.ndarray, on_map: str) -> None:
 def _validate_landing(sc: Scenario) -> None:
     """Shared links only with standing users; every landing cell on the grid, free, its own, and not walled in."""
     s = "scenario."
+    if sc.los and (sc.moving or sc.links == "shared"):
+        raise ConfigError(f"{s}channel", sc.channel, "must be \"deterministic\" with moving users or shared links "
+                          "(the probabilistic line of sight is for standing users on orthogonal links)")
+    if not sc.los and sc.los_preset != "urban":
+        raise ConfigError(f"{s}los_preset", sc.los_preset, "is read with channel = \"al_hourani\" only: set that, "
+                          "or leave los_preset out (the deterministic channel has no preset)")
     if sc.moving and sc.links == "shared":
         raise ConfigError(f"{s}links", sc.links, "must be \"orthogonal\" with moving users (shared links with "
                           "routes are not supported yet)")

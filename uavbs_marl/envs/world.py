@@ -23,7 +23,10 @@ Step rules (documented for users in `uavbs_v0.raw_env`):
 4. After all moves, each user is served (max_snr: by the UAV with the largest large-scale gain, ties to
    the lower index; all: by every UAV on its own link). Fading X ~ Rayleigh(sigma) is drawn for every
    UAV-user link in UAV-major order, whatever the association, so the random stream does not depend
-   on the mode. Without fading the link's rate is its expectation over X.
+   on the mode. Without fading the link's rate is its expectation over X. With channel al_hourani each
+   link's line of sight is drawn too (probability P_LoS of its elevation angle; a number of its own,
+   `channel.los_uniform`, the stream as above), its gain that of its state; association compares the mean
+   gains; without fading the rate is the expectation over both (`channel.los_mixture_rate`).
 5. Rewards: team, every UAV gets the total sum rate; own, each UAV the rate of the links it serves;
    difference, each UAV the sum rate minus the sum rate without it (its users served instead by the
    best of the others: the rate it adds over theirs); minus that UAV's penalties.
@@ -55,7 +58,7 @@ from numba import njit
 from .._numba_cache import readonly
 from ..resources import check_world
 from ..validation import ConfigError, check_choice, check_int
-from .channel import rate, rayleigh, received_power, seed_state, sinr_rate, uniform
+from .channel import los_uniform, rate, rayleigh, received_power, seed_state, sinr_rate, uniform
 
 # Moves, by action index (the order also breaks ties: greedy choices prefer the lower index).
 UP, RIGHT, DOWN, LEFT = 0, 1, 2, 3
@@ -76,7 +79,8 @@ Static = namedtuple(
     "Static",
     "free_cell dist_home gain expected_rate landing_cell flight_time association reward_sharing fading "
     "rayleigh_scale boundary_penalty safety_penalty collision_penalty links idle_transmit interference_a "
-    "interference_m moving step_gain step_expected_rate n_users",
+    "interference_m moving step_gain step_expected_rate n_users "
+    "los los_p los_gain nlos_gain",
 )
 Static.__doc__ = """The arrays and constants of a pool of P maps (P = 1: one scenario), shared by the B environments of
 a World; environment b flies map state.map[b].
@@ -90,7 +94,9 @@ reward_sharing SHARE_*; fading: draw Rayleigh fading (else expected rates); rayl
 penalties; links LINKS_*; idle_transmit (shared links: a UAV serving nobody still transmits). interference_a,
 interference_m [P, K, W, H, Q]: the tables of the expected rate under shared links (empty with orthogonal
 links); moving: users walk routes, and step_gain, step_expected_rate [P, T, K, W, H] are the maps of each step t
-(users where they are at t + 1; empty for standing users, who use gain and expected_rate)."""
+(users where they are at t + 1; empty for standing users, who use gain and expected_rate). los: line of sight drawn
+per link and step (channel al_hourani), with los_p, los_gain, nlos_gain [P, K, W, H] its probability and the gains
+in and out of it (empty otherwise; `gain` is then their mean, for the association)."""
 # map: the pool's map each environment flies (0 with one map)
 State = namedtuple("State", "pos t rng map")
 # early_landing: the UAV was held on its landing cell because no excursion fits in the time left
@@ -259,6 +265,42 @@ def _rate_of_draw(b, n, k, pos, gain, link_rate, sigma):
 
 
 @njit(cache=True, inline="always", _nrt=False)
+def _rate_of_los_draw(b, n, k, pos, los_p, los_gain, nlos_gain, link_rate, sigma):
+    """`_rate_of_draw` with line of sight drawn (channel al_hourani): the link is in line of sight if its own
+    uniform number (`channel.los_uniform`, a hash of the fading's) is below P_LoS, and then has the gain of line of
+    sight, else the other one; the fading as always."""
+    x, y = pos[b, n, 0], pos[b, n, 1]
+    u = link_rate[b, n, k]
+    g = los_gain[k, x, y] if los_uniform(u) < los_p[k, x, y] else nlos_gain[k, x, y]
+    link_rate[b, n, k] = rate(g, rayleigh(u, sigma))
+
+
+@njit(cache=True, inline="always", _nrt=False)
+def _los_rates(b, state, static, n_users, out):
+    """`_faded_rates` (the same draws, the same links computed) with line of sight drawn per link."""
+    pos = state.pos
+    rng = state.rng
+    link_rate = out.link_rate
+    m = state.map[b]
+    los_p, los_gain, nlos_gain = static.los_p[m], static.los_gain[m], static.nlos_gain[m]
+    sigma = static.rayleigh_scale
+    difference = static.reward_sharing == SHARE_DIFFERENCE
+    for n in range(pos.shape[1]):
+        for k in range(n_users):
+            link_rate[b, n, k] = uniform(rng, b)
+    for k in range(n_users):
+        s = out.served[b, k]
+        if s < 0:
+            for n in range(pos.shape[1]):
+                _rate_of_los_draw(b, n, k, pos, los_p, los_gain, nlos_gain, link_rate, sigma)
+            continue
+        _rate_of_los_draw(b, s, k, pos, los_p, los_gain, nlos_gain, link_rate, sigma)
+        r = out.runner_up[b, k]
+        if difference and r >= 0:
+            _rate_of_los_draw(b, r, k, pos, los_p, los_gain, nlos_gain, link_rate, sigma)
+
+
+@njit(cache=True, inline="always", _nrt=False)
 def _faded_rates(b, state, static, gain, n_users, out):
     """Orthogonal links with fading: link_rate[b, n, k] = the rate of link (n, k) under its draw, for
     every link whose rate the step reads: the server's, with difference rewards also the runner-up's,
@@ -337,7 +379,9 @@ def _serve(b, state, static, out):
         # rates (fading drawn for every link, UAV-major, so the stream does not depend on the mode);
         # first each link's rate as if it served (with fading only the links read: _faded_rates), then the
         # links that do not serve are zeroed
-        if static.fading:
+        if static.fading and static.los:
+            _los_rates(b, state, static, n_users, out)
+        elif static.fading:
             _faded_rates(b, state, static, gain, n_users, out)
         else:
             for n in range(n_uavs):
@@ -564,12 +608,16 @@ def make_static(scenario, association: str = "max_snr", reward_sharing: str = "t
         step_expected_rate=(stack(lambda sc: sc.step_expected_rate_map(), np.float64, 1) if moving
                             else readonly(_NO_TABLE, np.float64)),
         n_users=readonly([sc.n_users for sc in pool], np.int64),
+        los=np.bool_(first.los),
+        los_p=stack(lambda sc: sc.los_maps[0], np.float64, 0) if first.los else readonly(_NO_LOS, np.float64),
+        los_gain=stack(lambda sc: sc.los_maps[1], np.float64, 0) if first.los else readonly(_NO_LOS, np.float64),
+        nlos_gain=stack(lambda sc: sc.los_maps[2], np.float64, 0) if first.los else readonly(_NO_LOS, np.float64),
     )
 
 
 # What the maps of one pool must share: everything the step reads that is not the users or the obstacles.
 POOL_SHARED = ("width", "height", "flight_time", "landing", "fading", "rayleigh_scale", "boundary_penalty",
-               "safety_penalty", "collision_penalty", "links", "idle_transmit", "moving")
+               "safety_penalty", "collision_penalty", "links", "idle_transmit", "moving", "channel", "los_preset")
 
 
 def check_pool(pool) -> None:
@@ -587,6 +635,7 @@ def check_pool(pool) -> None:
 
 
 _NO_TABLE = np.zeros((1, 0, 0, 0, 0))  # a pool of one map without interference tables, or without walking users
+_NO_LOS = np.zeros((1, 0, 0, 0))  # a pool whose line of sight is not drawn (the deterministic channel)
 
 
 def landing_mask(scenario) -> np.ndarray:

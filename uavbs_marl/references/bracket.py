@@ -277,8 +277,13 @@ def check(sc, association: str, bracket: Bracket, target_gap: float = TARGET_GAP
                                                                         max_iterations)
 
 
+# scenario keys added after entries were cached: at their default left out of the key, so those entries stay found
+LATER_KEYS = {"channel": "deterministic", "los_preset": "urban"}
+
+
 def cache_key(sc, association: str, target_gap: float, max_iterations: int) -> str:
-    text = dump_toml({"scenario": sc.to_dict()}) + json.dumps(
+    table = {k: v for k, v in sc.to_dict().items() if k not in LATER_KEYS or v != LATER_KEYS[k]}
+    text = dump_toml({"scenario": table}) + json.dumps(
         {"association": association, "target_gap": target_gap, "max_iterations": max_iterations,
          "solver": SOLVER_VERSION})
     return hashlib.sha256(text.encode()).hexdigest()[:24]
