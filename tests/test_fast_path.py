@@ -23,6 +23,11 @@ CASES = [
     (Scenario.random(7, 10, 3, 2, seed=12).with_n_uavs(2), "all", "own"),
     (Scenario.random(6, 6, 2, 1, seed=13).with_n_uavs(3).replace(fading=False), "max_snr", "own"),
     (Scenario.random(8, 8, 4, 2, seed=14).with_n_uavs(3), "max_snr", "difference"),
+    # probabilistic line of sight (issue 43): the LoS draw per link and step, in both paths alike
+    (Scenario.random(8, 8, 4, 2, seed=15).with_n_uavs(3).replace(channel="al_hourani", cell_size=10.0),
+     "max_snr", "difference"),
+    (Scenario.random(7, 7, 3, 1, seed=16).with_n_uavs(2).replace(channel="al_hourani", los_preset="high_rise"),
+     "all", "team"),
 ]
 B = 6
 SEED = 1234

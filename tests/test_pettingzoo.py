@@ -16,6 +16,7 @@ CONFIGS = [
     dict(n_uavs=2, association="all", reward_sharing="own"),
     dict(n_uavs=4, observe_others=True, reward_sharing="difference"),
     dict(scenario=Scenario.random(8, 7, 3, 2, seed=3), n_uavs=3, observe_others=True, reward_sharing="own"),
+    dict(scenario=Scenario.paper().replace(channel="al_hourani", los_preset="dense_urban", cell_size=5.0), n_uavs=2),
 ]
 
 
