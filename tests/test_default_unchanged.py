@@ -102,9 +102,27 @@ EXPECTED = {
 }
 
 
+# The options, at their defaults: a shipped config without digests from before must set one of them
+# (a new config of the paper's physics would have had a 'before'); each branch adds its keys here.
+NEW_OPTIONS = {"channel": "deterministic"}
+# the configs of the new options, pinned from their first version (their physics is not the default's, so these
+# digests guard against a later change of the option, not of the default)
+PINNED = {
+    "city_al_hourani_n2": {'world': 'cf2c50bbe33a4107469bbdd23cc6ef80', 'rewards': '90b82002f902aa4eea194c33ec861783',
+                           'maps': '983a748e5bc270338d0babc1d00a689d', 'reference': '51024bf2ab03291ad7547d62af99e4fa'},
+}
+
+
 @pytest.mark.parametrize("path", CONFIGS, ids=[p.stem for p in CONFIGS])
 def test_default_bit_for_bit(path):
-    assert path.stem in EXPECTED, f"{path.name} is a new shipped config: add its digests (it has no 'before')"
+    if path.stem not in EXPECTED:
+        cfg = resolve(path)
+        table = cfg.resolved_scenario().to_dict()
+        assert any(table[k] != v for k, v in NEW_OPTIONS.items()), (
+            f"{path.name} is a new shipped config of the default physics: add its digests to EXPECTED")
+        assert path.stem in PINNED, f"{path.name} is a new shipped config: add its digests to PINNED"
+        assert fingerprint(path) == PINNED[path.stem]
+        return
     assert fingerprint(path) == EXPECTED[path.stem]
 
 

@@ -186,6 +186,7 @@ def config_from_dict(data: dict[str, Any]) -> ExperimentConfig:
         family = family_from_table(scenario_table["family"], table)
         # placeholders where the family draws: every map brings its own users and obstacles
         template = Scenario.from_dict({**table, "users": [[0.5, 0.5]], "obstacles": []})
+        template = family.radio(template)  # its line of sight (issue 43): the template's channel, or the statistics
         check_fits(family, template, given=scenario_table["family"])
         scenario = family.draw(template, family.train_seed(0))
     else:

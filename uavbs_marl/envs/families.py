@@ -24,7 +24,9 @@ The kinds:
   the fraction ``alpha`` of the ground, ``beta`` of them per km^2, their heights Rayleigh-distributed with scale
   ``gamma`` metres. ``preset`` names the standard's settings (`CITY_PRESETS`); ``alpha``, ``beta`` or ``gamma``
   given beside it overrides the preset's value (the maps, and their digest, are then the values'). The grid's
-  offset is drawn per map. Users stand in the streets.
+  offset is drawn per map. Users stand in the streets. ``line_of_sight``: ``buildings`` (default) shadows the
+  links the drawn buildings cut; ``statistical`` replaces that shadow by Al-Hourani et al.'s P_LoS of the same
+  preset (`Family.radio`: the template's channel al_hourani), the same maps and buildings otherwise.
 
 A key that the kind draws nothing from (``obstacles`` of a city, ``preset`` of a uniform family, ...) is refused
 unless it has its default value (as a run's config.toml writes every key).
@@ -55,6 +57,7 @@ from ..validation import ConfigError, Rule, check_keys, float_in, int_in, one_of
 from .scenario import Scenario, flight_distances, free_cells, in_footprint
 
 KINDS = ("uniform", "clusters", "city")
+LINES_OF_SIGHT = ("buildings", "statistical")
 
 # ITU-R P.1410-5's built-up settings: (alpha: built-up fraction of the ground, beta: buildings per km^2, gamma:
 # the Rayleigh scale of the building heights in metres), as Al-Hourani et al. (2014) use them for air-to-ground
@@ -69,8 +72,8 @@ CITY_PRESETS = {
 CITY_KEYS = ("alpha", "beta", "gamma")  # what a preset sets; a key of them given beside the preset overrides it
 # the keys each kind draws nothing from: one given with another value than its default is refused (it would be
 # ignored); at its default it is what the project writes in a run's config.toml, every key with its value
-UNUSED_KEYS = {"uniform": ("clusters", "cluster_radius", "preset", *CITY_KEYS),
-               "clusters": ("preset", *CITY_KEYS),
+UNUSED_KEYS = {"uniform": ("clusters", "cluster_radius", "preset", "line_of_sight", *CITY_KEYS),
+               "clusters": ("preset", "line_of_sight", *CITY_KEYS),
                "city": ("obstacles", "obstacle_side", "obstacle_height", "clusters", "cluster_radius")}
 
 HELD_OUT_START = 2**31  # map seeds from here on are the held-out split; the training split lies below
@@ -123,6 +126,10 @@ class Family:
     train_maps: int = param(0, int_in(0, HELD_OUT_START), "distinct training maps (seeds 0 .. n-1); 0: unlimited")
     held_out: int = param(100, int_in(1, MAX_HELD_OUT), "maps of the held-out split")
     name: str = param("", text(), "label of the family (default: the template scenario's name)")
+    line_of_sight: str = param("buildings", one_of(*LINES_OF_SIGHT),
+                               "city: buildings, the drawn buildings' exact shadow; statistical, Al-Hourani et al.'s "
+                               "P_LoS of the preset's ITU-R setting ([scenario] channel al_hourani), the buildings "
+                               "still in the way of the flight")
 
     # ------------------------------------------------------------------ the splits
     def train_seed(self, i: int) -> int:
@@ -145,6 +152,24 @@ class Family:
     def max_users(self) -> int:
         """The most users a map can have: the user dimension of a padded observation."""
         return self.users[1]
+
+    # ------------------------------------------------------------------ the radio
+    def radio(self, template: Scenario, section: str = "scenario.family") -> Scenario:
+        """The template with the family's line of sight: as it is with `buildings`; with `statistical`, channel
+        al_hourani with the los_preset of the family's ITU-R preset (the same built-up setting as the drawn
+        buildings). Refused without a preset (Al-Hourani's (a, b) are fitted to the four presets only), or where
+        the template's [scenario] already sets another channel or preset."""
+        if self.line_of_sight == "buildings":
+            return template
+        field = f"{section}.line_of_sight"
+        if not self.preset:
+            raise ConfigError(field, self.line_of_sight, "needs a city preset (Al-Hourani et al.'s P_LoS is fitted to "
+                              f"ITU-R P.1410's four settings: {', '.join(CITY_PRESETS)}), with alpha, beta and "
+                              "gamma the preset's")
+        if template.channel == "al_hourani" and template.los_preset != self.preset:
+            raise ConfigError("scenario.los_preset", template.los_preset, f"must be the family's preset "
+                              f"{self.preset!r} with line_of_sight = \"statistical\" (or leave it out)")
+        return template.replace(channel="al_hourani", los_preset=self.preset)
 
     # ------------------------------------------------------------------ one map
     def draw(self, template: Scenario, seed: int) -> Scenario:
