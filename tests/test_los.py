@@ -174,3 +174,54 @@ def test_bad_channel_refused(changes, field, says):
         Scenario.from_dict(table)
     assert err.value.field == field
     assert says in str(err.value)
+
+
+def _family_city(**family):
+    import tomllib
+    from pathlib import Path
+
+    data = tomllib.loads((Path(__file__).parent.parent / "configs" / "family_city_n2.toml").read_text())
+    data["scenario"]["family"].update(family)
+    return data
+
+
+def test_family_statistical_line_of_sight_draws_the_same_maps():
+    """line_of_sight = "statistical": the same users and buildings as the buildings' family, under the P_LoS of the
+    family's own preset; the config's table, written and read back, is the same config."""
+    from uavbs_marl.config import config_from_dict
+
+    stat = config_from_dict(_family_city(line_of_sight="statistical", preset="dense_urban"))
+    det = config_from_dict(_family_city(preset="dense_urban"))
+    assert (stat.template.channel, stat.template.los_preset) == ("al_hourani", "dense_urban")
+    assert det.scenario.channel == "deterministic"
+    for seed in (0, 7):
+        a, b = stat.family.draw(stat.template, seed), det.family.draw(det.template, seed)
+        np.testing.assert_array_equal(a.users, b.users)
+        np.testing.assert_array_equal(a.obstacles, b.obstacles)
+        assert a.los and not b.los
+    assert config_from_dict(stat.to_dict()) == stat
+
+
+@pytest.mark.parametrize("family, field, says", [
+    (dict(line_of_sight="statistical", preset=""), "scenario.family.line_of_sight", "needs a city preset"),
+    (dict(line_of_sight="statistical", kind="uniform", preset=""), "scenario.family.line_of_sight",
+     "not drawn from by kind = 'uniform'"),
+    (dict(line_of_sight="lidar"), "scenario.family.line_of_sight", "'buildings', 'statistical'"),
+])
+def test_bad_family_line_of_sight_refused(family, field, says):
+    from uavbs_marl.config import config_from_dict
+
+    with pytest.raises(ConfigError) as err:
+        config_from_dict(_family_city(**family))
+    assert err.value.field == field
+    assert says in str(err.value)
+
+
+def test_family_preset_and_template_preset_must_agree():
+    from uavbs_marl.config import config_from_dict
+
+    data = _family_city(line_of_sight="statistical")
+    data["scenario"].update(channel="al_hourani", los_preset="high_rise")
+    with pytest.raises(ConfigError) as err:
+        config_from_dict(data)
+    assert err.value.field == "scenario.los_preset" and "'urban'" in str(err.value)
