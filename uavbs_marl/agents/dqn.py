@@ -41,6 +41,7 @@ from dataclasses import asdict
 import numpy as np
 import torch
 
+from .. import checkpoint
 from ..envs.pool import map_signature, pool_world, start_rollout
 from ..envs.world import World, map_shape, observation_size
 from ..validation import check_bool, check_int, from_table, to_table
@@ -371,7 +372,7 @@ class QCore:
         if not isinstance(d, dict) or "signature" not in d:
             raise ValueError(f"not a {what} checkpoint (no 'signature' entry)")
         theirs = d["signature"]
-        diff = sorted(k for k in set(signature) | set(theirs) if signature.get(k) != theirs.get(k))
+        diff = checkpoint.signature_diff(signature, theirs)
         if diff:
             raise ValueError(f"checkpoint does not match this learner: {', '.join(diff)} differ "
                              f"(build the learner with the checkpoint's scenario and settings)")

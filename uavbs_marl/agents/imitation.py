@@ -38,6 +38,7 @@ from dataclasses import asdict
 import numpy as np
 import torch
 
+from .. import checkpoint
 from ..envs.pool import map_signature, pool_world, start_rollout
 from ..envs.world import N_ACTIONS, World, map_shape, observation_size
 from ..validation import check_bool, check_int, from_table, to_table
@@ -300,7 +301,7 @@ class ImitationLearner:
         if not isinstance(d, dict) or "signature" not in d:
             raise ValueError(f"not a {self.name} checkpoint (no 'signature' entry)")
         mine, theirs = self.signature(), dict(d["signature"])
-        diff = sorted(k for k in set(mine) | set(theirs) if mine.get(k) != theirs.get(k))
+        diff = checkpoint.signature_diff(mine, theirs)
         if diff:
             raise ValueError(f"checkpoint does not match this learner: {', '.join(diff)} differ")
         self.episode, self.rounds = int(d["episode"]), int(d["rounds"])

@@ -38,6 +38,7 @@ from dataclasses import asdict
 import numpy as np
 import torch
 
+from .. import checkpoint
 from ..envs.pool import map_signature, pool_world, start_rollout
 from ..envs.world import GLOBAL_MAP_CHANNELS, N_ACTIONS, World, map_shape, observation_size
 from ..validation import absent_values, check_bool, check_int, from_table, to_table
@@ -524,7 +525,7 @@ class PPOLearner:
             # a checkpoint from before a setting existed trained with that setting's `before` value, or its
             # default where it has none (relu and critic_heads are opt-in; fast_tanh and update_chunk were off)
             theirs["cfg"] = {**absent_values(type(self.cfg)), **theirs["cfg"]}
-        diff = sorted(k for k in set(mine) | set(theirs) if mine.get(k) != theirs.get(k))
+        diff = checkpoint.signature_diff(mine, theirs)
         if diff:
             raise ValueError(f"checkpoint does not match this learner: {', '.join(diff)} differ")
         self.episode, self.updates = int(d["episode"]), int(d["updates"])
