@@ -13,7 +13,8 @@ from numba import njit
 
 from uavbs_marl import Scenario
 from uavbs_marl.envs import uavbs_v0
-from uavbs_marl.envs.world import World, step_batch, step_env
+from uavbs_marl.envs.energy import Energy
+from uavbs_marl.envs.world import World, n_actions, step_batch, step_env
 
 CASES = [
     # (scenario, association, reward_sharing)
@@ -23,6 +24,9 @@ CASES = [
     (Scenario.random(7, 10, 3, 2, seed=12).with_n_uavs(2), "all", "own"),
     (Scenario.random(6, 6, 2, 1, seed=13).with_n_uavs(3).replace(fading=False), "max_snr", "own"),
     (Scenario.random(8, 8, 4, 2, seed=14).with_n_uavs(3), "max_snr", "difference"),
+    # the stay action (scenario.hover), with and without the energy model
+    (Scenario.paper().with_n_uavs(2).replace(hover=True, energy=Energy(step_s=0.25)), "max_snr", "team"),
+    (Scenario.random(7, 6, 3, 2, seed=15).with_n_uavs(3).replace(hover=True), "max_snr", "difference"),
 ]
 B = 6
 SEED = 1234
@@ -32,12 +36,13 @@ def batched_run(sc, assoc, share, actions):
     """Fly B envs with the compiled batch kernel; record what each step produced."""
     world = World(sc, B, assoc, share)
     world.reset(seed=SEED)
-    rec = {k: [] for k in ("pos", "obs", "reward", "link_rate", "served", "safety", "bump", "collide", "early_landing")}
+    keys = ("reward", "link_rate", "served", "safety", "bump", "collide", "early_landing", "energy")
+    rec = {k: [] for k in ("pos", "obs", *keys)}
     for t in range(sc.flight_time):
         step_batch(np.ascontiguousarray(actions[t]), world.state, world.static, world.out)
         rec["pos"].append(world.state.pos.copy())
         rec["obs"].append(world.observations(observe_others=True))
-        for k in ("reward", "link_rate", "served", "safety", "bump", "collide", "early_landing"):
+        for k in keys:
             rec[k].append(getattr(world.out, k).copy())
     return {k: np.stack(v) for k, v in rec.items()}  # [T, B, ...]
 
@@ -57,7 +62,7 @@ def env_run(sc, assoc, share, actions_b, stream):
 @pytest.mark.parametrize("sc, assoc, share", CASES)
 def test_env_equals_batch_member(sc, assoc, share):
     T, N = sc.flight_time, sc.n_uavs
-    actions = np.random.default_rng(7).integers(0, 4, (T, B, N)).astype(np.int64)
+    actions = np.random.default_rng(7).integers(0, n_actions(sc), (T, B, N)).astype(np.int64)
     actions[:, 1] = 1  # member 1 flies right into the wall, member 2 up: boundary hits and safety
     actions[:, 2] = 0
     ref = batched_run(sc, assoc, share, actions)
@@ -79,6 +84,9 @@ def test_env_equals_batch_member(sc, assoc, share):
                 assert i["safety_activations"] == ref["safety"][: t + 1, b, n].sum()
                 assert i["boundary_hits"] == ref["bump"][: t + 1, b, n].sum()
                 assert i["collisions"] == ref["collide"][: t + 1, b, n].sum()
+                if sc.energy is not None:
+                    assert i["energy"] == ref["energy"][t, b, n]
+                    assert i["energy_used"] == pytest.approx(ref["energy"][: t + 1, b, n].sum(), rel=1e-12)
 
 
 def test_the_stream_matters():

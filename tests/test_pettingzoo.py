@@ -10,12 +10,15 @@ from pettingzoo.test import api_test, parallel_api_test, parallel_seed_test, see
 
 from uavbs_marl import ConfigError, Scenario
 from uavbs_marl.envs import uavbs_v0
+from uavbs_marl.envs.energy import Energy
 
 CONFIGS = [
     dict(n_uavs=1),
     dict(n_uavs=2, association="all", reward_sharing="own"),
     dict(n_uavs=4, observe_others=True, reward_sharing="difference"),
     dict(scenario=Scenario.random(8, 7, 3, 2, seed=3), n_uavs=3, observe_others=True, reward_sharing="own"),
+    # the stay action and the energy model (issue 43): Discrete(5), the energy in the infos
+    dict(scenario=Scenario.paper().replace(hover=True, energy=Energy(step_s=0.1)), n_uavs=2, reward_sharing="own"),
 ]
 
 

@@ -4,6 +4,7 @@ An experiment file has these tables; every key is optional and defaults to the p
 
     [scenario]  the world (`uavbs_marl.Scenario` fields)
     [scenario.family]  optional: a family of maps drawn per seed over the rest of [scenario] (`envs.families`)
+    [energy]    optional: the rotary-wing UAV's propulsion energy (`envs.energy`), with scenario.hover
     [env]       n_uavs, association, reward_sharing, observe_others
     [train]     agent, episodes, seed, device, checkpoint_every, figures
     [log]       the loggers beside metrics.csv: tensorboard (`loggers`)
@@ -22,6 +23,7 @@ from typing import Any
 
 from . import checkpoint, rundir
 from .agents import registry
+from .envs.energy import Energy
 from .envs.families import DRAWN, Family, check_fits, family_from_table, with_written_preset
 from .envs.scenario import Scenario
 from .envs.world import ASSOCIATIONS, OBSERVATIONS, REWARD_SHARING, check_links
@@ -154,15 +156,17 @@ class ExperimentConfig:
 
     def scenario_table(self) -> dict[str, Any]:
         """The [scenario] table as the file gives it: with a family, the template less what the family draws, and
-        the family as its [scenario.family] table."""
+        the family as its [scenario.family] table. The energy model is the [energy] table, not in it."""
         if self.family is None:
-            return self.scenario.to_dict()
-        table = {k: v for k, v in self.template.to_dict().items() if k not in DRAWN}
+            return {k: v for k, v in self.scenario.to_dict().items() if k != "energy"}
+        table = {k: v for k, v in self.template.to_dict().items() if k not in DRAWN and k != "energy"}
         table["family"] = self.family.to_dict()
         return table
 
     def to_dict(self) -> dict[str, Any]:
         out = {"scenario": self.scenario_table(), "env": to_table(self.env), "train": to_table(self.train)}
+        if self.scenario.energy is not None:  # [energy] only with an energy model
+            out["energy"] = self.scenario.energy.to_dict()
         # [log] only where a logger is on: a run without one writes the config.toml and checkpoints it always wrote
         if self.log != LogConfig():
             out["log"] = to_table(self.log)
@@ -174,12 +178,16 @@ class ExperimentConfig:
 
 def sections() -> tuple[str, ...]:
     """The tables an experiment file may have: scenario, env, train, log and one per registered learner."""
-    return ("scenario", "env", "train", "log", *registry.names())
+    return ("scenario", "env", "train", "log", "energy", *registry.names())
 
 
 def config_from_dict(data: dict[str, Any]) -> ExperimentConfig:
     check_keys("", data, sections())
     scenario_table = data.get("scenario")
+    if "energy" in data:  # the [energy] table: the scenario's energy model (envs.energy)
+        if isinstance(scenario_table, dict) and "energy" in scenario_table:
+            raise ConfigError("scenario.energy", scenario_table["energy"], "give the energy model once, as [energy]")
+        scenario_table = {**(scenario_table or {}), "energy": Energy.from_dict(data["energy"])}
     family = template = None
     if isinstance(scenario_table, dict) and "family" in scenario_table:
         table = {k: v for k, v in scenario_table.items() if k != "family"}

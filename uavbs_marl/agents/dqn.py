@@ -58,15 +58,16 @@ from .schedules import step_size as step_size_schedule
 
 
 class QNets(torch.nn.Module):
-    """G independent MLPs D -> hidden -> hidden -> 4 (ReLU), evaluated together.
+    """G independent MLPs D -> hidden -> hidden -> A (ReLU), evaluated together; A = n_actions, the scenario's
+    action count (4, the paper's; 5 with hover).
 
-    forward(x [G, M, D]) -> [G, M, 4]. Weights are stacked [G, fan_in, fan_out]; each network is
+    forward(x [G, M, D]) -> [G, M, A]. Weights are stacked [G, fan_in, fan_out]; each network is
     initialised like torch.nn.Linear (uniform in +-1/sqrt(fan_in) for weights and biases).
     """
 
-    def __init__(self, n_nets: int, n_in: int, hidden: int, generator: torch.Generator):
+    def __init__(self, n_nets: int, n_in: int, hidden: int, generator: torch.Generator, n_actions: int = 4):
         super().__init__()
-        sizes = [(n_in, hidden), (hidden, hidden), (hidden, 4)]
+        sizes = [(n_in, hidden), (hidden, hidden), (hidden, n_actions)]
         self.weights = torch.nn.ParameterList()
         self.biases = torch.nn.ParameterList()
         for fan_in, fan_out in sizes:
@@ -103,9 +104,9 @@ class MapQNets(QNets):
     """QNets on `encoder.MapEncoder`'s features of a map observation (`env.observation` "map" or "map_centred")."""
 
     def __init__(self, n_nets: int, shape: tuple[int, int, int], n_in: int, hidden: int, generator: torch.Generator,
-                 centred: bool = False):
+                 centred: bool = False, n_actions: int = 4):
         encoder = MapEncoder(n_nets, shape, generator, centred)
-        super().__init__(n_nets, encoder.out_size(n_in), hidden, generator)
+        super().__init__(n_nets, encoder.out_size(n_in), hidden, generator, n_actions)
         self.encoder = encoder
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
@@ -171,11 +172,11 @@ class QCore:
         self.sample_gen = torch.Generator(device=self.device).manual_seed(self.seed + 1)
         self.np_rng = np.random.default_rng([self.seed, 0xD0])
         if observation == "position":
-            self.q = QNets(self.n_nets, D, c.hidden, self.torch_gen).to(self.device)
+            self.q = QNets(self.n_nets, D, c.hidden, self.torch_gen, self.world.n_actions).to(self.device)
         else:
             centred = observation == "map_centred"
             self.q = MapQNets(self.n_nets, map_shape(W, H, centred), D, c.hidden, self.torch_gen,
-                              centred).to(self.device)
+                              centred, self.world.n_actions).to(self.device)
         self.q_target = _frozen_copy(self.q)
         params = list(self.q.parameters())
         self.mixer = self.mixer_target = None
@@ -216,7 +217,7 @@ class QCore:
         return self.greedy(world.observations(self.observe_others, self.view))
 
     def q_values(self, obs, uav: int) -> np.ndarray:
-        """Q-values [..., 4] of UAV `uav`'s network for observations [..., D] (normalised as World.observations)."""
+        """Q-values [..., A] of UAV `uav`'s network for observations [..., D] (normalised as World.observations)."""
         q = self.q
         if self.view != "position":
             raise ValueError("q_values reads the paper's (x, y, t) observations; this learner reads maps: "
@@ -234,7 +235,7 @@ class QCore:
             h = torch.baddbmm(b[0][g:g + 1], x, w[0][g:g + 1]).relu()
             h = torch.baddbmm(b[1][g:g + 1], h, w[1][g:g + 1]).relu()
             out = torch.baddbmm(b[2][g:g + 1], h, w[2][g:g + 1])
-        return out.cpu().numpy().reshape(obs.shape[:-1] + (4,))
+        return out.cpu().numpy().reshape(obs.shape[:-1] + (self.world.n_actions,))
 
     # ---------------------------------------------------------------------------------------------
     # learning
@@ -300,7 +301,7 @@ class QCore:
                 # epsilon-greedy: environment b explores with its own episode's epsilon
                 act = self.greedy(obs)
                 explore = self.np_rng.random((B, N)) < eps[:, None]
-                act = np.where(explore, self.np_rng.integers(0, 4, size=(B, N)), act)
+                act = np.where(explore, self.np_rng.integers(0, world.n_actions, size=(B, N)), act)
                 out = world.step(act)
                 next_obs = world.observations(self.observe_others, self.view)
                 next_state = world.global_state() if with_state else None

@@ -60,12 +60,12 @@ class Aggregate:
     """The labelled env steps, a ring of `size` rows: observations [N, D] (float16 for a map view: 0/1 cells,
     counts and rates in [0, 1]), action masks and optimal sets [N, 4], the map seed of each row."""
 
-    def __init__(self, size: int, n_uavs: int, obs_dim: int, map_view: bool):
+    def __init__(self, size: int, n_uavs: int, obs_dim: int, map_view: bool, n_actions: int = N_ACTIONS):
         self.size, self.count, self.head = size, 0, 0
         dtype = torch.float16 if map_view else torch.float32
         self.obs = torch.zeros(size, n_uavs, obs_dim, dtype=dtype)
-        self.mask = torch.zeros(size, n_uavs, N_ACTIONS, dtype=torch.bool)
-        self.optimal = torch.zeros(size, n_uavs, N_ACTIONS, dtype=torch.bool)
+        self.mask = torch.zeros(size, n_uavs, n_actions, dtype=torch.bool)
+        self.optimal = torch.zeros(size, n_uavs, n_actions, dtype=torch.bool)
         self.seed = torch.zeros(size, dtype=torch.int64)
 
     def add(self, obs: np.ndarray, mask: np.ndarray, optimal: np.ndarray, seeds: np.ndarray) -> None:
@@ -142,10 +142,11 @@ class ImitationLearner:
         encoder = None if observation == "position" else MapEncoder(self.n_nets, shape, self.torch_gen,
                                                                      centred=observation == "map_centred")
         width = self.actor_in if encoder is None else encoder.out_size(self.actor_in)
-        head = GroupMLP(self.n_nets, width, c.hidden, N_ACTIONS, 0.01, self.torch_gen, c.activation, c.fast_tanh)
+        head = GroupMLP(self.n_nets, width, c.hidden, self.world.n_actions, 0.01, self.torch_gen, c.activation, c.fast_tanh)
         self.actor = map_network(encoder, head).to(self.device)
         self.optimizer = Adam(self.actor.parameters(), lr=c.lr, eps=1e-5)
-        self.aggregate = Aggregate(c.aggregate_size, N, self.obs_dim, observation != "position")
+        self.aggregate = Aggregate(c.aggregate_size, N, self.obs_dim, observation != "position",
+                                   self.world.n_actions)
         self._eye = torch.eye(N, device=self.device)
         self.episode = 0
         self.rounds = 0
@@ -245,7 +246,7 @@ class ImitationLearner:
             use_expert = self.rng.random((B, N)) < beta
             moves = np.where(use_expert, expert_moves, own)
             perturbed = self.rng.random((B, N)) < c.perturb
-            choice = (self.rng.random((B, N, N_ACTIONS)) * mask).argmax(-1)  # a uniform allowed move
+            choice = (self.rng.random((B, N, world.n_actions)) * mask).argmax(-1)  # a uniform allowed move
             moves = np.where(perturbed & mask.any(-1), choice, moves)
             self.aggregate.add(obs, mask, optimal, seeds_of_slots[world.state.map])
             out = world.step(moves.astype(np.int64))

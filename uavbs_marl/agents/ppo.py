@@ -39,7 +39,7 @@ import numpy as np
 import torch
 
 from ..envs.pool import map_signature, pool_world, start_rollout
-from ..envs.world import GLOBAL_MAP_CHANNELS, N_ACTIONS, World, map_shape, observation_size
+from ..envs.world import GLOBAL_MAP_CHANNELS, World, map_shape, observation_size
 from ..validation import absent_values, check_bool, check_int, from_table, to_table
 from .adam import Adam
 from .allocator import keep_freed_memory
@@ -221,7 +221,7 @@ class PPOLearner:
         self.world_seeded = False
         self.torch_gen = torch.Generator(device="cpu").manual_seed(self.seed)
         self.sample_gen = torch.Generator(device=self.device).manual_seed(self.seed + 1)
-        self.actor = self._network(map_shape(W, H, observation == "map_centred"), self.actor_in, N_ACTIONS, 0.01)
+        self.actor = self._network(map_shape(W, H, observation == "map_centred"), self.actor_in, self.world.n_actions, 0.01)
         critic_map = (len(GLOBAL_MAP_CHANNELS), W, H) if self.centralised else map_shape(W, H, observation == "map_centred")
         # with heads: one network (whatever the actor's sharing) and a value per UAV
         n_values, critic_nets = (N, 1) if self.critic_heads else (1, None)
@@ -342,7 +342,7 @@ class PPOLearner:
                # IPPO's critic reads the actor's input: stored once (a map observation is thousands of floats)
                **({"critic_x": torch.empty(T, *((1, B) if self.critic_heads else (G, M)), self.critic_in, device=dev)}
                   if self.centralised else {}),
-               "mask": torch.empty(T, G, M, N_ACTIONS, dtype=torch.bool, device=dev),
+               "mask": torch.empty(T, G, M, world.n_actions, dtype=torch.bool, device=dev),
                "act": torch.empty(T, G, M, dtype=torch.int64, device=dev),
                "logp": torch.empty(T, G, M, device=dev),
                "value": torch.empty(T, G, M, device=dev),

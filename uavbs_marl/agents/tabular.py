@@ -49,7 +49,7 @@ import numpy as np
 from numba import njit
 
 from ..envs.channel import seed_state, uniform
-from ..envs.world import N_ACTIONS, World, reset_env, step_env
+from ..envs.world import World, reset_env, step_env
 from ..validation import boolean, check_int, float_in, int_in, param
 from .learner import METRICS
 from .schedules import epsilon_nb
@@ -72,12 +72,13 @@ LEARNER_STREAM = 1 << 40
 @njit(cache=True, _nrt=False)
 def _train(q, table_of, landing, e0, n_episodes, episodes, alpha, gamma, decay,
            state, static, out, actions, prev, lrng, metrics):
-    """Train episodes e0 .. e0 + n_episodes - 1 in place on q [tables, W, H, T, 4]; one row of
+    """Train episodes e0 .. e0 + n_episodes - 1 in place on q [tables, W, H, T, A] (A actions); one row of
     `metrics` per episode. actions [1, N] and prev [N, 2] are scratch arrays."""
     n_uavs = landing.shape[0]
     n_users = out.link_rate.shape[2]
     T = static.flight_time
     pos = state.pos
+    n_actions = q.shape[4]  # the scenario's: 4 moves, 5 with hover
     for i in range(n_episodes):
         eps = epsilon_nb(float(e0 + i), float(episodes), decay)
         reset_env(0, state, landing)
@@ -95,11 +96,11 @@ def _train(q, table_of, landing, e0, n_episodes, episodes, alpha, gamma, decay,
                 prev[n, 0] = x
                 prev[n, 1] = y
                 if uniform(lrng, 0) < eps:
-                    a = int(uniform(lrng, 0) * N_ACTIONS)
+                    a = int(uniform(lrng, 0) * n_actions)
                 else:
                     qs = q[table_of[n], x, y, t]
                     a = 0
-                    for b in range(1, N_ACTIONS):  # argmax, ties to the lowest action
+                    for b in range(1, n_actions):  # argmax, ties to the lowest action
                         if qs[b] > qs[a]:
                             a = b
                 actions[0, n] = a
@@ -114,7 +115,7 @@ def _train(q, table_of, landing, e0, n_episodes, episodes, alpha, gamma, decay,
                 if t + 1 < T:
                     qn = q[table_of[n], pos[0, n, 0], pos[0, n, 1], t + 1]
                     best = qn[0]
-                    for b in range(1, N_ACTIONS):
+                    for b in range(1, n_actions):
                         if qn[b] > best:
                             best = qn[b]
                     target += gamma * best
@@ -187,7 +188,7 @@ class TabularLearner:
         self.table_of = np.zeros(N, dtype=np.int64) if cfg.share_parameters else np.arange(N, dtype=np.int64)
         self.q_init = default_q_init(scenario, cfg.gamma, association, reward_sharing) if cfg.q_init is None \
             else float(cfg.q_init)
-        self.q = np.full((n_tables, W, H, T, N_ACTIONS), self.q_init)
+        self.q = np.full((n_tables, W, H, T, self.world.n_actions), self.q_init)
         self.episode = 0
         self.rng = np.array([seed_state(seed, LEARNER_STREAM)], dtype=np.uint64)
         self._landing = np.ascontiguousarray(scenario.landing, dtype=np.int64)

@@ -109,8 +109,8 @@ class UAVBSEnv(gym.Env):
         sc = self.scenario
         self.observation_space = observation_space(
             observation_size(1, False, self.observation, sc.width, sc.height), self.action_mask_in_obs,
-            observation_high(self.observation, sc.n_users, 1))
-        self.action_space = Discrete(4)
+            observation_high(self.observation, sc.n_users, 1), self.world.n_actions)
+        self.action_space = Discrete(self.world.n_actions)
         self._actions = np.zeros((1, 1), dtype=np.int64)
         self._info = EpisodeInfo(self.world)
         self._cells = np.zeros((self.scenario.flight_time + 1, 1, 2), dtype=np.int64)
@@ -148,7 +148,7 @@ class UAVBSEnv(gym.Env):
         if self.world.done:
             raise RuntimeError("UAVBS-v0: the episode has ended (t = T, the UAV has landed): call reset()")
         if type(action) is not int or not 0 <= action <= 3:
-            action = as_action("the UAV", action)
+            action = as_action("the UAV", action, self.world.n_actions)
         self._actions[0, 0] = action
         out = self.world.step(self._actions)
         t = self.world.t

@@ -29,7 +29,7 @@ from gymnasium.spaces import Box, MultiDiscrete
 
 from ..validation import check_choice
 from .uavbs_v0 import as_action, check_seed, resolve_scenario
-from .world import N_ACTIONS, OBSERVATIONS, World, observation_high, observation_size
+from .world import OBSERVATIONS, World, observation_high, observation_size
 
 
 class JointUAVBSEnv(gym.Env):
@@ -56,7 +56,7 @@ class JointUAVBSEnv(gym.Env):
         dim = observation_size(n, False, self.observation, sc.width, sc.height)
         high = float(observation_high(self.observation, sc.n_users, n))
         self.observation_space = Box(0.0, high, (n * dim,), np.float32)
-        self.action_space = MultiDiscrete([N_ACTIONS] * n)
+        self.action_space = MultiDiscrete([self.world.n_actions] * n)
         self._actions = np.zeros((1, n), dtype=np.int64)
         self._started = False
 
@@ -92,7 +92,7 @@ class JointUAVBSEnv(gym.Env):
             raise ValueError(f"UAVBSJoint-v0: the joint action must be {self.n_uavs} moves (one per UAV), got "
                              f"shape {moves.shape}")
         for n in range(self.n_uavs):
-            self._actions[0, n] = as_action(f"UAV {n}", moves[n].item())
+            self._actions[0, n] = as_action(f"UAV {n}", moves[n].item(), self.world.n_actions)
         out = self.world.step(self._actions)
         info = self._info(out.link_rate[0].sum(), out.safety[0].copy(), out.bump[0].copy(), out.collide[0].copy())
         terminated = self.world.t >= self.scenario.flight_time

@@ -30,6 +30,8 @@ class Rollout:
     collisions: np.ndarray  # [B, N] steps in collision
     landed: np.ndarray  # [B] bool: every UAV landed (on its landing cell with no flight left, t = T)
     cells: np.ndarray  # [B, T + 1, N, 2] visited cells from t = 0 to t = T
+    energy: np.ndarray | None = None  # [B, N] propulsion energy of the flight, J (the sum of its steps'; 0 without
+    # an [energy] model)
 
 
 def rollout(
@@ -58,6 +60,7 @@ def rollout(
     safety = np.zeros((B, N), dtype=np.int64)
     bumps = np.zeros((B, N), dtype=np.int64)
     collisions = np.zeros((B, N), dtype=np.int64)
+    energy = np.zeros((B, N))
     for t in range(T):
         out = world.step(np.asarray(policy(world), dtype=np.int64))
         cells[:, t + 1] = world.state.pos
@@ -66,8 +69,9 @@ def rollout(
         safety += out.safety
         bumps += out.bump
         collisions += out.collide
+        energy += out.energy
     landed = (cells[:, T] == sc.landing[None]).all(axis=(1, 2))
-    return Rollout(total / T, returns, safety, bumps, collisions, landed, cells)
+    return Rollout(total / T, returns, safety, bumps, collisions, landed, cells, energy)
 
 
 def random_policy(seed: int = 0) -> Policy:
@@ -75,7 +79,7 @@ def random_policy(seed: int = 0) -> Policy:
     rng = np.random.default_rng(seed)
 
     def act(world: World) -> np.ndarray:
-        return rng.integers(0, 4, size=(world.n_envs, world.n_uavs))
+        return rng.integers(0, world.n_actions, size=(world.n_envs, world.n_uavs))
 
     return act
 
@@ -87,7 +91,7 @@ def masked_random_policy(seed=0) -> Policy:
 
     def act(world: World) -> np.ndarray:
         # a uniform draw per move, zero where the mask forbids it: the largest is uniform among the allowed
-        u = rng.random((world.n_envs, world.n_uavs, 4)) * world.action_masks()
+        u = rng.random((world.n_envs, world.n_uavs, world.n_actions)) * world.action_masks()
         return u.argmax(axis=2)
 
     return act
@@ -95,14 +99,15 @@ def masked_random_policy(seed=0) -> Policy:
 
 def flight_policy(cells: np.ndarray) -> Policy:
     """Replay a planned team flight, cells [T + 1, N, 2], in every environment of the batch. A stay in
-    place is flown as a boundary hit (the first blocked move, `world.flight_actions`)."""
+    place is flown as a hover with `scenario.hover`, else as a boundary hit (the first blocked move,
+    `world.flight_actions`)."""
     cells = np.asarray(cells, dtype=np.int64)
     actions = None
 
     def act(world: World) -> np.ndarray:
         nonlocal actions
         if actions is None:
-            actions = np.stack([flight_actions(world.scenario.free_mask, cells[:, n]) for n in range(cells.shape[1])],
+            actions = np.stack([flight_actions(world.scenario.free_mask, cells[:, n], world.scenario.hover) for n in range(cells.shape[1])],
                                axis=1)  # [T, N]
         return np.broadcast_to(actions[world.t], (world.n_envs, world.n_uavs))
 

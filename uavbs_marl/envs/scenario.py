@@ -35,6 +35,7 @@ from ..validation import (
     text,
 )
 from .channel import expected_rate, interference_tables, large_scale_gain
+from .energy import Energy, check_energy
 from .shadow import ground_segments_cross_boxes, shadow_map
 
 UNREACHABLE = 1 << 30
@@ -95,6 +96,11 @@ def _check_landing(name, value):
         if not (float(x).is_integer() and float(y).is_integer()):
             raise ConfigError(f"{name}[{i}]", [x, y], "must be integer cell indices")
     return rows
+
+
+# Keys written only where they differ from their default (the options of issue 43): the paper's tables, and with
+# them the config files, checkpoints' signatures, tables' digests and the references' cache keys, stay what they were.
+OPTIONAL_KEYS = {"hover": False, "energy": None}
 
 
 @dataclass(frozen=True, eq=False)
@@ -164,6 +170,11 @@ class Scenario:
     user_speed: float = param(0.0, float_in(0.0, 1e6), "moving users: cells walked per step along the route")
     route_end: str = param("loop", one_of(*ROUTE_ENDS),
                            "moving users at the route's end: loop (back to the start) or bounce (turn back)")
+    hover: bool = param(False, boolean(), "adds action 4, stay: the UAV hovers in place for a step (false: the "
+                        "paper's UAV always moves)")
+    # The [energy] table of an experiment file (`envs.energy.Energy`); None: no energy model. Not a key of
+    # [scenario]: `config` moves the [energy] table here (a scenario file may give it as [scenario.energy]).
+    energy: Energy | None = param(None, Rule(check_energy, "the [energy] table"), "propulsion energy ([energy])")
 
     # ------------------------------------------------------------------ construction and checks
     def __post_init__(self):
@@ -177,6 +188,7 @@ class Scenario:
         object.__setattr__(self, "obstacles", np.array(d["obstacles"], dtype=np.float64).reshape(-1, 5))
         object.__setattr__(self, "landing", np.array(d["landing"], dtype=np.int64).reshape(-1, 2))
         object.__setattr__(self, "routes", [list(map(list, r)) for r in d["routes"]])
+        object.__setattr__(self, "energy", check_energy("scenario.energy", self.energy))
         for name in ("cell_size", "altitude", "snr_db", "user_speed", "pathloss_exponent", "shadow_attenuation",
                      "rayleigh_scale", "boundary_penalty", "safety_penalty", "collision_penalty"):
             object.__setattr__(self, name, float(getattr(self, name)))
@@ -201,10 +213,15 @@ class Scenario:
             raise
 
     def to_dict(self) -> dict[str, Any]:
-        """Plain Python values (lists, floats), as written to TOML."""
+        """Plain Python values (lists, floats), as written to TOML; `OPTIONAL_KEYS` only where they are not their
+        default (`energy` as its table)."""
         out = {}
         for f in fields(self):
             v = getattr(self, f.name)
+            if f.name in OPTIONAL_KEYS:
+                if v != OPTIONAL_KEYS[f.name]:
+                    out[f.name] = v.to_dict() if isinstance(v, Energy) else v
+                continue
             out[f.name] = v.tolist() if isinstance(v, np.ndarray) else v
         return out
 
@@ -546,7 +563,7 @@ def inside_footprint(points: np.ndarray, footprints: np.ndarray, chunk: int = 51
 def _validate(d: dict[str, Any]) -> None:
     """Field-by-field checks (types, signs, finiteness, ranges): each field's own rule."""
     for f in fields(Scenario):
-        f.metadata["check"]("scenario." + f.name, d[f.name])
+        f.metadata["check"]("scenario." + f.name, d.get(f.name, OPTIONAL_KEYS.get(f.name)))
 
 
 def _validate_geometry(sc: Scenario) -> None:

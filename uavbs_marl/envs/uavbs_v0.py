@@ -28,7 +28,7 @@ from .families import HELD_OUT_START, MAX_HELD_OUT
 from .pool import POOL_STREAM
 from .render import FlightRenderer
 from .scenario import Scenario
-from .world import N_ACTIONS, OBSERVATIONS, World, observation_high, observation_size
+from .world import ACTIONS, N_ACTIONS, OBSERVATIONS, World, observation_high, observation_size
 
 RENDER_MODES = ("human", "rgb_array")
 SEED_MAX = 2**63 - 1  # the config's train.seed has the same range
@@ -41,26 +41,30 @@ def check_seed(seed) -> int:
     return check_int("seed", seed, 0, SEED_MAX)
 
 
-def info_spec(n_users: int) -> dict[str, tuple[tuple[int, ...], np.dtype]]:
+def info_spec(n_users: int, n_actions: int = N_ACTIONS, energy: bool = False,
+              ) -> dict[str, tuple[tuple[int, ...], np.dtype]]:
     """Shape and dtype (as `np.asarray(value)` gives them) of every info value, per agent. They are
     the same from reset on, for every N and both association modes: libraries such as TorchRL and
-    Tianshou size their buffers from the first infos they see."""
+    Tianshou size their buffers from the first infos they see. n_actions: the scenario's (`world.n_actions`: 5
+    with hover); energy: the scenario has an energy model (the keys "energy" and "energy_used")."""
     k = (n_users,)
     spec = {"rates": (k, np.float64), "served_users": (k, np.bool_)}
     spec.update(dict.fromkeys(("safety_activations", "boundary_hits", "collisions", "t"), ((), np.int64)))
     spec.update(dict.fromkeys(("safety", "boundary_hit", "collision", "early_landing", "landed"), ((), np.bool_)))
-    spec["action_mask"] = ((N_ACTIONS,), np.int8)
+    spec["action_mask"] = ((n_actions,), np.int8)
+    if energy:
+        spec.update(dict.fromkeys(("energy", "energy_used"), ((), np.float64)))
     return {key: (shape, np.dtype(dtype)) for key, (shape, dtype) in spec.items()}
 
 
-def observation_space(dim: int, action_mask_in_obs: bool, high: float = 1.0):
+def observation_space(dim: int, action_mask_in_obs: bool, high: float = 1.0, n_actions: int = N_ACTIONS):
     """The Box of (x, y, t[, others]) (or of a map view, whose counts of users and of other UAVs in a cell reach
     `high`); with the mask, PettingZoo's classic-env Dict {"observation": Box, "action_mask": Box(0, 1, (4,),
     int8)} that Tianshou, TorchRL and RLlib's masking modules read."""
     box = Box(0.0, float(high), (dim,), np.float32)
     if not action_mask_in_obs:
         return box
-    return Dict({"observation": box, "action_mask": Box(0, 1, (N_ACTIONS,), np.int8)})
+    return Dict({"observation": box, "action_mask": Box(0, 1, (n_actions,), np.int8)})
 
 
 def resolve_scenario(scenario, n_uavs) -> Scenario:
@@ -103,8 +107,9 @@ def check_render_mode(render_mode, modes=RENDER_MODES):
     return render_mode
 
 
-def as_action(agent, a) -> int:
-    """The move 0..3 of one agent, from a Python or NumPy integer (or a 0-d integer array).
+def as_action(agent, a, n_actions: int = N_ACTIONS) -> int:
+    """The action 0..n_actions - 1 of one agent (0..3 the moves, 4 stay with hover), from a Python or NumPy
+    integer (or a 0-d integer array).
 
     Anything else (a float, a bool, a string, an out-of-range number) is refused: a silently
     converted action would fly a different trajectory than the caller meant."""
@@ -113,11 +118,15 @@ def as_action(agent, a) -> int:
     elif isinstance(a, np.integer) or (isinstance(a, np.ndarray) and a.ndim == 0 and a.dtype.kind in "iu"):
         v = int(a)
     else:
-        raise ValueError(f"action of {agent!r} must be an integer 0..3 (0 up, 1 right, 2 down, 3 left), "
+        raise ValueError(f"action of {agent!r} must be an integer 0..{n_actions - 1} ({_action_names(n_actions)}), "
                          f"got {a!r} of type {type(a).__name__}")
-    if not 0 <= v <= 3:
-        raise ValueError(f"action of {agent!r} must be in 0..3 (0 up, 1 right, 2 down, 3 left), got {v}")
+    if not 0 <= v < n_actions:
+        raise ValueError(f"action of {agent!r} must be in 0..{n_actions - 1} ({_action_names(n_actions)}), got {v}")
     return v
+
+
+def _action_names(n_actions: int) -> str:
+    return ", ".join(f"{i} {name}" for i, name in enumerate(ACTIONS[:n_actions]))
 
 
 class EpisodeInfo:
@@ -134,20 +143,28 @@ class EpisodeInfo:
         self._zero_rates = np.zeros(k)
         self._no_users = np.zeros(k, dtype=np.bool_)
         self._all_users = np.ones(k, dtype=np.bool_)
+        self.energy = world.scenario.energy is not None
+        self.energy_used = [0.0] * n
 
     def reset(self) -> list[dict]:
         self.counts = [[0] * self.n, [0] * self.n, [0] * self.n]
+        self.energy_used = [0.0] * self.n
         # the users this episode's map has (a family's map may have fewer than the info's K)
         k = len(self._all_users)
         self._present = np.arange(k) < self.world.static.n_users[self.world.state.map[0]]
         masks = self.world.action_masks()[0].astype(np.int8)
         t = self.world.t
-        return [{
+        infos = [{
             "rates": self._zero_rates.copy(), "served_users": self._no_users.copy(),
             "safety_activations": 0, "boundary_hits": 0, "collisions": 0,
             "safety": False, "boundary_hit": False, "collision": False, "early_landing": False,
             "landed": False, "action_mask": masks[n], "t": t,
         } for n in range(self.n)]
+        if self.energy:
+            for info in infos:
+                info["energy"] = 0.0
+                info["energy_used"] = 0.0
+        return infos
 
     def step(self, out) -> list[dict]:
         world = self.world
@@ -181,6 +198,12 @@ class EpisodeInfo:
                 "early_landing": early[n], "landed": home[n] and (over or early[n]),
                 "action_mask": masks[n], "t": t,
             })
+        if self.energy:
+            step = out.energy[0].tolist()
+            for n, info in enumerate(infos):
+                self.energy_used[n] += step[n]
+                info["energy"] = step[n]
+                info["energy_used"] = self.energy_used[n]
         return infos
 
 
@@ -203,7 +226,9 @@ class raw_env(ParallelEnv):
 
     ## Action Space
 
-    `Discrete(4)` per UAV: 0 up (+y), 1 right (+x), 2 down (-y), 3 left (-x) (the paper's order).
+    `Discrete(4)` per UAV: 0 up (+y), 1 right (+x), 2 down (-y), 3 left (-x) (the paper's order); with
+    `scenario.hover`, `Discrete(5)`, 4 stay (hover in place for the step: a legal step, no penalty; the safety
+    controller overrides it as it does a move).
     Actions are Python or NumPy integers; anything else raises ValueError.
 
     * **Boundary hit**: a move off the grid or into an obstacle leaves the UAV where it is and costs
@@ -331,7 +356,8 @@ class raw_env(ParallelEnv):
     | "safety", "boundary_hit", "collision" | () bool | events of the step |
     | "early_landing" | () bool | held on the landing cell: no excursion fits in the time left |
     | "landed" | () bool | on its landing cell with the flight over (True for every UAV at t = T) or held there early |
-    | "action_mask" | [4] int8 | 1 for the moves of the next step that are neither a boundary hit nor overridden |
+    | "action_mask" | [A] int8 | 1 for the actions of the next step that are neither a boundary hit nor overridden (A = 4, 5 with hover) |
+    | "energy", "energy_used" | () float | with an [energy] model only: the step's propulsion energy (J), and the episode's so far |
     | "t" | () int | the time after the step (0 at reset) |
     """
 
@@ -361,9 +387,9 @@ class raw_env(ParallelEnv):
         dim = observation_size(n, self.observe_others, self.observation, sc.width, sc.height)
         high = observation_high(self.observation, self.world.n_users, n)
         # one space object per agent, returned as is on every call (so seeding it sticks)
-        self.observation_spaces = {a: observation_space(dim, self.action_mask_in_obs, high)
+        self.observation_spaces = {a: observation_space(dim, self.action_mask_in_obs, high, self.world.n_actions)
                                    for a in self.possible_agents}
-        self.action_spaces = {a: Discrete(N_ACTIONS) for a in self.possible_agents}
+        self.action_spaces = {a: Discrete(self.world.n_actions) for a in self.possible_agents}
         self.state_space = Box(0.0, 1.0, (2 * n + 1,), np.float32)
         self._index = {a: i for i, a in enumerate(self.possible_agents)}
         self._actions = np.zeros((1, n), dtype=np.int64)
@@ -458,7 +484,7 @@ class raw_env(ParallelEnv):
             for i, agent in enumerate(possible):
                 a = actions[agent]
                 if type(a) is not int or not 0 <= a <= 3:
-                    a = as_action(agent, a)
+                    a = as_action(agent, a, self.world.n_actions)
                 act[0, i] = a
         except KeyError:
             self._refuse(actions)  # same size but another key: name what is wrong

@@ -12,7 +12,8 @@ compiled loops. Everything the step needs is in three named tuples:
 Step rules (documented for users in `uavbs_v0.raw_env`):
 
 1. Each UAV's chosen move (0 up, 1 right, 2 down, 3 left) goes to the neighbouring cell. A move off
-   the grid or into an obstacle leaves the UAV in place (a *boundary hit*, penalised).
+   the grid or into an obstacle leaves the UAV in place (a *boundary hit*, penalised). With
+   `scenario.hover`, action 4 (stay) keeps the UAV where it is: a legal step, no penalty.
 2. Safety controller (paper, Section V-B): if the cell the chosen move leads to (including staying
    after a boundary hit) is farther from the landing cell than the moves left, the move is replaced
    by the first move (in action order) along a shortest path home and the safety penalty is
@@ -56,13 +57,23 @@ from .._numba_cache import readonly
 from ..resources import check_world
 from ..validation import ConfigError, check_choice, check_int
 from .channel import rate, rayleigh, received_power, seed_state, sinr_rate, uniform
+from .energy import step_energies
 
-# Moves, by action index (the order also breaks ties: greedy choices prefer the lower index).
-UP, RIGHT, DOWN, LEFT = 0, 1, 2, 3
-N_ACTIONS = 4
-ACTIONS = ("up", "right", "down", "left")
-DX = np.array([0, 1, 0, -1], dtype=np.int64)
-DY = np.array([1, 0, -1, 0], dtype=np.int64)
+# Actions, by index (the order also breaks ties: greedy choices prefer the lower index): the paper's four moves,
+# then, with `scenario.hover`, STAY (a hover in place). A scenario's action count is `n_actions(scenario)`;
+# N_ACTIONS, the paper's 4, is the count of moves and the default. Actions added later (a climb and a descent
+# with several altitudes) follow STAY, so that the moves keep their indices.
+UP, RIGHT, DOWN, LEFT, STAY = 0, 1, 2, 3, 4
+N_ACTIONS = 4  # the moves, and the action count of a scenario without hover (the paper)
+MAX_ACTIONS = 5
+ACTIONS = ("up", "right", "down", "left", "stay")
+DX = np.array([0, 1, 0, -1, 0], dtype=np.int64)
+DY = np.array([1, 0, -1, 0, 0], dtype=np.int64)
+
+
+def n_actions(scenario) -> int:
+    """The number of actions of `scenario`: the four moves, and STAY with hover."""
+    return N_ACTIONS + 1 if getattr(scenario, "hover", False) else N_ACTIONS
 
 # Mode codes of the compiled kernel; the names are the strings of the config and the env keywords.
 ASSOC_MAX_SNR, ASSOC_ALL = 0, 1
@@ -76,7 +87,7 @@ Static = namedtuple(
     "Static",
     "free_cell dist_home gain expected_rate landing_cell flight_time association reward_sharing fading "
     "rayleigh_scale boundary_penalty safety_penalty collision_penalty links idle_transmit interference_a "
-    "interference_m moving step_gain step_expected_rate n_users",
+    "interference_m moving step_gain step_expected_rate n_users n_actions move_energy hover_energy",
 )
 Static.__doc__ = """The arrays and constants of a pool of P maps (P = 1: one scenario), shared by the B environments of
 a World; environment b flies map state.map[b].
@@ -90,7 +101,9 @@ reward_sharing SHARE_*; fading: draw Rayleigh fading (else expected rates); rayl
 penalties; links LINKS_*; idle_transmit (shared links: a UAV serving nobody still transmits). interference_a,
 interference_m [P, K, W, H, Q]: the tables of the expected rate under shared links (empty with orthogonal
 links); moving: users walk routes, and step_gain, step_expected_rate [P, T, K, W, H] are the maps of each step t
-(users where they are at t + 1; empty for standing users, who use gain and expected_rate)."""
+(users where they are at t + 1; empty for standing users, who use gain and expected_rate). n_actions: 4 moves, 5
+with hover (`n_actions`); move_energy, hover_energy: the propulsion energy in joules of a step that moves one
+cell and of one that stays in place (`envs.energy`; 0 without an [energy] table)."""
 # map: the pool's map each environment flies (0 with one map)
 State = namedtuple("State", "pos t rng map")
 # early_landing: the UAV was held on its landing cell because no excursion fits in the time left
@@ -100,14 +113,17 @@ State = namedtuple("State", "pos t rng map")
 # runner_up [B, K]: with max_snr, the UAV that would serve user k had its server not flown (the best of the
 # others by large-scale gain, ties to the lower index), -1 if there is none or with association all; the
 # difference reward and the rates it reads need it, so the association finds it in the same pass.
-Out = namedtuple("Out", "reward link_rate served safety bump collide early_landing transmit runner_up")
+# energy [B, N]: the propulsion energy (J) of the UAV's step: move_energy after a move to another cell,
+# hover_energy after a step in place (a hover or a boundary hit), 0 held landed (early landing) or without [energy].
+Out = namedtuple("Out", "reward link_rate served safety bump collide early_landing transmit runner_up energy")
 
 
 @njit(cache=True, inline="always")
 def resolve_move(n, x, y, a, rem, free, dist):
     """Where UAV n at (x, y) ends up after choosing action a with `rem` moves left after this one.
 
-    Returns (nx, ny, boundary_hit, safety_activation, held_on_landing_cell).
+    Returns (nx, ny, boundary_hit, safety_activation, held_on_landing_cell). Action STAY (4) stays in place
+    (no boundary hit); the safety override applies to it as to a move, and is always a move home.
     """
     w, h = free.shape
     nx = x + DX[a]
@@ -128,6 +144,7 @@ def resolve_move(n, x, y, a, rem, free, dist):
         if 0 <= cx < w and 0 <= cy < h and free[cx, cy] and dist[n, cx, cy] == d - 1:
             return cx, cy, False, True, False
     return x, y, False, True, False  # unreachable for a valid scenario (d - 1 neighbour exists)
+
 
 
 # Compiled without numba's reference counting (_nrt=False): these kernels allocate nothing, and the
@@ -379,7 +396,15 @@ def step_env(b, actions, state, static, out):
     dist = static.dist_home[m]
     rem = static.flight_time - state.t[b] - 1
     for n in range(n_uavs):
-        nx, ny, bumped, safety, held = resolve_move(n, pos[b, n, 0], pos[b, n, 1], actions[b, n], rem, free, dist)
+        x = pos[b, n, 0]
+        y = pos[b, n, 1]
+        nx, ny, bumped, safety, held = resolve_move(n, x, y, actions[b, n], rem, free, dist)
+        if held:
+            out.energy[b, n] = 0.0
+        elif nx == x and ny == y:
+            out.energy[b, n] = static.hover_energy
+        else:
+            out.energy[b, n] = static.move_energy
         pos[b, n, 0] = nx
         pos[b, n, 1] = ny
         out.bump[b, n] = bumped
@@ -455,8 +480,8 @@ def step_batch(actions, state, static, out):
 
 @njit(cache=True, _nrt=False)
 def action_masks(state, static, masks):
-    """masks[b, n, a] = 1 where action a neither hits a boundary nor is overridden by the safety
-    controller. Where no move is allowed (landed early) every action is marked, all being equal."""
+    """masks[b, n, a] = 1 where action a (a < static.n_actions) neither hits a boundary nor is overridden by the
+    safety controller (a hover is allowed where its cell is not too far from home). Where no move is allowed (landed early) every action is marked, all being equal."""
     pos = state.pos
     for b in range(pos.shape[0]):
         rem = static.flight_time - state.t[b] - 1
@@ -464,25 +489,27 @@ def action_masks(state, static, masks):
         dist = static.dist_home[state.map[b]]
         for n in range(pos.shape[1]):
             any_ok = False
-            for a in range(N_ACTIONS):
+            for a in range(static.n_actions):
                 _, _, bumped, safety, held = resolve_move(n, pos[b, n, 0], pos[b, n, 1], a, rem, free, dist)
                 ok = not (bumped or safety or held)
                 masks[b, n, a] = ok
                 any_ok = any_ok or ok
             if not any_ok:
-                for a in range(N_ACTIONS):
+                for a in range(static.n_actions):
                     masks[b, n, a] = 1
 
 
-def flight_actions(free: np.ndarray, cells: np.ndarray) -> np.ndarray:
+def flight_actions(free: np.ndarray, cells: np.ndarray, hover: bool = False) -> np.ndarray:
     """int [T]: the actions that fly one UAV along cells [T + 1, 2]: each step a move, or, to stay in
-    place, the first move that is blocked (a boundary hit; on the landing cell at the last step every
-    move holds the UAV there: action 0)."""
+    place, STAY with `hover`, else the first move that is blocked (a boundary hit; on the landing cell at the
+    last step every move holds the UAV there: action 0)."""
     W, H = free.shape
     steps = np.diff(np.asarray(cells, dtype=np.int64), axis=0)
     actions = np.zeros(len(steps), dtype=np.int64)
     for t, (dx, dy) in enumerate(steps.tolist()):
-        if dx == 0 and dy == 0:
+        if dx == 0 and dy == 0 and hover:
+            actions[t] = STAY
+        elif dx == 0 and dy == 0:
             x, y = int(cells[t][0]), int(cells[t][1])
             blocked = [a for a in range(N_ACTIONS) if not (0 <= x + DX[a] < W and 0 <= y + DY[a] < H
                                                             and free[x + DX[a], y + DY[a]])]
@@ -564,12 +591,15 @@ def make_static(scenario, association: str = "max_snr", reward_sharing: str = "t
         step_expected_rate=(stack(lambda sc: sc.step_expected_rate_map(), np.float64, 1) if moving
                             else readonly(_NO_TABLE, np.float64)),
         n_users=readonly([sc.n_users for sc in pool], np.int64),
+        n_actions=np.int64(n_actions(first)),
+        move_energy=np.float64(step_energies(first)[0]),
+        hover_energy=np.float64(step_energies(first)[1]),
     )
 
 
 # What the maps of one pool must share: everything the step reads that is not the users or the obstacles.
 POOL_SHARED = ("width", "height", "flight_time", "landing", "fading", "rayleigh_scale", "boundary_penalty",
-               "safety_penalty", "collision_penalty", "links", "idle_transmit", "moving")
+               "safety_penalty", "collision_penalty", "links", "idle_transmit", "moving", "hover", "energy")
 
 
 def check_pool(pool) -> None:
@@ -714,6 +744,7 @@ def make_out(scenario, n_envs: int, n_users: int | None = None, n_uavs: int | No
         early_landing=np.zeros((n_envs, n), dtype=np.bool_),
         transmit=np.ones((n_envs, n), dtype=np.bool_),
         runner_up=np.zeros((n_envs, k), dtype=np.int64),
+        energy=np.zeros((n_envs, n)),
     )
 
 
@@ -748,7 +779,8 @@ class World:
         self.out = make_out(scenario, self.n_envs, self.n_users)
         self.set_maps(self.maps)
         self._seeded = False
-        self._masks = np.zeros((self.n_envs, scenario.n_uavs, N_ACTIONS), dtype=np.uint8)
+        self.n_actions = n_actions(scenario)
+        self._masks = np.zeros((self.n_envs, scenario.n_uavs, self.n_actions), dtype=np.uint8)
         self._landing = readonly(scenario.landing, np.int64)
         self._scale = np.array([max(scenario.width - 1, 1), max(scenario.height - 1, 1)], dtype=np.float32)
 
@@ -810,15 +842,18 @@ class World:
         reset_batch(self.state, self._landing)
 
     def step(self, actions) -> Out:
-        """Advance all B environments by one step. actions: int array [B, N] of 0..3."""
+        """Advance all B environments by one step. actions: int array [B, N] of 0..n_actions - 1 (0..3 the moves,
+        4 stay with hover)."""
         actions = np.asarray(actions)
         if actions.shape != (self.n_envs, self.n_uavs):
             raise ValueError(f"actions must have shape (n_envs, n_uavs) = {(self.n_envs, self.n_uavs)}, "
                              f"got {actions.shape}")
+        top = self.n_actions - 1
         if actions.dtype.kind not in "iu":
-            raise ValueError(f"actions must be integers 0..3, got dtype {actions.dtype}")
-        if actions.size and (actions.min() < 0 or actions.max() >= N_ACTIONS):
-            raise ValueError(f"actions must be in 0..3 (up, right, down, left), got {actions.min()}..{actions.max()}")
+            raise ValueError(f"actions must be integers 0..{top}, got dtype {actions.dtype}")
+        if actions.size and (actions.min() < 0 or actions.max() > top):
+            raise ValueError(f"actions must be in 0..{top} ({', '.join(ACTIONS[:self.n_actions])}), "
+                             f"got {actions.min()}..{actions.max()}")
         if self.done:
             raise RuntimeError("the episode has ended (t = flight time): call reset() first")
         # one array type whatever the caller's (a transposed, sliced or read-only array would compile the step again)
@@ -910,6 +945,6 @@ class World:
         return np.concatenate([pos, t], axis=1)
 
     def action_masks(self) -> np.ndarray:
-        """uint8 [B, N, 4]: 1 for moves that neither hit a boundary nor trigger the safety controller."""
+        """uint8 [B, N, n_actions]: 1 for actions that neither hit a boundary nor trigger the safety controller."""
         action_masks(self.state, self.static, self._masks)
         return self._masks

@@ -79,7 +79,7 @@ class Relaxation:
         self.rates = np.ascontiguousarray(step_rates(scenario), dtype=np.float64)  # [T, K, W, H]
         self.T, self.K = self.rates.shape[:2]
         self.free = readonly(scenario.free_mask, np.bool_)
-        self.stay = readonly(stay_mask(self.free), np.bool_)
+        self.stay = readonly(stay_mask(self.free, scenario.hover), np.bool_)
         self.starts = np.asarray(scenario.landing, dtype=np.int64)
         dist = np.asarray(scenario.distance_home, dtype=np.int64)
         # UAVs that share a landing cell have one DP: solve each distinct landing cell once

@@ -45,6 +45,7 @@ import numpy as np
 
 from .._numba_cache import readonly
 from ..envs.world import DX, DY, N_ACTIONS
+from ..validation import ConfigError
 from .bracket import certify
 from .joint import JOINT_MOVES, TIE_TOLERANCE, cell_reward_given_others, joint_dp_2
 from .optimal import single_dp, step_rates
@@ -65,15 +66,18 @@ def tied(q: np.ndarray) -> np.ndarray:
     return np.isfinite(best) & (q >= best - TIE_TOLERANCE * np.maximum(1.0, np.abs(best)))
 
 
-def single_q(V: np.ndarray, reward: np.ndarray, free: np.ndarray, dist: np.ndarray, t, x, y) -> np.ndarray:
-    """Q [M, 4] of M states (t, x, y) of one UAV: the reward of the cell each allowed action leads to plus V there
+def single_q(V: np.ndarray, reward: np.ndarray, free: np.ndarray, dist: np.ndarray, t, x, y,
+             hover: bool = False) -> np.ndarray:
+    """Q [M, A] of M states (t, x, y) of one UAV: the reward of the cell each allowed action leads to plus V there
     (-inf for a masked action). V [T + 1, W, H], reward [T, W, H], free [W, H], dist [W, H] (to its landing cell).
-    On the landing cell at the last step every action holds the UAV there: all four are worth staying."""
+    On the landing cell at the last step every action holds the UAV there: all are worth staying. A = 4, or 5
+    with `hover` (the stay action, which leads to the cell it is in)."""
     T = reward.shape[0]
     W, H = free.shape
     rem = T - t - 1
-    q = np.full((len(t), N_ACTIONS), -np.inf)
-    for a in range(N_ACTIONS):
+    n_act = N_ACTIONS + bool(hover)
+    q = np.full((len(t), n_act), -np.inf)
+    for a in range(n_act):
         nx, ny = x + DX[a], y + DY[a]
         inside = (nx >= 0) & (nx < W) & (ny >= 0) & (ny < H)
         cx, cy = np.clip(nx, 0, W - 1), np.clip(ny, 0, H - 1)
@@ -86,8 +90,10 @@ def single_q(V: np.ndarray, reward: np.ndarray, free: np.ndarray, dist: np.ndarr
 
 
 def single_tables(scenario, reward: np.ndarray, uav: int) -> np.ndarray:
-    """V [T + 1, W, H] of UAV `uav` for the rewards [T, W, H]: the DP of the masked moves (no stays)."""
-    no_stay = np.zeros(scenario.free_mask.shape, dtype=np.bool_)
+    """V [T + 1, W, H] of UAV `uav` for the rewards [T, W, H]: the DP of the masked moves (no stays but, with
+    scenario.hover, the stay action's, on every free cell)."""
+    no_stay = np.array(scenario.free_mask, dtype=np.bool_) if scenario.hover else \
+        np.zeros(scenario.free_mask.shape, dtype=np.bool_)
     V, _ = single_dp(readonly(reward, np.float64), readonly(scenario.free_mask, np.bool_),
                      readonly(scenario.distance_home[uav], np.int64), readonly(no_stay, np.bool_))
     return V
@@ -136,7 +142,7 @@ class Expert:
             raise ValueError("the episode has ended (t = flight time): there is no action to choose")
         B, N = world.n_envs, world.n_uavs
         actions = np.zeros((B, N), dtype=np.int64)
-        sets = np.zeros((B, N, N_ACTIONS), dtype=bool)
+        sets = np.zeros((B, N, world.n_actions), dtype=bool)
         st = world.state
         for m in np.unique(st.map):
             rows = np.flatnonzero(st.map == m)
@@ -172,12 +178,13 @@ class SingleExpert(Expert):
     def q_rows(self, scenario, t, pos, uav: int = 0) -> np.ndarray:
         """Q [M, 4] (expected sum rate from step t to T) of UAV `uav` alone on the map, at times t and cells pos."""
         tb = self.tables(scenario)
-        return single_q(tb["V"][uav], tb["reward"], tb["free"], tb["dist"][uav], t, pos[:, uav, 0], pos[:, uav, 1])
+        return single_q(tb["V"][uav], tb["reward"], tb["free"], tb["dist"][uav], t, pos[:, uav, 0], pos[:, uav, 1],
+                        scenario.hover)
 
     def q_values(self, world) -> np.ndarray:
         """Q float [B, 1, 4] of `world`'s current state (the sum of the expected sum rates to come; -inf: masked)."""
         st = world.state
-        q = np.empty((world.n_envs, 1, N_ACTIONS))
+        q = np.empty((world.n_envs, 1, world.n_actions))
         for m in np.unique(st.map):
             rows = np.flatnonzero(st.map == m)
             q[rows, 0] = self.q_rows(world.maps[int(m)], st.t[rows], st.pos[rows])
@@ -199,6 +206,9 @@ class JointExpert(Expert):
         self.alone.n_uavs = 2
 
     def compute(self, scenario):
+        if scenario.hover:
+            raise ConfigError("scenario.hover", True, "must be false for the joint expert of two UAVs (its tables "
+                              "hold the four moves' pairs); the single and best-response experts take it")
         _, bits = joint_dp_2(scenario, self.association, collisions=False, stays=False, ties=True)
         pairs = np.zeros(bits.shape, dtype=np.uint16)
         for j, code in enumerate(PAIR_BITS):
@@ -261,7 +271,7 @@ class ResponseExpert(Expert):
         """Q [M, 4] of UAV `uav`'s best response (the others on their lower flights) at times t and cells pos."""
         tb = self.tables(scenario)
         return single_q(tb["V"][uav], tb["reward"][uav], tb["free"], tb["dist"][uav], t, pos[:, uav, 0],
-                        pos[:, uav, 1])
+                        pos[:, uav, 1], scenario.hover)
 
     def label_rows(self, scenario, t, pos):
         tb = self.tables(scenario)
@@ -273,7 +283,7 @@ class ResponseExpert(Expert):
             here = (tb["cells"][t, n] == pos[:, n]).all(axis=1)
             step = tb["cells"][np.minimum(t + 1, len(tb["cells"]) - 1), n] - tb["cells"][t, n]
             move = np.full(len(t), -1)
-            for a in range(N_ACTIONS):
+            for a in range(N_ACTIONS + bool(scenario.hover)):
                 move[(step[:, 0] == DX[a]) & (step[:, 1] == DY[a])] = a
             follow = here & (move >= 0) & sets[np.arange(len(t)), n, np.maximum(move, 0)]
             actions[follow, n] = move[follow]

@@ -138,7 +138,8 @@ def joint_optimum_2(scenario, association: str = "max_snr", collisions: bool = F
 
     collisions: allow the two UAVs in one cell (off the landing cells), as the env does at a penalty:
     the value is then the best of every flight pair the env allows (an upper bound of the collision-free
-    optimum). stays: allow staying in place where the env does (`optimal.stay_mask`)."""
+    optimum). stays: allow staying in place where the env does (`optimal.stay_mask`: with scenario.hover
+    everywhere)."""
     V, choices = joint_dp_2(scenario, association, collisions, stays)
     (x0, y0), (x1, y1) = scenario.landing.tolist()
     if not np.isfinite(V[x0, y0, x1, y1]):
@@ -177,7 +178,7 @@ def joint_dp_2(scenario, association: str = "max_snr", collisions: bool = False,
     if not collisions:
         same[idx[0], idx[1], idx[0], idx[1]] = ~home
     allowed_cell = free[:, :, None, None] & free[None, None, :, :] & ~same
-    stay = stay_mask(free) if stays else np.zeros((W, H), dtype=bool)
+    stay = stay_mask(free, scenario.hover) if stays else np.zeros((W, H), dtype=bool)
     V = np.where((dist[0][:, :, None, None] == 0) & (dist[1][None, None, :, :] == 0), 0.0, NEG)
     table = np.zeros((T, W, H, W, H), dtype=np.uint32 if ties else np.int8)
     moves = JOINT_MOVES
@@ -245,7 +246,8 @@ def best_response(scenario, association: str = "max_snr", max_rounds: int = 50, 
         improved = False
         for n in range(N):
             reward = cell_reward_given_others(scenario, cells, n, association)  # [T, W, H]
-            plan = plan_flight(scenario.free_mask, scenario.distance_home[n], scenario.landing[n], reward)
+            plan = plan_flight(scenario.free_mask, scenario.distance_home[n], scenario.landing[n], reward,
+                               hover=scenario.hover)
             trial = cells.copy()
             trial[:, n] = plan.cells
             v = flight_value(scenario, trial, association)
@@ -276,7 +278,8 @@ def _separate(scenario, cells, association, only_colliding=False):
         if only_colliding and not collides(scenario, cells[:, : n + 1]):
             continue
         reward = cell_reward_given_others(scenario, cells, n, association, others=range(n))
-        plan = plan_flight(scenario.free_mask, scenario.distance_home[n], scenario.landing[n], reward)
+        plan = plan_flight(scenario.free_mask, scenario.distance_home[n], scenario.landing[n], reward,
+                           hover=scenario.hover)
         cells = cells.copy()
         cells[:, n] = plan.cells
     return cells

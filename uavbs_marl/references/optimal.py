@@ -10,8 +10,9 @@ penalties, so the DP must allow what the env lets a UAV do at a penalty. A move 
 an obstacle leaves the UAV in place (a boundary hit): a UAV on a cell with a blocked neighbour can
 stay (`stay_mask`). On its landing cell with one move left a UAV is held there (early landing),
 whatever it chooses. A safety override is a move along a shortest path home, which the DP has
-anyway. So no flight of the env, scored by its sum rate, can beat this optimum. The paper's UAV never
-hovers: on the shipped maps a stay never pays (ties go to moving), and the optimal flights have no
+anyway. With `scenario.hover` the stay action makes a stay possible on every free cell, and the DP
+allows it there (`stay_mask`). So no flight of the env, scored by its sum rate, can beat this optimum.
+The paper's UAV never hovers: on the shipped maps a stay never pays (ties go to moving), and the optimal flights have no
 boundary hit (`tests/test_optimal.py` checks both).
 
 With moving users (deterministic routes) the rates depend on t and the same recursion is exact.
@@ -39,12 +40,14 @@ class Plan:
     value: float  # expected mean sum rate of the flight (bit/s/Hz)
     actions: np.ndarray  # int [T]: the env's action of each step (a stay is a move into the blocked side)
     cells: np.ndarray  # int [T + 1, 2], from t = 0 to t = T
-    q_start: np.ndarray  # [4]: optimal expected mean sum rate after each first action (-inf: infeasible)
+    q_start: np.ndarray  # [n_actions]: optimal expected mean sum rate after each first action (-inf: infeasible)
 
 
-def stay_mask(free: np.ndarray) -> np.ndarray:
+def stay_mask(free: np.ndarray, hover: bool = False) -> np.ndarray:
     """bool [W, H]: the free cells where some move is blocked (grid edge or obstacle), so that the env
-    leaves a UAV choosing it in place."""
+    leaves a UAV choosing it in place; with `hover` (scenario.hover, the stay action) every free cell."""
+    if hover:
+        return np.array(free, dtype=np.bool_)
     W, H = free.shape
     blocked = np.zeros((W, H), dtype=np.bool_)
     for a in range(N_ACTIONS):
@@ -112,23 +115,25 @@ def single_path(choice, start_x, start_y):
 
 
 def plan_flight(free: np.ndarray, dist_home: np.ndarray, start, cell_reward: np.ndarray,
-                stays: bool = True) -> Plan:
+                stays: bool = True, hover: bool = False) -> Plan:
     """Best flight of T = cell_reward.shape[0] moves from `start` back home.
 
     free: bool [W, H]; dist_home: int [W, H] moves to the landing cell; cell_reward: [T, W, H] the
     reward earned at step t (0-based) for arriving in a cell (-inf: never arrive there). stays: allow
     staying in place where the env allows it (module docstring); False: every step a move (the paper).
+    hover: the stay action exists (scenario.hover): a stay is possible on every free cell, flown as STAY, and
+    q_start has a fifth entry, the value after a first hover.
     """
     T = cell_reward.shape[0]
-    stay = stay_mask(free) if stays else np.zeros(free.shape, dtype=np.bool_)
+    stay = stay_mask(free, hover) if stays else np.zeros(free.shape, dtype=np.bool_)
     V, choice = single_dp(readonly(cell_reward, np.float64), readonly(free, np.bool_),
                           readonly(dist_home, np.int64), readonly(stay, np.bool_))
     x, y = int(start[0]), int(start[1])
     if not np.isfinite(V[0, x, y]):
         raise ValueError(f"no flight of {T} moves leads from {tuple(start)} back to the landing cell")
     cells = single_path(choice, x, y)
-    q = np.array([_q_start(V, free, dist_home, cell_reward, start, a) for a in range(N_ACTIONS)])
-    return Plan(value=float(V[0, x, y]) / T, actions=flight_actions(free, cells), cells=cells, q_start=q / T)
+    q = np.array([_q_start(V, free, dist_home, cell_reward, start, a) for a in range(N_ACTIONS + bool(hover))])
+    return Plan(value=float(V[0, x, y]) / T, actions=flight_actions(free, cells, hover), cells=cells, q_start=q / T)
 
 
 def _q_start(V, free, dist_home, cell_reward, start, a) -> float:
@@ -151,4 +156,5 @@ def step_rates(scenario) -> np.ndarray:
 def optimal_single(scenario, uav: int = 0, stays: bool = True) -> Plan:
     """The exact optimum of UAV `uav` flying alone: the best expected mean sum rate and its flight."""
     reward = np.ascontiguousarray(step_rates(scenario).sum(axis=1))  # [T, W, H], all users served by the one UAV
-    return plan_flight(scenario.free_mask, scenario.distance_home[uav], scenario.landing[uav], reward, stays)
+    return plan_flight(scenario.free_mask, scenario.distance_home[uav], scenario.landing[uav], reward, stays,
+                       scenario.hover)

@@ -1,0 +1,134 @@
+"""Propulsion energy of a rotary-wing UAV: the ``[energy]`` table of an experiment file.
+
+The power a rotary-wing UAV draws in level flight at speed V (m/s) is eq. (12) of Zeng, Xu and Zhang (2019,
+"Energy minimization for wireless communication with rotary-wing UAV", IEEE Trans. Wireless Commun. 18(4)):
+
+    P(V) = P0 (1 + 3 V^2 / U_tip^2)                                  blade profile
+         + P_i (sqrt(1 + V^4 / (4 v0^4)) - V^2 / (2 v0^2))^(1/2)     induced
+         + d0 rho s A V^3 / 2                                        parasite
+
+with P0 = (delta / 8) rho s A Omega^3 R^3 and P_i = (1 + k) W^(3/2) / sqrt(2 rho A), that paper's Table I:
+U_tip = 120 m/s (the blade tip speed), v0 = 4.03 m/s (the mean rotor induced velocity in hover), d0 = 0.6
+(fuselage drag ratio), rho = 1.225 kg/m^3 (air density), s = 0.05 (rotor solidity), A = 0.503 m^2 (rotor disc
+area), delta = 0.012 (profile drag coefficient), Omega = 300 rad/s (blade angular velocity), R = 0.4 m (rotor
+radius), k = 0.1 (incremental correction factor to induced power), W = 20 N (aircraft weight). So
+P0 = 79.86 W, P_i = 88.63 W, and hovering, P(0) = P0 + P_i = 168.49 W.
+
+In the world a step lasts `step_s` seconds, and a move crosses one cell (`scenario.cell_size` metres) at constant
+speed V = cell_size / step_s: a move costs P(V) step_s joules, a step in place (a hover, or a boundary hit)
+P(0) step_s. A UAV held landed on its landing cell (the early landing of the safety rule) spends nothing.
+Acceleration is not modelled (the paper's model is for level flight at constant speed).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields
+from typing import Any
+
+from ..validation import ConfigError, check_keys, float_in, param
+
+
+@dataclass(frozen=True)
+class Energy:
+    """The [energy] table: a step's duration and the rotary-wing UAV's parameters (Zeng, Xu and Zhang 2019)."""
+
+    step_s: float = param(1.0, float_in(1e-6, 1e6, lo_open=True), "duration of a step in seconds: a move's speed "
+                          "is scenario.cell_size / step_s")
+    u_tip: float = param(120.0, float_in(0.0, 1e4, lo_open=True), "U_tip, the rotor blade's tip speed, m/s")
+    v0: float = param(4.03, float_in(0.0, 1e4, lo_open=True), "v0, the mean rotor induced velocity in hover, m/s")
+    d0: float = param(0.6, float_in(0.0, 1e3), "d0, the fuselage drag ratio")
+    rho: float = param(1.225, float_in(0.0, 1e3, lo_open=True), "rho, the air density, kg/m^3")
+    solidity: float = param(0.05, float_in(0.0, 1.0, lo_open=True), "s, the rotor solidity")
+    disc_area: float = param(0.503, float_in(0.0, 1e4, lo_open=True), "A, the rotor disc area, m^2")
+    delta: float = param(0.012, float_in(0.0, 10.0), "delta, the profile drag coefficient (P0)")
+    omega: float = param(300.0, float_in(0.0, 1e5), "Omega, the blade angular velocity, rad/s (P0)")
+    radius: float = param(0.4, float_in(0.0, 1e3), "R, the rotor radius, m (P0)")
+    k: float = param(0.1, float_in(0.0, 10.0), "k, the incremental correction factor of the induced power (P_i)")
+    weight: float = param(20.0, float_in(0.0, 1e6, lo_open=True), "W, the aircraft weight, N (P_i)")
+
+    def __post_init__(self):
+        for f in fields(self):
+            value = getattr(self, f.name)
+            object.__setattr__(self, f.name, f.metadata["check"](f"energy.{f.name}", value))
+
+    @classmethod
+    def from_dict(cls, data: Any, section: str = "energy") -> Energy:
+        check_keys(section, data, [f.name for f in fields(cls)])
+        try:
+            return cls(**data)
+        except ConfigError as err:
+            if section != "energy" and err.field.startswith("energy."):
+                raise ConfigError(section + err.field[len("energy"):], err.value, err.allowed) from None
+            raise
+
+    def to_dict(self) -> dict[str, Any]:
+        return {f.name: getattr(self, f.name) for f in fields(self)}
+
+    @property
+    def blade_power(self) -> float:
+        """P0 = (delta / 8) rho s A Omega^3 R^3, watts."""
+        return self.delta / 8 * self.rho * self.solidity * self.disc_area * self.omega ** 3 * self.radius ** 3
+
+    @property
+    def induced_power(self) -> float:
+        """P_i = (1 + k) W^(3/2) / sqrt(2 rho A), watts."""
+        return (1 + self.k) * self.weight ** 1.5 / math.sqrt(2 * self.rho * self.disc_area)
+
+    def power(self, speed: float) -> float:
+        """P(V) in watts at level speed V (m/s), eq. (12) of Zeng, Xu and Zhang (2019)."""
+        v2 = speed * speed
+        v02 = self.v0 * self.v0
+        induced = math.sqrt(max(math.sqrt(1 + v2 * v2 / (4 * v02 * v02)) - v2 / (2 * v02), 0.0))
+        return (self.blade_power * (1 + 3 * v2 / self.u_tip ** 2) + self.induced_power * induced
+                + 0.5 * self.d0 * self.rho * self.solidity * self.disc_area * speed ** 3)
+
+    def speed(self, cell_size: float) -> float:
+        """A move's speed, m/s: one cell of `cell_size` metres in one step."""
+        return cell_size / self.step_s
+
+    def step_energies(self, cell_size: float) -> tuple[float, float]:
+        """(joules of a move, joules of a step in place)."""
+        return self.power(self.speed(cell_size)) * self.step_s, self.power(0.0) * self.step_s
+
+
+def check_energy(name: str, value: Any) -> Energy | None:
+    """The scenario's `energy` field: None (no energy model), an `Energy`, or its table."""
+    if value is None or isinstance(value, Energy):
+        return value
+    return Energy.from_dict(value, name)
+
+
+def step_energies(scenario) -> tuple[float, float]:
+    """(move, hover) energy in joules per step of `scenario`; (0, 0) without an energy model."""
+    energy = getattr(scenario, "energy", None)
+    if energy is None:
+        return 0.0, 0.0
+    return energy.step_energies(scenario.cell_size)
+
+
+def least_power_speed(energy: Energy, hi: float = 100.0) -> float:
+    """The speed V >= 0 of least power P(V) (golden-section search on [0, hi]; P is unimodal there)."""
+    return _argmin(energy.power, 0.0, hi)
+
+
+def least_energy_speed(energy: Energy, hi: float = 100.0) -> float:
+    """The speed of least energy per metre, argmin P(V) / V (the maximum-range speed)."""
+    return _argmin(lambda v: energy.power(v) / v, 1e-6, hi)
+
+
+def _argmin(f, lo: float, hi: float, tol: float = 1e-10) -> float:
+    g = (math.sqrt(5) - 1) / 2
+    a, b = lo, hi
+    c, d = b - g * (b - a), a + g * (b - a)
+    fc, fd = f(c), f(d)
+    while b - a > tol:
+        if fc < fd:
+            b, d, fd = d, c, fc
+            c = b - g * (b - a)
+            fc = f(c)
+        else:
+            a, c, fc = c, d, fd
+            d = a + g * (b - a)
+            fd = f(d)
+    return (a + b) / 2
