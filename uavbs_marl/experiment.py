@@ -40,6 +40,7 @@ from .agents import registry
 from .agents.learner import METRICS, TrainingInterrupted
 from .agents.registry import check_device
 from .config import ExperimentConfig, config_from_dict, load_config
+from .envs.energy import bits_per_joule
 from .envs.families import DRAWN
 from .envs.rollout import random_policy, rollout
 from .plots import make_figures
@@ -570,6 +571,12 @@ def summarize_policy(policy, cfg: ExperimentConfig, meta: dict[str, Any], refere
         "landed": bool(r.landed[0]),
         "trajectory": {f"uav_{n}": r.cells[0, :, n].tolist() for n in range(cfg.scenario.n_uavs)},
     }
+    energy = cfg.scenario.energy
+    if energy is not None:  # [energy]: the flight's propulsion energy and its bits per joule, beside the sum rate
+        joules = float(r.energy[0].sum())
+        out["energy_j"] = joules
+        out["energy_j_per_uav"] = r.energy[0].tolist()
+        out["bits_per_joule"] = bits_per_joule(energy, value, cfg.scenario.flight_time, joules)
     return out
 
 
@@ -770,4 +777,5 @@ def print_summary(summary: dict) -> None:
         frac = s["fraction_of_reference"]
         print(f"{kind:8s} episodes {s['episodes']:>9,d}  wall {s['wall_time_s']:8.1f} s  "
               f"mean sum rate {s['mean_sum_rate']:.4f}" + (f"  = {100 * frac:.1f} % of the reference" if frac else "")
-              + f"  safety activations {s['safety_activations']}  landed {s['landed']}")
+              + f"  safety activations {s['safety_activations']}  landed {s['landed']}"
+              + (f"  energy {s['energy_j']:.1f} J, {s['bits_per_joule'] or 0:.4g} bit/J" if "energy_j" in s else ""))

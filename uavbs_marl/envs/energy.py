@@ -17,7 +17,9 @@ P0 = 79.86 W, P_i = 88.63 W, and hovering, P(0) = P0 + P_i = 168.49 W.
 In the world a step lasts `step_s` seconds, and a move crosses one cell (`scenario.cell_size` metres) at constant
 speed V = cell_size / step_s: a move costs P(V) step_s joules, a step in place (a hover, or a boundary hit)
 P(0) step_s. A UAV held landed on its landing cell (the early landing of the safety rule) spends nothing.
-Acceleration is not modelled (the paper's model is for level flight at constant speed).
+Acceleration is not modelled (the paper's model is for level flight at constant speed). The energy efficiency
+of a flight is its bits over its energy, B x (mean sum rate) x T x step_s / E (`bits_per_joule`; B the band's
+width, `bandwidth_hz`; the sum rate in bit/s/Hz).
 """
 
 from __future__ import annotations
@@ -46,6 +48,8 @@ class Energy:
     radius: float = param(0.4, float_in(0.0, 1e3), "R, the rotor radius, m (P0)")
     k: float = param(0.1, float_in(0.0, 10.0), "k, the incremental correction factor of the induced power (P_i)")
     weight: float = param(20.0, float_in(0.0, 1e6, lo_open=True), "W, the aircraft weight, N (P_i)")
+    bandwidth_hz: float = param(1e6, float_in(0.0, 1e12, lo_open=True), "the band's width B, Hz: the bits of a "
+                                "step are B x its sum rate (bit/s/Hz) x step_s (bits per joule)")
 
     def __post_init__(self):
         for f in fields(self):
@@ -90,6 +94,13 @@ class Energy:
     def step_energies(self, cell_size: float) -> tuple[float, float]:
         """(joules of a move, joules of a step in place)."""
         return self.power(self.speed(cell_size)) * self.step_s, self.power(0.0) * self.step_s
+
+
+def bits_per_joule(energy: Energy, mean_sum_rate: float, flight_time: int, joules: float) -> float | None:
+    """The flight's bits over its propulsion energy: B x mean sum rate x T x step_s / E (None where E = 0)."""
+    if joules <= 0:
+        return None
+    return energy.bandwidth_hz * mean_sum_rate * flight_time * energy.step_s / joules
 
 
 def check_energy(name: str, value: Any) -> Energy | None:
