@@ -126,3 +126,71 @@ def test_summary_gives_energy_and_bits_per_joule():
     assert bits_per_joule(cfg.scenario.energy, 1.0, 50, 0.0) is None
     plain = summarize_policy(policy, config_from_dict({}), {"episode": 0, "finished": True, "wall_time_s": 0.0}, {})
     assert "energy_j" not in plain
+
+
+def test_a_battery_too_small_to_get_home_is_refused_with_the_key_named():
+    e = Energy(step_s=0.1)
+    move, hover = e.step_energies(1.0)
+    # the least flight of T = 50 steps home: 48 moves, one step in place and the last held landed (it costs nothing)
+    least = 48 * move + hover
+    Scenario(hover=True, energy=Energy(step_s=0.1, budget_j=least))
+    with pytest.raises(ConfigError, match=r"energy\.budget_j.*at least 621\.78"):
+        Scenario(hover=True, energy=Energy(step_s=0.1, budget_j=least * 0.999))
+    with pytest.raises(ConfigError, match=r"energy\.budget_j"):
+        config_from_dict({"scenario": {"hover": True}, "energy": {"step_s": 0.1, "budget_j": 100.0}})
+
+
+def battery_map(hovers: float, hover: bool = True):
+    """The 4 x 3 map of test_hover, with a battery of 8 moves' energy and `hovers` times a hover's extra."""
+    from test_hover import TINY
+
+    e = Energy(step_s=0.1)
+    move, hover_e = e.step_energies(1.0)
+    return Scenario(**TINY, hover=hover, energy=Energy(step_s=0.1, budget_j=8 * move + hovers * (hover_e - move)))
+
+
+def test_the_battery_dp_equals_every_flight_the_env_allows():
+    """The DP over (t, x, y, steps in place) equals the enumeration of every flight (5^8) the env allows under the
+    battery, at three budgets; the battery binds: with less than two hovers' energy the optimum cannot hover."""
+    from test_hover import every_flight
+
+    from uavbs_marl.envs.world import STAY
+    from uavbs_marl.references.optimal import optimal_single
+
+    values = {}
+    for hovers in (0.5, 1.5, 2.5):
+        sc = battery_map(hovers)
+        best, _ = every_flight(sc)
+        plan = optimal_single(sc)
+        assert plan.value == pytest.approx(best.max(), rel=1e-12), hovers
+        flown = rollout(sc, lambda w, p=plan: np.broadcast_to(p.actions[w.t], (w.n_envs, 1)))
+        assert flown.mean_sum_rate[0] == pytest.approx(plan.value, rel=1e-12)
+        assert flown.safety.sum() == 0 and flown.energy[0, 0] <= sc.energy.budget_j
+        values[hovers] = (plan.value, int((plan.actions == STAY).sum()))
+    # one hover's energy buys nothing here: an odd number of steps in place ends the flight held on the landing
+    # cell, and that last step's rate is lower than the oscillation's; two hovers' buys the free optimum's hovers
+    assert values[0.5][1] == values[1.5][1] == 0 and values[2.5][1] == 2
+    assert values[0.5][0] == values[1.5][0] < values[2.5][0]
+    from test_hover import TINY
+    assert values[2.5][0] == pytest.approx(optimal_single(Scenario(**TINY, hover=True)).value, rel=1e-12)
+    # without the stay action, the battery's flights are the env's too (boundary hits cost a hover's energy)
+    sc = battery_map(1.5, hover=False)
+    best, _ = every_flight(sc)
+    assert optimal_single(sc).value == pytest.approx(best.max(), rel=1e-12)
+
+
+def test_the_battery_overrides_a_step_it_cannot_afford():
+    sc = battery_map(1.5)
+    w = World(sc)
+    w.reset(seed=0)
+    for a in (1, 1, 0):  # to (2, 1), the best cell
+        w.step(np.array([[a]]))
+    assert w.action_masks()[0, 0, 4] == 1
+    out = w.step(np.array([[4]]))  # the one hover it can afford
+    assert not out.safety[0, 0] and out.energy[0, 0] == pytest.approx(sc.energy.step_energies(1.0)[1])
+    assert w.action_masks()[0, 0, 4] == 0  # a second one would leave it short
+    out = w.step(np.array([[4]]))
+    assert out.safety[0, 0] and w.state.pos[0, 0].tolist() != [2, 1]
+    while not w.done:
+        w.step(np.array([[4]]))
+    assert w.state.pos[0, 0].tolist() == [0, 0] and w.state.used[0, 0] <= sc.energy.budget_j * (1 + 1e-9)

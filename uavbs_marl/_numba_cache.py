@@ -40,7 +40,7 @@ from numba.core.caching import Cache, IndexDataCacheFile, UserProvidedCacheLocat
 
 HERE = Path(__file__).resolve().parent
 # Every module with @njit(cache=True), and so every source the cached machine code depends on.
-SOURCES = ("envs/world.py", "envs/channel.py", "envs/shadow.py", "envs/scenario.py", "agents/tabular.py", "agents/schedules.py", "references/optimal.py",
+SOURCES = ("envs/world.py", "envs/energy.py", "envs/channel.py", "envs/shadow.py", "envs/scenario.py", "agents/tabular.py", "agents/schedules.py", "references/optimal.py",
            "references/joint.py", "references/bound.py")
 # numba's own locators, tried in this order after ours where its folder cannot be written
 FALLBACKS = ("InTreeCacheLocator", "UserWideCacheLocator")

@@ -28,7 +28,16 @@ import math
 from dataclasses import dataclass, fields
 from typing import Any
 
+import numpy as np
+from numba import njit
+
 from ..validation import ConfigError, check_keys, float_in, param
+
+# The four moves (world.DX, DY; this module is below the world)
+_DX = np.array([0, 1, 0, -1], dtype=np.int64)
+_DY = np.array([1, 0, -1, 0], dtype=np.int64)
+# The battery's rule compares sums of step energies added in different orders: a budget is met within this share
+BUDGET_SLACK = 1e-9
 
 
 @dataclass(frozen=True)
@@ -48,6 +57,8 @@ class Energy:
     radius: float = param(0.4, float_in(0.0, 1e3), "R, the rotor radius, m (P0)")
     k: float = param(0.1, float_in(0.0, 10.0), "k, the incremental correction factor of the induced power (P_i)")
     weight: float = param(20.0, float_in(0.0, 1e6, lo_open=True), "W, the aircraft weight, N (P_i)")
+    budget_j: float = param(0.0, float_in(0.0, 1e12), "the battery, J: every UAV's propulsion energy over the "
+                            "flight at most this (the safety rule keeps it so); 0: no battery")
     bandwidth_hz: float = param(1e6, float_in(0.0, 1e12, lo_open=True), "the band's width B, Hz: the bits of a "
                                 "step are B x its sum rate (bit/s/Hz) x step_s (bits per joule)")
 
@@ -86,6 +97,11 @@ class Energy:
         induced = math.sqrt(max(math.sqrt(1 + v2 * v2 / (4 * v02 * v02)) - v2 / (2 * v02), 0.0))
         return (self.blade_power * (1 + 3 * v2 / self.u_tip ** 2) + self.induced_power * induced
                 + 0.5 * self.d0 * self.rho * self.solidity * self.disc_area * speed ** 3)
+
+    @property
+    def budget_with_slack(self) -> float:
+        """The budget the battery's rule compares with: budget_j (1 + BUDGET_SLACK)."""
+        return self.budget_j * (1 + BUDGET_SLACK)
 
     def speed(self, cell_size: float) -> float:
         """A move's speed, m/s: one cell of `cell_size` metres in one step."""
@@ -143,3 +159,68 @@ def _argmin(f, lo: float, hi: float, tol: float = 1e-10) -> float:
             d = a + g * (b - a)
             fd = f(d)
     return (a + b) / 2
+
+
+@njit(cache=True)
+def energy_need(free, dist, stay, flight_time, move_energy, hover_energy):
+    """need [T + 1, W, H]: the least propulsion energy of r more steps from a cell that end on the landing cell
+    (dist: moves to it), by the step's rules: a move to a free neighbour (move_energy), a step in place where
+    `stay` (a hover, or a boundary hit: hover_energy), held landed on the landing cell at the last step (0);
+    inf where no such flight exists."""
+    w, h = free.shape
+    need = np.full((flight_time + 1, w, h), np.inf)
+    for x in range(w):
+        for y in range(h):
+            if dist[x, y] == 0:
+                need[0, x, y] = 0.0
+    for r in range(1, flight_time + 1):
+        for x in range(w):
+            for y in range(h):
+                if not free[x, y] or dist[x, y] > r:
+                    continue
+                best = np.inf
+                for a in range(4):
+                    cx = x + _DX[a]
+                    cy = y + _DY[a]
+                    if 0 <= cx < w and 0 <= cy < h and free[cx, cy] and dist[cx, cy] <= r - 1:
+                        best = min(best, move_energy + need[r - 1, cx, cy])
+                if stay[x, y] and dist[x, y] <= r - 1:
+                    best = min(best, hover_energy + need[r - 1, x, y])
+                if dist[x, y] == 0 and r == 1:
+                    best = 0.0
+                need[r, x, y] = best
+    return need
+
+
+def stay_cells(free: np.ndarray, hover: bool) -> np.ndarray:
+    """bool [W, H]: the free cells where a UAV can stay in place for a step: every one with the stay action
+    (`hover`), else those with a blocked neighbour (a boundary hit)."""
+    if hover:
+        return np.array(free, dtype=np.bool_)
+    w, h = free.shape
+    padded = np.zeros((w + 2, h + 2), dtype=np.bool_)
+    padded[1:-1, 1:-1] = free
+    blocked = ~padded[2:, 1:-1] | ~padded[:-2, 1:-1] | ~padded[1:-1, 2:] | ~padded[1:-1, :-2]
+    return blocked & free
+
+
+def energy_needs(scenario) -> np.ndarray:
+    """[N, T + 1, W, H]: each UAV's `energy_need` on `scenario` (which has an energy model)."""
+    move, hover = step_energies(scenario)
+    free = np.ascontiguousarray(scenario.free_mask, dtype=np.bool_)
+    stay = stay_cells(free, scenario.hover)
+    return np.stack([energy_need(free, np.ascontiguousarray(d, dtype=np.int64), stay, scenario.flight_time, move,
+                                 hover) for d in scenario.distance_home])
+
+
+def check_budget(scenario) -> None:
+    """Refuse a battery too small to fly the flight time from the landing cell and back (`energy_need`)."""
+    energy = scenario.energy
+    if energy is None or energy.budget_j <= 0:
+        return
+    need = energy_needs(scenario)
+    least = max(float(need[n, scenario.flight_time, x, y]) for n, (x, y) in enumerate(scenario.landing.tolist()))
+    if least > energy.budget_with_slack:
+        raise ConfigError("energy.budget_j", energy.budget_j,
+                          f"must be at least {least:.6g} J: the least propulsion energy of a flight of "
+                          f"{scenario.flight_time} steps from the landing cell back to it")

@@ -107,7 +107,8 @@ def flight_policy(cells: np.ndarray) -> Policy:
     def act(world: World) -> np.ndarray:
         nonlocal actions
         if actions is None:
-            actions = np.stack([flight_actions(world.scenario.free_mask, cells[:, n], world.scenario.hover) for n in range(cells.shape[1])],
+            actions = np.stack([flight_actions(world.scenario.free_mask, cells[:, n], world.scenario.hover,
+                                                  world.scenario.battery) for n in range(cells.shape[1])],
                                axis=1)  # [T, N]
         return np.broadcast_to(actions[world.t], (world.n_envs, world.n_uavs))
 

@@ -35,7 +35,7 @@ from ..validation import (
     text,
 )
 from .channel import expected_rate, interference_tables, large_scale_gain
-from .energy import Energy, check_energy
+from .energy import Energy, check_budget, check_energy
 from .shadow import ground_segments_cross_boxes, shadow_map
 
 UNREACHABLE = 1 << 30
@@ -195,6 +195,7 @@ class Scenario:
         for arr in (self.users, self.obstacles, self.landing):
             arr.setflags(write=False)
         _validate_geometry(self)
+        check_budget(self)
 
     @classmethod
     def paper(cls) -> Scenario:
@@ -337,6 +338,11 @@ class Scenario:
     @property
     def n_uavs(self) -> int:
         return len(self.landing)
+
+    @property
+    def battery(self) -> bool:
+        """Whether the UAVs fly on a battery ([energy] budget_j > 0)."""
+        return self.energy is not None and self.energy.budget_j > 0
 
     @property
     def n_users(self) -> int:

@@ -57,7 +57,7 @@ from .._numba_cache import readonly
 from ..resources import check_world
 from ..validation import ConfigError, check_choice, check_int
 from .channel import rate, rayleigh, received_power, seed_state, sinr_rate, uniform
-from .energy import step_energies
+from .energy import energy_needs, step_energies
 
 # Actions, by index (the order also breaks ties: greedy choices prefer the lower index): the paper's four moves,
 # then, with `scenario.hover`, STAY (a hover in place). A scenario's action count is `n_actions(scenario)`;
@@ -87,7 +87,8 @@ Static = namedtuple(
     "Static",
     "free_cell dist_home gain expected_rate landing_cell flight_time association reward_sharing fading "
     "rayleigh_scale boundary_penalty safety_penalty collision_penalty links idle_transmit interference_a "
-    "interference_m moving step_gain step_expected_rate n_users n_actions move_energy hover_energy",
+    "interference_m moving step_gain step_expected_rate n_users n_actions move_energy hover_energy battery budget "
+    "need",
 )
 Static.__doc__ = """The arrays and constants of a pool of P maps (P = 1: one scenario), shared by the B environments of
 a World; environment b flies map state.map[b].
@@ -103,9 +104,12 @@ interference_m [P, K, W, H, Q]: the tables of the expected rate under shared lin
 links); moving: users walk routes, and step_gain, step_expected_rate [P, T, K, W, H] are the maps of each step t
 (users where they are at t + 1; empty for standing users, who use gain and expected_rate). n_actions: 4 moves, 5
 with hover (`n_actions`); move_energy, hover_energy: the propulsion energy in joules of a step that moves one
-cell and of one that stays in place (`envs.energy`; 0 without an [energy] table)."""
+cell and of one that stays in place (`envs.energy`; 0 without an [energy] table). battery: [energy] budget_j > 0;
+budget: that budget in J; need [P, N, T + 1, W, H]: the least energy UAV n needs for r more steps from a cell that
+end on its landing cell (`energy_need`; inf where no flight gets home; [1, 1, 1, 1, 1] without a battery)."""
 # map: the pool's map each environment flies (0 with one map)
-State = namedtuple("State", "pos t rng map")
+# used [B, N]: the propulsion energy each UAV has spent in the episode so far (J; 0 without [energy])
+State = namedtuple("State", "pos t rng map used")
 # early_landing: the UAV was held on its landing cell because no excursion fits in the time left
 # (rule 2). "landed" alone always means: on its landing cell with no flight left.
 # transmit: with shared links, the UAV transmitted in the step (it served someone, or idle_transmit);
@@ -387,6 +391,16 @@ def _serve(b, state, static, out):
 
 
 @njit(cache=True, inline="always", _nrt=False)
+def _step_energy(x, y, nx, ny, held, static):
+    """The propulsion energy of a step from (x, y) to (nx, ny): a move's, a step in place's, 0 held landed."""
+    if held:
+        return 0.0
+    if nx == x and ny == y:
+        return static.hover_energy
+    return static.move_energy
+
+
+@njit(cache=True, inline="always", _nrt=False)
 def step_env(b, actions, state, static, out):
     """Advance environment b of the batch by one time step (rules in the module docstring)."""
     pos = state.pos
@@ -399,12 +413,20 @@ def step_env(b, actions, state, static, out):
         x = pos[b, n, 0]
         y = pos[b, n, 1]
         nx, ny, bumped, safety, held = resolve_move(n, x, y, actions[b, n], rem, free, dist)
-        if held:
-            out.energy[b, n] = 0.0
-        elif nx == x and ny == y:
-            out.energy[b, n] = static.hover_energy
-        else:
-            out.energy[b, n] = static.move_energy
+        e = _step_energy(x, y, nx, ny, held, static)
+        if static.battery and state.used[b, n] + e > static.budget - static.need[m, n, rem, nx, ny]:
+            # rule 2 for the battery: the first action, in action order, after which the energy left still gets
+            # the UAV home (one exists from every state the rules let it reach)
+            for a2 in range(static.n_actions):
+                cx, cy, _, _, h2 = resolve_move(n, x, y, a2, rem, free, dist)
+                e2 = _step_energy(x, y, cx, cy, h2, static)
+                if state.used[b, n] + e2 <= static.budget - static.need[m, n, rem, cx, cy]:
+                    nx, ny, held, e = cx, cy, h2, e2
+                    break
+            bumped = False
+            safety = True
+        out.energy[b, n] = e
+        state.used[b, n] += e
         pos[b, n, 0] = nx
         pos[b, n, 1] = ny
         out.bump[b, n] = bumped
@@ -463,6 +485,7 @@ def reset_env(b, state, landing):
     for n in range(landing.shape[0]):
         state.pos[b, n, 0] = landing[n, 0]
         state.pos[b, n, 1] = landing[n, 1]
+        state.used[b, n] = 0.0
     state.t[b] = 0
 
 
@@ -490,8 +513,13 @@ def action_masks(state, static, masks):
         for n in range(pos.shape[1]):
             any_ok = False
             for a in range(static.n_actions):
-                _, _, bumped, safety, held = resolve_move(n, pos[b, n, 0], pos[b, n, 1], a, rem, free, dist)
+                x = pos[b, n, 0]
+                y = pos[b, n, 1]
+                nx, ny, bumped, safety, held = resolve_move(n, x, y, a, rem, free, dist)
                 ok = not (bumped or safety or held)
+                if ok and static.battery:  # the battery's override (rule 2) would replace it
+                    ok = state.used[b, n] + _step_energy(x, y, nx, ny, held, static) <= \
+                        static.budget - static.need[state.map[b], n, rem, nx, ny]
                 masks[b, n, a] = ok
                 any_ok = any_ok or ok
             if not any_ok:
@@ -499,15 +527,20 @@ def action_masks(state, static, masks):
                     masks[b, n, a] = 1
 
 
-def flight_actions(free: np.ndarray, cells: np.ndarray, hover: bool = False) -> np.ndarray:
+def flight_actions(free: np.ndarray, cells: np.ndarray, hover: bool = False, hold_last: bool = False) -> np.ndarray:
     """int [T]: the actions that fly one UAV along cells [T + 1, 2]: each step a move, or, to stay in
     place, STAY with `hover`, else the first move that is blocked (a boundary hit; on the landing cell at the
-    last step every move holds the UAV there: action 0)."""
+    last step every move holds the UAV there: action 0). hold_last (a battery): a stay on the landing cell at the
+    last step is flown as a hold, the first move to a free neighbour (landed, it spends no energy)."""
     W, H = free.shape
     steps = np.diff(np.asarray(cells, dtype=np.int64), axis=0)
     actions = np.zeros(len(steps), dtype=np.int64)
     for t, (dx, dy) in enumerate(steps.tolist()):
-        if dx == 0 and dy == 0 and hover:
+        if dx == 0 and dy == 0 and hold_last and t == len(steps) - 1 and (cells[t] == cells[0]).all():
+            x, y = int(cells[t][0]), int(cells[t][1])
+            actions[t] = next(a for a in range(N_ACTIONS) if 0 <= x + DX[a] < W and 0 <= y + DY[a] < H
+                              and free[x + DX[a], y + DY[a]])
+        elif dx == 0 and dy == 0 and hover:
             actions[t] = STAY
         elif dx == 0 and dy == 0:
             x, y = int(cells[t][0]), int(cells[t][1])
@@ -562,6 +595,7 @@ def make_static(scenario, association: str = "max_snr", reward_sharing: str = "t
             arrays.append(a)
         return readonly(np.stack(arrays), dtype)
 
+    battery = first.energy is not None and first.energy.budget_j > 0
     # The tables are needed for expected rates only (fading draws use the gains).
     if shared and not first.fading:
         table_a = stack(lambda sc: sc.interference_tables[0], np.float64, 0)
@@ -594,6 +628,9 @@ def make_static(scenario, association: str = "max_snr", reward_sharing: str = "t
         n_actions=np.int64(n_actions(first)),
         move_energy=np.float64(step_energies(first)[0]),
         hover_energy=np.float64(step_energies(first)[1]),
+        battery=np.bool_(battery),
+        budget=np.float64(first.energy.budget_with_slack if battery else np.inf),
+        need=stack(energy_needs, np.float64) if battery else readonly(_NO_TABLE, np.float64),
     )
 
 
@@ -726,6 +763,7 @@ def make_state(scenario, n_envs: int) -> State:
         t=np.zeros(n_envs, dtype=np.int64),
         rng=np.zeros(n_envs, dtype=np.uint64),
         map=np.zeros(n_envs, dtype=np.int64),
+        used=np.zeros((n_envs, scenario.n_uavs)),
     )
 
 

@@ -39,7 +39,7 @@ import numpy as np
 
 from ..envs.rollout import flight_policy, rollout
 from ..envs.world import check_links
-from ..validation import dump_toml
+from ..validation import ConfigError, dump_toml
 from .bound import Relaxation, lagrangian_bound
 from .joint import best_response, collides, flight_value, joint_optimum_2
 from .optimal import optimal_single, step_rates
@@ -112,6 +112,9 @@ def certify(scenario, association: str = "max_snr", target_gap: float = TARGET_G
             max_iterations: int = MAX_ITERATIONS, cache: bool = True) -> Bracket:
     """The bracket of `scenario`'s joint optimum (module docstring), from the cache where it is there."""
     check_links(scenario, association)
+    if scenario.battery and scenario.n_uavs > 1:
+        raise ConfigError("energy.budget_j", scenario.energy.budget_j, "must be 0 (no battery) with N > 1: the "
+                          "references of several UAVs do not take a battery yet (N = 1: the battery DP)")
     sc = scenario.expected  # expected rates: fading is irrelevant
     key = cache_key(sc, association, target_gap, max_iterations)
     path = cache_dir() / f"{key}.json"

@@ -113,6 +113,9 @@ class Expert:
 
     def tables(self, scenario):
         """The tables of one map (`scenario`), computed once while they stay in the cache."""
+        if scenario.battery:
+            raise ConfigError("energy.budget_j", scenario.energy.budget_j, "must be 0 (no battery) for the experts "
+                              "(their tables do not count the energy)")
         key = id(scenario)
         hit = self._tables.get(key)
         if hit is not None and hit[0] is scenario:

@@ -47,6 +47,7 @@ from ..envs.world import (
     pair_sum_rates,
     score_cells,
 )
+from ..validation import ConfigError
 from .optimal import NEG, optimal_single, plan_flight, stay_mask, step_rates
 
 
@@ -63,7 +64,7 @@ def _expected_world(scenario, association: str, n_uavs: int | None = None):
     static = make_static(sc, association, "team")
     n = sc.n_uavs if n_uavs is None else n_uavs
     state = State(pos=np.zeros((1, n, 2), dtype=np.int64), t=np.zeros(1, dtype=np.int64),
-                  rng=np.zeros(1, dtype=np.uint64), map=np.zeros(1, dtype=np.int64))
+                  rng=np.zeros(1, dtype=np.uint64), map=np.zeros(1, dtype=np.int64), used=np.zeros((1, n)))
     return static, state, make_out(sc, 1, n_uavs=n)
 
 
@@ -166,6 +167,9 @@ def joint_dp_2(scenario, association: str = "max_snr", collisions: bool = False,
     5 a0 + a1; 0 where no flight pair gets home). collisions and stays as in `joint_optimum_2`."""
     if scenario.n_uavs != 2:
         raise ValueError(f"joint_optimum_2 needs a scenario with 2 UAVs, got {scenario.n_uavs}")
+    if scenario.battery:
+        raise ConfigError("energy.budget_j", scenario.energy.budget_j, "must be 0 (no battery) for the joint DP of "
+                          "two UAVs (not taken yet; N = 1: the battery DP)")
     W, H, T = scenario.width, scenario.height, scenario.flight_time
     free = scenario.free_mask
     dist = scenario.distance_home

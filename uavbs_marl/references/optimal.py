@@ -30,7 +30,7 @@ import numpy as np
 from numba import njit
 
 from .._numba_cache import readonly
-from ..envs.world import DX, DY, N_ACTIONS, flight_actions
+from ..envs.world import DX, DY, N_ACTIONS, STAY, flight_actions
 
 NEG = -np.inf
 
@@ -145,6 +145,98 @@ def _q_start(V, free, dist_home, cell_reward, start, a) -> float:
     return float(cell_reward[0, x, y] + V[1, x, y])
 
 
+@njit(cache=True)
+def battery_dp(reward, free, dist, stay, e_move, e_hover, budget):
+    """The single DP with a battery: V [T + 1, W, H, T + 1] over (t, x, y, s), s the steps in place so far (hovers
+    and boundary hits), and choice int8 [T, W, H, T + 1] (0..3 a move, 4 a step in place, 5 held landed on the
+    landing cell at the last step). A flight of T steps with s steps in place spends (T - s) e_move + s e_hover,
+    or one e_move less when it ends held (which costs nothing): its energy is a function of s and of that last
+    step, so s is the state the budget needs. Ties go to the moves in action order, then the stay, then the hold."""
+    T, W, H = reward.shape
+    S = T + 1
+    V = np.full((T + 1, W, H, S), -np.inf)
+    choice = np.zeros((T, W, H, S), dtype=np.int8)
+    for x in range(W):
+        for y in range(H):
+            if dist[x, y] == 0:
+                for s in range(S):
+                    if (T - s) * e_move + s * e_hover <= budget:
+                        V[T, x, y, s] = 0.0
+    for t in range(T - 1, -1, -1):
+        rem = T - t - 1
+        for x in range(W):
+            for y in range(H):
+                if not free[x, y] or dist[x, y] > rem + 1:
+                    continue
+                for s in range(t + 1):
+                    best = -np.inf
+                    arg = 0
+                    for a in range(4):
+                        nx = x + DX[a]
+                        ny = y + DY[a]
+                        if 0 <= nx < W and 0 <= ny < H and free[nx, ny] and dist[nx, ny] <= rem:
+                            c = reward[t, nx, ny] + V[t + 1, nx, ny, s]
+                            if c > best:
+                                best = c
+                                arg = a
+                    if stay[x, y] and dist[x, y] <= rem and s + 1 < S:
+                        c = reward[t, x, y] + V[t + 1, x, y, s + 1]
+                        if c > best:
+                            best = c
+                            arg = 4
+                    if dist[x, y] == 0 and rem == 0 and (T - 1 - s) * e_move + s * e_hover <= budget:
+                        c = reward[t, x, y]
+                        if c > best:
+                            best = c
+                            arg = 5
+                    V[t, x, y, s] = best
+                    choice[t, x, y, s] = arg
+    return V, choice
+
+
+def plan_battery(scenario, reward: np.ndarray, uav: int = 0) -> Plan:
+    """The best flight of UAV `uav` alone under the battery ([energy] budget_j; `battery_dp`), for rewards
+    [T, W, H] earned on arrival."""
+    energy = scenario.energy
+    free = np.ascontiguousarray(scenario.free_mask, dtype=np.bool_)
+    dist = np.ascontiguousarray(scenario.distance_home[uav], dtype=np.int64)
+    e_move, e_hover = energy.step_energies(scenario.cell_size)
+    stay = stay_mask(free, scenario.hover)
+    V, choice = battery_dp(readonly(reward, np.float64), free, dist, stay, e_move, e_hover, energy.budget_with_slack)
+    T = reward.shape[0]
+    x, y = (int(v) for v in scenario.landing[uav])
+    if not np.isfinite(V[0, x, y, 0]):
+        raise ValueError(f"no flight of {T} steps within the battery leads from {(x, y)} back to the landing cell")
+    cells = [(x, y)]
+    actions = []
+    s = 0
+    W, H = free.shape
+    for t in range(T):
+        a = int(choice[t, x, y, s])
+        if a < 4:
+            x, y = x + int(DX[a]), y + int(DY[a])
+        elif a == 4:
+            s += 1
+            if scenario.hover:
+                a = STAY
+            else:  # a boundary hit: the first blocked move
+                a = next(k for k in range(N_ACTIONS) if not (0 <= x + DX[k] < W and 0 <= y + DY[k] < H
+                                                           and free[x + DX[k], y + DY[k]]))
+        else:  # held landed: any move to a free neighbour holds it
+            a = next(k for k in range(N_ACTIONS) if 0 <= x + DX[k] < W and 0 <= y + DY[k] < H
+                     and free[x + DX[k], y + DY[k]])
+        actions.append(a)
+        cells.append((x, y))
+    sx, sy = (int(v) for v in scenario.landing[uav])
+    q = np.full(N_ACTIONS + bool(scenario.hover), NEG)
+    for a in range(len(q)):
+        nx, ny = sx + int(DX[a]), sy + int(DY[a])
+        if 0 <= nx < W and 0 <= ny < H and free[nx, ny] and dist[nx, ny] <= T - 1:
+            q[a] = reward[0, nx, ny] + V[1, nx, ny, 1 if a == STAY else 0]
+    return Plan(value=float(V[0, sx, sy, 0]) / T, actions=np.array(actions, dtype=np.int64),
+                cells=np.array(cells, dtype=np.int64), q_start=q / T)
+
+
 def step_rates(scenario) -> np.ndarray:
     """float [T, K, W, H]: each user's expected rate from each cell at each step (users where they are)."""
     if scenario.moving:
@@ -156,5 +248,7 @@ def step_rates(scenario) -> np.ndarray:
 def optimal_single(scenario, uav: int = 0, stays: bool = True) -> Plan:
     """The exact optimum of UAV `uav` flying alone: the best expected mean sum rate and its flight."""
     reward = np.ascontiguousarray(step_rates(scenario).sum(axis=1))  # [T, W, H], all users served by the one UAV
+    if scenario.battery:
+        return plan_battery(scenario, reward, uav)
     return plan_flight(scenario.free_mask, scenario.distance_home[uav], scenario.landing[uav], reward, stays,
                        scenario.hover)
