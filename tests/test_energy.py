@@ -194,3 +194,49 @@ def test_the_battery_overrides_a_step_it_cannot_afford():
     while not w.done:
         w.step(np.array([[4]]))
     assert w.state.pos[0, 0].tolist() == [0, 0] and w.state.used[0, 0] <= sc.energy.budget_j * (1 + 1e-9)
+
+
+def every_flight_rate_and_energy(sc):
+    """(sum of rates, energy) of every action sequence of one UAV, flown by the world."""
+    import itertools
+
+    from uavbs_marl.envs.world import n_actions
+
+    T = sc.flight_time
+    seqs = np.array(list(itertools.product(range(n_actions(sc)), repeat=T)), dtype=np.int64)
+    world = World(sc, len(seqs))
+    world.reset(seed=0)
+    rate = np.zeros(len(seqs))
+    joules = np.zeros(len(seqs))
+    for t in range(T):
+        out = world.step(np.ascontiguousarray(seqs[:, t:t + 1]))
+        rate += out.link_rate.sum(axis=(1, 2))
+        joules += out.energy[:, 0]
+    return rate, joules
+
+
+@pytest.mark.parametrize("hovers", [None, 2.5])
+def test_dinkelbach_bits_per_joule_equals_every_flight(hovers):
+    """The most bits per joule by Dinkelbach's method equals the best ratio over every flight (5^8) the env allows,
+    without a battery and with one; F(lam*) = 0 certifies it, in a few DPs; the flight is flown as planned."""
+    from test_hover import TINY
+
+    from uavbs_marl.references.efficiency import max_bits_per_joule
+
+    # fast moves (V = 25 m/s, P(V) = 200.2 W above the hover's 168.5 W): hovering saves energy and costs rate, so
+    # the best ratio is not the best sum rate's flight
+    e = Energy(step_s=0.04)
+    sc = Scenario(**TINY, hover=True, energy=e) if hovers is None else battery_map(hovers).replace(
+        energy=Energy(step_s=0.04, budget_j=8 * e.step_energies(1.0)[0]))
+    rate, joules = every_flight_rate_and_energy(sc)
+    ratio = rate / joules
+    best = max_bits_per_joule(sc)
+    assert best.lambdas[-1] == pytest.approx(ratio.max(), rel=1e-12)
+    assert best.bits_per_joule == pytest.approx(e.bandwidth_hz * e.step_s * ratio.max(), rel=1e-12)
+    assert abs(best.certificate) < 1e-9 and len(best.lambdas) <= 8
+    assert 8 * best.mean_sum_rate / best.energy_j == pytest.approx(ratio.max(), rel=1e-12)
+    # it trades rate for energy: less sum rate than the sum rate's optimum, more bits per joule
+    from uavbs_marl.references.optimal import optimal_single
+    top = optimal_single(sc)
+    assert best.mean_sum_rate < top.value - 1e-3
+    assert ratio.max() > ratio[np.isclose(rate, rate.max(), rtol=1e-12)].max() + 1e-6

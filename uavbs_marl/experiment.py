@@ -45,6 +45,7 @@ from .envs.families import DRAWN
 from .envs.rollout import random_policy, rollout
 from .plots import make_figures
 from .references.bracket import certify, closed
+from .references.efficiency import max_bits_per_joule
 from .references.experts import make_expert
 from .resources import check_experiment
 from .validation import ConfigError, check_bool, dump_toml
@@ -600,6 +601,11 @@ def reference_values(cfg: ExperimentConfig) -> dict[str, Any]:
     rand = rollout(cfg.scenario, random_policy(cfg.train.seed), 2000, cfg.train.seed, env.association,
                    env.reward_sharing, expected=True)
     out["random_mean_sum_rate"] = float(rand.mean_sum_rate.mean())
+    if cfg.scenario.energy is not None and cfg.scenario.n_uavs == 1:  # the other objective's exact optimum
+        best = max_bits_per_joule(cfg.scenario)
+        out["optimal_bits_per_joule"] = best.bits_per_joule
+        out["optimal_bits_per_joule_sum_rate"] = best.mean_sum_rate
+        out["optimal_bits_per_joule_energy_j"] = best.energy_j
     return out
 
 
@@ -768,7 +774,9 @@ def reference_line(ref: dict) -> str:
     else:
         head = (f"reference: {ref['lower']:.4f} ({ref['lower_method']}) .. {ref['upper']:.4f} bit/s/Hz "
                 f"({ref['upper_method']}), gap {100 * ref['gap']:.2f} %")
-    return f"{head}; random moves: {ref['random_mean_sum_rate']:.4f}"
+    tail = (f"; most bits per joule (Dinkelbach, exact): {ref['optimal_bits_per_joule']:.6g} bit/J at sum rate "
+            f"{ref['optimal_bits_per_joule_sum_rate']:.4f}" if "optimal_bits_per_joule" in ref else "")
+    return f"{head}; random moves: {ref['random_mean_sum_rate']:.4f}{tail}"
 
 
 def print_summary(summary: dict) -> None:

@@ -146,12 +146,14 @@ def _q_start(V, free, dist_home, cell_reward, start, a) -> float:
 
 
 @njit(cache=True)
-def battery_dp(reward, free, dist, stay, e_move, e_hover, budget):
+def battery_dp(reward, free, dist, stay, e_move, e_hover, budget, lam=0.0):
     """The single DP with a battery: V [T + 1, W, H, T + 1] over (t, x, y, s), s the steps in place so far (hovers
     and boundary hits), and choice int8 [T, W, H, T + 1] (0..3 a move, 4 a step in place, 5 held landed on the
     landing cell at the last step). A flight of T steps with s steps in place spends (T - s) e_move + s e_hover,
     or one e_move less when it ends held (which costs nothing): its energy is a function of s and of that last
-    step, so s is the state the budget needs. Ties go to the moves in action order, then the stay, then the hold."""
+    step, so s is the state the budget needs. Ties go to the moves in action order, then the stay, then the hold.
+    lam: each step's reward less lam times its energy (Dinkelbach's parametric problem, `references.efficiency`;
+    0: the sum rate)."""
     T, W, H = reward.shape
     S = T + 1
     V = np.full((T + 1, W, H, S), -np.inf)
@@ -175,12 +177,12 @@ def battery_dp(reward, free, dist, stay, e_move, e_hover, budget):
                         nx = x + DX[a]
                         ny = y + DY[a]
                         if 0 <= nx < W and 0 <= ny < H and free[nx, ny] and dist[nx, ny] <= rem:
-                            c = reward[t, nx, ny] + V[t + 1, nx, ny, s]
+                            c = reward[t, nx, ny] - lam * e_move + V[t + 1, nx, ny, s]
                             if c > best:
                                 best = c
                                 arg = a
                     if stay[x, y] and dist[x, y] <= rem and s + 1 < S:
-                        c = reward[t, x, y] + V[t + 1, x, y, s + 1]
+                        c = reward[t, x, y] - lam * e_hover + V[t + 1, x, y, s + 1]
                         if c > best:
                             best = c
                             arg = 4
@@ -194,15 +196,16 @@ def battery_dp(reward, free, dist, stay, e_move, e_hover, budget):
     return V, choice
 
 
-def plan_battery(scenario, reward: np.ndarray, uav: int = 0) -> Plan:
-    """The best flight of UAV `uav` alone under the battery ([energy] budget_j; `battery_dp`), for rewards
-    [T, W, H] earned on arrival."""
+def plan_battery(scenario, reward: np.ndarray, uav: int = 0, lam: float = 0.0) -> Plan:
+    """The best flight of UAV `uav` alone under the battery ([energy] budget_j; `battery_dp`; none where it is 0),
+    for rewards [T, W, H] earned on arrival, less lam times each step's energy (value: the mean of that)."""
     energy = scenario.energy
     free = np.ascontiguousarray(scenario.free_mask, dtype=np.bool_)
     dist = np.ascontiguousarray(scenario.distance_home[uav], dtype=np.int64)
     e_move, e_hover = energy.step_energies(scenario.cell_size)
     stay = stay_mask(free, scenario.hover)
-    V, choice = battery_dp(readonly(reward, np.float64), free, dist, stay, e_move, e_hover, energy.budget_with_slack)
+    budget = energy.budget_with_slack if scenario.battery else np.inf
+    V, choice = battery_dp(readonly(reward, np.float64), free, dist, stay, e_move, e_hover, budget, float(lam))
     T = reward.shape[0]
     x, y = (int(v) for v in scenario.landing[uav])
     if not np.isfinite(V[0, x, y, 0]):
@@ -232,7 +235,7 @@ def plan_battery(scenario, reward: np.ndarray, uav: int = 0) -> Plan:
     for a in range(len(q)):
         nx, ny = sx + int(DX[a]), sy + int(DY[a])
         if 0 <= nx < W and 0 <= ny < H and free[nx, ny] and dist[nx, ny] <= T - 1:
-            q[a] = reward[0, nx, ny] + V[1, nx, ny, 1 if a == STAY else 0]
+            q[a] = reward[0, nx, ny] - lam * (e_hover if a == STAY else e_move) + V[1, nx, ny, 1 if a == STAY else 0]
     return Plan(value=float(V[0, sx, sy, 0]) / T, actions=np.array(actions, dtype=np.int64),
                 cells=np.array(cells, dtype=np.int64), q_start=q / T)
 
