@@ -15,6 +15,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))  # the checkout's package, whatever is installed
 from uavbs_marl import Scenario  # noqa: E402
 from uavbs_marl.config import config_from_dict  # noqa: E402
+from uavbs_marl.envs.energy import Energy  # noqa: E402
 from uavbs_marl.validation import dump_toml  # noqa: E402
 
 HERE = Path(__file__).parent
@@ -40,7 +41,7 @@ def _compact(cfg, learners: dict) -> str:
     """TOML with one row per line for point lists (what tomli-w writes is valid, but tall)."""
     # The world and the modes; of the learners' hyperparameters only those that differ from the
     # defaults (the paper's), as validated by the loader.
-    data = {k: v for k, v in cfg.to_dict().items() if k in ("scenario", "env")}
+    data = {k: v for k, v in cfg.to_dict().items() if k in ("scenario", "energy", "env")}
     for learner, changed in learners.items():
         data[learner] = {k: v for k, v in cfg.to_dict()[learner].items() if k in changed}
     sc = data["scenario"]
@@ -151,6 +152,15 @@ tested exactly at every position. Two UAVs from the lower left corner, cells (0,
 T = 60. The users' positions are functions of t, so (x, y, t) stays the state and the joint optimum
 is exact: 2.00 bit/s/Hz (the best single UAV 1.52; random moves 0.07, measured with
 python -m uavbs_marl.reference, expected rates).
+""")
+
+write("energy_n1", paper.replace(hover=True, energy=Energy(step_s=0.04, budget_j=390.0)), """
+The paper's map with the stay action and the propulsion energy of a rotary-wing UAV (Zeng, Xu and Zhang 2019;
+docs/models.md, "Hovering and propulsion energy"). A step lasts 0.04 s, so a move of one 1 m cell is flown at
+25 m/s, where the rotors draw P(25) = 249.0 W against P(0) = 168.5 W hovering: a move costs 9.96 J, a hover 6.74 J.
+The battery, 390 J, is less than the 498 J of the paper's flight, 50 moves: the UAV must spend at least 31 of its
+50 steps in place (34 if it does not land a step early). Its two objectives: the sum rate under the battery (the
+reference), and the bits per joule (summary.json's optimal_bits_per_joule, by Dinkelbach's method).
 """)
 
 if CHECK:

@@ -14,7 +14,7 @@ from uavbs_marl.envs.rollout import random_policy, rollout
 from uavbs_marl.envs.world import DX, DY, landing_mask
 from uavbs_marl.reference import main as reference_main
 from uavbs_marl.references import bracket as bracket_module
-from uavbs_marl.references.baselines import circle_flights
+from uavbs_marl.references.baselines import circle_flights, replay
 from uavbs_marl.references.bound import lagrangian_bound
 from uavbs_marl.references.bracket import certify
 from uavbs_marl.references.joint import best_response, flight_value, joint_optimum_2
@@ -151,8 +151,10 @@ def test_every_flight_the_project_produces_stays_below_the_upper_bound(name, shi
         assert best_response(sc, assoc).value <= b.lower + tol
     rand = rollout(sc, random_policy(0), 200, 0, assoc, "team", expected=True)
     assert rand.mean_sum_rate.max() <= b.upper + tol
-    cells = circle_flights(sc)[1].transpose(1, 0, 2)
-    assert flight_value(sc, cells, assoc) <= b.upper + tol
+    actions, cells = circle_flights(sc)
+    if not sc.battery:  # the planned flight is the flown one (a battery's rule may change it: the flown one below)
+        assert flight_value(sc, cells.transpose(1, 0, 2), assoc) <= b.upper + tol
+    assert rollout(sc, replay(actions), 1, 0, assoc, "team", expected=True).mean_sum_rate[0] <= b.upper + tol
     for kind, episodes in (("tabular", 2000), ("dqn", 20)):
         data = cfg.to_dict()
         if cfg.family is not None:  # its map 0 as a config of one map (the family's learners: tests/test_pool.py)

@@ -22,6 +22,7 @@ import numpy as np
 from .. import executor, plans
 from ..agents import registry
 from ..config import EnvConfig, LogConfig, TrainConfig, load_config
+from ..envs.energy import Energy
 from ..envs.families import Family
 from ..envs.rollout import random_policy, rollout
 from ..envs.scenario import Scenario
@@ -147,8 +148,8 @@ def _default_text(v) -> str:
 def config_reference(sources=None, ctx: Context | None = None) -> str:
     sources, ctx = _args(sources, ctx)
     out = []
-    tbls = [("scenario", Scenario), ("scenario.family", Family), ("env", EnvConfig), ("train", TrainConfig),
-            ("log", LogConfig)]
+    tbls = [("scenario", Scenario), ("scenario.family", Family), ("energy", Energy), ("env", EnvConfig),
+            ("train", TrainConfig), ("log", LogConfig)]
     for section, cls in tbls + [(name, spec.config) for name, spec in registry.LEARNERS.items()]:
         out.append(f"**[{section}]**\n")
         out.append("| key | default | allowed | meaning |\n|---|---|---|---|")
@@ -156,7 +157,12 @@ def config_reference(sources=None, ctx: Context | None = None) -> str:
         if cls is Family:
             out.append("Optional: a family of maps over the rest of [scenario] (`envs.families`; leave `users`, "
                        "`obstacles` and `routes` out of [scenario], each map draws its own).\n")
+        if cls is Energy:
+            out.append("Optional: the rotary-wing UAV's propulsion energy (`envs.energy`; [docs/models.md]"
+                       "(models.md#hovering-and-propulsion-energy)); without it no energy is counted.\n")
         for f in dataclasses.fields(cls):
+            if cls is Scenario and f.name == "energy":  # its own table, [energy]
+                continue
             rule = f.metadata.get("check")
             allowed = getattr(rule, "allowed", "")
             default = _default_text(getattr(defaults, f.name))
