@@ -135,6 +135,7 @@ QUICK = {
         "python -m benchmarks.bench_cache_check --quick --repeats 1 --out {tmp}/cache_check.json",
     "python -m benchmarks.interference": "python -m benchmarks.interference --quick",
     "python -m benchmarks.los": "python -m benchmarks.los",
+    "python -m benchmarks.energy": "python -m benchmarks.energy",
     "python -m uavbs_marl.train --config configs/family_uniform_n1.toml":
         "python -m uavbs_marl.train --config configs/family_uniform_n1.toml --train-maps 8 --episodes 256 --out {tmp}/family",
     "python -m uavbs_marl.generalise RUN_DIR": "python -m uavbs_marl.generalise {tmp}/family --maps 3",

@@ -152,14 +152,14 @@ def config_reference(sources=None, ctx: Context | None = None) -> str:
             ("train", TrainConfig), ("log", LogConfig)]
     for section, cls in tbls + [(name, spec.config) for name, spec in registry.LEARNERS.items()]:
         out.append(f"**[{section}]**\n")
+        if cls is Energy:
+            out.append("Optional: the rotary-wing UAV's propulsion energy (`envs.energy`; [docs/models.md]"
+                       "(models.md#hovering-and-propulsion-energy)); without it no energy is counted.\n")
         out.append("| key | default | allowed | meaning |\n|---|---|---|---|")
         defaults = cls() if cls is not Scenario else Scenario.paper()
         if cls is Family:
             out.append("Optional: a family of maps over the rest of [scenario] (`envs.families`; leave `users`, "
                        "`obstacles` and `routes` out of [scenario], each map draws its own).\n")
-        if cls is Energy:
-            out.append("Optional: the rotary-wing UAV's propulsion energy (`envs.energy`; [docs/models.md]"
-                       "(models.md#hovering-and-propulsion-energy)); without it no energy is counted.\n")
         for f in dataclasses.fields(cls):
             if cls is Scenario and f.name == "energy":  # its own table, [energy]
                 continue
