@@ -91,7 +91,8 @@ class UAVBSEnv(gym.Env):
     As in `uavbs_v0` (its Info section: one shape and dtype per key for the whole episode):
     "rates" [K] float64, "served_users" [K] bool, "safety_activations", "boundary_hits",
     "collisions" () int, "safety", "boundary_hit", "collision", "early_landing", "landed" () bool,
-    "action_mask" [4] int8, "t" () int.
+    "action_mask" [4] int8 ([5] with scenario.hover), "t" () int; with an [energy] model "energy",
+    "energy_used" () float (J: the step's, the episode's so far).
     """
 
     metadata = {"render_modes": list(RENDER_MODES), "render_fps": 10}
