@@ -240,3 +240,18 @@ def test_dinkelbach_bits_per_joule_equals_every_flight(hovers):
     top = optimal_single(sc)
     assert best.mean_sum_rate < top.value - 1e-3
     assert ratio.max() > ratio[np.isclose(rate, rate.max(), rtol=1e-12)].max() + 1e-6
+
+
+def test_every_random_flight_keeps_the_battery_and_lands():
+    """energy_n1's battery: random actions, unmasked, in 64 environments: every UAV lands with its energy within
+    the budget, the battery's rule having overridden steps (counted as safety activations)."""
+    from pathlib import Path
+
+    from uavbs_marl.config import load_config
+    from uavbs_marl.envs.rollout import random_policy
+
+    sc = load_config(Path(__file__).resolve().parents[1] / "configs" / "energy_n1.toml").scenario
+    r = rollout(sc, random_policy(5), n_envs=64, expected=False)
+    assert r.landed.all()
+    assert (r.energy <= sc.energy.budget_j * (1 + 1e-9)).all() and r.energy.max() > 0.9 * sc.energy.budget_j
+    assert r.safety.sum() > 0
