@@ -40,10 +40,12 @@ from .agents import registry
 from .agents.learner import METRICS, TrainingInterrupted
 from .agents.registry import check_device
 from .config import ExperimentConfig, config_from_dict, load_config
+from .envs.energy import bits_per_joule
 from .envs.families import DRAWN
 from .envs.rollout import random_policy, rollout
 from .plots import make_figures
 from .references.bracket import certify, closed
+from .references.efficiency import max_bits_per_joule
 from .references.experts import make_expert
 from .resources import check_experiment
 from .validation import ConfigError, check_bool, dump_toml
@@ -153,6 +155,7 @@ def _apply(cfg: ExperimentConfig, overrides: dict[str, Any]) -> ExperimentConfig
         resolved["scenario"] = {**{k: v for k, v in template.items() if k not in DRAWN},
                                 "family": cfg.family.to_dict()}
     resolved["env"].pop("n_uavs", None)
+    resolved["scenario"].pop("energy", None)  # the energy model is the [energy] table (ExperimentConfig.to_dict)
     cfg = config_from_dict(resolved)
     check_experiment(cfg)  # memory and setup time, before anything is written or computed
     return cfg
@@ -570,6 +573,12 @@ def summarize_policy(policy, cfg: ExperimentConfig, meta: dict[str, Any], refere
         "landed": bool(r.landed[0]),
         "trajectory": {f"uav_{n}": r.cells[0, :, n].tolist() for n in range(cfg.scenario.n_uavs)},
     }
+    energy = cfg.scenario.energy
+    if energy is not None:  # [energy]: the flight's propulsion energy and its bits per joule, beside the sum rate
+        joules = float(r.energy[0].sum())
+        out["energy_j"] = joules
+        out["energy_j_per_uav"] = r.energy[0].tolist()
+        out["bits_per_joule"] = bits_per_joule(energy, value, cfg.scenario.flight_time, joules)
     return out
 
 
@@ -593,6 +602,11 @@ def reference_values(cfg: ExperimentConfig) -> dict[str, Any]:
     rand = rollout(cfg.scenario, random_policy(cfg.train.seed), 2000, cfg.train.seed, env.association,
                    env.reward_sharing, expected=True)
     out["random_mean_sum_rate"] = float(rand.mean_sum_rate.mean())
+    if cfg.scenario.energy is not None and cfg.scenario.n_uavs == 1:  # the other objective's exact optimum
+        best = max_bits_per_joule(cfg.scenario)
+        out["optimal_bits_per_joule"] = best.bits_per_joule
+        out["optimal_bits_per_joule_sum_rate"] = best.mean_sum_rate
+        out["optimal_bits_per_joule_energy_j"] = best.energy_j
     return out
 
 
@@ -761,7 +775,9 @@ def reference_line(ref: dict) -> str:
     else:
         head = (f"reference: {ref['lower']:.4f} ({ref['lower_method']}) .. {ref['upper']:.4f} bit/s/Hz "
                 f"({ref['upper_method']}), gap {100 * ref['gap']:.2f} %")
-    return f"{head}; random moves: {ref['random_mean_sum_rate']:.4f}"
+    tail = (f"; most bits per joule (Dinkelbach, exact): {ref['optimal_bits_per_joule']:.6g} bit/J at sum rate "
+            f"{ref['optimal_bits_per_joule_sum_rate']:.4f}" if "optimal_bits_per_joule" in ref else "")
+    return f"{head}; random moves: {ref['random_mean_sum_rate']:.4f}{tail}"
 
 
 def print_summary(summary: dict) -> None:
@@ -770,4 +786,5 @@ def print_summary(summary: dict) -> None:
         frac = s["fraction_of_reference"]
         print(f"{kind:8s} episodes {s['episodes']:>9,d}  wall {s['wall_time_s']:8.1f} s  "
               f"mean sum rate {s['mean_sum_rate']:.4f}" + (f"  = {100 * frac:.1f} % of the reference" if frac else "")
-              + f"  safety activations {s['safety_activations']}  landed {s['landed']}")
+              + f"  safety activations {s['safety_activations']}  landed {s['landed']}"
+              + (f"  energy {s['energy_j']:.1f} J, {s['bits_per_joule'] or 0:.4g} bit/J" if "energy_j" in s else ""))

@@ -12,7 +12,8 @@ compiled loops. Everything the step needs is in three named tuples:
 Step rules (documented for users in `uavbs_v0.raw_env`):
 
 1. Each UAV's chosen move (0 up, 1 right, 2 down, 3 left) goes to the neighbouring cell. A move off
-   the grid or into an obstacle leaves the UAV in place (a *boundary hit*, penalised).
+   the grid or into an obstacle leaves the UAV in place (a *boundary hit*, penalised). With
+   `scenario.hover`, action 4 (stay) keeps the UAV where it is: a legal step, no penalty.
 2. Safety controller (paper, Section V-B): if the cell the chosen move leads to (including staying
    after a boundary hit) is farther from the landing cell than the moves left, the move is replaced
    by the first move (in action order) along a shortest path home and the safety penalty is
@@ -59,13 +60,23 @@ from .._numba_cache import readonly
 from ..resources import check_world
 from ..validation import ConfigError, check_choice, check_int
 from .channel import los_uniform, rate, rayleigh, received_power, seed_state, sinr_rate, uniform
+from .energy import energy_needs, step_energies
 
-# Moves, by action index (the order also breaks ties: greedy choices prefer the lower index).
-UP, RIGHT, DOWN, LEFT = 0, 1, 2, 3
-N_ACTIONS = 4
-ACTIONS = ("up", "right", "down", "left")
-DX = np.array([0, 1, 0, -1], dtype=np.int64)
-DY = np.array([1, 0, -1, 0], dtype=np.int64)
+# Actions, by index (the order also breaks ties: greedy choices prefer the lower index): the paper's four moves,
+# then, with `scenario.hover`, STAY (a hover in place). A scenario's action count is `n_actions(scenario)`;
+# N_ACTIONS, the paper's 4, is the count of moves and the default. Actions added later (a climb and a descent
+# with several altitudes) follow STAY, so that the moves keep their indices.
+UP, RIGHT, DOWN, LEFT, STAY = 0, 1, 2, 3, 4
+N_ACTIONS = 4  # the moves, and the action count of a scenario without hover (the paper)
+MAX_ACTIONS = 5
+ACTIONS = ("up", "right", "down", "left", "stay")
+DX = np.array([0, 1, 0, -1, 0], dtype=np.int64)
+DY = np.array([1, 0, -1, 0, 0], dtype=np.int64)
+
+
+def n_actions(scenario) -> int:
+    """The number of actions of `scenario`: the four moves, and STAY with hover."""
+    return N_ACTIONS + 1 if getattr(scenario, "hover", False) else N_ACTIONS
 
 # Mode codes of the compiled kernel; the names are the strings of the config and the env keywords.
 ASSOC_MAX_SNR, ASSOC_ALL = 0, 1
@@ -79,8 +90,8 @@ Static = namedtuple(
     "Static",
     "free_cell dist_home gain expected_rate landing_cell flight_time association reward_sharing fading "
     "rayleigh_scale boundary_penalty safety_penalty collision_penalty links idle_transmit interference_a "
-    "interference_m moving step_gain step_expected_rate n_users "
-    "los los_p los_gain nlos_gain",
+    "interference_m moving step_gain step_expected_rate n_users los los_p los_gain nlos_gain n_actions "
+    "move_energy hover_energy battery budget need",
 )
 Static.__doc__ = """The arrays and constants of a pool of P maps (P = 1: one scenario), shared by the B environments of
 a World; environment b flies map state.map[b].
@@ -96,9 +107,14 @@ interference_m [P, K, W, H, Q]: the tables of the expected rate under shared lin
 links); moving: users walk routes, and step_gain, step_expected_rate [P, T, K, W, H] are the maps of each step t
 (users where they are at t + 1; empty for standing users, who use gain and expected_rate). los: line of sight drawn
 per link and step (channel al_hourani), with los_p, los_gain, nlos_gain [P, K, W, H] its probability and the gains
-in and out of it (empty otherwise; `gain` is then their mean, for the association)."""
+in and out of it (empty otherwise; `gain` is then their mean, for the association). n_actions: 4 moves, 5 with
+hover (`n_actions`); move_energy, hover_energy: the propulsion energy in joules of a step that moves one cell and
+of one that stays in place (`envs.energy`; 0 without an [energy] table). battery: [energy] budget_j > 0;
+budget: that budget in J; need [P, N, T + 1, W, H]: the least energy UAV n needs for r more steps from a cell that
+end on its landing cell (`energy_need`; inf where no flight gets home; [1, 1, 1, 1, 1] without a battery)."""
 # map: the pool's map each environment flies (0 with one map)
-State = namedtuple("State", "pos t rng map")
+# used [B, N]: the propulsion energy each UAV has spent in the episode so far (J; 0 without [energy])
+State = namedtuple("State", "pos t rng map used")
 # early_landing: the UAV was held on its landing cell because no excursion fits in the time left
 # (rule 2). "landed" alone always means: on its landing cell with no flight left.
 # transmit: with shared links, the UAV transmitted in the step (it served someone, or idle_transmit);
@@ -106,14 +122,17 @@ State = namedtuple("State", "pos t rng map")
 # runner_up [B, K]: with max_snr, the UAV that would serve user k had its server not flown (the best of the
 # others by large-scale gain, ties to the lower index), -1 if there is none or with association all; the
 # difference reward and the rates it reads need it, so the association finds it in the same pass.
-Out = namedtuple("Out", "reward link_rate served safety bump collide early_landing transmit runner_up")
+# energy [B, N]: the propulsion energy (J) of the UAV's step: move_energy after a move to another cell,
+# hover_energy after a step in place (a hover or a boundary hit), 0 held landed (early landing) or without [energy].
+Out = namedtuple("Out", "reward link_rate served safety bump collide early_landing transmit runner_up energy")
 
 
 @njit(cache=True, inline="always")
 def resolve_move(n, x, y, a, rem, free, dist):
     """Where UAV n at (x, y) ends up after choosing action a with `rem` moves left after this one.
 
-    Returns (nx, ny, boundary_hit, safety_activation, held_on_landing_cell).
+    Returns (nx, ny, boundary_hit, safety_activation, held_on_landing_cell). Action STAY (4) stays in place
+    (no boundary hit); the safety override applies to it as to a move, and is always a move home.
     """
     w, h = free.shape
     nx = x + DX[a]
@@ -134,6 +153,7 @@ def resolve_move(n, x, y, a, rem, free, dist):
         if 0 <= cx < w and 0 <= cy < h and free[cx, cy] and dist[n, cx, cy] == d - 1:
             return cx, cy, False, True, False
     return x, y, False, True, False  # unreachable for a valid scenario (d - 1 neighbour exists)
+
 
 
 # Compiled without numba's reference counting (_nrt=False): these kernels allocate nothing, and the
@@ -414,6 +434,16 @@ def _serve(b, state, static, out):
 
 
 @njit(cache=True, inline="always", _nrt=False)
+def _step_energy(x, y, nx, ny, held, static):
+    """The propulsion energy of a step from (x, y) to (nx, ny): a move's, a step in place's, 0 held landed."""
+    if held:
+        return 0.0
+    if nx == x and ny == y:
+        return static.hover_energy
+    return static.move_energy
+
+
+@njit(cache=True, inline="always", _nrt=False)
 def step_env(b, actions, state, static, out):
     """Advance environment b of the batch by one time step (rules in the module docstring)."""
     pos = state.pos
@@ -423,7 +453,23 @@ def step_env(b, actions, state, static, out):
     dist = static.dist_home[m]
     rem = static.flight_time - state.t[b] - 1
     for n in range(n_uavs):
-        nx, ny, bumped, safety, held = resolve_move(n, pos[b, n, 0], pos[b, n, 1], actions[b, n], rem, free, dist)
+        x = pos[b, n, 0]
+        y = pos[b, n, 1]
+        nx, ny, bumped, safety, held = resolve_move(n, x, y, actions[b, n], rem, free, dist)
+        e = _step_energy(x, y, nx, ny, held, static)
+        if static.battery and state.used[b, n] + e > static.budget - static.need[m, n, rem, nx, ny]:
+            # rule 2 for the battery: the first action, in action order, after which the energy left still gets
+            # the UAV home (one exists from every state the rules let it reach)
+            for a2 in range(static.n_actions):
+                cx, cy, _, _, h2 = resolve_move(n, x, y, a2, rem, free, dist)
+                e2 = _step_energy(x, y, cx, cy, h2, static)
+                if state.used[b, n] + e2 <= static.budget - static.need[m, n, rem, cx, cy]:
+                    nx, ny, held, e = cx, cy, h2, e2
+                    break
+            bumped = False
+            safety = True
+        out.energy[b, n] = e
+        state.used[b, n] += e
         pos[b, n, 0] = nx
         pos[b, n, 1] = ny
         out.bump[b, n] = bumped
@@ -482,6 +528,7 @@ def reset_env(b, state, landing):
     for n in range(landing.shape[0]):
         state.pos[b, n, 0] = landing[n, 0]
         state.pos[b, n, 1] = landing[n, 1]
+        state.used[b, n] = 0.0
     state.t[b] = 0
 
 
@@ -499,8 +546,8 @@ def step_batch(actions, state, static, out):
 
 @njit(cache=True, _nrt=False)
 def action_masks(state, static, masks):
-    """masks[b, n, a] = 1 where action a neither hits a boundary nor is overridden by the safety
-    controller. Where no move is allowed (landed early) every action is marked, all being equal."""
+    """masks[b, n, a] = 1 where action a (a < static.n_actions) neither hits a boundary nor is overridden by the
+    safety controller (a hover is allowed where its cell is not too far from home). Where no move is allowed (landed early) every action is marked, all being equal."""
     pos = state.pos
     for b in range(pos.shape[0]):
         rem = static.flight_time - state.t[b] - 1
@@ -508,25 +555,37 @@ def action_masks(state, static, masks):
         dist = static.dist_home[state.map[b]]
         for n in range(pos.shape[1]):
             any_ok = False
-            for a in range(N_ACTIONS):
-                _, _, bumped, safety, held = resolve_move(n, pos[b, n, 0], pos[b, n, 1], a, rem, free, dist)
+            for a in range(static.n_actions):
+                x = pos[b, n, 0]
+                y = pos[b, n, 1]
+                nx, ny, bumped, safety, held = resolve_move(n, x, y, a, rem, free, dist)
                 ok = not (bumped or safety or held)
+                if ok and static.battery:  # the battery's override (rule 2) would replace it
+                    ok = state.used[b, n] + _step_energy(x, y, nx, ny, held, static) <= \
+                        static.budget - static.need[state.map[b], n, rem, nx, ny]
                 masks[b, n, a] = ok
                 any_ok = any_ok or ok
             if not any_ok:
-                for a in range(N_ACTIONS):
+                for a in range(static.n_actions):
                     masks[b, n, a] = 1
 
 
-def flight_actions(free: np.ndarray, cells: np.ndarray) -> np.ndarray:
+def flight_actions(free: np.ndarray, cells: np.ndarray, hover: bool = False, hold_last: bool = False) -> np.ndarray:
     """int [T]: the actions that fly one UAV along cells [T + 1, 2]: each step a move, or, to stay in
-    place, the first move that is blocked (a boundary hit; on the landing cell at the last step every
-    move holds the UAV there: action 0)."""
+    place, STAY with `hover`, else the first move that is blocked (a boundary hit; on the landing cell at the
+    last step every move holds the UAV there: action 0). hold_last (a battery): a stay on the landing cell at the
+    last step is flown as a hold, the first move to a free neighbour (landed, it spends no energy)."""
     W, H = free.shape
     steps = np.diff(np.asarray(cells, dtype=np.int64), axis=0)
     actions = np.zeros(len(steps), dtype=np.int64)
     for t, (dx, dy) in enumerate(steps.tolist()):
-        if dx == 0 and dy == 0:
+        if dx == 0 and dy == 0 and hold_last and t == len(steps) - 1 and (cells[t] == cells[0]).all():
+            x, y = int(cells[t][0]), int(cells[t][1])
+            actions[t] = next(a for a in range(N_ACTIONS) if 0 <= x + DX[a] < W and 0 <= y + DY[a] < H
+                              and free[x + DX[a], y + DY[a]])
+        elif dx == 0 and dy == 0 and hover:
+            actions[t] = STAY
+        elif dx == 0 and dy == 0:
             x, y = int(cells[t][0]), int(cells[t][1])
             blocked = [a for a in range(N_ACTIONS) if not (0 <= x + DX[a] < W and 0 <= y + DY[a] < H
                                                             and free[x + DX[a], y + DY[a]])]
@@ -579,6 +638,7 @@ def make_static(scenario, association: str = "max_snr", reward_sharing: str = "t
             arrays.append(a)
         return readonly(np.stack(arrays), dtype)
 
+    battery = first.energy is not None and first.energy.budget_j > 0
     # The tables are needed for expected rates only (fading draws use the gains).
     if shared and not first.fading:
         table_a = stack(lambda sc: sc.interference_tables[0], np.float64, 0)
@@ -612,12 +672,19 @@ def make_static(scenario, association: str = "max_snr", reward_sharing: str = "t
         los_p=stack(lambda sc: sc.los_maps[0], np.float64, 0) if first.los else readonly(_NO_LOS, np.float64),
         los_gain=stack(lambda sc: sc.los_maps[1], np.float64, 0) if first.los else readonly(_NO_LOS, np.float64),
         nlos_gain=stack(lambda sc: sc.los_maps[2], np.float64, 0) if first.los else readonly(_NO_LOS, np.float64),
+        n_actions=np.int64(n_actions(first)),
+        move_energy=np.float64(step_energies(first)[0]),
+        hover_energy=np.float64(step_energies(first)[1]),
+        battery=np.bool_(battery),
+        budget=np.float64(first.energy.budget_with_slack if battery else np.inf),
+        need=stack(energy_needs, np.float64) if battery else readonly(_NO_TABLE, np.float64),
     )
 
 
 # What the maps of one pool must share: everything the step reads that is not the users or the obstacles.
 POOL_SHARED = ("width", "height", "flight_time", "landing", "fading", "rayleigh_scale", "boundary_penalty",
-               "safety_penalty", "collision_penalty", "links", "idle_transmit", "moving", "channel", "los_preset")
+               "safety_penalty", "collision_penalty", "links", "idle_transmit", "moving", "channel", "los_preset",
+               "hover", "energy")
 
 
 def check_pool(pool) -> None:
@@ -745,6 +812,7 @@ def make_state(scenario, n_envs: int) -> State:
         t=np.zeros(n_envs, dtype=np.int64),
         rng=np.zeros(n_envs, dtype=np.uint64),
         map=np.zeros(n_envs, dtype=np.int64),
+        used=np.zeros((n_envs, scenario.n_uavs)),
     )
 
 
@@ -763,6 +831,7 @@ def make_out(scenario, n_envs: int, n_users: int | None = None, n_uavs: int | No
         early_landing=np.zeros((n_envs, n), dtype=np.bool_),
         transmit=np.ones((n_envs, n), dtype=np.bool_),
         runner_up=np.zeros((n_envs, k), dtype=np.int64),
+        energy=np.zeros((n_envs, n)),
     )
 
 
@@ -797,7 +866,8 @@ class World:
         self.out = make_out(scenario, self.n_envs, self.n_users)
         self.set_maps(self.maps)
         self._seeded = False
-        self._masks = np.zeros((self.n_envs, scenario.n_uavs, N_ACTIONS), dtype=np.uint8)
+        self.n_actions = n_actions(scenario)
+        self._masks = np.zeros((self.n_envs, scenario.n_uavs, self.n_actions), dtype=np.uint8)
         self._landing = readonly(scenario.landing, np.int64)
         self._scale = np.array([max(scenario.width - 1, 1), max(scenario.height - 1, 1)], dtype=np.float32)
 
@@ -859,15 +929,18 @@ class World:
         reset_batch(self.state, self._landing)
 
     def step(self, actions) -> Out:
-        """Advance all B environments by one step. actions: int array [B, N] of 0..3."""
+        """Advance all B environments by one step. actions: int array [B, N] of 0..n_actions - 1 (0..3 the moves,
+        4 stay with hover)."""
         actions = np.asarray(actions)
         if actions.shape != (self.n_envs, self.n_uavs):
             raise ValueError(f"actions must have shape (n_envs, n_uavs) = {(self.n_envs, self.n_uavs)}, "
                              f"got {actions.shape}")
+        top = self.n_actions - 1
         if actions.dtype.kind not in "iu":
-            raise ValueError(f"actions must be integers 0..3, got dtype {actions.dtype}")
-        if actions.size and (actions.min() < 0 or actions.max() >= N_ACTIONS):
-            raise ValueError(f"actions must be in 0..3 (up, right, down, left), got {actions.min()}..{actions.max()}")
+            raise ValueError(f"actions must be integers 0..{top}, got dtype {actions.dtype}")
+        if actions.size and (actions.min() < 0 or actions.max() > top):
+            raise ValueError(f"actions must be in 0..{top} ({', '.join(ACTIONS[:self.n_actions])}), "
+                             f"got {actions.min()}..{actions.max()}")
         if self.done:
             raise RuntimeError("the episode has ended (t = flight time): call reset() first")
         # one array type whatever the caller's (a transposed, sliced or read-only array would compile the step again)
@@ -959,6 +1032,6 @@ class World:
         return np.concatenate([pos, t], axis=1)
 
     def action_masks(self) -> np.ndarray:
-        """uint8 [B, N, 4]: 1 for moves that neither hit a boundary nor trigger the safety controller."""
+        """uint8 [B, N, n_actions]: 1 for actions that neither hit a boundary nor trigger the safety controller."""
         action_masks(self.state, self.static, self._masks)
         return self._masks

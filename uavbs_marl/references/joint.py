@@ -47,6 +47,7 @@ from ..envs.world import (
     pair_sum_rates,
     score_cells,
 )
+from ..validation import ConfigError
 from .optimal import NEG, optimal_single, plan_flight, stay_mask, step_rates
 
 
@@ -63,7 +64,7 @@ def _expected_world(scenario, association: str, n_uavs: int | None = None):
     static = make_static(sc, association, "team")
     n = sc.n_uavs if n_uavs is None else n_uavs
     state = State(pos=np.zeros((1, n, 2), dtype=np.int64), t=np.zeros(1, dtype=np.int64),
-                  rng=np.zeros(1, dtype=np.uint64), map=np.zeros(1, dtype=np.int64))
+                  rng=np.zeros(1, dtype=np.uint64), map=np.zeros(1, dtype=np.int64), used=np.zeros((1, n)))
     return static, state, make_out(sc, 1, n_uavs=n)
 
 
@@ -138,7 +139,8 @@ def joint_optimum_2(scenario, association: str = "max_snr", collisions: bool = F
 
     collisions: allow the two UAVs in one cell (off the landing cells), as the env does at a penalty:
     the value is then the best of every flight pair the env allows (an upper bound of the collision-free
-    optimum). stays: allow staying in place where the env does (`optimal.stay_mask`)."""
+    optimum). stays: allow staying in place where the env does (`optimal.stay_mask`: with scenario.hover
+    everywhere)."""
     V, choices = joint_dp_2(scenario, association, collisions, stays)
     (x0, y0), (x1, y1) = scenario.landing.tolist()
     if not np.isfinite(V[x0, y0, x1, y1]):
@@ -165,6 +167,9 @@ def joint_dp_2(scenario, association: str = "max_snr", collisions: bool = False,
     5 a0 + a1; 0 where no flight pair gets home). collisions and stays as in `joint_optimum_2`."""
     if scenario.n_uavs != 2:
         raise ValueError(f"joint_optimum_2 needs a scenario with 2 UAVs, got {scenario.n_uavs}")
+    if scenario.battery:
+        raise ConfigError("energy.budget_j", scenario.energy.budget_j, "must be 0 (no battery) for the joint DP of "
+                          "two UAVs (not taken yet; N = 1: the battery DP)")
     W, H, T = scenario.width, scenario.height, scenario.flight_time
     free = scenario.free_mask
     dist = scenario.distance_home
@@ -177,7 +182,7 @@ def joint_dp_2(scenario, association: str = "max_snr", collisions: bool = False,
     if not collisions:
         same[idx[0], idx[1], idx[0], idx[1]] = ~home
     allowed_cell = free[:, :, None, None] & free[None, None, :, :] & ~same
-    stay = stay_mask(free) if stays else np.zeros((W, H), dtype=bool)
+    stay = stay_mask(free, scenario.hover) if stays else np.zeros((W, H), dtype=bool)
     V = np.where((dist[0][:, :, None, None] == 0) & (dist[1][None, None, :, :] == 0), 0.0, NEG)
     table = np.zeros((T, W, H, W, H), dtype=np.uint32 if ties else np.int8)
     moves = JOINT_MOVES
@@ -245,7 +250,8 @@ def best_response(scenario, association: str = "max_snr", max_rounds: int = 50, 
         improved = False
         for n in range(N):
             reward = cell_reward_given_others(scenario, cells, n, association)  # [T, W, H]
-            plan = plan_flight(scenario.free_mask, scenario.distance_home[n], scenario.landing[n], reward)
+            plan = plan_flight(scenario.free_mask, scenario.distance_home[n], scenario.landing[n], reward,
+                               hover=scenario.hover)
             trial = cells.copy()
             trial[:, n] = plan.cells
             v = flight_value(scenario, trial, association)
@@ -276,7 +282,8 @@ def _separate(scenario, cells, association, only_colliding=False):
         if only_colliding and not collides(scenario, cells[:, : n + 1]):
             continue
         reward = cell_reward_given_others(scenario, cells, n, association, others=range(n))
-        plan = plan_flight(scenario.free_mask, scenario.distance_home[n], scenario.landing[n], reward)
+        plan = plan_flight(scenario.free_mask, scenario.distance_home[n], scenario.landing[n], reward,
+                           hover=scenario.hover)
         cells = cells.copy()
         cells[:, n] = plan.cells
     return cells
