@@ -12,10 +12,12 @@ from helpers import SMALL, stopped_and_resumed
 from uavbs_marl import experiment
 from uavbs_marl.agents import registry
 from uavbs_marl.agents.encoder import MapEncoder
-from uavbs_marl.agents.imitation import optimal_set_loss
+from uavbs_marl.agents.imitation import LATER_KEYS, imitation_loss, optimal_set_loss, regret_loss
 from uavbs_marl.envs.families import HELD_OUT_START
 from uavbs_marl.envs.rollout import rollout
+from uavbs_marl.envs.world import World
 from uavbs_marl.evaluate import main as evaluate_main
+from uavbs_marl.references.experts import SingleExpert
 from uavbs_marl.references.optimal import optimal_single
 from uavbs_marl.validation import ConfigError
 
@@ -94,7 +96,81 @@ def test_a_checkpoint_of_the_other_learner_or_settings_is_refused():
 
 @pytest.mark.parametrize("table, value, field", [
     ({"perturb": 1.5}, 1.5, "bc.perturb"), ({"aggregate_size": 0}, 0, "bc.aggregate_size"),
-    ({"activation": "gelu"}, "gelu", "bc.activation")])
+    ({"activation": "gelu"}, "gelu", "bc.activation"), ({"rate_sharpen": 0.5}, 0.5, "bc.rate_sharpen"),
+    ({"regret_weight": -1.0}, -1.0, "bc.regret_weight")])
 def test_bad_settings_are_named(table, value, field):
     with pytest.raises(ConfigError, match=field.replace(".", r"\.")):
         small("bc", **table)
+
+
+def test_the_regret_loss_and_the_tolerance_by_hand():
+    logp = torch.log(torch.tensor([[0.5, 0.3, 0.2, 0.0]]))
+    regret = torch.tensor([[0.0, 0.004, 2.0, float("inf")]])  # the last move masked: probability 0, counted 0
+    assert float(regret_loss(logp, regret)) == pytest.approx(0.3 * 0.004 + 0.2 * 2.0)
+    exact = torch.tensor([[True, False, False, False]])
+    assert float(imitation_loss(logp, exact, regret, 1.0, 0.0, 0.0)) == pytest.approx(-np.log(0.5))
+    # a tolerance of 0.01 takes the near-tie into the set: -log(0.8), plus half the regret loss
+    assert float(imitation_loss(logp, exact, regret, 1.0, 0.5, 0.01)) == pytest.approx(-np.log(0.8) + 0.5 * 0.4012)
+
+
+def test_the_experts_regrets_along_any_flight_sum_to_its_shortfall():
+    """Deterministic (expected) rates: the regrets of the moves flown add up to the optimum's value less the
+    flight's (the performance difference lemma), here in steps of the optimum's mean reward."""
+    sc = experiment.resolve(tomllib.loads(SMALL)).resolved_scenario()
+    T, best = sc.flight_time, optimal_single(sc, stays=False).value
+    world = World(sc.expected, 8)
+    world.reset(seed=0)
+    rng = np.random.default_rng(5)
+    expert, total, rate = SingleExpert(), np.zeros(8), np.zeros(8)
+    for _ in range(T):
+        actions, sets, regret = expert.labels(world, regrets=True)
+        mask = world.action_masks().astype(bool)
+        assert (regret[sets] == 0).all() and (regret[~sets & mask] > 0).all() and np.isinf(regret[~mask]).all()
+        moves = (rng.random((8, 1, 4)) * mask).argmax(-1)  # random allowed moves
+        total += regret[np.arange(8), 0, moves[:, 0]]
+        rate += world.step(moves).link_rate.sum(axis=(1, 2))
+    assert total == pytest.approx(T * (1 - rate / T / best), rel=1e-6)  # float32 regrets
+    assert total.max() > 1  # the random flights lost more than a step of the optimum's mean reward
+
+
+def test_with_the_regret_term_it_learns_a_small_map_to_its_optimum():
+    cfg = small("dagger", episodes=64, set_weight=1.0, regret_weight=1.0, tolerance=0.001)
+    learner = experiment.make_learner("dagger", cfg)
+    learner.train(64)
+    r = rollout(cfg.resolved_scenario(), learner.policy, expected=True)
+    assert r.mean_sum_rate[0] == pytest.approx(optimal_single(cfg.resolved_scenario(), stays=False).value, rel=1e-12)
+    assert learner.regret < 0.05
+
+
+def test_rate_sharpen_raises_only_the_rates_channel():
+    data = tomllib.loads(SMALL)
+    data["env"] = {"observation": "map"}
+    data["bc"] = {**QUICK, "rate_sharpen": 3.0}
+    learner = experiment.make_learner("bc", experiment.resolve(data, agent="bc"))
+    obs = torch.rand(2, 1, learner.obs_dim)
+    cells = 6 * 6
+    x = learner._features(obs)
+    assert torch.equal(x[..., 2 * cells:3 * cells], obs[..., 2 * cells:3 * cells] ** 3)
+    assert torch.equal(x[..., :2 * cells], obs[..., :2 * cells]) and torch.equal(x[..., 3 * cells:], obs[..., 3 * cells:])
+
+
+def test_a_checkpoint_from_before_the_regrets_still_loads():
+    learner = experiment.make_learner("dagger", small("dagger", gradient_steps=2))
+    learner.train(16)
+    old = learner.state_dict()
+    for key in LATER_KEYS:
+        del old["signature"]["cfg"][key]
+    del old["aggregate"]["regret"], old["regret"]
+    fresh = experiment.make_learner("dagger", small("dagger", gradient_steps=2))
+    fresh.load_state_dict(old)
+    agg = fresh.aggregate
+    want = torch.where(agg.optimal[:agg.count], 0.0, 1.0).masked_fill(~agg.mask[:agg.count], float("inf"))
+    assert torch.equal(agg.regret[:agg.count], want)
+    changed = experiment.make_learner("dagger", small("dagger", gradient_steps=2, regret_weight=1.0))
+    with pytest.raises(ValueError, match="cfg"):  # a checkpoint of the old loss is not one of the regret loss
+        changed.load_state_dict(old)
+
+
+def test_no_loss_is_refused():
+    with pytest.raises(ConfigError, match=r"dagger\.set_weight"):
+        experiment.make_learner("dagger", small("dagger", set_weight=0.0))

@@ -384,7 +384,9 @@ def warm_source(kind: str, cfg: ExperimentConfig, source: Path) -> tuple[str, di
             "env.association": (sig["association"], cfg.env.association),
             f"{kind}.hidden": (sig["cfg"]["hidden"], getattr(cfg, kind).hidden),
             f"{kind}.activation": (sig["cfg"]["activation"], getattr(cfg, kind).activation),
-            f"{kind}.share_parameters": (sig["cfg"]["share_parameters"], getattr(cfg, kind).share_parameters)}
+            f"{kind}.share_parameters": (sig["cfg"]["share_parameters"], getattr(cfg, kind).share_parameters),
+            # PPO reads the rates as the world gives them (agents/imitation.py's rate_sharpen)
+            "rates as the world gives them (rate_sharpen 1)": (sig["cfg"].get("rate_sharpen", 1.0), 1.0)}
     diff = [f"{name} {a!r} there, {b!r} here" for name, (a, b) in want.items() if a != b]
     if diff:
         raise ConfigError(field, str(source), f"holds a {src_kind} actor of another shape than this {kind}'s: "

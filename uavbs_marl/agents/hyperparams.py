@@ -201,7 +201,23 @@ class BCConfig:
         "probability that a UAV's move is a uniformly random allowed move instead of the flying policy's: the "
         "states off the expert's flights are visited, and labelled, too (coverage)")
     torch_threads: int = param(1, int_in(0, 1024), "torch.set_num_threads at construction (0: leave as is)")
-
+    set_weight: float = param(
+        1.0, float_in(0.0),
+        "weight of the optimal-set loss, -log sum_{a optimal} pi(a | o) (where moves tie, any optimal move is right); "
+        "set_weight or regret_weight must be positive")
+    regret_weight: float = param(
+        0.0, float_in(0.0),
+        "weight of the expected-regret loss, sum_a pi(a | o) regret(a) (cost-sensitive, AggreVaTe-style): the "
+        "expert's Q shortfall of each move in steps of the optimum's mean reward (references.experts; N = 2: "
+        "unit costs off the optimal set). Near-ties cost next to nothing, the moves that lose much cost much")
+    tolerance: float = param(
+        0.0, float_in(0.0),
+        "the optimal set of the set loss takes in every move whose regret is at most this (in steps of the "
+        "optimum's mean reward; 0: the expert's exact ties)")
+    rate_sharpen: float = param(
+        1.0, float_in(1.0),
+        "map views: the rates channel (a cell's rate over the map's best cell's, in [0, 1]) is raised to this "
+        "power in the network's input, so that the best cells stand out of a flat map (1: as the world gives it)")
 
 @dataclass
 class DAggerConfig(BCConfig):

@@ -17,9 +17,15 @@ One learner class, read top to bottom:
 2. **Labels and the aggregate.** Every visited state is labelled by the expert (its optimal set per UAV) and
    appended, with the observation, the action mask and the map seed, to the aggregate (the last `aggregate_size`
    env steps). The aggregate is saved in the checkpoint: a resumed run trains on the same rows.
-3. **Training.** `gradient_steps` Adam steps on minibatches drawn uniformly from the aggregate. The loss is the
-   negative log of the probability the policy gives the optimal set, -log sum_{a optimal} pi(a | o), with the
-   masked moves at probability 0: where moves tie, any optimal move is right.
+3. **Training.** `gradient_steps` Adam steps on minibatches drawn uniformly from the aggregate. The loss is
+   set_weight times the negative log of the probability the policy gives the optimal set,
+   -log sum_{a optimal} pi(a | o), with the masked moves at probability 0 (where moves tie, any optimal move is
+   right), plus regret_weight times the expected regret sum_a pi(a | o) regret(a) (cost-sensitive, AggreVaTe:
+   Ross and Bagnell 2014; the expert's regrets, `references.experts`, in steps of the optimum's mean reward, kept
+   in the aggregate). The set may take in the near-ties: every move of regret <= `tolerance`. Why: on
+   family_uniform_n1 the 20 m altitude dominates 1 m cells, so many moves differ in Q by a millionth of the
+   flight's value; a 0/1 target between them is arbitrary and costs the network its capacity, where the regret
+   loss spends it on the moves that lose (docs/studies/dagger.md).
 
 The network is PPO's actor (`ppo.GroupMLP`, on `encoder.MapEncoder`'s features for a map view, a one-hot UAV id
 with shared parameters), so that PPO could start from it. The policy is its most likely allowed move.
@@ -27,7 +33,9 @@ with shared parameters), so that PPO could start from it. The policy is its most
 Metrics per episode (`METRICS`): the flown episodes' mean_sum_rate, return, safety, bumps and collisions (flights
 of the mixture, not the greedy policy: the run's evaluation scores that); epsilon: the share of moves the expert
 made (beta, for dagger); step_size: Adam's; loss: the round's mean loss. `accuracy` (summary.json): the share of
-the round's visited UAV steps where the learner's greedy move was optimal, before the round's training.
+the round's visited UAV steps where the learner's greedy move was optimal, before the round's training;
+`regret` (summary.json): the mean regret of those greedy moves (steps of the optimum's mean reward lost per move:
+by the performance difference lemma, the sum over a flight is the flight's shortfall from the optimum).
 """
 
 from __future__ import annotations
@@ -40,7 +48,7 @@ import torch
 
 from ..envs.pool import map_signature, pool_world, start_rollout
 from ..envs.world import N_ACTIONS, World, map_shape, observation_size
-from ..validation import check_bool, check_int, from_table, to_table
+from ..validation import ConfigError, check_bool, check_int, from_table, to_table
 from .adam import Adam
 from .dqn import resolve_device
 from .encoder import MapEncoder, map_network
@@ -48,6 +56,8 @@ from .hyperparams import BCConfig, DAggerConfig
 from .learner import METRICS, TrainingInterrupted
 from .ppo import GroupMLP, masked_log_probs
 
+# keys added to BCConfig after checkpoints were shipped, at the values those checkpoints trained with
+LATER_KEYS = {"set_weight": 1.0, "regret_weight": 0.0, "tolerance": 0.0, "rate_sharpen": 1.0}
 ROLLOUT_STREAM = 0x696D6974  # "imit": the mixture's and the perturbation's generator is (seed, ROLLOUT_STREAM)
 
 
@@ -56,9 +66,27 @@ def optimal_set_loss(logp: torch.Tensor, optimal: torch.Tensor) -> torch.Tensor:
     return -torch.logsumexp(logp.masked_fill(~optimal, float("-inf")), dim=-1).mean()
 
 
+def regret_loss(logp: torch.Tensor, regret: torch.Tensor) -> torch.Tensor:
+    """mean sum_a pi(a) regret(a): logp [..., 4] masked log-probabilities, regret [..., 4] (inf where masked:
+    probability 0 there, so those count 0)."""
+    return (logp.exp() * torch.nan_to_num(regret, posinf=0.0)).sum(-1).mean()
+
+
+def imitation_loss(logp, optimal, regret, set_weight: float, regret_weight: float, tolerance: float):
+    """set_weight optimal_set_loss (the set widened to regret <= tolerance) + regret_weight regret_loss."""
+    loss = logp.new_zeros(())
+    if set_weight:
+        target = optimal | (regret <= tolerance) if tolerance > 0 else optimal
+        loss = loss + set_weight * optimal_set_loss(logp, target)
+    if regret_weight:
+        loss = loss + regret_weight * regret_loss(logp, regret)
+    return loss
+
+
 class Aggregate:
     """The labelled env steps, a ring of `size` rows: observations [N, D] (float16 for a map view: 0/1 cells,
-    counts and rates in [0, 1]), action masks and optimal sets [N, 4], the map seed of each row."""
+    counts and rates in [0, 1]), action masks and optimal sets [N, 4], the regrets [N, 4] (float32, inf where
+    masked), the map seed of each row."""
 
     def __init__(self, size: int, n_uavs: int, obs_dim: int, map_view: bool):
         self.size, self.count, self.head = size, 0, 0
@@ -66,14 +94,17 @@ class Aggregate:
         self.obs = torch.zeros(size, n_uavs, obs_dim, dtype=dtype)
         self.mask = torch.zeros(size, n_uavs, N_ACTIONS, dtype=torch.bool)
         self.optimal = torch.zeros(size, n_uavs, N_ACTIONS, dtype=torch.bool)
+        self.regret = torch.zeros(size, n_uavs, N_ACTIONS, dtype=torch.float32)
         self.seed = torch.zeros(size, dtype=torch.int64)
 
-    def add(self, obs: np.ndarray, mask: np.ndarray, optimal: np.ndarray, seeds: np.ndarray) -> None:
+    def add(self, obs: np.ndarray, mask: np.ndarray, optimal: np.ndarray, regret: np.ndarray,
+            seeds: np.ndarray) -> None:
         n = len(obs)
         rows = (self.head + torch.arange(n)) % self.size
         self.obs[rows] = torch.from_numpy(obs).to(self.obs.dtype)
         self.mask[rows] = torch.from_numpy(mask)
         self.optimal[rows] = torch.from_numpy(optimal)
+        self.regret[rows] = torch.from_numpy(regret)
         self.seed[rows] = torch.from_numpy(np.asarray(seeds, dtype=np.int64))
         self.head = (self.head + n) % self.size
         self.count = min(self.count + n, self.size)
@@ -85,7 +116,7 @@ class Aggregate:
     def state_dict(self) -> dict:
         n = self.count
         return {"count": n, "head": self.head, "obs": self.obs[:n].clone(), "mask": self.mask[:n].clone(),
-                "optimal": self.optimal[:n].clone(), "seed": self.seed[:n].clone()}
+                "optimal": self.optimal[:n].clone(), "regret": self.regret[:n].clone(), "seed": self.seed[:n].clone()}
 
     def load_state_dict(self, d: dict) -> None:
         n = int(d["count"])
@@ -95,6 +126,10 @@ class Aggregate:
         self.count, self.head = n, int(d["head"])
         for name in ("obs", "mask", "optimal", "seed"):
             getattr(self, name)[:n] = d[name]
+        if "regret" in d:
+            self.regret[:n] = d["regret"]
+        else:  # a checkpoint from before the regrets: the unit costs of its sets
+            self.regret[:n] = torch.where(d["optimal"], 0.0, 1.0).masked_fill(~d["mask"], float("inf"))
 
 
 class ImitationLearner:
@@ -128,6 +163,9 @@ class ImitationLearner:
         self.device = resolve_device(device)
         if c.torch_threads:
             torch.set_num_threads(c.torch_threads)
+        if c.set_weight == 0 and c.regret_weight == 0:
+            raise ConfigError(f"{self.name}.set_weight", 0.0, "set_weight or regret_weight must be positive "
+                              "(else there is no loss to train on)")
         self.view, self.pool = observation, pool
         self.world = pool_world(scenario, c.n_envs, association, reward_sharing, pool)
         self.expert = None if expert is None else expert(scenario.n_uavs, association)
@@ -138,7 +176,7 @@ class ImitationLearner:
         self.actor_in = self.obs_dim + (N if c.share_parameters else 0)
         self.torch_gen = torch.Generator(device="cpu").manual_seed(self.seed)
         self.rng = np.random.default_rng([self.seed, ROLLOUT_STREAM])
-        shape = map_shape(W, H, observation == "map_centred")
+        self.map_shape = shape = map_shape(W, H, observation == "map_centred")
         encoder = None if observation == "position" else MapEncoder(self.n_nets, shape, self.torch_gen,
                                                                      centred=observation == "map_centred")
         width = self.actor_in if encoder is None else encoder.out_size(self.actor_in)
@@ -151,6 +189,7 @@ class ImitationLearner:
         self.rounds = 0
         self.world_seeded = False
         self.accuracy = float("nan")  # the last round's, before its training
+        self.regret = float("nan")  # the last round's mean regret of the greedy moves, before its training
         # this process's seconds (not saved: the summary's time split) in the expert's labels, the rollout
         # (the world and the learner's own moves) and the gradient steps
         self.seconds = {"expert": 0.0, "rollout": 0.0, "fit": 0.0}
@@ -170,9 +209,21 @@ class ImitationLearner:
             return x.reshape(B, self.n_uavs, *x.shape[2:])
         return x.transpose(0, 1)
 
+    def _features(self, obs: torch.Tensor) -> torch.Tensor:
+        """The network's input of observations [B, N, D]: float32 on the device, the rates sharpened."""
+        x = obs.to(self.device, torch.float32)
+        p = self.cfg.rate_sharpen
+        if p != 1 and self.view != "position":
+            C, W, H = self.map_shape
+            cells = W * H
+            rates = slice(2 * cells, 3 * cells)  # envs.world.MAP_CHANNELS[2]
+            x = x.clone()
+            x[..., rates] = x[..., rates].clamp_min(0.0) ** p
+        return x
+
     def log_probs(self, obs: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
         """Masked log pi [B, N, 4] of observations [B, N, D] and masks [B, N, 4]."""
-        logits = self._per_uav(self.actor(self._inputs(obs.to(self.device, torch.float32))), obs.shape[0])
+        logits = self._per_uav(self.actor(self._inputs(self._features(obs))), obs.shape[0])
         return masked_log_probs(logits, mask.to(self.device))
 
     def policy(self, world: World) -> np.ndarray:
@@ -228,7 +279,7 @@ class ImitationLearner:
         seeds_of_slots = np.asarray(self.pool.seeds if self.pool is not None else [0], dtype=np.int64)
         sum_rate, safety, bumps, coll = (np.zeros(B) for _ in range(4))
         ret = np.zeros((B, N))
-        right, expert_s = 0, 0.0
+        right, lost, expert_s = 0, 0.0, 0.0
         for _ in range(T):
             if should_stop is not None and should_stop():
                 raise TrainingInterrupted(f"stopped inside the rollout of episodes {self.episode}.."
@@ -236,18 +287,20 @@ class ImitationLearner:
             obs = world.observations(self.observe_others, self.view)
             mask = world.action_masks().astype(bool)
             t0 = time.perf_counter()
-            expert_moves, optimal = self.expert.labels(world)
+            expert_moves, optimal, regret = self.expert.labels(world, regrets=True)
             expert_s += time.perf_counter() - t0
             with torch.no_grad():
                 own = self.log_probs(torch.from_numpy(obs), torch.from_numpy(mask)).argmax(-1).cpu().numpy()
-            right += int(optimal[np.arange(B)[:, None], np.arange(N)[None], own].sum())
+            own_index = (np.arange(B)[:, None], np.arange(N)[None], own)
+            right += int(optimal[own_index].sum())
+            lost += float(np.nan_to_num(regret[own_index], posinf=0.0).sum())
             # the mixture, then the perturbation: both drawn whatever beta, so the stream does not depend on it
             use_expert = self.rng.random((B, N)) < beta
             moves = np.where(use_expert, expert_moves, own)
             perturbed = self.rng.random((B, N)) < c.perturb
             choice = (self.rng.random((B, N, N_ACTIONS)) * mask).argmax(-1)  # a uniform allowed move
             moves = np.where(perturbed & mask.any(-1), choice, moves)
-            self.aggregate.add(obs, mask, optimal, seeds_of_slots[world.state.map])
+            self.aggregate.add(obs, mask, optimal, regret, seeds_of_slots[world.state.map])
             out = world.step(moves.astype(np.int64))
             ret += out.reward
             sum_rate += out.link_rate.sum(axis=(1, 2))
@@ -255,6 +308,7 @@ class ImitationLearner:
             bumps += out.bump.sum(axis=1)
             coll += out.collide.sum(axis=1)
         self.accuracy = right / (T * B * N)
+        self.regret = lost / (T * B * N)
         self.seconds["expert"] += expert_s
         self.seconds["rollout"] -= expert_s
         return {"mean_sum_rate": sum_rate / T, "return": ret.mean(axis=1), "safety": safety, "bumps": bumps,
@@ -269,7 +323,8 @@ class ImitationLearner:
                 raise TrainingInterrupted("stopped inside the training of a round")
             rows = torch.randint(0, agg.count, (c.batch_size,), generator=self.torch_gen)
             logp = self.log_probs(agg.obs[rows], agg.mask[rows])
-            loss = optimal_set_loss(logp, agg.optimal[rows].to(self.device))
+            loss = imitation_loss(logp, agg.optimal[rows].to(self.device), agg.regret[rows].to(self.device),
+                                  c.set_weight, c.regret_weight, c.tolerance)
             self.optimizer.zero_grad(set_to_none=True)
             loss.backward()
             self.optimizer.step()
@@ -288,7 +343,7 @@ class ImitationLearner:
     def state_dict(self) -> dict:
         """Everything a resumed run needs to continue exactly like an uninterrupted one, the aggregate included."""
         return {"signature": self.signature(), "episode": self.episode, "rounds": self.rounds,
-                "accuracy": self.accuracy, "actor": self.actor.state_dict(), "optimizer": self.optimizer.state_dict(),
+                "accuracy": self.accuracy, "regret": self.regret, "actor": self.actor.state_dict(), "optimizer": self.optimizer.state_dict(),
                 "torch_gen": self.torch_gen.get_state(), "rng": self.rng.bit_generator.state,
                 "world": {"rng": torch.from_numpy(self.world.state.rng.view(np.int64).copy()),
                           "seeded": self.world_seeded},
@@ -300,11 +355,14 @@ class ImitationLearner:
         if not isinstance(d, dict) or "signature" not in d:
             raise ValueError(f"not a {self.name} checkpoint (no 'signature' entry)")
         mine, theirs = self.signature(), dict(d["signature"])
+        if isinstance(theirs.get("cfg"), dict):  # a checkpoint from before these keys: it trained as their defaults
+            theirs["cfg"] = {**LATER_KEYS, **theirs["cfg"]}
         diff = sorted(k for k in set(mine) | set(theirs) if mine.get(k) != theirs.get(k))
         if diff:
             raise ValueError(f"checkpoint does not match this learner: {', '.join(diff)} differ")
         self.episode, self.rounds = int(d["episode"]), int(d["rounds"])
         self.accuracy = float(d["accuracy"])
+        self.regret = float(d.get("regret", float("nan")))
         self.actor.load_state_dict(d["actor"])
         self.optimizer.load_state_dict(d["optimizer"])
         self.torch_gen.set_state(d["torch_gen"])

@@ -33,6 +33,12 @@ every score is measured by; the env's penalties do not arise under the mask (col
   are. A state from which that response cannot get home (the others' cells in its way) gets the UAV's
   single-UAV expert.
 
+**Regrets** (`labels(world, regrets=True)`, for a cost-sensitive learner: AggreVaTe, Ross and Bagnell 2014): per
+UAV and action, Q's shortfall from the best allowed action, max_a Q - Q(a), over the optimum's mean reward a step
+(V(0, start) / T: so a regret of 1 is one step of the optimum's average reward lost, whatever the map's rates),
+inf for a masked action. N = 1 and N >= 3 read them from Q (N >= 3: the best response's); the joint expert of
+N = 2 keeps no per-UAV Q, so its regrets are 0 on the optimal set and 1 off it (unit costs).
+
 Tables are computed per map the first time a world flies it and kept (the least recently used dropped beyond
 `max_bytes`), keyed by the map's `Scenario` object. Their size and time per map: `table_bytes` and docs/experts.md.
 """
@@ -128,8 +134,9 @@ class Expert:
         """The greedy actions int64 [B, N] of `world`'s current state."""
         return self.labels(world)[0]
 
-    def labels(self, world) -> tuple[np.ndarray, np.ndarray]:
-        """(greedy actions int64 [B, N], each UAV's optimal actions bool [B, N, 4]) of `world`'s current state."""
+    def labels(self, world, regrets: bool = False) -> tuple[np.ndarray, ...]:
+        """(greedy actions int64 [B, N], each UAV's optimal actions bool [B, N, 4]) of `world`'s current state;
+        with `regrets`, a third entry: float32 [B, N, 4], each action's regret (module docstring; inf: masked)."""
         if world.n_uavs != self.n_uavs:
             raise ValueError(f"this expert is for {self.n_uavs} UAVs, the world has {world.n_uavs}")
         if world.done:
@@ -137,17 +144,29 @@ class Expert:
         B, N = world.n_envs, world.n_uavs
         actions = np.zeros((B, N), dtype=np.int64)
         sets = np.zeros((B, N, N_ACTIONS), dtype=bool)
+        cost = np.zeros((B, N, N_ACTIONS), dtype=np.float32) if regrets else None
         st = world.state
         for m in np.unique(st.map):
             rows = np.flatnonzero(st.map == m)
-            a, s = self.label_rows(world.maps[int(m)], st.t[rows], st.pos[rows])
+            scenario = world.maps[int(m)]
+            a, s = self.label_rows(scenario, st.t[rows], st.pos[rows])
             actions[rows], sets[rows] = a, s
+            if regrets:
+                cost[rows] = self.regret_rows(scenario, st.t[rows], st.pos[rows], s)
         # a state no flight home is left from (never reached under the mask): every action is the safety
         # controller's, as the mask says
         masks = world.action_masks().astype(bool)
         none = ~sets.any(axis=-1)
         sets[none] = masks[none]
-        return actions, sets
+        if not regrets:
+            return actions, sets
+        cost[none] = 0.0
+        cost[~masks] = np.inf
+        return actions, sets, cost
+
+    def regret_rows(self, scenario, t: np.ndarray, pos: np.ndarray, sets: np.ndarray) -> np.ndarray:
+        """float32 [M, N, 4]: the regrets of M states (module docstring); here the unit costs of the sets."""
+        return np.where(sets, 0.0, 1.0).astype(np.float32)
 
     def label_rows(self, scenario, t: np.ndarray, pos: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(actions [M, N], optimal sets [M, N, 4]) of M states of one map: times t [M], cells pos [M, N, 2]."""
@@ -186,6 +205,9 @@ class SingleExpert(Expert):
     def label_rows(self, scenario, t, pos):
         sets = np.stack([tied(self.q_rows(scenario, t, pos, n)) for n in range(pos.shape[1])], axis=1)
         return greedy(sets), sets
+
+    def regret_rows(self, scenario, t, pos, sets):
+        return q_regrets(self, scenario, t, pos)
 
 
 class JointExpert(Expert):
@@ -282,6 +304,25 @@ class ResponseExpert(Expert):
             a, s = self.alone.label_rows(scenario, t, pos)
             actions[lost], sets[lost] = a[lost], s[lost]
         return actions, sets
+
+    def regret_rows(self, scenario, t, pos, sets):
+        return q_regrets(self, scenario, t, pos)
+
+
+def q_regrets(expert, scenario, t, pos) -> np.ndarray:
+    """float32 [M, N, 4]: (max_a Q - Q) / (V(0, start) / T) of each UAV from `expert.q_rows` (inf: masked)."""
+    tb = expert.tables(scenario)
+    T = scenario.flight_time
+    out = np.empty(pos.shape[:2] + (N_ACTIONS,), dtype=np.float32)
+    for n in range(pos.shape[1]):
+        q = expert.q_rows(scenario, t, pos, n)
+        start = np.asarray(scenario.landing, dtype=np.int64).reshape(-1, 2)[n]
+        scale = max(float(tb["V"][n][0, start[0], start[1]]) / T, 1e-12)
+        best = q.max(axis=-1, keepdims=True)
+        with np.errstate(invalid="ignore"):
+            r = np.where(np.isfinite(q), (best - q) / scale, np.inf)
+        out[:, n] = np.where(np.isfinite(best), r, 0.0)
+    return out
 
 
 def make_expert(n_uavs: int, association: str = "max_snr", max_bytes: int = MAX_BYTES) -> Expert:
