@@ -4,8 +4,10 @@ rollout (the world and the learner's own moves), the gradient steps.
     python -m benchmarks.bench_dagger [--quick] [--out benchmarks/results_dagger.json]
 
 Measured: `family_uniform_n1` with the map-centred view (configs/imitation/family_uniform_n1_dagger.toml's rounds:
-256 episodes, 150 gradient steps of 256 rows) and `paper_n2` with the position view (the learner's defaults), two
-rounds each after one round of warm-up (numba's compilation, the first map's tables), on one torch thread.
+256 episodes, 150 gradient steps of 256 rows; and family_uniform_n1_dagger_regret.toml's, the cost-sensitive loss)
+and `paper_n2` with the position view (the learner's defaults), two rounds each after one round of warm-up
+(numba's compilation, the first map's tables), on one torch thread. Besides the wall time, the process's CPU time
+(`cpu_seconds`, `env_steps_per_cpu_minute`): on a shared machine the wall time counts the other jobs' share too.
 --quick: one round of 16 episodes and 5 gradient steps each, for a check that the benchmark runs.
 """
 
@@ -22,6 +24,7 @@ from uavbs_marl.machine import machine
 HERE = Path(__file__).resolve().parent
 CONFIGS = HERE.parent / "configs"
 CASES = {"family_uniform_n1": CONFIGS / "imitation" / "family_uniform_n1_dagger.toml",
+         "family_uniform_n1 (regret loss)": CONFIGS / "imitation" / "family_uniform_n1_dagger_regret.toml",
          "paper_n2": CONFIGS / "paper_n2.toml"}
 
 
@@ -35,13 +38,14 @@ def measure(name: str, quick: bool) -> dict:
     learner.train(B)  # warm-up
     learner.seconds = dict.fromkeys(learner.seconds, 0.0)
     rounds = 1 if quick else 2
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     learner.train(rounds * B)
-    wall = time.perf_counter() - t0
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     steps = rounds * B * T
     return {"config": name, "observation": cfg.env.observation, "n_envs": B,
             "gradient_steps": learner.cfg.gradient_steps, "env_steps": steps, "seconds": round(wall, 3),
-            "env_steps_per_minute": round(steps / wall * 60),
+            "env_steps_per_minute": round(steps / wall * 60), "cpu_seconds": round(cpu, 3),
+            "env_steps_per_cpu_minute": round(steps / cpu * 60),
             "without_gradient_steps_per_minute": round(steps / (learner.seconds["expert"] + learner.seconds["rollout"]) * 60),
             "share": {k: round(v / wall, 3) for k, v in learner.seconds.items()}}
 

@@ -17,7 +17,7 @@ from uavbs_marl.envs.families import HELD_OUT_START
 from uavbs_marl.envs.rollout import rollout
 from uavbs_marl.envs.world import World
 from uavbs_marl.evaluate import main as evaluate_main
-from uavbs_marl.references.experts import SingleExpert
+from uavbs_marl.references.experts import Expert, SingleExpert
 from uavbs_marl.references.optimal import optimal_single
 from uavbs_marl.validation import ConfigError
 
@@ -174,3 +174,22 @@ def test_a_checkpoint_from_before_the_regrets_still_loads():
 def test_no_loss_is_refused():
     with pytest.raises(ConfigError, match=r"dagger\.set_weight"):
         experiment.make_learner("dagger", small("dagger", set_weight=0.0))
+
+
+def test_the_pooled_labels_equal_the_map_by_map_ones():
+    """SingleExpert.labels stacks a pool's tables (one pass a step): the same sets, greedy moves and regrets as the
+    per-map path, on a pool of a family's maps, along random flights."""
+    cfg = experiment.resolve("configs/family_uniform_n1.toml")
+    maps = [cfg.family.draw(cfg.template, s) for s in range(4)]
+    world = World(maps[0].expected, 12, maps=[m.expected for m in maps])
+    world.reset(seed=0)
+    world.assign(np.arange(12) % 4)
+    pooled, one_by_one = SingleExpert(), SingleExpert()
+    rng = np.random.default_rng(0)
+    for _ in range(cfg.template.flight_time):
+        got = pooled.labels(world, regrets=True)
+        want = Expert.labels(one_by_one, world, regrets=True)
+        for a, b in zip(got, want):
+            assert np.array_equal(a, b)
+        mask = world.action_masks().astype(bool)
+        world.step((rng.random(mask.shape) * mask).argmax(-1))

@@ -338,7 +338,7 @@ def _imitation_memory(label: str):
         N, K, T, W, H = scenario.n_uavs, scenario.n_users, scenario.flight_time, scenario.width, scenario.height
         view = getattr(env, "observation", "position")
         D = observation_size(N, env.observe_others, view, W, H)
-        row = N * D * (2 if view != "position" else 4) + 2 * N * 4 + 8
+        row = N * D * (2 if view != "position" else 4) + 2 * N * 4 + 4 * N * 4 + 8  # obs, mask, set, regret, seed
         params = (D + N) * hyper.hidden + hyper.hidden ** 2 + 4 * hyper.hidden
         rows = hyper.batch_size * N
         step = rows * (4 * 4 * hyper.hidden + 4 * D) + (rows * 4 * 2 * 2 * 12 * W * H if view != "position" else 0)
@@ -358,7 +358,7 @@ def _imitation_describe(part, hyper, scenario):
 
 
 def _imitation_summary(learner, cfg) -> dict:
-    return {"label_accuracy": learner.accuracy, "rounds": learner.rounds, "aggregate_rows": learner.aggregate.count,
+    return {"label_accuracy": learner.accuracy, "label_regret": learner.regret, "rounds": learner.rounds, "aggregate_rows": learner.aggregate.count,
             "expert_exact": None if learner.expert is None else bool(learner.expert.exact),
             "seconds": {k: round(v, 3) for k, v in learner.seconds.items()}}
 

@@ -91,6 +91,25 @@ def single_q(V: np.ndarray, reward: np.ndarray, free: np.ndarray, dist: np.ndarr
     return q
 
 
+def pooled_q(V, reward, free, dist, m, t, x, y) -> np.ndarray:
+    """`single_q` of M states on a pool of maps: V [P, T + 1, W, H], reward [P, T, W, H], free [P, W, H],
+    dist [P, W, H] stacked over the maps, m [M] each state's map."""
+    T = reward.shape[1]
+    W, H = free.shape[1:]
+    rem = T - t - 1
+    q = np.full((len(t), N_ACTIONS), -np.inf)
+    for a in range(N_ACTIONS):
+        nx, ny = x + DX[a], y + DY[a]
+        inside = (nx >= 0) & (nx < W) & (ny >= 0) & (ny < H)
+        cx, cy = np.clip(nx, 0, W - 1), np.clip(ny, 0, H - 1)
+        ok = inside & free[m, cx, cy] & (dist[m, cx, cy] <= rem)
+        q[:, a] = np.where(ok, reward[m, t, cx, cy] + V[m, t + 1, cx, cy], -np.inf)
+    held = (dist[m, x, y] == 0) & (rem == 0)
+    if held.any():
+        q[held] = (reward[m[held], t[held], x[held], y[held]])[:, None]
+    return q
+
+
 def single_tables(scenario, reward: np.ndarray, uav: int) -> np.ndarray:
     """V [T + 1, W, H] of UAV `uav` for the rewards [T, W, H]: the DP of the masked moves (no stays)."""
     no_stay = np.zeros(scenario.free_mask.shape, dtype=np.bool_)
@@ -155,14 +174,7 @@ class Expert:
                 cost[rows] = self.regret_rows(scenario, st.t[rows], st.pos[rows], s)
         # a state no flight home is left from (never reached under the mask): every action is the safety
         # controller's, as the mask says
-        masks = world.action_masks().astype(bool)
-        none = ~sets.any(axis=-1)
-        sets[none] = masks[none]
-        if not regrets:
-            return actions, sets
-        cost[none] = 0.0
-        cost[~masks] = np.inf
-        return actions, sets, cost
+        return finish_labels(world, actions, sets, cost)
 
     def regret_rows(self, scenario, t: np.ndarray, pos: np.ndarray, sets: np.ndarray) -> np.ndarray:
         """float32 [M, N, 4]: the regrets of M states (module docstring); here the unit costs of the sets."""
@@ -171,6 +183,19 @@ class Expert:
     def label_rows(self, scenario, t: np.ndarray, pos: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(actions [M, N], optimal sets [M, N, 4]) of M states of one map: times t [M], cells pos [M, N, 2]."""
         raise NotImplementedError
+
+
+def finish_labels(world, actions, sets, cost):
+    """`Expert.labels`'s last step: a state no flight home is left from (never reached under the mask) gets every
+    action the mask allows, each at regret 0; masked actions cost inf."""
+    masks = world.action_masks().astype(bool)
+    none = ~sets.any(axis=-1)
+    sets[none] = masks[none]
+    if cost is None:
+        return actions, sets
+    cost[none] = 0.0
+    cost[~masks] = np.inf
+    return actions, sets, cost
 
 
 def greedy(sets: np.ndarray) -> np.ndarray:
@@ -208,6 +233,49 @@ class SingleExpert(Expert):
 
     def regret_rows(self, scenario, t, pos, sets):
         return q_regrets(self, scenario, t, pos)
+
+    def labels(self, world, regrets: bool = False):
+        """`Expert.labels`, for a pool of maps in one pass over the batch: the maps' tables stacked (once per
+        pool; the same values as map by map, tests/test_imitation.py), so no Python loop over the maps a step."""
+        if len(world.maps) == 1:
+            return super().labels(world, regrets)
+        if world.n_uavs != self.n_uavs:
+            raise ValueError(f"this expert is for {self.n_uavs} UAVs, the world has {world.n_uavs}")
+        if world.done:
+            raise ValueError("the episode has ended (t = flight time): there is no action to choose")
+        tb = self._stacked(world.maps)
+        st = world.state
+        m, t = st.map, st.t
+        B, N = world.n_envs, world.n_uavs
+        sets = np.zeros((B, N, N_ACTIONS), dtype=bool)
+        cost = np.zeros((B, N, N_ACTIONS), dtype=np.float32) if regrets else None
+        for n in range(N):
+            q = pooled_q(tb["V"][:, n], tb["reward"], tb["free"], tb["dist"][:, n], m, t, st.pos[:, n, 0],
+                         st.pos[:, n, 1])
+            sets[:, n] = tied(q)
+            if regrets:
+                best = q.max(axis=-1, keepdims=True)
+                with np.errstate(invalid="ignore"):
+                    r = np.where(np.isfinite(q), (best - q) / tb["scale"][m, n][:, None], np.inf)
+                cost[:, n] = np.where(np.isfinite(best), r, 0.0)
+        return finish_labels(world, greedy(sets), sets, cost)
+
+    def _stacked(self, maps: list) -> dict:
+        """The tables of every map of the pool `maps`, stacked on a leading map axis (kept while the world
+        flies this list: `World.set_maps` gives it a new one)."""
+        held = getattr(self, "_stack", None)
+        if held is not None and held[0] is maps and all(a is b for a, b in zip(held[1], maps)):
+            return held[2]
+        per_map = [self.tables(sc) for sc in maps]
+        T = maps[0].flight_time
+        starts = np.asarray(maps[0].landing, dtype=np.int64).reshape(-1, 2)
+        V = np.stack([tb["V"] for tb in per_map])  # [P, N, T + 1, W, H]
+        stacked = {"V": V, "reward": np.stack([tb["reward"] for tb in per_map]),
+                   "free": np.stack([tb["free"] for tb in per_map]), "dist": np.stack([tb["dist"] for tb in per_map]),
+                   "scale": np.maximum(np.stack([V[:, n, 0, x, y] for n, (x, y) in enumerate(starts)], axis=1) / T,
+                                       1e-12)}
+        self._stack = (maps, list(maps), stacked)
+        return stacked
 
 
 class JointExpert(Expert):

@@ -19,12 +19,13 @@ from pathlib import Path
 
 import numpy as np
 
-from .. import executor, plans
+from .. import checkpoint, executor, plans
 from ..agents import registry
 from ..config import EnvConfig, LogConfig, TrainConfig, load_config
 from ..envs.families import Family
 from ..envs.rollout import random_policy, rollout
 from ..envs.scenario import Scenario
+from ..experiment import trained_learners
 from ..references.bracket import certify
 from ..references.joint import best_response
 from ..rundir import GENERALISATION
@@ -560,12 +561,14 @@ def headline_groups(runs: list[dict], root: Path) -> dict[tuple, list[dict]]:
     runs = [r for r in runs if not r["train_maps"]]
     shipped_settings = {key: _shipped_setting(root, *key) for key in {(r["family"], r["kind"]) for r in runs}}
     shipped = [r["setting"] == shipped_settings[(r["family"], r["kind"])] for r in runs]
-    families_shipped = {r["family"] for r, ok in zip(runs, shipped) if ok}
+    # per family and learner: a learner whose shipped config's setting has no run (DAgger, trained from
+    # configs/imitation/) still has its rows, by setting
+    learners_shipped = {(r["family"], r["kind"]) for r, ok in zip(runs, shipped) if ok}
     groups: dict[tuple, list[dict]] = {}
     for r, ok in zip(runs, shipped):
         if ok:
             groups.setdefault((r["family"], r["kind"]), []).append(r)
-        elif r["family"] not in families_shipped:
+        elif (r["family"], r["kind"]) not in learners_shipped:
             groups.setdefault((r["family"], r["label"]), []).append(r)
     return groups
 
@@ -647,14 +650,45 @@ def generalisation_headline(sources, ctx: Context | None = None) -> str:
         held = [r["entry"]["held_out"] for r in rs]
         lines.append([family, kind, len(rs), f"{np.mean([r['entry']['episodes'] for r in rs]):,.0f} "
                       f"({np.mean([r['wall_s'] for r in rs]) / 60:.0f} min)", f"{np.mean([h['mean'] for h in held]):.3f}",
-                      f"{np.mean([h['p5'] for h in held]):.3f}", f"{rs[0]['baseline']['mean']:.3f}",
-                      _goal_verdict(family, rs, seeds)])
+                      f"{np.mean([h['p5'] for h in held]):.3f}", f"{min(h['worst'] for h in held):.3f}",
+                      f"{rs[0]['baseline']['mean']:.3f}", _zero_shot(rs, ctx), _goal_verdict(family, rs, seeds)])
     return (f"{_from(as_sources(sources), '--generalisation')}; normalised against each held-out map's exact optimum "
             "(the family's 100 held-out maps, flown greedily); each family's runs of its config's setting; the goal: "
             f"mean (and 5th percentile), over {seeds} seeds, beating the baseline. The curve and every run, every "
             f"setting: [{full}]({full}).\n\n" + (ACCEPTED_NOTE + "\n" if accepted else "")
             + tables.table(["family", "learner", "seeds", "episodes (wall time)", "held-out mean", "5th pct.",
-                            "circling baseline", "goal"], lines) + "\n")
+                            "worst", "circling baseline", "zero-shot on paper_n1: of its optimum", "goal"], lines)
+            + "\n" + ZERO_SHOT_NOTE + "\n")
+
+
+ZERO_SHOT = "configs/paper_n1.toml"  # the paper's map: flown zero-shot by the policies of a family of its shape
+ZERO_SHOT_NOTE = (f"Zero-shot: each seed's shipped checkpoint flown once, greedily with expected rates, on the paper's "
+                  f"map (`{ZERO_SHOT}`, which no training map is), as a fraction of that map's exact optimum, "
+                  "the mean (worst) over the seeds (`python -m uavbs_marl.generalise RUN_DIR --on "
+                  f"{ZERO_SHOT}`); blank where the family's grid is not the paper's or no checkpoint is archived.")
+
+
+def _zero_shot(rs: list[dict], ctx: Context) -> str:
+    """The runs' policies flown on the paper's map: the mean (worst) fraction of its optimum, or "" where the
+    family's shape is not the paper map's or a run holds no checkpoint of its learner."""
+    path = ctx.root / ZERO_SHOT
+    if not path.exists():
+        return ""
+    paper = load_config(path).resolved_scenario()
+    fractions = []
+    for r in rs:
+        cfg = load_config(r["dir"] / "config.toml")
+        t = cfg.template
+        if (t.width, t.height, t.flight_time, t.n_uavs) != (paper.width, paper.height, paper.flight_time,
+                                                          paper.n_uavs):
+            return ""
+        if not checkpoint.checkpoint_path(r["dir"], r["kind"]).exists():
+            return ""
+        learner = trained_learners(r["dir"], cfg, cfg.to_dict())[r["kind"]]
+        assoc = cfg.env.association
+        flown = rollout(paper, learner.policy, 1, 0, assoc, "team", expected=True)
+        fractions.append(float(flown.mean_sum_rate[0]) / certify(paper, assoc).lower)
+    return f"{np.mean(fractions):.4f} ({min(fractions):.4f})"
 
 
 # ------------------------------------------------------------------------------------ tune and the backends
