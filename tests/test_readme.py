@@ -154,6 +154,8 @@ QUICK = {
     # learners small; the benchmark measures speed, which the suite does not
     "python -m benchmarks.bench_dagger": None,
     "python -m uavbs_marl.train --config configs/imitation/family_uniform_n1_dagger.toml --agent dagger": None,
+    "python -m uavbs_marl.train --config configs/imitation/family_uniform_n1_dagger_regret.toml\n--agent dagger --seed S":
+        None,
     "python -m uavbs_marl.train --config configs/imitation/family_uniform_n1_ippo_warm.toml\n--agent ippo": None,
     "python -m uavbs_marl.train --config configs/paper_n2.toml --agent dagger --seed S": None,
     "python -m uavbs_marl.maps CONFIG --figure PNG":
