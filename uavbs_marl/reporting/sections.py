@@ -607,7 +607,11 @@ def generalisation(sources, ctx: Context | None = None) -> str:
     curve = ctx.docs / "generalisation_curve.png"
     if ctx.draw:
         figures.generalisation_curve(groups, curve)
-    worst = "".join(_worst_maps(group, rs, ctx) for group, rs in sorted(headline.items()) if group[0] in GOALS)
+    per_family = {}
+    for family, _ in headline:
+        per_family[family] = per_family.get(family, 0) + 1
+    worst = "".join(_worst_maps(group, rs, ctx, per_family[group[0]] > 1) for group, rs in sorted(headline.items())
+                    if group[0] in GOALS)
     return (f"{_from(as_sources(sources), '--generalisation')} (`python -m uavbs_marl.generalise RUN_DIR` scores a "
             "run). Normalised score per map, (policy - random) / (upper - random) against that map's own exact "
             "optimum, flown greedily with expected rates; means over the seeds. Training maps' mean: on the first "
@@ -620,15 +624,18 @@ def generalisation(sources, ctx: Context | None = None) -> str:
             + f"\n\n![held-out score against the number of training maps]({ctx.link(curve)})\n" + worst)
 
 
-def _worst_maps(group: tuple, rs: list[dict], ctx: Context) -> str:
+def _worst_maps(group: tuple, rs: list[dict], ctx: Context, by_learner: bool = False) -> str:
     """The worst seed's worst held-out maps of a family's headline runs, drawn again from its generalisation.json
-    (its flights and the optimum's are kept there) into docs/generalisation_worst_<family>.png."""
+    (its flights and the optimum's are kept there) into docs/generalisation_worst_<family>.png (with `by_learner`,
+    _<family>_<learner>.png)."""
     family, label = group
     scored = [r for r in rs if "worst_maps" in r["entry"]]
     if not scored:
         return ""
     r = min(scored, key=lambda r: r["entry"]["held_out"]["mean"])
-    path = ctx.docs / f"generalisation_worst_{family}.png"
+    # a family with several learners' headline runs: one figure per learner (else one per family)
+    path = ctx.docs / (f"generalisation_worst_{family}_{r['kind']}.png" if by_learner else
+                       f"generalisation_worst_{family}.png")
     if ctx.draw:
         figures.draw_worst(path, {"policies": {r["kind"]: r["entry"]}}, load_config(r["dir"] / "config.toml"))
     return (f"\n**{family}, {label}: the worst seed's worst held-out maps** (seed {r['seed']}, held-out mean "
@@ -658,7 +665,7 @@ def generalisation_headline(sources, ctx: Context | None = None) -> str:
             f"setting: [{full}]({full}).\n\n" + (ACCEPTED_NOTE + "\n" if accepted else "")
             + tables.table(["family", "learner", "seeds", "episodes (wall time)", "held-out mean", "5th pct.",
                             "worst", "circling baseline", "zero-shot on paper_n1: of its optimum", "goal"], lines)
-            + "\n" + ZERO_SHOT_NOTE + "\n")
+            + "\n\n" + ZERO_SHOT_NOTE + "\n")
 
 
 ZERO_SHOT = "configs/paper_n1.toml"  # the paper's map: flown zero-shot by the policies of a family of its shape
