@@ -106,3 +106,14 @@ def test_a_family_policy_reading_the_map_starts_ppo_too(tmp_path):
     with torch.no_grad():
         want = teacher.log_probs(torch.from_numpy(obs), torch.from_numpy(mask)).exp().numpy()
     assert np.allclose(warm.action_probs(warm.world), want, rtol=0, atol=1e-6)
+
+
+def test_an_actor_of_sharpened_rates_is_refused(tmp_path):
+    """PPO reads the rates as the world gives them: an actor trained on them raised to a power (rate_sharpen)
+    would see another input, so it is refused, named."""
+    sharp = tmp_path / "sharp"
+    assert experiment.run(config("bc", 16, **{**BC, "gradient_steps": 1, "rate_sharpen": 2.0}), sharp, quiet=True)
+    cfg = config("ippo", 16, init_from=str(sharp), **PPO)
+    with pytest.raises(ConfigError, match="ippo.init_from") as err:
+        experiment.make_learner("ippo", cfg)
+    assert "rate_sharpen 1" in str(err.value) and "2.0 there" in str(err.value)
