@@ -297,6 +297,16 @@ def test_goal_plan_runs_each_learners_one_setting_on_every_multi_uav_config(tmp_
         ("paper_n2", "tabular", 20_000), ("paper_n2", "dqn", 512), ("paper_n2", "vdn", 512), ("paper_n2", "qmix", 512),
         ("paper_n2", "ippo", 1_024), ("paper_n2", "mappo", 1_024)]
     assert [r.learner for r in plans.plan_goal(["paper_n2"], 1, "default", ("vdn",), PLAN)] == ["vdn"]
+    # DAgger's one setting (issue 40): only when named (not among the default sweep's learners), a wider network
+    # fitted twice as long, on every config alike
+    dagger = plans.plan_goal(PLAN.goal_configs, 3, "default", ("dagger",), PLAN, N_UAVS)
+    assert len(dagger) == 18 and {(r.learner, r.episodes) for r in dagger} == {("dagger", 4_096)}
+    assert "dagger" not in PLAN.learners
+    for config in ("street_n2", "fleet_n8"):
+        run = plans.Run(config, "dagger", "goal", seed=0, episodes=7)
+        cfg = load_config(plans.write_config(run, CONFIGS, tmp_path / run.name, PLAN))
+        assert (cfg.dagger.hidden, cfg.dagger.gradient_steps, cfg.dagger.episodes, cfg.env.reward_sharing) == \
+            (128, 200, 7, "team")
 
 
 MINIMAL_PLAN = """[sweep]
