@@ -57,6 +57,9 @@ def tables(config: str, n_envs: int = 512) -> dict:
             "labels_per_second": round(n_envs * sc.flight_time / label_seconds)}
 
 
+GREEDY_CONFIGS = ("paper_n3.toml", "fleet_n4.toml", "fleet_n8.toml", "city30_n3.toml")  # the N >= 3 configs
+
+
 def greedy(config: str) -> dict:
     sc, cfg = scenario_of(config)
     t0 = time.perf_counter()
@@ -82,7 +85,7 @@ def main(argv=None) -> int:
     result = {"machine": machine(),
               "tables": [tables(c) for c in (("family_uniform_n1.toml", "paper_n2.toml") if args.quick else
                                              ("family_uniform_n1.toml", "paper_n2.toml", "family_city_n2.toml"))],
-              "greedy": [] if args.quick else [greedy(c) for c in ("paper_n3.toml", "fleet_n4.toml")]}
+              "greedy": [] if args.quick else [greedy(c) for c in GREEDY_CONFIGS]}
     Path(args.out).write_text(json.dumps(result, indent=1) + "\n")
     print(json.dumps({k: v for k, v in result.items() if k != "machine"}, indent=1))
     return 0
