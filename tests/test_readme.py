@@ -156,6 +156,12 @@ QUICK = {
     "python -m uavbs_marl.train --config configs/imitation/family_uniform_n1_dagger.toml --agent dagger": None,
     "python -m uavbs_marl.train --config configs/imitation/family_uniform_n1_ippo_warm.toml\n--agent ippo": None,
     "python -m uavbs_marl.train --config configs/paper_n2.toml --agent dagger --seed S": None,
+    "python -m uavbs_marl.train --config C --agent dagger --seed 0": None,
+    # DAgger's goal study (docs/studies/dagger.md): its quick form on paper_n2, and its archive with the checkpoints
+    "python -m uavbs_marl.sweep --goal --learners dagger --workers 2 --configs ... --out runs/goal_dagger":
+        "python -m uavbs_marl.sweep --quick --goal --learners dagger --out {tmp}/goal_dagger",
+    "python -m uavbs_marl.archive runs/goal_dagger results/goal_dagger --checkpoints":
+        "python -m uavbs_marl.archive {tmp}/goal_dagger {tmp}/results/goal_dagger --checkpoints",
     "python -m uavbs_marl.maps CONFIG --figure PNG":
         "python -m uavbs_marl.maps configs/family_city_n2.toml --figure {tmp}/maps.png",
     "python -m uavbs_marl.maps CONFIG --baseline":
