@@ -13,7 +13,7 @@ from uavbs_marl.envs.families import CITY_PRESETS, HELD_OUT_START
 from uavbs_marl.envs.scenario import UNREACHABLE
 from uavbs_marl.validation import ConfigError
 
-FAMILIES = ("family_uniform_n1", "family_city_n2", "family_clusters_n3")
+FAMILIES = ("family_uniform_n1", "family_city_n2", "family_clusters_n3", "family_spread_n1")
 
 # Written down once (2026-12-21, on this repository's CI machine): the digest of the users and obstacles of training
 # maps 0..19 and of the 100 held-out maps. Another machine, numpy build or Python must draw the same maps: the held-out
@@ -22,6 +22,7 @@ DIGESTS = {
     "family_uniform_n1": ("ac228c91297ad79b", "10e8d4dbfbc7a9b7"),
     "family_city_n2": ("119469d978fe2041", "a34b2c49e964f995"),
     "family_clusters_n3": ("e59de60cf124b99a", "cd3da7def7702426"),
+    "family_spread_n1": ("588f209aef9ece1e", "ee52c4d99f6eef52"),  # written down 2026-12-25
 }
 
 
@@ -188,6 +189,23 @@ def test_a_held_out_maps_yardstick_is_its_own_optimum_computed_directly():
             assert ref.lower == pytest.approx(exact(sc).value, rel=1e-12) and ref.upper == pytest.approx(ref.lower)
             assert ref.random < ref.baseline <= ref.upper * (1 + 1e-12) and ref.baseline_landed
             assert ref.normalised(ref.upper) == pytest.approx(1.0) and ref.normalised(ref.random) == 0.0
+
+
+def test_on_family_spread_n1_position_matters_circling_is_far_from_the_optimum():
+    """The family where position matters (issue 40, section 5): 40 m cells, 6 to 12 spread users, buildings up to
+    60 m, T = 30. On its 100 held-out maps circling at the best cell scores 0.786 normalised (at most 0.85, the
+    issue's bound), where family_uniform_n1's circling reaches 0.991; each map's yardstick is its exact optimum."""
+    from uavbs_marl.references.optimal import optimal_single
+    from uavbs_marl.references.per_map import map_reference, summary
+
+    fam, template = family("family_spread_n1")
+    refs = []
+    for seed in fam.held_out_seeds():
+        refs.append(map_reference(fam.draw(template, seed), seed))
+    assert refs[0].upper == pytest.approx(optimal_single(fam.draw(template, refs[0].seed)).value, rel=1e-12)
+    score = summary([r.normalised(r.baseline) for r in refs])
+    assert score["mean"] == pytest.approx(0.786, abs=0.0005) and score["p5"] < 0.4, score
+    assert all(r.baseline_landed and r.random < r.baseline <= r.upper * (1 + 1e-12) for r in refs)
 
 
 @pytest.mark.parametrize("name", FAMILIES)
