@@ -447,7 +447,8 @@ def models(sources, ctx: Context | None = None) -> str:
 
 # ------------------------------------------------------------------------------------------ generalisation
 
-GOALS = {"family_uniform_n1": (0.9, 0.75), "family_city_n2": (0.85, None)}  # issue 21: held-out mean, 5th pct.
+GOALS = {"family_uniform_n1": (0.9, 0.75), "family_city_n2": (0.85, None),  # issue 21: held-out mean, 5th pct.
+         "family_spread_n1": (0.95, None)}  # issue 40, section 5
 # a learner's keys that do not change what it learns, left out when runs are grouped by their setting
 NOT_A_SETTING = ("device", "torch_threads")
 
