@@ -156,6 +156,9 @@ QUICK = {
     "python -m uavbs_marl.train --config configs/imitation/family_uniform_n1_dagger.toml --agent dagger": None,
     "python -m uavbs_marl.train --config configs/imitation/family_uniform_n1_ippo_warm.toml\n--agent ippo": None,
     "python -m uavbs_marl.train --config configs/paper_n2.toml --agent dagger --seed S": None,
+    "python -m uavbs_marl.train --config configs/family_spread_n1.toml\n--agent dagger --seed S": None,
+    "python -m uavbs_marl.maps configs/family_spread_n1.toml --baseline":
+        "python -m uavbs_marl.maps configs/family_spread_n1.toml --baseline --maps 3",
     "python -m uavbs_marl.maps CONFIG --figure PNG":
         "python -m uavbs_marl.maps configs/family_city_n2.toml --figure {tmp}/maps.png",
     "python -m uavbs_marl.maps CONFIG --baseline":
