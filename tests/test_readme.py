@@ -166,6 +166,9 @@ QUICK = {
         "python -m uavbs_marl.sweep --quick --goal --learners dagger --out {tmp}/goal_dagger",
     "python -m uavbs_marl.archive runs/goal_dagger results/goal_dagger --checkpoints":
         "python -m uavbs_marl.archive {tmp}/goal_dagger {tmp}/results/goal_dagger --checkpoints",
+    "python -m uavbs_marl.train --config configs/family_spread_n1.toml\n--agent dagger --seed S": None,
+    "python -m uavbs_marl.maps configs/family_spread_n1.toml --baseline":
+        "python -m uavbs_marl.maps configs/family_spread_n1.toml --baseline --maps 3",
     "python -m uavbs_marl.maps CONFIG --figure PNG":
         "python -m uavbs_marl.maps configs/family_city_n2.toml --figure {tmp}/maps.png",
     "python -m uavbs_marl.maps CONFIG --baseline":
