@@ -3,7 +3,7 @@
 same key at another value, or any other difference, is still refused."""
 
 from uavbs_marl import checkpoint
-from uavbs_marl.envs.families import Family
+from uavbs_marl.envs.families import Family  # (importing it registers the scenario's and the family's comparers)
 from uavbs_marl.envs.scenario import Scenario
 from uavbs_marl.validation import absent_values
 

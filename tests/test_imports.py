@@ -23,6 +23,7 @@ FUNCTION_LEVEL = {
     "benchmarks": "reporting/sections.py: the benchmarks package lives beside the package, not in it (not installed)",
     "ray": "distributed.py and tune.py: Ray is an optional extra, imported where a Ray backend or search runs",
     "optuna": "tune.py: the search's sampler, in the ray extra with Ray Tune",
+    "psutil": "distributed.py: Ray's own copy (on sys.path once ray is imported), to end a failed local start's processes",
     "tensorboard": "loggers.py: TensorBoard is the optional log extra, imported where a run logs to it",
     "minari": "offline.py: Minari is the optional `offline` extra, imported where a dataset is written or read",
     # integrations/benchmarl.py imports them at its top inside a try: BenchMARL lives in its own venv (torchrl 0.11),

@@ -83,51 +83,38 @@ def with_absent_values(section: str, table: Any) -> Any:
     return {**SECTION_DEFAULTS.get(section, {}), **table} if isinstance(table, dict) else table
 
 
-# The [scenario] table is compared the same way, but only in the comparison (a loaded config's scenario is not
-# filled: a family's table holds only what it draws from). A key one side has and the other lacks was added after the
-# older side was written, which ran with the key's default: a new scenario option (channel, hover, ...) at its
-# default leaves every checkpoint written before it loadable. Its nested table scenario.family likewise.
-def _scenario_defaults() -> tuple[dict[str, Any], dict[str, Any]]:
-    from .envs.families import Family
-    from .envs.scenario import Scenario
-
-    return absent_values(Scenario), absent_values(Family)
+# Tables compared other than by equality (`register_comparer`): the scenario's (envs.scenario registers it). A key
+# one side has and the other lacks was added after the older side was written, which ran with the key's default: a
+# new scenario option (channel, hover, ...) at its default leaves every checkpoint written before it loadable. Used
+# both for a checkpoint's config tables (`load`) and for the learners' signatures (`signature_diff`).
+COMPARERS: dict[str, Callable[[Any, Any], bool]] = {}
 
 
-def _filled(x: Any, other: Any, defaults: dict[str, Any]) -> Any:
+def register_comparer(name: str, same: Callable[[Any, Any], bool]) -> None:
+    """Compare config table (and signature entry) `name` of two versions with `same(a, b)` instead of ==."""
+    COMPARERS[name] = same
+
+
+def fill_absent(x: Any, other: Any, defaults: dict[str, Any]) -> Any:
     """x with each key that `other` has and x lacks set to its default (x itself where either is no table)."""
     if not (isinstance(x, dict) and isinstance(other, dict)):
         return x
     return {**{k: defaults[k] for k in other if k not in x and k in defaults}, **x}
 
 
-def _same_family(a: Any, b: Any) -> bool:
-    family = _scenario_defaults()[1]
-    return _filled(a, b, family) == _filled(b, a, family)
+def _same(name: str, a: Any, b: Any) -> bool:
+    return COMPARERS[name](a, b) if name in COMPARERS else a == b
 
 
 def _same_table(section: str, a: Any, b: Any) -> bool:
-    """Whether two versions of config table `section` are one configuration (`register_defaults`; the scenario's
-    keys added since the older was written, at their defaults, are no difference)."""
-    a, b = with_absent_values(section, a), with_absent_values(section, b)
-    if section != "scenario" or not (isinstance(a, dict) and isinstance(b, dict)):
-        return a == b
-    scenario = _scenario_defaults()[0]
-    a, b = _filled(a, b, scenario), _filled(b, a, scenario)
-    return {**a, "family": None} == {**b, "family": None} and _same_family(a.get("family"), b.get("family"))
+    """Whether two versions of config table `section` are one configuration (`register_defaults`, `COMPARERS`)."""
+    return _same(section, with_absent_values(section, a), with_absent_values(section, b))
 
 
 def signature_diff(mine: dict, theirs: dict) -> list[str]:
-    """The keys in which two learner signatures (a learner's and its checkpoint's) differ, sorted; their scenario and
-    family compared as config tables are (`_same_table`)."""
-    def same(key: str) -> bool:
-        if key == "scenario":
-            return _same_table("scenario", theirs.get(key), mine.get(key))
-        if key == "family":
-            return _same_family(theirs.get(key), mine.get(key))
-        return mine.get(key) == theirs.get(key)
-
-    return sorted(k for k in set(mine) | set(theirs) if not same(k))
+    """The keys in which two learner signatures (a learner's and its checkpoint's) differ, sorted; an entry with a
+    comparer (the scenario, the family) compared by it."""
+    return sorted(k for k in set(mine) | set(theirs) if not _same(k, theirs.get(k), mine.get(k)))
 
 
 def checkpoint_path(run_dir: str | Path, kind: str) -> Path:

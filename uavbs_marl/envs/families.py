@@ -50,11 +50,13 @@ import hashlib
 import json
 import math
 from dataclasses import dataclass, fields
+from typing import Any
 
 import numpy as np
 
-from ..validation import ConfigError, Rule, check_keys, float_in, int_in, one_of, param, text
-from .scenario import Scenario, flight_distances, free_cells, in_footprint
+from .. import checkpoint
+from ..validation import ConfigError, Rule, absent_values, check_keys, float_in, int_in, one_of, param, text
+from .scenario import NESTED_DEFAULTS, Scenario, flight_distances, free_cells, in_footprint
 
 KINDS = ("uniform", "clusters", "city")
 LINES_OF_SIGHT = ("buildings", "statistical")
@@ -360,3 +362,14 @@ def check_fits(fam: Family, template: Scenario, section: str = "scenario.family"
             raise ConfigError(f"{section}.{name}", value, f"leaves streets {street:.2f} cells wide (cells of "
                               f"{template.cell_size:g} m): a UAV could not fly between the buildings; a smaller "
                               "built-up fraction, fewer buildings, or smaller cells")
+
+
+def same_family_table(a: Any, b: Any) -> bool:
+    """Two versions of a family's table (a learner's signature, `checkpoint.register_comparer`): a key one of them
+    lacks (added since the older was written) counts as its default."""
+    defaults = absent_values(Family)
+    return checkpoint.fill_absent(a, b, defaults) == checkpoint.fill_absent(b, a, defaults)
+
+
+NESTED_DEFAULTS["family"] = absent_values(Family)
+checkpoint.register_comparer("family", same_family_table)

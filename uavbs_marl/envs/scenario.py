@@ -15,11 +15,12 @@ from typing import Any
 import numpy as np
 from numba import njit
 
-from .. import resources
+from .. import checkpoint, resources
 from ..validation import (
     MAX_COORDINATE,
     ConfigError,
     Rule,
+    absent_values,
     boolean,
     check_float,
     check_int,
@@ -724,3 +725,24 @@ def _validate_landing(sc: Scenario) -> None:
     for i, (x, y) in enumerate(sc.landing.tolist()):
         if sc.distance_home[i].max(initial=0, where=sc.free_mask & (sc.distance_home[i] < UNREACHABLE)) == 0:
             raise ConfigError(f"{s}landing[{i}]", [x, y], "must have a free neighbouring cell to fly to")
+
+
+# How a checkpoint's [scenario] table compares with a run's (`checkpoint.register_comparer`): a key one of the two
+# lacks (added since the older was written) counts as its default, in the nested tables too (envs.families adds
+# scenario.family's defaults to NESTED_DEFAULTS).
+NESTED_DEFAULTS: dict[str, dict[str, Any]] = {}
+
+
+def same_scenario_table(a: Any, b: Any) -> bool:
+    if not (isinstance(a, dict) and isinstance(b, dict)):
+        return a == b
+    defaults = absent_values(Scenario)
+    a, b = checkpoint.fill_absent(a, b, defaults), checkpoint.fill_absent(b, a, defaults)
+    for key, inner in NESTED_DEFAULTS.items():
+        if isinstance(a.get(key), dict) and isinstance(b.get(key), dict):
+            a = {**a, key: checkpoint.fill_absent(a[key], b[key], inner)}
+            b = {**b, key: checkpoint.fill_absent(b[key], a[key], inner)}
+    return a == b
+
+
+checkpoint.register_comparer("scenario", same_scenario_table)
