@@ -99,6 +99,8 @@ EXPECTED = {
     'paper_n2_shared': {'world': 'ec2014f81f293bb06d31a21e63181211', 'rewards': '416e29f889e61a728e8f6348bc385dce', 'maps': '45218d1667e05c60e0b737d0772e8e4b', 'reference': '04583acb2f0c5bf0d0915f5d01ea5eec'},
     'paper_n3': {'world': 'ad4517cf4a0e412ece34330ef5b0d88a', 'rewards': '5aa889d29c229cbb5b799dff9aae9073', 'maps': '45218d1667e05c60e0b737d0772e8e4b', 'reference': '45c7ed2d06fe9ea981c97e62c87a3b02'},
     'street_n2': {'world': '0d8e94f0b278d208bdd8921995f9bbe4', 'rewards': '0e9e603df67447abd4dde09580660b14', 'maps': 'c59ead4ba4f9fd15449ef496a4d607f9', 'reference': '5a1ee2a1b5d395e16719a16ab1fbadea'},
+    # family_spread_n1 (issue 40) is later than f8c9a41: its digests from its own branch, before issue 43's options
+    'family_spread_n1': {'world': '875e3cac960887c94aa7f6f3d76494fb', 'rewards': 'fb9f5d20b8ba3e5fabad68b18a2ef73a', 'maps': '0d9b334565b9a9278320b8606b71603c', 'reference': '861f4db87c353869c814eb675a441433'},
 }
 
 
