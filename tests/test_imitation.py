@@ -149,9 +149,11 @@ def test_rate_sharpen_raises_only_the_rates_channel():
     learner = experiment.make_learner("bc", experiment.resolve(data, agent="bc"))
     obs = torch.rand(2, 1, learner.obs_dim)
     cells = 6 * 6
-    x = learner._features(obs)
-    assert torch.equal(x[..., 2 * cells:3 * cells], obs[..., 2 * cells:3 * cells] ** 3)
-    assert torch.equal(x[..., :2 * cells], obs[..., :2 * cells]) and torch.equal(x[..., 3 * cells:], obs[..., 3 * cells:])
+    x = learner._features(obs)  # [1, B N, D + 1]: the shared network's input, the one-hot id last
+    assert x.shape == (1, 2, learner.obs_dim + 1) and torch.equal(x[0, :, -1], torch.ones(2))
+    x, obs = x[0, :, :-1], obs[:, 0]
+    torch.testing.assert_close(x[:, 2 * cells:3 * cells], obs[:, 2 * cells:3 * cells] ** 3, rtol=1e-6, atol=0)
+    assert torch.equal(x[:, :2 * cells], obs[:, :2 * cells]) and torch.equal(x[:, 3 * cells:], obs[:, 3 * cells:])
 
 
 def test_a_checkpoint_from_before_the_regrets_still_loads():
