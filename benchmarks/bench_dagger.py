@@ -5,7 +5,7 @@ rollout (the world and the learner's own moves), the gradient steps.
 
 Measured: `family_uniform_n1` with the map-centred view (configs/imitation/family_uniform_n1_dagger.toml's rounds:
 256 episodes, 150 gradient steps of 256 rows; family_uniform_n1_dagger_regret.toml's, the cost-sensitive loss;
-family_uniform_n1_dagger_fast.toml's, the same with 512 episodes and 60 gradient steps a round)
+family_uniform_n1_dagger_fast.toml's, the same with 512 episodes and 36 gradient steps a round)
 and `paper_n2` with the position view (the learner's defaults), two rounds each after one round of warm-up
 (numba's compilation, the first map's tables), on one torch thread. Besides the wall time, the process's CPU time
 (`cpu_seconds`, `env_steps_per_cpu_minute`): on a shared machine the wall time counts the other jobs' share too.
@@ -26,7 +26,7 @@ HERE = Path(__file__).resolve().parent
 CONFIGS = HERE.parent / "configs"
 CASES = {"family_uniform_n1": CONFIGS / "imitation" / "family_uniform_n1_dagger.toml",
          "family_uniform_n1 (regret loss)": CONFIGS / "imitation" / "family_uniform_n1_dagger_regret.toml",
-         "family_uniform_n1 (regret loss, 512 a round, 60 gradient steps)":
+         "family_uniform_n1 (regret loss, 512 a round, 36 gradient steps)":
              CONFIGS / "imitation" / "family_uniform_n1_dagger_fast.toml",
          "paper_n2": CONFIGS / "paper_n2.toml"}
 
