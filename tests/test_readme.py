@@ -161,11 +161,11 @@ QUICK = {
     "python -m uavbs_marl.train --config configs/imitation/family_uniform_n1_ippo_warm.toml\n--agent ippo": None,
     "python -m uavbs_marl.train --config configs/paper_n2.toml --agent dagger --seed S": None,
     "python -m uavbs_marl.train --config C --agent dagger --seed 0": None,
-    # DAgger's goal study (docs/studies/dagger.md): its quick form on paper_n2, and its archive with the checkpoints
-    "python -m uavbs_marl.sweep --goal --learners dagger --workers 2 --configs ... --out runs/goal_dagger":
-        "python -m uavbs_marl.sweep --quick --goal --learners dagger --out {tmp}/goal_dagger",
-    "python -m uavbs_marl.archive runs/goal_dagger results/goal_dagger --checkpoints":
-        "python -m uavbs_marl.archive {tmp}/goal_dagger {tmp}/results/goal_dagger --checkpoints",
+    # DAgger's goal study (docs/studies/dagger.md) and its archive with the checkpoints
+    # (not run here: the goal sweep's quick form runs in tests/test_sweep.py's end-to-end test, dagger trains in
+    # tests/test_imitation.py and archive with checkpoints in tests/test_generalise_on.py; 25 s of the suite's CPU)
+    "python -m uavbs_marl.sweep --goal --learners dagger --workers 2 --configs ... --out runs/goal_dagger": None,
+    "python -m uavbs_marl.archive runs/goal_dagger results/goal_dagger --checkpoints": None,
     "python -m uavbs_marl.train --config configs/family_spread_n1.toml\n--agent dagger --seed S": None,
     "python -m uavbs_marl.maps configs/family_spread_n1.toml --baseline":
         "python -m uavbs_marl.maps configs/family_spread_n1.toml --baseline --maps 3",
