@@ -124,6 +124,17 @@ def resolve_device(device: str) -> torch.device:
     return torch.device(device)
 
 
+def torch_setup(observe_others, seed, device: str, torch_threads: int) -> tuple[bool, int, torch.device]:
+    """What every torch learner (the DQN family, PPO, the imitation learners) checks and sets on construction:
+    (observe_others, seed, device), and torch's threads where `torch_threads` asks (process-wide)."""
+    observe_others = check_bool("observe_others", observe_others)
+    seed = check_int("seed", seed, 0, 2**63 - 1)
+    device = resolve_device(device)
+    if torch_threads:
+        torch.set_num_threads(torch_threads)
+    return observe_others, seed, device
+
+
 # --------------------------------------------------------------------------------------------------
 # What every Q-learner on the batched world shares
 # --------------------------------------------------------------------------------------------------
@@ -154,11 +165,7 @@ class QCore:
         self.scenario = scenario
         self.association = association
         self.reward_sharing = reward_sharing  # the learner's mode, for the signature
-        self.observe_others = check_bool("observe_others", observe_others)
-        self.seed = check_int("seed", seed, 0, 2**63 - 1)
-        self.device = resolve_device(device)
-        if c.torch_threads:
-            torch.set_num_threads(c.torch_threads)
+        self.observe_others, self.seed, self.device = torch_setup(observe_others, seed, device, c.torch_threads)
         self.world = pool_world(scenario, c.n_envs, association, world_reward_sharing, pool)
         self.n_uavs = N = scenario.n_uavs
         W, H = scenario.width, scenario.height

@@ -51,7 +51,7 @@ from ..envs.pool import map_signature, pool_world, start_rollout
 from ..envs.world import N_ACTIONS, World, map_shape, observation_size
 from ..validation import ConfigError, check_bool, check_int, from_table, to_table
 from .adam import Adam
-from .dqn import resolve_device
+from .dqn import torch_setup
 from .encoder import MapEncoder, map_network
 from .hyperparams import BCConfig, DAggerConfig
 from .learner import METRICS, TrainingInterrupted
@@ -174,11 +174,7 @@ class ImitationLearner:
         self.cfg = c = from_table(cls, to_table(cfg if cfg is not None else cls()), self.name)
         self.scenario = scenario
         self.association, self.reward_sharing = association, reward_sharing
-        self.observe_others = check_bool("observe_others", observe_others)
-        self.seed = check_int("seed", seed, 0, 2**63 - 1)
-        self.device = resolve_device(device)
-        if c.torch_threads:
-            torch.set_num_threads(c.torch_threads)
+        self.observe_others, self.seed, self.device = torch_setup(observe_others, seed, device, c.torch_threads)
         if c.set_weight == 0 and c.regret_weight == 0:
             raise ConfigError(f"{self.name}.set_weight", 0.0, "set_weight or regret_weight must be positive "
                               "(else there is no loss to train on)")

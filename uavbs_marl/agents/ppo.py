@@ -44,7 +44,7 @@ from ..envs.world import GLOBAL_MAP_CHANNELS, World, map_shape, observation_size
 from ..validation import absent_values, check_bool, check_int, from_table, to_table
 from .adam import Adam
 from .allocator import keep_freed_memory
-from .dqn import resolve_device
+from .dqn import torch_setup
 from .encoder import MapEncoder, map_network
 from .hyperparams import IPPOConfig, MAPPOConfig, PPOConfig
 from .learner import METRICS, TrainingInterrupted
@@ -198,11 +198,7 @@ class PPOLearner:
         self.centralised = check_bool("centralised", centralised)
         self.scenario = scenario
         self.association, self.reward_sharing = association, reward_sharing
-        self.observe_others = check_bool("observe_others", observe_others)
-        self.seed = check_int("seed", seed, 0, 2**63 - 1)
-        self.device = resolve_device(device)
-        if c.torch_threads:
-            torch.set_num_threads(c.torch_threads)
+        self.observe_others, self.seed, self.device = torch_setup(observe_others, seed, device, c.torch_threads)
         keep_freed_memory()  # process-wide, as the threads: an update's activations reuse freed pages (allocator.py)
         self.view, self.pool = observation, pool
         self.world = pool_world(scenario, c.n_envs, association, reward_sharing, pool)  # (which checks the modes)
