@@ -375,3 +375,10 @@ def test_every_shipped_search_space_loads_for_its_learner():
     for path in spaces:
         space = tune.load_space(path, base, path.stem)
         assert space and all(name.startswith(f"{path.stem}.") for name in space), path.name
+
+
+@pytest.mark.parametrize("doc", [{"scenario": 1, "energy": {}}, {"scenario": "x", "energy": {"budget_j": 400.0}}])
+def test_a_scenario_that_is_no_table_beside_an_energy_table_is_refused_with_the_key_named(doc):
+    """(test_fuzz found it: the [energy] table was merged into whatever [scenario] was, a TypeError traceback.)"""
+    with pytest.raises(ConfigError, match=r"^scenario = .*must be a table"):
+        config_from_dict(doc)

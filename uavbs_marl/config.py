@@ -184,7 +184,8 @@ def sections() -> tuple[str, ...]:
 def config_from_dict(data: dict[str, Any]) -> ExperimentConfig:
     check_keys("", data, sections())
     scenario_table = data.get("scenario")
-    if "energy" in data:  # the [energy] table: the scenario's energy model (envs.energy)
+    # the [energy] table: the scenario's energy model (envs.energy); a [scenario] that is no table is refused below
+    if "energy" in data and (scenario_table is None or isinstance(scenario_table, dict)):
         if isinstance(scenario_table, dict) and "energy" in scenario_table:
             raise ConfigError("scenario.energy", scenario_table["energy"], "give the energy model once, as [energy]")
         scenario_table = {**(scenario_table or {}), "energy": Energy.from_dict(data["energy"])}
